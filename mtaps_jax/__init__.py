@@ -1,0 +1,49 @@
+"""mtaps-jax: a differentiable JAX simulator of marine lifting of a slender-beam payload
+with a multi-tagline anti-sway and positioning system (MTAPS) and human operators
+(HMCLM), after Sun et al.
+
+Float64 is enabled on import: identification and the physics checks need it.
+"""
+
+import jax as _jax
+
+_jax.config.update("jax_enable_x64", True)
+
+from ._control import PAPER_SAFE_FORCE as PAPER_SAFE_FORCE
+from ._control import TABLE1 as TABLE1
+from ._control import operator_law as operator_law
+from ._control import safety as safety
+from ._control import tagline_law as tagline_law
+from ._dynamics import energy as energy
+from ._dynamics import evaluate as evaluate
+from ._dynamics import fixed as fixed
+from ._dynamics import mass_matrix as mass_matrix
+from ._dynamics import vector_field as vector_field
+from ._params import LINE_NAMES as LINE_NAMES
+from ._params import PARAMETERS as PARAMETERS
+from ._params import Bodies as Bodies
+from ._params import CraneGeometry as CraneGeometry
+from ._params import Operators as Operators
+from ._params import ParameterError as ParameterError
+from ._params import Params as Params
+from ._params import Taglines as Taglines
+from ._params import check_params as check_params
+from ._params import param_table as param_table
+from ._params import set_param as set_param
+from ._presets import CONTROLS as CONTROLS
+from ._presets import PRESETS as PRESETS
+from ._presets import SEAS as SEAS
+from ._presets import initial_sway_deg as initial_sway_deg
+from ._presets import preset as preset
+from ._presets import sea_state as sea_state
+from ._presets import with_control as with_control
+from ._presets import with_sea as with_sea
+from ._ship import SampledMotion as SampledMotion
+from ._ship import ShipMotion as ShipMotion
+from ._ship import sampled as sampled
+from ._ship import sinusoids as sinusoids
+from ._simulate import SolverConfig as SolverConfig
+from ._simulate import Trajectory as Trajectory
+from ._simulate import initial_state as initial_state
+from ._simulate import save_times as save_times
+from ._simulate import simulate as simulate

@@ -1,0 +1,124 @@
+"""Files: trajectories as CSV (header `name [unit]` per column) with a JSON metadata
+sidecar, written atomically (a temporary file in the same folder, then a rename)."""
+
+from __future__ import annotations
+
+import io
+import json
+import math
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from ._params import LINE_NAMES, ParameterError, param_table
+
+SCHEMA_VERSION = 1
+
+
+def atomic_write(path, data: str | bytes, *, force: bool = False) -> Path:
+    """Write `data` to `path` via a temporary file and a rename, so that a reader never
+    sees a half-written file. Refuses to replace an existing file unless `force`."""
+    path = Path(path)
+    if path.exists() and not force:
+        raise ParameterError(f"{path} exists; pass --force (force=True) to overwrite it")
+    if not path.parent.exists():
+        raise ParameterError(f"folder {path.parent} does not exist; create it first")
+    mode = "wb" if isinstance(data, bytes) else "w"
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, mode) as f:
+            f.write(data)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return path
+
+
+def trajectory_columns(traj) -> dict[str, np.ndarray]:
+    """The trajectory's columns keyed `name [unit]` (angles in degrees)."""
+    deg = np.degrees
+    cols = {"time [s]": np.asarray(traj.t)}
+    names = ("theta1", "psi1", "theta2", "psi2")
+    for i, n in enumerate(names):
+        cols[f"{n} [deg]"] = deg(np.asarray(traj.q[:, i]))
+    for i, n in enumerate(names):
+        cols[f"{n}_dot [deg/s]"] = deg(np.asarray(traj.qd[:, i]))
+    cols["roll [deg]"] = deg(np.asarray(traj.ship[:, 0]))
+    cols["pitch [deg]"] = deg(np.asarray(traj.ship[:, 1]))
+    cols["heave [m]"] = np.asarray(traj.ship[:, 2])
+    for i, n in enumerate(LINE_NAMES):
+        cols[f"tension_cmd_{n} [N]"] = np.asarray(traj.tension_cmd[:, i])
+    for i, n in enumerate(LINE_NAMES):
+        cols[f"tension_{n} [N]"] = np.asarray(traj.tension[:, i])
+    for i, n in enumerate(("in", "out")):
+        cols[f"operator_cmd_{n} [N]"] = np.asarray(traj.operator_cmd[:, i])
+        cols[f"operator_{n} [N]"] = np.asarray(traj.operator[:, i])
+    for body, arr in (("aspd", traj.aspd), ("tip", traj.tip)):
+        for i, ax in enumerate("xyz"):
+            cols[f"{body}_{ax} [m]"] = np.asarray(arr[:, i])
+    return cols
+
+
+def trajectory_csv(traj) -> str:
+    cols = trajectory_columns(traj)
+    buf = io.StringIO()
+    buf.write(",".join(cols) + "\n")
+    np.savetxt(buf, np.column_stack(list(cols.values())), delimiter=",", fmt="%.10g")
+    return buf.getvalue()
+
+
+def sea_description(sea) -> dict:
+    """The sea state as data: per axis, lists of [amplitude, period, phase] (deg, s, deg;
+    heave amplitude in m)."""
+    if not hasattr(sea, "amplitude"):
+        return {"kind": type(sea).__name__}
+    out = {"kind": "sinusoids"}
+    amp, per, pha = (np.asarray(x) for x in (sea.amplitude, sea.period, sea.phase))
+    for i, axis in enumerate(("roll", "pitch", "heave")):
+        scale = 1.0 if axis == "heave" else 180.0 / math.pi
+        out[axis] = [
+            [float(a * scale), float(T), math.degrees(float(ph))]
+            for a, T, ph in zip(amp[i], per[i], pha[i])
+            if a != 0.0
+        ]
+    return out
+
+
+def trajectory_metadata(params, *, preset, sea, control, y0, solver, save_rate) -> dict:
+    return {
+        "schema_version": SCHEMA_VERSION,
+        "kind": "mtaps-jax trajectory",
+        "synthetic": True,
+        "preset": preset,
+        "sea": sea,
+        "sea_motion": sea_description(params.sea),
+        "control": control,
+        "control_law": "smooth" if params.smooth else "exact",
+        "parameters": {k: {"value": v["value"], "unit": v["unit"]} for k, v in param_table(params).items()},
+        "initial_state_deg": dict(
+            zip(("theta1", "psi1", "theta2", "psi2"), map(float, np.degrees(np.asarray(y0[:4]))))
+        ),
+        "sampling_rate_Hz": save_rate,
+        "solver": {"name": solver.solver, "rtol": solver.rtol, "atol": solver.atol},
+        "frames": {
+            "theta1, psi1, theta2, psi2": "crane frame (Eq. 2 spherical angles)",
+            "roll, pitch": "ship frame relative to the earth (R_x(roll) R_y(pitch))",
+            "aspd_*, tip_*": "crane frame, m, origin at the boom's foot",
+        },
+        "line_order": list(LINE_NAMES),
+    }
+
+
+def write_trajectory(path, traj, metadata: dict, *, force: bool = False) -> tuple[Path, Path]:
+    """Write the CSV and its sidecar `<path>.json` (both atomically)."""
+    path = Path(path)
+    meta_path = path.with_suffix(path.suffix + ".json") if path.suffix != ".json" else path
+    if meta_path.exists() and not force:
+        raise ParameterError(f"{meta_path} exists; pass --force (force=True) to overwrite it")
+    csv = atomic_write(path, trajectory_csv(traj), force=force)
+    meta = atomic_write(meta_path, json.dumps(metadata, indent=2) + "\n", force=force)
+    return csv, meta

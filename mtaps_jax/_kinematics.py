@@ -1,0 +1,153 @@
+"""Frames and geometry (paper Eqs. 1 to 11).
+
+Frames. Earth frame 0 (z up). Ship frame 1, rotated from the earth frame by
+R_s = R_x(theta_1x) R_y(theta_1y) (roll, then pitch, about the rotation centre O1,
+which heaves along the earth's z). Crane frame 2, with origin O2 at the boom's foot,
+at `base_offset` = [Lx, Ly, Lz] in the ship frame, rotated by R_z(theta_2z) (slew).
+A point at p in the crane frame is at
+
+    r = heave e_z + R_s (base_offset + R_z p)                      (Eq. 11)
+
+in the earth frame. x2 points along the boom's horizontal projection, z2 up, y2 to
+the left (so the right arm's outlet N is at y < 0).
+
+Swing angles (Eq. 2, the consistent spherical form): the hoist cable's direction from
+D to P1 and the SBP's axis from P1 to its tip are e(theta1, psi1) and e(theta2, psi2),
+
+    e(theta, psi) = [cos psi sin theta, -sin psi, -cos psi cos theta],
+
+so theta > 0 swings toward +x2 (in-plane) and psi > 0 toward -y2 (out-of-plane).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax.numpy as jnp
+
+
+def direction(theta, psi):
+    """Unit vector e(theta, psi) and its partial derivatives (Eq. 2).
+
+    **Returns:** `(e, e_theta, e_psi, e_dd)` where `e_dd(theta_dot, psi_dot)` gives the
+    velocity-product part of the second time derivative of e,
+    e_tt theta_dot^2 + 2 e_tp theta_dot psi_dot + e_pp psi_dot^2.
+    """
+    ct, st, cp, sp = jnp.cos(theta), jnp.sin(theta), jnp.cos(psi), jnp.sin(psi)
+    zero = jnp.zeros_like(theta)
+    e = jnp.stack([cp * st, -sp, -cp * ct])
+    e_t = jnp.stack([cp * ct, zero, cp * st])
+    e_p = jnp.stack([-sp * st, -cp, sp * ct])
+
+    def e_dd(thd, psd):
+        # e_tt = [-cp st, 0, cp ct], e_tp = [-sp ct, 0, -sp st], e_pp = -e
+        a = thd * thd
+        b = 2.0 * thd * psd
+        return jnp.stack(
+            [-cp * st * a - sp * ct * b, zero, cp * ct * a - sp * st * b]
+        ) - e * (psd * psd)
+
+    return e, e_t, e_p, e_dd
+
+
+def hoist_outlet(crane):
+    """D, the hoist cable's outlet on the boom, crane frame (Eq. 3), m."""
+    cl, sl = jnp.cos(crane.luff), jnp.sin(crane.luff)
+    return crane.L_OD * jnp.stack([cl, jnp.zeros_like(cl), sl])
+
+
+def tagline_outlets(crane):
+    """Outlets of the lines (F, N, S, K), crane frame (Eqs. 4 to 7), m, shape (4, 3).
+
+    F (Eq. 5): the front arm leaves the boom at E and points beta1 below the horizontal.
+    N (Eq. 6): the right arm runs L_HM along -y from H on the boom, then L_MN at beta2.
+    S: the mirror image of N in the boom's vertical plane (y -> -y). Eq. 7 as printed
+    also flips the sign of the z term, which would break the symmetry the text states;
+    we follow Eq. 6 for both arms (docs/model.md).
+    K (Eq. 4): on the boom at L_OK from O2.
+    """
+    cl, sl = jnp.cos(crane.luff), jnp.sin(crane.luff)
+    zero = jnp.zeros_like(cl)
+    F = jnp.stack(
+        [
+            crane.L_OE * cl + crane.L_EF * jnp.cos(crane.beta1),
+            zero,
+            crane.L_OE * sl - crane.L_EF * jnp.sin(crane.beta1),
+        ]
+    )
+    sb2, cb2 = jnp.sin(crane.beta2), jnp.cos(crane.beta2)
+    x_n = crane.L_OH * cl + crane.L_MN * sb2 * cl
+    y_n = crane.L_HM + crane.L_MN * cb2
+    z_n = crane.L_OH * sl - crane.L_MN * sb2 * sl
+    N = jnp.stack([x_n, -y_n, z_n])
+    S = jnp.stack([x_n, y_n, z_n])
+    K = crane.L_OK * jnp.stack([cl, zero, sl])
+    return jnp.stack([F, N, S, K])
+
+
+def _rz_t(slew, v):
+    """R_z(slew)^T v: a ship-frame vector in crane-frame axes."""
+    c, s = jnp.cos(slew), jnp.sin(slew)
+    return jnp.stack([c * v[0] + s * v[1], -s * v[0] + c * v[1], v[2]])
+
+
+def _rz(slew, v):
+    c, s = jnp.cos(slew), jnp.sin(slew)
+    return jnp.stack([c * v[0] - s * v[1], s * v[0] + c * v[1], v[2]])
+
+
+def ship_to_crane(crane, p_ship):
+    """A point given in the ship frame, in crane-frame coordinates."""
+    return _rz_t(crane.slew, p_ship - crane.base_offset)
+
+
+def crane_to_ship(crane, p_crane):
+    return crane.base_offset + _rz(crane.slew, p_crane)
+
+
+class FrameMotion(NamedTuple):
+    """Motion of the crane frame at one instant, in crane-frame axes."""
+
+    up: jnp.ndarray  # (3,) the earth's upward unit vector
+    omega: jnp.ndarray  # (3,) rad/s, angular velocity
+    alpha: jnp.ndarray  # (3,) rad/s^2, angular acceleration
+    heave_acc: jnp.ndarray  # () m/s^2, vertical acceleration of O1
+    ship: jnp.ndarray  # (3,) [roll rad, pitch rad, heave m]
+
+
+def frame_motion(sea, crane, t) -> FrameMotion:
+    """Angular velocity and acceleration of the crane frame from roll and pitch.
+
+    With R_s = R_x(a) R_y(b), R_s^T dR_s/dt = [w]_x with w = [a' cos b, b', a' sin b]
+    in ship axes; its derivative gives alpha. The slew is constant, so the crane
+    frame's rates are the ship's, rotated by R_z^T.
+    """
+    x, xd, xdd = sea.motion(t)
+    a, b = x[0], x[1]
+    ad, bd = xd[0], xd[1]
+    add, bdd = xdd[0], xdd[1]
+    ca, sa, cb, sb = jnp.cos(a), jnp.sin(a), jnp.cos(b), jnp.sin(b)
+    omega_s = jnp.stack([ad * cb, bd, ad * sb])
+    alpha_s = jnp.stack([add * cb - ad * bd * sb, bdd, add * sb + ad * bd * cb])
+    up_s = jnp.stack([-sb * ca, sa, cb * ca])
+    rz = lambda v: _rz_t(crane.slew, v)  # noqa: E731
+    return FrameMotion(rz(up_s), rz(omega_s), rz(alpha_s), xdd[2], x)
+
+
+def rotation_matrix(roll, pitch, slew):
+    """R = R_x(roll) R_y(pitch) R_z(slew): crane-frame axes to earth axes."""
+    ca, sa, cb, sb = jnp.cos(roll), jnp.sin(roll), jnp.cos(pitch), jnp.sin(pitch)
+    cg, sg = jnp.cos(slew), jnp.sin(slew)
+    one, zero = jnp.ones_like(ca), jnp.zeros_like(ca)
+    Rx = jnp.array([[one, zero, zero], [zero, ca, -sa], [zero, sa, ca]])
+    Ry = jnp.array([[cb, zero, sb], [zero, one, zero], [-sb, zero, cb]])
+    Rz = jnp.array([[cg, -sg, zero], [sg, cg, zero], [zero, zero, one]])
+    return Rx @ Ry @ Rz
+
+
+def crane_to_earth(sea, crane, t, p_crane):
+    """Earth-frame position of a crane-frame point at time t (Eq. 11), m."""
+    x, _, _ = sea.motion(t)
+    Rs = rotation_matrix(x[0], x[1], jnp.zeros_like(x[0]))
+    p_ship = crane_to_ship(crane, p_crane)
+    return Rs @ p_ship + jnp.stack([0.0 * x[2], 0.0 * x[2], x[2]])

@@ -1,0 +1,298 @@
+"""Parameters of the ship-crane-MTAPS-payload system, as frozen pytrees grouped by role.
+
+Every quantity that may be identified or tuned is an array leaf (so `jax.vmap`,
+`jax.grad` and `eqx.tree_at` reach it); flags that change the program are static.
+All values are SI; angles are radians inside the package and degrees only at the
+edges (files, command line), see `PARAMETERS`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Float
+
+from ._ship import ShipMotion
+
+LINE_NAMES = ("F", "N", "S", "K")
+"""Tagline order used in every (4,) array: front arm F, right arm N, left arm S, boom K."""
+
+
+class ParameterError(ValueError):
+    """A parameter, preset or option has a value outside its accepted range."""
+
+
+class CraneGeometry(eqx.Module):
+    """Boom and anti-sway arm geometry of the paper's Fig. 3 (Eqs. 3 to 7).
+
+    Lengths are measured along the boom from the crane-frame origin O2 (at the boom's
+    foot) unless stated otherwise.
+    """
+
+    L_OD: Float[Array, ""]  # m, O2 to hoist-cable outlet D (Eq. 3)
+    L_OE: Float[Array, ""]  # m, O2 to the root E of the front arm (Eq. 5)
+    L_EF: Float[Array, ""]  # m, front arm E to its tagline outlet F (Eq. 5)
+    L_OH: Float[Array, ""]  # m, O2 to the root H of the side arms (Eqs. 6, 7)
+    L_HM: Float[Array, ""]  # m, side arm inner segment H to M, along the crane's y axis
+    L_MN: Float[Array, ""]  # m, side arm outer segment M to N (and M to S)
+    L_OK: Float[Array, ""]  # m, O2 to the boom tagline outlet K (Eq. 4)
+    beta1: Float[Array, ""]  # rad, front arm below the horizontal (Eq. 5)
+    beta2: Float[Array, ""]  # rad, tilt of each outer side-arm segment (Eqs. 6, 7)
+    luff: Float[Array, ""]  # rad, luffing angle theta_2y of the boom above the horizontal
+    slew: Float[Array, ""]  # rad, slewing angle theta_2z of the crane about the ship's z axis
+    base_offset: Float[Array, "3"]  # m, [Lx, Ly, Lz]: O2 in the ship frame, from the rotation centre
+
+
+class Bodies(eqx.Module):
+    """ASPD (point mass on the hoist cable) and slender-beam payload (uniform rod)."""
+
+    m1: Float[Array, ""]  # kg, ASPD mass, concentrated at the joint P1
+    m2: Float[Array, ""]  # kg, SBP mass
+    L1: Float[Array, ""]  # m, hoist cable length D to P1
+    sbp_length: Float[Array, ""]  # m, SBP length l; its lower tip is at P1 + l e2
+    L2: Float[Array, ""]  # m, P1 to the SBP's centre of mass (l/2 for a uniform beam)
+    joint_stiffness: Float[Array, ""]  # N m/rad, on (theta2 - theta1, psi2 - psi1)
+    joint_damping: Float[Array, ""]  # N m s/rad, on the relative rates
+    cable_damping: Float[Array, ""]  # N m s/rad, viscous damping of the cable's swing at D
+
+    @property
+    def inertia(self) -> Float[Array, ""]:
+        """kg m^2, the SBP's moment of inertia about its centre of mass, m2 l^2 / 12."""
+        return self.m2 * self.sbp_length**2 / 12.0
+
+
+class Taglines(eqx.Module):
+    """The four anti-sway taglines and the MTAPS tension law (Eqs. 12, 24, 25)."""
+
+    enabled: Float[Array, ""]  # 1 attaches the taglines (controls mtaps, hmclm), 0 detaches them
+    K: Float[Array, ""]  # N/rad, stiffness gain of Eq. 24
+    B: Float[Array, ""]  # N s/rad, damping gain of Eq. 24
+    pretension: Float[Array, "4"]  # N, F_is of Eq. 25, lines (F, N, S, K)
+    threshold: Float[Array, "4"]  # N, delta_i of Eq. 25: band [F_s - delta, F_s + delta]
+    feedforward: Float[Array, ""]  # 1 cancels the net pull of the lines at their minimum
+
+    @property
+    def band(self) -> tuple[Float[Array, "4"], Float[Array, "4"]]:
+        """N, the lower and upper bounds of each line's tension (Eq. 25)."""
+        return self.pretension - self.threshold, self.pretension + self.threshold
+
+
+class Operators(eqx.Module):
+    """Two deck operators pulling taglines on the SBP's lower end (HMCLM, Eq. 26)."""
+
+    enabled: Float[Array, ""]  # 1 for control hmclm, else 0
+    Ki: Float[Array, ""]  # s/rad, in-plane gain of Eq. 26 (force K_i m2 g |theta2_dot|)
+    Ko: Float[Array, ""]  # s/rad, out-of-plane gain of Eq. 26
+    taut_in: Float[Array, ""]  # N, delta_ix of Eq. 26: tension that keeps the line taut
+    taut_out: Float[Array, ""]  # N, delta_oy of Eq. 26
+    safe_force: Float[Array, ""]  # N, cap on each operator's pull (Eq. 32 over a safety factor)
+    hand_in: Float[Array, "3"]  # m, in-plane operator's hands, ship frame
+    hand_out: Float[Array, "3"]  # m, out-of-plane operator's hands, ship frame
+
+
+class Params(eqx.Module):
+    """Everything one simulation needs: the model's parameters, the sea and the control.
+
+    `smooth` (static) selects the smooth form of the control laws, with `sharpness`
+    (N) setting how closely it follows the exact, switching law; the exact law
+    (`smooth=False`) is for evaluation, the smooth one for gradients.
+    """
+
+    crane: CraneGeometry
+    bodies: Bodies
+    taglines: Taglines
+    operators: Operators
+    sea: ShipMotion
+    g: Float[Array, ""]  # m/s^2, gravitational acceleration
+    sharpness: Float[Array, ""]  # N, width of the smooth switches (used when smooth=True)
+    smooth: bool = eqx.field(static=True, default=False)
+
+
+def as_params(**groups) -> Params:
+    """Build `Params`, converting every leaf to a float64 array."""
+    p = Params(**groups)
+    is_vector = lambda x: isinstance(x, (list, tuple))  # noqa: E731
+    return jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype=float), p, is_leaf=is_vector)
+
+
+# --- names, units and accepted ranges, shared by the command line, files and validation ---
+
+
+@dataclasses.dataclass(frozen=True)
+class ParamSpec:
+    """One named parameter: where it lives in `Params`, its unit and accepted range."""
+
+    name: str
+    path: str  # dotted attribute path in Params
+    index: int | None  # element of a vector leaf, or None
+    unit: str  # unit at the edges (deg for angles)
+    kind: str  # positive | nonneg | flag | real
+    doc: str
+
+    @property
+    def is_angle(self) -> bool:
+        return self.unit == "deg"
+
+    def get(self, params: Params) -> Array:
+        leaf = _getpath(params, self.path)
+        return leaf if self.index is None else leaf[self.index]
+
+    def to_edge(self, value: float) -> float:
+        """Internal SI value to the value shown at the edges (degrees for angles)."""
+        return math.degrees(value) if self.is_angle else value
+
+    def from_edge(self, value: float) -> float:
+        return math.radians(value) if self.is_angle else value
+
+
+def _getpath(tree, path: str):
+    for attr in path.split("."):
+        tree = getattr(tree, attr)
+    return tree
+
+
+_SPECS = [
+    # symbol, path, index, unit, kind, doc
+    ("m1", "bodies.m1", None, "kg", "positive", "ASPD mass"),
+    ("m2", "bodies.m2", None, "kg", "positive", "SBP mass"),
+    ("L1", "bodies.L1", None, "m", "positive", "hoist cable length"),
+    ("L2", "bodies.L2", None, "m", "positive", "joint P1 to the SBP's centre of mass"),
+    ("sbp_length", "bodies.sbp_length", None, "m", "positive", "SBP length"),
+    ("joint_stiffness", "bodies.joint_stiffness", None, "N m/rad", "nonneg", "ASPD-SBP joint stiffness"),
+    ("joint_damping", "bodies.joint_damping", None, "N m s/rad", "nonneg", "ASPD-SBP joint damping"),
+    ("cable_damping", "bodies.cable_damping", None, "N m s/rad", "nonneg", "cable swing damping at D"),
+    ("L_OD", "crane.L_OD", None, "m", "positive", "boom foot to hoist outlet D"),
+    ("L_OE", "crane.L_OE", None, "m", "positive", "boom foot to front arm root E"),
+    ("L_EF", "crane.L_EF", None, "m", "positive", "front arm length"),
+    ("L_OH", "crane.L_OH", None, "m", "positive", "boom foot to side arms' root H"),
+    ("L_HM", "crane.L_HM", None, "m", "positive", "side arm inner segment"),
+    ("L_MN", "crane.L_MN", None, "m", "positive", "side arm outer segment"),
+    ("L_OK", "crane.L_OK", None, "m", "positive", "boom foot to boom tagline outlet K"),
+    ("beta1", "crane.beta1", None, "deg", "real", "front arm below the horizontal"),
+    ("beta2", "crane.beta2", None, "deg", "real", "side arms' outer segment tilt"),
+    ("theta2y", "crane.luff", None, "deg", "real", "luffing angle"),
+    ("theta2z", "crane.slew", None, "deg", "real", "slewing angle"),
+    ("Lx", "crane.base_offset", 0, "m", "real", "crane base from the rotation centre, ship x"),
+    ("Ly", "crane.base_offset", 1, "m", "real", "crane base from the rotation centre, ship y"),
+    ("Lz", "crane.base_offset", 2, "m", "real", "crane base from the rotation centre, ship z"),
+    ("K", "taglines.K", None, "N/rad", "nonneg", "MTAPS stiffness gain (Eq. 24)"),
+    ("B", "taglines.B", None, "N s/rad", "nonneg", "MTAPS damping gain (Eq. 24)"),
+    ("feedforward", "taglines.feedforward", None, "1", "flag", "cancel the lines' net static pull"),
+] + [
+    (f"F_s_{n}", "taglines.pretension", i, "N", "positive", f"pretension of line {n} (Eq. 25)")
+    for i, n in enumerate(LINE_NAMES)
+] + [
+    (f"delta_{n}", "taglines.threshold", i, "N", "nonneg", f"tension threshold of line {n} (Eq. 25)")
+    for i, n in enumerate(LINE_NAMES)
+] + [
+    ("Ki", "operators.Ki", None, "s/rad", "nonneg", "in-plane operator gain (Eq. 26)"),
+    ("Ko", "operators.Ko", None, "s/rad", "nonneg", "out-of-plane operator gain (Eq. 26)"),
+    ("delta_ix", "operators.taut_in", None, "N", "nonneg", "in-plane operator's taut tension"),
+    ("delta_oy", "operators.taut_out", None, "N", "nonneg", "out-of-plane operator's taut tension"),
+    ("safe_force", "operators.safe_force", None, "N", "positive", "cap on an operator's pull"),
+] + [
+    (f"hand_{who}_{ax}", f"operators.hand_{who}", i, "m", "real", f"{who}-plane operator's hands, ship {ax}")
+    for who in ("in", "out")
+    for i, ax in enumerate("xyz")
+] + [
+    ("g", "g", None, "m/s^2", "positive", "gravitational acceleration"),
+    ("sharpness", "sharpness", None, "N", "positive", "width of the smooth control switches"),
+]
+
+PARAMETERS: dict[str, ParamSpec] = {s[0]: ParamSpec(*s) for s in _SPECS}
+"""Every named parameter, keyed by the paper's symbol where it has one."""
+
+_RANGES = {
+    "positive": ("> 0", lambda v: v > 0),
+    "nonneg": (">= 0", lambda v: v >= 0),
+    "flag": ("0 or 1", lambda v: v in (0.0, 1.0)),
+    "real": ("finite", lambda v: True),
+}
+
+
+def _resolve(name: str) -> ParamSpec:
+    try:
+        return PARAMETERS[name]
+    except KeyError:
+        known = ", ".join(PARAMETERS)
+        raise ParameterError(f"unknown parameter {name!r}; known parameters: {known}") from None
+
+
+def set_param(params: Params, name: str, value: float, *, edge_units: bool = True) -> Params:
+    """Return `params` with parameter `name` set to `value`.
+
+    `value` is in the edge units of `PARAMETERS[name]` (degrees for angles) unless
+    `edge_units=False`. `F_s` and `delta` set all four lines at once.
+    """
+    if name in ("F_s", "delta"):
+        for n in LINE_NAMES:
+            params = set_param(params, f"{name}_{n}", value, edge_units=edge_units)
+        return params
+    spec = _resolve(name)
+    v = spec.from_edge(float(value)) if edge_units else float(value)
+    where = lambda p: _getpath(p, spec.path)  # noqa: E731
+    leaf = where(params)
+    new = jnp.asarray(v, dtype=leaf.dtype) if spec.index is None else leaf.at[spec.index].set(v)
+    return eqx.tree_at(where, params, new)
+
+
+def param_table(params: Params) -> dict[str, dict]:
+    """Every named parameter with its value (edge units) and unit, for `mtaps params`."""
+    return {
+        name: {"value": spec.to_edge(float(spec.get(params))), "unit": spec.unit, "doc": spec.doc}
+        for name, spec in PARAMETERS.items()
+    }
+
+
+def _is_concrete(tree) -> bool:
+    return not any(isinstance(x, jax.core.Tracer) for x in jax.tree_util.tree_leaves(tree))
+
+
+def check_params(params: Params) -> Params:
+    """Raise `ParameterError` naming the first parameter outside its accepted range.
+
+    Also checks what no single range can: the band of Eq. 25 must not reach below zero
+    (a tagline cannot push), L2 must lie on the SBP, and the sea's periods must be
+    positive. Does nothing on traced values (inside `jit`), so call it before compiling;
+    `simulate` does so when its arguments are concrete. Returns `params`.
+    """
+    if not _is_concrete(params):
+        return params
+    for leaf_path, leaf in jax.tree_util.tree_leaves_with_path(params):
+        if not np.all(np.isfinite(np.asarray(leaf))):
+            where = jax.tree_util.keystr(leaf_path)
+            raise ParameterError(f"parameter {where} is not finite ({np.asarray(leaf)}); give a finite value")
+    if np.ndim(params.bodies.m1) != 0:
+        return params  # a batch of parameters: checked element-wise by the caller
+    for spec in PARAMETERS.values():
+        v = float(spec.get(params))
+        text, ok = _RANGES[spec.kind]
+        if not ok(v):
+            raise ParameterError(
+                f"parameter {spec.name} = {spec.to_edge(v):g} {spec.unit} is out of range; "
+                f"it must be {text} ({spec.doc})"
+            )
+    tl = params.taglines
+    for i, n in enumerate(LINE_NAMES):
+        fs, d = float(tl.pretension[i]), float(tl.threshold[i])
+        if d > fs:
+            raise ParameterError(
+                f"tension band of line {n} is inverted: delta_{n} = {d:g} N exceeds F_s_{n} = {fs:g} N, "
+                f"so its lower bound F_s - delta would be negative; use 0 <= delta_{n} <= F_s_{n}"
+            )
+    b = params.bodies
+    if float(b.L2) > float(b.sbp_length):
+        raise ParameterError(
+            f"parameter L2 = {float(b.L2):g} m exceeds sbp_length = {float(b.sbp_length):g} m; "
+            "the centre of mass must lie on the SBP (0 < L2 <= sbp_length)"
+        )
+    params.sea.check()
+    return params
+
+

@@ -1,0 +1,175 @@
+"""Presets: the paper's full-scale crane and 1:4 prototype, its sea states and the
+three controls.
+
+Values the paper gives are marked (paper); every other value is an assumption of
+this project (assumed), listed in docs/presets.md with its reasoning.
+"""
+
+from __future__ import annotations
+
+import math
+
+import equinox as eqx
+import jax.numpy as jnp
+
+from ._control import safety
+from ._kinematics import crane_to_ship, hoist_outlet
+from ._params import (
+    Bodies,
+    CraneGeometry,
+    Operators,
+    ParameterError,
+    Params,
+    Taglines,
+    as_params,
+)
+from ._ship import ShipMotion, sinusoids
+
+G = 9.81  # m/s^2, standard gravity for the simulations (Table 1's safety figures use 9.8)
+PRETENSION_FRACTION = 0.25  # F_s = 0.25 m2 g for every line
+THRESHOLD_FRACTION = 0.20  # delta = 0.2 m2 g: band 0.05 to 0.45 m2 g
+PULL_ANGLE_DEG = 10.0  # theta_h of Table 1: the operators' lines rise 10 deg to the SBP's tip
+
+_D = math.radians
+
+
+def _preset_values(name):
+    if name == "full-scale":
+        crane = dict(
+            L_OD=7.6, L_OE=8.4, L_EF=4.0, L_OH=8.0, L_HM=2.0, L_MN=2.0,  # (paper)
+            L_OK=5.0,  # (assumed) K below the boom's tip, near P1's height
+            beta1=_D(20.0), beta2=_D(20.0),  # (paper)
+            luff=_D(60.0),  # (assumed)
+            slew=0.0,  # (assumed)
+            base_offset=[0.0, 0.0, 5.0],  # (assumed) boom foot 5 m above the rotation centre
+        )
+        bodies = dict(
+            m1=300.0,  # (assumed) the prototype's ASPD-to-SBP mass ratio of 1/2
+            m2=600.0, L1=2.0, sbp_length=5.0,  # (paper)
+            L2=2.5,  # uniform beam
+            joint_stiffness=2.56e5,  # (assumed) the prototype's, Froude-scaled by 4^4
+            joint_damping=2.56e3,  # (assumed) Froude-scaled by 4^4.5
+            cable_damping=51.2,  # (assumed) Froude-scaled by 4^4.5
+        )
+        gains = dict(K=6.4e4, B=4.8e3)  # (assumed) the prototype's, Froude-scaled
+        ops = dict(Ki=0.5, Ko=0.5, taut=20.0, reach=4.0)  # (assumed)
+    elif name == "prototype":
+        crane = dict(
+            L_OD=1.9, L_OE=2.1, L_OH=2.0,  # (assumed) the full-scale boom at 1:4
+            L_EF=1.0, L_HM=0.5, L_MN=0.5,  # (paper) each anti-sway arm 1 m
+            L_OK=0.8,  # (assumed)
+            beta1=_D(20.0), beta2=_D(20.0),  # (assumed) as at full scale
+            luff=_D(60.0),  # (assumed)
+            slew=0.0,
+            base_offset=[0.0, 0.0, 0.3],  # (assumed) crane foot above the platform's centre
+        )
+        bodies = dict(
+            m1=5.0, m2=10.0, L1=1.2,  # (paper)
+            sbp_length=1.25,  # (assumed) the full-scale 5 m at 1:4
+            L2=0.625,
+            joint_stiffness=1000.0,  # (assumed) see docs/model.md, "ASPD-SBP coupling"
+            joint_damping=5.0,  # (assumed)
+            cable_damping=0.1,  # (assumed)
+        )
+        gains = dict(K=2000.0, B=150.0)  # (assumed)
+        ops = dict(Ki=0.25, Ko=0.25, taut=0.5, reach=1.0)  # (assumed)
+    else:
+        raise ParameterError(f"unknown preset {name!r}; choose from {sorted(PRESETS)}")
+    return crane, bodies, gains, ops
+
+
+def preset(name: str = "prototype", sea: str = "stewart-table2", control: str = "mtaps") -> Params:
+    """Parameters of a named crane preset under a named sea state and control."""
+    crane_v, bodies_v, gains, ops = _preset_values(name)
+    crane = CraneGeometry(**{k: jnp.asarray(v, dtype=float) for k, v in crane_v.items()})
+    m2 = bodies_v["m2"]
+    fs = PRETENSION_FRACTION * m2 * G
+    dl = THRESHOLD_FRACTION * m2 * G
+    taglines = dict(
+        enabled=1.0, K=gains["K"], B=gains["B"], pretension=[fs] * 4, threshold=[dl] * 4,
+        feedforward=0.0,
+    )
+    # Operators' hands: `reach` m from the SBP's tip at rest, on the sides where Eq. 26
+    # damps (in-plane on +x2, out-of-plane on -y2), their lines rising 10 deg to the tip.
+    tip0 = hoist_outlet(crane) - jnp.array([0.0, 0.0, bodies_v["L1"] + bodies_v["sbp_length"]])
+    th = math.radians(PULL_ANGLE_DEG)
+    r = ops["reach"]
+    hand_in = crane_to_ship(crane, tip0 + r * jnp.array([math.cos(th), 0.0, -math.sin(th)]))
+    hand_out = crane_to_ship(crane, tip0 + r * jnp.array([0.0, -math.cos(th), -math.sin(th)]))
+    operators = dict(
+        enabled=0.0, Ki=ops["Ki"], Ko=ops["Ko"], taut_in=ops["taut"], taut_out=ops["taut"],
+        safe_force=safety()["safe_force_N"], hand_in=hand_in, hand_out=hand_out,
+    )
+    p = as_params(
+        crane=crane,
+        bodies=Bodies(**bodies_v),
+        taglines=Taglines(**taglines),
+        operators=Operators(**operators),
+        sea=sea_state(sea),
+        g=G,
+        sharpness=0.01 * m2 * G,
+    )
+    return with_control(p, control)
+
+
+PRESETS = ("full-scale", "prototype")
+
+
+def _deg(a, T):
+    return (math.radians(a), T, 0.0)
+
+
+SEAS = {
+    "calm": dict(),
+    "ss3": dict(roll=[_deg(4.6, 13.0)], pitch=[_deg(1.2, 8.0)]),
+    "ss4": dict(roll=[_deg(6.8, 13.0)], pitch=[_deg(1.8, 7.0)]),
+    # Stewart platform programmes: theta_1x = 4 sin(pi t / 3), theta_1y = 3 sin(pi t / 5) (deg)
+    "stewart-fig11": dict(roll=[_deg(4.0, 6.0)], pitch=[_deg(3.0, 10.0)]),
+    # Table 2: theta_1x = 6 sin(pi t / 5), theta_1y = 4 sin(pi t / 6) (deg)
+    "stewart-table2": dict(roll=[_deg(6.0, 10.0)], pitch=[_deg(4.0, 12.0)]),
+}
+
+
+def sea_state(name: str) -> ShipMotion:
+    """A named sea state (paper): calm, ss3, ss4, stewart-fig11, stewart-table2."""
+    try:
+        return sinusoids(**SEAS[name])
+    except KeyError:
+        raise ParameterError(f"unknown sea {name!r}; choose from {sorted(SEAS)}") from None
+
+
+CONTROLS = {"none": (0.0, 0.0), "mtaps": (1.0, 0.0), "hmclm": (1.0, 1.0)}
+
+
+def with_control(params: Params, control: str) -> Params:
+    """Set the control: none (free double pendulum), mtaps (taglines) or hmclm
+    (taglines and operators). Controls are data (flags), so a batch may mix them."""
+    try:
+        tl, op = CONTROLS[control]
+    except KeyError:
+        raise ParameterError(f"unknown control {control!r}; choose from {sorted(CONTROLS)}") from None
+    params = eqx.tree_at(lambda p: p.taglines.enabled, params, jnp.asarray(tl))
+    return eqx.tree_at(lambda p: p.operators.enabled, params, jnp.asarray(op))
+
+
+def with_sea(params: Params, sea) -> Params:
+    """Replace the sea state (a name or a ship-motion object)."""
+    motion = sea_state(sea) if isinstance(sea, str) else sea
+    return eqx.tree_at(lambda p: p.sea, params, motion)
+
+
+def control_name(params: Params) -> str:
+    flags = (float(params.taglines.enabled), float(params.operators.enabled))
+    for name, f in CONTROLS.items():
+        if f == flags:
+            return name
+    return "custom"
+
+
+def initial_sway_deg(theta1=0.0, psi1=0.0, theta2=0.0, psi2=0.0):
+    """y0 from angles in degrees, rates zero."""
+    return jnp.array([_D(theta1), _D(psi1), _D(theta2), _D(psi2), 0.0, 0.0, 0.0, 0.0])
+
+
+PAPER_INITIAL_SWAY = dict(theta1=10.0, theta2=10.0)
+"""The paper's 10 deg initial sway: theta1 = theta2 = 10 deg in-plane, the rest zero."""

@@ -1,0 +1,133 @@
+"""Ship motion: roll, pitch and heave of the ship frame as functions of time.
+
+Two sources share one interface, `motion(t) -> (x, xd, xdd)`, each a (3,) array of
+[roll theta_1x (rad), pitch theta_1y (rad), heave (m)] and its first and second time
+derivatives:
+
+- `ShipMotion`: a sum of sinusoids per axis (the paper's sea states and Stewart
+  platform programmes);
+- `SampledMotion`: a measured record, interpolated by a natural cubic spline so that
+  the second derivative (which drives the pendulum) exists and is continuous.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Float
+
+AXES = ("roll", "pitch", "heave")
+
+
+class ShipMotion(eqx.Module):
+    """x_a(t) = sum_k amplitude[a, k] sin(2 pi t / period[a, k] + phase[a, k]).
+
+    Axis a is roll (rad), pitch (rad) or heave (m). Unused components have zero
+    amplitude; every period must be positive.
+    """
+
+    amplitude: Float[Array, "3 n"]  # rad, rad, m
+    period: Float[Array, "3 n"]  # s
+    phase: Float[Array, "3 n"]  # rad
+
+    def motion(self, t):
+        w = 2.0 * jnp.pi / self.period
+        arg = w * t + self.phase
+        s, c = jnp.sin(arg), jnp.cos(arg)
+        a = self.amplitude
+        return (a * s).sum(-1), (a * w * c).sum(-1), (-a * w * w * s).sum(-1)
+
+    def check(self):
+        from ._params import ParameterError
+
+        if np.any(np.asarray(self.period) <= 0):
+            raise ParameterError(
+                f"sea periods must be positive, got {np.asarray(self.period).tolist()} s"
+            )
+
+
+def sinusoids(roll=(), pitch=(), heave=()) -> ShipMotion:
+    """Build a `ShipMotion` from per-axis lists of (amplitude, period, phase).
+
+    Angles' amplitudes and phases are in radians, heave's amplitude in metres.
+    An empty list is a still axis.
+    """
+    axes = [list(roll), list(pitch), list(heave)]
+    n = max(1, max(len(a) for a in axes))
+    amp = np.zeros((3, n))
+    per = np.ones((3, n))
+    pha = np.zeros((3, n))
+    for i, comps in enumerate(axes):
+        for k, comp in enumerate(comps):
+            a, T, *ph = comp
+            amp[i, k], per[i, k], pha[i, k] = a, T, (ph[0] if ph else 0.0)
+    return ShipMotion(jnp.asarray(amp), jnp.asarray(per), jnp.asarray(pha))
+
+
+class SampledMotion(eqx.Module):
+    """A sampled record of roll, pitch (rad) and heave (m), as a natural cubic spline.
+
+    Outside the record the motion is held at its end values' spline extrapolation;
+    keep simulations within `[times[0], times[-1]]`.
+    """
+
+    times: Float[Array, " n"]  # s, strictly increasing
+    values: Float[Array, "3 n"]  # rad, rad, m
+    curvature: Float[Array, "3 n"]  # second derivative at the knots (natural: 0 at the ends)
+
+    def motion(self, t):
+        ts, y, M = self.times, self.values, self.curvature
+        i = jnp.clip(jnp.searchsorted(ts, t, side="right") - 1, 0, ts.shape[0] - 2)
+        t0, t1 = ts[i], ts[i + 1]
+        h = t1 - t0
+        a, b = t1 - t, t - t0
+        y0, y1, M0, M1 = y[:, i], y[:, i + 1], M[:, i], M[:, i + 1]
+        c0 = y0 / h - M0 * h / 6.0
+        c1 = y1 / h - M1 * h / 6.0
+        x = (M0 * a**3 + M1 * b**3) / (6.0 * h) + c0 * a + c1 * b
+        xd = (-M0 * a**2 + M1 * b**2) / (2.0 * h) - c0 + c1
+        xdd = (M0 * a + M1 * b) / h
+        return x, xd, xdd
+
+    def check(self):
+        from ._params import ParameterError
+
+        if np.any(np.diff(np.asarray(self.times)) <= 0):
+            raise ParameterError("sampled ship motion: times must be strictly increasing")
+
+
+def sampled(times, roll, pitch, heave=None) -> SampledMotion:
+    """Natural cubic spline through a record (times in s, roll and pitch in rad, heave in m)."""
+    t = np.asarray(times, dtype=float)
+    if t.ndim != 1 or t.size < 4:
+        from ._params import ParameterError
+
+        raise ParameterError("sampled ship motion needs at least 4 samples in a 1-D time array")
+    heave = np.zeros_like(t) if heave is None else heave
+    y = np.stack([np.asarray(v, dtype=float) for v in (roll, pitch, heave)])
+    h = np.diff(t)
+    n = t.size
+    # Natural cubic spline: tridiagonal system for the interior knot curvatures,
+    # solved by the Thomas algorithm (O(n), vectorised over the three axes).
+    sub = h[:-1] / 6.0
+    diag = (h[:-1] + h[1:]) / 3.0
+    sup = h[1:] / 6.0
+    rhs = (y[:, 2:] - y[:, 1:-1]) / h[1:] - (y[:, 1:-1] - y[:, :-2]) / h[:-1]
+    m = n - 2
+    cp = np.zeros(m)
+    dp = np.zeros((3, m))
+    cp[0], dp[:, 0] = sup[0] / diag[0], rhs[:, 0] / diag[0]
+    for k in range(1, m):
+        den = diag[k] - sub[k] * cp[k - 1]
+        cp[k] = sup[k] / den
+        dp[:, k] = (rhs[:, k] - sub[k] * dp[:, k - 1]) / den
+    inner = np.zeros((3, m))
+    inner[:, -1] = dp[:, -1]
+    for k in range(m - 2, -1, -1):
+        inner[:, k] = dp[:, k] - cp[k] * inner[:, k + 1]
+    M = np.zeros((3, n))
+    M[:, 1:-1] = inner
+    out = SampledMotion(jnp.asarray(t), jnp.asarray(y), jnp.asarray(M))
+    out.check()
+    return out

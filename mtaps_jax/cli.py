@@ -1,0 +1,250 @@
+"""The `mtaps` command line: simulate, params, safety.
+
+Errors in the input exit with status 2 and a one-line message naming what is wrong
+(no traceback); a failed solve exits with status 3.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+from pathlib import Path
+
+from ._params import PARAMETERS, ParameterError
+
+EXIT_BAD_INPUT = 2
+EXIT_SOLVE_FAILED = 3
+
+
+def _enable_compilation_cache():
+    import jax
+
+    cache = os.environ.get("MTAPS_JAX_CACHE", str(Path.home() / ".cache" / "mtaps-jax" / "jax"))
+    if cache and cache != "off":
+        jax.config.update("jax_compilation_cache_dir", cache)
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+
+
+def _parse_assignments(text_items, what: str) -> list[tuple[str, float]]:
+    out = []
+    for item in text_items:
+        for part in filter(None, (s.strip() for s in item.split(","))):
+            name, eq, value = part.partition("=")
+            if not eq or not name.strip():
+                raise ParameterError(f"malformed {what} {part!r}; expected NAME=VALUE")
+            try:
+                v = float(value)
+            except ValueError:
+                raise ParameterError(f"malformed {what} {part!r}: {value!r} is not a number") from None
+            if not math.isfinite(v):
+                raise ParameterError(f"{what} {name.strip()} = {value} is not finite; give a finite number")
+            out.append((name.strip(), v))
+    return out
+
+
+_INITIAL_NAMES = ("theta1", "psi1", "theta2", "psi2")
+MAX_INITIAL_DEG = 60.0
+
+
+def parse_initial_deg(text: str | None):
+    """`theta1=..,psi1=..,theta2=..,psi2=..` (deg) to a dict; unknown names are errors."""
+    if not text:
+        return {}
+    values = {}
+    for name, v in _parse_assignments([text], "--initial-deg entry"):
+        if name not in _INITIAL_NAMES:
+            raise ParameterError(
+                f"--initial-deg: unknown angle {name!r}; use theta1, psi1, theta2, psi2 (deg)"
+            )
+        if abs(v) > MAX_INITIAL_DEG:
+            raise ParameterError(
+                f"--initial-deg: {name} = {v:g} deg is outside [-{MAX_INITIAL_DEG:g}, {MAX_INITIAL_DEG:g}] deg"
+            )
+        values[name] = v
+    return values
+
+
+def _build_params(args):
+    from ._params import check_params, set_param
+    from ._presets import preset
+
+    p = preset(args.preset, args.sea, getattr(args, "control", "mtaps"))
+    for name in ("K", "B", "Ki", "Ko"):
+        v = getattr(args, name, None)
+        if v is not None:
+            p = set_param(p, name, v)
+    if getattr(args, "paper_safe_force", False):
+        from ._control import PAPER_SAFE_FORCE
+
+        p = set_param(p, "safe_force", PAPER_SAFE_FORCE)
+    for name, v in _parse_assignments(args.set or [], "--set"):
+        p = set_param(p, name, v)
+    return check_params(p)
+
+
+def _add_model_options(sp, *, control: bool):
+    from ._presets import CONTROLS, PRESETS, SEAS
+
+    sp.add_argument("--preset", default="prototype", help=f"one of {', '.join(PRESETS)}")
+    sp.add_argument("--sea", default="stewart-table2", help=f"one of {', '.join(SEAS)}")
+    if control:
+        sp.add_argument("--control", default="mtaps", help=f"one of {', '.join(CONTROLS)}")
+    sp.add_argument(
+        "--set", action="append", metavar="NAME=VALUE",
+        help="override a parameter (names and units as in `mtaps params`; angles in deg); repeatable",
+    )
+
+
+def cmd_simulate(args) -> int:
+    import jax
+    import jax.numpy as jnp
+
+    from . import _metrics
+    from ._io import atomic_write, trajectory_metadata, write_trajectory
+    from ._presets import initial_sway_deg, with_control
+    from ._simulate import SolverConfig, save_times, simulate
+
+    params = _build_params(args)
+    y0 = initial_sway_deg(**parse_initial_deg(args.initial_deg))
+    ts = save_times(args.duration, args.save_rate)
+    solver = SolverConfig(rtol=args.rtol, atol=args.atol, max_steps=args.max_steps)
+    for out in (args.csv, args.plot):
+        if out and Path(out).exists() and not args.force:
+            raise ParameterError(f"{out} exists; pass --force to overwrite it")
+    _enable_compilation_cache()
+    runs = [params] if args.control == "none" else [params, with_control(params, "none")]
+    batch = jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *runs)
+    run = jax.jit(jax.vmap(lambda p: simulate(p, ts, y0, solver=solver)))
+    try:
+        trajs = jax.block_until_ready(run(batch))
+    except Exception as err:  # the solver's own error, raised at run time
+        if "mtaps_jax:" in str(err):
+            msg = str(err)[str(err).index("mtaps_jax:") :].splitlines()[0]
+            print(f"mtaps: error: {msg}", file=sys.stderr)
+            return EXIT_SOLVE_FAILED
+        raise
+    pick = lambda i: jax.tree_util.tree_map(lambda x: x[i], trajs)  # noqa: E731
+    traj = pick(0)
+    none_traj = pick(1) if len(runs) == 2 else None
+    result = {"schema_version": 1, "preset": args.preset, "sea": args.sea, "control": args.control}
+    result.update(_metrics.summary(params, traj, none_traj))
+    if args.csv:
+        meta = trajectory_metadata(
+            params, preset=args.preset, sea=args.sea, control=args.control, y0=y0,
+            solver=solver, save_rate=args.save_rate,
+        )
+        write_trajectory(args.csv, traj, meta, force=args.force)
+    if args.plot:
+        from ._plot import time_histories_png
+
+        named = {args.control: traj} if none_traj is None else {"none": none_traj, args.control: traj}
+        title = f"{args.preset}, sea {args.sea}"
+        atomic_write(args.plot, time_histories_png(named, title), force=args.force)
+    if args.json:
+        print(json.dumps(result, indent=2))
+    else:
+        _print_summary(result)
+    return 0
+
+
+def _print_summary(r):
+    print(f"{r['preset']} under {r['sea']}, control {r['control']}")
+    amp = r["amplitude_deg"]
+    red = r.get("reduction_pct")
+    for k, v in amp.items():
+        extra = f"  reduction {red[k]:6.1f} %" if red else ""
+        print(f"  amplitude {k:7s} {v:8.3f} deg{extra}")
+    if red:
+        print(f"  mean reduction {red['mean']:.1f} %")
+    st = r["settling_time_s"]
+    print(f"  settling time {'never' if st is None else f'{st:.2f} s'}")
+    print(f"  projected area ASPD {r['projected_area_m2']['aspd']:.3e} m^2, SBP {r['projected_area_m2']['sbp']:.3e} m^2")
+    print("  peak tension (F, N, S, K) " + ", ".join(f"{v:.1f}" for v in r["peak_tension_N"]) + " N")
+    print(f"  saturation: tension {r['saturation_pct']['tension']:.1f} %, operator {r['saturation_pct']['operator']:.1f} %")
+
+
+def cmd_params(args) -> int:
+    from ._params import param_table
+
+    table = param_table(_build_params(args))
+    if args.json:
+        print(json.dumps({"schema_version": 1, "preset": args.preset, "parameters": table}, indent=2))
+    else:
+        for name, row in table.items():
+            print(f"{name:16s} {row['value']:14.6g} {row['unit']:10s} {row['doc']}")
+    return 0
+
+
+def cmd_safety(args) -> int:
+    from ._control import safety
+
+    overrides = {k: v for k, v in vars(args).items() if k in _SAFETY_OPTIONS and v is not None}
+    result = safety(**overrides)
+    if args.json:
+        print(json.dumps(result, indent=2))
+    else:
+        for k, v in result.items():
+            print(f"{k:16s} {v:.1f}")
+    return 0
+
+
+_SAFETY_OPTIONS = {
+    "mass": "operator's body mass m_h, kg",
+    "mu": "foot-deck friction coefficient",
+    "g": "gravitational acceleration, m/s^2",
+    "lean_deg": "backward inclination psi_h, deg",
+    "pull_deg": "pull above the horizontal theta_h, deg",
+    "L": "feet to centre of mass, m",
+    "H": "feet to hands, m",
+    "safety_factor": "divides the smaller limit",
+}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="mtaps", description=__doc__.splitlines()[0])
+    sub = ap.add_subparsers(dest="command", required=True)
+
+    sp = sub.add_parser("simulate", help="simulate a preset under a sea state and control")
+    _add_model_options(sp, control=True)
+    sp.add_argument("--duration", type=float, default=120.0, help="s (default 120)")
+    sp.add_argument("--save-rate", type=float, default=20.0, help="Hz (default 20)")
+    for g in ("K", "B", "Ki", "Ko"):
+        sp.add_argument(f"--{g}", type=float, help=f"gain {g} ({PARAMETERS[g].unit})")
+    sp.add_argument("--initial-deg", help="theta1=..,psi1=..,theta2=..,psi2=.. (deg)")
+    sp.add_argument("--paper-safe-force", action="store_true", help="cap operators at 280 N, the paper's figure")
+    sp.add_argument("--rtol", type=float, default=1e-6)
+    sp.add_argument("--atol", type=float, default=1e-8)
+    sp.add_argument("--max-steps", type=int, default=100_000)
+    sp.add_argument("--json", action="store_true", help="print one JSON object")
+    sp.add_argument("--csv", help="write the whole trajectory and a metadata sidecar FILE.json")
+    sp.add_argument("--plot", help="write time histories (PNG)")
+    sp.add_argument("--force", action="store_true", help="overwrite existing output files")
+    sp.set_defaults(func=cmd_simulate)
+
+    pp = sub.add_parser("params", help="list every parameter with value and unit")
+    _add_model_options(pp, control=False)
+    pp.add_argument("--json", action="store_true")
+    pp.set_defaults(func=cmd_params)
+
+    sf = sub.add_parser("safety", help="operator force limits from Table 1 (Eqs. 29, 31, 32)")
+    for name, doc in _SAFETY_OPTIONS.items():
+        sf.add_argument(f"--{name.replace('_', '-')}", dest=name, type=float, help=doc)
+    sf.add_argument("--json", action="store_true")
+    sf.set_defaults(func=cmd_safety)
+    return ap
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except ParameterError as err:
+        print(f"mtaps: error: {err}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+
+
+if __name__ == "__main__":
+    sys.exit(main())
