@@ -45,11 +45,11 @@ class Fixed(NamedTuple):
 
 def fixed(params) -> Fixed:
     c = params.crane
-    zero = jnp.zeros(3, dtype=c.base_offset.dtype)
     hands = jnp.stack(
         [ship_to_crane(c, params.operators.hand_in), ship_to_crane(c, params.operators.hand_out)]
     )
-    return Fixed(hoist_outlet(c), tagline_outlets(c), ship_to_crane(c, zero), hands)
+    origin = -ship_to_crane(c, jnp.zeros_like(c.base_offset))  # R_z^T base_offset
+    return Fixed(hoist_outlet(c), tagline_outlets(c), origin, hands)
 
 
 class Evaluation(NamedTuple):

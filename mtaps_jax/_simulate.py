@@ -6,6 +6,7 @@ import diffrax
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, Float
 
 from ._dynamics import evaluate, fixed, vector_field
@@ -86,8 +87,8 @@ def save_times(duration: float, rate: float = 10.0):
 
 
 _FAILED = (
-    "mtaps_jax: the ODE solve failed before the end time (step limit or step-size "
-    "collapse). Raise SolverConfig(max_steps=...), loosen rtol/atol, use "
+    "mtaps_jax: the ODE solve failed before the end time (step limit reached, or the "
+    "state became non-finite so that every step was rejected). Raise SolverConfig(max_steps=...), loosen rtol/atol, use "
     "solver='kvaerno5' for a very stiff joint (large joint_stiffness), or check the "
     "parameters for a singular configuration (|psi| near 90 deg)."
 )
@@ -116,8 +117,10 @@ def simulate(params, ts, y0=None, *, solver: SolverConfig = SolverConfig()) -> T
     if y0 is None:
         y0 = jnp.zeros(8, dtype=ts.dtype)
     y0 = jnp.asarray(y0, dtype=ts.dtype)
-    if y0.shape[-1:] != (8,):
+    if y0.shape != (8,):
         raise ParameterError(f"y0 must have shape (8,), got {y0.shape}")
+    if not isinstance(y0, jax.core.Tracer) and not np.all(np.isfinite(np.asarray(y0))):
+        raise ParameterError(f"y0 must be finite, got {np.asarray(y0).tolist()}")
     if ts.ndim != 1 or ts.shape[0] < 2:
         raise ParameterError(f"ts must be a 1-D array of at least 2 times, got shape {ts.shape}")
     fx = fixed(params)

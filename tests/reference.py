@@ -1,0 +1,80 @@
+"""An independent reference for the equations of motion: the Lagrangian written in the
+earth frame (Eq. 11 positions, the rod as a distributed mass), differentiated by JAX.
+
+It shares with the package only the frame definitions (rotation matrices, outlets) and
+the external forces, and none of the hand-derived inertial terms (Coriolis,
+centripetal, Euler, base acceleration, mass matrix).
+"""
+
+import jax
+import jax.numpy as jnp
+
+import mtaps_jax as m
+from mtaps_jax._kinematics import crane_to_ship, rotation_matrix
+
+
+def _earth(params, t, p_crane):
+    x, _, _ = params.sea.motion(t)
+    Rs = rotation_matrix(x[0], x[1], 0.0 * x[0])
+    return Rs @ crane_to_ship(params.crane, p_crane) + jnp.array([0.0, 0.0, 1.0]) * x[2]
+
+
+def _e(th, ps):
+    return jnp.array([jnp.cos(ps) * jnp.sin(th), -jnp.sin(ps), -jnp.cos(ps) * jnp.cos(th)])
+
+
+# Gauss-Legendre nodes integrate the rod's kinetic energy (quadratic in s) exactly.
+_NODES, _WEIGHTS = (
+    jnp.array([-0.7745966692414834, 0.0, 0.7745966692414834]),
+    jnp.array([5.0 / 9.0, 8.0 / 9.0, 5.0 / 9.0]),
+)
+
+
+def lagrangian(params, t, q, qd):
+    b = params.bodies
+    D = m.fixed(params).D
+
+    def points(q, t):
+        p1 = D + b.L1 * _e(q[0], q[1])
+        s = 0.5 * b.sbp_length * (_NODES + 1.0)  # along the rod from P1
+        rod = p1[None, :] + s[:, None] * _e(q[2], q[3])[None, :]
+        return _earth(params, t, p1), jax.vmap(lambda p: _earth(params, t, p))(rod)
+
+    (r1, rod), (v1, vrod) = jax.jvp(points, (q, t), (qd, jnp.ones_like(t)))
+    w = 0.5 * b.sbp_length * _WEIGHTS * (b.m2 / b.sbp_length)  # kg per node
+    kinetic = 0.5 * b.m1 * v1 @ v1 + 0.5 * jnp.sum(w * jnp.sum(vrod**2, axis=1))
+    cm = r1 + b.L2 * (rod[-1] - r1) / (0.5 * b.sbp_length * (_NODES[-1] + 1.0))
+    potential = params.g * (b.m1 * r1[2] + b.m2 * cm[2])
+    rel = q[2:] - q[:2]
+    potential = potential + 0.5 * b.joint_stiffness * rel @ rel
+    return kinetic - potential
+
+
+def generalised_forces(params, t, q, qd):
+    """Non-conservative forces: taglines, operators, joint and cable damping."""
+    b = params.bodies
+    fx = m.fixed(params)
+    p1_of = lambda q: fx.D + b.L1 * _e(q[0], q[1])  # noqa: E731
+    tip_of = lambda q: p1_of(q) + b.sbp_length * _e(q[2], q[3])  # noqa: E731
+    tl = m.tagline_law(params.taglines, fx.outlets, p1_of(q), q, qd, params.smooth, params.sharpness)
+    op = m.operator_law(params.operators, fx.hands, tip_of(q), qd, b.m2, params.g, params.smooth, params.sharpness)
+    Q = jax.jacfwd(p1_of)(q).T @ tl.force + jax.jacfwd(tip_of)(q).T @ op.force
+    # Rayleigh dissipation: joint on relative rates, cable on |d e1/dt|^2.
+    def rayleigh(qd):
+        de1 = jax.jvp(lambda q: _e(q[0], q[1]), (q,), (qd,))[1]
+        rel = qd[2:] - qd[:2]
+        return 0.5 * b.cable_damping * de1 @ de1 + 0.5 * b.joint_damping * rel @ rel
+
+    return Q - jax.grad(rayleigh)(qd)
+
+
+def accelerations(params, t, y):
+    """q_ddot from the Euler-Lagrange equations, d/dt dL/dqd - dL/dq = Q."""
+    q, qd = y[:4], y[4:]
+    L = lambda q, qd, t: lagrangian(params, t, q, qd)  # noqa: E731
+    dL_dqd = jax.grad(L, argnums=1)
+    M = jax.jacfwd(dL_dqd, argnums=1)(q, qd, t)
+    mixed = jax.jacfwd(dL_dqd, argnums=0)(q, qd, t) @ qd
+    explicit_t = jax.jacfwd(dL_dqd, argnums=2)(q, qd, t)
+    rhs = jax.grad(L, argnums=0)(q, qd, t) - mixed - explicit_t + generalised_forces(params, t, q, qd)
+    return jnp.linalg.solve(M, rhs)

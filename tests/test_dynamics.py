@@ -1,0 +1,155 @@
+"""Equations of motion against independent facts: an autodiff Lagrangian in the earth
+frame, energy conservation, analytic small-angle frequencies, the quasi-static limit."""
+
+import math
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import mtaps_jax as m
+from mtaps_jax._dynamics import evaluate, fixed
+
+from reference import accelerations
+
+REFERENCE_RTOL = 1e-9  # two exact formulations in float64; only round-off separates them
+ENERGY_DRIFT = 1e-6  # the issue's bound on relative energy drift over 20 s
+FREQUENCY_RTOL = 1e-6  # eigenvalues of a 8x8 Jacobian in float64
+
+
+def _moving(params):
+    """A demanding case: every frame term active (roll, pitch, heave, slew, offset)."""
+    sea = m.sinusoids(
+        roll=[(0.10, 7.0, 0.3), (0.03, 3.0, 1.0)],
+        pitch=[(0.07, 9.0, -0.4)],
+        heave=[(0.4, 6.0, 0.2)],
+    )
+    p = m.with_sea(params, sea)
+    p = m.set_param(p, "theta2z", 25.0)
+    p = m.set_param(p, "Ly", -0.7)
+    p = m.set_param(p, "Lx", 0.4)
+    return p
+
+
+@pytest.mark.parametrize("name", ["prototype", "full-scale"])
+@pytest.mark.parametrize("control", ["none", "hmclm"])
+def test_matches_autodiff_lagrangian(name, control):
+    p = _moving(m.preset(name, "calm", control))
+    fx = fixed(p)
+    rng = np.random.default_rng(0)
+    f_ours = jax.jit(lambda t, y: evaluate(t, y, p, fx).qdd)
+    f_ref = jax.jit(lambda t, y: accelerations(p, t, y))
+    for _ in range(5):
+        y = jnp.asarray(np.concatenate([rng.uniform(-0.5, 0.5, 4), rng.uniform(-1, 1, 4)]))
+        t = jnp.asarray(rng.uniform(0, 20))
+        np.testing.assert_allclose(f_ours(t, y), f_ref(t, y), rtol=REFERENCE_RTOL, atol=1e-9)
+
+
+def test_mass_matrix_symmetric_positive_definite(prototype):
+    q = jnp.array([0.3, -0.2, 0.5, 0.1])
+    M = np.asarray(m.mass_matrix(q, prototype))
+    np.testing.assert_allclose(M, M.T, atol=1e-14)
+    assert np.all(np.linalg.eigvalsh(M) > 0)
+
+
+def _conservative(name):
+    p = m.preset(name, "calm", "none")
+    for k in ("joint_damping", "cable_damping"):
+        p = m.set_param(p, k, 0.0)
+    return p
+
+
+@pytest.mark.parametrize("name", ["prototype", "full-scale"])
+def test_energy_conserved_in_calm_sea(name):
+    p = _conservative(name)
+    y0 = m.initial_sway_deg(theta1=12.0, psi1=-8.0, theta2=20.0, psi2=15.0)
+    ts = jnp.linspace(0.0, 20.0, 201)
+    tr = m.simulate(p, ts, y0, solver=m.SolverConfig(rtol=1e-11, atol=1e-13, solver="dopri8"))
+    E = jax.vmap(lambda t, y: m.energy(t, y, p))(tr.t, tr.y)
+    # Relative to the energy above the rest state, the part that can drift.
+    E_rest = m.energy(0.0, jnp.zeros(8), p)
+    drift = np.max(np.abs(np.asarray(E - E[0]))) / float(E[0] - E_rest)
+    assert drift < ENERGY_DRIFT
+
+
+def _planar_frequencies(p):
+    """Analytic small-angle frequencies (rad/s) of the planar double pendulum: a point
+    mass m1 on a cable L1, a rod (m2, centre of mass at L2, inertia I about it) on a
+    pivot with rotational stiffness k."""
+    b = p.bodies
+    m1, m2, L1, L2, k, g = (float(x) for x in (b.m1, b.m2, b.L1, b.L2, b.joint_stiffness, p.g))
+    I = m2 * float(b.sbp_length) ** 2 / 12
+    M = np.array([[(m1 + m2) * L1**2, m2 * L1 * L2], [m2 * L1 * L2, m2 * L2**2 + I]])
+    K = np.array([[(m1 + m2) * g * L1 + k, -k], [-k, m2 * g * L2 + k]])
+    return np.sort(np.sqrt(np.linalg.eigvals(np.linalg.solve(M, K)).real))
+
+
+@pytest.mark.parametrize("name", ["prototype", "full-scale"])
+@pytest.mark.parametrize("stiffness", [0.0, None])
+def test_small_angle_frequencies(name, stiffness):
+    p = _conservative(name)
+    if stiffness is not None:
+        p = m.set_param(p, "joint_stiffness", stiffness)
+    fx = fixed(p)
+    A = jax.jacfwd(lambda y: m.vector_field(0.0, y, (p, fx)))(jnp.zeros(8))
+    lam = np.linalg.eigvals(np.asarray(A))
+    assert np.max(np.abs(lam.real)) < 1e-9
+    # Each planar mode appears four times: +-i omega, in-plane and out-of-plane.
+    ours = np.sort(np.abs(lam.imag))[::4]
+    expected = _planar_frequencies(p)
+    np.testing.assert_allclose(ours, expected, rtol=FREQUENCY_RTOL)
+    # The modes separate by plane: the theta block of A alone gives the same pair.
+    theta = [0, 2, 4, 6]
+    lam_t = np.linalg.eigvals(np.asarray(A)[np.ix_(theta, theta)])
+    np.testing.assert_allclose(np.sort(np.abs(lam_t.imag))[::2], expected, rtol=FREQUENCY_RTOL)
+    psi = [1, 3, 5, 7]
+    lam_p = np.linalg.eigvals(np.asarray(A)[np.ix_(psi, psi)])
+    np.testing.assert_allclose(np.sort(np.abs(lam_p.imag))[::2], expected, rtol=FREQUENCY_RTOL)
+
+
+SWING_FREQUENCY_RTOL = 2e-3  # spectral peak of a 200 s record, refined by parabolic fit
+
+
+@pytest.mark.parametrize("plane", ["in", "out"])
+def test_free_swing_shows_the_fundamental(plane):
+    """A small free swing started on the first mode's shape oscillates at its frequency."""
+    p = _conservative("prototype")
+    fx = fixed(p)
+    A = jax.jacfwd(lambda y: m.vector_field(0.0, y, (p, fx)))(jnp.zeros(8))
+    idx = [0, 2] if plane == "in" else [1, 3]
+    lam, vec = np.linalg.eig(np.asarray(A)[np.ix_(idx + [i + 4 for i in idx], idx + [i + 4 for i in idx])])
+    k = np.argmin(np.abs(lam.imag) + 1e9 * (lam.imag <= 0))
+    shape = np.real(vec[:2, k] / vec[0, k])
+    y0 = np.zeros(8)
+    y0[idx] = np.radians(0.5) * shape
+    ts = jnp.linspace(0.0, 200.0, 8001)
+    tr = m.simulate(p, ts, jnp.asarray(y0), solver=m.SolverConfig(rtol=1e-9, atol=1e-11))
+    x = np.asarray(tr.q[:, idx[0]])
+    spec = np.abs(np.fft.rfft(x * np.hanning(x.size)))
+    i = int(np.argmax(spec[1:])) + 1
+    a, b, c = np.log(spec[i - 1 : i + 2])
+    peak = i + 0.5 * (a - c) / (a - 2 * b + c)
+    f_sim = 2 * np.pi * peak / (ts[-1] - ts[0]) * (x.size - 1) / x.size
+    assert abs(f_sim / _planar_frequencies(p)[0] - 1) < SWING_FREQUENCY_RTOL
+
+
+QUASI_STATIC_TOL_DEG = 0.02  # the inertial terms of a 400 s roll are ~(omega/omega_n)^2 ~ 1e-4
+
+
+def test_quasi_static_roll_keeps_the_pendulum_vertical():
+    """Under a very slow roll the free pendulum stays near the earth's vertical, so its
+    crane-frame angles follow the ship: psi = +roll for a pure roll about x (a
+    positive roll lifts the +y2 side, and psi > 0 points toward -y2)."""
+    p = m.preset("prototype", "calm", "none")
+    p = m.with_sea(p, m.sinusoids(roll=[(math.radians(5.0), 400.0, 0.0)]))
+    p = m.set_param(p, "joint_damping", 50.0)
+    p = m.set_param(p, "cable_damping", 5.0)
+    ts = jnp.linspace(0.0, 200.0, 401)
+    tr = m.simulate(p, ts)
+    roll = np.degrees(np.asarray(tr.ship[:, 0]))
+    for i in (1, 3):  # psi1, psi2
+        err = np.degrees(np.asarray(tr.q[:, i])) - roll
+        assert np.max(np.abs(err[100:])) < QUASI_STATIC_TOL_DEG
+    assert np.max(np.abs(np.degrees(np.asarray(tr.q[:, [0, 2]])))) < QUASI_STATIC_TOL_DEG

@@ -1,0 +1,144 @@
+"""Simulation API: jit, vmap and a Python loop agree; a mixed batch compiles once;
+gradients match finite differences; failures raise."""
+
+import dataclasses
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import mtaps_jax as m
+
+# Batched arithmetic rounds differently (fused, vectorised). With the smooth law that
+# stays at round-off. The exact law's kinks (ramp and clip) make the adaptive controller
+# sensitive to it: a step accepted in one run is rejected in the other, and the runs
+# then agree to the solver's accuracy (rtol 1e-6 over a 10 s run), not to round-off.
+BATCH_ATOL = {
+    True: {"q": 1e-9, "qd": 1e-9, "tip": 1e-9, "tension": 1e-6, "tension_cmd": 1e-6, "operator": 1e-6},
+    False: {"q": 1e-4, "qd": 1e-3, "tip": 1e-4, "tension": 0.1, "tension_cmd": 0.1, "operator": 0.1},
+}
+
+
+def _mixed_batch(p):
+    """Four runs differing in gains, controls, sea phase and initial state."""
+    runs = []
+    for i, control in enumerate(["none", "mtaps", "hmclm", "mtaps"]):
+        q = m.with_control(p, control)
+        q = m.set_param(q, "K", float(p.taglines.K) * (1 + 0.3 * i))
+        q = m.set_param(q, "Ki", 0.1 * i)
+        q = eqx.tree_at(lambda r: r.sea.phase, q, q.sea.phase + 0.2 * i)
+        runs.append(q)
+    y0s = jnp.stack([m.initial_sway_deg(theta1=2.0 * i, psi2=-1.0 * i) for i in range(4)])
+    return runs, y0s
+
+
+def _stack(trees):
+    return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *trees)
+
+
+@pytest.mark.parametrize("smooth", [True, False])
+def test_jit_vmap_and_loop_agree(prototype, smooth):
+    ts = m.save_times(10.0, 10.0)
+    runs, y0s = _mixed_batch(dataclasses.replace(prototype, smooth=smooth))
+    loop = [m.simulate(r, ts, y0) for r, y0 in zip(runs, y0s)]
+    jitted = jax.jit(m.simulate)
+    batched = jax.jit(jax.vmap(m.simulate, in_axes=(0, None, 0)))(_stack(runs), ts, y0s)
+    for i, ref in enumerate(loop):
+        one = jitted(runs[i], ts, y0s[i])
+        for field, atol in BATCH_ATOL[smooth].items():
+            np.testing.assert_allclose(getattr(one, field), getattr(ref, field), rtol=0, atol=atol)
+            np.testing.assert_allclose(getattr(batched, field)[i], getattr(ref, field), rtol=0, atol=atol)
+
+
+def test_mixed_batch_compiles_once(prototype):
+    ts = m.save_times(5.0, 10.0)
+    traces = []
+
+    def amplitude(p, y0):
+        traces.append(1)  # runs once per trace, not per call
+        return m.simulate(p, ts, y0).q.std(0)
+
+    f = jax.jit(jax.vmap(amplitude))
+    runs, y0s = _mixed_batch(prototype)
+    a = f(_stack(runs), y0s)
+    runs2 = [m.set_param(r, "B", 2 * float(r.taglines.B)) for r in reversed(runs)]
+    b = f(_stack(runs2), y0s[::-1])
+    assert len(traces) == 1
+    assert not np.allclose(a, b)
+
+
+GRAD_RTOL = 2e-4  # central differences on an adaptive solve at rtol 1e-10, step 1e-4 relative
+GRAD_NAMES = ("L1", "cable_damping", "joint_damping", "joint_stiffness", "K", "B", "Ki", "Ko")
+
+
+@pytest.mark.slow
+def test_gradients_match_finite_differences():
+    p = m.preset("full-scale", "ss3", "hmclm")
+    p = dataclasses.replace(p, smooth=True)
+    ts = m.save_times(8.0, 10.0)
+    y0 = m.initial_sway_deg(theta1=4.0, psi1=2.0, theta2=5.0, psi2=3.0)
+    solver = m.SolverConfig(rtol=1e-10, atol=1e-12)
+    x0 = jnp.array([float(m.PARAMETERS[n].get(p)) for n in GRAD_NAMES])
+
+    def loss(x):
+        q = p
+        for i, n in enumerate(GRAD_NAMES):
+            q = _set(q, n, x[i])
+        tr = m.simulate(q, ts, y0, solver=solver)
+        return jnp.mean(tr.q**2)
+
+    g = jax.jit(jax.grad(loss))(x0)
+    f = jax.jit(loss)
+    for i, n in enumerate(GRAD_NAMES):
+        h = 1e-4 * abs(float(x0[i]))
+        fd = (f(x0.at[i].add(h)) - f(x0.at[i].add(-h))) / (2 * h)
+        assert float(g[i]) == pytest.approx(float(fd), rel=GRAD_RTOL), n
+
+
+def _set(p, name, value):
+    """Set a parameter to a traced value (set_param takes Python floats)."""
+    spec = m.PARAMETERS[name]
+    where = lambda q: m._params._getpath(q, spec.path)  # noqa: E731
+    return eqx.tree_at(where, p, jnp.asarray(value))
+
+
+def test_solver_failure_raises(prototype):
+    ts = m.save_times(5.0)
+    with pytest.raises(Exception, match="ODE solve failed"):
+        jax.block_until_ready(m.simulate(prototype, ts, solver=m.SolverConfig(max_steps=5)))
+    with pytest.raises(Exception, match="ODE solve failed"):  # NaN met inside jit
+        jax.block_until_ready(jax.jit(m.simulate)(prototype, ts, jnp.full(8, jnp.nan)))
+
+
+def test_bad_arguments_fail_before_compiling(prototype):
+    ts = m.save_times(1.0)
+    with pytest.raises(m.ParameterError, match="y0 must be finite"):
+        m.simulate(prototype, ts, jnp.full(8, jnp.nan))
+    with pytest.raises(m.ParameterError, match="shape"):
+        m.simulate(prototype, ts, jnp.zeros(4))
+    with pytest.raises(m.ParameterError, match="unknown solver"):
+        m.SolverConfig(solver="euler")
+    with pytest.raises(m.ParameterError, match="duration"):
+        m.save_times(0.0)
+    bad = m.set_param(prototype, "L1", -1.0)
+    with pytest.raises(m.ParameterError, match="L1"):
+        m.simulate(bad, ts)
+
+
+def test_trajectory_carries_what_the_issue_lists(prototype):
+    ts = m.save_times(2.0, 10.0)
+    tr = m.simulate(m.with_control(prototype, "hmclm"), ts)
+    n = ts.shape[0]
+    shapes = dict(t=(n,), q=(n, 4), qd=(n, 4), tension_cmd=(n, 4), tension=(n, 4),
+                  operator_cmd=(n, 2), operator=(n, 2), aspd=(n, 3), tip=(n, 3), ship=(n, 3))
+    for k, s in shapes.items():
+        assert getattr(tr, k).shape == s, k
+    # tip = P1 + l e2, P1 = D + L1 e1: check the geometry at the last sample
+    b = prototype.bodies
+    e = lambda th, ps: np.array([np.cos(ps) * np.sin(th), -np.sin(ps), -np.cos(ps) * np.cos(th)])  # noqa: E731
+    q = np.asarray(tr.q[-1])
+    D = np.asarray(m.fixed(prototype).D)
+    np.testing.assert_allclose(tr.aspd[-1], D + float(b.L1) * e(q[0], q[1]), atol=1e-12)
+    np.testing.assert_allclose(tr.tip[-1], np.asarray(tr.aspd[-1]) + float(b.sbp_length) * e(q[2], q[3]), atol=1e-12)
