@@ -39,20 +39,24 @@ def settling_time(t, q):
     """First time after which theta2 and psi2 stay inside their steady-state envelope.
 
     The envelope of each is its range over the last third widened by 0.25 deg. Returns
-    NaN when the run never settles, meaning that it was still outside the envelope
-    when the last third began (the transient lasts into the steady-state window).
+    NaN when the run never settles: when the last third itself is not steady (its
+    second half leaves the first half's envelope, widened alike: a growing or drifting
+    sway), or when the angles were still outside the envelope as the last third began.
     """
     n = t.shape[0]
     start = _window(n)
+    mid = (start + n) // 2
     band = jnp.radians(SETTLING_BAND_DEG)
     s = q[:, 2:]
     lo = s[start:].min(0) - band
     hi = s[start:].max(0) + band
+    drifting = jnp.any((s[mid:].min(0) < s[start:mid].min(0) - band) | (s[mid:].max(0) > s[start:mid].max(0) + band))
     outside = jnp.any((s < lo) | (s > hi), axis=1)
     idx = jnp.arange(n)
     last_out = jnp.max(jnp.where(outside, idx, -1))
     settle_idx = last_out + 1
-    return jnp.where(settle_idx >= start, jnp.nan, t[jnp.minimum(settle_idx, n - 1)])
+    never = drifting | (settle_idx >= start)
+    return jnp.where(never, jnp.nan, t[jnp.minimum(settle_idx, n - 1)])
 
 
 def saturation_pct(traj, band_lo, band_hi, safe_force):

@@ -104,6 +104,10 @@ def sampled(times, roll, pitch, heave=None) -> SampledMotion:
         from ._params import ParameterError
 
         raise ParameterError("sampled ship motion needs at least 4 samples in a 1-D time array")
+    if np.any(np.diff(t) <= 0):
+        from ._params import ParameterError
+
+        raise ParameterError("sampled ship motion: times must be strictly increasing")
     heave = np.zeros_like(t) if heave is None else heave
     y = np.stack([np.asarray(v, dtype=float) for v in (roll, pitch, heave)])
     h = np.diff(t)
@@ -128,6 +132,4 @@ def sampled(times, roll, pitch, heave=None) -> SampledMotion:
         inner[:, k] = dp[:, k] - cp[k] * inner[:, k + 1]
     M = np.zeros((3, n))
     M[:, 1:-1] = inner
-    out = SampledMotion(jnp.asarray(t), jnp.asarray(y), jnp.asarray(M))
-    out.check()
-    return out
+    return SampledMotion(jnp.asarray(t), jnp.asarray(y), jnp.asarray(M))

@@ -7,6 +7,7 @@ Errors in the input exit with status 2 and a one-line message naming what is wro
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import math
 import os
@@ -98,6 +99,19 @@ def _add_model_options(sp, *, control: bool):
     )
 
 
+@functools.cache
+def _batch_simulate():
+    """`simulate` over a batch of parameters, jitted once per process."""
+    import jax
+
+    from ._simulate import simulate
+
+    def run(batch, ts, y0, solver):
+        return jax.vmap(lambda p: simulate(p, ts, y0, solver=solver))(batch)
+
+    return jax.jit(run, static_argnums=3)
+
+
 def cmd_simulate(args) -> int:
     import jax
     import jax.numpy as jnp
@@ -105,7 +119,7 @@ def cmd_simulate(args) -> int:
     from . import _metrics
     from ._io import atomic_write, trajectory_metadata, write_trajectory
     from ._presets import initial_sway_deg, with_control
-    from ._simulate import SolverConfig, save_times, simulate
+    from ._simulate import SolverConfig, save_times
 
     params = _build_params(args)
     y0 = initial_sway_deg(**parse_initial_deg(args.initial_deg))
@@ -117,9 +131,8 @@ def cmd_simulate(args) -> int:
     _enable_compilation_cache()
     runs = [params] if args.control == "none" else [params, with_control(params, "none")]
     batch = jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *runs)
-    run = jax.jit(jax.vmap(lambda p: simulate(p, ts, y0, solver=solver)))
     try:
-        trajs = jax.block_until_ready(run(batch))
+        trajs = jax.block_until_ready(_batch_simulate()(batch, ts, y0, solver))
     except Exception as err:  # the solver's own error, raised at run time
         if "mtaps_jax:" in str(err):
             msg = str(err)[str(err).index("mtaps_jax:") :].splitlines()[0]

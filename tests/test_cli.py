@@ -1,0 +1,120 @@
+"""The `mtaps` command, called in-process (its logic), plus one real subprocess."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from mtaps_jax.cli import main
+
+SHORT = ["--duration", "6", "--save-rate", "10"]
+
+
+def run(capsys, *argv):
+    code = main(list(argv))
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def test_simulate_json(capsys):
+    code, out, err = run(capsys, "simulate", "--json", *SHORT)
+    assert code == 0, err
+    r = json.loads(out)
+    assert r["schema_version"] == 1
+    angles = {"theta1", "psi1", "theta2", "psi2"}
+    assert set(r["amplitude_deg"]) == angles
+    assert set(r["reduction_pct"]) == angles | {"mean"}
+    assert set(r["projected_area_m2"]) == {"aspd", "sbp"}
+    assert len(r["peak_tension_N"]) == 4 and len(r["tension_band_N"]) == 4
+    assert set(r["peak_operator_force_N"]) == {"in_plane", "out_of_plane"}
+    assert set(r["saturation_pct"]) == {"tension", "operator"}
+    assert r["safe_force_N"] == pytest.approx(239.0, abs=0.05)
+    assert "settling_time_s" in r
+    assert all(np.isfinite(v) for v in r["amplitude_deg"].values())
+
+
+def test_simulate_none_has_no_reduction(capsys):
+    code, out, _ = run(capsys, "simulate", "--json", "--control", "none", *SHORT)
+    assert code == 0 and "reduction_pct" not in json.loads(out)
+
+
+def test_gain_options_and_set(capsys):
+    _, base, _ = run(capsys, "simulate", "--json", *SHORT)
+    _, out, _ = run(capsys, "simulate", "--json", "--K", "100", "--set", "B=10", *SHORT)
+    assert json.loads(out)["amplitude_deg"] != json.loads(base)["amplitude_deg"]
+
+
+def test_csv_plot_and_sidecar(capsys, tmp_path):
+    csv, png = tmp_path / "run.csv", tmp_path / "run.png"
+    args = ["simulate", "--control", "hmclm", "--csv", str(csv), "--plot", str(png),
+            "--initial-deg", "theta1=10,theta2=10", *SHORT]
+    code, _, err = run(capsys, *args)
+    assert code == 0, err
+    header = csv.read_text().splitlines()[0].split(",")
+    assert header[0] == "time [s]" and "theta2 [deg]" in header and "tension_cmd_F [N]" in header
+    assert all("[" in h and h.endswith("]") for h in header)
+    data = np.loadtxt(csv, delimiter=",", skiprows=1)
+    assert data.shape == (61, len(header))
+    assert data[0, header.index("theta1 [deg]")] == pytest.approx(10.0)
+    meta = json.loads((tmp_path / "run.csv.json").read_text())
+    assert meta["preset"] == "prototype" and meta["control"] == "hmclm" and meta["synthetic"] is True
+    assert meta["parameters"]["beta1"] == {"value": pytest.approx(20.0), "unit": "deg"}
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    # nothing is overwritten without --force
+    before = csv.read_text()
+    code, _, err = run(capsys, *args)
+    assert code == 2 and "--force" in err and csv.read_text() == before
+    assert run(capsys, *args, "--force")[0] == 0
+    assert not list(tmp_path.glob(".*.tmp"))
+
+
+def test_params_and_safety(capsys):
+    code, out, _ = run(capsys, "params", "--preset", "full-scale", "--json", "--set", "K=123")
+    p = json.loads(out)["parameters"]
+    assert code == 0
+    assert p["K"] == {"value": 123.0, "unit": "N/rad", "doc": p["K"]["doc"]}
+    assert p["beta2"]["unit"] == "deg" and p["beta2"]["value"] == pytest.approx(20.0)
+    for key in ("m1", "m2", "L1", "L2", "L_OD", "L_EF", "beta1", "B", "Ki", "Ko", "sbp_length",
+                "joint_stiffness", "joint_damping", "cable_damping"):
+        assert key in p
+    code, out, _ = run(capsys, "safety", "--json")
+    s = json.loads(out)
+    assert code == 0 and set(s) == {"slip_limit_N", "tip_limit_N", "safety_factor", "safe_force_N"}
+    _, out, _ = run(capsys, "safety", "--json", "--safety-factor", "1.0")
+    assert json.loads(out)["safe_force_N"] == pytest.approx(286.79, abs=0.01)
+
+
+@pytest.mark.parametrize(
+    "argv,match",
+    [
+        (["simulate", "--set", "m2=-1"], "m2 = -1 kg is out of range"),
+        (["simulate", "--set", "L1=0"], "L1"),
+        (["simulate", "--set", "F_s=10", "--set", "delta=20"], "inverted"),
+        (["simulate", "--set", "K=nan"], "not finite"),
+        (["simulate", "--set", "Kp=3"], "unknown parameter 'Kp'"),
+        (["simulate", "--set", "K"], "malformed --set"),
+        (["simulate", "--preset", "tiny"], "unknown preset"),
+        (["simulate", "--sea", "ss9"], "unknown sea"),
+        (["simulate", "--control", "pid"], "unknown control"),
+        (["simulate", "--initial-deg", "theta1=ten"], "not a number"),
+        (["simulate", "--initial-deg", "phi=3"], "unknown angle 'phi'"),
+        (["simulate", "--initial-deg", "theta1=95"], "outside"),
+        (["simulate", "--duration", "-3"], "duration"),
+        (["params", "--set", "beta1=inf"], "not finite"),
+        (["safety", "--H", "0"], "H"),
+    ],
+)
+def test_bad_input_exits_2_without_traceback(capsys, argv, match):
+    code, out, err = run(capsys, *argv)
+    assert code == 2
+    assert match in err and "Traceback" not in err
+    assert err.startswith("mtaps: error:")
+
+
+def test_console_script_runs():
+    r = subprocess.run([sys.executable, "-m", "mtaps_jax.cli", "safety", "--json"], capture_output=True, text=True)
+    assert r.returncode == 0 and json.loads(r.stdout)["tip_limit_N"] == pytest.approx(286.79, abs=0.01)
+    r = subprocess.run([sys.executable, "-m", "mtaps_jax.cli", "simulate", "--sea", "nope"], capture_output=True, text=True)
+    assert r.returncode == 2 and "Traceback" not in r.stderr

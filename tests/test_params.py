@@ -1,0 +1,82 @@
+"""Parameters: names, units, overrides and the accepted ranges."""
+
+import math
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import mtaps_jax as m
+
+
+def test_every_named_parameter_round_trips(prototype):
+    table = m.param_table(prototype)
+    assert set(table) == set(m.PARAMETERS)
+    for name, row in table.items():
+        q = m.set_param(prototype, name, row["value"] * 1.1 + 0.01 if m.PARAMETERS[name].kind != "flag" else 1.0)
+        assert m.param_table(q)[name]["value"] != row["value"] or m.PARAMETERS[name].kind == "flag"
+
+
+def test_angles_are_degrees_at_the_edges(prototype):
+    assert m.param_table(prototype)["beta1"]["value"] == pytest.approx(20.0)
+    assert m.param_table(prototype)["beta1"]["unit"] == "deg"
+    q = m.set_param(prototype, "theta2y", 45.0)
+    assert float(q.crane.luff) == pytest.approx(math.radians(45.0))
+
+
+def test_band_defaults(prototype):
+    lo, hi = prototype.taglines.band
+    m2g = float(prototype.bodies.m2 * prototype.g)
+    np.testing.assert_allclose(lo, 0.05 * m2g)
+    np.testing.assert_allclose(hi, 0.45 * m2g)
+    q = m.set_param(prototype, "F_s", 30.0)
+    np.testing.assert_allclose(q.taglines.pretension, 30.0)
+
+
+@pytest.mark.parametrize(
+    "name,value,match",
+    [
+        ("m1", 0.0, "m1 = 0 kg is out of range; it must be > 0"),
+        ("m2", -3.0, "m2"),
+        ("L1", -1.0, "L1"),
+        ("sbp_length", 0.0, "sbp_length"),
+        ("joint_stiffness", -1.0, "joint_stiffness .* >= 0"),
+        ("K", -5.0, "K"),
+        ("feedforward", 0.5, "0 or 1"),
+        ("L2", 5.0, "L2 .* exceeds sbp_length"),
+        ("delta_N", 1e3, "band of line N is inverted"),
+        ("g", float("nan"), "not finite"),
+        ("B", float("inf"), "not finite"),
+    ],
+)
+def test_bad_values_are_named(prototype, name, value, match):
+    with pytest.raises(m.ParameterError, match=match):
+        m.check_params(m.set_param(prototype, name, value))
+
+
+def test_unknown_names():
+    with pytest.raises(m.ParameterError, match="unknown parameter 'mass'"):
+        m.set_param(m.preset(), "mass", 1.0)
+    for kind, kwargs in [("preset", dict(name="huge")), ("sea", dict(sea="ss9")), ("control", dict(control="pid"))]:
+        with pytest.raises(m.ParameterError, match=f"unknown {kind}"):
+            m.preset(**kwargs)
+
+
+def test_presets_hold_the_paper_values():
+    f = m.param_table(m.preset("full-scale"))
+    for k, v in dict(L_EF=4, L_HM=2, L_MN=2, L_OH=8, L_OD=7.6, L_OE=8.4, beta1=20, beta2=20, L1=2, sbp_length=5, m2=600).items():
+        assert f[k]["value"] == pytest.approx(v), k
+    p = m.param_table(m.preset("prototype"))
+    for k, v in dict(L_EF=1.0, m1=5, m2=10, L1=1.2).items():
+        assert p[k]["value"] == pytest.approx(v), k
+    assert p["L_HM"]["value"] + p["L_MN"]["value"] == pytest.approx(1.0)
+
+
+def test_sea_presets():
+    s = m.sea_state("stewart-table2")
+    x, _, _ = s.motion(jnp.asarray(2.5))  # quarter period of roll: 6 sin(pi/2) = 6 deg
+    assert math.degrees(float(x[0])) == pytest.approx(6.0)
+    assert math.degrees(float(x[1])) == pytest.approx(4 * math.sin(math.pi * 2.5 / 6))
+    s = m.sea_state("ss4")
+    assert math.degrees(float(s.amplitude[0, 0])) == pytest.approx(6.8)
+    assert float(s.period[1, 0]) == pytest.approx(7.0)
