@@ -22,6 +22,10 @@ rotation centre) moving with velocity v,
 
 M is block diagonal but for the ASPD-SBP coupling C: two diagonal 2x2 blocks
 (e_theta and e_psi are orthogonal), solved in closed form by a Schur complement.
+
+With `Params.rigid_clamp`, the SBP is clamped rigidly to the cable (theta2 = theta1,
+psi2 = psi1): the same terms projected onto the two shared angles, the limit of an
+infinitely stiff joint without its stiff dynamics.
 """
 
 from __future__ import annotations
@@ -69,6 +73,12 @@ def _cross(a, b):
     return jnp.stack(
         [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
     )
+
+
+def _solve2(A, r):
+    """Solve the 2x2 system A x = r in closed form."""
+    det = A[0, 0] * A[1, 1] - A[0, 1] * A[1, 0]
+    return jnp.stack([A[1, 1] * r[0] - A[0, 1] * r[1], A[0, 0] * r[1] - A[1, 0] * r[0]]) / det
 
 
 def evaluate(t, y, params, fx: Fixed) -> Evaluation:
@@ -128,13 +138,15 @@ def evaluate(t, y, params, fx: Fixed) -> Evaluation:
     D2 = (b.m2 * L2 * L2 + I) * jnp.stack([cp2 * cp2, jnp.ones_like(cp2)])
     c = b.m2 * L1 * L2
     C = c * jnp.array([[e1t @ e2t, e1t @ e2p], [e1p @ e2t, e1p @ e2p]])
-    CtD = C.T / D1  # C^T D1^-1
-    S = jnp.diag(D2) - CtD @ C
-    r2 = Q2 - CtD @ Q1
-    det = S[0, 0] * S[1, 1] - S[0, 1] * S[1, 0]
-    qdd2 = jnp.stack([S[1, 1] * r2[0] - S[0, 1] * r2[1], S[0, 0] * r2[1] - S[1, 0] * r2[0]]) / det
-    qdd1 = (Q1 - C @ qdd2) / D1
-    qdd = jnp.concatenate([qdd1, qdd2])
+    if params.rigid_clamp:
+        # q = (a, b, a, b): project onto the two shared angles, M_r = T^T M T, Q_r = T^T Q.
+        qdd1 = _solve2(jnp.diag(D1 + D2) + C + C.T, Q1 + Q2)
+        qdd = jnp.concatenate([qdd1, qdd1])
+    else:
+        CtD = C.T / D1  # C^T D1^-1
+        qdd2 = _solve2(jnp.diag(D2) - CtD @ C, Q2 - CtD @ Q1)
+        qdd1 = (Q1 - C @ qdd2) / D1
+        qdd = jnp.concatenate([qdd1, qdd2])
     return Evaluation(qdd, tl.commanded, tl.applied, op.commanded, op.applied, p1, tip, fm.ship)
 
 

@@ -98,6 +98,7 @@ def trajectory_metadata(params, *, preset, sea, control, y0, solver, save_rate) 
         "sea_motion": sea_description(params.sea),
         "control": control,
         "control_law": "smooth" if params.smooth else "exact",
+        "clamp": "rigid" if params.rigid_clamp else "joint",
         "parameters": {k: {"value": v["value"], "unit": v["unit"]} for k, v in param_table(params).items()},
         "initial_state_deg": dict(
             zip(("theta1", "psi1", "theta2", "psi2"), map(float, np.degrees(np.asarray(y0[:4]))))

@@ -102,6 +102,8 @@ class Params(eqx.Module):
     `smooth` (static) selects the smooth form of the control laws, with `sharpness`
     (N) setting how closely it follows the exact, switching law; the exact law
     (`smooth=False`) is for evaluation, the smooth one for gradients.
+    `rigid_clamp` (static) replaces the ASPD-SBP joint by a rigid clamp
+    (theta2 = theta1, psi2 = psi1): the infinitely stiff limit, without its fast mode.
     """
 
     crane: CraneGeometry
@@ -112,6 +114,7 @@ class Params(eqx.Module):
     g: Float[Array, ""]  # m/s^2, gravitational acceleration
     sharpness: Float[Array, ""]  # N, width of the smooth switches (used when smooth=True)
     smooth: bool = eqx.field(static=True, default=False)
+    rigid_clamp: bool = eqx.field(static=True, default=False)
 
 
 def as_params(**groups) -> Params:

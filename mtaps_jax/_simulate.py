@@ -123,6 +123,8 @@ def simulate(params, ts, y0=None, *, solver: SolverConfig = SolverConfig()) -> T
         raise ParameterError(f"y0 must be finite, got {np.asarray(y0).tolist()}")
     if ts.ndim != 1 or ts.shape[0] < 2:
         raise ParameterError(f"ts must be a 1-D array of at least 2 times, got shape {ts.shape}")
+    if params.rigid_clamp:  # the clamp holds the SBP on the cable's angles
+        y0 = y0.at[2:4].set(y0[0:2]).at[6:8].set(y0[4:6])
     fx = fixed(params)
     sol = diffrax.diffeqsolve(
         diffrax.ODETerm(vector_field),

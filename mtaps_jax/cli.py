@@ -7,6 +7,7 @@ Errors in the input exit with status 2 and a one-line message naming what is wro
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import functools
 import json
 import math
@@ -83,6 +84,8 @@ def _build_params(args):
         p = set_param(p, "safe_force", PAPER_SAFE_FORCE)
     for name, v in _parse_assignments(args.set or [], "--set"):
         p = set_param(p, name, v)
+    if getattr(args, "rigid_clamp", False):
+        p = dataclasses.replace(p, rigid_clamp=True)
     return check_params(p)
 
 
@@ -227,6 +230,7 @@ def build_parser() -> argparse.ArgumentParser:
     for g in ("K", "B", "Ki", "Ko"):
         sp.add_argument(f"--{g}", type=float, help=f"gain {g} ({PARAMETERS[g].unit})")
     sp.add_argument("--initial-deg", help="theta1=..,psi1=..,theta2=..,psi2=.. (deg)")
+    sp.add_argument("--rigid-clamp", action="store_true", help="clamp the SBP rigidly to the ASPD (no joint)")
     sp.add_argument("--paper-safe-force", action="store_true", help="cap operators at 280 N, the paper's figure")
     sp.add_argument("--rtol", type=float, default=1e-6)
     sp.add_argument("--atol", type=float, default=1e-8)

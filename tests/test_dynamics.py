@@ -153,3 +153,33 @@ def test_quasi_static_roll_keeps_the_pendulum_vertical():
         err = np.degrees(np.asarray(tr.q[:, i])) - roll
         assert np.max(np.abs(err[100:])) < QUASI_STATIC_TOL_DEG
     assert np.max(np.abs(np.degrees(np.asarray(tr.q[:, [0, 2]])))) < QUASI_STATIC_TOL_DEG
+
+
+def test_rigid_clamp_frequency_is_the_compound_pendulum():
+    import dataclasses
+
+    p = dataclasses.replace(_conservative("prototype"), rigid_clamp=True)
+    fx = fixed(p)
+    expand = lambda z: jnp.stack([z[0], z[1], z[0], z[1], z[2], z[3], z[2], z[3]])  # noqa: E731
+    A = jax.jacfwd(lambda z: m.vector_field(0.0, expand(z), (p, fx))[jnp.array([0, 1, 4, 5])])(jnp.zeros(4))
+    lam = np.linalg.eigvals(np.asarray(A))
+    b = p.bodies
+    m1, m2, L1, L2, g = (float(x) for x in (b.m1, b.m2, b.L1, b.L2, p.g))
+    I = m2 * float(b.sbp_length) ** 2 / 12
+    w = math.sqrt(g * (m1 * L1 + m2 * (L1 + L2)) / (m1 * L1**2 + m2 * (L1 + L2) ** 2 + I))
+    assert np.max(np.abs(lam.imag)) == pytest.approx(w, rel=FREQUENCY_RTOL)
+
+
+STIFF_LIMIT_TOL_DEG = 0.01  # a 1e6 N m/rad joint bends by ~(load moment)/k ~ 1e-3 deg
+
+
+def test_rigid_clamp_is_the_stiff_joint_limit():
+    import dataclasses
+
+    p = m.preset("prototype", "stewart-table2", "mtaps")
+    ts = m.save_times(10.0, 10.0)
+    y0 = m.initial_sway_deg(theta1=3.0, theta2=3.0)
+    stiff = m.simulate(m.set_param(p, "joint_stiffness", 1e6), ts, y0, solver=m.SolverConfig(max_steps=400_000))
+    rigid = m.simulate(dataclasses.replace(p, rigid_clamp=True), ts, y0)
+    assert np.max(np.abs(np.degrees(np.asarray(stiff.q - rigid.q)))) < STIFF_LIMIT_TOL_DEG
+    assert int(rigid.num_steps) < int(stiff.num_steps) / 5
