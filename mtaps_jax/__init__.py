@@ -13,6 +13,7 @@ from ._control import PAPER_SAFE_FORCE as PAPER_SAFE_FORCE
 from ._control import TABLE1 as TABLE1
 from ._control import operator_law as operator_law
 from ._control import safety as safety
+from ._control import static_tagline_force as static_tagline_force
 from ._control import tagline_law as tagline_law
 from ._dynamics import energy as energy
 from ._dynamics import evaluate as evaluate

@@ -77,6 +77,19 @@ def tagline_law(taglines, outlets, p1, q, qd, smooth: bool, sharpness) -> Taglin
     return TaglineForces(commanded, applied, dirs, applied @ dirs)
 
 
+def static_tagline_force(params):
+    """N, the net pull (crane frame, (3,)) of the four lines at their minimum tension
+    on the ASPD at rest (all angles zero), which shifts its equilibrium unless
+    `feedforward = 1` cancels it."""
+    from ._dynamics import fixed
+
+    fx = fixed(params)
+    p1 = fx.D - jnp.stack([0.0, 0.0, 1.0]) * params.bodies.L1
+    r = fx.outlets - p1
+    dirs = r / jnp.linalg.norm(r, axis=-1, keepdims=True)
+    return params.taglines.band[0] @ dirs
+
+
 class OperatorForces(NamedTuple):
     commanded: jnp.ndarray  # (2,) N, [in-plane, out-of-plane], before the safe-force cap
     applied: jnp.ndarray  # (2,) N, within [0, safe_force], 0 when detached

@@ -75,17 +75,23 @@ def test_allocation_pulls_against_the_sway():
         assert sign * (extra @ np.array([1.0, 1.0, 0])) > 0 or axis == 1
 
 
-def test_feedforward_cancels_the_static_pull():
-    p = m.preset("prototype", "calm", "mtaps")
-    fx = fixed(p)
-    y = jnp.zeros(8)
-    static = np.asarray(m.evaluate(0.0, y, p, fx).tension) @ np.asarray(
-        m.tagline_law(p.taglines, fx.outlets, fx.D - jnp.array([0, 0, p.bodies.L1]), y[:4], y[4:], False, p.sharpness).directions
-    )
-    assert abs(static[0]) > 0.1  # lines at their minimum do pull the ASPD off the vertical
-    pf = m.set_param(p, "feedforward", 1.0)
-    tl = m.tagline_law(pf.taglines, fx.outlets, fx.D - jnp.array([0, 0, p.bodies.L1]), y[:4], y[4:], False, p.sharpness)
-    np.testing.assert_allclose(np.asarray(tl.force)[:2], 0.0, atol=1e-9)
+def test_static_pull_and_feedforward():
+    """The lines at their minimum pull the ASPD off the vertical; feed-forward cancels it."""
+    for name in ("prototype", "full-scale"):
+        p = m.preset(name, "calm", "mtaps")
+        fx = fixed(p)
+        f = np.asarray(m.static_tagline_force(p))
+        assert abs(f[1]) < 1e-9  # N and S are mirror images
+        # the same force from the law's own output at rest, K and B at work on nothing
+        ev = m.evaluate(0.0, jnp.zeros(8), p, fx)
+        p1 = np.asarray(ev.aspd)
+        dirs = np.asarray(fx.outlets) - p1
+        dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+        np.testing.assert_allclose(np.asarray(ev.tension) @ dirs, f, rtol=1e-12, atol=1e-12)
+        assert abs(f[0]) > 0.05
+        pf = m.set_param(p, "feedforward", 1.0)
+        tl = m.tagline_law(pf.taglines, fx.outlets, ev.aspd, jnp.zeros(4), jnp.zeros(4), False, p.sharpness)
+        np.testing.assert_allclose(np.asarray(tl.force)[:2], 0.0, atol=1e-9)
 
 
 SMOOTH_DECADE = 5.0  # each tenfold sharper law must cut the worst error at least fivefold
