@@ -16,10 +16,12 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+from . import _vec as vec
+
 # Lines (F, N, S, K) act on axes (theta, psi, psi, theta); each pulls toward +axis (+1)
 # or -axis (-1), where the theta axis is +x2 and the psi axis is -y2 (Eq. 2).
 _LINE_AXIS = (0, 1, 1, 0)
-_LINE_SIDE = jnp.array([1.0, 1.0, -1.0, -1.0])
+_LINE_SIDE = (1.0, 1.0, -1.0, -1.0)
 MIN_DIRECTION_COSINE = 0.05
 """Smallest direction cosine used in the allocation's division: a line nearly
 perpendicular to its axis would otherwise ask for an unbounded tension (it saturates
@@ -40,11 +42,46 @@ def cap(x, upper, smooth: bool, sharpness):
     return jnp.minimum(x, upper)
 
 
+def _unit_towards(points, origin):
+    out = []
+    for p in points:
+        r = vec.sub(p, origin)
+        out.append(vec.scale(1.0 / jnp.sqrt(vec.dot(r, r)), r))
+    return out
+
+
 class TaglineForces(NamedTuple):
     commanded: jnp.ndarray  # (4,) N, before the band's clip
     applied: jnp.ndarray  # (4,) N, within [F_s - delta, F_s + delta], 0 when detached
     directions: jnp.ndarray  # (4, 3) unit vectors from P1 to each outlet, crane frame
     force: jnp.ndarray  # (3,) N, net tagline force on P1, crane frame
+
+
+def tagline_components(taglines, outlets, p1, q, qd, smooth: bool, sharpness):
+    """The tagline law on components: `outlets` a sequence of four 3-tuples, `p1` a
+    3-tuple, `q` and `qd` sequences of scalars. Returns (commanded, applied,
+    directions, force) as lists of scalars, a list of 3-tuples and a 3-tuple."""
+    dirs = _unit_towards(outlets, p1)
+    lo, hi = taglines.band
+    lo = [lo[i] for i in range(4)]
+    hi = [hi[i] for i in range(4)]
+    axis_cos = [(d[0], -d[1]) for d in dirs]  # on the theta (+x2) and psi (-y2) axes
+    static = [sum(lo[i] * axis_cos[i][k] for i in range(4)) for k in (0, 1)]
+    u = [
+        taglines.K * q[k] + taglines.B * qd[k] + taglines.feedforward * static[k]
+        for k in (0, 1)
+    ]
+    on = taglines.enabled
+    commanded, applied = [], []
+    for i in range(4):
+        side, k = _LINE_SIDE[i], _LINE_AXIS[i]
+        c = jnp.maximum(side * axis_cos[i][k], MIN_DIRECTION_COSINE)
+        cmd = lo[i] + ramp(-side * u[k], smooth, sharpness) / c
+        app = jnp.clip(cap(cmd, hi[i], smooth, sharpness), lo[i], hi[i])
+        commanded.append(on * cmd)
+        applied.append(on * app)
+    force = vec.total([vec.scale(applied[i], dirs[i]) for i in range(4)])
+    return commanded, applied, dirs, force
 
 
 def tagline_law(taglines, outlets, p1, q, qd, smooth: bool, sharpness) -> TaglineForces:
@@ -60,21 +97,16 @@ def tagline_law(taglines, outlets, p1, q, qd, smooth: bool, sharpness) -> Taglin
     With `feedforward = 1`, u is offset by the net pull of the four lines at their
     minimum along each axis, so that this static force (which otherwise shifts the
     ASPD's equilibrium) is cancelled while the band allows.
+
+    **Arguments:** `outlets` (4, 3) and `p1` (3,) in m, crane frame; `q`, `qd` the
+    angles (rad) and rates (rad/s), of which the first two (theta1, psi1) are used.
     """
-    r = outlets - p1
-    dirs = r / jnp.linalg.norm(r, axis=-1, keepdims=True)
-    axis_cos = jnp.stack([dirs[:, 0], -dirs[:, 1]], axis=-1)  # (4, 2): on theta, psi axes
-    lo, hi = taglines.band
-    static = (lo[:, None] * axis_cos).sum(0)  # (2,) N, net pull of the minimum tensions
-    u = taglines.K * q[:2] + taglines.B * qd[:2] + taglines.feedforward * static
-    idx = jnp.array(_LINE_AXIS)
-    u_line = u[idx]
-    cos_line = jnp.maximum(_LINE_SIDE * axis_cos[jnp.arange(4), idx], MIN_DIRECTION_COSINE)
-    commanded = lo + ramp(-_LINE_SIDE * u_line, smooth, sharpness) / cos_line
-    applied = jnp.clip(cap(commanded, hi, smooth, sharpness), lo, hi)
-    on = taglines.enabled
-    commanded, applied = on * commanded, on * applied
-    return TaglineForces(commanded, applied, dirs, applied @ dirs)
+    cmd, app, dirs, force = tagline_components(
+        taglines, [vec.of(outlets[i]) for i in range(4)], vec.of(p1), q, qd, smooth, sharpness
+    )
+    return TaglineForces(
+        jnp.stack(cmd), jnp.stack(app), jnp.stack([vec.array(d) for d in dirs]), vec.array(force)
+    )
 
 
 def static_tagline_force(params):
@@ -97,6 +129,24 @@ class OperatorForces(NamedTuple):
     force: jnp.ndarray  # (3,) N, net operator force on the tip, crane frame
 
 
+def operator_components(operators, hands, tip, qd, m2, g, smooth: bool, sharpness):
+    """The operators' law on components (see `operator_law`): `hands` two 3-tuples,
+    `tip` a 3-tuple, `qd` a sequence of four rates (theta2_dot and psi2_dot used)."""
+    dirs = _unit_towards(hands, tip)
+    gains = (operators.Ki, operators.Ko)
+    taut = (operators.taut_in, operators.taut_out)
+    safe = operators.safe_force
+    on = operators.enabled
+    commanded, applied = [], []
+    for j in range(2):
+        cmd = taut[j] + ramp(-gains[j] * m2 * g * qd[2 + j], smooth, sharpness)
+        app = jnp.clip(cap(cmd, safe, smooth, sharpness), 0.0, safe)
+        commanded.append(on * cmd)
+        applied.append(on * app)
+    force = vec.add(vec.scale(applied[0], dirs[0]), vec.scale(applied[1], dirs[1]))
+    return commanded, applied, dirs, force
+
+
 def operator_law(operators, hands, tip, qd, m2, g, smooth: bool, sharpness) -> OperatorForces:
     """The HMCLM operators' pull (Eq. 26), capped at the safe force.
 
@@ -105,16 +155,15 @@ def operator_law(operators, hands, tip, qd, m2, g, smooth: bool, sharpness) -> O
     +x2 side: theta2_dot < 0 is motion toward -x2, away from them, and their pull
     toward +x2 opposes it. The out-of-plane operator stands on the -y2 side: psi2_dot < 0
     is motion toward +y2 (Eq. 2), away from them. So each pull damps its motion.
+
+    **Arguments:** `hands` (2, 3) and `tip` (3,) in m, crane frame; `qd` (4,) rad/s.
     """
-    r = hands - tip
-    dirs = r / jnp.linalg.norm(r, axis=-1, keepdims=True)
-    gain = jnp.stack([operators.Ki, operators.Ko]) * m2 * g
-    taut = jnp.stack([operators.taut_in, operators.taut_out])
-    commanded = taut + ramp(-gain * qd[2:], smooth, sharpness)
-    applied = jnp.clip(cap(commanded, operators.safe_force, smooth, sharpness), 0.0, operators.safe_force)
-    on = operators.enabled
-    commanded, applied = on * commanded, on * applied
-    return OperatorForces(commanded, applied, dirs, applied @ dirs)
+    cmd, app, dirs, force = operator_components(
+        operators, [vec.of(hands[j]) for j in range(2)], vec.of(tip), qd, m2, g, smooth, sharpness
+    )
+    return OperatorForces(
+        jnp.stack(cmd), jnp.stack(app), jnp.stack([vec.array(d) for d in dirs]), vec.array(force)
+    )
 
 
 # --- operator safety (Eqs. 27 to 32, Table 1) ---

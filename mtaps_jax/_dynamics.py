@@ -34,7 +34,8 @@ from typing import NamedTuple
 
 import jax.numpy as jnp
 
-from ._control import operator_law, tagline_law
+from . import _vec as vec
+from ._control import operator_components, tagline_components
 from ._kinematics import direction, frame_motion, hoist_outlet, ship_to_crane, tagline_outlets
 
 
@@ -69,85 +70,105 @@ class Evaluation(NamedTuple):
     ship: jnp.ndarray  # (3,) roll rad, pitch rad, heave m
 
 
-def _cross(a, b):
-    return jnp.stack(
-        [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
-    )
-
-
-def _solve2(A, r):
-    """Solve the 2x2 system A x = r in closed form."""
-    det = A[0, 0] * A[1, 1] - A[0, 1] * A[1, 0]
-    return jnp.stack([A[1, 1] * r[0] - A[0, 1] * r[1], A[0, 0] * r[1] - A[1, 0] * r[0]]) / det
+def _solve2(a00, a01, a10, a11, r0, r1):
+    """Solve the 2x2 system [[a00, a01], [a10, a11]] x = r in closed form."""
+    det = a00 * a11 - a01 * a10
+    return (a11 * r0 - a01 * r1) / det, (a00 * r1 - a10 * r0) / det
 
 
 def evaluate(t, y, params, fx: Fixed) -> Evaluation:
-    """Accelerations, forces and positions at time t and state y."""
+    """Accelerations, forces and positions at time t and state y.
+
+    Works on scalar components throughout (`_vec`), so that the whole right-hand side
+    is elementwise arithmetic that XLA fuses; the arrays of `Evaluation` are
+    assembled at the end.
+    """
     b = params.bodies
-    q, qd = y[:4], y[4:]
+    q = [y[i] for i in range(4)]
+    qd = [y[4 + i] for i in range(4)]
     e1, e1t, e1p, e1dd = direction(q[0], q[1])
     e2, e2t, e2p, e2dd = direction(q[2], q[3])
     ell, L1, L2, I = b.sbp_length, b.L1, b.L2, b.inertia
 
     # Kinematics in the crane frame (Eq. 2).
-    de1 = e1t * qd[0] + e1p * qd[1]
-    de2 = e2t * qd[2] + e2p * qd[3]
+    de1 = vec.add(vec.scale(qd[0], e1t), vec.scale(qd[1], e1p))
+    de2 = vec.add(vec.scale(qd[2], e2t), vec.scale(qd[3], e2p))
     h1, h2 = e1dd(qd[0], qd[1]), e2dd(qd[2], qd[3])
-    p1 = fx.D + L1 * e1
-    p2 = p1 + L2 * e2
-    tip = p1 + ell * e2
-    v1 = L1 * de1
-    v2 = v1 + L2 * de2
+    p1 = vec.add(vec.of(fx.D), vec.scale(L1, e1))
+    p2 = vec.add(p1, vec.scale(L2, e2))
+    tip = vec.add(p1, vec.scale(ell, e2))
+    v1 = vec.scale(L1, de1)
+    v2 = vec.add(v1, vec.scale(L2, de2))
 
-    # Frame motion and effective gravity (docs/model.md, "Moving base").
+    # Frame motion and effective gravity (docs/model.md, section 4).
     fm = frame_motion(params.sea, params.crane, t)
     w, al = fm.omega, fm.alpha
+    origin = vec.of(fx.origin)
 
     def inertial(P, v):
-        return -_cross(al, P) - _cross(w, _cross(w, P)) - 2.0 * _cross(w, v)
+        return vec.scale(
+            -1.0, vec.total([vec.cross(al, P), vec.cross(w, vec.cross(w, P)), vec.scale(2.0, vec.cross(w, v))])
+        )
 
-    grav = -(params.g + fm.heave_acc) * fm.up
-    g1 = grav + inertial(fx.origin + p1, v1)
-    g2 = grav + inertial(fx.origin + p2, v2)
+    grav = vec.scale(-(params.g + fm.heave_acc), fm.up)
+    g1 = vec.add(grav, inertial(vec.add(origin, p1), v1))
+    g2 = vec.add(grav, inertial(vec.add(origin, p2), v2))
     gu = inertial(e2, de2)
 
     # External forces: taglines on P1 (Eqs. 12, 24, 25), operators on the tip (Eq. 26).
-    tl = tagline_law(params.taglines, fx.outlets, p1, q, qd, params.smooth, params.sharpness)
-    op = operator_law(
-        params.operators, fx.hands, tip, qd, b.m2, params.g, params.smooth, params.sharpness
+    outlets = [vec.of(fx.outlets[i]) for i in range(4)]
+    hands = [vec.of(fx.hands[j]) for j in range(2)]
+    t_cmd, t_app, _, f_lines = tagline_components(
+        params.taglines, outlets, p1, q, qd, params.smooth, params.sharpness
+    )
+    o_cmd, o_app, _, f_tip = operator_components(
+        params.operators, hands, tip, qd, b.m2, params.g, params.smooth, params.sharpness
     )
 
     # Generalised forces: S1 is what the cable angle feels, S2 the rod's angles.
-    f1 = tl.force + b.m1 * (g1 - L1 * h1)
-    f2 = b.m2 * (g2 - L1 * h1 - L2 * h2)
-    fu = I * (gu - h2)
-    S1 = f1 + f2 + op.force
-    S2 = L2 * f2 + ell * op.force + fu
-    rel = q[2:] - q[:2]
-    rel_d = qd[2:] - qd[:2]
-    tau = b.joint_stiffness * rel + b.joint_damping * rel_d
+    L1h1 = vec.scale(L1, h1)
+    f1 = vec.add(f_lines, vec.scale(b.m1, vec.sub(g1, L1h1)))
+    f2 = vec.scale(b.m2, vec.sub(vec.sub(g2, L1h1), vec.scale(L2, h2)))
+    fu = vec.scale(I, vec.sub(gu, h2))
+    S1 = vec.total([f1, f2, f_tip])
+    S2 = vec.total([vec.scale(L2, f2), vec.scale(ell, f_tip), fu])
+    tau_t = b.joint_stiffness * (q[2] - q[0]) + b.joint_damping * (qd[2] - qd[0])
+    tau_p = b.joint_stiffness * (q[3] - q[1]) + b.joint_damping * (qd[3] - qd[1])
     cp1 = jnp.cos(q[1])
-    Q1 = L1 * jnp.stack([e1t @ S1, e1p @ S1]) + tau - b.cable_damping * jnp.stack(
-        [cp1 * cp1 * qd[0], qd[1]]
-    )
-    Q2 = jnp.stack([e2t @ S2, e2p @ S2]) - tau
-
-    # Mass matrix [[D1, C], [C^T, D2]], D1 and D2 diagonal, solved by Schur complement.
     cp2 = jnp.cos(q[3])
-    D1 = (b.m1 + b.m2) * L1 * L1 * jnp.stack([cp1 * cp1, jnp.ones_like(cp1)])
-    D2 = (b.m2 * L2 * L2 + I) * jnp.stack([cp2 * cp2, jnp.ones_like(cp2)])
+    Q1t = L1 * vec.dot(e1t, S1) + tau_t - b.cable_damping * cp1 * cp1 * qd[0]
+    Q1p = L1 * vec.dot(e1p, S1) + tau_p - b.cable_damping * qd[1]
+    Q2t = vec.dot(e2t, S2) - tau_t
+    Q2p = vec.dot(e2p, S2) - tau_p
+
+    # Mass matrix [[D1, C], [C^T, D2]], D1 and D2 diagonal (docs/model.md, section 4).
+    d1 = (b.m1 + b.m2) * L1 * L1
+    d2 = b.m2 * L2 * L2 + I
+    D1t, D1p = d1 * cp1 * cp1, d1
+    D2t, D2p = d2 * cp2 * cp2, d2
     c = b.m2 * L1 * L2
-    C = c * jnp.array([[e1t @ e2t, e1t @ e2p], [e1p @ e2t, e1p @ e2p]])
+    Ctt, Ctp = c * vec.dot(e1t, e2t), c * vec.dot(e1t, e2p)
+    Cpt, Cpp = c * vec.dot(e1p, e2t), c * vec.dot(e1p, e2p)
     if params.rigid_clamp:
         # q = (a, b, a, b): project onto the two shared angles, M_r = T^T M T, Q_r = T^T Q.
-        qdd1 = _solve2(jnp.diag(D1 + D2) + C + C.T, Q1 + Q2)
-        qdd = jnp.concatenate([qdd1, qdd1])
+        a_t, a_p = _solve2(D1t + D2t + 2 * Ctt, Ctp + Cpt, Cpt + Ctp, D1p + D2p + 2 * Cpp, Q1t + Q2t, Q1p + Q2p)
+        qdd = (a_t, a_p, a_t, a_p)
     else:
-        CtD = C.T / D1  # C^T D1^-1
-        qdd2 = _solve2(jnp.diag(D2) - CtD @ C, Q2 - CtD @ Q1)
-        qdd1 = (Q1 - C @ qdd2) / D1
-        qdd = jnp.concatenate([qdd1, qdd2])
-    return Evaluation(qdd, tl.commanded, tl.applied, op.commanded, op.applied, p1, tip, fm.ship)
+        # Schur complement: S = D2 - C^T D1^-1 C, r = Q2 - C^T D1^-1 Q1.
+        x_t, x_p = Q1t / D1t, Q1p / D1p
+        q2t, q2p = _solve2(
+            D2t - (Ctt * Ctt / D1t + Cpt * Cpt / D1p),
+            -(Ctt * Ctp / D1t + Cpt * Cpp / D1p),
+            -(Ctp * Ctt / D1t + Cpp * Cpt / D1p),
+            D2p - (Ctp * Ctp / D1t + Cpp * Cpp / D1p),
+            Q2t - (Ctt * x_t + Cpt * x_p),
+            Q2p - (Ctp * x_t + Cpp * x_p),
+        )
+        qdd = ((Q1t - Ctt * q2t - Ctp * q2p) / D1t, (Q1p - Cpt * q2t - Cpp * q2p) / D1p, q2t, q2p)
+    return Evaluation(
+        jnp.stack(qdd), jnp.stack(t_cmd), jnp.stack(t_app), jnp.stack(o_cmd), jnp.stack(o_app),
+        vec.array(p1), vec.array(tip), fm.ship,
+    )
 
 
 def vector_field(t, y, args):
@@ -161,6 +182,7 @@ def mass_matrix(q, params):
     b = params.bodies
     _, e1t, e1p, _ = direction(q[0], q[1])
     _, e2t, e2p, _ = direction(q[2], q[3])
+    e1t, e1p, e2t, e2p = (vec.array(v) for v in (e1t, e1p, e2t, e2p))
     J1 = b.L1 * jnp.stack([e1t, e1p, jnp.zeros(3), jnp.zeros(3)], axis=1)
     J2 = J1 + b.L2 * jnp.stack([jnp.zeros(3), jnp.zeros(3), e2t, e2p], axis=1)
     Ju = jnp.stack([jnp.zeros(3), jnp.zeros(3), e2t, e2p], axis=1)
@@ -177,11 +199,11 @@ def energy(t, y, params, *, tagline_potential: bool = False):
     b = params.bodies
     fx = fixed(params)
     q, qd = y[:4], y[4:]
-    e1, _, _, _ = direction(q[0], q[1])
-    e2, _, _, _ = direction(q[2], q[3])
+    e1 = vec.array(direction(q[0], q[1])[0])
+    e2 = vec.array(direction(q[2], q[3])[0])
     p1 = fx.D + b.L1 * e1
     p2 = p1 + b.L2 * e2
-    up = frame_motion(params.sea, params.crane, t).up
+    up = vec.array(frame_motion(params.sea, params.crane, t).up)
     kinetic = 0.5 * qd @ mass_matrix(q, params) @ qd
     gravity = params.g * up @ (b.m1 * (fx.origin + p1) + b.m2 * (fx.origin + p2))
     rel = q[2:] - q[:2]

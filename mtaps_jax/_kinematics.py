@@ -27,25 +27,28 @@ import jax.numpy as jnp
 
 
 def direction(theta, psi):
-    """Unit vector e(theta, psi) and its partial derivatives (Eq. 2).
+    """Unit vector e(theta, psi) and its partial derivatives (Eq. 2), as 3-tuples.
 
     **Returns:** `(e, e_theta, e_psi, e_dd)` where `e_dd(theta_dot, psi_dot)` gives the
     velocity-product part of the second time derivative of e,
-    e_tt theta_dot^2 + 2 e_tp theta_dot psi_dot + e_pp psi_dot^2.
+    e_tt theta_dot^2 + 2 e_tp theta_dot psi_dot + e_pp psi_dot^2, with
+    e_tt = [-cp st, 0, cp ct], e_tp = [-sp ct, 0, -sp st] and e_pp = -e.
     """
     ct, st, cp, sp = jnp.cos(theta), jnp.sin(theta), jnp.cos(psi), jnp.sin(psi)
     zero = jnp.zeros_like(theta)
-    e = jnp.stack([cp * st, -sp, -cp * ct])
-    e_t = jnp.stack([cp * ct, zero, cp * st])
-    e_p = jnp.stack([-sp * st, -cp, sp * ct])
+    e = (cp * st, -sp, -cp * ct)
+    e_t = (cp * ct, zero, cp * st)
+    e_p = (-sp * st, -cp, sp * ct)
 
     def e_dd(thd, psd):
-        # e_tt = [-cp st, 0, cp ct], e_tp = [-sp ct, 0, -sp st], e_pp = -e
         a = thd * thd
         b = 2.0 * thd * psd
-        return jnp.stack(
-            [-cp * st * a - sp * ct * b, zero, cp * ct * a - sp * st * b]
-        ) - e * (psd * psd)
+        c = psd * psd
+        return (
+            -cp * st * a - sp * ct * b - e[0] * c,
+            -e[1] * c,
+            cp * ct * a - sp * st * b - e[2] * c,
+        )
 
     return e, e_t, e_p, e_dd
 
@@ -106,11 +109,11 @@ def crane_to_ship(crane, p_crane):
 
 
 class FrameMotion(NamedTuple):
-    """Motion of the crane frame at one instant, in crane-frame axes."""
+    """Motion of the crane frame at one instant, 3-tuples in crane-frame axes."""
 
-    up: jnp.ndarray  # (3,) the earth's upward unit vector
-    omega: jnp.ndarray  # (3,) rad/s, angular velocity
-    alpha: jnp.ndarray  # (3,) rad/s^2, angular acceleration
+    up: tuple  # the earth's upward unit vector
+    omega: tuple  # rad/s, angular velocity
+    alpha: tuple  # rad/s^2, angular acceleration
     heave_acc: jnp.ndarray  # () m/s^2, vertical acceleration of O1
     ship: jnp.ndarray  # (3,) [roll rad, pitch rad, heave m]
 
@@ -127,11 +130,15 @@ def frame_motion(sea, crane, t) -> FrameMotion:
     ad, bd = xd[0], xd[1]
     add, bdd = xdd[0], xdd[1]
     ca, sa, cb, sb = jnp.cos(a), jnp.sin(a), jnp.cos(b), jnp.sin(b)
-    omega_s = jnp.stack([ad * cb, bd, ad * sb])
-    alpha_s = jnp.stack([add * cb - ad * bd * sb, bdd, add * sb + ad * bd * cb])
-    up_s = jnp.stack([-sb * ca, sa, cb * ca])
-    rz = lambda v: _rz_t(crane.slew, v)  # noqa: E731
-    return FrameMotion(rz(up_s), rz(omega_s), rz(alpha_s), xdd[2], x)
+    omega_s = (ad * cb, bd, ad * sb)
+    alpha_s = (add * cb - ad * bd * sb, bdd, add * sb + ad * bd * cb)
+    up_s = (-sb * ca, sa, cb * ca)
+    c, s = jnp.cos(crane.slew), jnp.sin(crane.slew)
+
+    def rz_t(v):
+        return (c * v[0] + s * v[1], -s * v[0] + c * v[1], v[2])
+
+    return FrameMotion(rz_t(up_s), rz_t(omega_s), rz_t(alpha_s), xdd[2], x)
 
 
 def rotation_matrix(roll, pitch, slew):
