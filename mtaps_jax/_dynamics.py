@@ -100,7 +100,7 @@ def evaluate(t, y, params, fx: Fixed) -> Evaluation:
     v1 = vec.scale(L1, de1)
     v2 = vec.add(v1, vec.scale(L2, de2))
 
-    # Frame motion and effective gravity (docs/model.md, section 4).
+    # Frame motion and effective gravity (docs/model.md, section 4, Kane's equations).
     fm = frame_motion(params.sea, params.crane, t)
     w, al = fm.omega, fm.alpha
     origin = vec.of(fx.origin)

@@ -32,11 +32,21 @@ class ShipMotion(eqx.Module):
     phase: Float[Array, "3 n"]  # rad
 
     def motion(self, t):
-        w = 2.0 * jnp.pi / self.period
-        arg = w * t + self.phase
-        s, c = jnp.sin(arg), jnp.cos(arg)
-        a = self.amplitude
-        return (a * s).sum(-1), (a * w * c).sum(-1), (-a * w * w * s).sum(-1)
+        # Component by component (n is static and small): elementwise scalar arithmetic
+        # that fuses, rather than reductions over a (3, n) array.
+        x, xd, xdd = [], [], []
+        for axis in range(3):
+            terms = []
+            for k in range(self.amplitude.shape[-1]):
+                a = self.amplitude[axis, k]
+                w = 2.0 * jnp.pi / self.period[axis, k]
+                arg = w * t + self.phase[axis, k]
+                s, c = jnp.sin(arg), jnp.cos(arg)
+                terms.append((a * s, a * w * c, -a * w * w * s))
+            x.append(sum(v[0] for v in terms))
+            xd.append(sum(v[1] for v in terms))
+            xdd.append(sum(v[2] for v in terms))
+        return jnp.stack(x), jnp.stack(xd), jnp.stack(xdd)
 
     def check(self):
         from ._params import ParameterError
