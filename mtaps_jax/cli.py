@@ -69,14 +69,14 @@ def parse_initial_deg(text: str | None):
     return values
 
 
-def _build_params(args):
+def _build_params(args, *, sea=None, control=None):
     from ._params import check_params, set_param
     from ._presets import preset
 
-    p = preset(args.preset, args.sea, getattr(args, "control", "mtaps"))
+    p = preset(args.preset, sea or args.sea, control or getattr(args, "control", "mtaps"))
     for name in ("K", "B", "Ki", "Ko"):
         v = getattr(args, name, None)
-        if v is not None:
+        if isinstance(v, float):  # batch-eval's comma-separated lists are applied by its grid
             p = set_param(p, name, v)
     if getattr(args, "paper_safe_force", False):
         from ._control import PAPER_SAFE_FORCE
@@ -89,11 +89,12 @@ def _build_params(args):
     return check_params(p)
 
 
-def _add_model_options(sp, *, control: bool):
+def _add_model_options(sp, *, control: bool, many_seas: bool = False):
     from ._presets import CONTROLS, PRESETS, SEAS
 
     sp.add_argument("--preset", default="prototype", help=f"one of {', '.join(PRESETS)}")
-    sp.add_argument("--sea", default="stewart-table2", help=f"one of {', '.join(SEAS)}")
+    which = "comma-separated seas from" if many_seas else "one of"
+    sp.add_argument("--sea", default="stewart-table2", help=f"{which} {', '.join(SEAS)}")
     if control:
         sp.add_argument("--control", default="mtaps", help=f"one of {', '.join(CONTROLS)}")
     sp.add_argument(
@@ -182,6 +183,70 @@ def _print_summary(r):
     print(f"  saturation: tension {r['saturation_pct']['tension']:.1f} %, operator {r['saturation_pct']['operator']:.1f} %")
 
 
+def _floats(text, what):
+    try:
+        values = [float(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise ParameterError(f"{what}: expected comma-separated numbers, got {text!r}") from None
+    if not values or not all(math.isfinite(v) for v in values):
+        raise ParameterError(f"{what}: expected finite comma-separated numbers, got {text!r}")
+    return values
+
+
+def cmd_batch_eval(args) -> int:
+    from . import _batch
+    from ._io import atomic_write
+    from ._presets import initial_sway_deg
+    from ._simulate import SolverConfig, save_times
+
+    seas = [s.strip() for s in args.sea.split(",") if s.strip()]
+    controls = [c.strip() for c in args.control.split(",") if c.strip()]
+    if not seas or not controls:
+        raise ParameterError("--sea and --control each need at least one name")
+    base = _build_params(args, sea=seas[0], control="mtaps")
+    gains = {g: _floats(getattr(args, g), f"--{g}") for g in _batch.GAINS if getattr(args, g)}
+    masses = _floats(args.m2, "--m2") if args.m2 else ()
+    batch, rows = _batch.grid(base, seas=seas, controls=controls, masses=masses, **gains)
+    y0 = initial_sway_deg(**parse_initial_deg(args.initial_deg))
+    ts = save_times(args.duration, args.save_rate)
+    outputs = [f"{args.out}.csv", f"{args.out}.json"] if args.out else []
+    for out in outputs:
+        if Path(out).exists() and not args.force:
+            raise ParameterError(f"{out} exists; pass --force to overwrite it")
+    _enable_compilation_cache()
+    metrics = _batch.evaluate_batch(batch, ts, y0, solver=SolverConfig(rtol=args.rtol, atol=args.atol))
+    records = _batch.table(rows, metrics)
+    doc = {
+        "schema_version": 1,
+        "preset": args.preset,
+        "duration_s": args.duration,
+        "initial_deg": parse_initial_deg(args.initial_deg),
+        "devices": len(__import__("jax").devices()),
+        "runs": records,
+    }
+    if outputs:
+        atomic_write(outputs[0], _records_csv(records), force=args.force)
+        atomic_write(outputs[1], json.dumps(doc, indent=2) + "\n", force=args.force)
+    if args.json:
+        print(json.dumps(doc, indent=2))
+    elif not outputs:
+        print(_records_csv(records), end="")
+    return 0
+
+
+def _records_csv(records) -> str:
+    import csv
+    import io
+
+    keys = list(dict.fromkeys(k for r in records for k in r))
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=keys)
+    w.writeheader()
+    for r in records:
+        w.writerow({k: ("" if r.get(k) is None else r.get(k)) for k in keys})
+    return buf.getvalue()
+
+
 def cmd_params(args) -> int:
     from ._params import param_table
 
@@ -240,6 +305,22 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--plot", help="write time histories (PNG)")
     sp.add_argument("--force", action="store_true", help="overwrite existing output files")
     sp.set_defaults(func=cmd_simulate)
+
+    bp = sub.add_parser("batch-eval", help="evaluate a grid of gains x seas x masses x controls in one compiled call")
+    _add_model_options(bp, control=False, many_seas=True)
+    bp.add_argument("--control", default="mtaps", help="comma-separated controls (a none run is always added)")
+    for g in ("K", "B", "Ki", "Ko"):
+        bp.add_argument(f"--{g}", help=f"comma-separated values of {g} ({PARAMETERS[g].unit})")
+    bp.add_argument("--m2", help="comma-separated SBP masses, kg (the tension band scales with m2)")
+    bp.add_argument("--duration", type=float, default=60.0, help="s (default 60)")
+    bp.add_argument("--save-rate", type=float, default=10.0, help="Hz (default 10)")
+    bp.add_argument("--initial-deg", help="theta1=..,psi1=..,theta2=..,psi2=.. (deg)")
+    bp.add_argument("--rtol", type=float, default=1e-6)
+    bp.add_argument("--atol", type=float, default=1e-8)
+    bp.add_argument("--out", help="write OUT.csv and OUT.json")
+    bp.add_argument("--json", action="store_true", help="print the JSON table")
+    bp.add_argument("--force", action="store_true", help="overwrite existing output files")
+    bp.set_defaults(func=cmd_batch_eval)
 
     pp = sub.add_parser("params", help="list every parameter with value and unit")
     _add_model_options(pp, control=False)

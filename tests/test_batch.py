@@ -1,0 +1,81 @@
+"""Batch evaluation: the grid, metrics inside the compiled call, sharding."""
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+import pytest
+
+import mtaps_jax as m
+from mtaps_jax import _batch, _metrics
+from mtaps_jax.cli import main
+
+SHARDED_ATOL = 1e-12  # the issue's bound: the same per-element program on each device
+
+
+def test_grid_labels_and_metrics_match_single_runs(prototype):
+    batch, rows = _batch.grid(prototype, seas=("ss3",), controls=("mtaps", "hmclm"), masses=(10.0, 14.0), K=(1000.0, 2500.0))
+    assert len(rows) == 2 * (1 + 2 * 2)  # per mass: a none run, then 2 controls x 2 gains
+    assert [r["control"] for r in rows[:5]] == ["none", "mtaps", "mtaps", "hmclm", "hmclm"]
+    ts = m.save_times(8.0, 10.0)
+    out = _batch.evaluate_batch(batch, ts)
+    for i in (0, 3, 7):
+        p = __import__("jax").tree_util.tree_map(lambda x: x[i], batch)
+        tr = m.simulate(p, ts)
+        # smooth=False: batched and single runs agree to the solver's accuracy (see test_simulate)
+        np.testing.assert_allclose(out["amplitude_deg"][i], _metrics.amplitude_deg(tr.q), atol=1e-3)
+    # the band scales with the payload's mass
+    heavy = __import__("jax").tree_util.tree_map(lambda x: x[5], batch)
+    assert float(heavy.bodies.m2) == 14.0
+    np.testing.assert_allclose(heavy.taglines.band[1], 0.45 * 14.0 * float(heavy.g))
+    with pytest.raises(m.ParameterError, match="unknown gain"):
+        _batch.grid(prototype, Kp=(1.0,))
+
+
+def test_batch_eval_command(capsys, tmp_path):
+    out = tmp_path / "grid"
+    code = main(["batch-eval", "--sea", "ss3,stewart-table2", "--control", "mtaps,hmclm", "--K", "1500,2500",
+                 "--duration", "6", "--out", str(out)])
+    assert code == 0, capsys.readouterr().err
+    doc = json.loads((tmp_path / "grid.json").read_text())
+    runs = doc["runs"]
+    assert len(runs) == 2 * (1 + 2 * 2)
+    for r in runs:
+        assert all(np.isfinite(r[f"amplitude_{a}_deg"]) for a in ("theta1", "psi1", "theta2", "psi2"))
+        if r["control"] != "none":
+            assert np.isfinite(r["reduction_mean_pct"])
+    header = (tmp_path / "grid.csv").read_text().splitlines()[0]
+    assert header.startswith("sea,m2,control,K,amplitude_theta1_deg")
+    assert main(["batch-eval", "--sea", "ss3", "--duration", "6", "--out", str(out)]) == 2  # no --force
+    assert "exists" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_sharded_equals_single_device(tmp_path):
+    """Four forced CPU devices (in a subprocess: the flag must precede JAX's start)."""
+    script = textwrap.dedent(
+        """
+        import json, sys
+        import numpy as np
+        import jax
+        import mtaps_jax as m
+        from mtaps_jax import _batch
+        assert len(jax.devices()) == 4, jax.devices()
+        p = m.preset("prototype", "ss3", "mtaps")
+        batch, rows = _batch.grid(p, seas=("ss3", "ss4"), controls=("mtaps", "hmclm"), K=(1000.0, 2000.0, 3000.0))
+        ts = m.save_times(6.0, 10.0)
+        sharded = _batch.evaluate_batch(batch, ts)
+        single = _batch.evaluate_batch(batch, ts, mesh=_batch.batch_mesh(jax.devices()[:1]))
+        worst = max(float(np.nanmax(np.abs(sharded[k] - single[k]))) for k in sharded)
+        print(json.dumps({"n": len(rows), "worst": worst}))
+        """
+    )
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4")
+    r = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, env=env, timeout=600)
+    assert r.returncode == 0, r.stderr[-2000:]
+    res = json.loads(r.stdout.strip().splitlines()[-1])
+    assert res["n"] == 2 * (1 + 2 * 3)  # 14 runs: padded to 16 over 4 devices
+    assert res["worst"] <= SHARDED_ATOL
