@@ -4,9 +4,7 @@ available devices along the batch axis."""
 
 from __future__ import annotations
 
-import functools
 import itertools
-import math
 
 import equinox as eqx
 import jax
@@ -87,7 +85,7 @@ def run_metrics(params: Params, ts, y0, solver: SolverConfig):
     }
 
 
-@functools.partial(jax.jit, static_argnums=(3,))
+@jax.jit
 def _batched(batch, ts, y0, solver):
     return jax.vmap(lambda p: run_metrics(p, ts, y0, solver))(batch)
 
@@ -137,17 +135,17 @@ def table(rows, metrics) -> list[dict]:
         base = ref.get((row["sea"], row["m2"]))
         if row["control"] != "none" and base is not None:
             red = 100.0 * (1.0 - amp / base)
+            red = np.where(base > _metrics.MIN_REFERENCE_AMPLITUDE_DEG, red, np.nan)
             for k, a in enumerate(ANGLES):
-                rec[f"reduction_{a}_pct"] = float(red[k])
-            rec["reduction_mean_pct"] = float(red.mean())
+                rec[f"reduction_{a}_pct"] = _metrics._none_if_nan(red[k])
+            rec["reduction_mean_pct"] = _metrics._none_if_nan(red.mean())
         for k, line in enumerate(("F", "N", "S", "K")):
             rec[f"peak_tension_{line}_N"] = float(metrics["peak_tension_N"][i][k])
         rec["peak_operator_in_N"] = float(metrics["peak_operator_force_N"][i][0])
         rec["peak_operator_out_N"] = float(metrics["peak_operator_force_N"][i][1])
         rec["saturation_tension_pct"] = float(metrics["saturation_tension_pct"][i])
         rec["saturation_operator_pct"] = float(metrics["saturation_operator_pct"][i])
-        st = float(metrics["settling_time_s"][i])
-        rec["settling_time_s"] = None if math.isnan(st) else st
+        rec["settling_time_s"] = _metrics._none_if_nan(metrics["settling_time_s"][i])
         rec["num_steps"] = int(metrics["num_steps"][i])
         records.append(rec)
     return records

@@ -23,9 +23,10 @@ from . import _vec as vec
 _LINE_AXIS = (0, 1, 1, 0)
 _LINE_SIDE = (1.0, 1.0, -1.0, -1.0)
 MIN_DIRECTION_COSINE = 0.05
-"""Smallest direction cosine used in the allocation's division: a line nearly
-perpendicular to its axis would otherwise ask for an unbounded tension (it saturates
-at the band's top either way)."""
+"""Below this direction cosine on its axis a line's raise fades linearly to zero: a
+line nearly perpendicular to its axis would otherwise ask for an unbounded tension,
+and a line that has swung to the wrong side of the ASPD (cosine <= 0) would push the
+sway instead of resisting it, so it is never raised."""
 
 
 def ramp(x, smooth: bool, sharpness):
@@ -75,8 +76,9 @@ def tagline_components(taglines, outlets, p1, q, qd, smooth: bool, sharpness):
     commanded, applied = [], []
     for i in range(4):
         side, k = _LINE_SIDE[i], _LINE_AXIS[i]
-        c = jnp.maximum(side * axis_cos[i][k], MIN_DIRECTION_COSINE)
-        cmd = lo[i] + ramp(-side * u[k], smooth, sharpness) / c
+        c = side * axis_cos[i][k]
+        gate = jnp.clip(c / MIN_DIRECTION_COSINE, 0.0, 1.0)  # 0 on the wrong side
+        cmd = lo[i] + gate * ramp(-side * u[k], smooth, sharpness) / jnp.maximum(c, MIN_DIRECTION_COSINE)
         app = jnp.clip(cap(cmd, hi[i], smooth, sharpness), lo[i], hi[i])
         commanded.append(on * cmd)
         applied.append(on * app)
@@ -92,7 +94,9 @@ def tagline_law(taglines, outlets, p1, q, qd, smooth: bool, sharpness) -> Taglin
     u_psi = K psi1 + B psi1_dot. Of each opposed pair (F and K for theta, N and S for
     psi), the line whose pull points the demanded way is raised above its minimum
     F_s - delta by |u| over its direction cosine on the axis; the other stays at the
-    minimum. Each line is then clipped to [F_s - delta, F_s + delta] (Eq. 25).
+    minimum. Each line is then clipped to [F_s - delta, F_s + delta] (Eq. 25). A line
+    whose direction cosine falls below `MIN_DIRECTION_COSINE` is raised less, and not
+    at all once it is on the wrong side of the ASPD.
 
     With `feedforward = 1`, u is offset by the net pull of the four lines at their
     minimum along each axis, so that this static force (which otherwise shifts the
@@ -211,11 +215,19 @@ def safety(**overrides) -> dict:
 
         raise ParameterError(f"unknown safety input(s) {sorted(unknown)}; known: {sorted(TABLE1)}")
     v = {**TABLE1, **overrides}
+    from ._params import ParameterError
+
+    for key, value in v.items():
+        if not math.isfinite(value):
+            raise ParameterError(f"safety input {key} = {value} must be finite")
     for key in ("mass", "g", "L", "H", "safety_factor"):
         if not v[key] > 0:
-            from ._params import ParameterError
-
             raise ParameterError(f"safety input {key} = {v[key]} must be > 0")
+    if not v["mu"] >= 0:
+        raise ParameterError(f"safety input mu = {v['mu']} must be >= 0")
+    for key in ("lean_deg", "pull_deg"):
+        if not 0 < v[key] < 90:
+            raise ParameterError(f"safety input {key} = {v[key]} deg must lie in (0, 90) deg")
     slip = slip_limit(v["mass"], v["mu"], v["g"], v["pull_deg"])
     tip = tip_limit(v["mass"], v["g"], v["lean_deg"], v["L"], v["H"])
     return {

@@ -68,6 +68,7 @@ class Evaluation(NamedTuple):
     aspd: jnp.ndarray  # (3,) m, P1, crane frame
     tip: jnp.ndarray  # (3,) m, SBP's lower tip, crane frame
     ship: jnp.ndarray  # (3,) roll rad, pitch rad, heave m
+    cable_tension: jnp.ndarray  # () N, hoist cable (positive: taut)
 
 
 def _solve2(a00, a01, a10, a11, r0, r1):
@@ -88,7 +89,9 @@ def evaluate(t, y, params, fx: Fixed) -> Evaluation:
     qd = [y[4 + i] for i in range(4)]
     e1, e1t, e1p, e1dd = direction(q[0], q[1])
     e2, e2t, e2p, e2dd = direction(q[2], q[3])
-    ell, L1, L2, I = b.sbp_length, b.L1, b.L2, b.inertia
+    L1, L2, I = b.L1, b.L2, b.inertia
+    ell = b.tip_distance  # P1 to the lower tip
+    la = ell - params.operators.attach_from_tip  # P1 to the hand lines' attachment
 
     # Kinematics in the crane frame (Eq. 2).
     de1 = vec.add(vec.scale(qd[0], e1t), vec.scale(qd[1], e1p))
@@ -97,6 +100,7 @@ def evaluate(t, y, params, fx: Fixed) -> Evaluation:
     p1 = vec.add(vec.of(fx.D), vec.scale(L1, e1))
     p2 = vec.add(p1, vec.scale(L2, e2))
     tip = vec.add(p1, vec.scale(ell, e2))
+    attach = vec.add(p1, vec.scale(la, e2))
     v1 = vec.scale(L1, de1)
     v2 = vec.add(v1, vec.scale(L2, de2))
 
@@ -122,7 +126,7 @@ def evaluate(t, y, params, fx: Fixed) -> Evaluation:
         params.taglines, outlets, p1, q, qd, params.smooth, params.sharpness
     )
     o_cmd, o_app, _, f_tip = operator_components(
-        params.operators, hands, tip, qd, b.m2, params.g, params.smooth, params.sharpness
+        params.operators, hands, attach, qd, b.m2, params.g, params.smooth, params.sharpness
     )
 
     # Generalised forces: S1 is what the cable angle feels, S2 the rod's angles.
@@ -131,7 +135,7 @@ def evaluate(t, y, params, fx: Fixed) -> Evaluation:
     f2 = vec.scale(b.m2, vec.sub(vec.sub(g2, L1h1), vec.scale(L2, h2)))
     fu = vec.scale(I, vec.sub(gu, h2))
     S1 = vec.total([f1, f2, f_tip])
-    S2 = vec.total([vec.scale(L2, f2), vec.scale(ell, f_tip), fu])
+    S2 = vec.total([vec.scale(L2, f2), vec.scale(la, f_tip), fu])
     tau_t = b.joint_stiffness * (q[2] - q[0]) + b.joint_damping * (qd[2] - qd[0])
     tau_p = b.joint_stiffness * (q[3] - q[1]) + b.joint_damping * (qd[3] - qd[1])
     cp1 = jnp.cos(q[1])
@@ -165,9 +169,15 @@ def evaluate(t, y, params, fx: Fixed) -> Evaluation:
             Q2p - (Ctp * x_t + Cpp * x_p),
         )
         qdd = ((Q1t - Ctt * q2t - Ctp * q2p) / D1t, (Q1p - Cpt * q2t - Cpp * q2p) / D1p, q2t, q2p)
+
+    # Hoist cable tension: the axial part of the cable's pull on the whole pendulum,
+    # T e1 = F_lines + F_ops + sum_k m_k (g_eff,k - p_k''), k = ASPD, SBP.
+    a1 = vec.add(vec.scale(L1, vec.add(vec.scale(qdd[0], e1t), vec.scale(qdd[1], e1p))), L1h1)
+    a2 = vec.add(a1, vec.scale(L2, vec.total([vec.scale(qdd[2], e2t), vec.scale(qdd[3], e2p), h2])))
+    pull = vec.total([f_lines, f_tip, vec.scale(b.m1, vec.sub(g1, a1)), vec.scale(b.m2, vec.sub(g2, a2))])
     return Evaluation(
         jnp.stack(qdd), jnp.stack(t_cmd), jnp.stack(t_app), jnp.stack(o_cmd), jnp.stack(o_app),
-        vec.array(p1), vec.array(tip), fm.ship,
+        vec.array(p1), vec.array(tip), fm.ship, vec.dot(e1, pull),
     )
 
 

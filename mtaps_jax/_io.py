@@ -30,6 +30,9 @@ def atomic_write(path, data: str | bytes, *, force: bool = False) -> Path:
     try:
         with os.fdopen(fd, mode) as f:
             f.write(data)
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)  # as an ordinary new file, not mkstemp's 0600
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
@@ -117,9 +120,9 @@ def trajectory_metadata(params, *, preset, sea, control, y0, solver, save_rate) 
 def write_trajectory(path, traj, metadata: dict, *, force: bool = False) -> tuple[Path, Path]:
     """Write the CSV and its sidecar `<path>.json` (both atomically)."""
     path = Path(path)
-    meta_path = path.with_suffix(path.suffix + ".json") if path.suffix != ".json" else path
+    meta_path = path.with_name(path.name + ".json")
     if meta_path.exists() and not force:
         raise ParameterError(f"{meta_path} exists; pass --force (force=True) to overwrite it")
     csv = atomic_write(path, trajectory_csv(traj), force=force)
-    meta = atomic_write(meta_path, json.dumps(metadata, indent=2) + "\n", force=force)
+    meta = atomic_write(meta_path, json.dumps(metadata, indent=2, allow_nan=False) + "\n", force=force)
     return csv, meta

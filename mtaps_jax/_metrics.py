@@ -29,9 +29,15 @@ def amplitude_deg(q):
     return jnp.degrees(w.max(0) - w.min(0)) / 2.0
 
 
+MIN_REFERENCE_AMPLITUDE_DEG = 1e-6
+"""Below this uncontrolled amplitude (a calm sea) a reduction is undefined: NaN."""
+
+
 def reduction_pct(amp_controlled, amp_none):
-    """100 (1 - A_controlled / A_none) per angle, and their mean."""
-    r = 100.0 * (1.0 - amp_controlled / amp_none)
+    """100 (1 - A_controlled / A_none) per angle, and their mean; NaN where the
+    uncontrolled run does not sway (A_none below `MIN_REFERENCE_AMPLITUDE_DEG`)."""
+    ok = amp_none > MIN_REFERENCE_AMPLITUDE_DEG
+    r = jnp.where(ok, 100.0 * (1.0 - amp_controlled / jnp.where(ok, amp_none, 1.0)), jnp.nan)
     return r, r.mean()
 
 
@@ -69,7 +75,8 @@ def saturation_pct(traj, band_lo, band_hi, safe_force):
     attached = jnp.any(cmd != 0.0, axis=-1)
     tension = attached & jnp.any((cmd < band_lo - 1e-9) | (cmd > band_hi + 1e-9), axis=-1)
     operator = jnp.any(traj.operator_cmd > safe_force + 1e-9, axis=-1)
-    return 100.0 * tension.mean(), 100.0 * operator.mean()
+    dtype = traj.t.dtype  # a boolean mean would be float32
+    return 100.0 * tension.astype(dtype).mean(), 100.0 * operator.astype(dtype).mean()
 
 
 def hull_area(points) -> float:
@@ -123,7 +130,7 @@ def summary(params, traj, none_traj=None) -> dict:
     }
     if none_traj is not None:
         red, mean = reduction_pct(amp, amplitude_deg(none_traj.q))
-        out["reduction_pct"] = {**dict(zip(ANGLES, map(float, red))), "mean": float(mean)}
+        out["reduction_pct"] = {**dict(zip(ANGLES, map(_none_if_nan, red))), "mean": _none_if_nan(mean)}
     peak_op = np.asarray(traj.operator).max(0)
     out.update(
         settling_time_s=_none_if_nan(settling_time(traj.t, traj.q)),

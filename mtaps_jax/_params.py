@@ -55,8 +55,8 @@ class Bodies(eqx.Module):
     m1: Float[Array, ""]  # kg, ASPD mass, concentrated at the joint P1
     m2: Float[Array, ""]  # kg, SBP mass
     L1: Float[Array, ""]  # m, hoist cable length D to P1
-    sbp_length: Float[Array, ""]  # m, SBP length l; its lower tip is at P1 + l e2
-    L2: Float[Array, ""]  # m, P1 to the SBP's centre of mass (l/2 for a uniform beam)
+    sbp_length: Float[Array, ""]  # m, SBP length l (a uniform beam)
+    L2: Float[Array, ""]  # m, P1 to the SBP's centre of mass (l/2: hung by its end); lower tip at L2 + l/2
     joint_stiffness: Float[Array, ""]  # N m/rad, on (theta2 - theta1, psi2 - psi1)
     joint_damping: Float[Array, ""]  # N m s/rad, on the relative rates
     cable_damping: Float[Array, ""]  # N m s/rad, viscous damping of the cable's swing at D
@@ -65,6 +65,11 @@ class Bodies(eqx.Module):
     def inertia(self) -> Float[Array, ""]:
         """kg m^2, the SBP's moment of inertia about its centre of mass, m2 l^2 / 12."""
         return self.m2 * self.sbp_length**2 / 12.0
+
+    @property
+    def tip_distance(self) -> Float[Array, ""]:
+        """m, from the joint P1 to the SBP's lower tip along its axis, L2 + l/2."""
+        return self.L2 + 0.5 * self.sbp_length
 
 
 class Taglines(eqx.Module):
@@ -94,6 +99,7 @@ class Operators(eqx.Module):
     safe_force: Float[Array, ""]  # N, cap on each operator's pull (Eq. 32 over a safety factor)
     hand_in: Float[Array, "3"]  # m, in-plane operator's hands, ship frame
     hand_out: Float[Array, "3"]  # m, out-of-plane operator's hands, ship frame
+    attach_from_tip: Float[Array, ""]  # m, the hand lines' attachment on the SBP, above its lower tip
 
 
 class Params(eqx.Module):
@@ -199,6 +205,7 @@ _SPECS = [
     ("delta_ix", "operators.taut_in", None, "N", "nonneg", "in-plane operator's taut tension"),
     ("delta_oy", "operators.taut_out", None, "N", "nonneg", "out-of-plane operator's taut tension"),
     ("safe_force", "operators.safe_force", None, "N", "positive", "cap on an operator's pull"),
+    ("attach_from_tip", "operators.attach_from_tip", None, "m", "nonneg", "hand lines' attachment above the SBP's tip"),
 ] + [
     (f"hand_{who}_{ax}", f"operators.hand_{who}", i, "m", "real", f"{who}-plane operator's hands, ship {ax}")
     for who in ("in", "out")
@@ -214,8 +221,8 @@ PARAMETERS: dict[str, ParamSpec] = {s[0]: ParamSpec(*s) for s in _SPECS}
 _RANGES = {
     "positive": ("> 0", lambda v: v > 0),
     "nonneg": (">= 0", lambda v: v >= 0),
-    "flag": ("0 or 1", lambda v: v in (0.0, 1.0)),
-    "real": ("finite", lambda v: True),
+    "flag": ("0 or 1", lambda v: (v == 0) | (v == 1)),
+    "real": ("finite", lambda v: v == v),
 }
 
 
@@ -231,7 +238,8 @@ def set_param(params: Params, name: str, value: float, *, edge_units: bool = Tru
     """Return `params` with parameter `name` set to `value`.
 
     `value` is in the edge units of `PARAMETERS[name]` (degrees for angles) unless
-    `edge_units=False`. `F_s` and `delta` set all four lines at once.
+    `edge_units=False`. `F_s` and `delta` set all four lines at once. Setting
+    `sbp_length` of a uniform beam hung by its end (L2 = l/2) keeps it so (L2 follows).
     """
     if name in ("F_s", "delta"):
         for n in LINE_NAMES:
@@ -239,9 +247,11 @@ def set_param(params: Params, name: str, value: float, *, edge_units: bool = Tru
         return params
     spec = _resolve(name)
     v = spec.from_edge(float(value)) if edge_units else float(value)
+    if name == "sbp_length" and np.allclose(np.asarray(params.bodies.L2), 0.5 * np.asarray(params.bodies.sbp_length)):
+        params = eqx.tree_at(lambda p: p.bodies.L2, params, jnp.asarray(0.5 * v, dtype=params.bodies.L2.dtype))
     where = lambda p: _getpath(p, spec.path)  # noqa: E731
     leaf = where(params)
-    new = jnp.asarray(v, dtype=leaf.dtype) if spec.index is None else leaf.at[spec.index].set(v)
+    new = jnp.asarray(v, dtype=leaf.dtype) if spec.index is None else leaf.at[..., spec.index].set(v)
     return eqx.tree_at(where, params, new)
 
 
@@ -257,45 +267,110 @@ def _is_concrete(tree) -> bool:
     return not any(isinstance(x, jax.core.Tracer) for x in jax.tree_util.tree_leaves(tree))
 
 
+def _values(spec: ParamSpec, params: Params, xp=np):
+    leaf = xp.asarray(_getpath(params, spec.path))
+    return leaf if spec.index is None else leaf[..., spec.index]
+
+
+def _where(bad, batch_shape) -> str:
+    if not batch_shape:
+        return ""
+    idx = tuple(int(i) for i in np.argwhere(np.broadcast_to(bad, batch_shape))[0])
+    return f" (batch element {idx[0] if len(idx) == 1 else idx})"
+
+
+def line_sides_at_rest(params: Params, xp=jnp):
+    """Each line's direction cosine on its axis with the ASPD at rest (angles zero):
+    positive when the line is on the side from which it resists the sway (F ahead of
+    P1 along x2, K behind it, N on the -y2 side, S on the +y2 side). Shape (..., 4)."""
+    from ._kinematics import hoist_outlet, tagline_outlets
+
+    c = params.crane
+    D = hoist_outlet(c)  # (3, ...)
+    out = tagline_outlets(c)  # (4, 3, ...)
+    p1 = D - xp.stack([0 * D[0], 0 * D[0], 0 * D[0] + 1.0]) * params.bodies.L1
+    r = out - p1[None]
+    n = r / xp.sqrt((r * r).sum(1, keepdims=True))
+    return xp.stack([n[0, 0], -n[1, 1], n[2, 1], -n[3, 0]], axis=-1)
+
+
 def check_params(params: Params) -> Params:
     """Raise `ParameterError` naming the first parameter outside its accepted range.
 
     Also checks what no single range can: the band of Eq. 25 must not reach below zero
-    (a tagline cannot push), L2 must lie on the SBP, and the sea's periods must be
-    positive. Does nothing on traced values (inside `jit`), so call it before compiling;
-    `simulate` does so when its arguments are concrete. Returns `params`.
+    (a tagline cannot push), L2 must lie on the SBP, each tagline's outlet must lie on
+    the side of the ASPD from which it resists the sway, and the sea's periods must be
+    positive. Works on a single `Params` or a stacked batch (naming the first bad
+    element). Does nothing on traced values (inside `jit`): call it before compiling;
+    `simulate` does so when its arguments are concrete, and checks the ranges again
+    at run time (`range_violation`) when they are traced. Returns `params`.
     """
     if not _is_concrete(params):
         return params
+    batch = np.shape(params.bodies.m1)
     for leaf_path, leaf in jax.tree_util.tree_leaves_with_path(params):
-        if not np.all(np.isfinite(np.asarray(leaf))):
+        a = np.asarray(leaf)
+        if not np.all(np.isfinite(a)):
             where = jax.tree_util.keystr(leaf_path)
-            raise ParameterError(f"parameter {where} is not finite ({np.asarray(leaf)}); give a finite value")
-    if np.ndim(params.bodies.m1) != 0:
-        return params  # a batch of parameters: checked element-wise by the caller
-    for spec in PARAMETERS.values():
-        v = float(spec.get(params))
-        text, ok = _RANGES[spec.kind]
-        if not ok(v):
             raise ParameterError(
-                f"parameter {spec.name} = {spec.to_edge(v):g} {spec.unit} is out of range; "
+                f"parameter {where} is not finite ({np.count_nonzero(~np.isfinite(a))} of {a.size} "
+                "values are NaN or infinite); give finite values"
+            )
+    for spec in PARAMETERS.values():
+        v = _values(spec, params)
+        text, ok = _RANGES[spec.kind]
+        bad = ~ok(v)
+        if np.any(bad):
+            first = float(np.asarray(v)[np.unravel_index(np.argmax(bad), np.shape(v))]) if np.ndim(v) else float(v)
+            raise ParameterError(
+                f"parameter {spec.name} = {spec.to_edge(first):g} {spec.unit} is out of range{_where(bad, batch)}; "
                 f"it must be {text} ({spec.doc})"
             )
     tl = params.taglines
+    fs, dl = np.asarray(tl.pretension), np.asarray(tl.threshold)
     for i, n in enumerate(LINE_NAMES):
-        fs, d = float(tl.pretension[i]), float(tl.threshold[i])
-        if d > fs:
+        bad = dl[..., i] > fs[..., i]
+        if np.any(bad):
+            k = np.unravel_index(np.argmax(bad), bad.shape) if bad.ndim else ()
             raise ParameterError(
-                f"tension band of line {n} is inverted: delta_{n} = {d:g} N exceeds F_s_{n} = {fs:g} N, "
-                f"so its lower bound F_s - delta would be negative; use 0 <= delta_{n} <= F_s_{n}"
+                f"tension band of line {n} is inverted{_where(bad, batch)}: delta_{n} = {dl[..., i][k]:g} N "
+                f"exceeds F_s_{n} = {fs[..., i][k]:g} N, so its lower bound F_s - delta would be negative; "
+                f"use 0 <= delta_{n} <= F_s_{n}"
             )
     b = params.bodies
-    if float(b.L2) > float(b.sbp_length):
+    bad = np.asarray(b.L2) > np.asarray(b.sbp_length)
+    if np.any(bad):
         raise ParameterError(
-            f"parameter L2 = {float(b.L2):g} m exceeds sbp_length = {float(b.sbp_length):g} m; "
-            "the centre of mass must lie on the SBP (0 < L2 <= sbp_length)"
+            f"parameter L2 exceeds sbp_length{_where(bad, batch)}; the centre of mass must lie "
+            "within the SBP's length below the joint (0 < L2 <= sbp_length)"
         )
+    bad = np.asarray(params.operators.attach_from_tip) > np.asarray(b.sbp_length)
+    if np.any(bad):
+        raise ParameterError(
+            f"parameter attach_from_tip exceeds sbp_length{_where(bad, batch)}; the hand lines "
+            "attach on the SBP (0 <= attach_from_tip <= sbp_length)"
+        )
+    sides = np.asarray(line_sides_at_rest(params))
+    for i, n in enumerate(LINE_NAMES):
+        bad = sides[..., i] <= 0
+        if np.any(bad):
+            where = {"F": "ahead of (+x2)", "K": "behind (-x2)", "N": "on the -y2 side of", "S": "on the +y2 side of"}[n]
+            raise ParameterError(
+                f"tagline outlet {n} is on the wrong side of the ASPD at rest{_where(bad, batch)}: it must lie "
+                f"{where} P1 to resist the sway; change the crane geometry (L_OK, L_OE, L_EF, beta1, "
+                "L_HM, L_MN, theta2y) or L1"
+            )
     params.sea.check()
     return params
 
 
+def range_violation(params: Params):
+    """A traced boolean: True when any parameter is outside its range or a band is
+    inverted (the run-time counterpart of `check_params`, for use under `jit`)."""
+    bad = jnp.zeros((), dtype=bool)
+    for spec in PARAMETERS.values():
+        bad = bad | jnp.any(~_RANGES[spec.kind][1](_values(spec, params, jnp)))
+    bad = bad | jnp.any(params.taglines.threshold > params.taglines.pretension)
+    bad = bad | jnp.any(params.bodies.L2 > params.bodies.sbp_length)
+    bad = bad | jnp.any(params.operators.attach_from_tip > params.bodies.sbp_length)
+    return bad | jnp.any(line_sides_at_rest(params) <= 0)

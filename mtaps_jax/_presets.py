@@ -51,7 +51,7 @@ def _preset_values(name):
             joint_damping=2.56e3,  # (assumed) Froude-scaled by 4^4.5
             cable_damping=51.2,  # (assumed) Froude-scaled by 4^4.5
         )
-        gains = dict(K=6.4e4, B=4.8e3)  # (assumed) the prototype's, Froude-scaled
+        gains = dict(K=6.4e4, B=4.8e3)  # (assumed) see docs/presets.md
         ops = dict(Ki=0.5, Ko=0.5, taut=20.0, reach=4.0)  # (assumed)
     elif name == "prototype":
         crane = dict(
@@ -91,7 +91,7 @@ def preset(name: str = "prototype", sea: str = "stewart-table2", control: str = 
     )
     # Operators' hands: `reach` m from the SBP's tip at rest, on the sides where Eq. 26
     # damps (in-plane on +x2, out-of-plane on -y2), their lines rising 10 deg to the tip.
-    tip0 = hoist_outlet(crane) - jnp.array([0.0, 0.0, bodies_v["L1"] + bodies_v["sbp_length"]])
+    tip0 = hoist_outlet(crane) - jnp.array([0.0, 0.0, bodies_v["L1"] + bodies_v["L2"] + 0.5 * bodies_v["sbp_length"]])
     th = math.radians(PULL_ANGLE_DEG)
     r = ops["reach"]
     hand_in = crane_to_ship(crane, tip0 + r * jnp.array([math.cos(th), 0.0, -math.sin(th)]))
@@ -99,6 +99,7 @@ def preset(name: str = "prototype", sea: str = "stewart-table2", control: str = 
     operators = dict(
         enabled=0.0, Ki=ops["Ki"], Ko=ops["Ko"], taut_in=ops["taut"], taut_out=ops["taut"],
         safe_force=safety()["safe_force_N"], hand_in=hand_in, hand_out=hand_out,
+        attach_from_tip=0.0,  # (assumed) at the SBP's lower end, as in Fig. 2
     )
     p = as_params(
         crane=crane,

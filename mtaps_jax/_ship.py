@@ -78,8 +78,8 @@ def sinusoids(roll=(), pitch=(), heave=()) -> ShipMotion:
 class SampledMotion(eqx.Module):
     """A sampled record of roll, pitch (rad) and heave (m), as a natural cubic spline.
 
-    Outside the record the motion is held at its end values' spline extrapolation;
-    keep simulations within `[times[0], times[-1]]`.
+    Outside the record the motion is held at its end values (zero rates);
+    `simulate` refuses runs that leave the record.
     """
 
     times: Float[Array, " n"]  # s, strictly increasing
@@ -88,6 +88,8 @@ class SampledMotion(eqx.Module):
 
     def motion(self, t):
         ts, y, M = self.times, self.values, self.curvature
+        inside = (t >= ts[0]) & (t <= ts[-1])
+        t = jnp.clip(t, ts[0], ts[-1])
         i = jnp.clip(jnp.searchsorted(ts, t, side="right") - 1, 0, ts.shape[0] - 2)
         t0, t1 = ts[i], ts[i + 1]
         h = t1 - t0
@@ -98,7 +100,7 @@ class SampledMotion(eqx.Module):
         x = (M0 * a**3 + M1 * b**3) / (6.0 * h) + c0 * a + c1 * b
         xd = (-M0 * a**2 + M1 * b**2) / (2.0 * h) - c0 + c1
         xdd = (M0 * a + M1 * b) / h
-        return x, xd, xdd
+        return x, jnp.where(inside, xd, 0.0), jnp.where(inside, xdd, 0.0)
 
     def check(self):
         from ._params import ParameterError
@@ -109,16 +111,19 @@ class SampledMotion(eqx.Module):
 
 def sampled(times, roll, pitch, heave=None) -> SampledMotion:
     """Natural cubic spline through a record (times in s, roll and pitch in rad, heave in m)."""
+    from ._params import ParameterError
+
     t = np.asarray(times, dtype=float)
     if t.ndim != 1 or t.size < 4:
-        from ._params import ParameterError
-
         raise ParameterError("sampled ship motion needs at least 4 samples in a 1-D time array")
-    if np.any(np.diff(t) <= 0):
-        from ._params import ParameterError
-
-        raise ParameterError("sampled ship motion: times must be strictly increasing")
+    if not np.all(np.isfinite(t)) or np.any(np.diff(t) <= 0):
+        raise ParameterError("sampled ship motion: times must be finite and strictly increasing")
     heave = np.zeros_like(t) if heave is None else heave
+    for name, v in (("roll", roll), ("pitch", pitch), ("heave", heave)):
+        if np.shape(v) != t.shape:
+            raise ParameterError(f"sampled ship motion: {name} has shape {np.shape(v)}, times {t.shape}; give one value per time")
+        if not np.all(np.isfinite(v)):
+            raise ParameterError(f"sampled ship motion: {name} has non-finite values")
     y = np.stack([np.asarray(v, dtype=float) for v in (roll, pitch, heave)])
     h = np.diff(t)
     n = t.size

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import diffrax
 import equinox as eqx
 import jax
@@ -10,7 +12,8 @@ import numpy as np
 from jaxtyping import Array, Float
 
 from ._dynamics import evaluate, fixed, vector_field
-from ._params import ParameterError, check_params
+from ._params import ParameterError, _is_concrete, check_params, range_violation
+from ._ship import SampledMotion
 
 _SOLVERS = {
     "tsit5": diffrax.Tsit5,
@@ -26,7 +29,8 @@ _ADJOINTS = {
 
 
 class SolverConfig(eqx.Module):
-    """How to integrate: all fields are static (changing one recompiles).
+    """How to integrate: the solver, step limit and adjoint are static (changing one
+    recompiles); the tolerances are traced.
 
     `solver` is one of tsit5 (default), dopri5, dopri8 or kvaerno5 (implicit, for a very
     stiff joint); `adjoint` is recursive (reverse mode, checkpointed), direct or forward
@@ -34,8 +38,8 @@ class SolverConfig(eqx.Module):
     """
 
     solver: str = eqx.field(static=True, default="tsit5")
-    rtol: float = eqx.field(static=True, default=1e-6)
-    atol: float = eqx.field(static=True, default=1e-8)
+    rtol: float = 1e-6  # traced: changing a tolerance does not recompile
+    atol: float = 1e-8
     max_steps: int = eqx.field(static=True, default=100_000)
     adjoint: str = eqx.field(static=True, default="recursive")
 
@@ -44,6 +48,8 @@ class SolverConfig(eqx.Module):
             raise ParameterError(f"unknown solver {self.solver!r}; choose from {sorted(_SOLVERS)}")
         if self.adjoint not in _ADJOINTS:
             raise ParameterError(f"unknown adjoint {self.adjoint!r}; choose from {sorted(_ADJOINTS)}")
+        if not (isinstance(self.rtol, (int, float)) and isinstance(self.atol, (int, float))):
+            return  # traced tolerances, checked when they were built
         if not (self.rtol > 0 and self.atol > 0):
             raise ParameterError(f"rtol and atol must be > 0, got {self.rtol}, {self.atol}")
         if not self.max_steps >= 1:
@@ -63,6 +69,7 @@ class Trajectory(eqx.Module):
     aspd: Float[Array, "n 3"]  # m, ASPD (P1) position, crane frame
     tip: Float[Array, "n 3"]  # m, SBP's lower tip, crane frame
     ship: Float[Array, "n 3"]  # roll rad, pitch rad, heave m
+    cable_tension: Float[Array, " n"]  # N, hoist cable (positive: taut; a slack cable is outside the model)
     num_steps: Array  # accepted and rejected solver steps
 
     @property
@@ -76,14 +83,26 @@ def initial_state(theta1=0.0, psi1=0.0, theta2=0.0, psi2=0.0, rates=(0.0, 0.0, 0
     return jnp.array([theta1, psi1, theta2, psi2, *rates], dtype=float)
 
 
+MIN_SAMPLES = 7
+"""Fewest save times: the metrics need at least two samples in the last third."""
+MAX_SAMPLES = 10_000_000
+
+
 def save_times(duration: float, rate: float = 10.0):
     """Uniform save times over [0, duration] at `rate` Hz (both ends included)."""
-    if not duration > 0:
-        raise ParameterError(f"duration must be > 0 s, got {duration}")
-    if not rate > 0:
-        raise ParameterError(f"save rate must be > 0 Hz, got {rate}")
+    if not (math.isfinite(duration) and duration > 0):
+        raise ParameterError(f"duration must be finite and > 0 s, got {duration}")
+    if not (math.isfinite(rate) and rate > 0):
+        raise ParameterError(f"save rate must be finite and > 0 Hz, got {rate}")
     n = int(round(duration * rate)) + 1
-    return jnp.linspace(0.0, duration, max(n, 2))
+    if n < MIN_SAMPLES:
+        raise ParameterError(
+            f"{duration:g} s at {rate:g} Hz gives {n} samples; use at least {MIN_SAMPLES} "
+            "(a longer duration or a higher save rate)"
+        )
+    if n > MAX_SAMPLES:
+        raise ParameterError(f"{duration:g} s at {rate:g} Hz gives {n} samples, more than {MAX_SAMPLES}; lower the save rate")
+    return jnp.linspace(0.0, duration, n)
 
 
 _FAILED = (
@@ -96,6 +115,35 @@ _NONFINITE = (
     "mtaps_jax: the solution contains non-finite values; the state diverged. Check the "
     "gains and parameters, or tighten rtol/atol."
 )
+_OUT_OF_RANGE = (
+    "mtaps_jax: a parameter is out of its range (a mass or length <= 0, a negative gain "
+    "or damping, an inverted tension band, or a tagline outlet on the wrong side of the "
+    "ASPD); call mtaps_jax.check_params on the concrete parameters to see which."
+)
+
+
+def _check_times(params, ts):
+    """Concrete checks of the save times against each other and the sea's record."""
+    t = np.asarray(ts)
+    if not np.all(np.isfinite(t)):
+        raise ParameterError("ts must be finite")
+    if np.any(np.diff(t) <= 0):
+        raise ParameterError("ts must be strictly increasing")
+    sea = params.sea
+    if isinstance(sea, SampledMotion) and not isinstance(sea.times, jax.core.Tracer):
+        lo, hi = float(np.min(sea.times)), float(np.max(sea.times))
+        if t[0] < lo - 1e-12 or t[-1] > hi + 1e-12:
+            raise ParameterError(
+                f"the run [{t[0]:g}, {t[-1]:g}] s leaves the ship-motion record [{lo:g}, {hi:g}] s; "
+                "shorten the run or give a longer record"
+            )
+
+
+def _rigid_field(t, z, args):
+    """The rigid clamp's vector field on its own state (theta, psi, their rates)."""
+    y = jnp.stack([z[0], z[1], z[0], z[1], z[2], z[3], z[2], z[3]])
+    dy = vector_field(t, y, args)
+    return jnp.stack([dy[0], dy[1], dy[4], dy[5]])
 
 
 def simulate(params, ts, y0=None, *, solver: SolverConfig = SolverConfig()) -> Trajectory:
@@ -114,25 +162,38 @@ def simulate(params, ts, y0=None, *, solver: SolverConfig = SolverConfig()) -> T
     """
     check_params(params)
     ts = jnp.asarray(ts, dtype=float)
+    if ts.ndim != 1 or ts.shape[0] < 2:
+        raise ParameterError(f"ts must be a 1-D array of at least 2 times, got shape {ts.shape}")
+    if not isinstance(ts, jax.core.Tracer):
+        _check_times(params, ts)
     if y0 is None:
         y0 = jnp.zeros(8, dtype=ts.dtype)
     y0 = jnp.asarray(y0, dtype=ts.dtype)
     if y0.shape != (8,):
         raise ParameterError(f"y0 must have shape (8,), got {y0.shape}")
-    if not isinstance(y0, jax.core.Tracer) and not np.all(np.isfinite(np.asarray(y0))):
-        raise ParameterError(f"y0 must be finite, got {np.asarray(y0).tolist()}")
-    if ts.ndim != 1 or ts.shape[0] < 2:
-        raise ParameterError(f"ts must be a 1-D array of at least 2 times, got shape {ts.shape}")
-    if params.rigid_clamp:  # the clamp holds the SBP on the cable's angles
-        y0 = y0.at[2:4].set(y0[0:2]).at[6:8].set(y0[4:6])
+    if not isinstance(y0, jax.core.Tracer):
+        a = np.asarray(y0)
+        if not np.all(np.isfinite(a)):
+            raise ParameterError(f"y0 must be finite, got {a.tolist()}")
+        if params.rigid_clamp and not (np.allclose(a[2:4], a[0:2]) and np.allclose(a[6:8], a[4:6])):
+            raise ParameterError(
+                "with rigid_clamp the SBP follows the cable: y0 needs theta2 = theta1, psi2 = psi1 "
+                f"and equal rates, got {a.tolist()}"
+            )
     fx = fixed(params)
+    if not _is_concrete(params):
+        y0 = eqx.error_if(y0, range_violation(params), _OUT_OF_RANGE)
+    if params.rigid_clamp:  # two coordinates: the SBP on the cable's angles
+        term, z0 = diffrax.ODETerm(_rigid_field), jnp.stack([y0[0], y0[1], y0[4], y0[5]])
+    else:
+        term, z0 = diffrax.ODETerm(vector_field), y0
     sol = diffrax.diffeqsolve(
-        diffrax.ODETerm(vector_field),
+        term,
         _SOLVERS[solver.solver](),
         ts[0],
         ts[-1],
         None,
-        y0,
+        z0,
         args=(params, fx),
         saveat=diffrax.SaveAt(ts=ts),
         stepsize_controller=diffrax.PIDController(rtol=solver.rtol, atol=solver.atol),
@@ -142,6 +203,8 @@ def simulate(params, ts, y0=None, *, solver: SolverConfig = SolverConfig()) -> T
     )
     ys = eqx.error_if(sol.ys, sol.result != diffrax.RESULTS.successful, _FAILED)
     ys = eqx.error_if(ys, ~jnp.all(jnp.isfinite(ys)), _NONFINITE)
+    if params.rigid_clamp:
+        ys = jnp.concatenate([ys[:, :2], ys[:, :2], ys[:, 2:], ys[:, 2:]], axis=1)
     ev = jax.vmap(lambda t, y: evaluate(t, y, params, fx))(ts, ys)
     return Trajectory(
         t=ts,
@@ -154,5 +217,6 @@ def simulate(params, ts, y0=None, *, solver: SolverConfig = SolverConfig()) -> T
         aspd=ev.aspd,
         tip=ev.tip,
         ship=ev.ship,
+        cable_tension=ev.cable_tension,
         num_steps=sol.stats["num_steps"],
     )

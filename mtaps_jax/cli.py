@@ -10,6 +10,7 @@ import argparse
 import dataclasses
 import functools
 import json
+import logging
 import math
 import os
 import sys
@@ -19,6 +20,11 @@ from ._params import PARAMETERS, ParameterError
 
 EXIT_BAD_INPUT = 2
 EXIT_SOLVE_FAILED = 3
+
+
+def _dumps(obj) -> str:
+    """Strict JSON: a NaN or infinity is a bug upstream (missing values are null)."""
+    return json.dumps(obj, indent=2, allow_nan=False)
 
 
 def _enable_compilation_cache():
@@ -113,7 +119,7 @@ def _batch_simulate():
     def run(batch, ts, y0, solver):
         return jax.vmap(lambda p: simulate(p, ts, y0, solver=solver))(batch)
 
-    return jax.jit(run, static_argnums=3)
+    return jax.jit(run)
 
 
 def cmd_simulate(args) -> int:
@@ -161,7 +167,7 @@ def cmd_simulate(args) -> int:
         title = f"{args.preset}, sea {args.sea}"
         atomic_write(args.plot, time_histories_png(named, title), force=args.force)
     if args.json:
-        print(json.dumps(result, indent=2))
+        print(_dumps(result))
     else:
         _print_summary(result)
     return 0
@@ -226,9 +232,9 @@ def cmd_batch_eval(args) -> int:
     }
     if outputs:
         atomic_write(outputs[0], _records_csv(records), force=args.force)
-        atomic_write(outputs[1], json.dumps(doc, indent=2) + "\n", force=args.force)
+        atomic_write(outputs[1], _dumps(doc) + "\n", force=args.force)
     if args.json:
-        print(json.dumps(doc, indent=2))
+        print(_dumps(doc))
     elif not outputs:
         print(_records_csv(records), end="")
     return 0
@@ -252,7 +258,7 @@ def cmd_params(args) -> int:
 
     table = param_table(_build_params(args))
     if args.json:
-        print(json.dumps({"schema_version": 1, "preset": args.preset, "parameters": table}, indent=2))
+        print(_dumps({"schema_version": 1, "preset": args.preset, "parameters": table}))
     else:
         for name, row in table.items():
             print(f"{name:16s} {row['value']:14.6g} {row['unit']:10s} {row['doc']}")
@@ -265,7 +271,7 @@ def cmd_safety(args) -> int:
     overrides = {k: v for k, v in vars(args).items() if k in _SAFETY_OPTIONS and v is not None}
     result = safety(**overrides)
     if args.json:
-        print(json.dumps(result, indent=2))
+        print(_dumps(result))
     else:
         for k, v in result.items():
             print(f"{k:16s} {v:.1f}")
@@ -337,6 +343,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
+    # A solver failure raises through a JAX callback, which also logs its traceback;
+    # the command reports the failure itself, in one line.
+    logging.getLogger("jax._src.callback").setLevel(logging.CRITICAL)
     try:
         return args.func(args)
     except ParameterError as err:

@@ -23,7 +23,8 @@ def _e(th, ps):
     return jnp.array([jnp.cos(ps) * jnp.sin(th), -jnp.sin(ps), -jnp.cos(ps) * jnp.cos(th)])
 
 
-# Gauss-Legendre nodes integrate the rod's kinetic energy (quadratic in s) exactly.
+# Gauss-Legendre nodes integrate the rod's kinetic energy (quadratic in s) and its
+# potential energy (linear in s) exactly.
 _NODES, _WEIGHTS = (
     jnp.array([-0.7745966692414834, 0.0, 0.7745966692414834]),
     jnp.array([5.0 / 9.0, 8.0 / 9.0, 5.0 / 9.0]),
@@ -36,15 +37,15 @@ def lagrangian(params, t, q, qd):
 
     def points(q, t):
         p1 = D + b.L1 * _e(q[0], q[1])
-        s = 0.5 * b.sbp_length * (_NODES + 1.0)  # along the rod from P1
+        # the beam spans L2 -+ l/2 along its axis from P1
+        s = b.L2 + 0.5 * b.sbp_length * _NODES
         rod = p1[None, :] + s[:, None] * _e(q[2], q[3])[None, :]
         return _earth(params, t, p1), jax.vmap(lambda p: _earth(params, t, p))(rod)
 
     (r1, rod), (v1, vrod) = jax.jvp(points, (q, t), (qd, jnp.ones_like(t)))
     w = 0.5 * b.sbp_length * _WEIGHTS * (b.m2 / b.sbp_length)  # kg per node
     kinetic = 0.5 * b.m1 * v1 @ v1 + 0.5 * jnp.sum(w * jnp.sum(vrod**2, axis=1))
-    cm = r1 + b.L2 * (rod[-1] - r1) / (0.5 * b.sbp_length * (_NODES[-1] + 1.0))
-    potential = params.g * (b.m1 * r1[2] + b.m2 * cm[2])
+    potential = params.g * (b.m1 * r1[2] + jnp.sum(w * rod[:, 2]))
     rel = q[2:] - q[:2]
     potential = potential + 0.5 * b.joint_stiffness * rel @ rel
     return kinetic - potential
@@ -55,10 +56,11 @@ def generalised_forces(params, t, q, qd):
     b = params.bodies
     fx = m.fixed(params)
     p1_of = lambda q: fx.D + b.L1 * _e(q[0], q[1])  # noqa: E731
-    tip_of = lambda q: p1_of(q) + b.sbp_length * _e(q[2], q[3])  # noqa: E731
+    reach = b.L2 + 0.5 * b.sbp_length - params.operators.attach_from_tip
+    attach_of = lambda q: p1_of(q) + reach * _e(q[2], q[3])  # noqa: E731
     tl = m.tagline_law(params.taglines, fx.outlets, p1_of(q), q, qd, params.smooth, params.sharpness)
-    op = m.operator_law(params.operators, fx.hands, tip_of(q), qd, b.m2, params.g, params.smooth, params.sharpness)
-    Q = jax.jacfwd(p1_of)(q).T @ tl.force + jax.jacfwd(tip_of)(q).T @ op.force
+    op = m.operator_law(params.operators, fx.hands, attach_of(q), qd, b.m2, params.g, params.smooth, params.sharpness)
+    Q = jax.jacfwd(p1_of)(q).T @ tl.force + jax.jacfwd(attach_of)(q).T @ op.force
     # Rayleigh dissipation: joint on relative rates, cable on |d e1/dt|^2.
     def rayleigh(qd):
         de1 = jax.jvp(lambda q: _e(q[0], q[1]), (q,), (qd,))[1]

@@ -119,21 +119,55 @@ def test_smooth_law_converges_to_exact():
     assert all(a > SMOOTH_DECADE * b for a, b in zip(errors, errors[1:]))
 
 
+def _equilibrium(p):
+    """The static equilibrium (Newton on q_ddot(q, 0) = 0) and its energy."""
+    fx = fixed(p)
+    qdd = lambda q: m.evaluate(0.0, jnp.concatenate([q, jnp.zeros(4)]), p, fx).qdd  # noqa: E731
+    q = jnp.zeros(4)
+    for _ in range(20):
+        q = q - jnp.linalg.solve(jax.jacfwd(qdd)(q), qdd(q))
+    assert float(jnp.max(jnp.abs(qdd(q)))) < 1e-12
+    return q, float(m.energy(0.0, jnp.concatenate([q, jnp.zeros(4)]), p, tagline_potential=True))
+
+
+DAMPED_FRACTION = 0.1  # the swing energy left after 20 s of the default B (about 6 periods)
+
+
 def test_allocation_damps_a_free_swing():
     """In a calm sea with no other damping, the MTAPS removes a free swing's energy
     (counting the lines' minimum tensions as a potential, which they are)."""
     p = m.preset("prototype", "calm", "mtaps")
     for k in ("joint_damping", "cable_damping", "K"):
         p = m.set_param(p, k, 0.0)
+    _, E_rest = _equilibrium(p)
     y0 = m.initial_sway_deg(theta1=5.0, psi1=3.0, theta2=5.0, psi2=3.0)
     ts = jnp.linspace(0.0, 20.0, 201)
     tr = m.simulate(p, ts, y0, solver=m.SolverConfig(rtol=1e-9, atol=1e-11))
     E = np.asarray(jax.vmap(lambda t, y: m.energy(t, y, p, tagline_potential=True))(tr.t, tr.y))
-    assert E[-1] - E.min() < 1e-6 * abs(E[0])
-    # the rest state's energy, from a long damped run, is the floor
-    E_rest = E.min()
-    assert (E[-1] - E_rest) < 0.01 * (E[0] - E_rest) or E[-1] < E[0] - 0.9 * (E[0] - E_rest)
-    assert np.all(np.diff(E) < 1e-6 * abs(E[0]))  # never gains energy (solver round-off only)
+    swing = E - E_rest
+    assert swing[0] > 0 and np.all(swing > -1e-9 * abs(E_rest))
+    assert swing[-1] < DAMPED_FRACTION * swing[0]
+    assert np.all(np.diff(E) < 1e-7 * swing[0])  # never gains energy (solver round-off only)
+    # without the law's damping gain the same swing keeps its energy
+    p0 = m.set_param(p, "B", 0.0)
+    tr0 = m.simulate(p0, ts, y0, solver=m.SolverConfig(rtol=1e-9, atol=1e-11))
+    E0 = np.asarray(jax.vmap(lambda t, y: m.energy(t, y, p0, tagline_potential=True))(tr0.t, tr0.y))
+    assert abs(E0[-1] - E0[0]) < 1e-6 * swing[0]
+
+
+def test_a_line_on_the_wrong_side_is_never_raised():
+    """If a large swing carries P1 past an outlet, that line must not pull the sway on."""
+    p = m.preset("prototype", "calm", "mtaps")
+    fx = fixed(p)
+    lo = np.asarray(p.taglines.band[0])
+    for theta in np.radians([-40.0, -30.0]):  # P1 passes behind K (x2 < x_K)
+        y = jnp.array([theta, 0, theta, 0, 20.0, 0, 20.0, 0])  # u > 0 asks K to pull
+        ev = m.evaluate(0.0, y, p, fx)
+        assert float(ev.aspd[0]) < float(fx.outlets[3, 0])
+        assert float(p.taglines.K * theta + p.taglines.B * 20.0) > 0
+        np.testing.assert_allclose(float(ev.tension[3]), lo[3], atol=BAND_TOL)
+    with pytest.raises(m.ParameterError, match="outlet K is on the wrong side"):
+        m.check_params(m.set_param(p, "L_OK", 3.0))
 
 
 def test_operators_damp_the_sbp():

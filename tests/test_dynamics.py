@@ -30,7 +30,9 @@ def _moving(params):
     p = m.set_param(p, "theta2z", 25.0)
     p = m.set_param(p, "Ly", -0.7)
     p = m.set_param(p, "Lx", 0.4)
-    return p
+    # a beam clamped off its end, and the hand lines attached above the tip
+    p = m.set_param(p, "L2", 0.8 * float(p.bodies.sbp_length))
+    return m.set_param(p, "attach_from_tip", 0.1 * float(p.bodies.sbp_length))
 
 
 @pytest.mark.parametrize("name", ["prototype", "full-scale"])
@@ -112,27 +114,34 @@ def test_small_angle_frequencies(name, stiffness):
 SWING_FREQUENCY_RTOL = 2e-3  # spectral peak of a 200 s record, refined by parabolic fit
 
 
+@pytest.mark.parametrize("name", ["prototype", "full-scale"])
 @pytest.mark.parametrize("plane", ["in", "out"])
-def test_free_swing_shows_the_fundamental(plane):
-    """A small free swing started on the first mode's shape oscillates at its frequency."""
-    p = _conservative("prototype")
+@pytest.mark.parametrize("mode", [0, 1])
+def test_free_swing_shows_each_mode(name, plane, mode):
+    """A small free swing started on a mode's shape oscillates at its frequency."""
+    p = _conservative(name)
     fx = fixed(p)
     A = jax.jacfwd(lambda y: m.vector_field(0.0, y, (p, fx)))(jnp.zeros(8))
     idx = [0, 2] if plane == "in" else [1, 3]
-    lam, vec = np.linalg.eig(np.asarray(A)[np.ix_(idx + [i + 4 for i in idx], idx + [i + 4 for i in idx])])
-    k = np.argmin(np.abs(lam.imag) + 1e9 * (lam.imag <= 0))
-    shape = np.real(vec[:2, k] / vec[0, k])
+    sub = idx + [i + 4 for i in idx]
+    lam, vec = np.linalg.eig(np.asarray(A)[np.ix_(sub, sub)])
+    up = np.where(lam.imag > 0)[0]
+    k = up[np.argsort(lam.imag[up])][mode]
+    shape = np.real(vec[:2, k] / vec[np.argmax(np.abs(vec[:2, k])), k])
     y0 = np.zeros(8)
     y0[idx] = np.radians(0.5) * shape
-    ts = jnp.linspace(0.0, 200.0, 8001)
-    tr = m.simulate(p, ts, jnp.asarray(y0), solver=m.SolverConfig(rtol=1e-9, atol=1e-11))
-    x = np.asarray(tr.q[:, idx[0]])
+    expected = _planar_frequencies(p)[mode]
+    T = 200.0 if mode == 0 else 60.0
+    n = int(T * max(20.0, 8 * expected / (2 * np.pi))) + 1
+    ts = jnp.linspace(0.0, T, n)
+    tr = m.simulate(p, ts, jnp.asarray(y0), solver=m.SolverConfig(rtol=1e-9, atol=1e-11, max_steps=400_000))
+    x = np.asarray(tr.q[:, idx[int(np.argmax(np.abs(shape)))]])
     spec = np.abs(np.fft.rfft(x * np.hanning(x.size)))
     i = int(np.argmax(spec[1:])) + 1
     a, b, c = np.log(spec[i - 1 : i + 2])
     peak = i + 0.5 * (a - c) / (a - 2 * b + c)
     f_sim = 2 * np.pi * peak / (ts[-1] - ts[0]) * (x.size - 1) / x.size
-    assert abs(f_sim / _planar_frequencies(p)[0] - 1) < SWING_FREQUENCY_RTOL
+    assert abs(f_sim / expected - 1) < SWING_FREQUENCY_RTOL
 
 
 QUASI_STATIC_TOL_DEG = 0.02  # the inertial terms of a 400 s roll are ~(omega/omega_n)^2 ~ 1e-4
@@ -183,3 +192,28 @@ def test_rigid_clamp_is_the_stiff_joint_limit():
     rigid = m.simulate(dataclasses.replace(p, rigid_clamp=True), ts, y0)
     assert np.max(np.abs(np.degrees(np.asarray(stiff.q - rigid.q)))) < STIFF_LIMIT_TOL_DEG
     assert int(rigid.num_steps) < int(stiff.num_steps) / 5
+
+
+CABLE_RTOL = 1e-12  # closed-form statics and the centripetal force of a rigid swing
+
+
+def test_cable_tension_statics_and_swing():
+    import dataclasses
+
+    # at rest in a calm sea, detached: the weight of ASPD and SBP
+    p = m.preset("prototype", "calm", "none")
+    b = p.bodies
+    W = float((b.m1 + b.m2) * p.g)
+    ev = m.evaluate(0.0, jnp.zeros(8), p, fixed(p))
+    assert float(ev.cable_tension) == pytest.approx(W, rel=CABLE_RTOL)
+    # with the lines at their minimum: less their net upward pull
+    pt = m.with_control(p, "mtaps")
+    ev = m.evaluate(0.0, jnp.zeros(8), pt, fixed(pt))
+    assert float(ev.cable_tension) == pytest.approx(W - float(m.static_tagline_force(pt)[2]), rel=CABLE_RTOL)
+    # a rigid swing passing the bottom at omega: weight plus every mass's centripetal pull
+    pr = dataclasses.replace(p, rigid_clamp=True)
+    w = 0.7
+    y = jnp.array([0.0, 0.0, 0.0, 0.0, w, 0.0, w, 0.0])
+    ev = m.evaluate(0.0, y, pr, fixed(pr))
+    m1, m2, L1, L2 = (float(x) for x in (b.m1, b.m2, b.L1, b.L2))
+    assert float(ev.cable_tension) == pytest.approx(W + w**2 * (m1 * L1 + m2 * (L1 + L2)), rel=CABLE_RTOL)

@@ -141,4 +141,4 @@ def test_trajectory_carries_what_the_issue_lists(prototype):
     q = np.asarray(tr.q[-1])
     D = np.asarray(m.fixed(prototype).D)
     np.testing.assert_allclose(tr.aspd[-1], D + float(b.L1) * e(q[0], q[1]), atol=1e-12)
-    np.testing.assert_allclose(tr.tip[-1], np.asarray(tr.aspd[-1]) + float(b.sbp_length) * e(q[2], q[3]), atol=1e-12)
+    np.testing.assert_allclose(tr.tip[-1], np.asarray(tr.aspd[-1]) + float(b.L2 + b.sbp_length / 2) * e(q[2], q[3]), atol=1e-12)
