@@ -1,6 +1,7 @@
 """The `mtaps` command, called in-process (its logic), plus one real subprocess."""
 
 import json
+import os
 import subprocess
 import sys
 
@@ -103,7 +104,15 @@ def test_params_and_safety(capsys):
         (["simulate", "--initial-deg", "theta1=95"], "outside"),
         (["simulate", "--duration", "-3"], "duration"),
         (["params", "--set", "beta1=inf"], "not finite"),
+        (["simulate", "--duration", "inf"], "finite"),
+        (["simulate", "--duration", "5", "--save-rate", "0.001"], "at least 7"),
+        (["simulate", "--set", "L_OK=3"], "outlet K is on the wrong side"),
         (["safety", "--H", "0"], "H"),
+        (["safety", "--mu", "nan"], "mu = nan must be finite"),
+        (["safety", "--mu", "-1"], "mu = -1.0 must be >= 0"),
+        (["safety", "--lean-deg", "90"], "lean_deg = 90.0 deg must lie in (0, 90)"),
+        (["batch-eval", "--K", "1,x"], "comma-separated numbers"),
+        (["batch-eval", "--sea", "ss3,ss9"], "unknown sea"),
     ],
 )
 def test_bad_input_exits_2_without_traceback(capsys, argv, match):
@@ -118,3 +127,26 @@ def test_console_script_runs():
     assert r.returncode == 0 and json.loads(r.stdout)["tip_limit_N"] == pytest.approx(286.79, abs=0.01)
     r = subprocess.run([sys.executable, "-m", "mtaps_jax.cli", "simulate", "--sea", "nope"], capture_output=True, text=True)
     assert r.returncode == 2 and "Traceback" not in r.stderr
+
+
+def test_calm_sea_gives_null_reductions_in_strict_json(capsys):
+    code, out, _ = run(capsys, "simulate", "--json", "--sea", "calm", *SHORT)
+    assert code == 0
+    r = json.loads(out, parse_constant=lambda c: pytest.fail(f"non-JSON constant {c}"))
+    assert r["reduction_pct"]["mean"] is None
+
+
+def test_failed_solve_reports_one_line(capsys):
+    code, _, err = run(capsys, "simulate", "--max-steps", "5", *SHORT)
+    assert code == 3
+    assert err.startswith("mtaps: error: mtaps_jax: the ODE solve failed") and "Traceback" not in err
+
+
+def test_output_names_and_modes(capsys, tmp_path):
+    csv = tmp_path / "run.json"  # a CSV named .json keeps its sidecar apart
+    assert run(capsys, "simulate", "--csv", str(csv), *SHORT)[0] == 0
+    assert (tmp_path / "run.json.json").exists()
+    assert csv.read_text().startswith("time [s],")
+    umask = os.umask(0)
+    os.umask(umask)
+    assert (csv.stat().st_mode & 0o777) == (0o666 & ~umask)

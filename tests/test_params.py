@@ -43,7 +43,7 @@ def test_band_defaults(prototype):
         ("joint_stiffness", -1.0, "joint_stiffness .* >= 0"),
         ("K", -5.0, "K"),
         ("feedforward", 0.5, "0 or 1"),
-        ("L2", 5.0, "L2 .* exceeds sbp_length"),
+        ("L2", 5.0, "L2 exceeds sbp_length"),
         ("delta_N", 1e3, "band of line N is inverted"),
         ("g", float("nan"), "not finite"),
         ("B", float("inf"), "not finite"),
@@ -80,3 +80,11 @@ def test_sea_presets():
     s = m.sea_state("ss4")
     assert math.degrees(float(s.amplitude[0, 0])) == pytest.approx(6.8)
     assert float(s.period[1, 0]) == pytest.approx(7.0)
+
+
+def test_uniform_beam_stays_uniform(prototype):
+    q = m.set_param(prototype, "sbp_length", 2.0)
+    assert float(q.bodies.L2) == pytest.approx(1.0)
+    r = m.set_param(m.set_param(prototype, "L2", 0.4), "sbp_length", 2.0)  # off-end clamp kept
+    assert float(r.bodies.L2) == pytest.approx(0.4)
+    assert float(r.bodies.tip_distance) == pytest.approx(1.4)

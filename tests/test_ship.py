@@ -41,7 +41,20 @@ def test_sampled_record_drives_a_simulation():
     np.testing.assert_allclose(a.q, b.q, atol=np.radians(0.01))
 
 
+def test_record_is_held_outside_and_runs_stay_inside():
+    ts = np.linspace(0.0, 10.0, 101)
+    rec = m.sampled(ts, 0.1 * np.sin(ts), 0.05 * np.cos(ts))
+    x, xd, xdd = rec.motion(jnp.asarray(30.0))
+    np.testing.assert_allclose(x[:2], [0.1 * np.sin(10.0), 0.05 * np.cos(10.0)], atol=1e-12)
+    assert float(jnp.abs(xd).max()) == 0.0 and float(jnp.abs(xdd).max()) == 0.0
+    p = m.with_sea(m.preset(), rec)
+    with pytest.raises(m.ParameterError, match="leaves the ship-motion record"):
+        m.simulate(p, m.save_times(20.0))
+
+
 def test_bad_records():
+    with pytest.raises(m.ParameterError, match="roll has shape"):
+        m.sampled([0.0, 1.0, 2.0, 3.0], [0, 0, 0], [0] * 4)
     with pytest.raises(m.ParameterError, match="strictly increasing"):
         m.sampled([0.0, 1.0, 1.0, 2.0], [0] * 4, [0] * 4)
     with pytest.raises(m.ParameterError, match="at least 4"):

@@ -11,14 +11,13 @@ import pytest
 
 import mtaps_jax as m
 
-# Batched arithmetic rounds differently (fused, vectorised). With the smooth law that
-# stays at round-off. The exact law's kinks (ramp and clip) make the adaptive controller
-# sensitive to it: a step accepted in one run is rejected in the other, and the runs
-# then agree to the solver's accuracy (rtol 1e-6 over a 10 s run), not to round-off.
-BATCH_ATOL = {
-    True: {"q": 1e-9, "qd": 1e-9, "tip": 1e-9, "tension": 1e-6, "tension_cmd": 1e-6, "operator": 1e-6},
-    False: {"q": 1e-4, "qd": 1e-3, "tip": 1e-4, "tension": 0.1, "tension_cmd": 0.1, "operator": 0.1},
-}
+# Batched arithmetic may round differently (fused, vectorised). While the runs take the
+# same steps they agree to round-off. The exact law's kinks (ramp and clip) make the
+# adaptive controller sensitive to round-off: if a step accepted in one run is rejected
+# in the other (different step counts), the runs agree to the solver's accuracy (rtol
+# 1e-6 over a 10 s run) instead.
+ROUND_OFF_ATOL = {"q": 1e-9, "qd": 1e-9, "tip": 1e-9, "tension": 1e-6, "tension_cmd": 1e-6, "operator": 1e-6}
+SOLVER_ATOL = {"q": 1e-4, "qd": 1e-3, "tip": 1e-4, "tension": 0.1, "tension_cmd": 0.1, "operator": 0.1}
 
 
 def _mixed_batch(p):
@@ -47,9 +46,11 @@ def test_jit_vmap_and_loop_agree(prototype, smooth):
     batched = jax.jit(jax.vmap(m.simulate, in_axes=(0, None, 0)))(_stack(runs), ts, y0s)
     for i, ref in enumerate(loop):
         one = jitted(runs[i], ts, y0s[i])
-        for field, atol in BATCH_ATOL[smooth].items():
-            np.testing.assert_allclose(getattr(one, field), getattr(ref, field), rtol=0, atol=atol)
-            np.testing.assert_allclose(getattr(batched, field)[i], getattr(ref, field), rtol=0, atol=atol)
+        for other in (one, jax.tree_util.tree_map(lambda x: x[i], batched)):
+            same_steps = int(other.num_steps) == int(ref.num_steps)
+            assert same_steps or not smooth  # the smooth law never diverges in its steps
+            for field, atol in (ROUND_OFF_ATOL if same_steps else SOLVER_ATOL).items():
+                np.testing.assert_allclose(getattr(other, field), getattr(ref, field), rtol=0, atol=atol)
 
 
 def test_mixed_batch_compiles_once(prototype):
@@ -142,3 +143,46 @@ def test_trajectory_carries_what_the_issue_lists(prototype):
     D = np.asarray(m.fixed(prototype).D)
     np.testing.assert_allclose(tr.aspd[-1], D + float(b.L1) * e(q[0], q[1]), atol=1e-12)
     np.testing.assert_allclose(tr.tip[-1], np.asarray(tr.aspd[-1]) + float(b.L2 + b.sbp_length / 2) * e(q[2], q[3]), atol=1e-12)
+
+
+def test_out_of_range_values_fail_under_jit(prototype):
+    """check_params cannot see traced values; the compiled run checks them itself."""
+    ts = m.save_times(2.0)
+    bad = m.set_param(prototype, "m2", -10.0)
+    with pytest.raises(Exception, match="a parameter is out of its range"):
+        jax.block_until_ready(jax.jit(m.simulate)(bad, ts))
+    batch = _stack([prototype, bad])
+    with pytest.raises(m.ParameterError, match=r"m2 = -10 kg is out of range \(batch element 1\)"):
+        m.check_params(batch)
+
+
+def test_tolerances_are_traced(prototype):
+    ts = m.save_times(5.0)
+    traces = []
+
+    def run(p, solver):
+        traces.append(1)
+        return m.simulate(p, ts, solver=solver).num_steps
+
+    f = jax.jit(run)
+    a = f(prototype, m.SolverConfig(rtol=1e-5))
+    b = f(prototype, m.SolverConfig(rtol=1e-9))
+    assert len(traces) == 1 and int(b) > int(a)
+
+
+def test_rigid_clamp_integrates_two_coordinates(prototype):
+    p = dataclasses.replace(prototype, rigid_clamp=True)
+    ts = m.save_times(5.0)
+    tr = m.simulate(p, ts, m.initial_sway_deg(theta1=3.0, theta2=3.0))
+    np.testing.assert_array_equal(tr.q[:, 2:], tr.q[:, :2])
+    with pytest.raises(m.ParameterError, match="rigid_clamp"):
+        m.simulate(p, ts, m.initial_sway_deg(theta1=3.0))
+
+
+def test_save_times_checks():
+    with pytest.raises(m.ParameterError, match="finite"):
+        m.save_times(float("inf"))
+    with pytest.raises(m.ParameterError, match="at least 7"):
+        m.save_times(5.0, 0.001)
+    with pytest.raises(m.ParameterError, match="strictly increasing"):
+        m.simulate(m.preset(), jnp.array([2.0, 1.0, 0.0]))
