@@ -34,8 +34,8 @@ import mtaps_jax
 from mtaps_jax import ShipMotion
 
 MIN_DIRECTION_COSINE = 0.05
-"""Smallest direction cosine in the tension allocation's division (docs/model.md,
-section 5, "MTAPS tension law", step 2)."""
+"""Below this direction cosine a line's raise fades to zero (docs/model.md, section 5,
+"MTAPS tension law", step 2)."""
 
 
 class NumpyArgs(NamedTuple):
@@ -46,8 +46,8 @@ class NumpyArgs(NamedTuple):
     m2: float  # kg
     L1: float  # m
     L2: float  # m
-    ell: float  # m, SBP length
-    inertia: float  # kg m^2, m2 ell^2 / 12 about the centre of mass
+    ell: float  # m, P1 to the hand lines' attachment, L2 + l/2 - attach_from_tip
+    inertia: float  # kg m^2, m2 l^2 / 12 about the centre of mass
     joint_stiffness: float  # N m/rad
     joint_damping: float  # N m s/rad
     cable_damping: float  # N m s/rad
@@ -143,8 +143,9 @@ def numpy_args(params) -> NumpyArgs:
         _ship_to_crane_axes(cg, sg, tuple(h - o for h, o in zip(_vec(hand), base)))
         for hand in (op.hand_in, op.hand_out)
     )
-    m1, m2, L1, L2, ell = (_f(b.m1), _f(b.m2), _f(b.L1), _f(b.L2), _f(b.sbp_length))
-    inertia = m2 * ell * ell / 12.0
+    m1, m2, L1, L2, length = (_f(b.m1), _f(b.m2), _f(b.L1), _f(b.L2), _f(b.sbp_length))
+    inertia = m2 * length * length / 12.0
+    ell = L2 + 0.5 * length - _f(params.operators.attach_from_tip)
     g = _f(p.g)
     pre, thr = np.asarray(tl.pretension, dtype=float), np.asarray(tl.threshold, dtype=float)
     amp, per, pha = (np.asarray(x, dtype=float)
@@ -181,6 +182,15 @@ def _sinusoids(comps, t):
         xd += Aw * math.cos(arg)
         xdd -= Aw2 * s
     return x, xd, xdd
+
+
+def _raise(demand: float, cosine: float) -> float:
+    """A line's raise above its minimum: the demand over the direction cosine, fading
+    to zero below MIN_DIRECTION_COSINE and on the wrong side (section 5, step 2)."""
+    if demand <= 0.0 or cosine <= 0.0:
+        return 0.0
+    gate = min(cosine / MIN_DIRECTION_COSINE, 1.0)
+    return gate * demand / max(cosine, MIN_DIRECTION_COSINE)
 
 
 def vector_field(t, y, a: NumpyArgs):
@@ -283,10 +293,10 @@ def vector_field(t, y, a: NumpyArgs):
             u_th += ff * (loF * dFx + loN * dNx + loS * dSx + loK * dKx)
             u_ps -= ff * (loF * dFy + loN * dNy + loS * dSy + loK * dKy)
         # F pulls toward +x2, K toward -x2, N toward -y2, S toward +y2.
-        TF = min(max(loF + max(-u_th, 0.0) / max(dFx, MIN_DIRECTION_COSINE), loF), hiF)
-        TK = min(max(loK + max(u_th, 0.0) / max(-dKx, MIN_DIRECTION_COSINE), loK), hiK)
-        TN = min(max(loN + max(-u_ps, 0.0) / max(-dNy, MIN_DIRECTION_COSINE), loN), hiN)
-        TS = min(max(loS + max(u_ps, 0.0) / max(dSy, MIN_DIRECTION_COSINE), loS), hiS)
+        TF = min(max(loF + _raise(-u_th, dFx), loF), hiF)
+        TK = min(max(loK + _raise(u_th, -dKx), loK), hiK)
+        TN = min(max(loN + _raise(-u_ps, -dNy), loN), hiN)
+        TS = min(max(loS + _raise(u_ps, dSy), loS), hiS)
         Flx = tl_on * (TF * dFx + TN * dNx + TS * dSx + TK * dKx)
         Fly = tl_on * (TF * dFy + TN * dNy + TS * dSy + TK * dKy)
         Flz = tl_on * (TF * dFz + TN * dNz + TS * dSz + TK * dKz)
