@@ -44,6 +44,7 @@ from ._ship import ShipMotion as ShipMotion
 from ._ship import sampled as sampled
 from ._ship import sinusoids as sinusoids
 from ._simulate import SolverConfig as SolverConfig
+from ._simulate import as_dtype as as_dtype
 from ._simulate import Trajectory as Trajectory
 from ._simulate import initial_state as initial_state
 from ._simulate import save_times as save_times

@@ -15,7 +15,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from . import _metrics
 from ._params import ParameterError, Params, check_params, set_param
 from ._presets import CONTROLS, sea_state, with_control
-from ._simulate import SolverConfig, simulate
+from ._simulate import SolverConfig, as_dtype, simulate
 
 GAINS = ("K", "B", "Ki", "Ko")
 
@@ -95,8 +95,21 @@ def batch_mesh(devices=None) -> Mesh:
     return Mesh(np.asarray(devices if devices is not None else jax.devices()), ("batch",))
 
 
-def evaluate_batch(batch: Params, ts, y0=None, *, solver: SolverConfig = SolverConfig(), mesh: Mesh | None = None):
+FLOAT32_SOLVER = SolverConfig(rtol=1e-4, atol=1e-6)
+"""Tolerances for float32 batches: float32 resolves about 1e-7, so rtol 1e-6 would ask
+the controller for steps it cannot verify; docs/performance.md measures the metrics'
+error against float64 at rtol 1e-6."""
+
+
+def evaluate_batch(
+    batch: Params, ts, y0=None, *, solver: SolverConfig | None = None, mesh: Mesh | None = None,
+    dtype=jnp.float64,
+):
     """Run every element of a stacked `Params` batch and return its metrics.
+
+    `dtype=jnp.float32` casts the batch, times and state to float32 and, unless
+    `solver` is given, uses `FLOAT32_SOLVER`: about twice the throughput, for
+    screening grids where its accuracy suffices.
 
     The batch is padded to a multiple of the mesh's size (with copies of its first
     element, dropped from the result) and sharded along its leading axis, so the same
@@ -109,10 +122,12 @@ def evaluate_batch(batch: Params, ts, y0=None, *, solver: SolverConfig = SolverC
     pad = (-n) % size
     if pad:
         batch = jax.tree_util.tree_map(lambda x: jnp.concatenate([x, jnp.repeat(x[:1], pad, axis=0)]), batch)
+    if solver is None:
+        solver = FLOAT32_SOLVER if dtype == jnp.float32 else SolverConfig()
     sharding = NamedSharding(mesh, PartitionSpec("batch"))
-    batch = jax.device_put(batch, sharding)
-    ts = jnp.asarray(ts, dtype=float)
-    y0 = jnp.zeros(8) if y0 is None else jnp.asarray(y0, dtype=float)
+    batch = jax.device_put(as_dtype(batch, dtype), sharding)
+    ts = jnp.asarray(ts, dtype=dtype)
+    y0 = jnp.zeros(8, dtype) if y0 is None else jnp.asarray(y0, dtype=dtype)
     out = _batched(batch, ts, y0, solver)
     return jax.tree_util.tree_map(lambda x: np.asarray(x)[:n], out)
 

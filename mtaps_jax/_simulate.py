@@ -22,9 +22,9 @@ _SOLVERS = {
     "kvaerno5": diffrax.Kvaerno5,
 }
 _ADJOINTS = {
-    "recursive": lambda: diffrax.RecursiveCheckpointAdjoint(),
-    "direct": lambda: diffrax.DirectAdjoint(),
-    "forward": lambda: diffrax.ForwardMode(),
+    "recursive": lambda n: diffrax.RecursiveCheckpointAdjoint(checkpoints=n),
+    "direct": lambda n: diffrax.DirectAdjoint(),
+    "forward": lambda n: diffrax.ForwardMode(),
 }
 
 
@@ -34,7 +34,10 @@ class SolverConfig(eqx.Module):
 
     `solver` is one of tsit5 (default), dopri5, dopri8 or kvaerno5 (implicit, for a very
     stiff joint); `adjoint` is recursive (reverse mode, checkpointed), direct or forward
-    (for `jax.jacfwd`).
+    (for `jax.jacfwd`). `checkpoints` sets the recursive adjoint's number of
+    checkpoints: None (diffrax's default, about log2(max_steps) with recomputation) or
+    about the number of steps a run takes, which stores every step and recomputes
+    none (benchmarks/RESULTS.md measures both).
     """
 
     solver: str = eqx.field(static=True, default="tsit5")
@@ -42,6 +45,7 @@ class SolverConfig(eqx.Module):
     atol: float = 1e-8
     max_steps: int = eqx.field(static=True, default=100_000)
     adjoint: str = eqx.field(static=True, default="recursive")
+    checkpoints: int | None = eqx.field(static=True, default=None)
 
     def __check_init__(self):
         if self.solver not in _SOLVERS:
@@ -86,6 +90,14 @@ def initial_state(theta1=0.0, psi1=0.0, theta2=0.0, psi2=0.0, rates=(0.0, 0.0, 0
 MIN_SAMPLES = 7
 """Fewest save times: the metrics need at least two samples in the last third."""
 MAX_SAMPLES = 10_000_000
+
+
+def as_dtype(tree, dtype):
+    """`tree` (parameters, a batch of them, a state) with every floating leaf cast to
+    `dtype`, e.g. `jnp.float32` for fast batch evaluation (docs/performance.md)."""
+    return jax.tree_util.tree_map(
+        lambda x: x.astype(dtype) if jnp.issubdtype(jnp.asarray(x).dtype, jnp.floating) else x, tree
+    )
 
 
 def save_times(duration: float, rate: float = 10.0):
@@ -157,11 +169,15 @@ def simulate(params, ts, y0=None, *, solver: SolverConfig = SolverConfig()) -> T
     **Arguments:**
     - `params`: `Params`.
     - `ts`: (n,) save times in s, increasing; integration runs from ts[0] to ts[-1].
+      Their floating dtype is the state's: float64 by default, float32 if `ts` and
+      `params` are float32 (`as_dtype`), for throughput where its accuracy suffices.
     - `y0`: (8,) initial state (theta1, psi1, theta2, psi2 in rad, then their rates).
     - `solver`: `SolverConfig`.
     """
     check_params(params)
-    ts = jnp.asarray(ts, dtype=float)
+    ts = jnp.asarray(ts)
+    if not jnp.issubdtype(ts.dtype, jnp.floating):
+        ts = ts.astype(float)
     if ts.ndim != 1 or ts.shape[0] < 2:
         raise ParameterError(f"ts must be a 1-D array of at least 2 times, got shape {ts.shape}")
     if not isinstance(ts, jax.core.Tracer):
@@ -198,7 +214,7 @@ def simulate(params, ts, y0=None, *, solver: SolverConfig = SolverConfig()) -> T
         saveat=diffrax.SaveAt(ts=ts),
         stepsize_controller=diffrax.PIDController(rtol=solver.rtol, atol=solver.atol),
         max_steps=solver.max_steps,
-        adjoint=_ADJOINTS[solver.adjoint](),
+        adjoint=_ADJOINTS[solver.adjoint](solver.checkpoints),
         throw=False,
     )
     ys = eqx.error_if(sol.ys, sol.result != diffrax.RESULTS.successful, _FAILED)

@@ -220,7 +220,15 @@ def cmd_batch_eval(args) -> int:
         if Path(out).exists() and not args.force:
             raise ParameterError(f"{out} exists; pass --force to overwrite it")
     _enable_compilation_cache()
-    metrics = _batch.evaluate_batch(batch, ts, y0, solver=SolverConfig(rtol=args.rtol, atol=args.atol))
+    import jax.numpy as jnp
+
+    if args.float32:
+        dtype = jnp.float32
+        solver = SolverConfig(rtol=args.rtol or _batch.FLOAT32_SOLVER.rtol, atol=args.atol or _batch.FLOAT32_SOLVER.atol)
+    else:
+        dtype = jnp.float64
+        solver = SolverConfig(rtol=args.rtol or 1e-6, atol=args.atol or 1e-8)
+    metrics = _batch.evaluate_batch(batch, ts, y0, solver=solver, dtype=dtype)
     records = _batch.table(rows, metrics)
     doc = {
         "schema_version": 1,
@@ -228,6 +236,9 @@ def cmd_batch_eval(args) -> int:
         "duration_s": args.duration,
         "initial_deg": parse_initial_deg(args.initial_deg),
         "devices": len(__import__("jax").devices()),
+        "dtype": "float32" if args.float32 else "float64",
+        "rtol": solver.rtol,
+        "atol": solver.atol,
         "runs": records,
     }
     if outputs:
@@ -321,8 +332,9 @@ def build_parser() -> argparse.ArgumentParser:
     bp.add_argument("--duration", type=float, default=60.0, help="s (default 60)")
     bp.add_argument("--save-rate", type=float, default=10.0, help="Hz (default 10)")
     bp.add_argument("--initial-deg", help="theta1=..,psi1=..,theta2=..,psi2=.. (deg)")
-    bp.add_argument("--rtol", type=float, default=1e-6)
-    bp.add_argument("--atol", type=float, default=1e-8)
+    bp.add_argument("--rtol", type=float, help="default 1e-6 (1e-4 with --float32)")
+    bp.add_argument("--atol", type=float, help="default 1e-8 (1e-6 with --float32)")
+    bp.add_argument("--float32", action="store_true", help="float32 state, about twice the throughput (docs/performance.md)")
     bp.add_argument("--out", help="write OUT.csv and OUT.json")
     bp.add_argument("--json", action="store_true", help="print the JSON table")
     bp.add_argument("--force", action="store_true", help="overwrite existing output files")

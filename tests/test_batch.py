@@ -79,3 +79,19 @@ def test_sharded_equals_single_device(tmp_path):
     res = json.loads(r.stdout.strip().splitlines()[-1])
     assert res["n"] == 2 * (1 + 2 * 3)  # 14 runs: padded to 16 over 4 devices
     assert res["worst"] <= SHARDED_ATOL
+
+
+FLOAT32_AMPLITUDE_TOL_DEG = 0.01  # measured 0.001 deg worst over 256 varied 60 s runs
+FLOAT32_TENSION_TOL_N = 0.1  # measured 0.008 N
+
+
+def test_float32_batch_agrees_with_float64(prototype):
+    import jax.numpy as jnp
+
+    batch, _ = _batch.grid(prototype, seas=("ss3", "stewart-table2"), controls=("mtaps", "hmclm"), K=(1500.0, 2500.0))
+    ts = m.save_times(20.0, 10.0)
+    a = _batch.evaluate_batch(batch, ts)
+    b = _batch.evaluate_batch(batch, ts, dtype=jnp.float32)
+    assert b["amplitude_deg"].dtype == np.float32
+    np.testing.assert_allclose(b["amplitude_deg"], a["amplitude_deg"], atol=FLOAT32_AMPLITUDE_TOL_DEG)
+    np.testing.assert_allclose(b["peak_tension_N"], a["peak_tension_N"], atol=FLOAT32_TENSION_TOL_N)

@@ -1,0 +1,376 @@
+"""Speed benchmarks: `python -m benchmarks [--quick]`.
+
+Writes benchmarks/results.json and benchmarks/RESULTS.md. Every figure is a median
+over repeated runs after compilation (compile times aside), measured side by side in
+one process on this machine; ratios compare figures from the same run. Settings:
+float64, rtol 1e-6, atol 1e-8, the exact control law (the smooth one for gradients),
+saving at 10 Hz; the `prototype` preset under `stewart-table2` with MTAPS, from rest.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import platform
+import statistics
+import subprocess
+import sys
+import tempfile
+import textwrap
+import time
+from pathlib import Path
+
+import diffrax
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import mtaps_jax as m
+from mtaps_jax import _batch, _io
+
+from . import numpy_model as nm
+
+HERE = Path(__file__).resolve().parent
+DURATION = 60.0
+RATE = 10.0
+GRAD_NAMES = ("L1", "cable_damping", "joint_damping", "joint_stiffness", "K", "B")
+"""The identifiable parameters the gradient is taken with respect to."""
+
+
+def median_time(fn, repeats):
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn())
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times)
+
+
+def compile_time(fn, *args):
+    t0 = time.perf_counter()
+    jax.block_until_ready(fn(*args))
+    return time.perf_counter() - t0
+
+
+def base_params():
+    return m.preset("prototype", "stewart-table2", "mtaps")
+
+
+def machine():
+    cpu = ""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return {
+        "cpu": cpu or platform.processor(),
+        "cores": os.cpu_count(),
+        "python": platform.python_version(),
+        "jax": jax.__version__,
+        "diffrax": diffrax.__version__,
+        "equinox": eqx.__version__,
+        "numpy": np.__version__,
+        "device": str(jax.devices()[0]),
+        "xla_flags": os.environ.get("XLA_FLAGS", ""),
+    }
+
+
+# --- single rollout ---------------------------------------------------------------
+
+
+def bench_rollout(repeats):
+    ts = m.save_times(DURATION, RATE)
+    run = jax.jit(lambda p: m.simulate(p, ts))
+    cases = {
+        "default joint": base_params(),
+        "free joint": m.set_param(base_params(), "joint_stiffness", 0.0),
+        "rigid clamp": dataclasses.replace(base_params(), rigid_clamp=True),
+    }
+    out = {}
+    for name, p in cases.items():
+        c = compile_time(run, p) if name == "default joint" else None
+        traj = run(p)
+        out[name] = {
+            "ms": 1e3 * median_time(lambda: run(p), repeats),
+            "steps": int(traj.num_steps),
+        }
+        if c is not None:
+            out[name]["compile_s"] = c
+    return out, np.asarray(run(base_params()).y)
+
+
+# --- SciPy baseline ----------------------------------------------------------------
+
+
+def bench_scipy(repeats, jax_states):
+    ts = np.asarray(m.save_times(DURATION, RATE))
+    p = base_params()
+    args = nm.numpy_args(p)
+    out = {}
+    for method in ("RK45", "DOP853"):
+        ys, nfev, _ = nm.simulate_scipy(p, ts, method=method, args=args)
+        t = median_time(lambda: nm.simulate_scipy(p, ts, method=method, args=args).y, repeats)
+        out[method] = {
+            "ms": 1e3 * t,
+            "rhs_calls": int(nfev),
+            "max_angle_difference_rad": float(np.max(np.abs(ys[:, :4] - jax_states[:, :4]))),
+        }
+    return out
+
+
+def bench_scipy_gradient():
+    ts = np.asarray(m.save_times(DURATION, RATE))
+    res = nm.finite_difference_gradient(base_params(), GRAD_NAMES, ts, method="RK45")
+    return {"s": res.seconds, "solves": 2 * len(GRAD_NAMES) + 1, "method": "RK45, central differences"}
+
+
+# --- batch -----------------------------------------------------------------------
+
+
+def varied_batch(n, seed=0):
+    """n runs with gains, sea phases and controls varying across the batch."""
+    rng = np.random.default_rng(seed)
+    p = base_params()
+    controls = np.array([m.CONTROLS[c] for c in ("none", "mtaps", "hmclm")])[rng.integers(0, 3, n)]
+    leaves = {
+        "K": rng.uniform(1000.0, 3000.0, n),
+        "B": rng.uniform(80.0, 250.0, n),
+        "Ki": rng.uniform(0.1, 0.5, n),
+        "Ko": rng.uniform(0.1, 0.5, n),
+    }
+    batch = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (n,) + x.shape), p)
+    for name, v in leaves.items():
+        spec = m.PARAMETERS[name]
+        batch = eqx.tree_at(lambda q: m._params._getpath(q, spec.path), batch, jnp.asarray(v))
+    batch = eqx.tree_at(lambda q: q.taglines.enabled, batch, jnp.asarray(controls[:, 0]))
+    batch = eqx.tree_at(lambda q: q.operators.enabled, batch, jnp.asarray(controls[:, 1]))
+    phase = jnp.asarray(rng.uniform(0, 2 * np.pi, (n,) + p.sea.phase.shape))
+    return eqx.tree_at(lambda q: q.sea.phase, batch, phase)
+
+
+def bench_batch(sizes, repeats):
+    ts = m.save_times(DURATION, RATE)
+    y0 = jnp.zeros(8)
+    solver = m.SolverConfig()
+    f = jax.jit(lambda b: jax.vmap(lambda p: _batch.run_metrics(p, ts, y0, solver))(b))
+    out = {}
+    for n in sizes:
+        b = varied_batch(n)
+        c = compile_time(f, b)
+        reps = repeats if n <= 256 else max(1, repeats // 3)
+        t = median_time(lambda: f(b), reps)
+        out[str(n)] = {"s": t, "sim_s_per_s": n * DURATION / t, "compile_s": c}
+    return out
+
+
+# --- gradient ----------------------------------------------------------------------
+
+
+def _set(p, x):
+    for i, name in enumerate(GRAD_NAMES):
+        spec = m.PARAMETERS[name]
+        p = eqx.tree_at(lambda q: m._params._getpath(q, spec.path), p, x[i])
+    return p
+
+
+def sway_loss(solver, duration=DURATION):
+    p = dataclasses.replace(base_params(), smooth=True)
+    ts = m.save_times(duration, RATE)
+
+    def loss(x):
+        return jnp.mean(m.simulate(_set(p, x), ts, solver=solver).q ** 2)
+
+    x0 = jnp.array([float(m.PARAMETERS[n].get(p)) for n in GRAD_NAMES])
+    return loss, x0
+
+
+def bench_gradient(repeats, steps):
+    loss, x0 = sway_loss(m.SolverConfig())
+    fwd = jax.jit(loss)
+    c_fwd = compile_time(fwd, x0)
+    t_fwd = median_time(lambda: fwd(x0), repeats)
+    out = {"forward_ms": 1e3 * t_fwd, "forward_compile_s": c_fwd, "adjoints": {}}
+    variants = {
+        "reverse, RecursiveCheckpointAdjoint (diffrax default checkpoints)": m.SolverConfig(),
+        f"reverse, RecursiveCheckpointAdjoint(checkpoints={steps})": m.SolverConfig(checkpoints=steps),
+    }
+    for name, solver in variants.items():
+        lf, _ = sway_loss(solver)
+        g = jax.jit(jax.grad(lf))
+        c = compile_time(g, x0)
+        t = median_time(lambda: g(x0), max(3, repeats // 3))
+        out["adjoints"][name] = {"ms": 1e3 * t, "ratio_to_forward": t / t_fwd, "compile_s": c}
+    lf, _ = sway_loss(m.SolverConfig(adjoint="forward"))
+    g = jax.jit(jax.jacfwd(lf))
+    c = compile_time(g, x0)
+    t = median_time(lambda: g(x0), 3)
+    out["adjoints"]["forward mode, jax.jacfwd with ForwardMode"] = {"ms": 1e3 * t, "ratio_to_forward": t / t_fwd, "compile_s": c}
+    # peak memory of a gradient through a 120 s solve, from XLA's buffer assignment
+    out["memory_120s_MiB"] = {}
+    for name, solver in (("default checkpoints", m.SolverConfig()), (f"checkpoints={2 * steps}", m.SolverConfig(checkpoints=2 * steps))):
+        lf, _ = sway_loss(solver, duration=120.0)
+        ma = jax.jit(jax.grad(lf)).lower(x0).compile().memory_analysis()
+        total = ma.temp_size_in_bytes + ma.argument_size_in_bytes + ma.output_size_in_bytes
+        out["memory_120s_MiB"][name] = total / 2**20
+    return out
+
+
+# --- compile times in a fresh process ---------------------------------------------------
+
+_COMPILE_SCRIPT = textwrap.dedent(
+    """
+    import json, sys, time
+    import jax, jax.numpy as jnp
+    cache = sys.argv[1]
+    jax.config.update("jax_compilation_cache_dir", cache)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    import mtaps_jax as m
+    from benchmarks.__main__ import base_params, varied_batch, sway_loss, DURATION, RATE
+    from mtaps_jax import _batch
+    out = {}
+    ts = m.save_times(DURATION, RATE)
+    p = base_params()
+    t0 = time.perf_counter(); jax.block_until_ready(jax.jit(lambda p: m.simulate(p, ts))(p)); out["forward"] = time.perf_counter() - t0
+    b = varied_batch(256)
+    f = jax.jit(lambda b: jax.vmap(lambda p: _batch.run_metrics(p, ts, jnp.zeros(8), m.SolverConfig()))(b))
+    t0 = time.perf_counter(); jax.block_until_ready(f(b)); out["batch"] = time.perf_counter() - t0
+    loss, x0 = sway_loss(m.SolverConfig())
+    t0 = time.perf_counter(); jax.block_until_ready(jax.jit(jax.grad(loss))(x0)); out["grad"] = time.perf_counter() - t0
+    print(json.dumps(out))
+    """
+)
+
+
+def bench_compile():
+    """Compile (plus one run) of the forward, batched (N=256) and gradient functions in a
+    fresh process: with an empty persistent cache, then with it warm."""
+    out = {}
+    with tempfile.TemporaryDirectory() as cache:
+        for label in ("cold", "warm cache"):
+            r = subprocess.run(
+                [sys.executable, "-c", _COMPILE_SCRIPT, cache],
+                capture_output=True, text=True, cwd=HERE.parent, timeout=900,
+            )
+            if r.returncode != 0:
+                raise RuntimeError(r.stderr[-2000:])
+            out[label] = json.loads(r.stdout.strip().splitlines()[-1])
+    return out
+
+
+# --- report ------------------------------------------------------------------------------
+
+
+def summarise(r):
+    roll = r["rollout"]["default joint"]["ms"]
+    scipy_best = min(v["ms"] for v in r["scipy"].values())
+    sizes = r["batch"]
+    big = sizes[max(sizes, key=int)]
+    grads = r["gradient"]["adjoints"]
+    best_grad = min(v["ratio_to_forward"] for v in grads.values())
+    return {
+        "rollout_ms": roll,
+        "throughput_sim_s_per_s": {n: v["sim_s_per_s"] for n, v in sizes.items()},
+        "grad_to_forward_ratio": best_grad,
+        "compile_s": r["compile"]["cold"],
+        "compile_s_warm_cache": r["compile"]["warm cache"],
+        "speedup_vs_scipy": {
+            "single": scipy_best / roll,
+            "batch": big["sim_s_per_s"] / (DURATION / (scipy_best / 1e3)),
+        },
+        "speedup_vs_scipy_gradient": r["scipy_gradient"]["s"] * 1e3
+        / min(v["ms"] for v in grads.values()),
+    }
+
+
+def markdown(r) -> str:
+    s = r["summary"]
+    mach = r["machine"]
+    lines = [
+        "# Benchmark results",
+        "",
+        f"Machine: {mach['cpu']}, {mach['cores']} cores; Python {mach['python']}, JAX {mach['jax']}, "
+        f"diffrax {mach['diffrax']}, equinox {mach['equinox']}, NumPy {mach['numpy']}; {mach['device']}.",
+        f"Mode: {'quick' if r['quick'] else 'full'}. Written by `python -m benchmarks` on {r['date']}.",
+        "",
+        "Settings: float64, rtol 1e-6, atol 1e-8, Tsit5 with a PID controller, the exact control law "
+        "(smooth for gradients), saving at 10 Hz; `prototype` under `stewart-table2` with MTAPS, 60 s from rest. "
+        "Medians after compilation.",
+        "",
+        "## Single rollout (60 s)",
+        "",
+        "| case | wall time (ms) | solver steps |",
+        "|---|---|---|",
+    ]
+    for name, v in r["rollout"].items():
+        lines.append(f"| {name} | {v['ms']:.2f} | {v['steps']} |")
+    lines += ["", "## SciPy baseline (same model, NumPy on floats, `solve_ivp`)", "",
+              "| method | wall time (ms) | RHS calls | max angle difference to JAX (rad) | JAX speed-up |", "|---|---|---|---|---|"]
+    roll = r["rollout"]["default joint"]["ms"]
+    for name, v in r["scipy"].items():
+        lines.append(f"| {name} | {v['ms']:.1f} | {v['rhs_calls']} | {v['max_angle_difference_rad']:.1e} | {v['ms'] / roll:.1f}x |")
+    lines += ["", "## Batch throughput (gains, sea phases and controls varying; metrics reduced in the compiled call)", "",
+              "| N | wall time (s) | simulated s per wall s | compile (s) |", "|---|---|---|---|"]
+    for n, v in r["batch"].items():
+        lines.append(f"| {n} | {v['s']:.3f} | {v['sim_s_per_s']:.0f} | {v['compile_s']:.1f} |")
+    scipy_tp = DURATION / (min(v['ms'] for v in r['scipy'].values()) / 1e3)
+    lines.append(f"| SciPy, one after another | | {scipy_tp:.0f} | |")
+    g = r["gradient"]
+    lines += ["", f"## Gradient of a sway loss (mean q^2) with respect to {', '.join(GRAD_NAMES)}", "",
+              f"Forward rollout with the smooth law: {g['forward_ms']:.2f} ms.", "",
+              "| method | wall time (ms) | ratio to forward | compile (s) |", "|---|---|---|---|"]
+    for name, v in g["adjoints"].items():
+        lines.append(f"| {name} | {v['ms']:.1f} | {v['ratio_to_forward']:.1f} | {v['compile_s']:.1f} |")
+    sg = r["scipy_gradient"]
+    lines.append(f"| SciPy finite differences ({sg['method']}, {sg['solves']} solves) | {1e3 * sg['s']:.0f} | | |")
+    lines += ["", "Peak memory of a gradient through a 120 s solve (XLA buffer assignment: temporaries, arguments, outputs):", ""]
+    for name, v in g["memory_120s_MiB"].items():
+        lines.append(f"- {name}: {v:.1f} MiB")
+    lines += ["", "## Compile time in a fresh process (compile plus one run, s)", "",
+              "| function | empty cache | warm persistent cache |", "|---|---|---|"]
+    for k in ("forward", "batch", "grad"):
+        lines.append(f"| {k} | {r['compile']['cold'][k]:.1f} | {r['compile']['warm cache'][k]:.1f} |")
+    lines += ["", "## Headline", "",
+              f"- rollout_ms: {s['rollout_ms']:.2f}",
+              f"- speedup_vs_scipy: single {s['speedup_vs_scipy']['single']:.1f}x, batch {s['speedup_vs_scipy']['batch']:.0f}x",
+              "- throughput_sim_s_per_s: " + ", ".join(f"N={n}: {v:.0f}" for n, v in s["throughput_sim_s_per_s"].items()),
+              f"- grad_to_forward_ratio: {s['grad_to_forward_ratio']:.1f}",
+              f"- compile_s: forward {s['compile_s']['forward']:.1f}, batch {s['compile_s']['batch']:.1f}, grad {s['compile_s']['grad']:.1f}",
+              ""]
+    return "\n".join(lines)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(prog="python -m benchmarks", description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="fewer repeats, batches up to N=256")
+    ap.add_argument("--out", default=str(HERE), help="folder for results.json and RESULTS.md")
+    args = ap.parse_args(argv)
+    repeats = 5 if args.quick else 15
+    sizes = (1, 16, 256) if args.quick else (1, 16, 256, 4096)
+    r = {"quick": args.quick, "date": time.strftime("%Y-%m-%d"), "machine": machine()}
+    print("rollout ...", flush=True)
+    r["rollout"], states = bench_rollout(repeats)
+    print("scipy ...", flush=True)
+    r["scipy"] = bench_scipy(max(3, repeats // 3), states)
+    r["scipy_gradient"] = bench_scipy_gradient()
+    print("batch ...", flush=True)
+    r["batch"] = bench_batch(sizes, max(3, repeats // 3))
+    print("gradient ...", flush=True)
+    r["gradient"] = bench_gradient(repeats, steps=2 * r["rollout"]["default joint"]["steps"])
+    print("compile ...", flush=True)
+    r["compile"] = bench_compile()
+    r["summary"] = summarise(r)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    _io.atomic_write(out / "results.json", json.dumps(r, indent=2) + "\n", force=True)
+    _io.atomic_write(out / "RESULTS.md", markdown(r), force=True)
+    print(markdown(r))
+
+
+if __name__ == "__main__":
+    main()
