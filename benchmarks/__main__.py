@@ -40,7 +40,9 @@ GRAD_NAMES = ("L1", "cable_damping", "joint_damping", "joint_stiffness", "K", "B
 """The identifiable parameters the gradient is taken with respect to."""
 
 
-def median_time(fn, repeats):
+def median_time(fn, repeats, warmup=2):
+    for _ in range(warmup):
+        jax.block_until_ready(fn())
     times = []
     for _ in range(repeats):
         t0 = time.perf_counter()
@@ -154,19 +156,34 @@ def varied_batch(n, seed=0):
     return eqx.tree_at(lambda q: q.sea.phase, batch, phase)
 
 
-def bench_batch(sizes, repeats):
-    ts = m.save_times(DURATION, RATE)
-    y0 = jnp.zeros(8)
-    solver = m.SolverConfig()
+def bench_batch(sizes, repeats, dtype=jnp.float64):
+    """Batch throughput; float32 runs at `_batch.FLOAT32_SOLVER`'s tolerances and
+    reports its metrics' worst difference to float64 (from the float64 run of the same
+    batch, when both are measured)."""
+    ts = m.save_times(DURATION, RATE).astype(dtype)
+    y0 = jnp.zeros(8, dtype)
+    solver = _batch.FLOAT32_SOLVER if dtype == jnp.float32 else m.SolverConfig()
     f = jax.jit(lambda b: jax.vmap(lambda p: _batch.run_metrics(p, ts, y0, solver))(b))
     out = {}
     for n in sizes:
-        b = varied_batch(n)
+        b = m.as_dtype(varied_batch(n), dtype)
         c = compile_time(f, b)
-        reps = repeats if n <= 256 else max(1, repeats // 3)
-        t = median_time(lambda: f(b), reps)
-        out[str(n)] = {"s": t, "sim_s_per_s": n * DURATION / t, "compile_s": c}
+        reps = repeats if n <= 256 else 1
+        t = median_time(lambda: f(b), reps, warmup=0 if n > 256 else 1)
+        out[str(n)] = {"s": t, "sim_s_per_s": n * DURATION / t, "compile_s": c, "metrics": f(b) if n == 256 else None}
     return out
+
+
+def _float32_error(b64, b32):
+    """Worst metric differences of the float32 batch (N=256) to the float64 one."""
+    m64, m32 = b64["256"].pop("metrics"), b32["256"].pop("metrics")
+    for d in (b64, b32):
+        for v in d.values():
+            v.pop("metrics", None)
+    return {
+        "amplitude_deg": float(np.max(np.abs(np.asarray(m32["amplitude_deg"]) - np.asarray(m64["amplitude_deg"])))),
+        "peak_tension_N": float(np.max(np.abs(np.asarray(m32["peak_tension_N"]) - np.asarray(m64["peak_tension_N"])))),
+    }
 
 
 # --- gradient ----------------------------------------------------------------------
@@ -276,12 +293,14 @@ def summarise(r):
     return {
         "rollout_ms": roll,
         "throughput_sim_s_per_s": {n: v["sim_s_per_s"] for n, v in sizes.items()},
+        "throughput_sim_s_per_s_float32": {n: v["sim_s_per_s"] for n, v in r["batch_float32"].items()},
         "grad_to_forward_ratio": best_grad,
         "compile_s": r["compile"]["cold"],
         "compile_s_warm_cache": r["compile"]["warm cache"],
         "speedup_vs_scipy": {
             "single": scipy_best / roll,
             "batch": big["sim_s_per_s"] / (DURATION / (scipy_best / 1e3)),
+            "batch_float32": r["batch_float32"][max(sizes, key=int)]["sim_s_per_s"] / (DURATION / (scipy_best / 1e3)),
         },
         "speedup_vs_scipy_gradient": r["scipy_gradient"]["s"] * 1e3
         / min(v["ms"] for v in grads.values()),
@@ -318,8 +337,13 @@ def markdown(r) -> str:
               "| N | wall time (s) | simulated s per wall s | compile (s) |", "|---|---|---|---|"]
     for n, v in r["batch"].items():
         lines.append(f"| {n} | {v['s']:.3f} | {v['sim_s_per_s']:.0f} | {v['compile_s']:.1f} |")
+    for n, v in r["batch_float32"].items():
+        lines.append(f"| {n}, float32 (rtol 1e-4, atol 1e-6) | {v['s']:.3f} | {v['sim_s_per_s']:.0f} | {v['compile_s']:.1f} |")
     scipy_tp = DURATION / (min(v['ms'] for v in r['scipy'].values()) / 1e3)
     lines.append(f"| SciPy, one after another | | {scipy_tp:.0f} | |")
+    fe = r["float32_error"]
+    lines += ["", f"float32 against float64 over the N = 256 batch: amplitudes within {fe['amplitude_deg']:.1e} deg, "
+              f"peak tensions within {fe['peak_tension_N']:.1e} N (worst case)."]
     g = r["gradient"]
     lines += ["", f"## Gradient of a sway loss (mean q^2) with respect to {', '.join(GRAD_NAMES)}", "",
               f"Forward rollout with the smooth law: {g['forward_ms']:.2f} ms.", "",
@@ -337,8 +361,10 @@ def markdown(r) -> str:
         lines.append(f"| {k} | {r['compile']['cold'][k]:.1f} | {r['compile']['warm cache'][k]:.1f} |")
     lines += ["", "## Headline", "",
               f"- rollout_ms: {s['rollout_ms']:.2f}",
-              f"- speedup_vs_scipy: single {s['speedup_vs_scipy']['single']:.1f}x, batch {s['speedup_vs_scipy']['batch']:.0f}x",
+              f"- speedup_vs_scipy: single {s['speedup_vs_scipy']['single']:.1f}x, batch {s['speedup_vs_scipy']['batch']:.0f}x "
+              f"(float32: {s['speedup_vs_scipy']['batch_float32']:.0f}x)",
               "- throughput_sim_s_per_s: " + ", ".join(f"N={n}: {v:.0f}" for n, v in s["throughput_sim_s_per_s"].items()),
+              "- throughput_sim_s_per_s_float32: " + ", ".join(f"N={n}: {v:.0f}" for n, v in s["throughput_sim_s_per_s_float32"].items()),
               f"- grad_to_forward_ratio: {s['grad_to_forward_ratio']:.1f}",
               f"- compile_s: forward {s['compile_s']['forward']:.1f}, batch {s['compile_s']['batch']:.1f}, grad {s['compile_s']['grad']:.1f}",
               ""]
@@ -360,6 +386,8 @@ def main(argv=None):
     r["scipy_gradient"] = bench_scipy_gradient()
     print("batch ...", flush=True)
     r["batch"] = bench_batch(sizes, max(3, repeats // 3))
+    r["batch_float32"] = bench_batch(sizes, max(3, repeats // 3), jnp.float32)
+    r["float32_error"] = _float32_error(r["batch"], r["batch_float32"])
     print("gradient ...", flush=True)
     r["gradient"] = bench_gradient(repeats, steps=2 * r["rollout"]["default joint"]["steps"])
     print("compile ...", flush=True)
