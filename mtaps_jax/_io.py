@@ -60,6 +60,7 @@ def trajectory_columns(traj) -> dict[str, np.ndarray]:
     for i, n in enumerate(("in", "out")):
         cols[f"operator_cmd_{n} [N]"] = np.asarray(traj.operator_cmd[:, i])
         cols[f"operator_{n} [N]"] = np.asarray(traj.operator[:, i])
+    cols["cable_tension [N]"] = np.asarray(traj.cable_tension)
     for body, arr in (("aspd", traj.aspd), ("tip", traj.tip)):
         for i, ax in enumerate("xyz"):
             cols[f"{body}_{ax} [m]"] = np.asarray(arr[:, i])

@@ -144,5 +144,6 @@ def summary(params, traj, none_traj=None) -> dict:
             "out_of_plane": float(safe - peak_op[1]),
         },
         saturation_pct={"tension": float(sat_t), "operator": float(sat_o)},
+        min_cable_tension_N=float(np.asarray(traj.cable_tension).min()),
     )
     return out

@@ -33,6 +33,7 @@ def test_simulate_json(capsys):
     assert set(r["saturation_pct"]) == {"tension", "operator"}
     assert r["safe_force_N"] == pytest.approx(239.0, abs=0.05)
     assert "settling_time_s" in r
+    assert r["min_cable_tension_N"] > 0  # the hoist cable stays taut
     assert all(np.isfinite(v) for v in r["amplitude_deg"].values())
 
 
@@ -55,6 +56,7 @@ def test_csv_plot_and_sidecar(capsys, tmp_path):
     assert code == 0, err
     header = csv.read_text().splitlines()[0].split(",")
     assert header[0] == "time [s]" and "theta2 [deg]" in header and "tension_cmd_F [N]" in header
+    assert "cable_tension [N]" in header
     assert all("[" in h and h.endswith("]") for h in header)
     data = np.loadtxt(csv, delimiter=",", skiprows=1)
     assert data.shape == (61, len(header))

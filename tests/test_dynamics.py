@@ -3,7 +3,6 @@ frame, energy conservation, analytic small-angle frequencies, the quasi-static l
 
 import math
 
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
