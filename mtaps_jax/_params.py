@@ -247,11 +247,13 @@ def set_param(params: Params, name: str, value: float, *, edge_units: bool = Tru
         return params
     spec = _resolve(name)
     v = spec.from_edge(float(value)) if edge_units else float(value)
-    if name == "sbp_length" and np.allclose(np.asarray(params.bodies.L2), 0.5 * np.asarray(params.bodies.sbp_length)):
-        params = eqx.tree_at(lambda p: p.bodies.L2, params, jnp.asarray(0.5 * v, dtype=params.bodies.L2.dtype))
+    if name == "sbp_length":
+        b = params.bodies
+        uniform = np.isclose(np.asarray(b.L2), 0.5 * np.asarray(b.sbp_length))
+        params = eqx.tree_at(lambda p: p.bodies.L2, params, jnp.where(uniform, 0.5 * v, b.L2).astype(b.L2.dtype))
     where = lambda p: _getpath(p, spec.path)  # noqa: E731
     leaf = where(params)
-    new = jnp.asarray(v, dtype=leaf.dtype) if spec.index is None else leaf.at[..., spec.index].set(v)
+    new = jnp.full_like(leaf, v) if spec.index is None else leaf.at[..., spec.index].set(v)
     return eqx.tree_at(where, params, new)
 
 
@@ -365,9 +367,17 @@ def check_params(params: Params) -> Params:
 
 
 def range_violation(params: Params):
-    """A traced boolean: True when any parameter is outside its range or a band is
-    inverted (the run-time counterpart of `check_params`, for use under `jit`)."""
+    """A traced boolean: True when any parameter is non-finite or outside its range, a
+    band is inverted, an outlet is on the wrong side or the sea is malformed (the
+    run-time counterpart of `check_params`, for use under `jit`)."""
     bad = jnp.zeros((), dtype=bool)
+    for leaf in jax.tree_util.tree_leaves(params):
+        bad = bad | ~jnp.all(jnp.isfinite(leaf))
+    sea = params.sea
+    if hasattr(sea, "period"):
+        bad = bad | jnp.any(sea.period <= 0)
+    else:
+        bad = bad | jnp.any(jnp.diff(sea.times, axis=-1) <= 0)
     for spec in PARAMETERS.values():
         bad = bad | jnp.any(~_RANGES[spec.kind][1](_values(spec, params, jnp)))
     bad = bad | jnp.any(params.taglines.threshold > params.taglines.pretension)

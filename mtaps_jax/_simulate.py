@@ -52,12 +52,12 @@ class SolverConfig(eqx.Module):
             raise ParameterError(f"unknown solver {self.solver!r}; choose from {sorted(_SOLVERS)}")
         if self.adjoint not in _ADJOINTS:
             raise ParameterError(f"unknown adjoint {self.adjoint!r}; choose from {sorted(_ADJOINTS)}")
-        if not (isinstance(self.rtol, (int, float)) and isinstance(self.atol, (int, float))):
-            return  # traced tolerances, checked when they were built
-        if not (self.rtol > 0 and self.atol > 0):
-            raise ParameterError(f"rtol and atol must be > 0, got {self.rtol}, {self.atol}")
         if not self.max_steps >= 1:
             raise ParameterError(f"max_steps must be >= 1, got {self.max_steps}")
+        if isinstance(self.rtol, jax.core.Tracer) or isinstance(self.atol, jax.core.Tracer):
+            return  # traced tolerances, checked when they were built
+        if not (np.all(np.asarray(self.rtol) > 0) and np.all(np.asarray(self.atol) > 0)):
+            raise ParameterError(f"rtol and atol must be > 0, got {self.rtol}, {self.atol}")
 
 
 class Trajectory(eqx.Module):
@@ -95,9 +95,11 @@ MAX_SAMPLES = 10_000_000
 def as_dtype(tree, dtype):
     """`tree` (parameters, a batch of them, a state) with every floating leaf cast to
     `dtype`, e.g. `jnp.float32` for fast batch evaluation (docs/performance.md)."""
-    return jax.tree_util.tree_map(
-        lambda x: x.astype(dtype) if jnp.issubdtype(jnp.asarray(x).dtype, jnp.floating) else x, tree
-    )
+    def cast(x):
+        a = jnp.asarray(x)
+        return a.astype(dtype) if jnp.issubdtype(a.dtype, jnp.floating) else x
+
+    return jax.tree_util.tree_map(cast, tree)
 
 
 def save_times(duration: float, rate: float = 10.0):
@@ -180,6 +182,11 @@ def simulate(params, ts, y0=None, *, solver: SolverConfig = SolverConfig()) -> T
         ts = ts.astype(float)
     if ts.ndim != 1 or ts.shape[0] < 2:
         raise ParameterError(f"ts must be a 1-D array of at least 2 times, got shape {ts.shape}")
+    if params.bodies.m1.dtype != ts.dtype:
+        raise ParameterError(
+            f"ts is {ts.dtype} but the parameters are {params.bodies.m1.dtype}; cast both with "
+            "mtaps_jax.as_dtype (e.g. float32 for fast batches)"
+        )
     if not isinstance(ts, jax.core.Tracer):
         _check_times(params, ts)
     if y0 is None:

@@ -1,4 +1,4 @@
-"""The `mtaps` command line: simulate, params, safety.
+"""The `mtaps` command line: simulate, batch-eval, params, safety.
 
 Errors in the input exit with status 2 and a one-line message naming what is wrong
 (no traceback); a failed solve exits with status 3.
@@ -88,8 +88,12 @@ def _build_params(args, *, sea=None, control=None):
         from ._control import PAPER_SAFE_FORCE
 
         p = set_param(p, "safe_force", PAPER_SAFE_FORCE)
-    for name, v in _parse_assignments(args.set or [], "--set"):
+    assignments = _parse_assignments(args.set or [], "--set")
+    for name, v in assignments:
         p = set_param(p, name, v)
+    for name, v in assignments:  # an explicit L2 wins over sbp_length's uniform-beam rule
+        if name == "L2":
+            p = set_param(p, name, v)
     if getattr(args, "rigid_clamp", False):
         p = dataclasses.replace(p, rigid_clamp=True)
     return check_params(p)
@@ -141,14 +145,7 @@ def cmd_simulate(args) -> int:
     _enable_compilation_cache()
     runs = [params] if args.control == "none" else [params, with_control(params, "none")]
     batch = jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *runs)
-    try:
-        trajs = jax.block_until_ready(_batch_simulate()(batch, ts, y0, solver))
-    except Exception as err:  # the solver's own error, raised at run time
-        if "mtaps_jax:" in str(err):
-            msg = str(err)[str(err).index("mtaps_jax:") :].splitlines()[0]
-            print(f"mtaps: error: {msg}", file=sys.stderr)
-            return EXIT_SOLVE_FAILED
-        raise
+    trajs = jax.block_until_ready(_batch_simulate()(batch, ts, y0, solver))
     pick = lambda i: jax.tree_util.tree_map(lambda x: x[i], trajs)  # noqa: E731
     traj = pick(0)
     none_traj = pick(1) if len(runs) == 2 else None
@@ -224,10 +221,14 @@ def cmd_batch_eval(args) -> int:
 
     if args.float32:
         dtype = jnp.float32
-        solver = SolverConfig(rtol=args.rtol or _batch.FLOAT32_SOLVER.rtol, atol=args.atol or _batch.FLOAT32_SOLVER.atol)
+        default = _batch.FLOAT32_SOLVER
     else:
         dtype = jnp.float64
-        solver = SolverConfig(rtol=args.rtol or 1e-6, atol=args.atol or 1e-8)
+        default = SolverConfig()
+    solver = SolverConfig(
+        rtol=default.rtol if args.rtol is None else args.rtol,
+        atol=default.atol if args.atol is None else args.atol,
+    )
     metrics = _batch.evaluate_batch(batch, ts, y0, solver=solver, dtype=dtype)
     records = _batch.table(rows, metrics)
     doc = {
@@ -363,6 +364,12 @@ def main(argv=None) -> int:
     except ParameterError as err:
         print(f"mtaps: error: {err}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    except Exception as err:  # the solver's own error, raised at run time
+        text = str(err)
+        if "mtaps_jax:" not in text:
+            raise
+        print(f"mtaps: error: {text[text.index('mtaps_jax:'):].splitlines()[0]}", file=sys.stderr)
+        return EXIT_SOLVE_FAILED
 
 
 if __name__ == "__main__":

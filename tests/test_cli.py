@@ -152,3 +152,14 @@ def test_output_names_and_modes(capsys, tmp_path):
     umask = os.umask(0)
     os.umask(umask)
     assert (csv.stat().st_mode & 0o777) == (0o666 & ~umask)
+
+
+def test_batch_eval_failed_solve_reports_one_line(capsys):
+    code, _, err = run(capsys, "batch-eval", "--sea", "ss3", "--duration", "6", "--set", "joint_stiffness=1e10")
+    assert code == 3
+    assert err.startswith("mtaps: error: mtaps_jax: the ODE solve failed") and "Traceback" not in err
+
+
+def test_explicit_L2_wins_over_the_uniform_beam_rule(capsys):
+    _, out, _ = run(capsys, "params", "--json", "--set", "L2=0.625", "--set", "sbp_length=2")
+    assert json.loads(out)["parameters"]["L2"]["value"] == pytest.approx(0.625)

@@ -88,3 +88,11 @@ def test_uniform_beam_stays_uniform(prototype):
     r = m.set_param(m.set_param(prototype, "L2", 0.4), "sbp_length", 2.0)  # off-end clamp kept
     assert float(r.bodies.L2) == pytest.approx(0.4)
     assert float(r.bodies.tip_distance) == pytest.approx(1.4)
+
+
+def test_set_param_keeps_a_batch(prototype):
+    import jax
+
+    batch = jax.tree_util.tree_map(lambda *x: jnp.stack(x), prototype, prototype)
+    assert m.set_param(batch, "K", 5.0).taglines.K.shape == (2,)
+    assert m.set_param(batch, "Lz", 1.0).crane.base_offset.shape == (2, 3)
