@@ -2,7 +2,8 @@
 
 Writes benchmarks/results.json and benchmarks/RESULTS.md. Every figure is a median
 over repeated runs after compilation (compile times aside), measured side by side in
-one process on this machine; ratios compare figures from the same run. Settings:
+one process on this machine (except where a table says "one run"); ratios compare
+figures from the same run. Settings:
 float64, rtol 1e-6, atol 1e-8, the exact control law (the smooth one for gradients),
 saving at 10 Hz; the `prototype` preset under `stewart-table2` with MTAPS, from rest.
 """
@@ -52,8 +53,9 @@ def median_time(fn, repeats, warmup=2):
 
 
 def compile_time(fn, *args):
+    """Tracing plus XLA compilation of a jitted `fn` for `args` (no execution)."""
     t0 = time.perf_counter()
-    jax.block_until_ready(fn(*args))
+    fn.lower(*args).compile()
     return time.perf_counter() - t0
 
 
@@ -126,10 +128,28 @@ def bench_scipy(repeats, jax_states):
     return out
 
 
+def bench_scipy_batch(n_sample=8):
+    """SciPy on the varied batch, run one after another: the first `n_sample` runs of
+    the N = 256 batch (controls, gains and phases as for JAX), at rtol 1e-6 (against
+    float64) and 1e-4 (against float32)."""
+    ts = np.asarray(m.save_times(DURATION, RATE))
+    b = varied_batch(256)
+    runs = [jax.tree_util.tree_map(lambda x: x[i], b) for i in range(n_sample)]
+    out = {}
+    for rtol, atol in ((1e-6, 1e-8), (1e-4, 1e-6)):
+        args = [nm.numpy_args(p) for p in runs]
+        t0 = time.perf_counter()
+        for p, a in zip(runs, args):
+            nm.simulate_scipy(p, ts, method="RK45", rtol=rtol, atol=atol, args=a)
+        el = time.perf_counter() - t0
+        out[f"rtol {rtol:g}"] = {"runs": n_sample, "s": el, "sim_s_per_s": n_sample * DURATION / el}
+    return out
+
+
 def bench_scipy_gradient():
     ts = np.asarray(m.save_times(DURATION, RATE))
     res = nm.finite_difference_gradient(base_params(), GRAD_NAMES, ts, method="RK45")
-    return {"s": res.seconds, "solves": 2 * len(GRAD_NAMES) + 1, "method": "RK45, central differences"}
+    return {"s": res.seconds, "solves": 2 * len(GRAD_NAMES) + 1, "method": "RK45, central differences, exact law, one run"}
 
 
 # --- batch -----------------------------------------------------------------------
@@ -253,20 +273,21 @@ _COMPILE_SCRIPT = textwrap.dedent(
     out = {}
     ts = m.save_times(DURATION, RATE)
     p = base_params()
-    t0 = time.perf_counter(); jax.block_until_ready(jax.jit(lambda p: m.simulate(p, ts))(p)); out["forward"] = time.perf_counter() - t0
+    def timed(f, *a):
+        t0 = time.perf_counter(); f.lower(*a).compile(); return time.perf_counter() - t0
+    out["forward"] = timed(jax.jit(lambda p: m.simulate(p, ts)), p)
     b = varied_batch(256)
-    f = jax.jit(lambda b: jax.vmap(lambda p: _batch.run_metrics(p, ts, jnp.zeros(8), m.SolverConfig()))(b))
-    t0 = time.perf_counter(); jax.block_until_ready(f(b)); out["batch"] = time.perf_counter() - t0
+    out["batch"] = timed(jax.jit(lambda b: jax.vmap(lambda p: _batch.run_metrics(p, ts, jnp.zeros(8), m.SolverConfig()))(b)), b)
     loss, x0 = sway_loss(m.SolverConfig())
-    t0 = time.perf_counter(); jax.block_until_ready(jax.jit(jax.grad(loss))(x0)); out["grad"] = time.perf_counter() - t0
+    out["grad"] = timed(jax.jit(jax.grad(loss)), x0)
     print(json.dumps(out))
     """
 )
 
 
 def bench_compile():
-    """Compile (plus one run) of the forward, batched (N=256) and gradient functions in a
-    fresh process: with an empty persistent cache, then with it warm."""
+    """Tracing plus compilation of the forward, batched (N=256) and gradient functions in
+    a fresh process: with an empty persistent cache, then with it warm."""
     out = {}
     with tempfile.TemporaryDirectory() as cache:
         for label in ("cold", "warm cache"):
@@ -299,8 +320,9 @@ def summarise(r):
         "compile_s_warm_cache": r["compile"]["warm cache"],
         "speedup_vs_scipy": {
             "single": scipy_best / roll,
-            "batch": big["sim_s_per_s"] / (DURATION / (scipy_best / 1e3)),
-            "batch_float32": r["batch_float32"][max(sizes, key=int)]["sim_s_per_s"] / (DURATION / (scipy_best / 1e3)),
+            "batch": big["sim_s_per_s"] / r["scipy_batch"]["rtol 1e-06"]["sim_s_per_s"],
+            "batch_float32": r["batch_float32"][max(sizes, key=int)]["sim_s_per_s"]
+            / r["scipy_batch"]["rtol 0.0001"]["sim_s_per_s"],
         },
         "speedup_vs_scipy_gradient": r["scipy_gradient"]["s"] * 1e3
         / min(v["ms"] for v in grads.values()),
@@ -319,7 +341,7 @@ def markdown(r) -> str:
         "",
         "Settings: float64, rtol 1e-6, atol 1e-8, Tsit5 with a PID controller, the exact control law "
         "(smooth for gradients), saving at 10 Hz; `prototype` under `stewart-table2` with MTAPS, 60 s from rest. "
-        "Medians after compilation.",
+        "Medians after compilation; the float32 batch ratio to SciPy compares both at rtol 1e-4.",
         "",
         "## Single rollout (60 s)",
         "",
@@ -334,20 +356,22 @@ def markdown(r) -> str:
     for name, v in r["scipy"].items():
         lines.append(f"| {name} | {v['ms']:.1f} | {v['rhs_calls']} | {v['max_angle_difference_rad']:.1e} | {v['ms'] / roll:.1f}x |")
     lines += ["", "## Batch throughput (gains, sea phases and controls varying; metrics reduced in the compiled call)", "",
-              "| N | wall time (s) | simulated s per wall s | compile (s) |", "|---|---|---|---|"]
+              "| N | wall time (s) | simulated s per wall s | trace + compile (s) |", "|---|---|---|---|"]
     for n, v in r["batch"].items():
-        lines.append(f"| {n} | {v['s']:.3f} | {v['sim_s_per_s']:.0f} | {v['compile_s']:.1f} |")
+        one = " (one run)" if int(n) > 256 else ""
+        lines.append(f"| {n}{one} | {v['s']:.3f} | {v['sim_s_per_s']:.0f} | {v['compile_s']:.1f} |")
     for n, v in r["batch_float32"].items():
-        lines.append(f"| {n}, float32 (rtol 1e-4, atol 1e-6) | {v['s']:.3f} | {v['sim_s_per_s']:.0f} | {v['compile_s']:.1f} |")
-    scipy_tp = DURATION / (min(v['ms'] for v in r['scipy'].values()) / 1e3)
-    lines.append(f"| SciPy, one after another | | {scipy_tp:.0f} | |")
+        one = ", one run" if int(n) > 256 else ""
+        lines.append(f"| {n}, float32 (rtol 1e-4, atol 1e-6{one}) | {v['s']:.3f} | {v['sim_s_per_s']:.0f} | {v['compile_s']:.1f} |")
+    for name, v in r["scipy_batch"].items():
+        lines.append(f"| SciPy RK45 {name}, {v['runs']} runs of the batch one after another | {v['s']:.3f} | {v['sim_s_per_s']:.0f} | |")
     fe = r["float32_error"]
     lines += ["", f"float32 against float64 over the N = 256 batch: amplitudes within {fe['amplitude_deg']:.1e} deg, "
               f"peak tensions within {fe['peak_tension_N']:.1e} N (worst case)."]
     g = r["gradient"]
     lines += ["", f"## Gradient of a sway loss (mean q^2) with respect to {', '.join(GRAD_NAMES)}", "",
               f"Forward rollout with the smooth law: {g['forward_ms']:.2f} ms.", "",
-              "| method | wall time (ms) | ratio to forward | compile (s) |", "|---|---|---|---|"]
+              "| method | wall time (ms) | ratio to forward | trace + compile (s) |", "|---|---|---|---|"]
     for name, v in g["adjoints"].items():
         lines.append(f"| {name} | {v['ms']:.1f} | {v['ratio_to_forward']:.1f} | {v['compile_s']:.1f} |")
     sg = r["scipy_gradient"]
@@ -355,7 +379,7 @@ def markdown(r) -> str:
     lines += ["", "Peak memory of a gradient through a 120 s solve (XLA buffer assignment: temporaries, arguments, outputs):", ""]
     for name, v in g["memory_120s_MiB"].items():
         lines.append(f"- {name}: {v:.1f} MiB")
-    lines += ["", "## Compile time in a fresh process (compile plus one run, s)", "",
+    lines += ["", "## Compile time in a fresh process (tracing plus XLA compilation, no run; s)", "",
               "| function | empty cache | warm persistent cache |", "|---|---|---|"]
     for k in ("forward", "batch", "grad"):
         lines.append(f"| {k} | {r['compile']['cold'][k]:.1f} | {r['compile']['warm cache'][k]:.1f} |")
@@ -384,6 +408,7 @@ def main(argv=None):
     print("scipy ...", flush=True)
     r["scipy"] = bench_scipy(max(3, repeats // 3), states)
     r["scipy_gradient"] = bench_scipy_gradient()
+    r["scipy_batch"] = bench_scipy_batch()
     print("batch ...", flush=True)
     r["batch"] = bench_batch(sizes, max(3, repeats // 3))
     r["batch_float32"] = bench_batch(sizes, max(3, repeats // 3), jnp.float32)
