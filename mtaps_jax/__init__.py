@@ -39,6 +39,8 @@ from ._presets import preset as preset
 from ._presets import sea_state as sea_state
 from ._presets import with_control as with_control
 from ._presets import with_sea as with_sea
+from ._records import Record as Record
+from ._records import read_record as read_record
 from ._ship import SampledMotion as SampledMotion
 from ._ship import ShipMotion as ShipMotion
 from ._ship import sampled as sampled

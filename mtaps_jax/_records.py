@@ -1,0 +1,132 @@
+"""Records: measured or synthetic time series of the rig, read and checked.
+
+A record is a CSV file with one header line of `name [unit]` columns and a JSON
+metadata sidecar `<file>.json` (docs/data.md). `mtaps simulate --csv` writes valid
+records. Reading converts every angle to radians and checks the file before anything
+is fitted: each problem is a `ParameterError` naming the file, the line or the column.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import re
+from pathlib import Path
+
+import numpy as np
+
+from ._params import ParameterError
+
+ANGLE_UNITS = {"deg": math.pi / 180.0, "rad": 1.0}
+RATE_UNITS = {"deg/s": math.pi / 180.0, "rad/s": 1.0}
+UNITS = {**ANGLE_UNITS, **RATE_UNITS, "s": 1.0, "N": 1.0, "m": 1.0}
+REQUIRED = ("time", "roll", "pitch")
+"""Columns every record needs; at least one swing angle is needed as well."""
+SWING = ("theta1", "psi1", "theta2", "psi2")
+MIN_SAMPLES = 10
+_HEADER = re.compile(r"^\s*([A-Za-z_][A-Za-z0-9_]*)\s*\[([^\]]+)\]\s*$")
+
+
+@dataclasses.dataclass(frozen=True)
+class Record:
+    """A checked record: SI values (angles in rad) keyed by column name."""
+
+    path: Path
+    time: np.ndarray  # (n,) s, strictly increasing
+    channels: dict  # name -> (n,) values in SI units (rad, rad/s, N, m)
+    units: dict  # name -> the unit declared in the file
+    metadata: dict
+
+    def __getitem__(self, name) -> np.ndarray:
+        return self.channels[name]
+
+    @property
+    def swing(self) -> tuple[str, ...]:
+        """The swing angles the record measures, in the order (theta1, psi1, theta2, psi2)."""
+        return tuple(a for a in SWING if a in self.channels)
+
+    def ship_motion(self):
+        """The platform's measured roll and pitch as a `SampledMotion` (natural cubic
+        spline), the excitation of a fit."""
+        from ._ship import sampled
+
+        heave = self.channels.get("heave")
+        return sampled(self.time, self["roll"], self["pitch"], heave)
+
+
+def _fail(path, where, what):
+    raise ParameterError(f"{path}: {where}: {what}")
+
+
+def read_record(path) -> Record:
+    """Read and check a record CSV and its sidecar `<path>.json`."""
+    path = Path(path)
+    if not path.is_file():
+        raise ParameterError(f"{path}: no such record file")
+    meta_path = path.with_name(path.name + ".json")
+    if not meta_path.is_file():
+        raise ParameterError(f"{path}: its metadata sidecar {meta_path.name} is missing (docs/data.md)")
+    try:
+        metadata = json.loads(meta_path.read_text())
+    except json.JSONDecodeError as err:
+        raise ParameterError(f"{meta_path}: not valid JSON ({err})") from None
+    lines = path.read_text().splitlines()
+    if not lines:
+        raise ParameterError(f"{path}: empty file")
+    names, units = [], {}
+    for k, cell in enumerate(lines[0].split(",")):
+        match = _HEADER.match(cell)
+        if not match:
+            _fail(path, f"line 1, column {k + 1}", f"header {cell.strip()!r} is not `name [unit]`; declare every unit")
+        name, unit = match.group(1), match.group(2).strip()
+        if unit not in UNITS:
+            _fail(path, f"line 1, column {k + 1}", f"unknown unit {unit!r} for {name}; use one of {sorted(UNITS)}")
+        if name in units:
+            _fail(path, f"line 1, column {k + 1}", f"column {name} appears twice")
+        names.append(name)
+        units[name] = unit
+    for name in REQUIRED:
+        if name not in units:
+            _fail(path, "line 1", f"missing column {name!r} (needed: {', '.join(REQUIRED)} and a swing angle)")
+    if not any(a in units for a in SWING):
+        _fail(path, "line 1", f"no swing angle column; give at least one of {', '.join(SWING)}")
+    if units["time"] != "s":
+        _fail(path, "line 1", f"time must be in s, got {units['time']}")
+    for a in ("roll", "pitch", *SWING):
+        if a in units and units[a] not in ANGLE_UNITS:
+            _fail(path, "line 1", f"{a} must be an angle (deg or rad), got {units[a]}")
+    rows = []
+    for i, line in enumerate(lines[1:], start=2):
+        if not line.strip():
+            continue
+        cells = line.split(",")
+        if len(cells) != len(names):
+            _fail(path, f"line {i}", f"{len(cells)} values for {len(names)} columns")
+        try:
+            rows.append([float(c) for c in cells])
+        except ValueError:
+            bad = next(c for c in cells if not _is_float(c))
+            _fail(path, f"line {i}", f"{bad.strip()!r} is not a number")
+    data = np.array(rows, dtype=float).reshape(-1, len(names))
+    if data.shape[0] < MIN_SAMPLES:
+        _fail(path, "data", f"{data.shape[0]} samples; a record needs at least {MIN_SAMPLES}")
+    finite = np.isfinite(data)
+    if not finite.all():
+        i, k = map(int, np.argwhere(~finite)[0])
+        _fail(path, f"line {i + 2}, column {names[k]}", "NaN or infinite value (gaps are not allowed; trim or interpolate)")
+    t = data[:, names.index("time")]
+    dt = np.diff(t)
+    if np.any(dt <= 0):
+        i = int(np.argmax(dt <= 0))
+        _fail(path, f"line {i + 3}", f"time {t[i + 1]:g} s does not increase (previous {t[i]:g} s)")
+    channels = {n: data[:, k] * UNITS[units[n]] for k, n in enumerate(names) if n != "time"}
+    return Record(path, t, channels, units, metadata)
+
+
+def _is_float(text) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True

@@ -1,0 +1,79 @@
+"""Records: the round trip from `mtaps simulate --csv`, and every bad record named."""
+
+import json
+import math
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import mtaps_jax as m
+from mtaps_jax._records import read_record
+from mtaps_jax.cli import main
+
+SHORT = ["--duration", "6", "--save-rate", "10"]
+
+
+@pytest.fixture(scope="module")
+def record(tmp_path_factory):
+    path = tmp_path_factory.mktemp("rec") / "run.csv"
+    assert main(["simulate", "--csv", str(path), "--initial-deg", "theta1=5,theta2=5", *SHORT]) == 0
+    return path
+
+
+def test_simulated_trajectory_is_a_record(record):
+    r = read_record(record)
+    assert r.swing == ("theta1", "psi1", "theta2", "psi2")
+    assert r["theta1"][0] == pytest.approx(math.radians(5.0))  # converted to rad
+    assert r.units["theta1"] == "deg" and r.metadata["synthetic"] is True
+    # the platform angles drive a simulation that reproduces the record
+    p = m.with_sea(m.preset("prototype", "stewart-table2", "mtaps"), r.ship_motion())
+    tr = m.simulate(p, jnp.asarray(r.time), m.initial_sway_deg(theta1=5.0, theta2=5.0))
+    np.testing.assert_allclose(np.asarray(tr.q[:, 0]), r["theta1"], atol=math.radians(0.01))
+
+
+def _write(tmp_path, text, meta=True):
+    path = tmp_path / "bad.csv"
+    path.write_text(text)
+    if meta:
+        (tmp_path / "bad.csv.json").write_text(json.dumps({"preset": "prototype"}))
+    return path
+
+
+GOOD_HEADER = "time [s],roll [deg],pitch [deg],theta1 [deg]\n"
+
+
+def _rows(n=12, t=None):
+    t = np.arange(n) * 0.01 if t is None else t
+    return "".join(f"{ti},{0.1 * i},{0.2 * i},{0.3 * i}\n" for i, ti in enumerate(t))
+
+
+@pytest.mark.parametrize(
+    "text,match",
+    [
+        ("time,roll [deg],pitch [deg],theta1 [deg]\n" + _rows(), r"line 1, column 1: header 'time' is not `name \[unit\]`"),
+        ("time [s],roll [deg],pitch [deg],theta1 [furlong]\n" + _rows(), "unknown unit 'furlong'"),
+        ("time [s],roll [deg],theta1 [deg]\n" + "".join(f"{i},0,0\n" for i in range(12)), "missing column 'pitch'"),
+        ("time [s],roll [deg],pitch [deg]\n" + "".join(f"{i},0,0\n" for i in range(12)), "no swing angle column"),
+        ("time [s],roll [N],pitch [deg],theta1 [deg]\n" + _rows(), "roll must be an angle"),
+        (GOOD_HEADER + _rows(5), "5 samples; a record needs at least 10"),
+        (GOOD_HEADER + _rows(t=[0, 1, 2, 3, 3, 5, 6, 7, 8, 9, 10, 11]), r"line 6: time 3 s does not increase"),
+        (GOOD_HEADER + _rows() + "1.5,0,0\n", "line 14: 3 values for 4 columns"),
+        (GOOD_HEADER + _rows() + "1.5,0,abc,0\n", "line 14: 'abc' is not a number"),
+        (GOOD_HEADER + "0,0,0,nan\n" + _rows(t=np.arange(1, 12) * 0.01), r"line 2, column theta1: NaN or infinite value"),
+    ],
+)
+def test_bad_records_are_named(tmp_path, text, match):
+    path = _write(tmp_path, text)
+    with pytest.raises(m.ParameterError, match=match) as err:
+        read_record(path)
+    assert str(path) in str(err.value)
+
+
+def test_missing_or_broken_sidecar(tmp_path):
+    path = _write(tmp_path, GOOD_HEADER + _rows(), meta=False)
+    with pytest.raises(m.ParameterError, match="sidecar bad.csv.json is missing"):
+        read_record(path)
+    (tmp_path / "bad.csv.json").write_text("{not json")
+    with pytest.raises(m.ParameterError, match="not valid JSON"):
+        read_record(path)
