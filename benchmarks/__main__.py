@@ -168,8 +168,7 @@ def varied_batch(n, seed=0):
     }
     batch = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (n,) + x.shape), p)
     for name, v in leaves.items():
-        spec = m.PARAMETERS[name]
-        batch = eqx.tree_at(lambda q: m._params._getpath(q, spec.path), batch, jnp.asarray(v))
+        batch = m.set_param(batch, name, jnp.asarray(v), edge_units=False)
     batch = eqx.tree_at(lambda q: q.taglines.enabled, batch, jnp.asarray(controls[:, 0]))
     batch = eqx.tree_at(lambda q: q.operators.enabled, batch, jnp.asarray(controls[:, 1]))
     phase = jnp.asarray(rng.uniform(0, 2 * np.pi, (n,) + p.sea.phase.shape))
@@ -211,8 +210,7 @@ def _float32_error(b64, b32):
 
 def _set(p, x):
     for i, name in enumerate(GRAD_NAMES):
-        spec = m.PARAMETERS[name]
-        p = eqx.tree_at(lambda q: m._params._getpath(q, spec.path), p, x[i])
+        p = m.set_param(p, name, x[i], edge_units=False)
     return p
 
 

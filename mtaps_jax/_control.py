@@ -117,12 +117,9 @@ def static_tagline_force(params):
     """N, the net pull (crane frame, (3,)) of the four lines at their minimum tension
     on the ASPD at rest (all angles zero), which shifts its equilibrium unless
     `feedforward = 1` cancels it."""
-    from ._dynamics import fixed
+    from ._kinematics import rest_line_directions
 
-    fx = fixed(params)
-    p1 = fx.D - jnp.stack([0.0, 0.0, 1.0]) * params.bodies.L1
-    r = fx.outlets - p1
-    dirs = r / jnp.linalg.norm(r, axis=-1, keepdims=True)
+    dirs = rest_line_directions(params.crane, params.bodies.L1)
     return params.taglines.band[0] @ dirs
 
 

@@ -88,6 +88,15 @@ def tagline_outlets(crane):
     return jnp.stack([F, N, S, K])
 
 
+def rest_line_directions(crane, L1):
+    """Unit vectors from P1 to the outlets (F, N, S, K) with the ASPD at rest (all
+    angles zero, P1 = D - L1 e_z), crane frame, shape (4, 3, ...) for batched leaves."""
+    D = hoist_outlet(crane)  # (3, ...)
+    p1 = jnp.stack([D[0], D[1], D[2] - L1])
+    r = tagline_outlets(crane) - p1[None]
+    return r / jnp.sqrt((r * r).sum(1, keepdims=True))
+
+
 def _rz_t(slew, v):
     """R_z(slew)^T v: a ship-frame vector in crane-frame axes."""
     c, s = jnp.cos(slew), jnp.sin(slew)

@@ -238,18 +238,24 @@ def set_param(params: Params, name: str, value: float, *, edge_units: bool = Tru
     """Return `params` with parameter `name` set to `value`.
 
     `value` is in the edge units of `PARAMETERS[name]` (degrees for angles) unless
-    `edge_units=False`. `F_s` and `delta` set all four lines at once. Setting
-    `sbp_length` of a uniform beam hung by its end (L2 = l/2) keeps it so (L2 follows).
+    `edge_units=False`. `value` may be an array (one value per element of a batch) or
+    a traced value (inside `jax.grad`). `F_s` and `delta` set all four lines at once.
+    Setting `sbp_length` of a uniform beam hung by its end (L2 = l/2) keeps it so (L2
+    follows).
     """
     if name in ("F_s", "delta"):
         for n in LINE_NAMES:
             params = set_param(params, f"{name}_{n}", value, edge_units=edge_units)
         return params
     spec = _resolve(name)
-    v = spec.from_edge(float(value)) if edge_units else float(value)
+    if isinstance(value, (int, float)):
+        v = spec.from_edge(float(value)) if edge_units else float(value)
+    else:  # an array or a traced value, for batches and gradients
+        v = jnp.asarray(value)
+        v = jnp.radians(v) if edge_units and spec.is_angle else v
     if name == "sbp_length":
         b = params.bodies
-        uniform = np.isclose(np.asarray(b.L2), 0.5 * np.asarray(b.sbp_length))
+        uniform = jnp.isclose(b.L2, 0.5 * b.sbp_length)
         params = eqx.tree_at(lambda p: p.bodies.L2, params, jnp.where(uniform, 0.5 * v, b.L2).astype(b.L2.dtype))
     where = lambda p: _getpath(p, spec.path)  # noqa: E731
     leaf = where(params)
@@ -281,19 +287,14 @@ def _where(bad, batch_shape) -> str:
     return f" (batch element {idx[0] if len(idx) == 1 else idx})"
 
 
-def line_sides_at_rest(params: Params, xp=jnp):
+def line_sides_at_rest(params: Params):
     """Each line's direction cosine on its axis with the ASPD at rest (angles zero):
     positive when the line is on the side from which it resists the sway (F ahead of
     P1 along x2, K behind it, N on the -y2 side, S on the +y2 side). Shape (..., 4)."""
-    from ._kinematics import hoist_outlet, tagline_outlets
+    from ._kinematics import rest_line_directions
 
-    c = params.crane
-    D = hoist_outlet(c)  # (3, ...)
-    out = tagline_outlets(c)  # (4, 3, ...)
-    p1 = D - xp.stack([0 * D[0], 0 * D[0], 0 * D[0] + 1.0]) * params.bodies.L1
-    r = out - p1[None]
-    n = r / xp.sqrt((r * r).sum(1, keepdims=True))
-    return xp.stack([n[0, 0], -n[1, 1], n[2, 1], -n[3, 0]], axis=-1)
+    n = rest_line_directions(params.crane, params.bodies.L1)
+    return jnp.stack([n[0, 0], -n[1, 1], n[2, 1], -n[3, 0]], axis=-1)
 
 
 def check_params(params: Params) -> Params:

@@ -86,7 +86,7 @@ def test_gradients_match_finite_differences():
     def loss(x):
         q = p
         for i, n in enumerate(GRAD_NAMES):
-            q = _set(q, n, x[i])
+            q = m.set_param(q, n, x[i], edge_units=False)
         tr = m.simulate(q, ts, y0, solver=solver)
         return jnp.mean(tr.q**2)
 
@@ -96,13 +96,6 @@ def test_gradients_match_finite_differences():
         h = 1e-4 * abs(float(x0[i]))
         fd = (f(x0.at[i].add(h)) - f(x0.at[i].add(-h))) / (2 * h)
         assert float(g[i]) == pytest.approx(float(fd), rel=GRAD_RTOL), n
-
-
-def _set(p, name, value):
-    """Set a parameter to a traced value (set_param takes Python floats)."""
-    spec = m.PARAMETERS[name]
-    where = lambda q: m._params._getpath(q, spec.path)  # noqa: E731
-    return eqx.tree_at(where, p, jnp.asarray(value))
 
 
 def test_solver_failure_raises(prototype):
