@@ -25,6 +25,10 @@ REQUIRED = ("time", "roll", "pitch")
 """Columns every record needs; at least one swing angle is needed as well."""
 SWING = ("theta1", "psi1", "theta2", "psi2")
 MIN_SAMPLES = 10
+EXCITATION_KNOT_SPACING_S = 0.1
+"""Knot spacing of the smoothed excitation (`Record.ship_motion`): resolves platform
+and ship motion up to ~5 Hz (their content lies below 1 Hz) and averages the samples
+between knots."""
 _HEADER = re.compile(r"^\s*([A-Za-z_][A-Za-z0-9_]*)\s*\[([^\]]+)\]\s*$")
 
 
@@ -46,13 +50,39 @@ class Record:
         """The swing angles the record measures, in the order (theta1, psi1, theta2, psi2)."""
         return tuple(a for a in SWING if a in self.channels)
 
-    def ship_motion(self):
-        """The platform's measured roll and pitch as a `SampledMotion` (natural cubic
-        spline), the excitation of a fit."""
+    def ship_motion(self, knot_spacing: float | None = EXCITATION_KNOT_SPACING_S):
+        """The platform's measured roll, pitch (and heave) as a `SampledMotion`, the
+        excitation of a fit.
+
+        The pendulum is driven by the platform's angular acceleration, the second
+        derivative of the record: an interpolating spline through 100 Hz samples
+        turns even the CSV's rounding (1e-7 rad) into ~1e-2 rad/s^2 of acceleration
+        noise, and forces the solver into a step per sample. So a record sampled
+        faster than `knot_spacing` is first smoothed by a least-squares cubic spline
+        with knots every `knot_spacing` s (scipy's make_lsq_spline), and the motion is
+        the natural spline through that smooth curve at its knots. `None`, or a record
+        sampled at `knot_spacing` or slower, interpolates the samples themselves.
+        """
         from ._ship import sampled
 
-        heave = self.channels.get("heave")
-        return sampled(self.time, self["roll"], self["pitch"], heave)
+        t = self.time
+        axes = [self["roll"], self["pitch"], self.channels.get("heave", np.zeros_like(t))]
+        dt = float(np.median(np.diff(t)))
+        if knot_spacing is not None and knot_spacing > 2 * dt and t[-1] - t[0] > 4 * knot_spacing:
+            from scipy.interpolate import make_lsq_spline
+
+            n = max(int(round((t[-1] - t[0]) / knot_spacing)), 4)
+            knots = np.linspace(t[0], t[-1], n + 1)
+            full = np.r_[[t[0]] * 3, knots, [t[-1]] * 3]
+            try:
+                axes = [make_lsq_spline(t, y, full, k=3)(knots) for y in axes]
+            except (ValueError, np.linalg.LinAlgError) as err:
+                raise ParameterError(
+                    f"{self.path}: cannot smooth the platform angles on {knot_spacing:g} s knots ({err}); "
+                    "pass knot_spacing=None to interpolate the samples"
+                ) from None
+            t = knots
+        return sampled(t, *axes)
 
 
 def _fail(path, where, what):

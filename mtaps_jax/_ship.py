@@ -85,12 +85,17 @@ class SampledMotion(eqx.Module):
     times: Float[Array, " n"]  # s, strictly increasing
     values: Float[Array, "3 n"]  # rad, rad, m
     curvature: Float[Array, "3 n"]  # second derivative at the knots (natural: 0 at the ends)
+    uniform: bool = eqx.field(static=True, default=False)  # equally spaced knots: O(1) lookup
 
     def motion(self, t):
         ts, y, M = self.times, self.values, self.curvature
         inside = (t >= ts[0]) & (t <= ts[-1])
         t = jnp.clip(t, ts[0], ts[-1])
-        i = jnp.clip(jnp.searchsorted(ts, t, side="right") - 1, 0, ts.shape[0] - 2)
+        if self.uniform:  # one multiply instead of a binary search (a loop of kernels on CPU)
+            k = jnp.floor((t - ts[0]) * ((ts.shape[0] - 1) / (ts[-1] - ts[0]))).astype(jnp.int32)
+        else:
+            k = jnp.searchsorted(ts, t, side="right") - 1
+        i = jnp.clip(k, 0, ts.shape[0] - 2)
         t0, t1 = ts[i], ts[i + 1]
         h = t1 - t0
         a, b = t1 - t, t - t0
@@ -147,4 +152,5 @@ def sampled(times, roll, pitch, heave=None) -> SampledMotion:
         inner[:, k] = dp[:, k] - cp[k] * inner[:, k + 1]
     M = np.zeros((3, n))
     M[:, 1:-1] = inner
-    return SampledMotion(jnp.asarray(t), jnp.asarray(y), jnp.asarray(M))
+    uniform = bool(np.allclose(h, h[0], rtol=1e-9, atol=0.0))
+    return SampledMotion(jnp.asarray(t), jnp.asarray(y), jnp.asarray(M), uniform)

@@ -160,7 +160,7 @@ def _rigid_field(t, z, args):
     return jnp.stack([dy[0], dy[1], dy[4], dy[5]])
 
 
-def simulate(params, ts, y0=None, *, solver: SolverConfig = SolverConfig()) -> Trajectory:
+def simulate(params, ts, y0=None, *, solver: SolverConfig = SolverConfig(), throw: bool = True) -> Trajectory:
     """Simulate the system from `y0` (default: at rest) and sample it at times `ts`.
 
     Pure and traceable: works under `jax.jit`, `jax.vmap` (over parameters, gains,
@@ -175,6 +175,9 @@ def simulate(params, ts, y0=None, *, solver: SolverConfig = SolverConfig()) -> T
       `params` are float32 (`as_dtype`), for throughput where its accuracy suffices.
     - `y0`: (8,) initial state (theta1, psi1, theta2, psi2 in rad, then their rates).
     - `solver`: `SolverConfig`.
+    - `throw`: with False a failed solve returns NaN states instead of raising, for
+      an optimiser that rejects such a trial point (identification); results must be
+      checked with `jnp.isfinite`.
     """
     check_params(params)
     ts = jnp.asarray(ts)
@@ -205,7 +208,8 @@ def simulate(params, ts, y0=None, *, solver: SolverConfig = SolverConfig()) -> T
             )
     fx = fixed(params)
     if not _is_concrete(params):
-        y0 = eqx.error_if(y0, range_violation(params), _OUT_OF_RANGE)
+        bad = range_violation(params)
+        y0 = eqx.error_if(y0, bad, _OUT_OF_RANGE) if throw else jnp.where(bad, jnp.nan, y0)
     if params.rigid_clamp:  # two coordinates: the SBP on the cable's angles
         term, z0 = diffrax.ODETerm(_rigid_field), jnp.stack([y0[0], y0[1], y0[4], y0[5]])
     else:
@@ -224,8 +228,11 @@ def simulate(params, ts, y0=None, *, solver: SolverConfig = SolverConfig()) -> T
         adjoint=_ADJOINTS[solver.adjoint](solver.checkpoints),
         throw=False,
     )
-    ys = eqx.error_if(sol.ys, sol.result != diffrax.RESULTS.successful, _FAILED)
-    ys = eqx.error_if(ys, ~jnp.all(jnp.isfinite(ys)), _NONFINITE)
+    if throw:
+        ys = eqx.error_if(sol.ys, sol.result != diffrax.RESULTS.successful, _FAILED)
+        ys = eqx.error_if(ys, ~jnp.all(jnp.isfinite(ys)), _NONFINITE)
+    else:
+        ys = jnp.where(sol.result == diffrax.RESULTS.successful, sol.ys, jnp.nan)
     if params.rigid_clamp:
         ys = jnp.concatenate([ys[:, :2], ys[:, :2], ys[:, 2:], ys[:, 2:]], axis=1)
     ev = jax.vmap(lambda t, y: evaluate(t, y, params, fx))(ts, ys)
