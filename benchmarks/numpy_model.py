@@ -11,7 +11,10 @@ integrates, with the exact (switching) control law and the elastic ASPD-SBP join
 - Kane's equations in the moving frame, the mass matrix's closed-form Schur solve,
   the joint and the cable damping, section 4;
 - the MTAPS tension allocation and the operators' pull (Eqs. 24 to 26), section 5,
-  exact form (no smoothing).
+  exact form (switches and clips) or, on request (`numpy_args(..., smooth_law=True)`),
+  the smooth form that records and fits use (softplus switches of width `sharpness`);
+- the platform's motion as a sum of sinusoids (`ShipMotion`) or as a sampled record
+  (`SampledMotion`, a natural cubic spline: the excitation of an identification).
 
 The state has eight entries, so the right-hand side is written on Python floats with
 the `math` module: on arrays this small NumPy's per-operation overhead (about a
@@ -22,6 +25,7 @@ function is evaluated once per call. Per call the only allocation is the returne
 
 from __future__ import annotations
 
+import bisect
 import math
 import time
 from typing import NamedTuple, Sequence
@@ -31,11 +35,23 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 import mtaps_jax
-from mtaps_jax import ShipMotion
+from mtaps_jax import SampledMotion, ShipMotion
 
 MIN_DIRECTION_COSINE = 0.05
 """Below this direction cosine a line's raise fades to zero (docs/model.md, section 5,
 "MTAPS tension law", step 2)."""
+
+
+class Spline(NamedTuple):
+    """A `SampledMotion` as Python floats: a natural cubic spline per axis (roll,
+    pitch in rad, heave in m) through `values` at `times`, with second derivatives
+    `curvature` at the knots (the arrays `mtaps_jax.sampled` computes)."""
+
+    times: tuple  # (n,) s, increasing
+    values: tuple  # 3 x (n,) rad, rad, m
+    curvature: tuple  # 3 x (n,) rad/s^2, rad/s^2, m/s^2
+    uniform: bool  # equally spaced knots: the interval by one multiply
+    knots_per_s: float  # (n - 1) / (t_n - t_0)
 
 
 class NumpyArgs(NamedTuple):
@@ -76,9 +92,14 @@ class NumpyArgs(NamedTuple):
     taut_in: float  # N
     taut_out: float  # N
     safe_force: float  # N
-    # sea: per axis (roll, pitch, heave) the components (A, w, phase, A w, A w^2)
+    # sea: per axis (roll, pitch, heave) the components (A, w, phase, A w, A w^2),
+    # or, for a sampled record, `spline` (then `sea` is empty)
     sea: tuple
     g: float  # m/s^2
+    spline: Spline | None = None
+    # control law (section 5): exact, or smooth with softplus switches of this width
+    smooth: bool = False
+    sharpness: float = 0.0  # N
 
 
 def _f(x) -> float:
@@ -113,24 +134,39 @@ def _ship_to_crane_axes(cg, sg, v):
     return (cg * v[0] + sg * v[1], -sg * v[0] + cg * v[1], v[2])
 
 
-def numpy_args(params) -> NumpyArgs:
+def _spline(sea: SampledMotion) -> Spline:
+    t = np.asarray(sea.times, dtype=float)
+    return Spline(
+        times=tuple(t.tolist()),
+        values=tuple(tuple(v) for v in np.asarray(sea.values, dtype=float).tolist()),
+        curvature=tuple(tuple(v) for v in np.asarray(sea.curvature, dtype=float).tolist()),
+        uniform=bool(sea.uniform),
+        knots_per_s=(t.size - 1) / float(t[-1] - t[0]),
+    )
+
+
+def numpy_args(params, *, smooth_law: bool = False) -> NumpyArgs:
     """The constants `vector_field` needs, from an `mtaps_jax.Params`, as Python floats.
 
     Setup, not the hot path: the geometry of docs/model.md section 2 (hoist outlet D,
     the four tagline outlets), the crane origin and the operators' hands in crane axes
-    (section 1), the tension band (Eq. 25) and the sea's sinusoids (section 1,
-    `ShipMotion`). Only the exact control law and the elastic joint are modelled:
-    `params.smooth` and `params.rigid_clamp` must be False.
+    (section 1), the tension band (Eq. 25) and the sea: its sinusoids (section 1,
+    `ShipMotion`) or a sampled record's spline (`SampledMotion`). Only the elastic
+    joint is modelled: `params.rigid_clamp` must be False. The smooth control law is
+    opt-in: with `smooth_law=False` (the speed benchmarks, which time the exact law)
+    parameters with `params.smooth` are refused; with `smooth_law=True` the law
+    follows `params.smooth`.
     """
-    if params.smooth:
+    if params.smooth and not smooth_law:
         raise ValueError(
-            "numpy_args: the baseline implements the exact control law (smooth=False)")
+            "numpy_args: the speed baseline uses the exact control law (smooth=False); "
+            "pass smooth_law=True for the smooth one")
     if params.rigid_clamp:
         raise ValueError(
             "numpy_args: the baseline implements the elastic joint (rigid_clamp=False)")
-    if not isinstance(params.sea, ShipMotion):
+    if not isinstance(params.sea, (ShipMotion, SampledMotion)):
         raise TypeError(
-            f"numpy_args: only ShipMotion seas are supported, got {type(params.sea).__name__}")
+            f"numpy_args: only ShipMotion and SampledMotion seas are supported, got {type(params.sea).__name__}")
     p = jax.device_get(params)  # every leaf as a NumPy array, in one transfer
     c, b, tl, op = p.crane, p.bodies, p.taglines, p.operators
     crane = {k: _f(getattr(c, k)) for k in (
@@ -148,16 +184,19 @@ def numpy_args(params) -> NumpyArgs:
     ell = L2 + 0.5 * length - _f(params.operators.attach_from_tip)
     g = _f(p.g)
     pre, thr = np.asarray(tl.pretension, dtype=float), np.asarray(tl.threshold, dtype=float)
-    amp, per, pha = (np.asarray(x, dtype=float)
-                     for x in (p.sea.amplitude, p.sea.period, p.sea.phase))
-    sea = []
-    for axis in range(3):
-        comps = []
-        for A, T, ph in zip(amp[axis], per[axis], pha[axis]):
-            if A != 0.0:
-                w = 2.0 * math.pi / float(T)
-                comps.append((float(A), w, float(ph), float(A) * w, float(A) * w * w))
-        sea.append(tuple(comps))
+    sea, spline = [], None
+    if isinstance(p.sea, SampledMotion):
+        spline = _spline(p.sea)
+    else:
+        amp, per, pha = (np.asarray(x, dtype=float)
+                         for x in (p.sea.amplitude, p.sea.period, p.sea.phase))
+        for axis in range(3):
+            comps = []
+            for A, T, ph in zip(amp[axis], per[axis], pha[axis]):
+                if A != 0.0:
+                    w = 2.0 * math.pi / float(T)
+                    comps.append((float(A), w, float(ph), float(A) * w, float(A) * w * w))
+            sea.append(tuple(comps))
     return NumpyArgs(
         m1=m1, m2=m2, L1=L1, L2=L2, ell=ell, inertia=inertia,
         joint_stiffness=_f(b.joint_stiffness), joint_damping=_f(b.joint_damping),
@@ -168,7 +207,8 @@ def numpy_args(params) -> NumpyArgs:
         lo=tuple(float(v) for v in pre - thr), hi=tuple(float(v) for v in pre + thr),
         op_on=_f(op.enabled), gain_in=_f(op.Ki) * m2 * g, gain_out=_f(op.Ko) * m2 * g,
         taut_in=_f(op.taut_in), taut_out=_f(op.taut_out), safe_force=_f(op.safe_force),
-        sea=tuple(sea), g=g,
+        sea=tuple(sea), g=g, spline=spline,
+        smooth=bool(params.smooth), sharpness=_f(p.sharpness),
     )
 
 
@@ -184,20 +224,123 @@ def _sinusoids(comps, t):
     return x, xd, xdd
 
 
-def _raise(demand: float, cosine: float) -> float:
-    """A line's raise above its minimum: the demand over the direction cosine, fading
-    to zero below MIN_DIRECTION_COSINE and on the wrong side (section 5, step 2)."""
-    if demand <= 0.0 or cosine <= 0.0:
-        return 0.0
-    gate = min(cosine / MIN_DIRECTION_COSINE, 1.0)
-    return gate * demand / max(cosine, MIN_DIRECTION_COSINE)
+def _spline_motion(s: Spline, t):
+    """Roll, pitch (x, x', x'') and heave'' of a sampled record at t: the natural cubic
+    spline of `mtaps_jax.SampledMotion.motion`, held at its end values (zero rates)
+    outside the record."""
+    ts = s.times
+    n = len(ts)
+    inside = ts[0] <= t <= ts[-1]
+    t = min(max(t, ts[0]), ts[-1])
+    if s.uniform:
+        k = math.floor((t - ts[0]) * s.knots_per_s)
+    else:
+        k = bisect.bisect_right(ts, t) - 1
+    i = min(max(k, 0), n - 2)
+    t0, t1 = ts[i], ts[i + 1]
+    h = t1 - t0
+    a, b = t1 - t, t - t0
+    out = []
+    for y, M in zip(s.values, s.curvature):
+        y0, y1, M0, M1 = y[i], y[i + 1], M[i], M[i + 1]
+        c0 = y0 / h - M0 * h / 6.0
+        c1 = y1 / h - M1 * h / 6.0
+        x = (M0 * a**3 + M1 * b**3) / (6.0 * h) + c0 * a + c1 * b
+        if inside:
+            out.append((x, (-M0 * a * a + M1 * b * b) / (2.0 * h) - c0 + c1, (M0 * a + M1 * b) / h))
+        else:
+            out.append((x, 0.0, 0.0))
+    return out
+
+
+def _softplus_ramp(x: float, width: float) -> float:
+    """width * log(1 + exp(x / width)), the smooth max(x, 0) (`mtaps_jax._control.ramp`),
+    in the overflow-free form max(z, 0) + log1p(exp(-|z|))."""
+    z = x / width
+    return width * (max(z, 0.0) + math.log1p(math.exp(-abs(z))))
+
+
+def _line_tension(lo: float, hi: float, demand: float, cosine: float, smooth: bool,
+                  width: float) -> float:
+    """A line's applied tension (section 5, steps 2 and 3): its minimum `lo` plus the
+    demand over the direction cosine (the raise fades to zero below
+    MIN_DIRECTION_COSINE and on the wrong side), capped at `hi`, clipped to [lo, hi].
+    The smooth law replaces the ramp and the cap by softplus forms of width `width`."""
+    gate = min(max(cosine / MIN_DIRECTION_COSINE, 0.0), 1.0)
+    if smooth:
+        cmd = lo + gate * _softplus_ramp(demand, width) / max(cosine, MIN_DIRECTION_COSINE)
+        capped = hi - _softplus_ramp(hi - cmd, width)
+    else:
+        raised = gate * demand / max(cosine, MIN_DIRECTION_COSINE) if demand > 0.0 and cosine > 0.0 else 0.0
+        capped = min(lo + raised, hi)
+    return min(max(capped, lo), hi)
+
+
+def _operator_pull(taut: float, demand: float, safe: float, smooth: bool, width: float) -> float:
+    """An operator's pull (Eq. 26): the taut force plus the demand's ramp, capped at
+    the safe force and clipped to [0, safe] (softplus ramp and cap when smooth)."""
+    if smooth:
+        cmd = taut + _softplus_ramp(demand, width)
+        capped = safe - _softplus_ramp(safe - cmd, width)
+    else:
+        capped = min(taut + max(demand, 0.0), safe)
+    return min(max(capped, 0.0), safe)
+
+
+def _tagline_tensions(a: NumpyArgs, P1x, P1y, P1z, th1, ps1, w1, v1r):
+    """The four applied line tensions (F, N, S, K) and unit directions from P1 to the
+    outlets (section 5, "MTAPS tension law"; Eqs. 12, 24, 25)."""
+    (oFx, oFy, oFz), (oNx, oNy, oNz), (oSx, oSy, oSz), (oKx, oKy, oKz) = a.outlets
+    rx, ry, rz = oFx - P1x, oFy - P1y, oFz - P1z
+    n = math.sqrt(rx * rx + ry * ry + rz * rz)
+    dF = (rx / n, ry / n, rz / n)
+    rx, ry, rz = oNx - P1x, oNy - P1y, oNz - P1z
+    n = math.sqrt(rx * rx + ry * ry + rz * rz)
+    dN = (rx / n, ry / n, rz / n)
+    rx, ry, rz = oSx - P1x, oSy - P1y, oSz - P1z
+    n = math.sqrt(rx * rx + ry * ry + rz * rz)
+    dS = (rx / n, ry / n, rz / n)
+    rx, ry, rz = oKx - P1x, oKy - P1y, oKz - P1z
+    n = math.sqrt(rx * rx + ry * ry + rz * rz)
+    dK = (rx / n, ry / n, rz / n)
+    loF, loN, loS, loK = a.lo
+    hiF, hiN, hiS, hiK = a.hi
+    # Demanded force -u along the theta axis (+x2) and the psi axis (-y2).
+    u_th = a.K * th1 + a.B * w1
+    u_ps = a.K * ps1 + a.B * v1r
+    if a.feedforward != 0.0:
+        u_th += a.feedforward * (loF * dF[0] + loN * dN[0] + loS * dS[0] + loK * dK[0])
+        u_ps -= a.feedforward * (loF * dF[1] + loN * dN[1] + loS * dS[1] + loK * dK[1])
+    # F pulls toward +x2, K toward -x2, N toward -y2, S toward +y2.
+    sm, wd = a.smooth, a.sharpness
+    TF = _line_tension(loF, hiF, -u_th, dF[0], sm, wd)
+    TK = _line_tension(loK, hiK, u_th, -dK[0], sm, wd)
+    TN = _line_tension(loN, hiN, -u_ps, -dN[1], sm, wd)
+    TS = _line_tension(loS, hiS, u_ps, dS[1], sm, wd)
+    on = a.tl_on
+    return (on * TF, on * TN, on * TS, on * TK), (dF, dN, dS, dK)
+
+
+def tensions(y, a: NumpyArgs) -> np.ndarray:
+    """(n, 4) applied line tensions (F, N, S, K) in N at states y (n, 8): the
+    `tension` of `mtaps_jax.simulate`'s trajectory (zero when detached)."""
+    out = np.zeros((len(y), 4))
+    if a.tl_on == 0.0:
+        return out
+    Dx, Dy, Dz = a.D
+    L1 = a.L1
+    for k, (th1, ps1, _, _, w1, v1r, _, _) in enumerate(np.asarray(y, dtype=float).tolist()):
+        cp1 = math.cos(ps1)
+        P1 = (Dx + L1 * cp1 * math.sin(th1), Dy - L1 * math.sin(ps1), Dz - L1 * cp1 * math.cos(th1))
+        out[k] = _tagline_tensions(a, *P1, th1, ps1, w1, v1r)[0]
+    return out
 
 
 def vector_field(t, y, a: NumpyArgs):
     """dy/dt for y = (theta1, psi1, theta2, psi2, their rates): docs/model.md section 4.
 
-    The same equations as `mtaps_jax._dynamics.evaluate` with `smooth=False` and
-    `rigid_clamp=False`: Kane's equations of three "particles" (ASPD, the SBP's centre
+    The same equations as `mtaps_jax._dynamics.evaluate` with `rigid_clamp=False`
+    (and the control law `a.smooth` selects): Kane's equations of three "particles" (ASPD, the SBP's centre
     of mass, the SBP's rotation) in the crane frame's effective gravity (section 4,
     "Kane's equations in the moving frame"), the tagline and operator forces of
     section 5, the joint and cable damping, and the mass matrix solved by its Schur
@@ -205,13 +348,16 @@ def vector_field(t, y, a: NumpyArgs):
     """
     (m1, m2, L1, L2, ell, I, kj, cj, cc, d1, d2, c12, Dp, origin, outlets, hands,
      cg, sg, tl_on, Kg, Bg, ff, lo, hi, op_on, gain_in, gain_out, taut_in, taut_out,
-     safe, sea, g) = a
+     safe, sea, g, spline, smooth, width) = a
     th1, ps1, th2, ps2, w1, v1r, w2, v2r = y.tolist()  # angles, then rates
 
     # Ship motion and the crane frame's rates (section 1, "Angular velocity").
-    ra, rad, radd = _sinusoids(sea[0], t)
-    pa, pad, padd = _sinusoids(sea[1], t)
-    _, _, hdd = _sinusoids(sea[2], t)
+    if spline is None:
+        ra, rad, radd = _sinusoids(sea[0], t)
+        pa, pad, padd = _sinusoids(sea[1], t)
+        _, _, hdd = _sinusoids(sea[2], t)
+    else:
+        (ra, rad, radd), (pa, pad, padd), (_, _, hdd) = _spline_motion(spline, t)
     ca, sa, cb, sb = math.cos(ra), math.sin(ra), math.cos(pa), math.sin(pa)
     wsx, wsy, wsz = rad * cb, pad, rad * sb
     asx = radd * cb - rad * pad * sb
@@ -271,35 +417,10 @@ def vector_field(t, y, a: NumpyArgs):
     # Taglines on P1 (section 5, "MTAPS tension law"; Eqs. 12, 24, 25).
     Flx = Fly = Flz = 0.0
     if tl_on != 0.0:
-        (oFx, oFy, oFz), (oNx, oNy, oNz), (oSx, oSy, oSz), (oKx, oKy, oKz) = outlets
-        rx, ry, rz = oFx - P1x, oFy - P1y, oFz - P1z
-        n = math.sqrt(rx * rx + ry * ry + rz * rz)
-        dFx, dFy, dFz = rx / n, ry / n, rz / n
-        rx, ry, rz = oNx - P1x, oNy - P1y, oNz - P1z
-        n = math.sqrt(rx * rx + ry * ry + rz * rz)
-        dNx, dNy, dNz = rx / n, ry / n, rz / n
-        rx, ry, rz = oSx - P1x, oSy - P1y, oSz - P1z
-        n = math.sqrt(rx * rx + ry * ry + rz * rz)
-        dSx, dSy, dSz = rx / n, ry / n, rz / n
-        rx, ry, rz = oKx - P1x, oKy - P1y, oKz - P1z
-        n = math.sqrt(rx * rx + ry * ry + rz * rz)
-        dKx, dKy, dKz = rx / n, ry / n, rz / n
-        loF, loN, loS, loK = lo
-        hiF, hiN, hiS, hiK = hi
-        # Demanded force -u along the theta axis (+x2) and the psi axis (-y2).
-        u_th = Kg * th1 + Bg * w1
-        u_ps = Kg * ps1 + Bg * v1r
-        if ff != 0.0:
-            u_th += ff * (loF * dFx + loN * dNx + loS * dSx + loK * dKx)
-            u_ps -= ff * (loF * dFy + loN * dNy + loS * dSy + loK * dKy)
-        # F pulls toward +x2, K toward -x2, N toward -y2, S toward +y2.
-        TF = min(max(loF + _raise(-u_th, dFx), loF), hiF)
-        TK = min(max(loK + _raise(u_th, -dKx), loK), hiK)
-        TN = min(max(loN + _raise(-u_ps, -dNy), loN), hiN)
-        TS = min(max(loS + _raise(u_ps, dSy), loS), hiS)
-        Flx = tl_on * (TF * dFx + TN * dNx + TS * dSx + TK * dKx)
-        Fly = tl_on * (TF * dFy + TN * dNy + TS * dSy + TK * dKy)
-        Flz = tl_on * (TF * dFz + TN * dNz + TS * dSz + TK * dKz)
+        (TF, TN, TS, TK), (dF, dN, dS, dK) = _tagline_tensions(a, P1x, P1y, P1z, th1, ps1, w1, v1r)
+        Flx = TF * dF[0] + TN * dN[0] + TS * dS[0] + TK * dK[0]
+        Fly = TF * dF[1] + TN * dN[1] + TS * dS[1] + TK * dK[1]
+        Flz = TF * dF[2] + TN * dN[2] + TS * dS[2] + TK * dK[2]
 
     # Operators on the SBP's tip (section 5, "Operators"; Eq. 26), capped at the safe force.
     Fox = Foy = Foz = 0.0
@@ -307,10 +428,10 @@ def vector_field(t, y, a: NumpyArgs):
         (hix, hiy, hiz), (hox, hoy, hoz) = hands
         rx, ry, rz = hix - tipx, hiy - tipy, hiz - tipz
         n = math.sqrt(rx * rx + ry * ry + rz * rz)
-        Fi = min(max(min(taut_in + max(-gain_in * w2, 0.0), safe), 0.0), safe) / n
+        Fi = _operator_pull(taut_in, -gain_in * w2, safe, smooth, width) / n
         rx2, ry2, rz2 = hox - tipx, hoy - tipy, hoz - tipz
         n = math.sqrt(rx2 * rx2 + ry2 * ry2 + rz2 * rz2)
-        Fo = min(max(min(taut_out + max(-gain_out * v2r, 0.0), safe), 0.0), safe) / n
+        Fo = _operator_pull(taut_out, -gain_out * v2r, safe, smooth, width) / n
         Fox = op_on * (Fi * rx + Fo * rx2)
         Foy = op_on * (Fi * ry + Fo * ry2)
         Foz = op_on * (Fi * rz + Fo * rz2)
@@ -366,10 +487,11 @@ def simulate_scipy(params, ts, y0=None, method: str = "DOP853", rtol: float = 1e
                    atol: float = 1e-8, args: NumpyArgs | None = None) -> ScipyRun:
     """Integrate `vector_field` with `scipy.integrate.solve_ivp` and sample it at `ts`.
 
-    The counterpart of `mtaps_jax.simulate` (same model, docs/model.md section 4, exact
-    control law of section 5): states at `ts` (t_eval, from the solver's dense output),
-    from `y0` (default at rest). `args` skips the setup (`numpy_args(params)`) for
-    repeated runs. Raises RuntimeError if the solver fails.
+    The counterpart of `mtaps_jax.simulate` (same model, docs/model.md section 4,
+    control law of section 5: the exact one unless `args` was built with
+    `numpy_args(..., smooth_law=True)`): states at `ts` (t_eval, from the solver's
+    dense output), from `y0` (default at rest). `args` skips the setup
+    (`numpy_args(params)`) for repeated runs. Raises RuntimeError if the solver fails.
     """
     a = numpy_args(params) if args is None else args
     ts = np.asarray(ts, dtype=float)

@@ -39,6 +39,12 @@ from ._presets import preset as preset
 from ._presets import sea_state as sea_state
 from ._presets import with_control as with_control
 from ._presets import with_sea as with_sea
+from ._identify import Experiment as Experiment
+from ._identify import Fit as Fit
+from ._identify import experiment as experiment
+from ._identify import identify as identify
+from ._plot import correlation_figure as correlation_figure
+from ._plot import fit_figure as fit_figure
 from ._records import Record as Record
 from ._records import read_record as read_record
 from ._ship import SampledMotion as SampledMotion
@@ -51,3 +57,5 @@ from ._simulate import Trajectory as Trajectory
 from ._simulate import initial_state as initial_state
 from ._simulate import save_times as save_times
 from ._simulate import simulate as simulate
+from ._table2 import fit_table2 as fit_table2
+from ._table2 import paper_table2 as paper_table2

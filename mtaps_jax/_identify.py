@@ -139,14 +139,22 @@ def _frame(meta: dict, channel: str) -> str:
     return "crane"
 
 
-def experiment(record: Record | str | Path, *, channels=None, name: str | None = None) -> Experiment:
+def experiment(
+    record: Record | str | Path, *, channels=None, name: str | None = None, duration: float | None = None
+) -> Experiment:
     """Prepare a record for fitting (reads it if given a path).
 
     `channels`: the columns to fit (default: every fittable one present, see
     `FITTABLE`). Noise per channel comes from the metadata's `noise` (in the column's
-    unit) or, where it is absent, `estimate_noise`.
+    unit) or, where it is absent, `estimate_noise`. `duration` keeps only the
+    record's first `duration` seconds (quick fits).
     """
     rec = record if isinstance(record, Record) else read_record(record)
+    if duration is not None:
+        keep = rec.time - rec.time[0] <= duration
+        if keep.sum() < 10:
+            raise ParameterError(f"{rec.path}: duration {duration:g} s leaves {int(keep.sum())} samples; keep at least 10")
+        rec = dataclasses.replace(rec, time=rec.time[keep], channels={k: v[keep] for k, v in rec.channels.items()})
     meta = rec.metadata
     present = [c for c in FITTABLE if c in rec.channels]
     if channels is None:
@@ -388,31 +396,53 @@ def _build_residual(experiments, free, targets, solver):
     return residual, args, groups
 
 
-def _fit_quality(experiments, groups, r):
-    """RMS residual (edge units) and normalised fit 100 (1 - |y - yhat| / |y - mean y|)
-    per record and channel, from the weighted residual vector r."""
+def _residual_blocks(experiments, groups, r) -> dict[str, np.ndarray]:
+    """The weighted residual vector split per record, back in SI units: (n, c) of
+    model + bias - measured."""
     out, offset = {}, 0
     for idx in groups:
         for k in idx:
             e = experiments[k]
             n, c = e.data.shape
-            block = r[offset : offset + n * c].reshape(n, c) * e.sigma
+            out[e.name] = r[offset : offset + n * c].reshape(n, c) * e.sigma
             offset += n * c
-            rec = {}
-            for j, ch in enumerate(e.channels):
-                scale = 180 / math.pi if ch in SWING else 1.0
-                err = block[:, j]
-                y = e.data[:, j]
-                spread = np.linalg.norm(y - y.mean())
-                rec[ch] = {
-                    "rms": float(np.sqrt(np.mean(err**2)) * scale),
-                    "unit": "deg" if ch in SWING else "N",
-                    "sigma": float(e.sigma[j] * scale),
-                    "sigma_source": e.sigma_source[j],
-                    "fit_pct": float(100 * (1 - np.linalg.norm(err) / spread)) if spread > 0 else None,
-                }
-            out[e.name] = rec
     return out
+
+
+def _fit_quality(experiments, errors):
+    """RMS residual (edge units) and normalised fit 100 (1 - |y - yhat| / |y - mean y|)
+    per record and channel."""
+    out = {}
+    for e in experiments:
+        rec = {}
+        for j, ch in enumerate(e.channels):
+            scale = 180 / math.pi if ch in SWING else 1.0
+            err = errors[e.name][:, j]
+            y = e.data[:, j]
+            spread = np.linalg.norm(y - y.mean())
+            rec[ch] = {
+                "rms": float(np.sqrt(np.mean(err**2)) * scale),
+                "unit": "deg" if ch in SWING else "N",
+                "sigma": float(e.sigma[j] * scale),
+                "sigma_source": e.sigma_source[j],
+                "fit_pct": float(100 * (1 - np.linalg.norm(err) / spread)) if spread > 0 else None,
+            }
+        out[e.name] = rec
+    return out
+
+
+@dataclasses.dataclass(frozen=True)
+class Fit:
+    """An identification: `result` is the JSON-ready report (docs/identification.md);
+    `experiments` the fitted records; `fitted[name]` the model (with biases) on each
+    record's samples, (n, c) in SI units, for plots."""
+
+    result: dict
+    experiments: tuple[Experiment, ...]
+    fitted: dict
+
+    def __getitem__(self, key):
+        return self.result[key]
 
 
 def identify(
@@ -421,7 +451,8 @@ def identify(
     *,
     start: dict | None = None,
     channels=None,
-    max_steps: int = 60,
+    duration: float | None = None,
+    max_steps: int = 50,
     horizons=HORIZONS_S,
     solver: SolverConfig = FIT_SOLVER,
     progress=sys.stderr,
@@ -436,6 +467,7 @@ def identify(
       angle, estimated per record.
     - `start`: starting values by free name (edge units; default: the record's).
     - `channels`: the channels to fit in every record (default: all fittable ones).
+    - `duration`: fit only each record's first `duration` seconds.
     - `max_steps`: Levenberg-Marquardt steps at most (in the final stage).
     - `horizons`: the continuation's windows (s from each record's start): the fit
       first matches the records' first seconds, then ever longer spans, each stage
@@ -446,16 +478,16 @@ def identify(
       `()` fits the full records at once.
     - `progress`: a stream for one line per step (None: silent).
 
-    **Returns:** the result as JSON-ready data (docs/identification.md): estimates,
-    standard errors, 95 % intervals, correlation, the Jacobian's singular values,
-    warnings, fit quality per record and channel and the optimiser's history.
+    **Returns:** a `Fit`, whose `result` is JSON-ready data (docs/identification.md):
+    estimates, standard errors, 95 % intervals, correlation, the Jacobian's singular
+    values, warnings, fit quality per record and channel and the optimiser's history.
     """
     t0 = time.perf_counter()
     if isinstance(free, str):
         free = [s.strip() for s in free.split(",") if s.strip()]
     if not free:
         raise ParameterError("no free parameter; name at least one (e.g. --free L1,K,B)")
-    exps = [r if isinstance(r, Experiment) else experiment(r, channels=channels) for r in records]
+    exps = [r if isinstance(r, Experiment) else experiment(r, channels=channels, duration=duration) for r in records]
     if not exps:
         raise ParameterError("no record to fit")
     if len({e.name for e in exps}) != len(exps):
@@ -482,6 +514,7 @@ def identify(
             f"the optimiser stopped after {steps} steps without converging; raise --max-steps or start closer"
         )
     cost0 = history[0]["cost"] if history else None
+    errors = _residual_blocks(exps, groups, r)
     result = {
         "schema_version": SCHEMA_VERSION,
         "kind": "mtaps-jax identification",
@@ -492,7 +525,7 @@ def identify(
         ],
         "free": [f.name for f in fparams],
         **report,
-        "fit": _fit_quality(exps, groups, r),
+        "fit": _fit_quality(exps, errors),
         "optimizer": {
             "method": "Levenberg-Marquardt (Marquardt scaling, Nielsen damping), jacfwd through diffrax",
             "converged": converged,
@@ -505,4 +538,5 @@ def identify(
         "solver": {"name": solver.solver, "rtol": float(solver.rtol), "atol": float(solver.atol)},
         "elapsed_s": round(time.perf_counter() - t0, 2),
     }
-    return result
+    fitted = {e.name: e.data + errors[e.name] for e in exps}
+    return Fit(result, tuple(exps), fitted)

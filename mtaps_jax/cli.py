@@ -1,4 +1,4 @@
-"""The `mtaps` command line: simulate, batch-eval, params, safety.
+"""The `mtaps` command line: simulate, batch-eval, identify, params, safety.
 
 Errors in the input exit with status 2 and a one-line message naming what is wrong
 (no traceback); a failed solve exits with status 3.
@@ -290,6 +290,83 @@ def cmd_safety(args) -> int:
     return 0
 
 
+def _start_values(text_items) -> dict:
+    return dict(_parse_assignments(text_items or [], "--start"))
+
+
+def _print_estimates(result):
+    print(f"{'parameter':<24} {'estimate':>12} {'std. error':>11} {'95 % interval':>27}  unit")
+    for name, e in result["estimates"].items():
+        se = "n/a" if e["se"] is None else f"{e['se']:.4g}"
+        ci = "n/a" if e["ci95"] is None else f"[{e['ci95'][0]:.5g}, {e['ci95'][1]:.5g}]"
+        flag = "" if e["status"] == "identified" else f"  ({e['status']})"
+        print(f"{name:<24} {e['value']:>12.6g} {se:>11} {ci:>27}  {e['unit']}{flag}")
+    for w in result["warnings"]:
+        print(f"warning: {w}")
+
+
+def cmd_identify(args) -> int:
+    from ._io import atomic_write
+
+    outputs = [o for o in (args.out, args.plot, args.corr_plot) if o]
+    for out in outputs:
+        if Path(out).exists() and not args.force:
+            raise ParameterError(f"{out} exists; pass --force to overwrite it")
+        if not Path(out).parent.exists():
+            raise ParameterError(f"folder {Path(out).parent} does not exist; create it first")
+    if args.plot and args.table2:
+        raise ParameterError("--plot draws records against the model; with --table2 use --corr-plot")
+    start = _start_values(args.start)
+    progress = None if args.quiet else sys.stderr
+    _enable_compilation_cache()
+    if args.table2:
+        from ._table2 import TABLE2_FREE, fit_table2
+
+        if args.records:
+            raise ParameterError("--table2 fits the paper's Table 2; give no record files with it")
+        free = args.free or ",".join(TABLE2_FREE)
+        result = fit_table2(free=free, start=start, sigma_deg=args.sigma_deg, max_steps=args.max_steps,
+                            progress=progress)
+        fit = None
+    else:
+        from ._identify import experiment, identify
+
+        if not args.records:
+            raise ParameterError("give at least one record (CSV with a .json sidecar), or --table2")
+        if not args.free:
+            raise ParameterError("name the free parameters, e.g. --free L1,cable_damping,joint_stiffness,K,B")
+        channels = [c.strip() for c in args.channels.split(",")] if args.channels else None
+        exps = [experiment(r, channels=channels, duration=args.duration) for r in args.records]
+        fit = identify(exps, args.free, start=start, max_steps=args.max_steps, progress=progress)
+        result = fit.result
+    if args.out:
+        atomic_write(args.out, _dumps(result) + "\n", force=args.force)
+    if args.plot:
+        from ._plot import fit_png
+
+        atomic_write(args.plot, fit_png(fit), force=args.force)
+    if args.corr_plot:
+        from ._plot import correlation_png
+
+        atomic_write(args.corr_plot, correlation_png(result), force=args.force)
+    if args.json:
+        print(_dumps(result))
+    else:
+        _print_estimates(result)
+        if args.table2:
+            a = result["amplitudes_deg"]
+            print("amplitudes (deg)      theta1   psi1  theta2   psi2")
+            for c in ("none", "mtaps"):
+                for src in ("paper", "fitted"):
+                    v = a[src][c]
+                    print(f"  {c:<6} {src:<8} {v['theta1']:7.2f} {v['psi1']:6.2f} {v['theta2']:7.2f} {v['psi2']:6.2f}")
+        else:
+            for name, chans in result["fit"].items():
+                parts = ", ".join(f"{c} {q['rms']:.3g} {q['unit']} ({q['fit_pct']:.1f} %)" for c, q in chans.items())
+                print(f"fit {name}: {parts}")
+    return 0
+
+
 _SAFETY_OPTIONS = {
     "mass": "operator's body mass m_h, kg",
     "mu": "foot-deck friction coefficient",
@@ -345,6 +422,27 @@ def build_parser() -> argparse.ArgumentParser:
     _add_model_options(pp, control=False)
     pp.add_argument("--json", action="store_true")
     pp.set_defaults(func=cmd_params)
+
+    ip = sub.add_parser(
+        "identify", help="fit parameters to records (or to the paper's Table 2) with error bars",
+        description="Fit the free parameters to one or more records (docs/identification.md).",
+    )
+    ip.add_argument("records", nargs="*", help="record CSV files, each with a FILE.json sidecar (docs/data.md)")
+    ip.add_argument("--free", help="comma-separated free parameters: names of `mtaps params`, NAME@RECORD for "
+                    "one record, bias_<channel>, <angle>_0 for initial angles")
+    ip.add_argument("--start", action="append", metavar="NAME=VALUE", help="starting values (edge units); repeatable")
+    ip.add_argument("--channels", help="comma-separated channels to fit (default: every swing angle and tension present)")
+    ip.add_argument("--duration", type=float, help="fit only each record's first DURATION s")
+    ip.add_argument("--table2", action="store_true", help="fit the paper's Table 2 amplitudes instead of records")
+    ip.add_argument("--sigma-deg", type=float, default=0.1, help="Table 2: stated uncertainty of each amplitude, deg")
+    ip.add_argument("--max-steps", type=int, default=50, help="Levenberg-Marquardt steps in the final stage")
+    ip.add_argument("--out", help="write the result (JSON)")
+    ip.add_argument("--plot", help="write measured against simulated, with residuals (PNG)")
+    ip.add_argument("--corr-plot", help="write the estimates' correlation matrix (PNG)")
+    ip.add_argument("--json", action="store_true", help="print the result as JSON")
+    ip.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
+    ip.add_argument("--force", action="store_true", help="overwrite existing output files")
+    ip.set_defaults(func=cmd_identify)
 
     sf = sub.add_parser("safety", help="operator force limits from Table 1 (Eqs. 29, 31, 32)")
     for name, doc in _SAFETY_OPTIONS.items():

@@ -1,0 +1,217 @@
+"""Identification: recovery of the synthetic prototype's true parameters, with and
+without sensor biases; an uninformed parameter reported as such; noise estimation;
+the smoothed excitation; earth-frame angles; and the inputs a fit refuses."""
+
+import json
+import math
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import mtaps_jax as m
+from mtaps_jax._identify import _angles_earth, estimate_noise, experiment, identify
+from mtaps_jax._records import read_record
+
+DATA = Path(__file__).resolve().parent.parent / "data" / "synthetic"
+TRUTH = json.loads((DATA / "proto_swing.csv.json").read_text())["truth"]
+TRUTH = {k: v["value"] for k, v in TRUTH.items()}
+FREE = ["L1", "cable_damping", "joint_stiffness", "K", "B"]
+START = {k: 1.3 * TRUTH[k] for k in FREE}  # 30 % away from the truth
+INITIAL = [f"{a}_0@proto_swing{{}}" for a in ("theta1", "psi1", "theta2", "psi2")]
+RELATIVE = {"L1": 0.01, "K": 0.05, "B": 0.05, "cable_damping": 0.10, "joint_stiffness": 0.10}
+"""The accuracy each estimate must reach (the requirement, not what the fit gives:
+the closing note and docs/identification.md quote the achieved errors)."""
+MAX_SE = 3.0
+"""Every estimate within three standard errors of the truth."""
+
+
+def _check_recovery(fit, suffix=""):
+    est = fit.result["estimates"]
+    for k, rel in RELATIVE.items():
+        e = est[k]
+        assert e["status"] == "identified", (k, e)
+        assert abs(e["value"] - TRUTH[k]) <= rel * TRUTH[k], (k, e["value"], TRUTH[k])
+        assert abs(e["value"] - TRUTH[k]) <= MAX_SE * e["se"], (k, e["value"], e["se"], TRUTH[k])
+        lo, hi = e["ci95"]
+        assert lo < e["value"] < hi
+    # the stated 0.05 deg noise is right, so the residual variance is ~1
+    assert 0.9 < fit.result["residual_variance"] < 1.1
+    assert fit.result["optimizer"]["converged"]
+
+
+@pytest.fixture(scope="module")
+def unbiased_fit():
+    names = ["proto_none_table2", "proto_mtaps_table2", "proto_swing"]
+    free = FREE + [s.format("") for s in INITIAL]
+    return identify([DATA / f"{n}.csv" for n in names], free, start=START, progress=None)
+
+
+def test_recovers_the_truth_from_three_records(unbiased_fit):
+    _check_recovery(unbiased_fit)
+    swing = json.loads((DATA / "proto_swing.csv.json").read_text())["description"]
+    assert "theta1 8 deg" in swing
+    assert abs(unbiased_fit.result["estimates"]["theta1_0@proto_swing"]["value"] - 8.0) < 0.05
+
+
+def test_fixed_parameters_stay_fixed(unbiased_fit):
+    """The fitted curves are the model with the estimates and the records' fixed
+    values: re-simulating so reproduces them, and the fixed values are the metadata's."""
+    est = {k: v["value"] for k, v in unbiased_fit.result["estimates"].items()}
+    e = next(x for x in unbiased_fit.experiments if x.name == "proto_mtaps_table2")
+    meta = read_record(DATA / "proto_mtaps_table2.csv").metadata["parameters"]
+    assert float(e.params.bodies.joint_damping) == meta["joint_damping"]["value"]
+    assert float(e.params.crane.base_offset[2]) == meta["Lz"]["value"]
+    p = e.params
+    for k in FREE:
+        p = m.set_param(p, k, est[k])
+    tr = m.simulate(p, jnp.asarray(e.ts), jnp.asarray(e.y0))
+    np.testing.assert_allclose(np.asarray(tr.q), unbiased_fit.fitted[e.name][:, :4], atol=1e-6)
+
+
+def test_recovers_the_truth_and_biases_from_biased_records():
+    names = ["proto_none_table2_bias", "proto_mtaps_table2_bias", "proto_swing_bias"]
+    biases = [f"bias_{a}" for a in ("theta1", "psi1", "theta2", "psi2")]
+    free = FREE + biases + [s.format("_bias") for s in INITIAL]
+    fit = identify([DATA / f"{n}.csv" for n in names], free, start=START, progress=None)
+    _check_recovery(fit)
+    truth = json.loads((DATA / "proto_swing_bias.csv.json").read_text())["bias_deg"]
+    for b in biases:
+        e = fit.result["estimates"][b]
+        assert abs(e["value"] - truth[b[5:]]) <= MAX_SE * e["se"], (b, e, truth)
+
+
+def test_gain_in_an_uncontrolled_record_is_unidentifiable():
+    fit = identify([DATA / "proto_none_table2.csv"], ["L1", "K"], start={"L1": 1.25}, duration=10.0,
+                   horizons=(), progress=None)
+    k = fit.result["estimates"]["K"]
+    assert k["status"] == "unidentifiable" and k["se"] is None and k["ci95"] is None
+    assert any("K" in w and "cannot identify" in w for w in fit.result["warnings"])
+    assert fit.result["estimates"]["L1"]["status"] == "identified"
+    assert fit.result["jacobian"]["rank"] == 1
+
+
+NOISE_REL_TOL = 0.05
+"""Third-difference noise estimate on 6,000 samples: the MAD's sampling error is
+~1.6 % (1-sigma), so 5 % is a 3-sigma bound."""
+
+
+def test_noise_estimate_from_third_differences():
+    rng = np.random.default_rng(0)
+    t = np.arange(6000) / 100.0
+    signal = 0.1 * np.sin(2 * np.pi * 0.4 * t) + 0.05 * np.sin(2 * np.pi * 0.1 * t)
+    for sigma in (1e-3, 1e-2):
+        est = estimate_noise(signal + rng.normal(0, sigma, t.size))
+        assert abs(est / sigma - 1) < NOISE_REL_TOL
+
+
+EXCITATION_ACC_TOL = 2e-4
+"""rad/s^2: the smoothed spline's angular acceleration against the analytic one of a
+6 deg, 10 s roll (peak 0.041 rad/s^2): under 0.5 %, where interpolating the rounded
+100 Hz samples themselves errs by ~1e-2 rad/s^2."""
+
+
+def test_smoothed_excitation_recovers_the_platform_acceleration(tmp_path):
+    t = np.round(np.arange(0, 30.0, 0.01), 2)
+    roll = 6.0 * np.sin(np.pi * t / 5)
+    pitch = 4.0 * np.sin(np.pi * t / 6)
+    theta = np.zeros_like(t)
+    rows = "\n".join(f"{a:.2f},{b:.5f},{c:.5f},{d:.5f}" for a, b, c, d in zip(t, roll, pitch, theta))
+    path = tmp_path / "plat.csv"
+    path.write_text("time [s],roll [deg],pitch [deg],theta1 [deg]\n" + rows + "\n")
+    (tmp_path / "plat.csv.json").write_text("{}")
+    rec = read_record(path)
+    tt = jnp.linspace(1.0, 29.0, 500)
+    exact = np.radians(-6.0 * (np.pi / 5) ** 2 * np.sin(np.pi * np.asarray(tt) / 5))
+    smooth = np.asarray(jax.vmap(lambda x: rec.ship_motion().motion(x)[2][0])(tt))
+    raw = np.asarray(jax.vmap(lambda x: rec.ship_motion(None).motion(x)[2][0])(tt))
+    assert np.max(np.abs(smooth - exact)) < EXCITATION_ACC_TOL
+    assert np.max(np.abs(raw - exact)) > 10 * EXCITATION_ACC_TOL  # why the smoothing is there
+
+
+EARTH_TOL_DEG = 0.05
+"""A pendulum under a 200 s roll hangs within ~0.01 deg of the vertical (its period is
+~2.3 s: (2.3 / 200)^2 x 5 deg); 0.05 deg leaves room for the transient."""
+
+
+def test_earth_frame_angles_of_a_quasi_static_pendulum():
+    """Under a very slow roll the hanging ASPD is vertical in the earth frame, while in
+    the crane frame its out-of-plane angle follows the roll."""
+    p = m.preset("prototype", "calm", "none")
+    p = m.with_sea(p, m.sinusoids(roll=[(math.radians(5.0), 200.0, 0.0)]))
+    p = m.set_param(p, "cable_damping", 20.0)  # damp the start-up transient
+    ts = m.save_times(60.0, 5.0)
+    tr = m.simulate(p, ts)
+    earth = np.degrees(np.asarray(_angles_earth(p, tr.t, tr.q)))
+    crane = np.degrees(np.asarray(tr.q))
+    roll = np.degrees(np.asarray(tr.ship[:, 0]))
+    late = ts > 20.0
+    assert np.max(np.abs(earth[late][:, [0, 1]])) < EARTH_TOL_DEG
+    assert np.max(np.abs(np.abs(crane[late, 1]) - np.abs(roll[late]))) < 0.1
+    assert np.max(np.abs(roll[late])) > 3.0
+
+
+def test_experiment_reads_the_metadata():
+    e = experiment(DATA / "proto_mtaps_table2.csv")
+    assert e.channels == ("theta1", "psi1", "theta2", "psi2", "tension_F", "tension_N", "tension_S", "tension_K")
+    assert e.sigma_source == ("metadata",) * 8
+    np.testing.assert_allclose(e.sigma[:4], math.radians(0.05))
+    assert float(e.params.taglines.enabled) == 1.0 and e.params.smooth
+    assert float(e.params.bodies.L1) == 1.2  # the nominal value, not the truth
+    short = experiment(DATA / "proto_mtaps_table2.csv", duration=5.0, channels=["theta1"])
+    assert short.ts[-1] == pytest.approx(5.0) and short.data.shape == (501, 1)
+
+
+def _copy_record(tmp_path, name="proto_swing", **meta_changes):
+    src = DATA / f"{name}.csv"
+    dst = tmp_path / f"{name}.csv"
+    dst.write_text(src.read_text())
+    meta = json.loads((DATA / f"{name}.csv.json").read_text())
+    for k, v in meta_changes.items():
+        if v is None:
+            meta.pop(k, None)
+        else:
+            meta[k] = v
+    (tmp_path / f"{name}.csv.json").write_text(json.dumps(meta))
+    return dst
+
+
+@pytest.mark.parametrize(
+    "free, match",
+    [
+        (["nope"], "unknown free parameter 'nope'"),
+        (["K@elsewhere"], "no record named 'elsewhere'"),
+        (["bias_tension_F"], "no fitted channel 'tension_F'"),
+        (["feedforward"], "switch"),
+        (["L1", "L1"], "given twice"),
+        ([], "no free parameter"),
+    ],
+)
+def test_bad_free_parameters(free, match):
+    with pytest.raises(m.ParameterError, match=match):
+        identify([DATA / "proto_swing.csv"], free, duration=1.0, progress=None)
+
+
+def test_bad_starts_and_metadata(tmp_path):
+    rec = DATA / "proto_swing.csv"
+    with pytest.raises(m.ParameterError, match="positive start"):
+        identify([rec], ["L1"], start={"L1": 0.0}, duration=1.0, progress=None)
+    with pytest.raises(m.ParameterError, match="not free: K"):
+        identify([rec], ["L1"], start={"K": 1.0}, duration=1.0, progress=None)
+    with pytest.raises(m.ParameterError, match="no column 'tension_F'"):
+        experiment(rec, channels=["tension_F"])
+    with pytest.raises(m.ParameterError, match="'preset' must be one of"):
+        experiment(_copy_record(tmp_path, preset=None))
+    bad = _copy_record(tmp_path, parameters={"L1": {"value": 1.2, "unit": "ft"}})
+    with pytest.raises(m.ParameterError, match=r"parameters.L1: unit 'ft'"):
+        experiment(bad)
+    bad = _copy_record(tmp_path, parameters={"Lq": {"value": 1.2, "unit": "m"}})
+    with pytest.raises(m.ParameterError, match="unknown parameter 'Lq'"):
+        experiment(bad)
+    bad = _copy_record(tmp_path, noise={"theta1": -1})
+    with pytest.raises(m.ParameterError, match="noise.theta1 must be a positive number"):
+        experiment(bad)
+    with pytest.raises(m.ParameterError, match="leaves 1 samples"):
+        experiment(rec, duration=0.001)
