@@ -33,6 +33,19 @@ SEED = 20261213
 RATE_HZ = 100.0
 ANGLE_NOISE_DEG = 0.05
 TENSION_NOISE_N = 0.5
+NOMINAL = {
+    "L1": 1.2,
+    "cable_damping": 0.1,
+    "joint_damping": 5.0,
+    "joint_stiffness": 1000.0,
+    "K": 2000.0,
+    "B": 150.0,
+    "Lx": 0.0,
+    "Ly": 0.0,
+    "Lz": 0.3,
+}
+"""The rig's nominal values, the records' metadata (set explicitly, so that the
+records do not change when the preset's defaults do)."""
 TRUTH = {
     "L1": 1.23,
     "cable_damping": 0.12,
@@ -40,9 +53,8 @@ TRUTH = {
     "K": 1800.0,
     "B": 165.0,
 }
-"""The rig's true values where they differ from the preset's nominal ones (L1 1.2 m,
-cable damping 0.1 N m s/rad, joint stiffness 1000 N m/rad, K 2000 N/rad, B 150
-N s/rad); every other parameter is at its nominal value."""
+"""The rig's true values where they differ from the nominal ones; every other
+parameter is at its nominal value."""
 BIAS_DEG = {"theta1": 0.3, "psi1": -0.2, "theta2": 0.25, "psi2": 0.15}
 GENERATOR = mj.SolverConfig(rtol=1e-10, atol=1e-12)
 """Tolerances far below the noise, so the records carry the model's exact response."""
@@ -60,6 +72,8 @@ BIASED = ("proto_none_table2", "proto_mtaps_table2", "proto_swing")
 
 def make(name, control, sea, initial, extra, duration, rng, bias=None):
     nominal = dataclasses.replace(mj.preset("prototype", sea, control), smooth=True)
+    for k, v in NOMINAL.items():
+        nominal = mj.set_param(nominal, k, v)
     truth = nominal
     for k, v in TRUTH.items():
         truth = mj.set_param(truth, k, v)

@@ -46,8 +46,8 @@ POOR_RELATIVE_SE = 0.5
 identified (its 95 % interval spans zero or a factor of ~3)."""
 CI_LEVEL = 0.95
 MAX_STEP = 0.7
-"""Largest change of any internal coordinate in one step: a factor of 2 for a
-log-scaled parameter. A parameter the current data barely inform (a damping over an
+"""Largest change of each internal coordinate in one step (the step is clipped per
+coordinate): a factor of 2 for a log-scaled parameter. A parameter the current data barely inform (a damping over an
 early, short horizon) has a tiny diagonal in Marquardt's scaling, and an unlimited
 step would throw it decades away, onto a plateau where the log scale's derivative
 vanishes and from which it never returns."""
@@ -162,7 +162,7 @@ def least_squares(
             accepted = False
             for _ in range(30):  # raise the damping until a step lowers the cost
                 delta = -np.linalg.lstsq(H + lam * np.diag(D), g, rcond=None)[0]
-                delta *= min(1.0, MAX_STEP / max(float(np.max(np.abs(delta))), 1e-300))
+                delta = np.clip(delta, -MAX_STEP, MAX_STEP)
                 r_new = np.asarray(res_jit(jnp.asarray(u + delta), args))
                 cost_new = float(r_new @ r_new) if np.all(np.isfinite(r_new)) else np.inf
                 predicted = cost - float(np.sum((r + J @ delta) ** 2))

@@ -34,7 +34,9 @@ TABLE2_RATE_HZ = 20.0
 ~0.4 Hz mode) is sampled 50 times a period, so a sampled peak is within 0.2 % of
 the true one."""
 TABLE2_FREE = ("joint_stiffness", "joint_damping", "cable_damping", "K", "B", "Lx", "Ly", "Lz")
-TABLE2_SOLVER = SolverConfig(adjoint="forward")
+TABLE2_SOLVER = SolverConfig(adjoint="forward", max_steps=40_000)
+"""Forward mode for the Jacobian; a 120 s pair of runs takes ~2,500 steps each, and a
+trial point that needs 16x that is rejected (NaN) rather than waited for."""
 
 
 def paper_table2(path=TABLE2_CSV) -> dict[str, np.ndarray]:
@@ -53,13 +55,13 @@ def paper_table2(path=TABLE2_CSV) -> dict[str, np.ndarray]:
 def table2_amplitudes(params: Params, *, duration=TABLE2_DURATION_S, rate=TABLE2_RATE_HZ,
                       solver: SolverConfig = TABLE2_SOLVER):
     """(2, 4) amplitudes (deg) of `params` without (row 0) and with the MTAPS (row 1)
-    under Table 2's platform programme. Traceable."""
+    under Table 2's platform programme; NaN where a solve fails. Traceable."""
     from ._presets import with_control, with_sea
 
     p = with_sea(params, "stewart-table2")
     runs = jax.tree_util.tree_map(lambda a, b: jnp.stack([a, b]), with_control(p, "none"), with_control(p, "mtaps"))
     ts = save_times(duration, rate)
-    q = jax.vmap(lambda pp: simulate(pp, ts, solver=solver).q)(runs)
+    q = jax.vmap(lambda pp: simulate(pp, ts, solver=solver, throw=False).q)(runs)
     return jax.vmap(amplitude_deg)(q)
 
 
@@ -117,11 +119,15 @@ def fit_table2(
 
     if progress is not None:
         print(f"table2: {len(fparams)} free parameters, 8 amplitudes, sigma {sigma_deg:g} deg", file=progress)
-    amp0 = np.asarray(table2_amplitudes(base, duration=duration))
+    amp0 = np.asarray(jax.jit(lambda p: table2_amplitudes(p, duration=duration))(base))
+    if not np.all(np.isfinite(amp0)):
+        raise ParameterError("the model fails to solve at the starting parameters")
     u_opt, fn, history, converged, steps, J, r = least_squares(
         residual, fparams, [target], max_steps=max_steps, progress=progress
     )
     report = uncertainty(J, r, u_opt, fparams, fixed_sigma=True)
+    if not np.all(np.isfinite(r)):
+        raise ParameterError("the model fails to solve at the fitted parameters; start closer")
     values = [report["estimates"][f.name]["value"] for f in fparams]
     fitted = np.asarray(target) + r.reshape(2, 4) * sigma_deg
     angles = ("theta1", "psi1", "theta2", "psi2")

@@ -215,3 +215,65 @@ def test_bad_starts_and_metadata(tmp_path):
         experiment(bad)
     with pytest.raises(m.ParameterError, match="leaves 1 samples"):
         experiment(rec, duration=0.001)
+
+
+ROUND_TRIP_REL_TOL = 1e-3
+"""A noise-free simulated record gives the value back to the solver's accuracy; 0.1 %
+leaves room for the smoothing of the platform angles (their spline, not the formula,
+drives the fit)."""
+
+
+def test_cli_round_trip_from_a_simulated_record(tmp_path, capsys):
+    from mtaps_jax.cli import main
+
+    rec = tmp_path / "sim.csv"
+    assert main(["simulate", "--set", "L1=1.3", "--duration", "12", "--save-rate", "50",
+                 "--initial-deg", "theta1=4,psi1=2", "--csv", str(rec)]) == 0
+    out, plot, corr = tmp_path / "fit.json", tmp_path / "fit.png", tmp_path / "corr.png"
+    args = ["identify", str(rec), "--free", "L1", "--start", "L1=1.2", "--channels", "theta1,psi1",
+            "--out", str(out), "--plot", str(plot), "--corr-plot", str(corr), "--quiet"]
+    assert main(args) == 0
+    result = json.loads(out.read_text())
+    assert result["schema_version"] == 1
+    assert abs(result["estimates"]["L1"]["value"] - 1.3) < ROUND_TRIP_REL_TOL * 1.3
+    assert result["fit"]["sim"]["theta1"]["sigma_source"] == "estimated"
+    assert plot.read_bytes()[:4] == b"\x89PNG" and corr.read_bytes()[:4] == b"\x89PNG"
+    # nothing is overwritten without --force, and the refusal comes before any work
+    before = out.read_text()
+    capsys.readouterr()
+    assert main(args) == 2
+    assert "exists; pass --force" in capsys.readouterr().err
+    assert out.read_text() == before
+
+
+@pytest.mark.parametrize(
+    "args, match",
+    [
+        (["identify", str(DATA / "proto_swing.csv"), "--free", "L9"], "unknown free parameter 'L9'"),
+        (["identify", str(DATA / "proto_swing.csv")], "name the free parameters"),
+        (["identify", "--free", "L1"], "give at least one record"),
+        (["identify", "missing.csv", "--free", "L1"], "missing.csv: no such record file"),
+        (["identify", "--table2", str(DATA / "proto_swing.csv")], "give no record files"),
+        (["identify", "--table2", "--free", "nope"], "unknown free parameter 'nope'"),
+    ],
+)
+def test_cli_identify_bad_input(args, match, capsys):
+    from mtaps_jax.cli import main
+
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert match in err and "Traceback" not in err
+
+
+def test_synthetic_records_regenerate_exactly(tmp_path):
+    """data/make_synthetic.py (seeded) rewrites every committed record byte for byte."""
+    import subprocess
+    import sys
+
+    script = DATA.parent / "make_synthetic.py"
+    r = subprocess.run([sys.executable, str(script), "--out", str(tmp_path)], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    committed = sorted(p.name for p in DATA.iterdir())
+    assert sorted(p.name for p in tmp_path.iterdir()) == committed and len(committed) == 16
+    for name in committed:
+        assert (tmp_path / name).read_bytes() == (DATA / name).read_bytes(), name
