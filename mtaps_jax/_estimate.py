@@ -85,6 +85,14 @@ class FreeParameter:
         return math.exp(u) if self.transform == "log" else self.scale
 
 
+def _same(args):
+    return args
+
+
+_COMPILED: dict = {}
+"""Jitted residual and Jacobian per problem structure (`least_squares`'s cache_key)."""
+
+
 def _print(stream, entry):
     if stream is not None:
         print(
@@ -105,6 +113,8 @@ def least_squares(
     ftol: float = 1e-7,
     stage_ftol: float = 1e-3,
     xtol: float = 1e-8,
+    cache_key=None,
+    coarse=None,
     progress=sys.stderr,
 ):
     """Minimise |residual(values, args)|^2 over the free parameters by
@@ -121,7 +131,12 @@ def least_squares(
     The Jacobian (forward mode, `jax.jacfwd`: one tangent per free parameter through
     the solve) is evaluated only at accepted points; a trial point costs one residual
     evaluation, and a trial whose solve fails (NaN residual) is rejected like one that
-    raises the cost. Both functions compile once for all stages.
+    raises the cost. Both functions compile once for all stages, and once per
+    process for all calls with the same hashable `cache_key`, which must determine
+    `residual` and `free` (the data travel in `args`). `coarse(args)`, if given,
+    gives the args for the Jacobians of the iterations (e.g. looser solver
+    tolerances: a Gauss-Newton direction needs ~1e-3 accuracy); the costs, and the
+    Jacobian at the optimum, use `args` themselves.
 
     **Returns:** `(u_opt, fn, history, converged, steps, J, r)`: the internal
     coordinates, the residual `fn(u, args)` in them, one history entry per
@@ -129,13 +144,21 @@ def least_squares(
     Jacobian and residual at the optimum (of the last stage).
     """
     u = np.asarray([f.to_internal(f.start) for f in free], dtype=float)
+    coarse = coarse or _same
 
     def fn(u, args):
         values = jnp.stack([f.from_internal(u[i]) for i, f in enumerate(free)])
         return residual(values, args)
 
-    res_jit = jax.jit(fn)
-    jac_jit = jax.jit(lambda u, args: jax.jacfwd(lambda v: (fn(v, args),) * 2, has_aux=True)(u))
+    compiled = None if cache_key is None else _COMPILED.get(cache_key)
+    if compiled is None:
+        compiled = (
+            jax.jit(fn),
+            jax.jit(lambda u, args: jax.jacfwd(lambda v: (fn(v, args),) * 2, has_aux=True)(u)),
+        )
+        if cache_key is not None:
+            _COMPILED[cache_key] = compiled
+    res_jit, jac_jit = compiled
     history, t0 = [], time.perf_counter()
     converged, steps = False, 0
     J = r = None
@@ -143,7 +166,9 @@ def least_squares(
         last = k == len(stages) - 1
         budget, tol = (max_steps, ftol) if last else (stage_steps, stage_ftol)
         lam, nu = 1e-3, 2.0
-        J, r = (np.asarray(x) for x in jac_jit(jnp.asarray(u), args))
+        J, r = (np.asarray(x) for x in jac_jit(jnp.asarray(u), coarse(args)))
+        if coarse is not _same:
+            r = np.asarray(res_jit(jnp.asarray(u), args))
         if not np.all(np.isfinite(r)):
             raise FloatingPointError(
                 "the model fails to solve at the starting point; start closer to plausible values"
@@ -178,13 +203,17 @@ def least_squares(
                 converged = True  # no direction lowers the cost: a minimum to round-off
                 break
             u = u + delta
-            J, r = (np.asarray(x) for x in jac_jit(jnp.asarray(u), args))
+            J, r = (np.asarray(x) for x in jac_jit(jnp.asarray(u), coarse(args)))
+            if coarse is not _same:
+                r = r_new
             improvement = cost - cost_new
             cost = float(r @ r)
             if improvement <= tol * cost or np.all(np.abs(delta) <= xtol * (np.abs(u) + xtol)):
                 converged = True
                 break
         steps = step + 1
+    if coarse is not _same:  # the covariance needs the Jacobian at full accuracy
+        J, r = (np.asarray(x) for x in jac_jit(jnp.asarray(u), stages[-1]))
     entry = {"stage": len(stages) - 1, "step": steps, "cost": cost, "lambda": lam,
              "values": [float(f.from_internal(ui)) for f, ui in zip(free, u)],
              "elapsed_s": round(time.perf_counter() - t0, 3)}

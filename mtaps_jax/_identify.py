@@ -20,6 +20,7 @@ import sys
 import time
 from pathlib import Path
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -44,6 +45,11 @@ FIT_SOLVER = SolverConfig(adjoint="forward", max_steps=20_000)
 A 60 s prototype record takes ~1,100 steps; the step limit (18x that) makes a trial
 point with absurd parameters fail fast: a failed solve gives NaN residuals, which the
 optimiser rejects (the final optimum is checked, `identify`)."""
+JACOBIAN_RTOL, JACOBIAN_ATOL = 1e-4, 1e-6
+"""Tolerances of the solves that give the iterations' Jacobians: a Gauss-Newton
+direction needs the Jacobian to ~1e-3, and these take a third of the steps of the
+fit's own tolerances. Costs, and the Jacobian at the optimum (the covariance), use
+`FIT_SOLVER`'s."""
 HORIZONS_S = (2.5, 5.0, 10.0, 20.0, 40.0)
 """Windows of the growing-horizon continuation (s): each doubles the last, so that
 the phase error a stage inherits stays a fraction of a swing period."""
@@ -345,7 +351,7 @@ def _stack(trees):
     return jax.tree_util.tree_map(lambda *xs: jnp.stack([jnp.asarray(x) for x in xs]), *trees)
 
 
-def _build_residual(experiments, free, targets, solver):
+def _build_residual(experiments, free, targets):
     """The weighted residual over all experiments and its data (args)."""
     groups = _groups(experiments)
     names = [e.name for e in experiments]
@@ -365,7 +371,7 @@ def _build_residual(experiments, free, targets, solver):
         return np.array([tgt.record is None or tgt.record == names[k] for k in idx])
 
     def residual(values, stage):
-        args, horizon = stage
+        args, horizon, solver = stage
         out = []
         for idx, a, (channels, frames) in zip(groups, args, statics):
             params, y0 = a["params"], a["y0"]
@@ -493,15 +499,20 @@ def identify(
     if len({e.name for e in exps}) != len(exps):
         raise ParameterError("two records share a name; rename one (records are named by their file)")
     fparams, targets = _parse_free(list(free), exps, start)
-    residual, args, groups = _build_residual(exps, fparams, targets, solver)
+    residual, args, groups = _build_residual(exps, fparams, targets)
     if progress is not None:
         m = sum(e.data.size for e in exps)
         print(f"identify: {len(fparams)} free parameters, {len(exps)} records, {m} residuals", file=progress)
     longest = max(float(e.ts[-1] - e.ts[0]) for e in exps)
     windows = [h for h in horizons if h < longest] if horizons else []
-    stages = [(args, jnp.asarray(h)) for h in windows] + [(args, jnp.asarray(np.inf))]
+    stages = [(args, jnp.asarray(h), solver) for h in windows] + [(args, jnp.asarray(np.inf), solver)]
+    coarse = eqx.tree_at(lambda s: (s.rtol, s.atol), solver, (JACOBIAN_RTOL, JACOBIAN_ATOL))
+    key = ("identify", tuple((f.name, f.unit, f.transform, f.scale, f.to_si) for f in fparams), tuple(targets), tuple(map(tuple, groups)),
+           tuple((e.name, e.channels, e.frames) for e in exps),
+           (solver.solver, solver.max_steps, solver.adjoint))
     u_opt, fn, history, converged, steps, J, r = least_squares(
-        residual, fparams, stages, max_steps=max_steps, progress=progress
+        residual, fparams, stages, max_steps=max_steps, cache_key=key,
+        coarse=lambda stage: (stage[0], stage[1], coarse), progress=progress
     )
     report = uncertainty(J, r, u_opt, fparams)
     if not np.all(np.isfinite(r)):

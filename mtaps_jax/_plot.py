@@ -92,7 +92,8 @@ def correlation_figure(result: dict):
 
     names = result["correlation"]["names"]
     c = np.array([[np.nan if v is None else v for v in row] for row in result["correlation"]["matrix"]], float)
-    fig, ax = plt.subplots(figsize=(1.0 + 0.6 * len(names), 0.6 + 0.6 * len(names)))
+    n = len(names)
+    fig, ax = plt.subplots(figsize=(max(4.8, 1.8 + 0.6 * n), max(4.0, 1.2 + 0.6 * n)))
     im = ax.imshow(c, vmin=-1, vmax=1, cmap="RdBu_r")
     ax.set_xticks(range(len(names)), names, rotation=60, ha="right", fontsize=8)
     ax.set_yticks(range(len(names)), names, fontsize=8)

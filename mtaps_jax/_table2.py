@@ -33,6 +33,11 @@ TABLE2_RATE_HZ = 20.0
 """Save rate of the amplitude runs: the responses' fastest content (the pendulum's
 ~0.4 Hz mode) is sampled 50 times a period, so a sampled peak is within 0.2 % of
 the true one."""
+TABLE2_FTOL = 1e-4
+"""Stop when a step lowers the cost (~40 at the optimum) by less than 0.01 %: 0.004,
+far below the change of 1 that moves a parameter by one standard error. The
+amplitudes are max - min over a window, piecewise smooth in the parameters, so the
+last digits of the cost come slowly."""
 TABLE2_FREE = ("joint_stiffness", "joint_damping", "cable_damping", "K", "B", "Lx", "Ly", "Lz")
 TABLE2_SOLVER = SolverConfig(adjoint="forward", max_steps=40_000)
 """Forward mode for the Jacobian; a 120 s pair of runs takes ~2,500 steps each, and a
@@ -123,7 +128,7 @@ def fit_table2(
     if not np.all(np.isfinite(amp0)):
         raise ParameterError("the model fails to solve at the starting parameters")
     u_opt, fn, history, converged, steps, J, r = least_squares(
-        residual, fparams, [target], max_steps=max_steps, progress=progress
+        residual, fparams, [target], max_steps=max_steps, ftol=TABLE2_FTOL, progress=progress
     )
     report = uncertainty(J, r, u_opt, fparams, fixed_sigma=True)
     if not np.all(np.isfinite(r)):
