@@ -1,4 +1,4 @@
-"""Speed benchmarks: `python -m benchmarks [--quick]`.
+"""Speed benchmarks: `python -m benchmarks [--quick] [--only identify]`.
 
 Writes benchmarks/results.json and benchmarks/RESULTS.md. Every figure is a median
 over repeated runs after compilation (compile times aside), measured side by side in
@@ -6,6 +6,9 @@ one process on this machine (except where a table says "one run"); ratios compar
 figures from the same run. Settings:
 float64, rtol 1e-6, atol 1e-8, the exact control law (the smooth one for gradients),
 saving at 10 Hz; the `prototype` preset under `stewart-table2` with MTAPS, from rest.
+The identification section (`identify.py`, one run) fits three synthetic records
+with `mtaps_jax.identify` and with SciPy's `least_squares` on the NumPy model;
+`--only identify` runs just that section and merges it into an existing results.json.
 """
 
 from __future__ import annotations
@@ -32,6 +35,7 @@ import numpy as np
 import mtaps_jax as m
 from mtaps_jax import _batch, _io
 
+from . import identify as bi
 from . import numpy_model as nm
 
 HERE = Path(__file__).resolve().parent
@@ -302,6 +306,14 @@ def bench_compile():
 # --- report ------------------------------------------------------------------------------
 
 
+def summarise_identify(ident):
+    """The identification section's headline keys."""
+    return {k: ident[k] for k in (
+        "identify_s", "identify_with_compile_s", "scipy_identify_s", "identify_speedup_vs_scipy",
+        "identify_speedup_vs_scipy_with_compile", "identify_cost", "scipy_identify_cost",
+        "identify_estimates", "scipy_identify_estimates")}
+
+
 def summarise(r):
     roll = r["rollout"]["default joint"]["ms"]
     scipy_best = min(v["ms"] for v in r["scipy"].values())
@@ -324,7 +336,63 @@ def summarise(r):
         },
         "speedup_vs_scipy_gradient": r["scipy_gradient"]["s"] * 1e3
         / min(v["ms"] for v in grads.values()),
+        **(summarise_identify(r["identify"]) if "identify" in r else {}),
     }
+
+
+def _fmt(v) -> str:
+    return "" if v is None else f"{v:.4g}"
+
+
+def markdown_identify(ident) -> list[str]:
+    """The identification section of RESULTS.md."""
+    st, mc, cc = ident["settings"], ident["model_check"], ident["cost_check"]
+    horizons = ", ".join(f"{h:g} s" if h != "full" else "full" for h in ident["horizons_s"])
+    span = f"their first {ident['duration_s']:g} s" if ident["duration_s"] else "60 s each, 100 Hz"
+    lines = ["", "## Identification (three synthetic records, nine free parameters)", "",
+             f"Mode: {'quick' if ident['quick'] else 'full'}, one run on {ident['date']} (one-minute load "
+             f"average {ident['load_average'][0]:.1f} before, {ident['load_average'][1]:.1f} after, on "
+             f"{ident['machine']['cores']} cores). Records "
+             f"{', '.join(ident['records'])} ({span}); free: {', '.join(ident['free'])}; the physical "
+             f"parameters start {bi.START_FACTOR - 1:.0%} above the truth, the initial angles at the swing "
+             f"record's first sample. Both sides minimise the same cost (sum of squared (model - measured) / "
+             f"sigma over angles and, in the MTAPS record, line tensions; the smoothed platform record as "
+             f"excitation; the smooth control law), over the same continuation ({horizons}), at rtol "
+             f"{st['rtol']:g}, atol {st['atol']:g}. Ours: {st['ours']}. SciPy: {st['scipy']}; its time is "
+             f"to the first evaluation within {st['cost_rtol']:g} (relative) of our final cost "
+             f"(cap {st['time_cap_s']:.0f} s).", "",
+             f"Checks of the SciPy residual: vector field within {mc['vector_field_max_rel_error']:.1e} "
+             f"(relative) and line tensions within {mc['tension_max_abs_error_N']:.1e} N of mtaps_jax at "
+             f"random states; {mc['trajectory_s']:g} s trajectories within "
+             f"{mc['trajectory_max_angle_difference_rad']['fit tolerances']:.1e} rad at the fit's tolerances "
+             f"and {mc['trajectory_max_angle_difference_rad']['tight tolerances']:.1e} rad at rtol "
+             f"{mc['tight_rtol']:g}; costs "
+             + "; ".join(f"at {k}: {v['rel_difference']:.1e} relative to ours" for k, v in cc.items()) + ".", "",
+             "| fit | wall time (s) | cost | " + " | ".join(bi.PHYSICAL) + " | initial angles (deg) |",
+             "|---|---|---|" + "---|" * (len(bi.PHYSICAL) + 1)]
+
+    def row(label, t, cost, values):
+        phys = " | ".join(_fmt(values.get(n)) for n in bi.PHYSICAL)
+        ang = ", ".join(_fmt(values.get(n)) for n in bi.INITIAL) if any(n in values for n in bi.INITIAL) else ""
+        return f"| {label} | {'' if t is None else f'{t:.1f}'} | {_fmt(cost)} | {phys} | {ang} |"
+
+    lines += [row("truth", None, None, ident["truth"]),
+              row("start", None, None, ident["start"]),
+              row("ours, first call (with compile)", ident["identify_with_compile_s"], None, {}),
+              row(f"ours, second call (warm; {ident['identify_iterations']} iterations)", ident["identify_s"],
+                  ident["identify_cost"], ident["identify_estimates"])]
+    reach = ("to within the target" if ident["scipy_reached_target"]
+             else f"never within the target: capped at {st['time_cap_s']:.0f} s, best cost")
+    lines += [row(f"SciPy, {reach} ({ident['scipy_evaluations']} residual evaluations, "
+                  f"{ident['scipy_total_s']:.0f} s in all)", ident["scipy_identify_s"],
+                  ident["scipy_identify_cost"], ident["scipy_identify_estimates"])]
+    bound = "" if ident["scipy_reached_target"] else " (a lower bound: SciPy never reached the target)"
+    jac1, jac2 = ident["identify_first_jacobian_s"]
+    lines += ["", f"identify_speedup_vs_scipy: {ident['identify_speedup_vs_scipy']:.1f}x warm, "
+              f"{ident['identify_speedup_vs_scipy_with_compile']:.1f}x including our compile{bound}. "
+              f"Our first Jacobian (tracing, compilation and one evaluation) came after {jac1:.1f} s in the "
+              f"first call and {jac2:.1f} s in the second."]
+    return lines
 
 
 def markdown(r) -> str:
@@ -388,16 +456,33 @@ def markdown(r) -> str:
               "- throughput_sim_s_per_s: " + ", ".join(f"N={n}: {v:.0f}" for n, v in s["throughput_sim_s_per_s"].items()),
               "- throughput_sim_s_per_s_float32: " + ", ".join(f"N={n}: {v:.0f}" for n, v in s["throughput_sim_s_per_s_float32"].items()),
               f"- grad_to_forward_ratio: {s['grad_to_forward_ratio']:.1f}",
-              f"- compile_s: forward {s['compile_s']['forward']:.1f}, batch {s['compile_s']['batch']:.1f}, grad {s['compile_s']['grad']:.1f}",
-              ""]
-    return "\n".join(lines)
+              f"- compile_s: forward {s['compile_s']['forward']:.1f}, batch {s['compile_s']['batch']:.1f}, grad {s['compile_s']['grad']:.1f}"]
+    if "identify" in r:
+        lines += [f"- identify_s: {s['identify_s']:.1f} warm, {s['identify_with_compile_s']:.1f} with compile; "
+                  f"scipy_identify_s: {s['scipy_identify_s']:.1f}; identify_speedup_vs_scipy: "
+                  f"{s['identify_speedup_vs_scipy']:.1f}x ({s['identify_speedup_vs_scipy_with_compile']:.1f}x with compile)"]
+        lines += markdown_identify(r["identify"])
+    return "\n".join(lines + [""])
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(prog="python -m benchmarks", description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="fewer repeats, batches up to N=256")
     ap.add_argument("--out", default=str(HERE), help="folder for results.json and RESULTS.md")
+    ap.add_argument("--only", choices=("identify",),
+                    help="run only this section and merge it into the folder's existing results.json")
     args = ap.parse_args(argv)
+    out = Path(args.out)
+    if args.only == "identify":
+        path = out / "results.json"
+        if not path.is_file():
+            ap.error(f"--only identify merges into an existing {path}; run the full suite first")
+        r = json.loads(path.read_text())
+        print("identify ...", flush=True)
+        r["identify"] = {**bi.bench_identify(args.quick), "machine": machine()}
+        r["summary"].update(summarise_identify(r["identify"]))
+        _write(out, r)
+        return
     repeats = 5 if args.quick else 15
     sizes = (1, 16, 256) if args.quick else (1, 16, 256, 4096)
     r = {"quick": args.quick, "date": time.strftime("%Y-%m-%d"), "machine": machine()}
@@ -415,8 +500,13 @@ def main(argv=None):
     r["gradient"] = bench_gradient(repeats, steps=2 * r["rollout"]["default joint"]["steps"])
     print("compile ...", flush=True)
     r["compile"] = bench_compile()
+    print("identify ...", flush=True)
+    r["identify"] = {**bi.bench_identify(args.quick), "machine": machine()}
     r["summary"] = summarise(r)
-    out = Path(args.out)
+    _write(out, r)
+
+
+def _write(out: Path, r: dict) -> None:
     out.mkdir(parents=True, exist_ok=True)
     _io.atomic_write(out / "results.json", json.dumps(r, indent=2) + "\n", force=True)
     _io.atomic_write(out / "RESULTS.md", markdown(r), force=True)

@@ -26,13 +26,17 @@ window) and at our optimum (full records) against the costs ours reports there.
 
 from __future__ import annotations
 
+import dataclasses
 import math
+import os
+import sys
 import time
 from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+from scipy.integrate import solve_ivp
 from scipy.optimize import least_squares
 
 import mtaps_jax as mj
@@ -82,8 +86,20 @@ XTOL = 1e-8
 STAGE_MAX_NFEV = 15
 """Function evaluations (trial points, not counting the Jacobian's) per stage before
 the last: ours allows 15 Jacobians per such stage."""
+MAX_RHS_CALLS = 6 * FIT_SOLVER.max_steps
+"""A solve gives up (NaN residuals: least_squares rejects the trial point) after this
+many right-hand sides: ours' step limit (FIT_SOLVER.max_steps Tsit5 steps of six
+stages), 13x what a 60 s record takes at the start point. Without it a trial point
+with absurd parameters (a stiff joint, a short cable) runs RK45 for hours."""
+CAP_CHECK_CALLS = 2000
+"""Right-hand sides between checks of the wall-time cap inside a solve."""
+PROGRESS_EVERY = 20
+"""Residual evaluations between progress lines."""
 MODEL_CHECK_S = 20.0
 """Length of the trajectory check against mtaps_jax.simulate (s)."""
+TIGHT_RTOL, TIGHT_ATOL = 1e-10, 1e-12
+"""Tolerances of the trajectory check's second run (tests/test_baseline.py's): both
+solvers' errors fall far below the fit's, so what is left is the models' difference."""
 N_CHECK_STATES = 100
 """Random states of the vector-field check, per record."""
 CHECK_SCALE_RANGE = (1e-3, 0.3)  # rad, log-uniform sway scales (lines in band and saturated)
@@ -101,6 +117,11 @@ def start_values() -> dict:
     return {k: START_FACTOR * t[k] for k in PHYSICAL}
 
 
+def _json_horizon(h: float) -> float | str:
+    """A horizon for JSON (which has no infinity): the full records are "full"."""
+    return h if math.isfinite(h) else "full"
+
+
 def windows(longest: float) -> list[float]:
     """The continuation's horizons (s), as `mtaps_jax.identify` chooses them, then the
     full records (inf)."""
@@ -109,6 +130,10 @@ def windows(longest: float) -> list[float]:
 
 class _TimeCap(Exception):
     """Raised from the residual when the fit's wall-time cap has passed."""
+
+
+class _StepLimit(Exception):
+    """Raised from the right-hand side after MAX_RHS_CALLS calls in one solve."""
 
 
 class ScipyIdentification:
@@ -121,9 +146,10 @@ class ScipyIdentification:
     with its wall time (`history`).
     """
 
-    def __init__(self, duration: float | None = None, rtol: float = 1e-6, atol: float = 1e-8):
+    def __init__(self, duration: float | None = None, rtol: float = 1e-6, atol: float = 1e-8,
+                 progress=sys.stdout):
         self.experiments = [mj.experiment(p, duration=duration) for p in RECORDS]
-        self.rtol, self.atol = rtol, atol
+        self.rtol, self.atol, self.progress = rtol, atol, progress
         swing = next(e for e in self.experiments if e.name == SWING_RECORD)
         start = start_values()
         self.x0 = np.array([math.log(start[k]) for k in PHYSICAL]
@@ -153,10 +179,26 @@ class ScipyIdentification:
                 y0[SWING.index(n.split("_0@")[0])] = math.radians(values[n])
         a = nm.numpy_args(p, smooth_law=True)
         ts = e.ts[e.ts - e.ts[0] <= horizon]
+        calls = 0
+        deadline = self._t0 + self._cap
+
+        def rhs(t, y, a):  # nm.vector_field, with ours' step limit and the time cap
+            nonlocal calls
+            calls += 1
+            if calls > MAX_RHS_CALLS:
+                raise _StepLimit
+            if calls % CAP_CHECK_CALLS == 0 and time.perf_counter() > deadline:
+                raise _TimeCap
+            return nm.vector_field(t, y, a)
+
         try:
-            y = nm.simulate_scipy(p, ts, y0, method=ODE_METHOD, rtol=self.rtol, atol=self.atol, args=a).y
-        except RuntimeError:
+            sol = solve_ivp(rhs, (ts[0], ts[-1]), y0, method=ODE_METHOD, t_eval=ts, rtol=self.rtol,
+                            atol=self.atol, args=(a,))
+        except (_StepLimit, ArithmeticError, ValueError):  # the limit; math on a diverged state
             return None
+        if sol.status != 0 or not np.all(np.isfinite(sol.y)):
+            return None
+        y = sol.y.T
         tensions = nm.tensions(y, a) if any(c in TENSIONS for c in e.channels) else None
         cols = []
         for c in e.channels:
@@ -184,11 +226,18 @@ class ScipyIdentification:
         cost = float(r @ r) if np.all(np.isfinite(r)) else math.inf
         self.history.append({"stage": self._stage, "horizon_s": horizon, "cost": cost,
                              "elapsed_s": time.perf_counter() - self._t0, "x": list(map(float, x))})
+        if self.progress is not None and len(self.history) % PROGRESS_EVERY == 0:
+            best = min(e["cost"] for e in self.history if e["stage"] == self._stage)
+            print(f"    scipy: stage {self._stage} ({horizon:g} s), {len(self.history)} evaluations, "
+                  f"best cost {best:.6g} ({self.history[-1]['elapsed_s']:.0f} s)", file=self.progress, flush=True)
         return r
 
     def cost(self, values: dict, horizon: float = math.inf) -> float:
+        """The cost at `values` (edge units) over the first `horizon` s, unlogged."""
+        saved, self.history = self.history, []
+        self._t0, self._cap = time.perf_counter(), math.inf
         r = self.residual(self.to_x(values), horizon)
-        self.history.pop()
+        self.history = saved
         return float(r @ r)
 
     def fit(self, time_cap_s: float = TIME_CAP_S) -> dict:
@@ -210,9 +259,12 @@ class ScipyIdentification:
                 capped = True
                 break
             x = res.x
-            stages.append({"horizon_s": h, "cost": float(2.0 * res.cost), "nfev": int(res.nfev),
+            stages.append({"horizon_s": _json_horizon(h), "cost": float(2.0 * res.cost), "nfev": int(res.nfev),
                            "njev": int(res.njev), "status": int(res.status), "message": res.message,
                            "elapsed_s": time.perf_counter() - self._t0})
+            if self.progress is not None:
+                print(f"    scipy: stage {k} ({h:g} s) done, cost {stages[-1]['cost']:.6g}, "
+                      f"{res.message} ({stages[-1]['elapsed_s']:.0f} s)", file=self.progress, flush=True)
         elapsed = time.perf_counter() - self._t0
         cost = stages[-1]["cost"] if not capped else None
         if capped:  # the best point evaluated on the full records, if the fit got there
@@ -235,8 +287,10 @@ def check_model(problem: ScipyIdentification, values: dict, seed: int = 0) -> di
     rng = np.random.default_rng(seed)
     field = jax.jit(jax.vmap(mj.vector_field, in_axes=(0, 0, None)))
     tension = jax.jit(jax.vmap(lambda t, y, p, fx: mj.evaluate(t, y, p, fx).tension, in_axes=(0, 0, None, None)))
-    sim = jax.jit(lambda p, ts, y0: mj.simulate(p, ts, y0, solver=FIT_SOLVER, throw=False).q)
-    vf_err = t_err = traj_err = 0.0
+    sim = jax.jit(lambda p, ts, y0, solver: mj.simulate(p, ts, y0, solver=solver, throw=False).q)
+    tight = dataclasses.replace(FIT_SOLVER, rtol=TIGHT_RTOL, atol=TIGHT_ATOL)
+    vf_err = t_err = 0.0
+    traj_err = {"fit tolerances": 0.0, "tight tolerances": 0.0}
     for e in problem.experiments:
         p = e.params
         for n in PHYSICAL:
@@ -252,13 +306,15 @@ def check_model(problem: ScipyIdentification, values: dict, seed: int = 0) -> di
         t_err = max(t_err, float(np.max(np.abs(np.asarray(tension(jnp.asarray(ts), jnp.asarray(ys), p, fx))
                                                - nm.tensions(ys, a)))))
         y0 = np.array(e.y0)
-        keep = e.ts - e.ts[0] <= MODEL_CHECK_S
-        q_jax = np.asarray(sim(p, jnp.asarray(e.ts[keep]), jnp.asarray(y0)))
-        q_np = nm.simulate_scipy(p, e.ts[keep], y0, method=ODE_METHOD, rtol=problem.rtol,
-                                 atol=problem.atol, args=a).y[:, :4]
-        traj_err = max(traj_err, float(np.max(np.abs(q_np - q_jax))))
+        ts = e.ts[e.ts - e.ts[0] <= MODEL_CHECK_S]
+        for label, solver in (("fit tolerances", FIT_SOLVER), ("tight tolerances", tight)):
+            q_jax = np.asarray(sim(p, jnp.asarray(ts), jnp.asarray(y0), solver))
+            q_np = nm.simulate_scipy(p, ts, y0, method=ODE_METHOD, rtol=float(solver.rtol),
+                                     atol=float(solver.atol), args=a).y[:, :4]
+            traj_err[label] = max(traj_err[label], float(np.max(np.abs(q_np - q_jax))))
     return {"vector_field_max_rel_error": vf_err, "tension_max_abs_error_N": t_err,
-            "trajectory_max_angle_difference_rad": traj_err, "trajectory_s": MODEL_CHECK_S}
+            "trajectory_max_angle_difference_rad": traj_err, "trajectory_s": MODEL_CHECK_S,
+            "tight_rtol": TIGHT_RTOL, "tight_atol": TIGHT_ATOL}
 
 
 def check_costs(problem: ScipyIdentification, ours: dict) -> dict:
@@ -272,24 +328,24 @@ def check_costs(problem: ScipyIdentification, ours: dict) -> dict:
     for label, values, horizon, cost in (("start, first window", start, problem.windows[0], hist[0]["cost"]),
                                           ("our optimum, full records", opt, math.inf, ours["cost"])):
         c = problem.cost(values, horizon)
-        out[label] = {"horizon_s": horizon, "ours": cost, "scipy": c, "rel_difference": abs(c - cost) / cost}
+        out[label] = {"horizon_s": _json_horizon(horizon), "ours": cost, "scipy": c, "rel_difference": abs(c - cost) / cost}
     return out
 
 
 # --- the benchmark --------------------------------------------------------------------
 
 
-def run_ours(duration: float | None) -> tuple[list[float], dict]:
+def run_ours(duration: float | None) -> tuple[list[float], list[dict]]:
     """Two `mtaps_jax.identify` calls in this process: the first compiles, the second
-    is warm. Returns both wall times and the second call's result."""
-    times, result = [], None
+    is warm. Returns both wall times and both results."""
+    times, results = [], []
     for _ in range(2):
         t0 = time.perf_counter()
         fit = mj.identify([str(p) for p in RECORDS], list(FREE), start=start_values(), duration=duration,
                           progress=None)
         times.append(time.perf_counter() - t0)
-        result = fit.result
-    return times, result
+        results.append(fit.result)
+    return times, results
 
 
 def _time_to(history, cost, stage) -> float | None:
@@ -302,8 +358,9 @@ def bench_identify(quick: bool) -> dict:
     cost, with the checks of the module docstring."""
     duration = QUICK_DURATION_S if quick else None
     cap = QUICK_TIME_CAP_S if quick else TIME_CAP_S
+    load_before = os.getloadavg()[0]
     print("  ours ...", flush=True)
-    (t_compile, t_warm), ours = run_ours(duration)
+    (t_compile, t_warm), (first, ours) = run_ours(duration)
     problem = ScipyIdentification(duration)
     print("  checks ...", flush=True)
     start = {**start_values(), **{n: problem.values(problem.x0)[n] for n in INITIAL}}
@@ -321,12 +378,14 @@ def bench_identify(quick: bool) -> dict:
     return {
         "quick": quick,
         "date": time.strftime("%Y-%m-%d"),
+        # one-minute load averages before and after the section (a shared machine)
+        "load_average": [load_before, os.getloadavg()[0]],
         "records": [p.name for p in RECORDS],
         "duration_s": duration,
         "free": list(FREE),
         "start": start,
         "truth": truth_values,
-        "horizons_s": [h if math.isfinite(h) else "full" for h in problem.windows],
+        "horizons_s": [_json_horizon(h) for h in problem.windows],
         "settings": {"ours": f"Levenberg-Marquardt, jacfwd through diffrax, {FIT_SOLVER.solver}",
                      "scipy": f"least_squares(method={LSQ_METHOD!r}, jac='2-point', x_scale={X_SCALE!r}, "
                               f"diff_step={FD_REL_STEP:g}), solve_ivp {ODE_METHOD}",
@@ -338,7 +397,10 @@ def bench_identify(quick: bool) -> dict:
         "identify_to_target_s": t_ours_target,
         "identify_cost": ours["cost"],
         "identify_estimates": {n: ours["estimates"][n]["value"] for n in FREE},
-        "identify_jacobians": len(hist_ours) - 1,
+        "identify_iterations": len(hist_ours) - 1,  # Levenberg-Marquardt iterations, all stages
+        # wall time to the first Jacobian (tracing, compilation and one Jacobian), first and second call
+        "identify_first_jacobian_s": [r["optimizer"]["history"][0]["elapsed_s"] for r in (first, ours)],
+        "identify_history": [{k: h[k] for k in ("stage", "step", "elapsed_s", "cost")} for h in hist_ours],
         "scipy_identify_s": scipy_s,
         "scipy_reached_target": t_target is not None,
         "scipy_capped": sp["capped"],
@@ -347,7 +409,9 @@ def bench_identify(quick: bool) -> dict:
         "scipy_identify_estimates": sp["values"],
         "scipy_evaluations": len(problem.history),
         "scipy_stages": sp["stages"],
-        "scipy_history": [{k: e[k] for k in ("stage", "elapsed_s", "cost")} for e in problem.history],
+        # every residual evaluation (trial points and the Jacobian's); cost null: a failed solve
+        "scipy_history": [{"stage": e["stage"], "elapsed_s": e["elapsed_s"],
+                           "cost": e["cost"] if math.isfinite(e["cost"]) else None} for e in problem.history],
         "identify_speedup_vs_scipy": scipy_s / t_warm,
         "identify_speedup_vs_scipy_with_compile": scipy_s / t_compile,
     }

@@ -228,6 +228,7 @@ def _spline_motion(s: Spline, t):
     """Roll, pitch (x, x', x'') and heave'' of a sampled record at t: the natural cubic
     spline of `mtaps_jax.SampledMotion.motion`, held at its end values (zero rates)
     outside the record."""
+    t = float(t)  # solve_ivp passes a NumPy scalar: Python floats are twice as fast here
     ts = s.times
     n = len(ts)
     inside = ts[0] <= t <= ts[-1]

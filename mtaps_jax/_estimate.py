@@ -261,12 +261,14 @@ def uncertainty(J, r, u_opt, free: list[FreeParameter], *, fixed_sigma: bool = F
         status = "unidentifiable" if unident[i] else "identified"
         if se is not None and abs(value) > 0 and se > POOR_RELATIVE_SE * abs(value):
             status = "poorly identified"
+        finite = lambda x: x if x is not None and math.isfinite(x) else None  # noqa: E731
         estimates[f.name] = {
             "value": value,
             "unit": f.unit,
             "start": f.start,
-            "se": se,
-            "ci95": None if lo is None else [lo, hi],
+            "se": finite(se),
+            # a bound beyond float range (exp of a huge log-interval) is unbounded: null
+            "ci95": None if lo is None else [finite(lo), finite(hi)],
             "transform": f.transform,
             "status": status,
         }

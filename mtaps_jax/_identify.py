@@ -462,7 +462,7 @@ def identify(
     horizons=HORIZONS_S,
     solver: SolverConfig = FIT_SOLVER,
     progress=sys.stderr,
-) -> dict:
+) -> "Fit":
     """Fit the free parameters to one or more records.
 
     **Arguments:**

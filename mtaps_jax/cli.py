@@ -298,7 +298,8 @@ def _print_estimates(result):
     print(f"{'parameter':<24} {'estimate':>12} {'std. error':>11} {'95 % interval':>27}  unit")
     for name, e in result["estimates"].items():
         se = "n/a" if e["se"] is None else f"{e['se']:.4g}"
-        ci = "n/a" if e["ci95"] is None else f"[{e['ci95'][0]:.5g}, {e['ci95'][1]:.5g}]"
+        bound = lambda b: "unbounded" if b is None else f"{b:.5g}"  # noqa: E731
+        ci = "n/a" if e["ci95"] is None else f"[{bound(e['ci95'][0])}, {bound(e['ci95'][1])}]"
         flag = "" if e["status"] == "identified" else f"  ({e['status']})"
         print(f"{name:<24} {e['value']:>12.6g} {se:>11} {ci:>27}  {e['unit']}{flag}")
     for w in result["warnings"]:

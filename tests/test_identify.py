@@ -277,3 +277,15 @@ def test_synthetic_records_regenerate_exactly(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == committed and len(committed) == 16
     for name in committed:
         assert (tmp_path / name).read_bytes() == (DATA / name).read_bytes(), name
+
+
+def test_unbounded_interval_is_null_not_infinity():
+    """A log-scaled parameter with a huge standard error has an interval beyond float
+    range: its bound is null, so the result stays strict JSON."""
+    from mtaps_jax._estimate import FreeParameter, uncertainty
+
+    free = [FreeParameter("a", 1.0, "1"), FreeParameter("b", 1.0, "1")]
+    J = np.array([[1.0, 0.0], [0.0, 1e-5], [1.0, 0.0]])  # b barely informed (SE ~1e5 in log)
+    report = uncertainty(J, np.array([0.1, -0.1, 0.05]), np.zeros(2), free)
+    assert report["estimates"]["b"]["ci95"][1] is None
+    json.dumps(report, allow_nan=False)
