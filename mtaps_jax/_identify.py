@@ -214,6 +214,31 @@ def experiment(
 # --- free parameters ---
 
 
+def model_parameter(name: str, start, params: Params, *, label: str | None = None) -> FreeParameter:
+    """A free model parameter (a name of `mtaps params`) starting at `start` (edge
+    units; None: its value in `params`): log-scaled if positive, else linear on
+    `PARAM_SCALES`. `label` names it in the fit (default: `name`)."""
+    label = label or name
+    if name not in PARAMETERS:
+        known = ", ".join(PARAMETERS)
+        raise ParameterError(
+            f"unknown free parameter {name!r}; known: {known}, bias_<channel>, <angle>_0 (see `mtaps params`)"
+        )
+    spec = PARAMETERS[name]
+    if spec.kind == "flag":
+        raise ParameterError(f"{name} is a switch (0 or 1), not a parameter to fit")
+    v0 = float(spec.to_edge(float(spec.get(params))) if start is None else start)
+    to_si = math.pi / 180 if spec.is_angle else 1.0
+    if spec.kind in ("positive", "nonneg"):
+        if not v0 > 0:
+            raise ParameterError(
+                f"free parameter {label!r} starts at {v0:g} {spec.unit}; a positive parameter is fitted "
+                "on a log scale and needs a positive start (give one with --start)"
+            )
+        return FreeParameter(label, v0, spec.unit, "log", to_si=to_si)
+    return FreeParameter(label, v0, spec.unit, "linear", scale=PARAM_SCALES.get(spec.unit, 1.0), to_si=to_si)
+
+
 @dataclasses.dataclass(frozen=True)
 class _Target:
     """What a free value sets: a model parameter, a channel's bias or an initial angle,
@@ -258,28 +283,7 @@ def _parse_free(names, experiments, start) -> tuple[list[FreeParameter], list[_T
             fp = FreeParameter(raw, float(start.pop(raw, v0)), "deg", "linear", scale=1.0, to_si=math.pi / 180)
             tgt = _Target("initial", str(i), rec)
         else:
-            if base not in PARAMETERS:
-                known = ", ".join(PARAMETERS)
-                raise ParameterError(
-                    f"unknown free parameter {base!r}; known: {known}, bias_<channel>, <angle>_0 (see `mtaps params`)"
-                )
-            spec = PARAMETERS[base]
-            if spec.kind == "flag":
-                raise ParameterError(f"{base} is a switch (0 or 1), not a parameter to fit")
-            v0 = start.pop(raw, None)
-            if v0 is None:
-                v0 = spec.to_edge(float(spec.get(scope[0].params)))
-            v0 = float(v0)
-            if spec.kind in ("positive", "nonneg"):
-                if not v0 > 0:
-                    raise ParameterError(
-                        f"free parameter {raw!r} starts at {v0:g} {spec.unit}; a positive parameter is fitted "
-                        "on a log scale and needs a positive start (give one with --start)"
-                    )
-                fp = FreeParameter(raw, v0, spec.unit, "log", to_si=math.pi / 180 if spec.is_angle else 1.0)
-            else:
-                fp = FreeParameter(raw, v0, spec.unit, "linear", scale=PARAM_SCALES.get(spec.unit, 1.0),
-                                   to_si=math.pi / 180 if spec.is_angle else 1.0)
+            fp = model_parameter(base, start.pop(raw, None), scope[0].params, label=raw)
             tgt = _Target("param", base, rec)
         if raw in seen:
             raise ParameterError(f"free parameter {raw!r} is given twice")

@@ -18,9 +18,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._estimate import FreeParameter, least_squares, uncertainty
+from ._estimate import least_squares, uncertainty
+from ._identify import model_parameter
 from ._metrics import amplitude_deg
-from ._params import PARAMETERS, ParameterError, Params, check_params, set_param
+from ._params import ParameterError, Params, check_params, set_param
 from ._simulate import SolverConfig, save_times, simulate
 
 TABLE2_CSV = Path(__file__).resolve().parent.parent / "data" / "paper_table2_amplitudes.csv"
@@ -95,18 +96,7 @@ def fit_table2(
     start = dict(start or {})
     fparams = []
     for name in free:
-        if name not in PARAMETERS:
-            raise ParameterError(f"unknown free parameter {name!r}; see `mtaps params`")
-        spec = PARAMETERS[name]
-        if spec.kind == "flag":
-            raise ParameterError(f"{name} is a switch (0 or 1), not a parameter to fit")
-        v0 = float(start.pop(name, spec.to_edge(float(spec.get(base)))))
-        if spec.kind in ("positive", "nonneg"):
-            if not v0 > 0:
-                raise ParameterError(f"{name} starts at {v0:g}; a positive parameter needs a positive start")
-            fparams.append(FreeParameter(name, v0, spec.unit, "log"))
-        else:
-            fparams.append(FreeParameter(name, v0, spec.unit, "linear", scale=0.1 if spec.unit == "m" else 1.0))
+        fparams.append(model_parameter(name, start.pop(name, None), base))
     if start:
         raise ParameterError(f"start values for parameters that are not free: {', '.join(start)}")
     paper = paper_table2()
