@@ -160,6 +160,14 @@ def least_squares(
             _COMPILED[cache_key] = compiled
     res_jit, jac_jit = compiled
     history, t0 = [], time.perf_counter()
+
+    def log(stage, step, cost, lam):
+        entry = {"stage": stage, "step": step, "cost": cost, "lambda": lam,
+                 "values": [float(f.from_internal(ui)) for f, ui in zip(free, u)],
+                 "elapsed_s": round(time.perf_counter() - t0, 3)}
+        history.append(entry)
+        _print(progress, entry)
+
     converged, steps = False, 0
     J = r = None
     for k, args in enumerate(stages):
@@ -176,11 +184,7 @@ def least_squares(
         cost = float(r @ r)
         converged = False
         for step in range(budget):
-            entry = {"stage": k, "step": step, "cost": cost, "lambda": lam,
-                     "values": [float(f.from_internal(ui)) for f, ui in zip(free, u)],
-                     "elapsed_s": round(time.perf_counter() - t0, 3)}
-            history.append(entry)
-            _print(progress, entry)
+            log(k, step, cost, lam)
             g = J.T @ r
             H = J.T @ J
             D = np.maximum(np.diag(H), 1e-12 * max(float(np.max(np.diag(H))), 1e-300))
@@ -214,11 +218,7 @@ def least_squares(
         steps = step + 1
     if coarse is not _same:  # the covariance needs the Jacobian at full accuracy
         J, r = (np.asarray(x) for x in jac_jit(jnp.asarray(u), stages[-1]))
-    entry = {"stage": len(stages) - 1, "step": steps, "cost": cost, "lambda": lam,
-             "values": [float(f.from_internal(ui)) for f, ui in zip(free, u)],
-             "elapsed_s": round(time.perf_counter() - t0, 3)}
-    history.append(entry)
-    _print(progress, entry)
+    log(len(stages) - 1, steps, cost, lam)
     return u, fn, history, converged, steps, J, r
 
 

@@ -302,18 +302,14 @@ def _angles_earth(params: Params, t, q):
     """Crane-frame swing angles (n, 4) to the earth frame (as an IMU measuring
     absolute tilt reports them): each body's direction rotated by the slew and the
     ship's attitude, then read back as Eq. 2's angles."""
-    from ._kinematics import rotation_matrix
-
-    c, s = jnp.cos(params.crane.slew), jnp.sin(params.crane.slew)
+    from ._kinematics import _rz, direction, rotation_matrix
 
     def one(ti, qi):
         x, _, _ = params.sea.motion(ti)
         R = rotation_matrix(x[0], x[1], jnp.zeros_like(x[0]))
         out = []
         for th, ps in ((qi[0], qi[1]), (qi[2], qi[3])):
-            e = jnp.stack([jnp.cos(ps) * jnp.sin(th), -jnp.sin(ps), -jnp.cos(ps) * jnp.cos(th)])
-            e = jnp.stack([c * e[0] - s * e[1], s * e[0] + c * e[1], e[2]])
-            e = R @ e
+            e = R @ _rz(params.crane.slew, jnp.stack(direction(th, ps)[0]))
             out += [jnp.arctan2(e[0], -e[2]), jnp.arcsin(jnp.clip(-e[1], -1.0, 1.0))]
         return jnp.stack(out)
 
