@@ -96,6 +96,9 @@ class NumpyArgs(NamedTuple):
     # or, for a sampled record, `spline` (then `sea` is empty)
     sea: tuple
     g: float  # m/s^2
+    # roll and pitch axes above the ship's reference point O1 (section 1), m
+    roll_axis_z: float = 0.0
+    pitch_axis_z: float = 0.0
     spline: Spline | None = None
     # control law (section 5): exact, or smooth with softplus switches of this width
     smooth: bool = False
@@ -208,6 +211,7 @@ def numpy_args(params, *, smooth_law: bool = False) -> NumpyArgs:
         op_on=_f(op.enabled), gain_in=_f(op.Ki) * m2 * g, gain_out=_f(op.Ko) * m2 * g,
         taut_in=_f(op.taut_in), taut_out=_f(op.taut_out), safe_force=_f(op.safe_force),
         sea=tuple(sea), g=g, spline=spline,
+        roll_axis_z=_f(c.roll_axis_z), pitch_axis_z=_f(c.pitch_axis_z),
         smooth=bool(params.smooth), sharpness=_f(p.sharpness),
     )
 
@@ -349,7 +353,7 @@ def vector_field(t, y, a: NumpyArgs):
     """
     (m1, m2, L1, L2, ell, I, kj, cj, cc, d1, d2, c12, Dp, origin, outlets, hands,
      cg, sg, tl_on, Kg, Bg, ff, lo, hi, op_on, gain_in, gain_out, taut_in, taut_out,
-     safe, sea, g, spline, smooth, width) = a
+     safe, sea, g, zr, zp, spline, smooth, width) = a
     th1, ps1, th2, ps2, w1, v1r, w2, v2r = y.tolist()  # angles, then rates
 
     # Ship motion and the crane frame's rates (section 1, "Angular velocity").
@@ -397,19 +401,35 @@ def vector_field(t, y, a: NumpyArgs):
     V2x, V2y, V2z = V1x + L2 * de2x, V1y + L2 * de2y, V1z + L2 * de2z
     ox, oy, oz = origin
 
-    # Effective gravity: -(g + h'') up - alpha x P - omega x (omega x P) - 2 omega x v,
+    # O1's acceleration from turning about the offset axes (section 1): the second
+    # derivative of o - h e_z = [-zp sin b, (zp cos b - k) sin a, (k - zp cos b) cos a],
+    # k = zp - zr, written out by hand, then taken to crane axes.
+    if zr != 0.0 or zp != 0.0:
+        k = zp - zr
+        f, gk = zp * cb - k, k - zp * cb
+        bb, ab2 = pad * pad, 2.0 * zp * sb * pad * rad
+        oxx = -zp * (cb * padd - sb * bb)
+        oyy = -zp * cb * bb * sa - zp * sb * padd * sa - ab2 * ca + f * (ca * radd - sa * rad * rad)
+        ozz = zp * cb * bb * ca + zp * sb * padd * ca - ab2 * sa - gk * (sa * radd + ca * rad * rad)
+        q1, q2 = ca * oyy + sa * ozz, -sa * oyy + ca * ozz
+        psx, psy, psz = cb * oxx - sb * q2, q1, sb * oxx + cb * q2
+        pvx, pvy, pvz = cg * psx + sg * psy, -sg * psx + cg * psy, psz
+    else:
+        pvx = pvy = pvz = 0.0
+
+    # Effective gravity: -(g + h'') up - a_O1 - alpha x P - omega x (omega x P) - 2 omega x v,
     # with omega x (omega x P) = omega (omega . P) - P |omega|^2.
     gh = -(g + hdd)
     Rx, Ry, Rz = ox + P1x, oy + P1y, oz + P1z
     wr = wx * Rx + wy * Ry + wz * Rz
-    g1x = gh * ux - (ay * Rz - az * Ry) - wx * wr + Rx * ww - 2.0 * (wy * V1z - wz * V1y)
-    g1y = gh * uy - (az * Rx - ax * Rz) - wy * wr + Ry * ww - 2.0 * (wz * V1x - wx * V1z)
-    g1z = gh * uz - (ax * Ry - ay * Rx) - wz * wr + Rz * ww - 2.0 * (wx * V1y - wy * V1x)
+    g1x = gh * ux - pvx - (ay * Rz - az * Ry) - wx * wr + Rx * ww - 2.0 * (wy * V1z - wz * V1y)
+    g1y = gh * uy - pvy - (az * Rx - ax * Rz) - wy * wr + Ry * ww - 2.0 * (wz * V1x - wx * V1z)
+    g1z = gh * uz - pvz - (ax * Ry - ay * Rx) - wz * wr + Rz * ww - 2.0 * (wx * V1y - wy * V1x)
     Rx, Ry, Rz = Rx + L2 * e2x, Ry + L2 * e2y, Rz + L2 * e2z
     wr = wx * Rx + wy * Ry + wz * Rz
-    g2x = gh * ux - (ay * Rz - az * Ry) - wx * wr + Rx * ww - 2.0 * (wy * V2z - wz * V2y)
-    g2y = gh * uy - (az * Rx - ax * Rz) - wy * wr + Ry * ww - 2.0 * (wz * V2x - wx * V2z)
-    g2z = gh * uz - (ax * Ry - ay * Rx) - wz * wr + Rz * ww - 2.0 * (wx * V2y - wy * V2x)
+    g2x = gh * ux - pvx - (ay * Rz - az * Ry) - wx * wr + Rx * ww - 2.0 * (wy * V2z - wz * V2y)
+    g2y = gh * uy - pvy - (az * Rx - ax * Rz) - wy * wr + Ry * ww - 2.0 * (wz * V2x - wx * V2z)
+    g2z = gh * uz - pvz - (ax * Ry - ay * Rx) - wz * wr + Rz * ww - 2.0 * (wx * V2y - wy * V2x)
     wr = wx * e2x + wy * e2y + wz * e2z  # the rotation "particle": no gravity, no offset
     gux = -(ay * e2z - az * e2y) - wx * wr + e2x * ww - 2.0 * (wy * de2z - wz * de2y)
     guy = -(az * e2x - ax * e2z) - wy * wr + e2y * ww - 2.0 * (wz * de2x - wx * de2z)

@@ -43,6 +43,8 @@ NOMINAL = {
     "Lx": 0.0,
     "Ly": 0.0,
     "Lz": 0.3,
+    "roll_axis_z": 0.0,
+    "pitch_axis_z": 0.0,
 }
 """The rig's nominal values, the records' metadata (set explicitly, so that the
 records do not change when the preset's defaults do)."""

@@ -16,9 +16,12 @@ Kane's equations in the rotating, accelerating crane frame give, with J_k = dp_k
 
 with M = sum_k mu_k J_k^T J_k, h_k the velocity-product part of p_k's acceleration,
 and the frame's effective gravity at crane position P (measured from the ship's
-rotation centre) moving with velocity v,
+reference point O1) moving with velocity v,
 
-    g_eff = -(g + heave'') up - alpha x P - omega x (omega x P) - 2 omega x v.
+    g_eff = -(g + heave'') up - a_O1 - alpha x P - omega x (omega x P) - 2 omega x v,
+
+a_O1 the acceleration of O1 from turning about roll and pitch axes that do not pass
+through it (`FrameMotion.pivot_acc`, zero for the paper's single rotation centre).
 
 M is block diagonal but for the ASPD-SBP coupling C: two diagonal 2x2 blocks
 (e_theta and e_psi are orthogonal), solved in closed form by a Schur complement.
@@ -114,7 +117,7 @@ def evaluate(t, y, params, fx: Fixed) -> Evaluation:
             -1.0, vec.total([vec.cross(al, P), vec.cross(w, vec.cross(w, P)), vec.scale(2.0, vec.cross(w, v))])
         )
 
-    grav = vec.scale(-(params.g + fm.heave_acc), fm.up)
+    grav = vec.sub(vec.scale(-(params.g + fm.heave_acc), fm.up), fm.pivot_acc)
     g1 = vec.add(grav, inertial(vec.add(origin, p1), v1))
     g2 = vec.add(grav, inertial(vec.add(origin, p2), v2))
     gu = inertial(e2, de2)

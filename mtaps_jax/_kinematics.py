@@ -1,15 +1,23 @@
 """Frames and geometry (paper Eqs. 1 to 11).
 
 Frames. Earth frame 0 (z up). Ship frame 1, rotated from the earth frame by
-R_s = R_x(theta_1x) R_y(theta_1y) (roll, then pitch, about the rotation centre O1,
-which heaves along the earth's z). Crane frame 2, with origin O2 at the boom's foot,
-at `base_offset` = [Lx, Ly, Lz] in the ship frame, rotated by R_z(theta_2z) (slew).
-A point at p in the crane frame is at
+R_s = R_x(theta_1x) R_y(theta_1y) (roll, then pitch), with origin at the ship's
+reference point O1, which heaves along the earth's z. Crane frame 2, with origin O2 at
+the boom's foot, at `base_offset` = [Lx, Ly, Lz] in the ship frame, rotated by
+R_z(theta_2z) (slew). A point at p in the crane frame is at
 
-    r = heave e_z + R_s (base_offset + R_z p)                      (Eq. 11)
+    r = o(roll, pitch, heave) + R_s (base_offset + R_z p)          (Eq. 11)
 
-in the earth frame. x2 points along the boom's horizontal projection, z2 up, y2 to
-the left (so the right arm's outlet N is at y < 0).
+in the earth frame. The paper turns the ship about one centre, o = heave e_z. A ship
+(or a motion platform) may roll and pitch about axes at different heights: roll about
+an axis parallel to x1 through c_r = [0, 0, roll_axis_z], pitch about an axis
+parallel to y1 (carried by the roll, a gimbal) through c_p = [0, 0, pitch_axis_z],
+
+    r = heave e_z + c_r + R_x (c_p - c_r + R_y (p_ship - c_p)),
+
+so o = heave e_z + c_r + R_x (c_p - c_r) - R_s c_p (`ship_origin`), which is heave e_z
+when both axes pass through O1. x2 points along the boom's horizontal projection, z2
+up, y2 to the left (so the right arm's outlet N is at y < 0).
 
 Swing angles (Eq. 2, the consistent spherical form): the hoist cable's direction from
 D to P1 and the SBP's axis from P1 to its tip are e(theta1, psi1) and e(theta2, psi2),
@@ -23,6 +31,7 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
 
 
@@ -117,22 +126,37 @@ def crane_to_ship(crane, p_crane):
     return crane.base_offset + _rz(crane.slew, p_crane)
 
 
+def ship_origin(crane, x):
+    """Earth-frame position of the ship's reference point O1, o(x) of Eq. 11, m, for
+    ship motion x = [roll rad, pitch rad, heave m] (leading axis), with the roll and
+    pitch axes at `roll_axis_z` and `pitch_axis_z` above O1 (module docstring)."""
+    a, b, h = x[0], x[1], x[2]
+    zr, zp = crane.roll_axis_z, crane.pitch_axis_z
+    sa, ca, sb, cb = jnp.sin(a), jnp.cos(a), jnp.sin(b), jnp.cos(b)
+    return jnp.stack([-zp * sb, (zp * cb - (zp - zr)) * sa, h + zr + ((zp - zr) - zp * cb) * ca])
+
+
 class FrameMotion(NamedTuple):
     """Motion of the crane frame at one instant, 3-tuples in crane-frame axes."""
 
     up: tuple  # the earth's upward unit vector
     omega: tuple  # rad/s, angular velocity
     alpha: tuple  # rad/s^2, angular acceleration
-    heave_acc: jnp.ndarray  # () m/s^2, vertical acceleration of O1
+    heave_acc: jnp.ndarray  # () m/s^2, vertical acceleration of O1 from the heave
+    pivot_acc: tuple  # m/s^2, acceleration of O1 from turning about offset axes (zero without)
     ship: jnp.ndarray  # (3,) [roll rad, pitch rad, heave m]
 
 
 def frame_motion(sea, crane, t) -> FrameMotion:
-    """Angular velocity and acceleration of the crane frame from roll and pitch.
+    """Angular velocity and acceleration of the crane frame from roll and pitch, and
+    the acceleration of its reference point O1.
 
     With R_s = R_x(a) R_y(b), R_s^T dR_s/dt = [w]_x with w = [a' cos b, b', a' sin b]
     in ship axes; its derivative gives alpha. The slew is constant, so the crane
-    frame's rates are the ship's, rotated by R_z^T.
+    frame's rates are the ship's, rotated by R_z^T. O1's acceleration beyond the heave,
+    d^2/dt^2 (o(x(t)) - heave e_z) = J x'' + H[x', x'] with J and H the first and
+    second derivatives of `ship_origin`, comes from forward-mode derivatives (exactly
+    zero when both axes pass through O1).
     """
     x, xd, xdd = sea.motion(t)
     a, b = x[0], x[1]
@@ -142,12 +166,22 @@ def frame_motion(sea, crane, t) -> FrameMotion:
     omega_s = (ad * cb, bd, ad * sb)
     alpha_s = (add * cb - ad * bd * sb, bdd, add * sb + ad * bd * cb)
     up_s = (-sb * ca, sa, cb * ca)
+
+    def pivot(ab):  # o - heave e_z
+        return ship_origin(crane, jnp.stack([ab[0], ab[1], jnp.zeros_like(ab[0])]))
+
+    ab, abd, abdd = jnp.stack([a, b]), jnp.stack([ad, bd]), jnp.stack([add, bdd])
+    rate = lambda ab_: jax.jvp(pivot, (ab_,), (abd,))[1]  # noqa: E731
+    acc = jax.jvp(pivot, (ab,), (abdd,))[1] + jax.jvp(rate, (ab,), (abd,))[1]
+    # Earth axes to ship axes: R_s^T = R_y(b)^T R_x(a)^T.
+    u1, u2 = ca * acc[1] + sa * acc[2], -sa * acc[1] + ca * acc[2]
+    acc_s = (cb * acc[0] - sb * u2, u1, sb * acc[0] + cb * u2)
     c, s = jnp.cos(crane.slew), jnp.sin(crane.slew)
 
     def rz_t(v):
         return (c * v[0] + s * v[1], -s * v[0] + c * v[1], v[2])
 
-    return FrameMotion(rz_t(up_s), rz_t(omega_s), rz_t(alpha_s), xdd[2], x)
+    return FrameMotion(rz_t(up_s), rz_t(omega_s), rz_t(alpha_s), xdd[2], rz_t(acc_s), x)
 
 
 def rotation_matrix(roll, pitch, slew):
@@ -165,5 +199,4 @@ def crane_to_earth(sea, crane, t, p_crane):
     """Earth-frame position of a crane-frame point at time t (Eq. 11), m."""
     x, _, _ = sea.motion(t)
     Rs = rotation_matrix(x[0], x[1], jnp.zeros_like(x[0]))
-    p_ship = crane_to_ship(crane, p_crane)
-    return Rs @ p_ship + jnp.stack([0.0 * x[2], 0.0 * x[2], x[2]])
+    return ship_origin(crane, x) + Rs @ crane_to_ship(crane, p_crane)

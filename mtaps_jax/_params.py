@@ -29,10 +29,14 @@ class ParameterError(ValueError):
 
 
 class CraneGeometry(eqx.Module):
-    """Boom and anti-sway arm geometry of the paper's Fig. 3 (Eqs. 3 to 7).
+    """Boom and anti-sway arm geometry of the paper's Fig. 3 (Eqs. 3 to 7), and where
+    the crane stands on the ship and the ship turns (Eq. 11).
 
     Lengths are measured along the boom from the crane-frame origin O2 (at the boom's
-    foot) unless stated otherwise.
+    foot) unless stated otherwise. The ship rolls about an axis through
+    [0, 0, roll_axis_z] and pitches about one through [0, 0, pitch_axis_z] (ship
+    frame, from its reference point O1); both zero is the paper's single rotation
+    centre O1 (`_kinematics.ship_origin`).
     """
 
     L_OD: Float[Array, ""]  # m, O2 to hoist-cable outlet D (Eq. 3)
@@ -46,7 +50,9 @@ class CraneGeometry(eqx.Module):
     beta2: Float[Array, ""]  # rad, tilt of each outer side-arm segment (Eqs. 6, 7)
     luff: Float[Array, ""]  # rad, luffing angle theta_2y of the boom above the horizontal
     slew: Float[Array, ""]  # rad, slewing angle theta_2z of the crane about the ship's z axis
-    base_offset: Float[Array, "3"]  # m, [Lx, Ly, Lz]: O2 in the ship frame, from the rotation centre
+    base_offset: Float[Array, "3"]  # m, [Lx, Ly, Lz]: O2 in the ship frame, from the ship's reference point O1
+    roll_axis_z: Float[Array, ""]  # m, the ship's roll axis (parallel to x1) above O1
+    pitch_axis_z: Float[Array, ""]  # m, the ship's pitch axis (parallel to y1, carried by the roll) above O1
 
 
 class Bodies(eqx.Module):
@@ -187,9 +193,11 @@ _SPECS = [
     ("beta2", "crane.beta2", None, "deg", "real", "side arms' outer segment tilt"),
     ("theta2y", "crane.luff", None, "deg", "real", "luffing angle"),
     ("theta2z", "crane.slew", None, "deg", "real", "slewing angle"),
-    ("Lx", "crane.base_offset", 0, "m", "real", "crane base from the rotation centre, ship x"),
-    ("Ly", "crane.base_offset", 1, "m", "real", "crane base from the rotation centre, ship y"),
-    ("Lz", "crane.base_offset", 2, "m", "real", "crane base from the rotation centre, ship z"),
+    ("Lx", "crane.base_offset", 0, "m", "real", "crane base from the ship's reference point O1, ship x"),
+    ("Ly", "crane.base_offset", 1, "m", "real", "crane base from the ship's reference point O1, ship y"),
+    ("Lz", "crane.base_offset", 2, "m", "real", "crane base from the ship's reference point O1, ship z"),
+    ("roll_axis_z", "crane.roll_axis_z", None, "m", "real", "ship's roll axis above O1"),
+    ("pitch_axis_z", "crane.pitch_axis_z", None, "m", "real", "ship's pitch axis above O1"),
     ("K", "taglines.K", None, "N/rad", "nonneg", "MTAPS stiffness gain (Eq. 24)"),
     ("B", "taglines.B", None, "N s/rad", "nonneg", "MTAPS damping gain (Eq. 24)"),
     ("feedforward", "taglines.feedforward", None, "1", "flag", "cancel the lines' net static pull"),

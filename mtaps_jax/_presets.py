@@ -42,6 +42,7 @@ def _preset_values(name):
             luff=_D(60.0),  # (assumed)
             slew=0.0,  # (assumed)
             base_offset=[0.0, 0.0, 5.0],  # (assumed) boom foot 5 m above the rotation centre
+            roll_axis_z=0.0, pitch_axis_z=0.0,  # (assumed) one rotation centre, O1
         )
         bodies = dict(
             m1=300.0,  # (assumed) the prototype's ASPD-to-SBP mass ratio of 1/2
@@ -62,6 +63,7 @@ def _preset_values(name):
             luff=_D(60.0),  # (assumed)
             slew=0.0,
             base_offset=[0.0, 0.0, 0.3],  # (assumed) crane foot above the platform's centre
+            roll_axis_z=0.0, pitch_axis_z=0.0,  # (assumed) one rotation centre, O1
         )
         bodies = dict(
             m1=5.0, m2=10.0, L1=1.2,  # (paper)

@@ -14,9 +14,16 @@ from mtaps_jax._kinematics import crane_to_ship, rotation_matrix
 
 
 def _earth(params, t, p_crane):
+    """The ship as a gimbal: an outer roll about the axis through c_r, an inner pitch
+    (carried by the roll) about the axis through c_p, then the heave."""
     x, _, _ = params.sea.motion(t)
-    Rs = rotation_matrix(x[0], x[1], 0.0 * x[0])
-    return Rs @ crane_to_ship(params.crane, p_crane) + jnp.array([0.0, 0.0, 1.0]) * x[2]
+    zero = 0.0 * x[0]
+    Rx = rotation_matrix(x[0], zero, zero)
+    Ry = rotation_matrix(zero, x[1], zero)
+    c_r = jnp.array([0.0, 0.0, 1.0]) * params.crane.roll_axis_z
+    c_p = jnp.array([0.0, 0.0, 1.0]) * params.crane.pitch_axis_z
+    p_ship = crane_to_ship(params.crane, p_crane)
+    return jnp.array([0.0, 0.0, 1.0]) * x[2] + c_r + Rx @ (c_p - c_r + Ry @ (p_ship - c_p))
 
 
 def _e(th, ps):

@@ -79,13 +79,16 @@ def test_vector_field_matches_mtaps_jax(control):
 
 
 def test_vector_field_matches_with_every_frame_term():
-    """Roll, pitch and heave of several components, slew, an offset base, moved hands,
+    """Roll, pitch and heave of several components, slew, an offset base, roll and
+    pitch axes off the reference point (the NumPy model writes their acceleration out
+    by hand; mtaps_jax differentiates `ship_origin`), moved hands,
     the feedforward, a beam clamped off its end and hand lines attached above the tip:
     every term of sections 1, 3 and 5 that the prototype leaves at its default."""
     sea = m.sinusoids(roll=[(0.10, 7.0, 0.3), (0.03, 3.0, 1.0)], pitch=[(0.07, 9.0, -0.4)],
                       heave=[(0.4, 6.0, 0.2)])
     p = m.with_sea(m.preset("full-scale", "calm", "hmclm"), sea)
     for name, value in (("theta2z", 25.0), ("Lx", 0.4), ("Ly", -0.7), ("feedforward", 1.0),
+                        ("roll_axis_z", 1.5), ("pitch_axis_z", -2.5),
                         ("hand_in_y", 0.3), ("hand_out_z", 1.0), ("L2", 3.5), ("attach_from_tip", 0.6)):
         p = m.set_param(p, name, value)
     fx = m.fixed(p)

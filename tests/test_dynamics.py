@@ -19,7 +19,8 @@ FREQUENCY_RTOL = 1e-6  # eigenvalues of a 8x8 Jacobian in float64
 
 
 def _moving(params):
-    """A demanding case: every frame term active (roll, pitch, heave, slew, offset)."""
+    """A demanding case: every frame term active (roll, pitch, heave, slew, offset
+    base, roll and pitch axes apart from O1 and from each other)."""
     sea = m.sinusoids(
         roll=[(0.10, 7.0, 0.3), (0.03, 3.0, 1.0)],
         pitch=[(0.07, 9.0, -0.4)],
@@ -29,6 +30,8 @@ def _moving(params):
     p = m.set_param(p, "theta2z", 25.0)
     p = m.set_param(p, "Ly", -0.7)
     p = m.set_param(p, "Lx", 0.4)
+    p = m.set_param(p, "roll_axis_z", 0.35)
+    p = m.set_param(p, "pitch_axis_z", -0.6)
     # a beam clamped off its end, and the hand lines attached above the tip
     p = m.set_param(p, "L2", 0.8 * float(p.bodies.sbp_length))
     return m.set_param(p, "attach_from_tip", 0.1 * float(p.bodies.sbp_length))
@@ -176,6 +179,47 @@ def test_rigid_clamp_frequency_is_the_compound_pendulum():
     I = m2 * float(b.sbp_length) ** 2 / 12
     w = math.sqrt(g * (m1 * L1 + m2 * (L1 + L2)) / (m1 * L1**2 + m2 * (L1 + L2) ** 2 + I))
     assert np.max(np.abs(lam.imag)) == pytest.approx(w, rel=FREQUENCY_RTOL)
+
+
+AXIS_TOL_DEG = 1e-6  # the same ODE solved twice at rtol 1e-10: round-off in the steps only
+
+
+@pytest.mark.parametrize("axis", ["roll", "pitch"])
+def test_an_offset_axis_is_a_shifted_crane(axis):
+    """Turning about one axis only, the crane sees the same motion when its axis rises
+    by h as when the crane's foot drops by h (exact: the crane frame's motion differs by
+    a constant translation). Under combined roll and pitch the two axes differ."""
+    sea = m.sinusoids(**{axis: [(math.radians(6.0), 4.0, 0.0)]})
+    p = m.with_sea(m.preset("prototype", "calm", "mtaps"), sea)
+    lz, h = float(p.crane.base_offset[2]), 0.25
+    ts = m.save_times(12.0, 10.0)
+    fine = m.SolverConfig(rtol=1e-10, atol=1e-12)
+    raised = m.simulate(m.set_param(p, f"{axis}_axis_z", h), ts, solver=fine)
+    lowered = m.simulate(m.set_param(p, "Lz", lz - h), ts, solver=fine)
+    base = m.simulate(p, ts, solver=fine)
+    diff = np.degrees(np.abs(np.asarray(raised.q - lowered.q))).max()
+    effect = np.degrees(np.abs(np.asarray(raised.q - base.q))).max()
+    assert diff < AXIS_TOL_DEG
+    assert effect > 1e3 * AXIS_TOL_DEG  # the axis's height does move the response
+
+
+def test_ship_origin_is_the_gimbal():
+    """`crane_to_earth` (through `ship_origin`) places the crane's points where the
+    gimbal puts them: the points on the roll axis move only by the heave under roll,
+    those on the pitch axis only by the heave and the roll under pitch."""
+    from mtaps_jax._kinematics import crane_to_earth, crane_to_ship, ship_to_crane
+
+    p = m.set_param(m.set_param(m.preset("prototype", "calm", "none"), "roll_axis_z", 0.4), "pitch_axis_z", -0.2)
+    c = p.crane
+    on_roll = ship_to_crane(c, jnp.array([0.7, 0.0, 0.4]))
+    on_pitch = ship_to_crane(c, jnp.array([0.0, -0.3, -0.2]))
+    roll = m.sinusoids(roll=[(0.3, 5.0, 0.5)], heave=[(0.1, 5.0, 0.0)])
+    pitch = m.sinusoids(pitch=[(0.3, 5.0, 0.5)], heave=[(0.1, 5.0, 0.0)])
+    for t in (0.7, 2.1):
+        heave = float(roll.motion(t)[0][2])
+        np.testing.assert_allclose(crane_to_earth(roll, c, t, on_roll), [0.7, 0.0, 0.4 + heave], atol=1e-15)
+        np.testing.assert_allclose(crane_to_earth(pitch, c, t, on_pitch), [0.0, -0.3, -0.2 + heave], atol=1e-15)
+        assert float(jnp.linalg.norm(crane_to_ship(c, on_roll))) > 0.5  # not the trivial point
 
 
 STIFF_LIMIT_TOL_DEG = 0.01  # a 1e6 N m/rad joint bends by ~(load moment)/k ~ 1e-3 deg
