@@ -55,6 +55,10 @@ HORIZONS_S = (2.5, 5.0, 10.0, 20.0, 40.0)
 the phase error a stage inherits stays a fraction of a swing period."""
 PARAM_SCALES = {"m": 0.1, "deg": 1.0, "N": 1.0}
 """Scale of a signed parameter's internal coordinate (value / scale), by unit."""
+NAME_SCALES = {"roll_axis_z": 1.0, "pitch_axis_z": 1.0}
+"""Scales by name, where the unit's misleads: Table 2's amplitudes move by only 0.1 to
+0.3 deg per metre of an axis's height, so a fit moves it by metres; in metres, the
+optimiser's per-step limit allows 0.7 m a step instead of 0.07 m."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -236,7 +240,8 @@ def model_parameter(name: str, start, params: Params, *, label: str | None = Non
                 "on a log scale and needs a positive start (give one with --start)"
             )
         return FreeParameter(label, v0, spec.unit, "log", to_si=to_si)
-    return FreeParameter(label, v0, spec.unit, "linear", scale=PARAM_SCALES.get(spec.unit, 1.0), to_si=to_si)
+    scale = NAME_SCALES.get(name, PARAM_SCALES.get(spec.unit, 1.0))
+    return FreeParameter(label, v0, spec.unit, "linear", scale=scale, to_si=to_si)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -31,7 +31,6 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
-import jax
 import jax.numpy as jnp
 
 
@@ -154,9 +153,9 @@ def frame_motion(sea, crane, t) -> FrameMotion:
     With R_s = R_x(a) R_y(b), R_s^T dR_s/dt = [w]_x with w = [a' cos b, b', a' sin b]
     in ship axes; its derivative gives alpha. The slew is constant, so the crane
     frame's rates are the ship's, rotated by R_z^T. O1's acceleration beyond the heave,
-    d^2/dt^2 (o(x(t)) - heave e_z) = J x'' + H[x', x'] with J and H the first and
-    second derivatives of `ship_origin`, comes from forward-mode derivatives (exactly
-    zero when both axes pass through O1).
+    d^2/dt^2 (o(x(t)) - heave e_z), is `ship_origin` differentiated twice by hand
+    (exactly zero when both axes pass through O1; tests/test_dynamics.py checks it
+    against `jax.jvp` of `ship_origin`).
     """
     x, xd, xdd = sea.motion(t)
     a, b = x[0], x[1]
@@ -167,12 +166,19 @@ def frame_motion(sea, crane, t) -> FrameMotion:
     alpha_s = (add * cb - ad * bd * sb, bdd, add * sb + ad * bd * cb)
     up_s = (-sb * ca, sa, cb * ca)
 
-    def pivot(ab):  # o - heave e_z
-        return ship_origin(crane, jnp.stack([ab[0], ab[1], jnp.zeros_like(ab[0])]))
-
-    ab, abd, abdd = jnp.stack([a, b]), jnp.stack([ad, bd]), jnp.stack([add, bdd])
-    rate = lambda ab_: jax.jvp(pivot, (ab_,), (abd,))[1]  # noqa: E731
-    acc = jax.jvp(pivot, (ab,), (abdd,))[1] + jax.jvp(rate, (ab,), (abd,))[1]
+    # O1's acceleration beyond the heave: the second time derivative of
+    # o - heave e_z = [-zp sin b, f(b) sin a, -f(b) cos a], f(b) = zp cos b - zp + zr.
+    zr, zp = crane.roll_axis_z, crane.pitch_axis_z
+    f = zp * cb - zp + zr
+    fd = -zp * sb * bd  # df/dt
+    fdd = -zp * (cb * bd * bd + sb * bdd)
+    sa_dd = ca * add - sa * ad * ad  # d^2 sin(a)/dt^2
+    ca_dd = -sa * add - ca * ad * ad
+    acc = (
+        -zp * (cb * bdd - sb * bd * bd),
+        fdd * sa + 2.0 * fd * ca * ad + f * sa_dd,
+        -(fdd * ca - 2.0 * fd * sa * ad + f * ca_dd),
+    )
     # Earth axes to ship axes: R_s^T = R_y(b)^T R_x(a)^T.
     u1, u2 = ca * acc[1] + sa * acc[2], -sa * acc[1] + ca * acc[2]
     acc_s = (cb * acc[0] - sb * u2, u1, sb * acc[0] + cb * u2)

@@ -63,17 +63,17 @@ def _preset_values(name):
             luff=_D(60.0),  # (assumed)
             slew=0.0,
             base_offset=[0.0, 0.0, 0.3],  # (assumed) crane foot above the platform's centre
-            roll_axis_z=0.0, pitch_axis_z=0.0,  # (assumed) one rotation centre, O1
+            roll_axis_z=-0.49, pitch_axis_z=3.55,  # (Table 2 fit) docs/presets.md
         )
         bodies = dict(
             m1=5.0, m2=10.0, L1=1.2,  # (paper)
             sbp_length=1.25,  # (assumed) the full-scale 5 m at 1:4
             L2=0.625,
-            joint_stiffness=1000.0,  # (assumed) see docs/model.md, "ASPD-SBP coupling"
+            joint_stiffness=5000.0,  # (Table 2 profile) within one SE of the rigid clamp
             joint_damping=5.0,  # (assumed)
-            cable_damping=0.1,  # (assumed)
+            cable_damping=10.0,  # (assumed) 5 % of critical; Table 2 asks for >= 3
         )
-        gains = dict(K=2000.0, B=150.0)  # (assumed)
+        gains = dict(K=1800.0, B=150.0)  # (Table 2 fit: K; B assumed, the design value)
         ops = dict(Ki=0.25, Ko=0.25, taut=0.5, reach=1.0)  # (assumed)
     else:
         raise ParameterError(f"unknown preset {name!r}; choose from {sorted(PRESETS)}")

@@ -4,7 +4,10 @@ with the MTAPS, under theta_1x = 6 sin(pi t / 5), theta_1y = 4 sin(pi t / 6) deg
 
 Each amplitude is the model's (max - min) / 2 over the last third of a 120 s run
 (`amplitude_deg`, as the core study), weighted by `TABLE2_SIGMA_DEG`. Eight numbers
-constrain at most eight parameters; `uncertainty` says how well each is constrained.
+constrain at most eight parameters, and with the rigid clamp of the paper's
+Assumption 2 (theta2 = theta1, psi2 = psi1) only four are independent; `uncertainty`
+says how well each parameter is constrained, and `stiffness_profile` how stiff the
+ASPD-SBP joint must be (docs/identification.md, "Table 2").
 """
 
 from __future__ import annotations
@@ -39,10 +42,22 @@ TABLE2_FTOL = 1e-4
 far below the change of 1 that moves a parameter by one standard error. The
 amplitudes are max - min over a window, piecewise smooth in the parameters, so the
 last digits of the cost come slowly."""
-TABLE2_FREE = ("joint_stiffness", "joint_damping", "cable_damping", "K", "B", "Lx", "Ly", "Lz")
+TABLE2_FREE = ("K", "roll_axis_z", "pitch_axis_z")
+"""What the table can fix (docs/identification.md): the uncontrolled theta and psi
+set the pitch and roll axes' heights, the controlled pair one combination of the
+gains (K, with B at its design value; the two move the amplitudes almost alike).
+Once the start transient has decayed (cable damping above ~5 N m s/rad) the cable
+damping hardly matters, and with it free the fit has an exact null direction."""
+TABLE2_CLAMPS = ("rigid", "joint")
 TABLE2_SOLVER = SolverConfig(adjoint="forward", max_steps=40_000)
-"""Forward mode for the Jacobian; a 120 s pair of runs takes ~2,500 steps each, and a
-trial point that needs 16x that is rejected (NaN) rather than waited for."""
+"""Forward mode for the Jacobian; a 120 s pair of runs takes ~1,700 (rigid clamp) to
+~6,000 steps (a 1e4 N m/rad joint), and a trial point that needs far more is rejected
+(NaN) rather than waited for."""
+PROFILE_STIFFNESS = (1e3, 2e3, 3e3, 5e3, 1e4, 3e4, 1e5)
+"""Joint stiffnesses (N m/rad) at which `stiffness_profile` evaluates the table's cost."""
+PROFILE_DELTA_95 = 3.84
+"""Rise of the cost (a chi-square with one degree of freedom) that bounds a profile's
+95 % interval."""
 
 
 def paper_table2(path=TABLE2_CSV) -> dict[str, np.ndarray]:
@@ -71,26 +86,74 @@ def table2_amplitudes(params: Params, *, duration=TABLE2_DURATION_S, rate=TABLE2
     return jax.vmap(amplitude_deg)(q)
 
 
+def _cost(amp, target, sigma_deg):
+    return np.sum(((np.asarray(amp) - np.asarray(target)) / sigma_deg) ** 2, axis=(-2, -1))
+
+
+def stiffness_profile(params: Params, stiffness=PROFILE_STIFFNESS, *, sigma_deg: float = TABLE2_SIGMA_DEG,
+                      duration: float = TABLE2_DURATION_S) -> dict:
+    """The table's cost (sum of squared misfits in sigma) with an elastic ASPD-SBP joint
+    of each `stiffness` (N m/rad), every other parameter as in `params`, beside the
+    rigid clamp's; one vmapped batch. The table cannot bound a stiff joint from above
+    (the stiffer, the closer to the clamp), so the profile gives a lower bound: the
+    stiffness where the cost has risen by `PROFILE_DELTA_95` over its lowest value."""
+    target = np.stack([paper_table2()["none"], paper_table2()["mtaps"]])
+    joint = dataclasses.replace(params, rigid_clamp=False)
+    k = jnp.asarray(stiffness, dtype=float)
+    batch = set_param(jax.tree_util.tree_map(lambda a: jnp.broadcast_to(a, k.shape + a.shape), joint),
+                      "joint_stiffness", k)
+    amp = np.asarray(jax.jit(jax.vmap(lambda p: table2_amplitudes(p, duration=duration)))(batch))
+    rigid = np.asarray(jax.jit(lambda p: table2_amplitudes(p, duration=duration))(
+        dataclasses.replace(params, rigid_clamp=True)))
+    cost, cost_rigid = _cost(amp, target, sigma_deg), float(_cost(rigid, target, sigma_deg))
+    best = min(cost_rigid, float(np.nanmin(cost)))
+    delta = cost - best
+    # Log-linear interpolation of the first crossing of the 95 % level, from below.
+    bound = None
+    inside = delta <= PROFILE_DELTA_95
+    i = int(np.argmax(inside)) if inside.any() else None
+    if i is not None and i > 0 and np.all(inside[i:]):
+        lk, d = np.log(np.asarray(stiffness, dtype=float)), delta
+        f = (d[i - 1] - PROFILE_DELTA_95) / (d[i - 1] - d[i])
+        bound = float(np.exp(lk[i - 1] + f * (lk[i] - lk[i - 1])))
+    return {
+        "note": "cost = sum of squared misfits in sigma; the other parameters held at the fit",
+        "joint_stiffness": [float(v) for v in stiffness],
+        "cost": [float(c) for c in cost],
+        "delta_cost": [float(c) for c in delta],
+        "rigid_clamp_cost": cost_rigid,
+        "joint_stiffness_lower_bound_95": None if bound is None else round(bound, 1),
+        "amplitudes_deg": [np.round(a, 4).tolist() for a in amp],
+    }
+
+
 def fit_table2(
     base: Params | None = None,
     free=TABLE2_FREE,
     *,
+    clamp: str = "rigid",
     start: dict | None = None,
     sigma_deg: float = TABLE2_SIGMA_DEG,
     duration: float = TABLE2_DURATION_S,
     max_steps: int = 40,
+    profile: bool = True,
     progress=sys.stderr,
 ) -> dict:
     """Fit `free` (names as in `mtaps params`) so that the model's Table 2 amplitudes
-    match the paper's. `base`: the prototype preset (smooth law) by default. Returns
-    JSON-ready data: estimates with standard errors (from the stated sigma), the
-    Jacobian's singular values, the fitted against the published amplitudes."""
+    match the paper's. `base`: the prototype preset (smooth law) by default; `clamp`
+    "rigid" (the paper's Assumption 2, and the limit the table favours) or "joint"
+    (the elastic joint of `base`, whose stiffness may then be free). With the rigid
+    clamp and `profile`, the result also has the `stiffness_profile` at the fit.
+    Returns JSON-ready data: estimates with standard errors (from the stated sigma),
+    the Jacobian's singular values, the fitted against the published amplitudes."""
     from ._presets import preset
 
     t0 = time.perf_counter()
+    if clamp not in TABLE2_CLAMPS:
+        raise ParameterError(f"unknown clamp {clamp!r}; choose from {', '.join(TABLE2_CLAMPS)}")
     if base is None:
         base = dataclasses.replace(preset("prototype", "stewart-table2", "mtaps"), smooth=True)
-    base = check_params(base)
+    base = dataclasses.replace(check_params(base), rigid_clamp=clamp == "rigid")
     if isinstance(free, str):
         free = [s.strip() for s in free.split(",") if s.strip()]
     start = dict(start or {})
@@ -99,6 +162,9 @@ def fit_table2(
         fparams.append(model_parameter(name, start.pop(name, None), base))
     if start:
         raise ParameterError(f"start values for parameters that are not free: {', '.join(start)}")
+    if clamp == "rigid" and {"joint_stiffness", "joint_damping"} & {f.name for f in fparams}:
+        raise ParameterError("the rigid clamp has no joint to fit; drop joint_stiffness and joint_damping "
+                             "from the free parameters, or use clamp 'joint'")
     paper = paper_table2()
     target = jnp.asarray(np.stack([paper["none"], paper["mtaps"]]))
 
@@ -114,7 +180,8 @@ def fit_table2(
 
     if progress is not None:
         print(f"table2: {len(fparams)} free parameters, 8 amplitudes, sigma {sigma_deg:g} deg", file=progress)
-    amp0 = np.asarray(jax.jit(lambda p: table2_amplitudes(p, duration=duration))(base))
+    amp0 = np.asarray(jax.jit(lambda p: table2_amplitudes(p, duration=duration))(
+        with_values([f.start for f in fparams])))
     if not np.all(np.isfinite(amp0)):
         raise ParameterError("the model fails to solve at the starting parameters")
     u_opt, fn, history, converged, steps, J, r = least_squares(
@@ -137,21 +204,29 @@ def fit_table2(
                              map(float, np.round(J[:, i] * sigma_deg, 5)))) for i, f in enumerate(fparams)}
     if not converged:
         report["warnings"].append(f"the optimiser stopped after {steps} steps without converging")
+    extra = {}
+    if clamp == "rigid" and profile:
+        if progress is not None:
+            print("table2: joint stiffness profile at the fit", file=progress)
+        extra["stiffness_profile"] = stiffness_profile(with_values(values), sigma_deg=sigma_deg, duration=duration)
     return {
         "schema_version": 1,
         "kind": "mtaps-jax table2 fit",
         "source": "Sun et al., Table 2 (data/paper_table2_amplitudes.csv)",
         "sigma_deg": sigma_deg,
         "duration_s": duration,
+        "clamp": clamp,
         "free": [f.name for f in fparams],
         **report,
         "amplitudes_deg": {"paper": table(np.asarray(target)), "start": table(amp0), "fitted": table(fitted)},
         "reduction_pct": {"paper": red(np.asarray(target)), "fitted": red(fitted)},
         "sensitivity_deg_per_unit": {
-            "note": "d amplitude / d internal coordinate (log for positive parameters: per e-fold)",
+            "note": "d amplitude / d internal coordinate (per e-fold of a positive parameter, per `scale` "
+                    "of a signed one)",
             **sens,
         },
         "fitted_values": dict(zip([f.name for f in fparams], values)),
+        **extra,
         "optimizer": {"method": "Levenberg-Marquardt, jacfwd through diffrax",
                       "converged": converged, "steps": steps, "history": history},
         "elapsed_s": round(time.perf_counter() - t0, 2),

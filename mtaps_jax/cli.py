@@ -326,14 +326,16 @@ def cmd_identify(args) -> int:
         if args.records:
             raise ParameterError("--table2 fits the paper's Table 2; give no record files with it")
         free = args.free or ",".join(TABLE2_FREE)
-        result = fit_table2(free=free, start=start, sigma_deg=args.sigma_deg, max_steps=args.max_steps,
-                            progress=progress)
+        result = fit_table2(free=free, clamp=args.clamp or "rigid", start=start, sigma_deg=args.sigma_deg,
+                            max_steps=args.max_steps, progress=progress)
         fit = None
     else:
         from ._identify import experiment, identify
 
         if not args.records:
             raise ParameterError("give at least one record (CSV with a .json sidecar), or --table2")
+        if args.clamp:
+            raise ParameterError("--clamp is for --table2; a record's clamp comes from its metadata (`clamp`)")
         if not args.free:
             raise ParameterError("name the free parameters, e.g. --free L1,cable_damping,joint_stiffness,K,B")
         channels = [c.strip() for c in args.channels.split(",")] if args.channels else None
@@ -361,6 +363,12 @@ def cmd_identify(args) -> int:
                 for src in ("paper", "fitted"):
                     v = a[src][c]
                     print(f"  {c:<6} {src:<8} {v['theta1']:7.2f} {v['psi1']:6.2f} {v['theta2']:7.2f} {v['psi2']:6.2f}")
+            prof = result.get("stiffness_profile")
+            if prof:
+                bound = prof["joint_stiffness_lower_bound_95"]
+                print("joint stiffness profile (elastic joint, the rest at the fit): " + ", ".join(
+                    f"{k:g} N m/rad +{d:.2f}" for k, d in zip(prof["joint_stiffness"], prof["delta_cost"])))
+                print("  95 % lower bound: " + ("beyond the profile's range" if bound is None else f"{bound:g} N m/rad"))
         else:
             for name, chans in result["fit"].items():
                 parts = ", ".join(f"{c} {q['rms']:.3g} {q['unit']} ({q['fit_pct']:.1f} %)" for c, q in chans.items())
@@ -436,6 +444,8 @@ def build_parser() -> argparse.ArgumentParser:
     ip.add_argument("--duration", type=float, help="fit only each record's first DURATION s")
     ip.add_argument("--table2", action="store_true", help="fit the paper's Table 2 amplitudes instead of records")
     ip.add_argument("--sigma-deg", type=float, default=0.1, help="Table 2: stated uncertainty of each amplitude, deg")
+    ip.add_argument("--clamp", choices=("rigid", "joint"),
+                    help="Table 2: the ASPD-SBP clamp, rigid (Assumption 2; default) or the elastic joint")
     ip.add_argument("--max-steps", type=int, default=50, help="Levenberg-Marquardt steps in the final stage")
     ip.add_argument("--out", help="write the result (JSON)")
     ip.add_argument("--plot", help="write measured against simulated, with residuals (PNG)")

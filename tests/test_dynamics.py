@@ -191,6 +191,7 @@ def test_an_offset_axis_is_a_shifted_crane(axis):
     a constant translation). Under combined roll and pitch the two axes differ."""
     sea = m.sinusoids(**{axis: [(math.radians(6.0), 4.0, 0.0)]})
     p = m.with_sea(m.preset("prototype", "calm", "mtaps"), sea)
+    p = m.set_param(m.set_param(p, "roll_axis_z", 0.0), "pitch_axis_z", 0.0)
     lz, h = float(p.crane.base_offset[2]), 0.25
     ts = m.save_times(12.0, 10.0)
     fine = m.SolverConfig(rtol=1e-10, atol=1e-12)
@@ -201,6 +202,33 @@ def test_an_offset_axis_is_a_shifted_crane(axis):
     effect = np.degrees(np.abs(np.asarray(raised.q - base.q))).max()
     assert diff < AXIS_TOL_DEG
     assert effect > 1e3 * AXIS_TOL_DEG  # the axis's height does move the response
+
+
+PIVOT_RTOL = 1e-12  # closed-form second derivative against forward-mode autodiff, float64
+
+
+def test_pivot_acceleration_is_the_second_derivative_of_ship_origin():
+    """`FrameMotion.pivot_acc` (written by hand) is d^2/dt^2 of `ship_origin` beyond the
+    heave, from nested `jax.jvp` through the sea's motion, rotated into crane axes."""
+    from mtaps_jax._kinematics import frame_motion, rotation_matrix, ship_origin
+
+    p = m.set_param(m.set_param(m.preset("full-scale", "calm", "none"), "roll_axis_z", 1.3), "pitch_axis_z", -2.1)
+    p = m.set_param(p, "theta2z", 35.0)
+    sea = m.sinusoids(roll=[(0.2, 7.0, 0.3)], pitch=[(0.15, 5.0, -1.0)], heave=[(0.5, 6.0, 0.0)])
+    c = p.crane
+
+    def o(t):
+        x = sea.motion(t)[0]
+        return ship_origin(c, x.at[2].set(0.0))
+
+    for t in (0.4, 3.3, 8.1):
+        t = jnp.asarray(t)
+        acc = jax.jvp(lambda s: jax.jvp(o, (s,), (jnp.ones_like(s),))[1], (t,), (jnp.ones_like(t),))[1]
+        x = sea.motion(t)[0]
+        expected = rotation_matrix(x[0], x[1], c.slew).T @ acc
+        ours = jnp.stack(frame_motion(sea, c, t).pivot_acc)
+        np.testing.assert_allclose(ours, expected, rtol=PIVOT_RTOL, atol=1e-14)
+        assert float(jnp.linalg.norm(expected)) > 1e-2
 
 
 def test_ship_origin_is_the_gimbal():

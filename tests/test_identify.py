@@ -255,6 +255,8 @@ def test_cli_round_trip_from_a_simulated_record(tmp_path, capsys):
         (["identify", "missing.csv", "--free", "L1"], "missing.csv: no such record file"),
         (["identify", "--table2", str(DATA / "proto_swing.csv")], "give no record files"),
         (["identify", "--table2", "--free", "nope"], "unknown free parameter 'nope'"),
+        (["identify", "--table2", "--free", "K,joint_stiffness"], "the rigid clamp has no joint to fit"),
+        (["identify", str(DATA / "proto_swing.csv"), "--free", "L1", "--clamp", "joint"], "--clamp is for --table2"),
     ],
 )
 def test_cli_identify_bad_input(args, match, capsys):

@@ -110,8 +110,8 @@ def test_table2_notebook(tmp_path, monkeypatch):
     r = out["result"]
     assert r["duration_s"] == out["duration"] == float(os.environ.get("MTAPS_NB_TABLE2_DURATION", "60"))
     assert r["optimizer"]["steps"] <= out["steps"]
-    free = ["joint_stiffness", "joint_damping", "cable_damping", "K", "B", "Lx", "Ly", "Lz"]
-    assert list(r["estimates"]) == free
+    free = ["K", "roll_axis_z", "pitch_axis_z"]
+    assert list(r["estimates"]) == free and r["clamp"] == "rigid"
     assert all(math.isfinite(e["value"]) for e in r["estimates"].values())
     angles = {"theta1", "psi1", "theta2", "psi2"}
     for kind in ("paper", "start", "fitted"):
@@ -120,7 +120,8 @@ def test_table2_notebook(tmp_path, monkeypatch):
     assert r["cost"] <= r["optimizer"]["history"][0]["cost"]  # the optimiser never goes uphill
     assert len(r["jacobian"]["singular_values"]) == len(free)
     text = _text(nb)
-    for heading in ("reduction (%)", "95 % interval", "ranked by total influence", "singular values"):
+    for heading in ("reduction (%)", "95 % interval", "ranked by total influence", "singular values",
+                    "95 % lower bound on the joint stiffness"):
         assert heading in text, heading
     assert _images(nb) >= 1  # the correlation figure
 

@@ -1,0 +1,51 @@
+"""The prototype preset against the paper's Table 2, and the Table 2 fit that its
+fitted defaults come from (docs/presets.md, docs/identification.md)."""
+
+import numpy as np
+import pytest
+
+import mtaps_jax as m
+from mtaps_jax._table2 import TABLE2_SIGMA_DEG, paper_table2, table2_amplitudes
+
+TABLE2_MATCH_DEG = TABLE2_SIGMA_DEG  # each published amplitude's stated uncertainty
+PRESET_ROUNDING_SE = 0.05  # the preset rounds each fitted value to 2 or 3 digits
+FIT_COST_MAX = 1.2  # the rigid clamp's floor is 1.125 (the paper's theta2 differs from theta1)
+
+
+def test_prototype_reproduces_table2():
+    """The preset as shipped (elastic joint, exact law) gives all eight amplitudes of
+    Table 2 within the stated sigma."""
+    p = m.preset("prototype", "stewart-table2", "mtaps")
+    amp = np.asarray(table2_amplitudes(p))
+    paper = paper_table2()
+    target = np.stack([paper["none"], paper["mtaps"]])
+    assert np.all(np.isfinite(amp))
+    np.testing.assert_array_less(np.abs(amp - target), TABLE2_MATCH_DEG)
+
+
+@pytest.fixture(scope="module")
+def table2_fit():
+    """The default Table 2 fit (rigid clamp; K and the axes free) from the values
+    before the fit: K 2000 and both axes through the reference point."""
+    return m.fit_table2(start={"K": 2000.0, "roll_axis_z": 0.0, "pitch_axis_z": 0.0}, progress=None)
+
+
+def test_table2_fit_gives_the_preset(table2_fit):
+    r = table2_fit
+    p = m.preset("prototype")
+    assert r["optimizer"]["converged"]
+    assert r["cost"] < FIT_COST_MAX
+    assert r["optimizer"]["history"][0]["cost"] > 10 * r["cost"]  # it did move
+    for name, e in r["estimates"].items():
+        preset_value = float(m.PARAMETERS[name].get(p))
+        assert e["status"] != "unidentifiable"
+        assert abs(e["value"] - preset_value) < PRESET_ROUNDING_SE * e["se"], name
+
+
+def test_table2_profile_bounds_the_joint_from_below(table2_fit):
+    prof = table2_fit["stiffness_profile"]
+    delta = np.asarray(prof["delta_cost"])
+    assert np.all(np.diff(delta) < 0)  # the stiffer the joint, the closer to the clamp's fit
+    bound = prof["joint_stiffness_lower_bound_95"]
+    assert bound is not None and prof["joint_stiffness"][0] < bound < prof["joint_stiffness"][-1]
+    assert float(m.preset("prototype").bodies.joint_stiffness) > bound
