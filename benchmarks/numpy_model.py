@@ -73,7 +73,7 @@ class NumpyArgs(NamedTuple):
     c12: float  # m2 L1 L2
     # geometry, crane frame (section 2)
     D: tuple  # (3,) m, hoist outlet
-    origin: tuple  # (3,) m, O2 from the ship's rotation centre, crane axes
+    origin: tuple  # (3,) m, O2 from the ship's reference point O1, crane axes
     outlets: tuple  # 4 x (3,) m, tagline outlets F, N, S, K
     hands: tuple  # 2 x (3,) m, operators' hands (in-plane, out-of-plane)
     slew_cos: float

@@ -47,7 +47,7 @@ class Fixed(NamedTuple):
 
     D: jnp.ndarray  # (3,) m, hoist outlet, crane frame
     outlets: jnp.ndarray  # (4, 3) m, tagline outlets F, N, S, K, crane frame
-    origin: jnp.ndarray  # (3,) m, O2 from the ship's rotation centre, crane axes
+    origin: jnp.ndarray  # (3,) m, O2 from the ship's reference point O1, crane axes
     hands: jnp.ndarray  # (2, 3) m, operators' hands, crane frame
 
 

@@ -46,15 +46,18 @@ TABLE2_FREE = ("K", "roll_axis_z", "pitch_axis_z")
 """What the table can fix (docs/identification.md): the uncontrolled theta and psi
 set the pitch and roll axes' heights, the controlled pair one combination of the
 gains (K, with B at its design value; the two move the amplitudes almost alike).
-Once the start transient has decayed (cable damping above ~5 N m s/rad) the cable
+Once the start transient has decayed (cable damping above ~3 N m s/rad) the cable
 damping hardly matters, and with it free the fit has an exact null direction."""
 TABLE2_CLAMPS = ("rigid", "joint")
 TABLE2_SOLVER = SolverConfig(adjoint="forward", max_steps=40_000)
 """Forward mode for the Jacobian; a 120 s pair of runs takes ~1,700 (rigid clamp) to
 ~6,000 steps (a 1e4 N m/rad joint), and a trial point that needs far more is rejected
 (NaN) rather than waited for."""
-PROFILE_STIFFNESS = (1e3, 2e3, 3e3, 5e3, 1e4, 3e4, 1e5)
-"""Joint stiffnesses (N m/rad) at which `stiffness_profile` evaluates the table's cost."""
+PROFILE_STIFFNESS = (1e3, 2e3, 3e3, 5e3, 1e4, 3e4)
+"""Joint stiffnesses (N m/rad) at which `stiffness_profile` fits again; the rigid clamp
+is the stiff end."""
+PROFILE_MAX_STEPS = 10
+"""Levenberg-Marquardt steps per stiffness: each starts from the last one's optimum."""
 PROFILE_DELTA_95 = 3.84
 """Rise of the cost (a chi-square with one degree of freedom) that bounds a profile's
 95 % interval."""
@@ -90,40 +93,92 @@ def _cost(amp, target, sigma_deg):
     return np.sum(((np.asarray(amp) - np.asarray(target)) / sigma_deg) ** 2, axis=(-2, -1))
 
 
-def stiffness_profile(params: Params, stiffness=PROFILE_STIFFNESS, *, sigma_deg: float = TABLE2_SIGMA_DEG,
-                      duration: float = TABLE2_DURATION_S) -> dict:
-    """The table's cost (sum of squared misfits in sigma) with an elastic ASPD-SBP joint
-    of each `stiffness` (N m/rad), every other parameter as in `params`, beside the
-    rigid clamp's; one vmapped batch. The table cannot bound a stiff joint from above
-    (the stiffer, the closer to the clamp), so the profile gives a lower bound: the
-    stiffness where the cost has risen by `PROFILE_DELTA_95` over its lowest value."""
-    target = np.stack([paper_table2()["none"], paper_table2()["mtaps"]])
-    joint = dataclasses.replace(params, rigid_clamp=False)
-    k = jnp.asarray(stiffness, dtype=float)
-    batch = set_param(jax.tree_util.tree_map(lambda a: jnp.broadcast_to(a, k.shape + a.shape), joint),
-                      "joint_stiffness", k)
-    amp = np.asarray(jax.jit(jax.vmap(lambda p: table2_amplitudes(p, duration=duration)))(batch))
-    rigid = np.asarray(jax.jit(lambda p: table2_amplitudes(p, duration=duration))(
-        dataclasses.replace(params, rigid_clamp=True)))
-    cost, cost_rigid = _cost(amp, target, sigma_deg), float(_cost(rigid, target, sigma_deg))
-    best = min(cost_rigid, float(np.nanmin(cost)))
-    delta = cost - best
-    # Log-linear interpolation of the first crossing of the 95 % level, from below.
-    bound = None
-    inside = delta <= PROFILE_DELTA_95
-    i = int(np.argmax(inside)) if inside.any() else None
-    if i is not None and i > 0 and np.all(inside[i:]):
-        lk, d = np.log(np.asarray(stiffness, dtype=float)), delta
-        f = (d[i - 1] - PROFILE_DELTA_95) / (d[i - 1] - d[i])
-        bound = float(np.exp(lk[i - 1] + f * (lk[i] - lk[i - 1])))
+def _finite(x):
+    """JSON-ready floats, None where a solve failed."""
+    return [float(v) if np.isfinite(v) else None for v in np.asarray(x, dtype=float).ravel()]
+
+
+def _profile_residual(names, duration):
+    """Table 2 residual with the elastic joint at stiffness `k`, the data in `args`
+    (so one compiled function serves every stiffness and every base)."""
+
+    def residual(values, args):
+        target, k, sigma, base = args
+        p = base
+        for name, v in zip(names, values):
+            p = set_param(p, name, v)
+        amp = table2_amplitudes(set_param(p, "joint_stiffness", k), duration=duration)
+        return ((amp - target) / sigma).ravel()
+
+    return residual
+
+
+def stiffness_profile(base: Params, fparams, values, *, stiffness=PROFILE_STIFFNESS,
+                      sigma_deg: float = TABLE2_SIGMA_DEG, duration: float = TABLE2_DURATION_S,
+                      rigid_cost: float, max_steps: int = PROFILE_MAX_STEPS, progress=None) -> dict:
+    """The profile of the table's cost over the ASPD-SBP joint's stiffness: at each
+    `stiffness` (N m/rad, increasing) the elastic joint replaces the rigid clamp and
+    the free parameters `fparams` are fitted again, from the clamp's fit `values`.
+    The rise of the cost over the clamp's (`rigid_cost`) is a chi-square with one
+    degree of freedom; the table cannot bound a stiff joint from above (the stiffer,
+    the closer to the clamp), so the profile gives a lower bound, where the rise
+    crosses `PROFILE_DELTA_95` (log-linear interpolation)."""
+    k_all = np.asarray(stiffness, dtype=float)
+    if k_all.ndim != 1 or k_all.size < 2 or not np.all(np.diff(k_all) > 0) or not np.all(k_all > 0):
+        raise ParameterError("stiffness_profile: give two or more increasing positive stiffnesses")
+    target = jnp.asarray(np.stack([paper_table2()["none"], paper_table2()["mtaps"]]))
+    joint = dataclasses.replace(base, rigid_clamp=False)
+    names = tuple(f.name for f in fparams)
+    key = ("table2-profile", tuple((f.name, f.transform, f.scale) for f in fparams), float(duration), names)
+    costs, refit, amps = [], {n: [] for n in names}, []
+    start = [dataclasses.replace(f, start=float(v)) for f, v in zip(fparams, values)]
+    for k in k_all:
+        args = (target, jnp.asarray(k), jnp.asarray(sigma_deg), joint)
+        u, fn, _, _, _, _, r = least_squares(
+            _profile_residual(names, float(duration)), start, [args], max_steps=max_steps, ftol=TABLE2_FTOL,
+            cache_key=key, progress=None,
+        )
+        cost = float(np.sum(np.asarray(r) ** 2)) if r is not None and np.all(np.isfinite(r)) else float("nan")
+        costs.append(cost)
+        fitted = [float(f.from_internal(ui)) for f, ui in zip(start, u)]
+        for n, v in zip(names, fitted):
+            refit[n].append(v)
+        amps.append((np.asarray(target) + np.asarray(r).reshape(2, 4) * sigma_deg) if r is not None
+                    else np.full((2, 4), np.nan))
+        if np.isfinite(cost):
+            start = [dataclasses.replace(f, start=v) for f, v in zip(start, fitted)]
+        if progress is not None:
+            print(f"  joint stiffness {k:g} N m/rad: cost {cost:.4g}", file=progress, flush=True)
+    costs = np.asarray(costs)
+    delta = costs - rigid_cost
+    bound, note = None, None
+    ok = np.isfinite(delta)
+    inside = ok & (delta <= PROFILE_DELTA_95)
+    if not ok.all():
+        note = "a solve failed at some stiffness; no bound"
+    elif inside.all():
+        note = f"inside the 95 % region already at {k_all[0]:g} N m/rad: the bound is lower"
+    elif not inside.any():
+        note = f"outside the 95 % region up to {k_all[-1]:g} N m/rad: the bound is higher"
+    else:
+        i = int(np.argmax(inside))
+        if not inside[i:].all():
+            note = "the profile crosses the 95 % level more than once; no bound"
+        else:
+            lk = np.log(k_all)
+            f = (delta[i - 1] - PROFILE_DELTA_95) / (delta[i - 1] - delta[i])
+            bound = float(np.exp(lk[i - 1] + f * (lk[i] - lk[i - 1])))
     return {
-        "note": "cost = sum of squared misfits in sigma; the other parameters held at the fit",
-        "joint_stiffness": [float(v) for v in stiffness],
-        "cost": [float(c) for c in cost],
-        "delta_cost": [float(c) for c in delta],
-        "rigid_clamp_cost": cost_rigid,
+        "note": "cost = sum of squared misfits in sigma, the free parameters fitted again at each stiffness",
+        "joint_stiffness": [float(v) for v in k_all],
+        "cost": _finite(costs),
+        "delta_cost": _finite(delta),
+        "refitted": {n: [round(v, 6) for v in vs] for n, vs in refit.items()},
+        "rigid_clamp_cost": float(rigid_cost),
         "joint_stiffness_lower_bound_95": None if bound is None else round(bound, 1),
-        "amplitudes_deg": [np.round(a, 4).tolist() for a in amp],
+        "bound_note": note,
+        "amplitudes_deg": [[[round(float(v), 4) if np.isfinite(v) else None for v in row] for row in np.asarray(a)]
+                           for a in amps],
     }
 
 
@@ -142,8 +197,9 @@ def fit_table2(
     """Fit `free` (names as in `mtaps params`) so that the model's Table 2 amplitudes
     match the paper's. `base`: the prototype preset (smooth law) by default; `clamp`
     "rigid" (the paper's Assumption 2, and the limit the table favours) or "joint"
-    (the elastic joint of `base`, whose stiffness may then be free). With the rigid
-    clamp and `profile`, the result also has the `stiffness_profile` at the fit.
+    (the elastic joint of `base`, whose stiffness may then be free); `clamp` sets
+    `base.rigid_clamp`. With the rigid clamp and `profile`, the result also has the
+    `stiffness_profile` from the fit.
     Returns JSON-ready data: estimates with standard errors (from the stated sigma),
     the Jacobian's singular values, the fitted against the published amplitudes."""
     from ._presets import preset
@@ -208,7 +264,9 @@ def fit_table2(
     if clamp == "rigid" and profile:
         if progress is not None:
             print("table2: joint stiffness profile at the fit", file=progress)
-        extra["stiffness_profile"] = stiffness_profile(with_values(values), sigma_deg=sigma_deg, duration=duration)
+        extra["stiffness_profile"] = stiffness_profile(
+            base, fparams, values, sigma_deg=sigma_deg, duration=duration,
+            rigid_cost=float(np.sum(r**2)), progress=progress)
     return {
         "schema_version": 1,
         "kind": "mtaps-jax table2 fit",

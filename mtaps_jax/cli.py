@@ -366,9 +366,10 @@ def cmd_identify(args) -> int:
             prof = result.get("stiffness_profile")
             if prof:
                 bound = prof["joint_stiffness_lower_bound_95"]
-                print("joint stiffness profile (elastic joint, the rest at the fit): " + ", ".join(
-                    f"{k:g} N m/rad +{d:.2f}" for k, d in zip(prof["joint_stiffness"], prof["delta_cost"])))
-                print("  95 % lower bound: " + ("beyond the profile's range" if bound is None else f"{bound:g} N m/rad"))
+                print("joint stiffness profile (elastic joint, refitted; cost rise over the rigid clamp): " + ", ".join(
+                    f"{k:g} N m/rad " + ("failed" if d is None else f"+{d:.2f}")
+                    for k, d in zip(prof["joint_stiffness"], prof["delta_cost"])))
+                print("  95 % lower bound: " + (prof["bound_note"] if bound is None else f"{bound:g} N m/rad"))
         else:
             for name, chans in result["fit"].items():
                 parts = ", ".join(f"{c} {q['rms']:.3g} {q['unit']} ({q['fit_pct']:.1f} %)" for c, q in chans.items())

@@ -80,8 +80,8 @@ def test_vector_field_matches_mtaps_jax(control):
 
 def test_vector_field_matches_with_every_frame_term():
     """Roll, pitch and heave of several components, slew, an offset base, roll and
-    pitch axes off the reference point (the NumPy model writes their acceleration out
-    by hand; mtaps_jax differentiates `ship_origin`), moved hands,
+    pitch axes off the reference point (both write their acceleration out by hand,
+    each its own way), moved hands,
     the feedforward, a beam clamped off its end and hand lines attached above the tip:
     every term of sections 1, 3 and 5 that the prototype leaves at its default."""
     sea = m.sinusoids(roll=[(0.10, 7.0, 0.3), (0.03, 3.0, 1.0)], pitch=[(0.07, 9.0, -0.4)],

@@ -13,7 +13,7 @@ import mtaps_jax as m
 from mtaps_jax import _batch, _metrics
 from mtaps_jax.cli import main
 
-SHARDED_ATOL = 1e-12  # the bound: the same per-element program on each device
+SHARDED_ATOL = 1e-12  # the required bound: the same per-element program on each device
 
 
 def test_grid_labels_and_metrics_match_single_runs(prototype):

@@ -14,7 +14,7 @@ from mtaps_jax._dynamics import evaluate, fixed
 from reference import accelerations
 
 REFERENCE_RTOL = 1e-9  # two exact formulations in float64; only round-off separates them
-ENERGY_DRIFT = 1e-6  # the issue's bound on relative energy drift over 20 s
+ENERGY_DRIFT = 1e-6  # the required bound on relative energy drift over 20 s
 FREQUENCY_RTOL = 1e-6  # eigenvalues of a 8x8 Jacobian in float64
 
 
@@ -233,8 +233,9 @@ def test_pivot_acceleration_is_the_second_derivative_of_ship_origin():
 
 def test_ship_origin_is_the_gimbal():
     """`crane_to_earth` (through `ship_origin`) places the crane's points where the
-    gimbal puts them: the points on the roll axis move only by the heave under roll,
-    those on the pitch axis only by the heave and the roll under pitch."""
+    gimbal puts them: under roll alone the points on the roll axis move only with the
+    heave, under pitch alone those on the pitch axis (the combined motion, the roll
+    carrying the pitch axis, is checked by the earth-frame Lagrangian above)."""
     from mtaps_jax._kinematics import crane_to_earth, crane_to_ship, ship_to_crane
 
     p = m.set_param(m.set_param(m.preset("prototype", "calm", "none"), "roll_axis_z", 0.4), "pitch_axis_z", -0.2)

@@ -246,6 +246,25 @@ def test_cli_round_trip_from_a_simulated_record(tmp_path, capsys):
     assert out.read_text() == before
 
 
+def test_a_table_without_axes_means_one_rotation_centre(tmp_path):
+    """A record whose parameter table predates the roll and pitch axes is read with
+    both axes at 0, not with the preset's; a table without `Lz` takes the preset's."""
+    import shutil
+
+    prototype = m.preset("prototype")
+    assert float(prototype.crane.pitch_axis_z) != 0.0  # else the test shows nothing
+    for drop, expected in (({"roll_axis_z", "pitch_axis_z"}, 0.0),
+                           ({"roll_axis_z", "pitch_axis_z", "Lz"}, float(prototype.crane.pitch_axis_z))):
+        csv = tmp_path / "old.csv"
+        shutil.copy(DATA / "proto_swing.csv", csv)
+        meta = json.loads((DATA / "proto_swing.csv.json").read_text())
+        meta["parameters"] = {k: v for k, v in meta["parameters"].items() if k not in drop}
+        (tmp_path / "old.csv.json").write_text(json.dumps(meta))
+        e = experiment(csv)
+        assert float(e.params.crane.pitch_axis_z) == expected
+        assert float(e.params.crane.roll_axis_z) == (0.0 if expected == 0.0 else float(prototype.crane.roll_axis_z))
+
+
 @pytest.mark.parametrize(
     "args, match",
     [

@@ -121,7 +121,7 @@ def test_bad_arguments_fail_before_compiling(prototype):
         m.simulate(bad, ts)
 
 
-def test_trajectory_carries_what_the_issue_lists(prototype):
+def test_trajectory_carries_every_listed_output(prototype):
     ts = m.save_times(2.0, 10.0)
     tr = m.simulate(m.with_control(prototype, "hmclm"), ts)
     n = ts.shape[0]
