@@ -56,8 +56,8 @@ the phase error a stage inherits stays a fraction of a swing period."""
 PARAM_SCALES = {"m": 0.1, "deg": 1.0, "N": 1.0}
 """Scale of a signed parameter's internal coordinate (value / scale), by unit."""
 SINGLE_CENTRE = {"roll_axis_z": 0.0, "pitch_axis_z": 0.0}
-"""The axes of a record whose `parameters` give the crane's offset `Lz` but no axis:
-tables written before the model had the axes (docs/data.md)."""
+"""The axes of a record whose `parameters` name every parameter but the two axes: a
+whole table written before the model had them (docs/data.md)."""
 NAME_SCALES = {"roll_axis_z": 1.0, "pitch_axis_z": 1.0}
 """Scales by name, where the unit's misleads: Table 2's amplitudes move by only 0.1 to
 0.3 deg per metre of an axis's height, so a fit moves it by metres; in metres, the
@@ -131,9 +131,10 @@ def _metadata_params(record: Record) -> Params:
             explicit_l2 = float(value)
     if explicit_l2 is not None:
         p = set_param(p, "L2", explicit_l2)
-    if "Lz" in given and not set(SINGLE_CENTRE) & set(given):
-        # A whole parameter table (it has the crane's offset) written before the model had
-        # roll and pitch axes of their own describes the paper's single rotation centre.
+    if set(PARAMETERS) - set(given) == set(SINGLE_CENTRE):
+        # A whole parameter table (every parameter but the axes, as `mtaps simulate --csv`
+        # writes it) from before the model had roll and pitch axes of their own describes
+        # the paper's single rotation centre.
         for key, value in SINGLE_CENTRE.items():
             p = set_param(p, key, value)
     law = meta.get("control_law", "smooth")

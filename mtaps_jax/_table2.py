@@ -13,6 +13,7 @@ ASPD-SBP joint must be (docs/identification.md, "Table 2").
 from __future__ import annotations
 
 import dataclasses
+import math
 import sys
 import time
 from pathlib import Path
@@ -89,10 +90,6 @@ def table2_amplitudes(params: Params, *, duration=TABLE2_DURATION_S, rate=TABLE2
     return jax.vmap(amplitude_deg)(q)
 
 
-def _cost(amp, target, sigma_deg):
-    return np.sum(((np.asarray(amp) - np.asarray(target)) / sigma_deg) ** 2, axis=(-2, -1))
-
-
 def _finite(x):
     """JSON-ready floats, None where a solve failed."""
     return [float(v) if np.isfinite(v) else None for v in np.asarray(x, dtype=float).ravel()]
@@ -113,16 +110,40 @@ def _profile_residual(names, duration):
     return residual
 
 
+def lower_bound(stiffness, delta, level=PROFILE_DELTA_95):
+    """`(bound, note)`: the stiffness where the cost's rise `delta` (NaN where a solve
+    failed) first falls to `level` and stays below it, by log-linear interpolation;
+    None with a note saying why when there is none in the range."""
+    k, d = np.asarray(stiffness, dtype=float), np.asarray(delta, dtype=float)
+    ok = np.isfinite(d)
+    if not ok.all():
+        return None, "a solve failed at " + ", ".join(f"{v:g}" for v in k[~ok]) + " N m/rad; no bound"
+    inside = d <= level
+    if inside.all():
+        return None, f"inside the 95 % region already at {k[0]:g} N m/rad: the bound is lower"
+    if not inside.any():
+        return None, f"outside the 95 % region up to {k[-1]:g} N m/rad: the bound is higher"
+    i = int(np.argmax(inside))
+    if not inside[i:].all():
+        return None, "the profile crosses the 95 % level more than once; no bound"
+    lk = np.log(k)
+    f = (d[i - 1] - level) / (d[i - 1] - d[i])
+    return float(np.exp(lk[i - 1] + f * (lk[i] - lk[i - 1]))), None
+
+
 def stiffness_profile(base: Params, fparams, values, *, stiffness=PROFILE_STIFFNESS,
                       sigma_deg: float = TABLE2_SIGMA_DEG, duration: float = TABLE2_DURATION_S,
                       rigid_cost: float, max_steps: int = PROFILE_MAX_STEPS, progress=None) -> dict:
     """The profile of the table's cost over the ASPD-SBP joint's stiffness: at each
     `stiffness` (N m/rad, increasing) the elastic joint replaces the rigid clamp and
-    the free parameters `fparams` are fitted again, from the clamp's fit `values`.
-    The rise of the cost over the clamp's (`rigid_cost`) is a chi-square with one
-    degree of freedom; the table cannot bound a stiff joint from above (the stiffer,
-    the closer to the clamp), so the profile gives a lower bound, where the rise
-    crosses `PROFILE_DELTA_95` (log-linear interpolation)."""
+    the free parameters `fparams` are fitted again, walking from the stiffest (started
+    at the clamp's fit `values`) to the softest, each from its neighbour's optimum.
+    The rise of the cost over the lowest (normally the clamp's `rigid_cost`) is a
+    chi-square with one degree of freedom; the table cannot bound a stiff joint from
+    above (the stiffer, the closer to the clamp), so the profile gives a lower bound,
+    where the rise crosses `PROFILE_DELTA_95` (log-linear interpolation). A stiffness
+    whose solve fails, or whose refit does not converge in `max_steps`, is reported,
+    and no bound is given from a profile with a failure."""
     k_all = np.asarray(stiffness, dtype=float)
     if k_all.ndim != 1 or k_all.size < 2 or not np.all(np.diff(k_all) > 0) or not np.all(k_all > 0):
         raise ParameterError("stiffness_profile: give two or more increasing positive stiffnesses")
@@ -130,54 +151,52 @@ def stiffness_profile(base: Params, fparams, values, *, stiffness=PROFILE_STIFFN
     joint = dataclasses.replace(base, rigid_clamp=False)
     names = tuple(f.name for f in fparams)
     key = ("table2-profile", tuple((f.name, f.transform, f.scale) for f in fparams), float(duration), names)
-    costs, refit, amps = [], {n: [] for n in names}, []
+    n = k_all.size
+    costs, amps = np.full(n, np.nan), np.full((n, 2, 4), np.nan)
+    refit, converged = {nm: [None] * n for nm in names}, [False] * n
     start = [dataclasses.replace(f, start=float(v)) for f, v in zip(fparams, values)]
-    for k in k_all:
-        args = (target, jnp.asarray(k), jnp.asarray(sigma_deg), joint)
-        u, fn, _, _, _, _, r = least_squares(
-            _profile_residual(names, float(duration)), start, [args], max_steps=max_steps, ftol=TABLE2_FTOL,
-            cache_key=key, progress=None,
-        )
-        cost = float(np.sum(np.asarray(r) ** 2)) if r is not None and np.all(np.isfinite(r)) else float("nan")
-        costs.append(cost)
-        fitted = [float(f.from_internal(ui)) for f, ui in zip(start, u)]
-        for n, v in zip(names, fitted):
-            refit[n].append(v)
-        amps.append((np.asarray(target) + np.asarray(r).reshape(2, 4) * sigma_deg) if r is not None
-                    else np.full((2, 4), np.nan))
-        if np.isfinite(cost):
+    for i in reversed(range(n)):
+        args = (target, jnp.asarray(k_all[i]), jnp.asarray(sigma_deg), joint)
+        try:
+            u, _, _, conv, _, _, r = least_squares(
+                _profile_residual(names, float(duration)), start, [args], max_steps=max_steps,
+                ftol=TABLE2_FTOL, cache_key=key, progress=None,
+            )
+        except FloatingPointError:
+            r = None
+        if r is not None and np.all(np.isfinite(r)):
+            costs[i] = float(r @ r)
+            amps[i] = np.asarray(target) + r.reshape(2, 4) * sigma_deg
+            converged[i] = bool(conv)
+            fitted = [float(f.from_internal(ui)) for f, ui in zip(start, u)]
+            for nm, v in zip(names, fitted):
+                refit[nm][i] = v
             start = [dataclasses.replace(f, start=v) for f, v in zip(start, fitted)]
         if progress is not None:
-            print(f"  joint stiffness {k:g} N m/rad: cost {cost:.4g}", file=progress, flush=True)
-    costs = np.asarray(costs)
-    delta = costs - rigid_cost
-    bound, note = None, None
-    ok = np.isfinite(delta)
-    inside = ok & (delta <= PROFILE_DELTA_95)
-    if not ok.all():
-        note = "a solve failed at some stiffness; no bound"
-    elif inside.all():
-        note = f"inside the 95 % region already at {k_all[0]:g} N m/rad: the bound is lower"
-    elif not inside.any():
-        note = f"outside the 95 % region up to {k_all[-1]:g} N m/rad: the bound is higher"
-    else:
-        i = int(np.argmax(inside))
-        if not inside[i:].all():
-            note = "the profile crosses the 95 % level more than once; no bound"
-        else:
-            lk = np.log(k_all)
-            f = (delta[i - 1] - PROFILE_DELTA_95) / (delta[i - 1] - delta[i])
-            bound = float(np.exp(lk[i - 1] + f * (lk[i] - lk[i - 1])))
+            state = "failed" if not np.isfinite(costs[i]) else f"cost {costs[i]:.4g}" + ("" if converged[i] else
+                                                                                        " (not converged)")
+            print(f"  joint stiffness {k_all[i]:g} N m/rad: {state}", file=progress, flush=True)
+    ok = np.isfinite(costs)
+    best = min(float(rigid_cost), float(np.min(costs[ok]))) if ok.any() else float(rigid_cost)
+    delta = costs - best
+    bound, note = lower_bound(k_all, delta)
+    notes = [note] if note else []
+    if ok.any() and not all(c for c, good in zip(converged, ok) if good):
+        notes.append("the refit did not converge at " + ", ".join(
+            f"{k:g}" for k, c, good in zip(k_all, converged, ok) if good and not c) + " N m/rad (its cost is an upper bound)")
+    if float(rigid_cost) > best:
+        notes.append("a profile point fits better than the rigid clamp's fit; rises are from the lowest cost")
     return {
         "note": "cost = sum of squared misfits in sigma, the free parameters fitted again at each stiffness",
         "joint_stiffness": [float(v) for v in k_all],
         "cost": _finite(costs),
         "delta_cost": _finite(delta),
-        "refitted": {n: [round(v, 6) for v in vs] for n, vs in refit.items()},
+        "converged": converged,
+        "refitted": {nm: [None if v is None else round(v, 6) for v in vs] for nm, vs in refit.items()},
         "rigid_clamp_cost": float(rigid_cost),
         "joint_stiffness_lower_bound_95": None if bound is None else round(bound, 1),
-        "bound_note": note,
-        "amplitudes_deg": [[[round(float(v), 4) if np.isfinite(v) else None for v in row] for row in np.asarray(a)]
+        "bound_note": "; ".join(notes) or None,
+        "amplitudes_deg": [[[round(float(v), 4) if np.isfinite(v) else None for v in row] for row in a]
                            for a in amps],
     }
 
@@ -212,6 +231,17 @@ def fit_table2(
     base = dataclasses.replace(check_params(base), rigid_clamp=clamp == "rigid")
     if isinstance(free, str):
         free = [s.strip() for s in free.split(",") if s.strip()]
+    free = list(free)
+    if not free:
+        raise ParameterError("name at least one free parameter (default: " + ",".join(TABLE2_FREE) + ")")
+    if len(set(free)) != len(free):
+        raise ParameterError(f"free parameters named twice: {', '.join(sorted({f for f in free if free.count(f) > 1}))}")
+    if not (isinstance(sigma_deg, (int, float)) and math.isfinite(sigma_deg) and sigma_deg > 0):
+        raise ParameterError(f"sigma_deg must be a positive number of degrees, got {sigma_deg!r}")
+    if not (isinstance(max_steps, int) and max_steps >= 1):
+        raise ParameterError(f"max_steps must be a whole number >= 1, got {max_steps!r}")
+    if not (isinstance(duration, (int, float)) and math.isfinite(duration) and duration > 0):
+        raise ParameterError(f"duration must be a positive number of seconds, got {duration!r}")
     start = dict(start or {})
     fparams = []
     for name in free:

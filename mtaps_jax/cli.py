@@ -367,7 +367,7 @@ def cmd_identify(args) -> int:
             if prof:
                 bound = prof["joint_stiffness_lower_bound_95"]
                 print("joint stiffness profile (elastic joint, refitted; cost rise over the rigid clamp): " + ", ".join(
-                    f"{k:g} N m/rad " + ("failed" if d is None else f"+{d:.2f}")
+                    f"{k:g} N m/rad " + ("failed" if d is None else f"{d:+.2f}")
                     for k, d in zip(prof["joint_stiffness"], prof["delta_cost"])))
                 print("  95 % lower bound: " + (prof["bound_note"] if bound is None else f"{bound:g} N m/rad"))
         else:

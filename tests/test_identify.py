@@ -247,8 +247,8 @@ def test_cli_round_trip_from_a_simulated_record(tmp_path, capsys):
 
 
 def test_a_table_without_axes_means_one_rotation_centre(tmp_path):
-    """A record whose parameter table predates the roll and pitch axes is read with
-    both axes at 0, not with the preset's; a table without `Lz` takes the preset's."""
+    """A whole parameter table that predates the roll and pitch axes is read with both
+    axes at 0, not with the preset's; a partial table takes the preset's."""
     import shutil
 
     prototype = m.preset("prototype")

@@ -44,8 +44,29 @@ def test_table2_fit_gives_the_preset(table2_fit):
 
 def test_table2_profile_bounds_the_joint_from_below(table2_fit):
     prof = table2_fit["stiffness_profile"]
-    delta = np.asarray(prof["delta_cost"])
+    assert all(prof["converged"]) and prof["bound_note"] is None
+    delta = np.asarray(prof["delta_cost"], dtype=float)
     assert np.all(np.diff(delta) < 0)  # the stiffer the joint, the closer to the clamp's fit
     bound = prof["joint_stiffness_lower_bound_95"]
     assert bound is not None and prof["joint_stiffness"][0] < bound < prof["joint_stiffness"][-1]
     assert float(m.preset("prototype").bodies.joint_stiffness) > bound
+
+
+@pytest.mark.parametrize(
+    "delta, bound, note",
+    [
+        ([9.0, 5.0, 1.0, 0.2], 2.0 * 2.0 ** ((5.0 - 3.84) / 4.0), None),  # crossing between 2 and 4
+        ([3.0, 2.0, 1.0, 0.2], None, "the bound is lower"),
+        ([9.0, 8.0, 7.0, 5.0], None, "the bound is higher"),
+        ([9.0, float("nan"), 1.0, 0.2], None, "a solve failed at 2"),
+        ([9.0, 1.0, 5.0, 0.2], None, "more than once"),
+    ],
+)
+def test_lower_bound_interpolates_or_says_why(delta, bound, note):
+    from mtaps_jax._table2 import lower_bound
+
+    got, why = lower_bound([1.0, 2.0, 4.0, 8.0], delta)
+    if bound is None:
+        assert got is None and note in why
+    else:
+        assert why is None and got == pytest.approx(bound, rel=1e-12)
