@@ -95,16 +95,26 @@ def _finite(x):
     return [float(v) if np.isfinite(v) else None for v in np.asarray(x, dtype=float).ravel()]
 
 
-def _profile_residual(names, duration):
-    """Table 2 residual with the elastic joint at stiffness `k`, the data in `args`
-    (so one compiled function serves every stiffness and every base)."""
+def _paper_target():
+    """(2, 4) published amplitudes (deg): without and with the MTAPS."""
+    paper = paper_table2()
+    return jnp.asarray(np.stack([paper["none"], paper["mtaps"]]))
+
+
+def _with_values(base: Params, names, values) -> Params:
+    for name, v in zip(names, values):
+        base = set_param(base, name, v)
+    return base
+
+
+def _residual(names, duration):
+    """The weighted Table 2 residual of the free parameters `names`, with the data in
+    `args` = (target, sigma, base), so that one compiled function serves every base
+    (the profile's stiffnesses among them)."""
 
     def residual(values, args):
-        target, k, sigma, base = args
-        p = base
-        for name, v in zip(names, values):
-            p = set_param(p, name, v)
-        amp = table2_amplitudes(set_param(p, "joint_stiffness", k), duration=duration)
+        target, sigma, base = args
+        amp = table2_amplitudes(_with_values(base, names, values), duration=duration)
         return ((amp - target) / sigma).ravel()
 
     return residual
@@ -147,7 +157,7 @@ def stiffness_profile(base: Params, fparams, values, *, stiffness=PROFILE_STIFFN
     k_all = np.asarray(stiffness, dtype=float)
     if k_all.ndim != 1 or k_all.size < 2 or not np.all(np.diff(k_all) > 0) or not np.all(k_all > 0):
         raise ParameterError("stiffness_profile: give two or more increasing positive stiffnesses")
-    target = jnp.asarray(np.stack([paper_table2()["none"], paper_table2()["mtaps"]]))
+    target = _paper_target()
     joint = dataclasses.replace(base, rigid_clamp=False)
     names = tuple(f.name for f in fparams)
     key = ("table2-profile", tuple((f.name, f.transform, f.scale) for f in fparams), float(duration), names)
@@ -156,10 +166,10 @@ def stiffness_profile(base: Params, fparams, values, *, stiffness=PROFILE_STIFFN
     refit, converged = {nm: [None] * n for nm in names}, [False] * n
     start = [dataclasses.replace(f, start=float(v)) for f, v in zip(fparams, values)]
     for i in reversed(range(n)):
-        args = (target, jnp.asarray(k_all[i]), jnp.asarray(sigma_deg), joint)
+        args = (target, jnp.asarray(sigma_deg), set_param(joint, "joint_stiffness", float(k_all[i])))
         try:
             u, _, _, conv, _, _, r = least_squares(
-                _profile_residual(names, float(duration)), start, [args], max_steps=max_steps,
+                _residual(names, float(duration)), start, [args], max_steps=max_steps,
                 ftol=TABLE2_FTOL, cache_key=key, progress=None,
             )
         except FloatingPointError:
@@ -251,27 +261,18 @@ def fit_table2(
     if clamp == "rigid" and {"joint_stiffness", "joint_damping"} & {f.name for f in fparams}:
         raise ParameterError("the rigid clamp has no joint to fit; drop joint_stiffness and joint_damping "
                              "from the free parameters, or use clamp 'joint'")
-    paper = paper_table2()
-    target = jnp.asarray(np.stack([paper["none"], paper["mtaps"]]))
-
-    def with_values(values):
-        p = base
-        for f, v in zip(fparams, values):
-            p = set_param(p, f.name, v)
-        return p
-
-    def residual(values, args):
-        amp = table2_amplitudes(with_values(values), duration=duration)
-        return ((amp - args) / sigma_deg).ravel()
+    target = _paper_target()
+    names = tuple(f.name for f in fparams)
 
     if progress is not None:
         print(f"table2: {len(fparams)} free parameters, 8 amplitudes, sigma {sigma_deg:g} deg", file=progress)
     amp0 = np.asarray(jax.jit(lambda p: table2_amplitudes(p, duration=duration))(
-        with_values([f.start for f in fparams])))
+        _with_values(base, names, [f.start for f in fparams])))
     if not np.all(np.isfinite(amp0)):
         raise ParameterError("the model fails to solve at the starting parameters")
     u_opt, fn, history, converged, steps, J, r = least_squares(
-        residual, fparams, [target], max_steps=max_steps, ftol=TABLE2_FTOL, progress=progress
+        _residual(names, float(duration)), fparams, [(target, jnp.asarray(sigma_deg), base)],
+        max_steps=max_steps, ftol=TABLE2_FTOL, progress=progress
     )
     report = uncertainty(J, r, u_opt, fparams, fixed_sigma=True)
     if not np.all(np.isfinite(r)):
