@@ -1,0 +1,239 @@
+"""`mtaps simulate`: one run (and its uncontrolled reference) with metrics, a text or
+JSON summary, a trajectory CSV with its sidecar, a plot; `--from` reruns a result."""
+
+from __future__ import annotations
+
+import functools
+import json
+import sys
+from pathlib import Path
+
+from .._params import PARAMETERS, ParameterError
+from ._common import (
+    INITIAL_NAMES, add_model_options, add_validity_options, bent_start_warning, build_params, check_slack_fraction,
+    dumps, enable_compilation_cache, metric_grid, parse_initial_deg, reference_params, warn,
+)
+
+@functools.cache
+def _batch_simulate():
+    """`simulate` over a batch of parameters on the merged grid of the user's save
+    times and the metrics' (`merge_times`: one solve, one evaluation of the model per
+    sample), with the metrics computed in the same compiled call."""
+    import jax
+
+    from .._metrics import run_metrics
+    from .._simulate import simulate
+
+    def one(p, ts, save_idx, metric_idx, y0, solver, slack_fraction):
+        traj = simulate(p, ts, y0, solver=solver)
+        fine = traj.at(metric_idx)
+        return traj.at(save_idx), fine, run_metrics(p, fine, y0, slack_fraction=slack_fraction)
+
+    return jax.jit(jax.vmap(one, in_axes=(0,) + (None,) * 6))
+
+
+
+def _rerun_options(args) -> dict:
+    """simulate's options as data, for a result's provenance and `--from`."""
+    return {
+        "command": "simulate",
+        "preset": args.preset, "sea": args.sea, "control": args.control,
+        "set": list(args.set or []),
+        **{g: getattr(args, g) for g in ("K", "B", "Ki", "Ko") if getattr(args, g) is not None},
+        "initial_deg": args.initial_deg or "",
+        "duration": args.duration, "save_rate": args.save_rate, "metric_rate": args.metric_rate,
+        "rtol": args.rtol, "atol": args.atol, "max_steps": args.max_steps,
+        "rigid_clamp": bool(args.rigid_clamp), "paper_safe_force": bool(args.paper_safe_force),
+        "slack_fraction": args.slack_fraction,
+    }
+
+
+RERUN_KEYS = ("preset", "sea", "control", "set", "K", "B", "Ki", "Ko", "initial_deg", "duration", "save_rate",
+              "metric_rate", "rtol", "atol", "max_steps", "rigid_clamp", "paper_safe_force", "slack_fraction")
+
+
+_RERUN_FLAGS = {"rigid_clamp": "--rigid-clamp", "paper_safe_force": "--paper-safe-force"}
+
+
+def rerun_argv(path) -> tuple[list[str], dict]:
+    """The options recorded in a result's provenance (a `simulate --json` summary or a
+    `--csv` sidecar) as command-line tokens, for `simulate --from`, and the software
+    that wrote it. Parsed as if typed, so every value meets the same checks."""
+    try:
+        doc = json.loads(Path(path).read_text())
+    except FileNotFoundError:
+        raise ParameterError(f"--from: {path} does not exist") from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise ParameterError(f"--from: {path} is not a JSON file ({err})") from None
+    prov = doc.get("provenance") if isinstance(doc, dict) else None
+    rerun = prov.get("rerun") if isinstance(prov, dict) else None
+    if not isinstance(rerun, dict) or rerun.get("command") != "simulate":
+        raise ParameterError(
+            f"--from: {path} holds no simulate run to repeat (no provenance.rerun block); give the JSON summary "
+            "of `mtaps simulate --json` or the sidecar FILE.csv.json of `mtaps simulate --csv`"
+        )
+    unknown = set(rerun) - set(RERUN_KEYS) - {"command"}
+    if unknown:
+        raise ParameterError(f"--from: {path} has unknown rerun option(s) {sorted(unknown)}")
+    tokens = []
+    for key in RERUN_KEYS:
+        value = rerun.get(key)
+        if value is None or value == "" or value is False:
+            continue
+        option = "--" + key.replace("_", "-")
+        if key == "set":
+            if not (isinstance(value, list) and all(isinstance(v, str) for v in value)):
+                raise ParameterError(f"--from: {path}: rerun.set must be a list of NAME=VALUE strings, got {value!r}")
+            for v in value:
+                tokens += ["--set", v]
+        elif key in _RERUN_FLAGS:
+            if value is not True:
+                raise ParameterError(f"--from: {path}: rerun.{key} must be true or false, got {value!r}")
+            tokens.append(_RERUN_FLAGS[key])
+        elif isinstance(value, bool) or not isinstance(value, (str, int, float)):
+            raise ParameterError(f"--from: {path}: rerun.{key} must be a string or a number, got {value!r}")
+        else:
+            tokens += [option, str(value)]
+    return tokens, prov.get("software") or {}
+
+
+def run(args) -> int:
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from .. import _metrics
+    from .._io import atomic_write, provenance, trajectory_metadata, write_trajectory
+    from .._presets import initial_sway_deg, with_control
+    from .._simulate import SolverConfig, merge_times, save_times
+
+    check_slack_fraction(args.slack_fraction)
+    params = build_params(args)
+    initial = parse_initial_deg(args.initial_deg)
+    y0 = initial_sway_deg(**initial)
+    ts = save_times(args.duration, args.save_rate)
+    solver = SolverConfig(rtol=args.rtol, atol=args.atol, max_steps=args.max_steps)
+    for out in (args.csv, args.plot):
+        if out and Path(out).exists() and not args.force:
+            raise ParameterError(f"{out} exists; pass --force to overwrite it")
+    enable_compilation_cache()
+    runs = [params] if args.control == "none" else [params, with_control(params, "none")]
+    batch = jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *runs)
+    rate, metric_ts, fastest, notes = metric_grid(args, batch)
+    merged, (save_idx, metric_idx) = merge_times(ts, metric_ts)
+    saved, fine, metrics = jax.block_until_ready(
+        _batch_simulate()(batch, merged, save_idx, metric_idx, y0, solver, jnp.asarray(args.slack_fraction))
+    )
+    pick = lambda tree, i: jax.tree_util.tree_map(lambda x: np.asarray(x[i]), tree)  # noqa: E731
+    traj, none_traj = pick(saved, 0), pick(saved, 1) if len(runs) == 2 else None
+    summary = _metrics.summary(
+        params, pick(fine, 0), pick(fine, 1) if len(runs) == 2 else None, y0, slack_fraction=args.slack_fraction,
+        metrics=pick(metrics, 0), none_metrics=pick(metrics, 1) if len(runs) == 2 else None,
+    )
+    warnings = bent_start_warning(initial, params.rigid_clamp) + summary["validity"]["warnings"]
+    summary["validity"]["warnings"] = warnings
+    summary["validity"]["notes"] = notes
+    prov = provenance(args.argv, params=params, reference=reference_params(args), rerun=_rerun_options(args))
+    result = {"schema_version": 1, "preset": args.preset, "sea": args.sea, "control": args.control}
+    result.update(
+        duration_s=args.duration,
+        initial_state_deg={k: initial.get(k, 0.0) for k in INITIAL_NAMES},
+        amplitude_definition=_metrics.AMPLITUDE_DEFINITION,
+        sampling={"save_rate_Hz": args.save_rate, "metric_rate_Hz": rate, "fastest_mode_Hz": fastest},
+        solver={"name": solver.solver, "rtol": args.rtol, "atol": args.atol, "max_steps": args.max_steps,
+                "steps": int(traj.num_steps)},
+    )
+    result.update(summary)
+    result["provenance"] = prov
+    if args.csv:
+        meta = trajectory_metadata(
+            params, preset=args.preset, sea=args.sea, control=args.control, y0=y0,
+            solver=solver, save_rate=args.save_rate, provenance=prov,
+        )
+        write_trajectory(args.csv, traj, meta, force=args.force)
+    if args.plot:
+        from .._plot import time_histories_png
+
+        named = {args.control: traj} if none_traj is None else {"none": none_traj, args.control: traj}
+        title = f"{args.preset}, sea {args.sea}"
+        atomic_write(args.plot, time_histories_png(named, title), force=args.force)
+    if args.json:
+        print(dumps(result))
+    else:
+        _print_summary(result)
+    return warn(args, warnings, notes)
+
+
+def add_parser(sub):
+    sp = sub.add_parser("simulate", help="simulate a preset under a sea state and control")
+    add_model_options(sp, control=True)
+    sp.add_argument("--duration", type=float, default=120.0, help="s (default 120)")
+    sp.add_argument("--save-rate", type=float, default=20.0, help="Hz (default 20)")
+    for g in ("K", "B", "Ki", "Ko"):
+        sp.add_argument(f"--{g}", type=float, help=f"gain {g} ({PARAMETERS[g].unit})")
+    sp.add_argument("--initial-deg", help="theta1=..,psi1=..,theta2=..,psi2=.. (deg)")
+    sp.add_argument("--rigid-clamp", action="store_true", help="clamp the SBP rigidly to the ASPD (no joint)")
+    sp.add_argument("--paper-safe-force", action="store_true", help="cap operators at 280 N, the paper's figure")
+    sp.add_argument("--rtol", type=float, default=1e-6, help="solver's relative tolerance (default 1e-6)")
+    sp.add_argument("--atol", type=float, default=1e-8, help="solver's absolute tolerance (default 1e-8)")
+    sp.add_argument("--max-steps", type=int, default=100_000, help="solver's step limit (default 100000)")
+    add_validity_options(sp)
+    sp.add_argument("--from", dest="from_file", metavar="RESULT.json",
+                    help="rerun the run a result records (a --json summary or a --csv sidecar); "
+                    "options given beside it override the file's")
+    sp.add_argument("--json", action="store_true", help="print one JSON object")
+    sp.add_argument("--csv", help="write the whole trajectory and a metadata sidecar FILE.json")
+    sp.add_argument("--plot", help="write time histories (PNG)")
+    sp.add_argument("--force", action="store_true", help="overwrite existing output files")
+    sp.set_defaults(func=run)
+    return sp
+
+
+def expand_from(argv, args, parse):
+    """`--from RESULT.json`: the file's options, then the ones given beside it, parsed
+    again by `parse`; a note when other software wrote the file."""
+    tokens, software = rerun_argv(args.from_file)
+    rest = list(argv)
+    i = next(k for k, a in enumerate(rest) if a == "--from" or a.startswith("--from="))
+    del rest[i:i + (1 if "=" in rest[i] else 2)]
+    rest.remove("simulate")
+    args = parse(["simulate", *tokens, *rest])
+    from .._io import software as running
+
+    now = running()
+    changed = [k for k in ("mtaps_jax", "jax", "diffrax", "git_commit") if software.get(k) != now.get(k)]
+    if changed:
+        print(f"mtaps: note: {args.from_file} was written by other software ("
+              + ", ".join(f"{k} {software.get(k)} -> {now.get(k)}" for k in changed)
+              + "); the rerun may differ", file=sys.stderr)
+    return args
+
+
+def _print_summary(r):
+    init = r["initial_state_deg"]
+    start = "from rest" if not any(init.values()) else "from " + ", ".join(f"{k} {v:g}" for k, v in init.items()) + " deg"
+    print(f"{r['preset']} under {r['sea']}, control {r['control']}: {r['duration_s']:g} s {start}")
+    t0 = 2.0 * r["duration_s"] / 3.0
+    print(f"  amplitude: {r['amplitude_definition']} ({t0:.4g} to {r['duration_s']:g} s)")
+    amp = r["amplitude_deg"]
+    red = r.get("reduction_pct")
+    for k, v in amp.items():
+        extra = f"  reduction {red[k]:6.1f} %" if red and red[k] is not None else ""
+        print(f"  amplitude {k:7s} {v:8.3f} deg{extra}")
+    if red and red["mean"] is not None:
+        print(f"  mean reduction {red['mean']:.1f} %")
+    st = r["settling_time_s"]
+    status = r["settling_status"]
+    print(f"  settling: {f'{st:.2f} s' if st is not None else status}")
+    print(f"  projected area ASPD {r['projected_area_m2']['aspd']:.3e} m^2, SBP {r['projected_area_m2']['sbp']:.3e} m^2")
+    print("  peak tension (F, N, S, K) " + ", ".join(f"{v:.1f}" for v in r["peak_tension_N"]) + " N")
+    print(f"  saturation: tension {r['saturation_pct']['tension']:.1f} %, operator {r['saturation_pct']['operator']:.1f} %")
+    v = r["validity"]
+    print(
+        f"  hoist cable: min {v['min_cable_tension_N']:.1f} N, {100 * v['min_cable_tension_ratio']:.0f} % of the static "
+        f"{v['static_cable_tension_N']:.1f} N; below {100 * v['slack_fraction']:g} % (slack) {v['slack_time_pct']:.2f} % of the time"
+    )
+    n = len(v["warnings"])
+    print(f"  validity: {'ok' if v['valid'] and not n else f'{n} warning(s), on stderr'}")
+
+
