@@ -104,7 +104,7 @@ def chunk_size(n: int, n_times: int, itemsize: int, devices: int) -> int:
 
 def evaluate_batch(
     batch: Params, ts, y0=None, *, solver: SolverConfig | None = None, mesh: Mesh | None = None,
-    dtype=jnp.float64, slack_fraction=_metrics.SLACK_FRACTION, chunk: int | None = None,
+    dtype=jnp.float64, slack_fraction=_metrics.SLACK_FRACTION, chunk: int | None = None, progress=None,
 ):
     """Run every element of a stacked `Params` batch and return its metrics
     (`_metrics.run_metrics`; `ts` should be the metrics' grid).
@@ -117,7 +117,8 @@ def evaluate_batch(
     one compiled, vmapped function, dispatched one after another before any result
     is gathered; the last is padded (with copies of the first run, dropped from the
     result). Each chunk is sharded along the batch axis, so the same call spreads
-    over several CPU, GPU or TPU devices without code changes.
+    over several CPU, GPU or TPU devices without code changes. `progress(runs)`, if
+    given, is called with the number of runs done as each chunk's result arrives.
     """
     mesh = mesh or batch_mesh()
     n = jax.tree_util.tree_leaves(batch)[0].shape[0]
@@ -146,7 +147,12 @@ def evaluate_batch(
         part = jax.tree_util.tree_map(lambda x: x[k * chunk:(k + 1) * chunk], batch)
         y = y0[k * chunk:(k + 1) * chunk] if y0.ndim == 2 else y0
         parts.append(_batched(jax.device_put(part, sharding), ts, y, solver, slack))
-    parts = [jax.tree_util.tree_map(np.asarray, out) for out in parts]  # gathered once all are dispatched
+    gathered = []
+    for k, out in enumerate(parts):  # gathered once all are dispatched
+        gathered.append(jax.tree_util.tree_map(np.asarray, out))
+        if progress is not None:
+            progress(min((k + 1) * chunk, n))
+    parts = gathered
     return jax.tree_util.tree_map(lambda *xs: np.concatenate(xs)[:n], *parts)
 
 

@@ -208,6 +208,32 @@ def tip_limit(mass, g, lean_deg, L, H):
     return mass * g * L * math.sin(ps) / (H * math.cos(ps))
 
 
+SAFETY_PLAUSIBLE = {
+    "mass": (40.0, 150.0),  # kg, an adult operator, light to heavy
+    "height": (1.4, 2.1),  # m
+    "mu": (0.1, 1.2),  # wet steel deck to rubber soles on a dry, gritted one
+    "g": (9.7, 9.9),  # m/s^2, Earth's surface, with margin
+    "lean_deg": (5.0, 45.0),  # deg, a backward lean a person holds
+    "pull_deg": (0.0, 45.0),  # deg, pull above the horizontal
+    "L": (0.5, 1.3),  # m, feet to centre of mass of a standing or leaning adult
+    "H": (0.6, 2.0),  # m, feet to hands
+    "safety_factor": (1.0, 5.0),  # below 1 is no margin; above 5 leaves the operator little to do
+}
+"""Plausible range of each `safety` input (its units as in `TABLE1`): a value outside
+it draws a warning (`safety_warnings`), refused under `--strict`."""
+
+
+def safety_warnings(**overrides) -> list[str]:
+    """One warning per `safety` input outside its plausible range (`SAFETY_PLAUSIBLE`)."""
+    out = []
+    for key, value in {**TABLE1, **overrides}.items():
+        lo, hi = SAFETY_PLAUSIBLE[key]
+        if not lo <= value <= hi:
+            out.append(f"safety input {key} = {value:g} is outside its plausible range [{lo:g}, {hi:g}]; "
+                       "check the value and its unit")
+    return out
+
+
 def safety(**overrides) -> dict:
     """Operator force limits (Eq. 32) from Table 1, with any value overridden.
 

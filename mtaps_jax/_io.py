@@ -28,8 +28,13 @@ def atomic_write(path, data: str | bytes, *, force: bool = False) -> Path:
         raise ParameterError(f"{path} exists; pass --force (force=True) to overwrite it")
     if not path.parent.exists():
         raise ParameterError(f"folder {path.parent} does not exist; create it first")
+    if path.is_dir():
+        raise ParameterError(f"{path} is a folder; give a file name inside it")
     mode = "wb" if isinstance(data, bytes) else "w"
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    except OSError as err:
+        raise ParameterError(f"{path}: cannot write in folder {path.parent} ({err.strerror})") from None
     try:
         with os.fdopen(fd, mode) as f:
             f.write(data)
@@ -37,9 +42,11 @@ def atomic_write(path, data: str | bytes, *, force: bool = False) -> Path:
         os.umask(umask)
         os.chmod(tmp, 0o666 & ~umask)  # as an ordinary new file, not mkstemp's 0600
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as err:
         if os.path.exists(tmp):
             os.unlink(tmp)
+        if isinstance(err, OSError):
+            raise ParameterError(f"{path}: cannot write it ({err.strerror or err})") from None
         raise
     return path
 
@@ -180,6 +187,13 @@ def write_trajectory(path, traj, metadata: dict, *, force: bool = False) -> tupl
     meta_path = path.with_name(path.name + ".json")
     if meta_path.exists() and not force:
         raise ParameterError(f"{meta_path} exists; pass --force (force=True) to overwrite it")
+    text = json.dumps(metadata, indent=2, allow_nan=False) + "\n"
+    new = not path.exists()
     csv = atomic_write(path, trajectory_csv(traj), force=force)
-    meta = atomic_write(meta_path, json.dumps(metadata, indent=2, allow_nan=False) + "\n", force=force)
+    try:
+        meta = atomic_write(meta_path, text, force=force)
+    except BaseException:  # a record is the pair: no CSV without its sidecar
+        if new:
+            path.unlink(missing_ok=True)
+        raise
     return csv, meta

@@ -149,6 +149,10 @@ class ParamSpec:
     unit: str  # unit at the edges (deg for angles)
     kind: str  # positive | nonneg | flag | real
     doc: str
+    plausible: tuple[str, float, float] = ("times", 0.1, 10.0)
+    """(rule, lo, hi): the plausible range beside the hard one (`kind`), see
+    `plausible_range`. `times`: lo to hi times the preset's value; `abs`: lo to hi in
+    edge units; `crane`: lo to hi times the preset's boom length L_OD (positions)."""
 
     @property
     def is_angle(self) -> bool:
@@ -172,55 +176,70 @@ def _getpath(tree, path: str):
     return tree
 
 
+# Plausible ranges: a value outside them is accepted (within the hard range) with a
+# warning naming it, and refused under --strict. Sizes span a factor of 5 either way
+# of the preset (a rig between the prototype and beyond the full-scale crane); the
+# joint's and cable's stiffness and damping, poorly known, two decades; gains from 0
+# (off) to 20 times the preset's; angles and g are absolute.
+_SIZE = ("times", 0.2, 5.0)
+_MASS = ("times", 0.1, 10.0)
+_LOOSE = ("times", 0.01, 100.0)
+_GAIN = ("times", 0.0, 20.0)
+_OFFSET = ("crane", -10.0, 10.0)
+_ARM_ANGLE = ("abs", 0.0, 60.0)
+
 _SPECS = [
-    # symbol, path, index, unit, kind, doc
-    ("m1", "bodies.m1", None, "kg", "positive", "ASPD mass"),
-    ("m2", "bodies.m2", None, "kg", "positive", "SBP mass"),
-    ("L1", "bodies.L1", None, "m", "positive", "hoist cable length"),
-    ("sbp_length", "bodies.sbp_length", None, "m", "positive", "SBP length"),
-    ("L2", "bodies.L2", None, "m", "positive", "joint P1 to the SBP's centre of mass"),
-    ("joint_stiffness", "bodies.joint_stiffness", None, "N m/rad", "nonneg", "ASPD-SBP joint stiffness"),
-    ("joint_damping", "bodies.joint_damping", None, "N m s/rad", "nonneg", "ASPD-SBP joint damping"),
-    ("cable_damping", "bodies.cable_damping", None, "N m s/rad", "nonneg", "cable swing damping at D"),
-    ("L_OD", "crane.L_OD", None, "m", "positive", "boom foot to hoist outlet D"),
-    ("L_OE", "crane.L_OE", None, "m", "positive", "boom foot to front arm root E"),
-    ("L_EF", "crane.L_EF", None, "m", "positive", "front arm length"),
-    ("L_OH", "crane.L_OH", None, "m", "positive", "boom foot to side arms' root H"),
-    ("L_HM", "crane.L_HM", None, "m", "positive", "side arm inner segment"),
-    ("L_MN", "crane.L_MN", None, "m", "positive", "side arm outer segment"),
-    ("L_OK", "crane.L_OK", None, "m", "positive", "boom foot to boom tagline outlet K"),
-    ("beta1", "crane.beta1", None, "deg", "real", "front arm below the horizontal"),
-    ("beta2", "crane.beta2", None, "deg", "real", "side arms' outer segment tilt"),
-    ("theta2y", "crane.luff", None, "deg", "real", "luffing angle"),
-    ("theta2z", "crane.slew", None, "deg", "real", "slewing angle"),
-    ("Lx", "crane.base_offset", 0, "m", "real", "crane base from the ship's reference point O1, ship x"),
-    ("Ly", "crane.base_offset", 1, "m", "real", "crane base from the ship's reference point O1, ship y"),
-    ("Lz", "crane.base_offset", 2, "m", "real", "crane base from the ship's reference point O1, ship z"),
-    ("roll_axis_z", "crane.roll_axis_z", None, "m", "real", "ship's roll axis above O1"),
-    ("pitch_axis_z", "crane.pitch_axis_z", None, "m", "real", "ship's pitch axis above O1"),
-    ("K", "taglines.K", None, "N/rad", "nonneg", "MTAPS stiffness gain (Eq. 24)"),
-    ("B", "taglines.B", None, "N s/rad", "nonneg", "MTAPS damping gain (Eq. 24)"),
-    ("feedforward", "taglines.feedforward", None, "1", "flag", "cancel the lines' net static pull"),
+    # symbol, path, index, unit, kind, doc, plausible
+    ("m1", "bodies.m1", None, "kg", "positive", "ASPD mass", _MASS),
+    ("m2", "bodies.m2", None, "kg", "positive", "SBP mass", _MASS),
+    ("L1", "bodies.L1", None, "m", "positive", "hoist cable length", _SIZE),
+    ("sbp_length", "bodies.sbp_length", None, "m", "positive", "SBP length", _SIZE),
+    ("L2", "bodies.L2", None, "m", "positive", "joint P1 to the SBP's centre of mass", _SIZE),
+    ("joint_stiffness", "bodies.joint_stiffness", None, "N m/rad", "nonneg", "ASPD-SBP joint stiffness", _LOOSE),
+    ("joint_damping", "bodies.joint_damping", None, "N m s/rad", "nonneg", "ASPD-SBP joint damping", _LOOSE),
+    ("cable_damping", "bodies.cable_damping", None, "N m s/rad", "nonneg", "cable swing damping at D", _LOOSE),
+    ("L_OD", "crane.L_OD", None, "m", "positive", "boom foot to hoist outlet D", _SIZE),
+    ("L_OE", "crane.L_OE", None, "m", "positive", "boom foot to front arm root E", _SIZE),
+    ("L_EF", "crane.L_EF", None, "m", "positive", "front arm length", _SIZE),
+    ("L_OH", "crane.L_OH", None, "m", "positive", "boom foot to side arms' root H", _SIZE),
+    ("L_HM", "crane.L_HM", None, "m", "positive", "side arm inner segment", _SIZE),
+    ("L_MN", "crane.L_MN", None, "m", "positive", "side arm outer segment", _SIZE),
+    ("L_OK", "crane.L_OK", None, "m", "positive", "boom foot to boom tagline outlet K", _SIZE),
+    ("beta1", "crane.beta1", None, "deg", "real", "front arm below the horizontal", _ARM_ANGLE),
+    ("beta2", "crane.beta2", None, "deg", "real", "side arms' outer segment tilt", _ARM_ANGLE),
+    ("theta2y", "crane.luff", None, "deg", "real", "luffing angle", ("abs", 10.0, 85.0)),
+    ("theta2z", "crane.slew", None, "deg", "real", "slewing angle", ("abs", -180.0, 180.0)),
+    ("Lx", "crane.base_offset", 0, "m", "real", "crane base from the ship's reference point O1, ship x", _OFFSET),
+    ("Ly", "crane.base_offset", 1, "m", "real", "crane base from the ship's reference point O1, ship y", _OFFSET),
+    ("Lz", "crane.base_offset", 2, "m", "real", "crane base from the ship's reference point O1, ship z", _OFFSET),
+    ("roll_axis_z", "crane.roll_axis_z", None, "m", "real", "ship's roll axis above O1", _OFFSET),
+    ("pitch_axis_z", "crane.pitch_axis_z", None, "m", "real", "ship's pitch axis above O1", _OFFSET),
+    ("K", "taglines.K", None, "N/rad", "nonneg", "MTAPS stiffness gain (Eq. 24)", _GAIN),
+    ("B", "taglines.B", None, "N s/rad", "nonneg", "MTAPS damping gain (Eq. 24)", _GAIN),
+    ("feedforward", "taglines.feedforward", None, "1", "flag", "cancel the lines' net static pull", ("abs", 0.0, 1.0)),
 ] + [
-    (f"F_s_{n}", "taglines.pretension", i, "N", "positive", f"pretension of line {n} (Eq. 25)")
+    (f"F_s_{n}", "taglines.pretension", i, "N", "positive", f"pretension of line {n} (Eq. 25)", _MASS)
     for i, n in enumerate(LINE_NAMES)
 ] + [
-    (f"delta_{n}", "taglines.threshold", i, "N", "nonneg", f"tension threshold of line {n} (Eq. 25)")
+    (f"delta_{n}", "taglines.threshold", i, "N", "nonneg", f"tension threshold of line {n} (Eq. 25)", ("times", 0.0, 10.0))
     for i, n in enumerate(LINE_NAMES)
 ] + [
-    ("Ki", "operators.Ki", None, "s/rad", "nonneg", "in-plane operator gain (Eq. 26)"),
-    ("Ko", "operators.Ko", None, "s/rad", "nonneg", "out-of-plane operator gain (Eq. 26)"),
-    ("delta_ix", "operators.taut_in", None, "N", "nonneg", "in-plane operator's taut tension"),
-    ("delta_oy", "operators.taut_out", None, "N", "nonneg", "out-of-plane operator's taut tension"),
-    ("safe_force", "operators.safe_force", None, "N", "positive", "cap on an operator's pull"),
-    ("attach_from_tip", "operators.attach_from_tip", None, "m", "nonneg", "hand lines' attachment above the SBP's tip"),
+    ("Ki", "operators.Ki", None, "s/rad", "nonneg", "in-plane operator gain (Eq. 26)", _GAIN),
+    ("Ko", "operators.Ko", None, "s/rad", "nonneg", "out-of-plane operator gain (Eq. 26)", _GAIN),
+    ("delta_ix", "operators.taut_in", None, "N", "nonneg", "in-plane operator's taut tension", ("times", 0.0, 100.0)),
+    ("delta_oy", "operators.taut_out", None, "N", "nonneg", "out-of-plane operator's taut tension", ("times", 0.0, 100.0)),
+    # One person's pull: Table 1's limits lie near 240 to 290 N; 1 kN is beyond any.
+    ("safe_force", "operators.safe_force", None, "N", "positive", "cap on an operator's pull", ("abs", 20.0, 1000.0)),
+    ("attach_from_tip", "operators.attach_from_tip", None, "m", "nonneg", "hand lines' attachment above the SBP's tip",
+     ("crane", 0.0, 5.0)),
 ] + [
-    (f"hand_{who}_{ax}", f"operators.hand_{who}", i, "m", "real", f"{who}-plane operator's hands, ship {ax}")
+    (f"hand_{who}_{ax}", f"operators.hand_{who}", i, "m", "real", f"{who}-plane operator's hands, ship {ax}", _OFFSET)
     for who in ("in", "out")
     for i, ax in enumerate("xyz")
 ] + [
-    ("g", "g", None, "m/s^2", "positive", "gravitational acceleration"),
-    ("sharpness", "sharpness", None, "N", "positive", "width of the smooth control switches"),
+    # Earth's surface: 9.78 m/s^2 at the equator to 9.83 at the poles, with margin.
+    ("g", "g", None, "m/s^2", "positive", "gravitational acceleration", ("abs", 9.7, 9.9)),
+    ("sharpness", "sharpness", None, "N", "positive", "width of the smooth control switches", _LOOSE),
 ]
 
 PARAMETERS: dict[str, ParamSpec] = {s[0]: ParamSpec(*s) for s in _SPECS}
@@ -232,6 +251,69 @@ _RANGES = {
     "flag": ("0 or 1", lambda v: (v == 0) | (v == 1)),
     "real": ("finite", lambda v: v == v),
 }
+
+
+def hard_range_text(name: str) -> str:
+    """The hard range of parameter `name` in words (`> 0`, `>= 0`, `0 or 1`, `finite`):
+    outside it `check_params` refuses the value."""
+    return _RANGES[_resolve(name).kind][0]
+
+
+def plausible_range(name: str, reference: Params) -> tuple[float, float]:
+    """The plausible range of parameter `name` (edge units, degrees for angles),
+    `(lo, hi)`, for a system whose preset is `reference` (e.g. `preset("prototype")`):
+    sizes, masses, stiffnesses, dampings and gains scale with the preset's value;
+    positions with its boom length L_OD; angles, g and the operator's force cap are
+    absolute (`ParamSpec.plausible`). A value outside it is accepted within the hard
+    range (`check_params`) but draws a warning (`plausibility_warnings`); a search
+    (multi-start, tuning) may draw within it."""
+    spec = _resolve(name)
+    rule, lo, hi = spec.plausible
+    if rule == "abs":
+        return float(lo), float(hi)
+    if rule == "crane":
+        size = float(np.max(np.asarray(reference.crane.L_OD)))
+        return lo * size, hi * size
+    ref = spec.to_edge(float(np.max(np.abs(np.asarray(_values(spec, reference))))))
+    return lo * ref, hi * ref
+
+
+def _describe_plausible(spec: ParamSpec, reference: Params) -> str:
+    rule, lo, hi = spec.plausible
+    if rule == "abs":
+        return "absolute"
+    if rule == "crane":
+        return f"{lo:g} to {hi:g} times the preset's L_OD {float(reference.crane.L_OD):g} m"
+    ref = spec.to_edge(float(np.max(np.abs(np.asarray(_values(spec, reference))))))
+    return f"{lo:g} to {hi:g} times the preset's {ref:g} {spec.unit}"
+
+
+def plausibility_warnings(params: Params, reference: Params, names=None) -> list[str]:
+    """One warning per parameter of `params` (a single one or a stacked batch) outside
+    its plausible range (`plausible_range` for the preset `reference`), naming the
+    value, the range and the rule; `names` restricts the check (default: all)."""
+    out = []
+    for name in names or PARAMETERS:
+        spec = _resolve(name)
+        lo, hi = plausible_range(name, reference)
+        v = np.vectorize(spec.to_edge, otypes=[float])(np.asarray(_values(spec, params)))
+        # a relative margin, so that a preset's own value on a bound stays inside
+        tol = PLAUSIBLE_RTOL * max(abs(lo), abs(hi), 1e-300)
+        bad = (v < lo - tol) | (v > hi + tol)
+        if np.any(bad):
+            first = float(np.ravel(v)[np.argmax(np.ravel(bad))])
+            many = f" ({int(np.count_nonzero(bad))} of {bad.size} runs)" if bad.size > 1 else ""
+            out.append(
+                f"parameter {name} = {first:g} {spec.unit} is outside its plausible range [{lo:g}, {hi:g}] "
+                f"{spec.unit} ({_describe_plausible(spec, reference)}){many}; check the value and its unit "
+                f"({spec.doc})"
+            )
+    return out
+
+
+PLAUSIBLE_RTOL = 1e-9
+"""Relative margin on a plausible bound: float rounding of a preset's own value (an
+angle through radians) never puts it outside."""
 
 
 def _resolve(name: str) -> ParamSpec:

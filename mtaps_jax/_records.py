@@ -99,9 +99,13 @@ def read_record(path) -> Record:
         raise ParameterError(f"{path}: its metadata sidecar {meta_path.name} is missing (docs/data.md)")
     try:
         metadata = json.loads(meta_path.read_text())
-    except json.JSONDecodeError as err:
+    except (json.JSONDecodeError, UnicodeDecodeError) as err:
         raise ParameterError(f"{meta_path}: not valid JSON ({err})") from None
-    lines = path.read_text().splitlines()
+    check_metadata(metadata, meta_path)
+    try:
+        lines = path.read_text().splitlines()
+    except UnicodeDecodeError as err:
+        raise ParameterError(f"{path}: not a text CSV file ({err})") from None
     if not lines:
         raise ParameterError(f"{path}: empty file")
     names, units = [], {}
@@ -150,8 +154,51 @@ def read_record(path) -> Record:
     if np.any(dt <= 0):
         i = int(np.argmax(dt <= 0))
         _fail(path, f"line {i + 3}", f"time {t[i + 1]:g} s does not increase (previous {t[i]:g} s)")
+    unknown = sorted(set(metadata.get("noise") or {}) - set(names))
+    if unknown:
+        _fail(meta_path, "noise", f"no column {', '.join(unknown)} in {path.name}; give the noise of its columns "
+              f"({', '.join(n for n in names if n != 'time')})")
     channels = {n: data[:, k] * UNITS[units[n]] for k, n in enumerate(names) if n != "time"}
     return Record(path, t, channels, units, metadata)
+
+
+METADATA_FIELDS = {
+    "preset": (str, "a preset's name"),
+    "control": (str, "a control's name"),
+    "control_law": (str, "smooth or exact"),
+    "clamp": (str, "joint or rigid"),
+    "parameters": (dict, "an object {name: {value, unit}}"),
+    "noise": (dict, "an object {column: standard deviation in the column's unit}"),
+    "initial_state_deg": (dict, "an object {angle: deg}"),
+    "frames": (dict, "an object {columns: frame}"),
+}
+"""The sidecar fields the package reads, each with its JSON type (docs/data.md)."""
+
+
+def _number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def check_metadata(metadata, meta_path) -> None:
+    """Raise `ParameterError` naming the sidecar and the field whose form is wrong: the
+    sidecar must be an object, each field of `METADATA_FIELDS` of its type, `noise`
+    positive numbers, `initial_state_deg` finite angles of the swing, `frames` text."""
+    if not isinstance(metadata, dict):
+        raise ParameterError(f"{meta_path}: must be a JSON object {{field: value}}, got {type(metadata).__name__}")
+    for key, (kind, what) in METADATA_FIELDS.items():
+        if key in metadata and metadata[key] is not None and not isinstance(metadata[key], kind):
+            _fail(meta_path, key, f"must be {what}, got {metadata[key]!r}")
+    for c, v in (metadata.get("noise") or {}).items():
+        if not (_number(v) and v > 0):
+            _fail(meta_path, f"noise.{c}", f"must be a positive number (the column's unit), got {v!r}")
+    for a, v in (metadata.get("initial_state_deg") or {}).items():
+        if a not in SWING:
+            _fail(meta_path, f"initial_state_deg.{a}", f"unknown angle; use {', '.join(SWING)}")
+        if not _number(v):
+            _fail(meta_path, f"initial_state_deg.{a}", f"must be a finite number of deg, got {v!r}")
+    for k, v in (metadata.get("frames") or {}).items():
+        if not isinstance(v, str):
+            _fail(meta_path, f"frames.{k}", f"must be text naming the frame, got {v!r}")
 
 
 def _is_float(text) -> bool:

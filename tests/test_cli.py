@@ -77,7 +77,8 @@ def test_params_and_safety(capsys):
     code, out, _ = run(capsys, "params", "--preset", "full-scale", "--json", "--set", "K=123")
     p = json.loads(out)["parameters"]
     assert code == 0
-    assert p["K"] == {"value": 123.0, "unit": "N/rad", "doc": p["K"]["doc"]}
+    assert p["K"] == {"value": 123.0, "unit": "N/rad", "doc": p["K"]["doc"], "range": ">= 0",
+                      "plausible": [0.0, 20 * 64000.0]}
     assert p["beta2"]["unit"] == "deg" and p["beta2"]["value"] == pytest.approx(20.0)
     for key in ("m1", "m2", "L1", "L2", "L_OD", "L_EF", "beta1", "B", "Ki", "Ko", "sbp_length",
                 "joint_stiffness", "joint_damping", "cable_damping"):

@@ -12,19 +12,45 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import sys
 
 from .._params import ParameterError
 from . import batch_eval, identify, params, safety, simulate
-from ._common import EXIT_BAD_INPUT, EXIT_SOLVE_FAILED, EXIT_UNTRUSTED  # noqa: F401 (re-exported)
+from ._common import EXIT_BAD_INPUT, EXIT_SOLVE_FAILED, EXIT_UNTRUSTED, failure_advice  # noqa: F401 (re-exported)
 
 COMMANDS = (simulate, batch_eval, params, identify, safety)
 """Each command's module: `add_parser(subparsers)` declares its options, `run(args)`
 returns its exit status."""
 
 
+EXIT_INTERRUPTED = 130
+"""Ctrl-C: 128 + SIGINT, as a shell reports it."""
+EXIT_BROKEN_PIPE = 141
+"""Standard output closed early (`mtaps params | head`): 128 + SIGPIPE."""
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with its errors as `ParameterError`: one line naming the option and the
+    command's --help, exit status 2, like every other input error."""
+
+    def error(self, message):
+        raise ParameterError(f"{self.prog}: {message} (see `{self.prog} --help`)")
+
+
+def parse(argv) -> argparse.Namespace:
+    """The command line to options; an option the command does not take is an error
+    naming it (not ignored)."""
+    args, extra = build_parser().parse_known_args(argv)
+    if extra:
+        raise ParameterError(
+            f"mtaps {args.command} does not take {' '.join(extra)}; see `mtaps {args.command} --help` for its options"
+        )
+    return args
+
+
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="mtaps", description=__doc__.splitlines()[0])
+    ap = _Parser(prog="mtaps", description=__doc__.splitlines()[0])
     sub = ap.add_subparsers(dest="command", required=True)
     for command in COMMANDS:
         command.add_parser(sub)
@@ -33,21 +59,30 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    args = build_parser().parse_args(argv)
     # A solver failure raises through a JAX callback, which also logs its traceback;
     # the command reports the failure itself, in one line.
     logging.getLogger("jax._src.callback").setLevel(logging.CRITICAL)
+    args = None
     try:
+        args = parse(argv)
         if getattr(args, "from_file", None):
-            args = simulate.expand_from(argv, args, build_parser().parse_args)
+            args = simulate.expand_from(argv, args, parse)
         args.argv = argv
         return args.func(args)
     except ParameterError as err:
         print(f"mtaps: error: {err}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    except KeyboardInterrupt:
+        print("mtaps: interrupted; no output file was written or left half-written", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    except BrokenPipeError:
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # no second error at exit
+        return EXIT_BROKEN_PIPE
     except Exception as err:  # the solver's own error, raised at run time
         text = str(err)
         if "mtaps_jax:" not in text:
             raise
-        print(f"mtaps: error: {text[text.index('mtaps_jax:'):].splitlines()[0]}", file=sys.stderr)
+        line = text[text.index("mtaps_jax:"):].splitlines()[0]
+        line = line.split(" Raise SolverConfig")[0]  # the library's remedies, in the command line's words below
+        print(f"mtaps: error: {line}{failure_advice(args)}", file=sys.stderr)
         return EXIT_SOLVE_FAILED

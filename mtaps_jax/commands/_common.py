@@ -24,18 +24,56 @@ def add_strict(sp):
     sp.add_argument("--strict", action="store_true", help=STRICT_HELP)
 
 
-def warn(args, warnings, notes=()) -> int:
+def warn(args, warnings, notes=(), shown=()) -> int:
     """Print each warning (and note) on stderr; the command's exit status:
     `EXIT_UNTRUSTED` under `--strict` when there is any warning, else 0. One meaning of
-    `--strict` for every command; notes never count."""
+    `--strict` for every command; notes never count. `shown`: warnings printed before
+    the run (`early_warnings`), counted but not printed again."""
     for n in notes:
         print(f"mtaps: note: {n}", file=sys.stderr)
     for w in warnings:
         print(f"mtaps: warning: {w}", file=sys.stderr)
-    if warnings and getattr(args, "strict", False):
-        print(f"mtaps: --strict: {len(warnings)} warning(s), exit status {EXIT_UNTRUSTED}", file=sys.stderr)
+    count = len(warnings) + len(shown)
+    if count and getattr(args, "strict", False):
+        print(f"mtaps: --strict: {count} warning(s), exit status {EXIT_UNTRUSTED}", file=sys.stderr)
         return EXIT_UNTRUSTED
     return 0
+
+
+def early_warnings(args, warnings) -> int | None:
+    """Warnings about the input (implausible values, harmless conflicts), printed before
+    anything runs; under `--strict` they end the command at once with `EXIT_UNTRUSTED`
+    (returned), before any compile. None: go on."""
+    for w in warnings:
+        print(f"mtaps: warning: {w}", file=sys.stderr)
+    if warnings and getattr(args, "strict", False):
+        print(f"mtaps: --strict: {len(warnings)} warning(s) on the input, exit status {EXIT_UNTRUSTED}; "
+              "nothing was run", file=sys.stderr)
+        return EXIT_UNTRUSTED
+    return None
+
+
+def status(args, text: str) -> None:
+    """Say on stderr what a command is doing (compiling, solving, a fit's stage), unless
+    `--quiet`."""
+    if not getattr(args, "quiet", False):
+        print(f"mtaps: {text}", file=sys.stderr, flush=True)
+
+
+def progress_bar(args, total: int, desc: str, unit: str = "run"):
+    """A progress bar on stderr (tqdm), silent under `--quiet` or when stderr is no
+    terminal... unless forced by `MTAPS_PROGRESS=1`; close it when done."""
+    from tqdm import tqdm
+
+    quiet = getattr(args, "quiet", False)
+    forced = os.environ.get("MTAPS_PROGRESS") == "1"
+    return tqdm(total=total, desc=f"mtaps: {desc}", unit=unit, file=sys.stderr, leave=False,
+                disable=quiet or not (forced or sys.stderr.isatty()))
+
+
+def add_quiet(sp):
+    sp.add_argument("--quiet", action="store_true",
+                    help="no progress on stderr (default: say what runs, and a progress bar on a terminal)")
 
 
 def dumps(obj) -> str:
@@ -53,7 +91,9 @@ def enable_compilation_cache():
 
 
 def parse_assignments(text_items, what: str) -> list[tuple[str, float]]:
-    out = []
+    """`NAME=VALUE` entries, comma-separated and over repeated options, as (name, float)
+    pairs; a name given twice is an error (which value would win is no one's guess)."""
+    out, seen = [], set()
     for item in text_items:
         for part in filter(None, (s.strip() for s in item.split(","))):
             name, eq, value = part.partition("=")
@@ -65,8 +105,34 @@ def parse_assignments(text_items, what: str) -> list[tuple[str, float]]:
                 raise ParameterError(f"malformed {what} {part!r}: {value!r} is not a number") from None
             if not math.isfinite(v):
                 raise ParameterError(f"{what} {name.strip()} = {value} is not finite; give a finite number")
+            if name.strip() in seen:
+                raise ParameterError(f"{what} {name.strip()} is given twice; give each name once")
+            seen.add(name.strip())
             out.append((name.strip(), v))
     return out
+
+
+def parse_list(text: str | None, option: str, convert=float, what: str = "numbers") -> list:
+    """A comma-separated list (`--K 1e3,2e3`, `--sea ss3,ss4`): no empty entry, no entry
+    twice, at least one; numbers finite. None: the option was not given."""
+    if text is None:
+        return None
+    parts = [s.strip() for s in text.split(",")]
+    if not text.strip() or any(not s for s in parts):
+        raise ParameterError(f"{option} {text!r}: an empty entry; give comma-separated {what}, e.g. {option} "
+                             + ("1e3,2e3" if convert is float else "ss3,ss4"))
+    values = []
+    for s in parts:
+        try:
+            v = convert(s)
+        except ValueError:
+            raise ParameterError(f"{option}: expected comma-separated {what}, got {text!r}") from None
+        if convert is float and not math.isfinite(v):
+            raise ParameterError(f"{option}: expected finite comma-separated numbers, got {text!r}")
+        if v in values:
+            raise ParameterError(f"{option} {text!r}: {s} appears twice; give each entry once")
+        values.append(v)
+    return values
 
 
 INITIAL_NAMES = ("theta1", "psi1", "theta2", "psi2")
@@ -89,6 +155,56 @@ def parse_initial_deg(text: str | None):
             )
         values[name] = v
     return values
+
+
+GAIN_CONTROLS = {"K": ("mtaps", "hmclm"), "B": ("mtaps", "hmclm"), "Ki": ("hmclm",), "Ko": ("hmclm",)}
+"""Which controls use each gain: MTAPS's tension law (K, B: Eq. 24) and the operators'
+law of HMCLM (Ki, Ko: Eq. 26)."""
+
+
+def check_conflicts(args, controls) -> None:
+    """Options that contradict each other or do nothing: a gain given twice (`--K` and
+    `--set K=`), a gain no chosen control uses, `--paper-safe-force` beside
+    `--set safe_force=`, a payload mass given twice."""
+    assigned = dict(parse_assignments(args.set or [], "--set"))
+    for g, users in GAIN_CONTROLS.items():
+        option = getattr(args, g, None)
+        if option is not None and g in assigned:
+            raise ParameterError(f"--{g} and --set {g}= both give {g}; give it once")
+        if (option is not None or g in assigned) and not set(controls) & set(users):
+            raise ParameterError(
+                f"{g} is a gain of control {' and '.join(users)}; --control {','.join(controls)} does not use it "
+                f"(drop {g}, or use --control {users[-1]})"
+            )
+    if getattr(args, "paper_safe_force", False) and "safe_force" in assigned:
+        raise ParameterError("--paper-safe-force and --set safe_force= both set the operators' cap; give one")
+    if getattr(args, "m2", None) is not None and "m2" in assigned:
+        raise ParameterError("--m2 and --set m2= both give the SBP mass; give it once")
+
+
+def check_initial(initial: dict, rigid: bool) -> None:
+    """A rigid clamp holds theta2 = theta1 and psi2 = psi1: a start that differs is no
+    state of that model (the library refuses it too)."""
+    a = {k: initial.get(k, 0.0) for k in INITIAL_NAMES}
+    if rigid and (a["theta1"] != a["theta2"] or a["psi1"] != a["psi2"]):
+        raise ParameterError(
+            f"--rigid-clamp with --initial-deg theta1 = {a['theta1']:g}, theta2 = {a['theta2']:g}, psi1 = "
+            f"{a['psi1']:g}, psi2 = {a['psi2']:g} deg: a rigid clamp keeps theta2 = theta1 and psi2 = psi1; "
+            "give equal angles"
+        )
+
+
+def plausibility(params, reference, values=()) -> list[str]:
+    """Warnings for the parameters outside their plausible range (`_params.
+    plausible_range` for the command's preset), and for `values`, (name, value) pairs in
+    edge units the run will set later (a batch's gains and masses)."""
+    from .._params import plausibility_warnings, set_param
+
+    out = plausibility_warnings(params, reference)
+    for name, v in values:
+        out += [w for w in plausibility_warnings(set_param(reference, name, v), reference, names=[name])
+                if w not in out]
+    return out
 
 
 def build_params(args, *, sea=None, control=None):
@@ -126,20 +242,22 @@ def reference_params(args, *, sea=None, control=None):
     `provenance` compares against."""
     from .._presets import preset
 
-    return preset(args.preset, sea or args.sea, control or getattr(args, "control", "mtaps"))
+    return preset(args.preset, sea or getattr(args, "sea", "calm"), control or getattr(args, "control", "mtaps"))
 
 
-def add_model_options(sp, *, control: bool, many_seas: bool = False):
+def add_model_options(sp, *, control: bool, many_seas: bool = False, sea: bool = True):
     from .._presets import CONTROLS, PRESETS, SEAS
 
-    sp.add_argument("--preset", default="prototype", help=f"one of {', '.join(PRESETS)}")
-    which = "comma-separated seas from" if many_seas else "one of"
-    sp.add_argument("--sea", default="stewart-table2", help=f"{which} {', '.join(SEAS)}")
+    sp.add_argument("--preset", default="prototype", help=f"one of {', '.join(PRESETS)} (default prototype)")
+    if sea:
+        which = "comma-separated seas from" if many_seas else "one of"
+        sp.add_argument("--sea", default="stewart-table2", help=f"{which} {', '.join(SEAS)} (default stewart-table2)")
     if control:
-        sp.add_argument("--control", default="mtaps", help=f"one of {', '.join(CONTROLS)}")
+        sp.add_argument("--control", default="mtaps", help=f"one of {', '.join(CONTROLS)} (default mtaps)")
     sp.add_argument(
         "--set", action="append", metavar="NAME=VALUE",
-        help="override a parameter (names and units as in `mtaps params`; angles in deg); repeatable",
+        help="override a parameter, in the units of `mtaps params` (m, kg, N, s; angles in deg); repeatable "
+        "(default: the preset's values)",
     )
 
 
@@ -203,3 +321,69 @@ def add_validity_options(sp):
     add_strict(sp)
 
 
+
+
+def add_solver_options(sp, *, rtol=1e-6, atol=1e-8, rtol_text=None, atol_text=None, max_steps: bool = True):
+    """--solver, --rtol, --atol (and --max-steps): the ODE solver's choice and limits;
+    defaults `rtol`, `atol` (None: decided by the command, said by `*_text`)."""
+    from .._simulate import _SOLVERS
+
+    sp.add_argument("--solver", choices=sorted(_SOLVERS), default="tsit5",
+                    help="ODE solver (default tsit5; kvaerno5 is implicit, for a very stiff joint)")
+    sp.add_argument("--rtol", type=float, default=rtol,
+                    help=f"solver's relative tolerance, 1 (default {rtol_text or format(rtol, 'g')})")
+    sp.add_argument("--atol", type=float, default=atol,
+                    help=f"solver's absolute tolerance, rad and rad/s (default {atol_text or format(atol, 'g')})")
+    if max_steps:
+        sp.add_argument("--max-steps", type=int, default=100_000,
+                        help="solver's step limit per run, steps (default 100000)")
+
+
+def solver_config(args, default):
+    """The `SolverConfig` the options ask for, `default`'s tolerances where none is given."""
+    from .._simulate import SolverConfig
+
+    for name in ("rtol", "atol"):
+        v = getattr(args, name)
+        if v is not None and not (math.isfinite(v) and 0 < v < 1):
+            raise ParameterError(f"--{name} must lie in (0, 1), got {v:g}")
+    return SolverConfig(
+        solver=args.solver,
+        rtol=default.rtol if args.rtol is None else args.rtol,
+        atol=default.atol if args.atol is None else args.atol,
+        max_steps=getattr(args, "max_steps", default.max_steps),
+    )
+
+
+STIFF_JOINT_RATIO = 100.0
+"""A joint stiffer than this many times its preset's value makes the equations stiff
+(its mode leaves an explicit solver's stable step): the first cause a failed solve names."""
+
+
+def failure_advice(args) -> str:
+    """For a failed solve: the values that are extreme (outside their plausible range,
+    or far from the preset's) and the command line's own remedies (the options not
+    given yet: --solver, --rtol/--atol, --max-steps)."""
+    from .._params import PARAMETERS, plausibility_warnings
+
+    causes = []
+    try:
+        params, reference = args.run_params
+        causes = [w.split(" is outside")[0].removeprefix("parameter ") for w in plausibility_warnings(params, reference)]
+        ratio = float(PARAMETERS["joint_stiffness"].get(params).max() / PARAMETERS["joint_stiffness"].get(reference))
+        if ratio > STIFF_JOINT_RATIO and not getattr(args, "rigid_clamp", False):
+            causes.append(f"joint_stiffness {ratio:.3g} times the preset's (a stiff problem)")
+    except (AttributeError, TypeError, ValueError, ZeroDivisionError):
+        pass
+    given = {a.split("=")[0] for a in getattr(args, "argv", ())}
+    remedies = []
+    if "--solver" not in given:
+        remedies.append("--solver kvaerno5 (implicit, for stiff problems)")
+    if not {"--rtol", "--atol"} & given:
+        remedies.append("looser --rtol 1e-4 --atol 1e-6")
+    if "--max-steps" not in given and hasattr(args, "max_steps"):
+        remedies.append("a higher --max-steps")
+    text = " Likely cause: " + ("; ".join(causes) if causes else "no parameter is outside its plausible range")
+    if remedies:
+        text += "; try " + ", or ".join(remedies)
+    return text + "."

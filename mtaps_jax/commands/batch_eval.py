@@ -3,61 +3,60 @@ as a CSV table and a JSON document."""
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 
 from .._params import PARAMETERS, ParameterError
 from ._common import (
-    add_model_options, add_validity_options, bent_start_warning, build_params, check_slack_fraction, dumps,
-    enable_compilation_cache, metric_grid, parse_initial_deg, reference_params, warn,
+    add_model_options, add_quiet, add_solver_options, add_validity_options, bent_start_warning, build_params,
+    check_conflicts, check_initial, check_slack_fraction, dumps, early_warnings, enable_compilation_cache,
+    metric_grid, parse_initial_deg, parse_list, plausibility, progress_bar, reference_params, solver_config, status,
+    warn,
 )
-
-def _floats(text, what):
-    try:
-        values = [float(v) for v in text.split(",") if v.strip()]
-    except ValueError:
-        raise ParameterError(f"{what}: expected comma-separated numbers, got {text!r}") from None
-    if not values or not all(math.isfinite(v) for v in values):
-        raise ParameterError(f"{what}: expected finite comma-separated numbers, got {text!r}")
-    return values
-
+from ._outputs import Output, check_outputs, out_prefix
 
 def run(args) -> int:
     from .. import _batch
     from .._io import atomic_write, provenance
-    from .._presets import initial_sway_deg
+    from .._presets import CONTROLS, SEAS, initial_sway_deg
     from .._simulate import SolverConfig
 
     check_slack_fraction(args.slack_fraction)
-    seas = [s.strip() for s in args.sea.split(",") if s.strip()]
-    controls = [c.strip() for c in args.control.split(",") if c.strip()]
-    if not seas or not controls:
-        raise ParameterError("--sea and --control each need at least one name")
+    seas = parse_list(args.sea, "--sea", str, "sea names")
+    controls = parse_list(args.control, "--control", str, "control names")
+    for name, known, option in [(s, SEAS, "--sea") for s in seas] + [(c, CONTROLS, "--control") for c in controls]:
+        if name not in known:
+            raise ParameterError(f"{option}: unknown {option[2:]} {name!r}; choose from {sorted(known)}")
+    check_conflicts(args, controls)
     base = build_params(args, sea=seas[0], control="mtaps")
-    gains = {g: _floats(getattr(args, g), f"--{g}") for g in _batch.GAINS if getattr(args, g)}
-    masses = _floats(args.m2, "--m2") if args.m2 else ()
-    batch, rows = _batch.grid(base, seas=seas, controls=controls, masses=masses, **gains)
+    reference = reference_params(args, sea=seas[0], control="mtaps")
+    gains = {g: parse_list(getattr(args, g), f"--{g}") for g in _batch.GAINS if getattr(args, g) is not None}
+    masses = parse_list(args.m2, "--m2") or ()
     initial = parse_initial_deg(args.initial_deg)
+    check_initial(initial, base.rigid_clamp)
     y0 = initial_sway_deg(**initial)
-    outputs = [f"{args.out}.csv", f"{args.out}.json"] if args.out else []
-    for out in outputs:
-        if Path(out).exists() and not args.force:
-            raise ParameterError(f"{out} exists; pass --force to overwrite it")
+    prefix = out_prefix(args.out, "--out", (".csv", ".json")) if args.out else None
+    outputs = [f"{prefix}.csv", f"{prefix}.json"] if prefix else []
+    check_outputs([Output("--out", Path(o)) for o in outputs], force=args.force)
+    solver = solver_config(args, _batch.FLOAT32_SOLVER if args.float32 else SolverConfig())
+    batch, rows = _batch.grid(base, seas=seas, controls=controls, masses=masses, **gains)
+    swept = [(g, v) for g, values in gains.items() for v in values] + [("m2", m) for m in masses]
+    early = plausibility(base, reference, swept)
+    stop = early_warnings(args, early)
+    if stop is not None:
+        return stop
+    args.run_params = (batch, reference)
     enable_compilation_cache()
     import jax.numpy as jnp
 
-    if args.float32:
-        dtype = jnp.float32
-        default = _batch.FLOAT32_SOLVER
-    else:
-        dtype = jnp.float64
-        default = SolverConfig()
-    solver = SolverConfig(
-        rtol=default.rtol if args.rtol is None else args.rtol,
-        atol=default.atol if args.atol is None else args.atol,
-    )
+    dtype = jnp.float32 if args.float32 else jnp.float64
     rate, ts, fastest, notes = metric_grid(args, batch)
-    metrics = _batch.evaluate_batch(batch, ts, y0, solver=solver, dtype=dtype, slack_fraction=args.slack_fraction)
+    status(args, f"compiling and solving {len(rows)} runs of {args.duration:g} s")
+    bar = progress_bar(args, len(rows), "batch")
+    try:
+        metrics = _batch.evaluate_batch(batch, ts, y0, solver=solver, dtype=dtype, slack_fraction=args.slack_fraction,
+                                        progress=lambda done: bar.update(done - bar.n))
+    finally:
+        bar.close()
     records = _batch.table(rows, metrics)
     warnings = bent_start_warning(initial, base.rigid_clamp)
     invalid = [r for r in records if not r["valid"]]
@@ -80,9 +79,9 @@ def run(args) -> int:
         "dtype": "float32" if args.float32 else "float64",
         "rtol": float(solver.rtol),
         "atol": float(solver.atol),
-        "warnings": warnings,
+        "warnings": early + warnings,
         "notes": notes,
-        "provenance": provenance(args.argv, params=base, reference=reference_params(args, sea=seas[0], control="mtaps")),
+        "provenance": provenance(args.argv, params=base, reference=reference),
         "runs": records,
     }
     if outputs:
@@ -92,7 +91,7 @@ def run(args) -> int:
         print(dumps(doc))
     elif not outputs:
         print(_records_csv(records), end="")
-    return warn(args, warnings, notes)
+    return warn(args, warnings, notes, shown=early)
 
 
 def _records_csv(records) -> str:
@@ -113,18 +112,23 @@ def _records_csv(records) -> str:
 def add_parser(sub):
     bp = sub.add_parser("batch-eval", help="evaluate a grid of gains x seas x masses x controls in one compiled call")
     add_model_options(bp, control=False, many_seas=True)
-    bp.add_argument("--control", default="mtaps", help="comma-separated controls (a none run is always added)")
+    bp.add_argument("--control", default="mtaps",
+                    help="comma-separated controls from none, mtaps, hmclm; a none run is always added (default mtaps)")
     for g in ("K", "B", "Ki", "Ko"):
-        bp.add_argument(f"--{g}", help=f"comma-separated values of {g} ({PARAMETERS[g].unit})")
-    bp.add_argument("--m2", help="comma-separated SBP masses, kg (the tension band scales with m2)")
-    bp.add_argument("--duration", type=float, default=60.0, help="s (default 60)")
-    bp.add_argument("--initial-deg", help="theta1=..,psi1=..,theta2=..,psi2=.. (deg)")
-    bp.add_argument("--rtol", type=float, help="default 1e-6 (1e-4 with --float32)")
-    bp.add_argument("--atol", type=float, help="default 1e-8 (1e-6 with --float32)")
-    bp.add_argument("--float32", action="store_true", help="float32 state, about twice the throughput (docs/performance.md)")
+        bp.add_argument(f"--{g}", help=f"comma-separated values of {g}, {PARAMETERS[g].unit} (default: the preset's)")
+    bp.add_argument("--m2", help="comma-separated SBP masses, kg; the tension band scales with m2 (default: the preset's)")
+    bp.add_argument("--duration", type=float, default=60.0, help="simulated time of each run, s (default 60)")
+    bp.add_argument("--initial-deg", help="theta1=..,psi1=..,theta2=..,psi2=.., deg (default: all 0, at rest)")
+    add_solver_options(bp, rtol=None, atol=None, rtol_text="1e-6; 1e-4 with --float32",
+                       atol_text="1e-8; 1e-6 with --float32", max_steps=False)
+    bp.add_argument("--float32", action="store_true",
+                    help="float32 state, about twice the throughput, docs/performance.md (default: float64)")
     add_validity_options(bp)
-    bp.add_argument("--out", help="write OUT.csv and OUT.json")
-    bp.add_argument("--json", action="store_true", help="print the JSON table")
-    bp.add_argument("--force", action="store_true", help="overwrite existing output files")
+    bp.add_argument("--out", metavar="PREFIX",
+                    help="write PREFIX.csv and PREFIX.json; a .csv or .json ending is stripped (default: the CSV "
+                    "table on standard output)")
+    bp.add_argument("--json", action="store_true", help="print the JSON document (default: the CSV table)")
+    bp.add_argument("--force", action="store_true", help="overwrite existing output files (default: keep them)")
+    add_quiet(bp)
     bp.set_defaults(func=run)
     return bp

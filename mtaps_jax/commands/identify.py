@@ -3,11 +3,19 @@ error bars, fit quality and validation."""
 
 from __future__ import annotations
 
+import math
 import sys
 from pathlib import Path
 
 from .._params import ParameterError
-from ._common import add_strict, dumps, enable_compilation_cache, parse_assignments, warn
+from ._common import (
+    add_quiet, add_strict, dumps, enable_compilation_cache, parse_assignments, parse_list, progress_bar, warn,
+)
+from ._outputs import STDOUT, Output, check_outputs
+
+TABLE2_SIGMA_DEG = 0.1
+"""deg, the default stated uncertainty of each Table 2 amplitude (the paper gives two
+decimals)."""
 
 def _start_values(text_items) -> dict:
     return dict(parse_assignments(text_items or [], "--start"))
@@ -56,49 +64,69 @@ def _print_estimates(result, skip=()):
             print(f"warning: {w}")
 
 
+def _check(args) -> None:
+    """identify's options checked together, before any record is read or compiled:
+    combinations that conflict or do nothing, and values out of range."""
+    if args.max_iterations < 1:
+        raise ParameterError(f"--max-iterations (optimiser steps) must be >= 1, got {args.max_iterations}")
+    if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
+        raise ParameterError(f"--duration must be a finite number of s > 0, got {args.duration:g}")
+    if not (math.isfinite(args.sigma_deg) and args.sigma_deg > 0):
+        raise ParameterError(f"--sigma-deg must be a finite number of deg > 0, got {args.sigma_deg:g}")
+    if args.table2:
+        if args.records:
+            raise ParameterError("--table2 fits the paper's Table 2; give no record files with it")
+        for option, given in (("--validate", args.validate), ("--plot", args.plot), ("--channels", args.channels),
+                              ("--duration", args.duration is not None)):
+            if given:
+                raise ParameterError(f"--table2 fits no record: {option} does not apply; drop it"
+                                     + (" (--corr-plot draws the fit's correlations)" if option == "--plot" else ""))
+    else:
+        for option, given in (("--clamp", args.clamp), ("--sigma-deg", args.sigma_deg != TABLE2_SIGMA_DEG)):
+            if given:
+                raise ParameterError(f"{option} is for --table2; a record's clamp and noise come from its metadata "
+                                     "(`clamp`, `noise`)")
+        if not args.records:
+            raise ParameterError("give at least one record (CSV with a .json sidecar), or --table2")
+        if not args.free:
+            raise ParameterError("name the free parameters, e.g. --free L1,cable_damping,joint_stiffness,K,B")
+    outputs = [Output("--out", Path(args.out))] if args.out and args.out != STDOUT else []
+    outputs += [Output(o, Path(v), image=True) for o, v in (("--plot", args.plot), ("--corr-plot", args.corr_plot)) if v]
+    check_outputs(outputs, force=args.force)
+
+
 def run(args) -> int:
     from .._io import atomic_write
 
-    outputs = [o for o in (args.out, args.plot, args.corr_plot) if o]
-    for out in outputs:
-        if Path(out).exists() and not args.force:
-            raise ParameterError(f"{out} exists; pass --force to overwrite it")
-        if not Path(out).parent.exists():
-            raise ParameterError(f"folder {Path(out).parent} does not exist; create it first")
-    if args.plot and args.table2:
-        raise ParameterError("--plot draws records against the model; with --table2 use --corr-plot")
-    if args.validate and args.table2:
-        raise ParameterError("--validate predicts records; --table2 fits no record")
+    _check(args)
     start = _start_values(args.start)
-    progress = None if args.quiet else sys.stderr
+    free = parse_list(args.free, "--free", str, "parameter names")
+    channels = parse_list(args.channels, "--channels", str, "channel names")
+    progress = FitProgress(args)
     enable_compilation_cache()
-    if args.table2:
-        from .._table2 import TABLE2_FREE, fit_table2
+    try:
+        if args.table2:
+            from .._table2 import TABLE2_FREE, fit_table2
 
-        if args.records:
-            raise ParameterError("--table2 fits the paper's Table 2; give no record files with it")
-        free = args.free or ",".join(TABLE2_FREE)
-        result = fit_table2(free=free, clamp=args.clamp or "rigid", start=start, sigma_deg=args.sigma_deg,
-                            max_steps=args.max_steps, progress=progress)
-        fit = None
-    else:
-        from .._identify import experiment, identify
+            result = fit_table2(free=",".join(free or TABLE2_FREE), clamp=args.clamp or "rigid", start=start,
+                                sigma_deg=args.sigma_deg, max_steps=args.max_iterations, progress=progress.stream)
+            fit = None
+        else:
+            from .._identify import experiment, identify
 
-        if not args.records:
-            raise ParameterError("give at least one record (CSV with a .json sidecar), or --table2")
-        if args.clamp:
-            raise ParameterError("--clamp is for --table2; a record's clamp comes from its metadata (`clamp`)")
-        if not args.free:
-            raise ParameterError("name the free parameters, e.g. --free L1,cable_damping,joint_stiffness,K,B")
-        channels = [c.strip() for c in args.channels.split(",")] if args.channels else None
-        exps = [experiment(r, channels=channels, duration=args.duration) for r in args.records]
-        vexps = [experiment(r, channels=channels, duration=args.duration) for r in args.validate or ()]
-        fit = identify(exps, args.free, start=start, max_steps=args.max_steps, validate=vexps, progress=progress)
-        result = fit.result
+            exps = [experiment(r, channels=channels, duration=args.duration) for r in args.records]
+            vexps = [experiment(r, channels=channels, duration=args.duration) for r in args.validate or ()]
+            fit = identify(exps, free, start=start, max_steps=args.max_iterations, validate=vexps,
+                           progress=progress.stream)
+            result = fit.result
+    finally:
+        progress.close()
     from .._io import provenance
 
     result["provenance"] = provenance(args.argv)
-    if args.out:
+    if args.out == STDOUT:
+        print(dumps(result))
+    elif args.out:
         atomic_write(args.out, dumps(result) + "\n", force=args.force)
     if args.plot:
         from .._plot import fit_png
@@ -109,9 +137,9 @@ def run(args) -> int:
 
         atomic_write(args.corr_plot, correlation_png(result), force=args.force)
     quality = _quality_warnings(result)
-    if args.json:
+    if args.json and args.out != STDOUT:
         print(dumps(result))
-    else:
+    elif args.out != STDOUT:
         _print_estimates(result, skip=quality)
         _print_chi2(result)
         if args.table2:
@@ -138,34 +166,89 @@ def run(args) -> int:
     return warn(args, quality)
 
 
+def _add_record_options(ip):
+    ip.add_argument("records", nargs="*", help="record CSV files, each with a FILE.json sidecar (docs/data.md)")
+    ip.add_argument("--free", help="comma-separated free parameters: names of `mtaps params`, NAME@RECORD for "
+                    "one record, bias_<channel>, <angle>_0 for initial angles (default with --table2: its five)")
+    ip.add_argument("--start", action="append", metavar="NAME=VALUE",
+                    help="starting values, in the units of `mtaps params` (deg for angles); repeatable "
+                    "(default: the record's values)")
+    ip.add_argument("--channels", help="comma-separated channels to fit (default: every swing angle and tension present)")
+    ip.add_argument("--duration", type=float, help="fit only each record's first DURATION s (default: all of it)")
+    ip.add_argument("--validate", action="append", metavar="RECORD",
+                    help="a record left out of the fit, predicted with the fitted shared parameters and "
+                    "reported per channel; repeatable (default: none)")
+
+
+def _add_table2_options(ip):
+    ip.add_argument("--table2", action="store_true",
+                    help="fit the paper's Table 2 amplitudes instead of records (default: fit records)")
+    ip.add_argument("--sigma-deg", type=float, default=TABLE2_SIGMA_DEG,
+                    help=f"Table 2: stated uncertainty of each amplitude, deg (default {TABLE2_SIGMA_DEG:g})")
+    ip.add_argument("--clamp", choices=("rigid", "joint"),
+                    help="Table 2: the ASPD-SBP clamp, rigid (Assumption 2) or the elastic joint (default rigid)")
+
+
+def _add_optimiser_options(ip):
+    ip.add_argument("--max-iterations", "--max-steps", dest="max_iterations", type=int, default=50, metavar="N",
+                    help="optimiser (Levenberg-Marquardt) iterations at most in the final stage, iterations "
+                    "(default 50; --max-steps is the former spelling)")
+
+
+def _add_output_options(ip):
+    ip.add_argument("--out", help="write the result, JSON; - prints it on standard output (default: none)")
+    ip.add_argument("--plot", help="write measured against simulated, with residuals, a .png image (default: none)")
+    ip.add_argument("--corr-plot", help="write the estimates' correlation matrix, a .png image (default: none)")
+    ip.add_argument("--json", action="store_true", help="print the result as JSON (default: a text report)")
+    ip.add_argument("--force", action="store_true", help="overwrite existing output files (default: keep them)")
+    add_quiet(ip)
+    add_strict(ip)
+
+
+OPTION_GROUPS = (_add_record_options, _add_table2_options, _add_optimiser_options, _add_output_options)
+"""identify's options, one function per concern: a new option joins its group (or a
+new group joins this tuple) and `_check` checks it with the others."""
+
+
 def add_parser(sub):
-    """identify's options, one group of `add_argument` calls per concern (records,
-    Table 2, optimiser, outputs), so that an option joins its group."""
     ip = sub.add_parser(
         "identify", help="fit parameters to records (or to the paper's Table 2) with error bars",
         description="Fit the free parameters to one or more records (docs/identification.md).",
     )
-    ip.add_argument("records", nargs="*", help="record CSV files, each with a FILE.json sidecar (docs/data.md)")
-    ip.add_argument("--free", help="comma-separated free parameters: names of `mtaps params`, NAME@RECORD for "
-                    "one record, bias_<channel>, <angle>_0 for initial angles")
-    ip.add_argument("--start", action="append", metavar="NAME=VALUE", help="starting values (edge units); repeatable")
-    ip.add_argument("--channels", help="comma-separated channels to fit (default: every swing angle and tension present)")
-    ip.add_argument("--duration", type=float, help="fit only each record's first DURATION s")
-    ip.add_argument("--validate", action="append", metavar="RECORD",
-                    help="a record left out of the fit, predicted with the fitted shared parameters and "
-                    "reported per channel; repeatable")
-    ip.add_argument("--table2", action="store_true", help="fit the paper's Table 2 amplitudes instead of records")
-    ip.add_argument("--sigma-deg", type=float, default=0.1, help="Table 2: stated uncertainty of each amplitude, deg")
-    ip.add_argument("--clamp", choices=("rigid", "joint"),
-                    help="Table 2: the ASPD-SBP clamp, rigid (Assumption 2; default) or the elastic joint")
-    ip.add_argument("--max-steps", type=int, default=50, help="Levenberg-Marquardt steps in the final stage")
-    ip.add_argument("--out", help="write the result (JSON)")
-    ip.add_argument("--plot", help="write measured against simulated, with residuals (PNG)")
-    ip.add_argument("--corr-plot", help="write the estimates' correlation matrix (PNG)")
-    ip.add_argument("--json", action="store_true", help="print the result as JSON")
-    ip.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
-    ip.add_argument("--force", action="store_true", help="overwrite existing output files")
-    add_strict(ip)
+    for group in OPTION_GROUPS:
+        group(ip)
     ip.set_defaults(func=run)
     return ip
 
+
+class FitProgress:
+    """What a fit says while it runs, on stderr: the optimiser's line per iteration, or
+    on a terminal (or `MTAPS_PROGRESS=1`) a progress bar that counts iterations and
+    names the stage and cost; nothing under `--quiet`."""
+
+    def __init__(self, args):
+        self.bar = None
+        self.stream = None if args.quiet else sys.stderr
+        if self.stream is not None:
+            bar = progress_bar(args, None, "fit", unit="iteration")
+            if not bar.disable:
+                self.bar, self.stream = bar, self
+
+    def write(self, text):
+        line = text.strip()
+        if not line:
+            return
+        if line.startswith("stage "):
+            words = line.split()
+            self.bar.set_description(f"mtaps: fit stage {words[1]}")
+            self.bar.set_postfix_str(f"cost {words[5]}")
+            self.bar.update(1)
+        else:
+            self.bar.write(line, file=sys.stderr)
+
+    def flush(self):
+        pass
+
+    def close(self):
+        if self.bar is not None:
+            self.bar.close()

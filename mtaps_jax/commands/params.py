@@ -1,26 +1,36 @@
-"""`mtaps params`: every parameter of a preset with its value and unit."""
+"""`mtaps params`: every parameter of a preset with its value, unit, hard range and
+plausible range."""
 
 from __future__ import annotations
 
-from ._common import add_model_options, build_params, dumps
+from ._common import add_model_options, add_strict, build_params, dumps, plausibility, reference_params, warn
+
 
 def run(args) -> int:
-    from .._params import param_table
+    from .._params import PARAMETERS, hard_range_text, param_table, plausible_range
 
-    table = param_table(build_params(args))
+    params, reference = build_params(args), reference_params(args)
+    table = param_table(params)
+    for name, row in table.items():
+        row["range"] = hard_range_text(name)
+        row["plausible"] = list(plausible_range(name, reference))
     if args.json:
         print(dumps({"schema_version": 1, "preset": args.preset, "parameters": table}))
     else:
+        print(f"{'name':16s} {'value':>14s} {'unit':10s} {'range':8s} {'plausible':>24s}  meaning")
         for name, row in table.items():
-            print(f"{name:16s} {row['value']:14.6g} {row['unit']:10s} {row['doc']}")
-    return 0
-
-
+            lo, hi = row["plausible"]
+            print(f"{name:16s} {row['value']:14.6g} {row['unit']:10s} {row['range']:8s} "
+                  f"{f'[{lo:.4g}, {hi:.4g}]':>24s}  {row['doc']}")
+        print("plausible: outside it a value draws a warning (an error under --strict); "
+              f"{len(PARAMETERS)} parameters, ranges for the {args.preset} preset (docs/reliability.md)")
+    return warn(args, plausibility(params, reference))
 
 
 def add_parser(sub):
-    pp = sub.add_parser("params", help="list every parameter with value and unit")
-    add_model_options(pp, control=False)
-    pp.add_argument("--json", action="store_true")
+    pp = sub.add_parser("params", help="list every parameter with value, unit, hard and plausible range")
+    add_model_options(pp, control=False, sea=False)
+    pp.add_argument("--json", action="store_true", help="print one JSON object (default: a table)")
+    add_strict(pp)
     pp.set_defaults(func=run)
     return pp

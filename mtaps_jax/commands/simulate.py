@@ -10,9 +10,12 @@ from pathlib import Path
 
 from .._params import PARAMETERS, ParameterError
 from ._common import (
-    INITIAL_NAMES, add_model_options, add_validity_options, bent_start_warning, build_params, check_slack_fraction,
-    dumps, enable_compilation_cache, metric_grid, parse_initial_deg, reference_params, warn,
+    INITIAL_NAMES, add_model_options, add_quiet, add_solver_options, add_validity_options, bent_start_warning,
+    build_params, check_conflicts, check_initial, check_slack_fraction, dumps, early_warnings,
+    enable_compilation_cache, metric_grid, parse_initial_deg, plausibility, reference_params, solver_config, status,
+    warn,
 )
+from ._outputs import Output, check_outputs, sidecar
 
 @functools.cache
 def _batch_simulate():
@@ -42,14 +45,14 @@ def _rerun_options(args) -> dict:
         **{g: getattr(args, g) for g in ("K", "B", "Ki", "Ko") if getattr(args, g) is not None},
         "initial_deg": args.initial_deg or "",
         "duration": args.duration, "save_rate": args.save_rate, "metric_rate": args.metric_rate,
-        "rtol": args.rtol, "atol": args.atol, "max_steps": args.max_steps,
+        "solver": args.solver, "rtol": args.rtol, "atol": args.atol, "max_steps": args.max_steps,
         "rigid_clamp": bool(args.rigid_clamp), "paper_safe_force": bool(args.paper_safe_force),
         "slack_fraction": args.slack_fraction,
     }
 
 
 RERUN_KEYS = ("preset", "sea", "control", "set", "K", "B", "Ki", "Ko", "initial_deg", "duration", "save_rate",
-              "metric_rate", "rtol", "atol", "max_steps", "rigid_clamp", "paper_safe_force", "slack_fraction")
+              "metric_rate", "solver", "rtol", "atol", "max_steps", "rigid_clamp", "paper_safe_force", "slack_fraction")
 
 
 _RERUN_FLAGS = {"rigid_clamp": "--rigid-clamp", "paper_safe_force": "--paper-safe-force"}
@@ -94,7 +97,39 @@ def rerun_argv(path) -> tuple[list[str], dict]:
             raise ParameterError(f"--from: {path}: rerun.{key} must be a string or a number, got {value!r}")
         else:
             tokens += [option, str(value)]
-    return tokens, prov.get("software") or {}
+    software = prov.get("software")
+    return tokens, software if isinstance(software, dict) else {}
+
+
+def _named(args) -> set[str]:
+    """The parameter names options give: gains by `--K` etc., and `--set` entries."""
+    names = {g for g in ("K", "B", "Ki", "Ko") if getattr(args, g) is not None}
+    names |= {part.partition("=")[0].strip() for item in args.set or [] for part in item.split(",")}
+    return names | ({"safe_force"} if args.paper_safe_force else set())
+
+
+def _without_overridden(tokens, beside) -> list[str]:
+    """The file's option tokens less the parameters that the options given beside
+    `--from` set again (they win; giving both would be a conflict)."""
+    again, out, i = _named(beside), [], 0
+    while i < len(tokens):
+        option = tokens[i]
+        if option == "--set":
+            name = tokens[i + 1].partition("=")[0].strip()
+            keep = name not in again
+            out += [option, tokens[i + 1]] if keep else []
+            i += 2
+        elif option in ("--K", "--B", "--Ki", "--Ko"):
+            out += [option, tokens[i + 1]] if option[2:] not in again else []
+            i += 2
+        elif option == "--paper-safe-force":
+            set_beside = {part.partition("=")[0].strip() for item in beside.set or [] for part in item.split(",")}
+            out += [option] if "safe_force" not in set_beside else []
+            i += 1
+        else:
+            out.append(option)
+            i += 1
+    return out
 
 
 def run(args) -> int:
@@ -108,16 +143,26 @@ def run(args) -> int:
     from .._simulate import SolverConfig, merge_times, save_times
 
     check_slack_fraction(args.slack_fraction)
-    params = build_params(args)
+    check_conflicts(args, [args.control])
     initial = parse_initial_deg(args.initial_deg)
+    check_initial(initial, args.rigid_clamp)
+    params = build_params(args)
+    reference = reference_params(args)
     y0 = initial_sway_deg(**initial)
     ts = save_times(args.duration, args.save_rate)
-    solver = SolverConfig(rtol=args.rtol, atol=args.atol, max_steps=args.max_steps)
-    for out in (args.csv, args.plot):
-        if out and Path(out).exists() and not args.force:
-            raise ParameterError(f"{out} exists; pass --force to overwrite it")
+    solver = solver_config(args, SolverConfig())
+    outputs = [Output("--csv", Path(args.csv)), Output("--csv (sidecar)", sidecar(args.csv))] if args.csv else []
+    outputs += [Output("--plot", Path(args.plot), image=True)] if args.plot else []
+    check_outputs(outputs, force=args.force)
+    early = plausibility(params, reference)
+    stop = early_warnings(args, early)
+    if stop is not None:
+        return stop
+    args.run_params = (params, reference)
     enable_compilation_cache()
     runs = [params] if args.control == "none" else [params, with_control(params, "none")]
+    status(args, f"compiling and solving {len(runs)} run(s) of {args.duration:g} s ({args.control}"
+           + (" and its uncontrolled reference)" if len(runs) == 2 else ")"))
     batch = jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *runs)
     rate, metric_ts, fastest, notes = metric_grid(args, batch)
     merged, (save_idx, metric_idx) = merge_times(ts, metric_ts)
@@ -131,9 +176,9 @@ def run(args) -> int:
         metrics=pick(metrics, 0), none_metrics=pick(metrics, 1) if len(runs) == 2 else None,
     )
     warnings = bent_start_warning(initial, params.rigid_clamp) + summary["validity"]["warnings"]
-    summary["validity"]["warnings"] = warnings
+    summary["validity"]["warnings"] = early + warnings
     summary["validity"]["notes"] = notes
-    prov = provenance(args.argv, params=params, reference=reference_params(args), rerun=_rerun_options(args))
+    prov = provenance(args.argv, params=params, reference=reference, rerun=_rerun_options(args))
     result = {"schema_version": 1, "preset": args.preset, "sea": args.sea, "control": args.control}
     result.update(
         duration_s=args.duration,
@@ -161,30 +206,31 @@ def run(args) -> int:
         print(dumps(result))
     else:
         _print_summary(result)
-    return warn(args, warnings, notes)
+    return warn(args, warnings, notes, shown=early)
 
 
 def add_parser(sub):
     sp = sub.add_parser("simulate", help="simulate a preset under a sea state and control")
     add_model_options(sp, control=True)
-    sp.add_argument("--duration", type=float, default=120.0, help="s (default 120)")
-    sp.add_argument("--save-rate", type=float, default=20.0, help="Hz (default 20)")
+    sp.add_argument("--duration", type=float, default=120.0, help="simulated time, s (default 120)")
+    sp.add_argument("--save-rate", type=float, default=20.0, help="saved samples per second, Hz (default 20)")
     for g in ("K", "B", "Ki", "Ko"):
-        sp.add_argument(f"--{g}", type=float, help=f"gain {g} ({PARAMETERS[g].unit})")
-    sp.add_argument("--initial-deg", help="theta1=..,psi1=..,theta2=..,psi2=.. (deg)")
-    sp.add_argument("--rigid-clamp", action="store_true", help="clamp the SBP rigidly to the ASPD (no joint)")
-    sp.add_argument("--paper-safe-force", action="store_true", help="cap operators at 280 N, the paper's figure")
-    sp.add_argument("--rtol", type=float, default=1e-6, help="solver's relative tolerance (default 1e-6)")
-    sp.add_argument("--atol", type=float, default=1e-8, help="solver's absolute tolerance (default 1e-8)")
-    sp.add_argument("--max-steps", type=int, default=100_000, help="solver's step limit (default 100000)")
+        sp.add_argument(f"--{g}", type=float, help=f"gain {g}, {PARAMETERS[g].unit} (default: the preset's)")
+    sp.add_argument("--initial-deg", help="theta1=..,psi1=..,theta2=..,psi2=.., deg (default: all 0, at rest)")
+    sp.add_argument("--rigid-clamp", action="store_true",
+                    help="clamp the SBP rigidly to the ASPD, no joint (default: the elastic joint)")
+    sp.add_argument("--paper-safe-force", action="store_true",
+                    help="cap operators at 280 N, the paper's figure (default: 239 N from Table 1)")
+    add_solver_options(sp)
     add_validity_options(sp)
     sp.add_argument("--from", dest="from_file", metavar="RESULT.json",
                     help="rerun the run a result records (a --json summary or a --csv sidecar); "
-                    "options given beside it override the file's")
-    sp.add_argument("--json", action="store_true", help="print one JSON object")
-    sp.add_argument("--csv", help="write the whole trajectory and a metadata sidecar FILE.json")
-    sp.add_argument("--plot", help="write time histories (PNG)")
-    sp.add_argument("--force", action="store_true", help="overwrite existing output files")
+                    "options given beside it override the file's (default: none)")
+    sp.add_argument("--json", action="store_true", help="print one JSON object (default: a text summary)")
+    sp.add_argument("--csv", help="write the whole trajectory and its metadata sidecar FILE.json (default: none)")
+    sp.add_argument("--plot", help="write time histories, a .png image (default: none)")
+    sp.add_argument("--force", action="store_true", help="overwrite existing output files (default: keep them)")
+    add_quiet(sp)
     sp.set_defaults(func=run)
     return sp
 
@@ -197,7 +243,7 @@ def expand_from(argv, args, parse):
     i = next(k for k, a in enumerate(rest) if a == "--from" or a.startswith("--from="))
     del rest[i:i + (1 if "=" in rest[i] else 2)]
     rest.remove("simulate")
-    args = parse(["simulate", *tokens, *rest])
+    args = parse(["simulate", *_without_overridden(tokens, parse(["simulate", *rest])), *rest])
     from .._io import software as running
 
     now = running()
