@@ -70,14 +70,31 @@ RECORDS = {
     "proto_swing": ("none", "calm", dict(theta1=8.0, psi1=4.0, theta2=3.0, psi2=6.0), ()),
 }
 BIASED = ("proto_none_table2", "proto_mtaps_table2", "proto_swing")
+JOINT_TRUTH = {
+    "L1": 1.23,
+    "cable_damping": 0.12,
+    "joint_stiffness": 800.0,
+    "joint_damping": 0.3,
+}
+"""A rig with a lightly damped ASPD-SBP joint: its relative mode at 3.96 Hz with a
+damping ratio of 0.46 % (the model linearised at rest), the cable's pendulum at 0.376
+Hz with 0.06 %: the identification's hard case (docs/identification.md, "Starts")."""
+JOINT_RECORDS = {
+    "proto_joint_swing": ("none", "calm", dict(theta1=8.0, psi1=4.0, theta2=8.0, psi2=4.0), ()),
+    "proto_joint_table2": ("none", "stewart-table2", None, ()),
+}
+JOINT_SEED = SEED + 1
+"""The joint rig's records draw their noise from a seed of their own, so that the
+records above stay as they were."""
 
 
-def make(name, control, sea, initial, extra, duration, rng, bias=None):
-    nominal = dataclasses.replace(mj.preset("prototype", sea, control), smooth=True)
+def make(name, control, sea, initial, extra, duration, rng, bias=None, true_values=None):
+    true_values = TRUTH if true_values is None else true_values
+    nominal = dataclasses.replace(mj.preset("prototype", sea, control), smooth=True, rigid_clamp=False)
     for k, v in NOMINAL.items():
         nominal = mj.set_param(nominal, k, v)
     truth = nominal
-    for k, v in TRUTH.items():
+    for k, v in true_values.items():
         truth = mj.set_param(truth, k, v)
     ts = mj.save_times(duration, RATE_HZ)
     y0 = mj.initial_sway_deg(**(initial or {}))
@@ -115,7 +132,7 @@ def make(name, control, sea, initial, extra, duration, rng, bias=None):
         "control_law": "smooth",
         "clamp": "joint",
         "parameters": table,
-        "truth": {k: {"value": v, "unit": mj.PARAMETERS[k].unit} for k, v in TRUTH.items()},
+        "truth": {k: {"value": v, "unit": mj.PARAMETERS[k].unit} for k, v in true_values.items()},
         "bias_deg": bias or {},
         "sampling_rate_Hz": RATE_HZ,
         "frames": {
@@ -142,8 +159,13 @@ def main(argv=None):
     rng = np.random.default_rng(SEED)
     jobs = [(name, spec, None) for name, spec in RECORDS.items()]
     jobs += [(f"{name}_bias", RECORDS[name], BIAS_DEG) for name in BIASED]
-    for name, (control, sea, initial, extra), bias in jobs:
-        csv, meta = make(name, control, sea, initial, extra, args.duration, rng, bias)
+    jobs = [(*job, rng, None) for job in jobs]
+    joint_rng = np.random.default_rng(JOINT_SEED)
+    jobs += [(name, spec, None, joint_rng, JOINT_TRUTH) for name, spec in JOINT_RECORDS.items()]
+    for name, (control, sea, initial, extra), bias, gen, true_values in jobs:
+        csv, meta = make(name, control, sea, initial, extra, args.duration, gen, bias, true_values)
+        if true_values is JOINT_TRUTH:
+            meta["seed"] = JOINT_SEED
         path = out / f"{name}.csv"
         atomic_write(path, csv, force=args.force)
         atomic_write(path.with_name(path.name + ".json"), json.dumps(meta, indent=2) + "\n", force=args.force)

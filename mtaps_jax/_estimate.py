@@ -29,6 +29,7 @@ import dataclasses
 import math
 import sys
 import time
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -100,17 +101,201 @@ def _same(args):
 
 
 _COMPILED: dict = {}
-"""Jitted residual and Jacobian per problem structure (`least_squares`'s cache_key)."""
+"""Jitted residual and Jacobian per problem structure and number of starts
+(`least_squares`'s cache_key)."""
 
 
 def _print(stream, entry):
     if stream is not None:
+        lanes = f"  [{entry['active']} of {entry['starts']} starts active]" if entry.get("starts", 1) > 1 else ""
         print(
             f"  stage {entry['stage']} step {entry['step']:3d}  cost {entry['cost']:.6g}"
-            f"  lambda {entry['lambda']:.2g}  ({entry['elapsed_s']:.1f} s)",
+            f"  lambda {entry['lambda']:.2g}{lanes}  ({entry['elapsed_s']:.1f} s)",
             file=stream,
             flush=True,
         )
+
+
+class Solution(NamedTuple):
+    """`least_squares`' result: the internal coordinates at the optimum, the residual
+    `fn(u, args)` in them, one history entry per Jacobian of the best start, whether its
+    last stage met its test and in how many steps, the Jacobian and residual at the
+    optimum (of the last stage), and one entry per start (`starts`: its values, the
+    cost after the stages all starts share, and its final cost where it went on)."""
+
+    u: np.ndarray
+    fn: object
+    history: list
+    converged: bool
+    steps: int
+    J: np.ndarray
+    r: np.ndarray
+    starts: list
+
+
+VMAP_STARTS = True
+"""Evaluate a batch of starts with the residual and Jacobian vmapped over them (one
+compiled call per batch size), or with the single start's compiled functions called
+once per start (no compilation beyond the single start's)."""
+
+
+def _compiled(fn, n_lanes, cache_key):
+    """(residual, Jacobian, vmapped): over a batch of `n_lanes` starts when vmapped,
+    else of one start; jitted once per problem structure and batch size
+    (`VMAP_STARTS`)."""
+    vmapped = VMAP_STARTS and n_lanes > 1
+    key = None if cache_key is None else (cache_key, n_lanes if vmapped else 1)
+    compiled = None if key is None else _COMPILED.get(key)
+    if compiled is None:
+        jac = jax.jacfwd(lambda v, args: (fn(v, args),) * 2, has_aux=True)
+        if vmapped:
+            compiled = (jax.jit(jax.vmap(fn, in_axes=(0, None))), jax.jit(jax.vmap(jac, in_axes=(0, None))), True)
+        else:
+            compiled = (jax.jit(fn), jax.jit(jac), False)
+        if key is not None:
+            _COMPILED[key] = compiled
+    return compiled
+
+
+class _Lanes:
+    """Levenberg-Marquardt on a batch of starts: per start its point (`u`, (S, n)).
+    Residuals and Jacobians of the starts that need them come from one vmapped call
+    (every start rides along) or from one call per start (`VMAP_STARTS`)."""
+
+    def __init__(self, u, compiled, coarse):
+        self.u = np.array(u, dtype=float)
+        self.res, self.jac, self.vmapped = compiled
+        self.coarse = coarse
+
+    def residuals(self, U, args, which):
+        """(S, m) residuals at the points U (S, n), computed for the starts `which`
+        (bool (S,)); the others' rows are NaN unless the batch computed them anyway."""
+        if self.vmapped:
+            return np.array(self.res(jnp.asarray(U), args))
+        idx = np.flatnonzero(which)
+        out = [self.res(jnp.asarray(U[s]), args) for s in idx]  # dispatched before any is gathered
+        r = None
+        for s, x in zip(idx, out):
+            x = np.asarray(x)
+            if r is None:
+                r = np.full((U.shape[0], x.size), np.nan)
+            r[s] = x
+        return r
+
+    def jacobians(self, U, args, which):
+        """((S, m, n) Jacobians, (S, m) residuals) at U for the starts `which`."""
+        if self.vmapped:
+            J, r = self.jac(jnp.asarray(U), args)
+            return np.array(J), np.array(r)
+        idx = np.flatnonzero(which)
+        out = [self.jac(jnp.asarray(U[s]), args) for s in idx]
+        J = r = None
+        for s, (Js, rs) in zip(idx, out):
+            Js, rs = np.asarray(Js), np.asarray(rs)
+            if J is None:
+                J, r = np.full((U.shape[0],) + Js.shape, np.nan), np.full((U.shape[0], rs.size), np.nan)
+            J[s], r[s] = Js, rs
+        return J, r
+
+    def linearise(self, args):
+        """Jacobians and residuals of every start at `args` (coarse Jacobians; residuals
+        at full accuracy when `coarse` changes the args)."""
+        every = np.ones(self.u.shape[0], dtype=bool)
+        J, r = self.jacobians(self.u, self.coarse(args), every)
+        if self.coarse is not _same:
+            r = self.residuals(self.u, args, every)
+        return J, r
+
+
+def _lm_stage(lanes: _Lanes, args, budget, tol, xtol, log, report, stage):
+    """One stage of Levenberg-Marquardt (Marquardt's scaling, Nielsen's damping) for
+    every start of `lanes` at once; `log(stage, lane, step, cost, lambda)` records each
+    Jacobian, `report(stage, steps, cost, lambda, active)` each batched trial. Returns
+    (converged, steps, J, r, cost, lambda) per start;
+    a start whose solve fails at the stage's beginning gets an infinite cost and stays
+    where it is."""
+    S = lanes.u.shape[0]
+    J, r = lanes.linearise(args)
+    finite = np.all(np.isfinite(r), axis=1)
+    r0 = np.where(finite[:, None], r, 0.0)
+    cost = np.where(finite, np.einsum("sm,sm->s", r0, r0), np.inf)
+    lam, nu = np.full(S, 1e-3), np.full(S, 2.0)
+    active = finite.copy()
+    converged = np.zeros(S, dtype=bool)
+    steps = np.zeros(S, dtype=int)
+    delta = np.zeros_like(lanes.u)
+    tries = np.zeros(S, dtype=int)
+    for s in np.flatnonzero(active):
+        log(stage, s, 0, cost[s], lam[s])
+    while active.any():
+        report(stage, steps, cost, lam, active)
+        # a trial point for every active start
+        for s in np.flatnonzero(active):
+            g = J[s].T @ r[s]
+            H = J[s].T @ J[s]
+            D = np.maximum(np.diag(H), 1e-12 * max(float(np.max(np.diag(H))), 1e-300))
+            delta[s] = np.clip(-np.linalg.lstsq(H + lam[s] * np.diag(D), g, rcond=None)[0], -MAX_STEP, MAX_STEP)
+        trial = np.where(active[:, None], lanes.u + delta, lanes.u)
+        r_new = lanes.residuals(trial, args, active)
+        accepted = np.zeros(S, dtype=bool)
+        for s in np.flatnonzero(active):
+            ok = np.all(np.isfinite(r_new[s]))
+            cost_new = float(r_new[s] @ r_new[s]) if ok else np.inf
+            predicted = cost[s] - float(np.sum((r[s] + J[s] @ delta[s]) ** 2))
+            rho = (cost[s] - cost_new) / predicted if predicted > 0 else -1.0
+            if np.isfinite(cost_new) and rho > 1e-4:
+                accepted[s] = True
+                lam[s] *= max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3)
+                nu[s] = 2.0
+                tries[s] = 0
+            else:
+                lam[s] *= nu[s]
+                nu[s] *= 2.0
+                tries[s] += 1
+                if tries[s] >= 30:  # no direction lowers the cost: a minimum to round-off
+                    converged[s] = True
+                    active[s] = False
+                    steps[s] += 1
+        if not accepted.any():
+            continue
+        old_cost = cost.copy()
+        lanes.u = np.where(accepted[:, None], lanes.u + delta, lanes.u)
+        J_new, r_lin = lanes.jacobians(lanes.u, lanes.coarse(args), accepted)
+        for s in np.flatnonzero(accepted):
+            J[s] = J_new[s]
+            r[s] = r_new[s] if lanes.coarse is not _same else r_lin[s]
+            cost[s] = float(r[s] @ r[s])
+            steps[s] += 1
+            improvement = old_cost[s] - cost[s]
+            small = np.all(np.abs(delta[s]) <= xtol * (np.abs(lanes.u[s]) + xtol))
+            if improvement <= tol * cost[s] or small:
+                converged[s] = True
+                active[s] = False
+            elif steps[s] >= budget:
+                active[s] = False
+            log(stage, s, int(steps[s]), cost[s], lam[s])
+    return converged, steps, J, r, cost, lam
+
+
+SAME_POINT = 1e-2
+"""Two starts have reached the same point when no internal coordinate differs by more
+than this (1 % of a log-scaled parameter, a hundredth of a signed one's scale)."""
+
+
+def _distinct_best(u, cost, keep) -> np.ndarray:
+    """Indices of up to `keep` starts of lowest cost that are at distinct points
+    (`SAME_POINT`): continuing two starts that the shared stages brought to one point
+    would only repeat the work."""
+    order = np.argsort(np.where(np.isfinite(cost), cost, np.inf), kind="stable")
+    chosen = []
+    for s in order:
+        if not np.isfinite(cost[s]) and chosen:
+            break
+        if all(np.max(np.abs(u[s] - u[c])) > SAME_POINT for c in chosen):
+            chosen.append(int(s))
+        if len(chosen) == keep:
+            break
+    return np.asarray(chosen)
 
 
 def least_squares(
@@ -126,9 +311,13 @@ def least_squares(
     cache_key=None,
     coarse=None,
     progress=sys.stderr,
-):
+    starts=None,
+    shared_stages: int = 0,
+    keep: int = 1,
+) -> Solution:
     """Minimise |residual(values, args)|^2 over the free parameters by
-    Levenberg-Marquardt with Marquardt's diagonal scaling and Nielsen's damping update.
+    Levenberg-Marquardt with Marquardt's diagonal scaling and Nielsen's damping update,
+    from one start or from many at once.
 
     `residual(values, args)` takes a (n,) array of values in edge units (in the order
     of `free`) and returns the weighted residual (m,). `stages` is a list of `args`
@@ -138,98 +327,89 @@ def least_squares(
     (`stage_ftol` before the last stage), when the step is below `xtol` in every
     internal coordinate, or after `max_steps` (`stage_steps`) Jacobians.
 
+    `starts` (S, n), values in edge units, gives S starting points (default: one, the
+    `free` parameters' own starts). All S go through the first `shared_stages` stages
+    together, their residuals and Jacobians evaluated in one batched (vmapped) call;
+    the `keep` of lowest cost at distinct points (`SAME_POINT`) then go on through
+    the remaining stages, again as one batch, and the lowest final cost wins (`shared_stages=0`: every start goes
+    through every stage). A start whose solve fails at a stage's
+    beginning drops out (infinite cost); if every start fails, FloatingPointError.
+
     The Jacobian (forward mode, `jax.jacfwd`: one tangent per free parameter through
     the solve) is evaluated only at accepted points; a trial point costs one residual
     evaluation, and a trial whose solve fails (NaN residual) is rejected like one that
-    raises the cost. Both functions compile once for all stages, and once per
-    process for all calls with the same hashable `cache_key`, which must determine
-    `residual` and `free` (the data travel in `args`). `coarse(args)`, if given,
-    gives the args for the Jacobians of the iterations (e.g. looser solver
+    raises the cost. Both functions compile once per batch size for all stages, and
+    once per process for all calls with the same hashable `cache_key`, which must
+    determine `residual` and `free` (the data travel in `args`). `coarse(args)`, if
+    given, gives the args for the Jacobians of the iterations (e.g. looser solver
     tolerances: a Gauss-Newton direction needs ~1e-3 accuracy); the costs, and the
     Jacobian at the optimum, use `args` themselves.
-
-    **Returns:** `(u_opt, fn, history, converged, steps, J, r)`: the internal
-    coordinates, the residual `fn(u, args)` in them, one history entry per
-    Jacobian, whether the last stage met its test, its number of steps, and the
-    Jacobian and residual at the optimum (of the last stage).
     """
-    u = np.asarray([f.to_internal(f.start) for f in free], dtype=float)
     coarse = coarse or _same
+    if starts is None:
+        starts = np.asarray([[f.start for f in free]], dtype=float)
+    starts = np.atleast_2d(np.asarray(starts, dtype=float))
+    if starts.shape[1] != len(free):
+        raise ValueError(f"starts has {starts.shape[1]} columns for {len(free)} free parameters")
+    u0 = np.array([[f.to_internal(v) for f, v in zip(free, row)] for row in starts])
+    shared_stages = min(shared_stages, len(stages) - 1) if starts.shape[0] > 1 else 0
+    keep = max(1, min(keep, starts.shape[0]))
 
     def fn(u, args):
         values = jnp.stack([f.from_internal(u[i]) for i, f in enumerate(free)])
         return residual(values, args)
 
-    compiled = None if cache_key is None else _COMPILED.get(cache_key)
-    if compiled is None:
-        compiled = (
-            jax.jit(fn),
-            jax.jit(lambda u, args: jax.jacfwd(lambda v: (fn(v, args),) * 2, has_aux=True)(u)),
-        )
-        if cache_key is not None:
-            _COMPILED[cache_key] = compiled
-    res_jit, jac_jit = compiled
-    history, t0 = [], time.perf_counter()
+    t0 = time.perf_counter()
+    histories = [[] for _ in range(u0.shape[0])]
+    lane_ids = np.arange(u0.shape[0])  # which start each lane of the batch carries
+    lanes = None
 
-    def log(stage, step, cost, lam):
-        entry = {"stage": stage, "step": step, "cost": cost, "lambda": lam,
-                 "values": [float(f.from_internal(ui)) for f, ui in zip(free, u)],
+    def log(stage, s, step, cost, lam):
+        entry = {"stage": stage, "step": step, "cost": float(cost), "lambda": float(lam),
+                 "values": [float(f.from_internal(ui)) for f, ui in zip(free, lanes.u[s])],
                  "elapsed_s": round(time.perf_counter() - t0, 3)}
-        history.append(entry)
-        _print(progress, entry)
+        histories[int(lane_ids[s])].append(entry)
 
-    converged, steps = False, 0
-    J = r = None
+    def report(stage, steps, cost, lam, active):
+        b = int(np.argmin(cost))
+        _print(progress, {"stage": stage, "step": int(steps[b]), "cost": float(cost[b]), "lambda": float(lam[b]),
+                          "elapsed_s": time.perf_counter() - t0, "active": int(active.sum()), "starts": len(cost)})
+
+    table = [{"values": [float(v) for v in row], "shared_cost": None, "final_cost": None} for row in starts]
+    lanes = _Lanes(u0, _compiled(fn, u0.shape[0], cache_key), coarse)
+    converged = steps = cost = J = r = None
     for k, args in enumerate(stages):
+        if k == shared_stages and k > 0 and lanes.u.shape[0] > 1:
+            order = _distinct_best(lanes.u, cost, keep)
+            for s, c in zip(lane_ids, cost):
+                table[int(s)]["shared_cost"] = float(c) if np.isfinite(c) else None
+            lane_ids = lane_ids[order]
+            lanes = _Lanes(lanes.u[order], _compiled(fn, len(order), cache_key), coarse)
         last = k == len(stages) - 1
         budget, tol = (max_steps, ftol) if last else (stage_steps, stage_ftol)
-        lam, nu = 1e-3, 2.0
-        J, r = (np.asarray(x) for x in jac_jit(jnp.asarray(u), coarse(args)))
-        if coarse is not _same:
-            r = np.asarray(res_jit(jnp.asarray(u), args))
-        if not np.all(np.isfinite(r)):
+        converged, steps, J, r, cost, lam = _lm_stage(lanes, args, budget, tol, xtol, log, report, k)
+        if not np.any(np.isfinite(cost)):
             raise FloatingPointError(
                 "the model fails to solve at the starting point; start closer to plausible values"
             )
-        cost = float(r @ r)
-        converged = False
-        for step in range(budget):
-            log(k, step, cost, lam)
-            g = J.T @ r
-            H = J.T @ J
-            D = np.maximum(np.diag(H), 1e-12 * max(float(np.max(np.diag(H))), 1e-300))
-            accepted = False
-            for _ in range(30):  # raise the damping until a step lowers the cost
-                delta = -np.linalg.lstsq(H + lam * np.diag(D), g, rcond=None)[0]
-                delta = np.clip(delta, -MAX_STEP, MAX_STEP)
-                r_new = np.asarray(res_jit(jnp.asarray(u + delta), args))
-                cost_new = float(r_new @ r_new) if np.all(np.isfinite(r_new)) else np.inf
-                predicted = cost - float(np.sum((r + J @ delta) ** 2))
-                rho = (cost - cost_new) / predicted if predicted > 0 else -1.0
-                if np.isfinite(cost_new) and rho > 1e-4:
-                    accepted = True
-                    lam *= max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3)
-                    nu = 2.0
-                    break
-                lam *= nu
-                nu *= 2.0
-            if not accepted:
-                converged = True  # no direction lowers the cost: a minimum to round-off
-                break
-            u = u + delta
-            J, r = (np.asarray(x) for x in jac_jit(jnp.asarray(u), coarse(args)))
-            if coarse is not _same:
-                r = r_new
-            improvement = cost - cost_new
-            cost = float(r @ r)
-            if improvement <= tol * cost or np.all(np.abs(delta) <= xtol * (np.abs(u) + xtol)):
-                converged = True
-                break
-        steps = step + 1
+    for s, c in zip(lane_ids, cost):
+        table[int(s)]["final_cost"] = float(c) if np.isfinite(c) else None
+        if shared_stages == 0:
+            table[int(s)]["shared_cost"] = None
+    b = int(np.argmin(cost))
+    u = lanes.u[b]
+    J, r = J[b], r[b]
     if coarse is not _same:  # the covariance needs the Jacobian at full accuracy
-        J, r = (np.asarray(x) for x in jac_jit(jnp.asarray(u), stages[-1]))
-    log(len(stages) - 1, steps, cost, lam)
-    return u, fn, history, converged, steps, J, r
+        which = np.arange(lanes.u.shape[0]) == b
+        Jb, rb = lanes.jacobians(lanes.u, stages[-1], which)
+        J, r = Jb[b], rb[b]
+    best = int(lane_ids[b])
+    entry = {"stage": len(stages) - 1, "step": int(steps[b]), "cost": float(cost[b]), "lambda": float(lam[b]),
+             "values": [float(f.from_internal(ui)) for f, ui in zip(free, u)],
+             "elapsed_s": round(time.perf_counter() - t0, 3)}
+    histories[best].append(entry)
+    table[best]["best"] = True
+    return Solution(u, fn, histories[best], bool(converged[b]), int(steps[b]), J, r, table)
 
 
 def uncertainty(J, r, u_opt, free: list[FreeParameter], *, fixed_sigma: bool = False):

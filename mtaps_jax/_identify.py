@@ -33,6 +33,8 @@ from ._quality import MAX_RMS_SIGMA, assess, channel_fit
 from ._params import LINE_NAMES, PARAMETERS, ParameterError, Params, check_params, set_param
 from ._records import SWING, UNITS, Record, read_record
 from ._simulate import SolverConfig, simulate
+from ._starts import SENSITIVITY as _SENSITIVITY
+from ._starts import excitation_frequencies, initial_samples, initial_state, merge_peaks, spectral_peaks
 
 SCHEMA_VERSION = 2
 """2: `residual_variance` is the reduced chi-square cost / dof for every fit (in 1 it
@@ -58,8 +60,33 @@ direction needs the Jacobian to ~1e-3, and these take a third of the steps of th
 fit's own tolerances. Costs, and the Jacobian at the optimum (the covariance), use
 `FIT_SOLVER`'s."""
 HORIZONS_S = (2.5, 5.0, 10.0, 20.0, 40.0)
-"""Windows of the growing-horizon continuation (s): each doubles the last, so that
-the phase error a stage inherits stays a fraction of a swing period."""
+"""Fixed windows of the growing-horizon continuation (s), as `horizons=HORIZONS_S`
+gives them; by default the windows come from the model (`model_horizons`)."""
+FIRST_WINDOW_PERIODS = 2.0
+"""The first window spans two periods of the fastest mode (the linearised model's at
+the start, or the records' fastest spectral peak, whichever is faster): a start 30 %
+off that mode's frequency slips 0.6 of a period over it, inside the basin of the
+right minimum; each later window doubles the last."""
+MIN_WINDOW_SAMPLES = 20
+"""No window shorter than 20 samples of the records."""
+SHARED_PERIODS = 2.0
+"""The multi-start's starts share the windows up to two periods of the slowest mode
+(the cable's pendulum): by then a start in a wrong valley has shown its misfit."""
+DEFAULT_STARTS = 6
+"""Starts of the multi-start (`starts`): the data's, the user's and a seeded scatter;
+six keep the README's example within 1.5 x the single start's time
+(docs/identification.md)."""
+KEEP_STARTS = 2
+"""Starts that go on from the shared windows to the full records."""
+SCATTER_LOG = math.log(1.5)
+"""Standard deviation of the scatter of a positive parameter about its start (log):
+a factor of 1.5."""
+SCATTER_SCALES = 1.0
+"""The scatter of a signed parameter, in its internal scales (1 deg for an angle)."""
+SCATTER_SEED = 0
+DEFAULT_SPAN = 10.0
+"""Where a parameter has no plausible range, the scatter and the spectral search stay
+within a factor of 10 of its start (10 internal scales for a signed one)."""
 PARAM_SCALES = {"m": 0.1, "deg": 1.0, "N": 1.0}
 """Scale of a signed parameter's internal coordinate (value / scale), by unit."""
 SINGLE_CENTRE = {"roll_axis_z": 0.0, "pitch_axis_z": 0.0}
@@ -89,6 +116,10 @@ class Experiment:
     sigma_source: tuple[str, ...]
     frames: tuple[str, ...]  # per channel: "crane" or "earth"
     warnings: tuple[str, ...] = ()  # about the record's metadata, once per record
+    peaks: tuple = ()  # `_starts.Peak`s of the swing channels, strongest first
+    initial: dict = dataclasses.field(default_factory=dict)
+    """How y0 was set: `source` per angle (metadata, rate columns, first samples) and,
+    for the first samples, the estimate's standard errors (rad, rad/s)."""
 
     @property
     def units(self) -> tuple[str, ...]:
@@ -225,13 +256,22 @@ def experiment(
             sigma.append(estimate_noise(rec[c]))
             source.append("estimated")
     sigma = np.maximum(np.asarray(sigma), NOISE_FLOOR)
+    peaks, initial = _record_peaks(rec), {}
     y0 = np.zeros(8)
     init = meta.get("initial_state_deg")
+    fastest = max((p.frequency_hz for p in peaks), default=0.0)
+    n0 = initial_samples(float(np.median(np.diff(rec.time))), fastest)
     for i, a in enumerate(SWING):
         if isinstance(init, dict) and a in init:
             y0[i] = math.radians(float(init[a]))
+            initial[a] = {"source": "metadata"}
         elif a in rec.channels:
-            y0[i] = rec[a][0]
+            angle, rate, angle_se, rate_se = initial_state(rec.time[:n0], rec[a][:n0])
+            y0[i] = angle
+            if f"{a}_dot" not in rec.channels:
+                y0[4 + i] = rate
+            initial[a] = {"source": f"first {n0} samples", "angle_se_deg": math.degrees(angle_se),
+                          "rate_deg_s": math.degrees(y0[4 + i]), "rate_se_deg_s": math.degrees(rate_se)}
         if f"{a}_dot" in rec.channels:
             y0[4 + i] = rec[f"{a}_dot"][0]
     frames = tuple(_frame(meta, c) if c in SWING else "crane" for c in channels)
@@ -247,7 +287,23 @@ def experiment(
         sigma_source=tuple(source),
         frames=frames,
         warnings=tuple(warnings),
+        peaks=tuple(peaks),
+        initial=initial,
     )
+
+
+def _record_peaks(rec: Record):
+    """The free-response peaks of a record's swing angles and of the joint's bend
+    (theta2 - theta1, psi2 - psi1) (`_starts.spectral_peaks`), with the platform's own
+    frequencies excluded, one per mode (`merge_peaks`), strongest first."""
+    platform = np.stack([rec[c] for c in ("roll", "pitch", "heave") if c in rec.channels], axis=1)
+    excitation = excitation_frequencies(rec.time, platform)
+    series = {a: rec[a] for a in rec.swing}
+    for a, b in (("theta1", "theta2"), ("psi1", "psi2")):
+        if a in series and b in series:  # the relative motion: the joint's mode, without the swing's
+            series[f"{b}-{a}"] = rec[b] - rec[a]
+    peaks = [p for c, y in series.items() for p in spectral_peaks(rec.time, y, excitation=excitation, channel=c)]
+    return merge_peaks(peaks)
 
 
 # --- free parameters ---
@@ -552,6 +608,234 @@ def _validate(experiments, values, free, targets, solver):
             )
     return predicted, report, warnings
 
+# --- starts and windows ---
+
+
+def _bounds(f: FreeParameter, target: _Target, params: Params) -> tuple[float, float]:
+    """Edge-unit bounds within which starts are drawn: the parameter's plausible range
+    where the parameters define one (`_params.plausible_range`), else `DEFAULT_SPAN`
+    about its start."""
+    from . import _params
+
+    rng = getattr(_params, "plausible_range", None)
+    if target.kind == "param" and rng is not None:
+        try:
+            lo, hi = rng(target.key, params)
+            lo, hi = PARAMETERS[target.key].to_edge(lo), PARAMETERS[target.key].to_edge(hi)
+            if f.transform == "log":
+                lo = max(lo, f.start / 1e3, 1e-300)
+            if lo < hi:
+                return float(lo), float(hi)
+        except (KeyError, ParameterError, TypeError):
+            pass
+    if f.transform == "log":
+        return f.start / DEFAULT_SPAN, f.start * DEFAULT_SPAN
+    return f.start - DEFAULT_SPAN * f.scale, f.start + DEFAULT_SPAN * f.scale
+
+
+def _data_start(exps, fparams, targets, explicit):
+    """The start the records suggest: the shared positive parameters that move the
+    model's modes, from the spectral peaks (`_starts.spectral_start`), and each
+    record's initial state (already in its y0). Returns (report, values in edge units
+    for every free parameter)."""
+    from ._starts import spectral_start
+
+    values = np.array([f.start for f in fparams], dtype=float)
+    idx = [j for j, (f, t) in enumerate(zip(fparams, targets))
+           if t.kind == "param" and t.record is None and f.transform == "log"]
+    names = [targets[j].key for j in idx]
+    to_si = [fparams[j].to_si for j in idx]
+    bases = [_apply_shared(e, values, fparams, targets)[0] for e in exps]
+    bounds = [tuple(b * s for b in _bounds(fparams[j], targets[j], bases[0])) for j, s in zip(idx, to_si)]
+    peaks = [list(e.peaks) for e in exps]
+    found = spectral_start(bases, peaks, names, [values[j] * s for j, s in zip(idx, to_si)], bounds)
+    mapped = {}
+    for j, s, nm in zip(idx, to_si, names):
+        if nm in found["names"]:
+            v = found["values"][names.index(nm)] / s
+            mapped[fparams[j].name] = {"value": v, "unit": fparams[j].unit, "used": fparams[j].name not in explicit}
+            values[j] = v
+    report = {
+        "peaks_hz": {e.name: [{"hz": round(p.frequency_hz, 5), "channel": p.channel, "snr": float(f"{p.snr:.3g}")}
+                              for p in e.peaks] for e in exps},
+        "parameters": mapped,
+        "sensitivity": found["sensitivity"],
+        "match_cost": {"start": found["cost_start"], "found": found["cost"]},
+        "initial_state": {e.name: e.initial for e in exps},
+        "note": "parameters whose d log f / d log p exceeds "
+                f"{_SENSITIVITY} are set from the peaks through the linearised model; an explicit start wins",
+    }
+    return report, values
+
+
+def _mode_range(exps, values, fparams, targets) -> tuple[float, float]:
+    """Hz, the fastest and slowest oscillating modes of the records at the start: the
+    linearised model's (each record's parameters with the start's values) and the
+    records' spectral peaks."""
+    from ._starts import mode_range
+
+    fast, slow = mode_range([_apply_shared(e, values, fparams, targets)[0] for e in exps])
+    slow = slow if slow > 0 else math.inf
+    for e in exps:
+        for pk in e.peaks:
+            fast, slow = max(fast, pk.frequency_hz), min(slow, pk.frequency_hz)
+    return fast, (slow if math.isfinite(slow) else 0.0)
+
+
+def model_horizons(fastest_hz: float, longest_s: float, dt: float) -> list[float]:
+    """Windows (s) of the continuation: `FIRST_WINDOW_PERIODS` of the fastest mode (at
+    least `MIN_WINDOW_SAMPLES` samples), doubling while shorter than the records."""
+    if not fastest_hz > 0:
+        return [h for h in HORIZONS_S if h < longest_s]
+    h = max(FIRST_WINDOW_PERIODS / fastest_hz, MIN_WINDOW_SAMPLES * dt)
+    out = []
+    while h < longest_s:
+        out.append(h)
+        h *= 2.0
+    return out
+
+
+def _start_points(exps, fparams, targets, data_values, n, seed):
+    """(n, k) edge-unit starting points and their kinds: the start, the data's start
+    and the given one where they differ, then a seeded scatter about the first two
+    within each parameter's bounds (`SCATTER_LOG`, `SCATTER_SCALES`)."""
+    from ._starts import scatter
+
+    first = np.array([f.start for f in fparams], dtype=float)
+    pts, kinds = [first], ["start"]
+    candidates = []
+    if data_values is not None:
+        candidates.append((np.asarray(data_values, dtype=float), "data"))
+    given = np.array([f.start for f in _parse_free([f.name for f in fparams], exps, None)[0]], dtype=float)
+    candidates.append((given, "record"))
+    for c, kind in candidates:
+        if len(pts) < n and not any(np.allclose(c, p, rtol=1e-9, atol=0) for p in pts):
+            pts.append(c)
+            kinds.append(kind)
+    if len(pts) < n:
+        base = exps[0].params
+        bounds = [_bounds(f, t, base) for f, t in zip(fparams, targets)]
+        ib = [(f.to_internal(lo), f.to_internal(hi)) for f, (lo, hi) in zip(fparams, bounds)]
+        spreads = [SCATTER_LOG if f.transform == "log" else SCATTER_SCALES for f in fparams]
+        rng = np.random.default_rng(seed)
+        centres = pts[:2]
+        need = n - len(pts)
+        for i in range(need):
+            c = centres[i % len(centres)]
+            u = scatter(rng, [f.to_internal(v) for f, v in zip(fparams, c)], spreads, ib, 1)[0]
+            pts.append(np.array([float(f.from_internal(x)) for f, x in zip(fparams, u)]))
+            kinds.append("scatter")
+    return np.stack(pts[:n]), kinds[:n]
+
+
+MINIMUM_TOLERANCE = 1e-3
+"""Two starts reach the same minimum when their final costs agree to 0.1 %."""
+
+
+def _starts_summary(table, fparams, best_cost):
+    """The multi-start's table for the result: every start's values, its cost after
+    the shared windows and its final cost where it went on, and how many of those
+    that went on reached the best cost."""
+    rows = []
+    for entry in table:
+        rows.append({"kind": entry.get("kind"),
+                     "values": {f.name: v for f, v in zip(fparams, entry["values"])},
+                     "shared_cost": entry["shared_cost"], "final_cost": entry["final_cost"],
+                     "best": bool(entry.get("best", False))})
+    finals = [r["final_cost"] for r in rows if r["final_cost"] is not None]
+    same = sum(1 for c in finals if abs(c - best_cost) <= MINIMUM_TOLERANCE * max(best_cost, 1e-300))
+    return {"count": len(rows), "kept": len(finals), "reached_best": same, "table": rows}
+
+
+# --- profile likelihood ---
+
+PROFILE_MULTIPLES = (1.0, 2.0, 3.0, 4.5, 7.0, 10.0)
+"""Steps of a profile from the estimate, in Gauss-Newton standard errors (internal
+coordinate) each way; a side that has not crossed the 95 % level by the last is
+unbounded there (within 10 standard errors)."""
+PROFILE_STEP_NO_SE = 0.25
+"""The profile's unit step (internal coordinate) for a parameter without a
+Gauss-Newton standard error."""
+PROFILE_ITERATIONS = 20
+"""Levenberg-Marquardt iterations of each profile point's refit."""
+
+
+def profile_likelihood(residual, fparams, stage, u_opt, cost_opt, s2, name, se_internal, *, key, coarse,
+                       progress=None):
+    """The profile of the cost over free parameter `name`: at each value (a ladder
+    of `PROFILE_MULTIPLES` standard errors each way from the estimate) the other free
+    parameters are fitted again from the neighbouring point's optimum, on the full
+    records. The rise of the cost over the optimum, divided by the residual variance
+    `s2`, is a chi-square with one degree of freedom; the 95 % interval is where it
+    stays below 3.84 (`_table2.PROFILE_DELTA_95`), interpolated in its square root
+    (linear in the parameter where the profile is quadratic). A side that never
+    crosses is unbounded (null), as is a side whose refits fail. `se_internal`: the
+    parameter's Gauss-Newton standard error in its internal coordinate (None where it
+    has none), the ladder's unit."""
+    from scipy import stats
+
+    names = [f.name for f in fparams]
+    if name not in names or len(fparams) < 2:
+        raise ParameterError(f"profile {name!r}: give a free parameter of a fit with two or more")
+    j = names.index(name)
+    f = fparams[j]
+    others = [g for i, g in enumerate(fparams) if i != j]
+    level = float(stats.chi2.ppf(0.95, 1))
+
+    def res_p(values, st):
+        full = jnp.concatenate([values[:j], jnp.reshape(st[3], (1,)), values[j:]])
+        return residual(full, st[:3])
+
+    h = se_internal if se_internal is not None and se_internal > 0 else PROFILE_STEP_NO_SE
+    points = [(0.0, float(f.from_internal(u_opt[j])), 0.0, True)]
+    bounds = []
+    for side in (-1.0, 1.0):
+        rest = [float(g.from_internal(u_opt[i])) for i, g in enumerate(fparams) if i != j]
+        crossed = None
+        prev_k, prev_d = 0.0, 0.0
+        for k in PROFILE_MULTIPLES:
+            uj = u_opt[j] + side * k * h
+            value = float(f.from_internal(uj))
+            starts = [dataclasses.replace(g, start=v) for g, v in zip(others, rest)]
+            st = (stage[0], stage[1], stage[2], jnp.asarray(value))
+            try:
+                sol = least_squares(res_p, starts, [st], max_steps=PROFILE_ITERATIONS,
+                                    cache_key=None if key is None else (key, "profile", j),
+                                    coarse=lambda s: (s[0], s[1], coarse, s[3]), progress=None)
+                cost = float(sol.r @ sol.r)
+                ok = bool(np.all(np.isfinite(sol.r)))
+            except FloatingPointError:
+                cost, ok = math.nan, False
+            d = (cost - cost_opt) / s2 if ok else math.nan
+            points.append((side * k, value, d, ok))
+            if progress is not None:
+                print(f"  profile {name} = {value:.5g} {f.unit}: delta chi-square "
+                      + ("failed" if not ok else f"{d:.3g}"), file=progress, flush=True)
+            if not ok:
+                break
+            rest = [float(g.from_internal(x)) for g, x in zip(others, sol.u)]
+            if d >= level:
+                a, b = math.sqrt(max(prev_d, 0.0)), math.sqrt(d)
+                kk = prev_k + (k - prev_k) * (math.sqrt(level) - a) / (b - a) if b > a else k
+                crossed = float(f.from_internal(u_opt[j] + side * kk * h))
+                break
+            prev_k, prev_d = k, d
+        bounds.append(crossed)
+    points.sort()
+    return {
+        "parameter": name,
+        "unit": f.unit,
+        "values": [p[1] for p in points],
+        "delta_chi2": [None if not math.isfinite(p[2]) else round(p[2], 4) for p in points],
+        "refit_ok": [p[3] for p in points],
+        "ci95": bounds,
+        "level": round(level, 4),
+        "step_internal": h,
+        "note": "delta_chi2 = (cost - optimum) / residual variance, the other free parameters refitted; "
+                "a null bound is unbounded within the ladder (or a refit failed)",
+    }
+
+
 
 @dataclasses.dataclass(frozen=True)
 class Fit:
@@ -579,9 +863,13 @@ def identify(
     channels=None,
     duration: float | None = None,
     max_steps: int = 50,
-    horizons=HORIZONS_S,
+    horizons=None,
     solver: SolverConfig = FIT_SOLVER,
     validate=(),
+    starts: int = DEFAULT_STARTS,
+    start_from_data: bool = True,
+    seed: int = SCATTER_SEED,
+    profile=(),
     progress=sys.stderr,
 ) -> "Fit":
     """Fit the free parameters to one or more records.
@@ -598,11 +886,26 @@ def identify(
     - `max_steps`: Levenberg-Marquardt steps at most (in the final stage).
     - `horizons`: the continuation's windows (s from each record's start): the fit
       first matches the records' first seconds, then ever longer spans, each stage
-      from the last one's optimum, before the full records (`HORIZONS_S`). A swing
-      record is a poor least-squares landscape over its full length: 30 % off in
-      the cable length puts a free swing whole cycles out of phase within a minute,
-      in a valley of local minima; over its first seconds the phase error is small.
-      `()` fits the full records at once.
+      from the last one's optimum, before the full records. A swing record is a
+      poor least-squares landscape over its full length: 30 % off in the cable
+      length puts a free swing whole cycles out of phase within a minute, in a
+      valley of local minima; over its first periods the phase error is small.
+      None (default): `model_horizons`, from the fastest mode; a tuple gives them
+      (`HORIZONS_S`, the fixed windows); `()` fits the full records at once.
+    - `starts`: how many starting points the multi-start runs (1: the start alone).
+      The start itself (the data's values where `start_from_data`, the explicit
+      `start` where given), the data's start and the record's or preset's values
+      where they differ, and a seeded (`seed`) scatter about them within each
+      parameter's plausible range go through the windows up to `SHARED_PERIODS`
+      of the slowest mode as one batch; the `KEEP_STARTS` best go on to the full
+      records and the lowest cost wins. The result's `starts` lists every one.
+    - `profile`: free parameters whose profile likelihood to compute
+      (`profile_likelihood`): intervals for a parameter whose Gauss-Newton interval
+      is asymmetric or unbounded; the result's `profile[name]`.
+    - `start_from_data`: start the parameters that set the model's frequencies
+      from the records' spectra (`_starts.spectral_start`); an explicit `start`
+      overrides it for the parameters it names. The result's `start_from_data`
+      reports the peaks, the mapping and each record's initial state.
     - `validate`: records (paths, `Record`s or `Experiment`s, prepared with
       `channels` and `duration`) not used in the fit, predicted with its shared
       values (`NAME@RECORD` values and initial angles do not apply: a validation
@@ -628,22 +931,44 @@ def identify(
     if len(set(names)) != len(names):
         raise ParameterError("two records (fitted or validation) share a name; rename one "
                              "(records are named by their file)")
+    if not (isinstance(starts, int) and starts >= 1):
+        raise ParameterError(f"starts must be a whole number of at least 1, got {starts!r}")
+    explicit = dict(start or {})
     fparams, targets = _parse_free(list(free), exps, start)
+    for name in profile or ():
+        if name not in [f.name for f in fparams]:
+            raise ParameterError(f"profile {name!r}: not a free parameter (free: {', '.join(f.name for f in fparams)})")
+        if len(fparams) < 2:
+            raise ParameterError(f"profile {name!r}: a profile refits the other free parameters; free at least two")
+    data_report, data_values = _data_start(exps, fparams, targets, explicit) if start_from_data else ({}, None)
+    if data_values is not None:
+        fparams = [dataclasses.replace(f, start=float(data_values[j])) if f.name not in explicit else f
+                   for j, f in enumerate(fparams)]
     residual, args, groups = _build_residual(exps, fparams, targets)
     if progress is not None:
         m = sum(e.data.size for e in exps)
         print(f"identify: {len(fparams)} free parameters, {len(exps)} records, {m} residuals", file=progress)
     longest = max(float(e.ts[-1] - e.ts[0]) for e in exps)
-    windows = [h for h in horizons if h < longest] if horizons else []
+    fastest, slowest = _mode_range(exps, [f.start for f in fparams], fparams, targets)
+    if horizons is None:
+        windows = model_horizons(fastest, longest, min(float(np.median(np.diff(e.ts))) for e in exps))
+    else:
+        windows = [h for h in horizons if h < longest] if horizons else []
     stages = [(args, jnp.asarray(h), solver) for h in windows] + [(args, jnp.asarray(np.inf), solver)]
+    start_points, start_kinds = _start_points(exps, fparams, targets, data_values, starts, seed)
+    shared = sum(1 for h in windows if h < SHARED_PERIODS / slowest) + 1 if slowest > 0 else len(windows)
+    shared = min(shared, len(windows))
     coarse = eqx.tree_at(lambda s: (s.rtol, s.atol), solver, (JACOBIAN_RTOL, JACOBIAN_ATOL))
     key = ("identify", tuple((f.name, f.unit, f.transform, f.scale, f.to_si) for f in fparams), tuple(targets), tuple(map(tuple, groups)),
            tuple((e.name, e.channels, e.frames) for e in exps),
            (solver.solver, solver.max_steps, solver.adjoint))
-    u_opt, fn, history, converged, steps, J, r = least_squares(
+    u_opt, fn, history, converged, steps, J, r, table = least_squares(
         residual, fparams, stages, max_steps=max_steps, cache_key=key,
-        coarse=lambda stage: (stage[0], stage[1], coarse), progress=progress
+        coarse=lambda stage: (stage[0], stage[1], coarse), progress=progress,
+        starts=start_points, shared_stages=shared, keep=KEEP_STARTS,
     )
+    for entry, kind in zip(table, start_kinds):
+        entry["kind"] = kind
     report = uncertainty(J, r, u_opt, fparams)
     if not np.all(np.isfinite(r)):
         raise ParameterError(
@@ -654,6 +979,14 @@ def identify(
         report["warnings"].append(
             f"the optimiser stopped after {steps} steps without converging; raise --max-steps or start closer"
         )
+    profiles = {}
+    s2 = report["residual_variance"] or 1.0
+    for name in profile or ():
+        j = [f.name for f in fparams].index(name) if name in [f.name for f in fparams] else None
+        cov_row = report["covariance"]["internal"][j] if j is not None else None
+        se_int = math.sqrt(cov_row[j]) if cov_row is not None and cov_row[j] is not None and cov_row[j] > 0 else None
+        profiles[name] = profile_likelihood(residual, fparams, stages[-1], np.asarray(u_opt), float(r @ r), s2, name,
+                                            se_int, key=key, coarse=coarse, progress=progress)
     cost0 = history[0]["cost"] if history else None
     errors = _residual_blocks(exps, groups, r)
     quality = assess(exps, errors, report["residual_variance"], report["dof"])
@@ -677,12 +1010,19 @@ def identify(
         "quality": quality,
         "validity": validity,
         "validation": {"records": vreport, "warnings": vwarnings},
+        "start_from_data": data_report or None,
+        "profile": profiles or None,
+        "starts": _starts_summary(table, fparams, report["cost"]),
         "optimizer": {
             "method": "Levenberg-Marquardt (Marquardt scaling, Nielsen damping), jacfwd through diffrax",
             "converged": converged,
             "steps": steps,
             "max_steps": max_steps,
-            "horizons_s": windows,
+            "horizons_s": [round(float(h), 4) for h in windows],
+            "horizons_from": "model" if horizons is None else "given",
+            "fastest_mode_hz": round(fastest, 4),
+            "slowest_mode_hz": round(slowest, 4),
+            "shared_stages": shared if len(start_points) > 1 else 0,
             "start_cost": cost0,
             "history": history,
         },

@@ -168,7 +168,7 @@ def stiffness_profile(base: Params, fparams, values, *, stiffness=PROFILE_STIFFN
     for i in reversed(range(n)):
         args = (target, jnp.asarray(sigma_deg), set_param(joint, "joint_stiffness", float(k_all[i])))
         try:
-            u, _, _, conv, _, _, r = least_squares(
+            u, _, _, conv, _, _, r, _ = least_squares(
                 _residual(names, float(duration)), start, [args], max_steps=max_steps,
                 ftol=TABLE2_FTOL, cache_key=key, progress=None,
             )
@@ -270,7 +270,7 @@ def fit_table2(
         _with_values(base, names, [f.start for f in fparams])))
     if not np.all(np.isfinite(amp0)):
         raise ParameterError("the model fails to solve at the starting parameters")
-    u_opt, fn, history, converged, steps, J, r = least_squares(
+    u_opt, fn, history, converged, steps, J, r, _ = least_squares(
         _residual(names, float(duration)), fparams, [(target, jnp.asarray(sigma_deg), base)],
         max_steps=max_steps, ftol=TABLE2_FTOL, progress=progress
     )

@@ -303,7 +303,7 @@ def test_synthetic_records_regenerate_exactly(tmp_path):
     r = subprocess.run([sys.executable, str(script), "--out", str(tmp_path)], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
     committed = sorted(p.name for p in DATA.iterdir())
-    assert sorted(p.name for p in tmp_path.iterdir()) == committed and len(committed) == 16
+    assert sorted(p.name for p in tmp_path.iterdir()) == committed and len(committed) == 20
     for name in committed:
         assert (tmp_path / name).read_bytes() == (DATA / name).read_bytes(), name
 

@@ -64,6 +64,29 @@ def _print_estimates(result, skip=()):
             print(f"warning: {w}")
 
 
+def _print_starts(result):
+    """The data's start, the multi-start's outcome and the profiles, one line each."""
+    data = result.get("start_from_data") or {}
+    if data.get("parameters"):
+        print("start from the records' spectra: " + ", ".join(
+            f"{n} {v['value']:.4g} {v['unit']}" + ("" if v["used"] else " (--start given instead)")
+            for n, v in data["parameters"].items()))
+    st = result.get("starts") or {}
+    if st.get("count", 1) > 1:
+        print(f"multi-start: {st['count']} starts, {st['kept']} went on to the full records, "
+              f"{st['reached_best']} of them to the lowest cost")
+    opt = result.get("optimizer", {})
+    if opt.get("horizons_s"):
+        print(f"windows ({opt.get('horizons_from')}): " + ", ".join(f"{h:.3g}" for h in opt["horizons_s"])
+              + " s, then the full records")
+    for name, prof in (result.get("profile") or {}).items():
+        bound = lambda b: "unbounded" if b is None else f"{b:.5g}"  # noqa: E731
+        gn = result["estimates"][name]["ci95"]
+        gn_text = "n/a" if gn is None else f"[{bound(gn[0])}, {bound(gn[1])}]"
+        print(f"profile {name}: 95 % interval [{bound(prof['ci95'][0])}, {bound(prof['ci95'][1])}] {prof['unit']} "
+              f"(Gauss-Newton {gn_text})")
+
+
 def _check(args) -> None:
     """identify's options checked together, before any record is read or compiled:
     combinations that conflict or do nothing, and values out of range."""
@@ -73,11 +96,17 @@ def _check(args) -> None:
         raise ParameterError(f"--duration must be a finite number of s > 0, got {args.duration:g}")
     if not (math.isfinite(args.sigma_deg) and args.sigma_deg > 0):
         raise ParameterError(f"--sigma-deg must be a finite number of deg > 0, got {args.sigma_deg:g}")
+    if args.starts < 1:
+        raise ParameterError(f"--starts must be a whole number >= 1 (1: the start alone), got {args.starts}")
     if args.table2:
         if args.records:
             raise ParameterError("--table2 fits the paper's Table 2; give no record files with it")
+        from .._identify import DEFAULT_STARTS, SCATTER_SEED
+
         for option, given in (("--validate", args.validate), ("--plot", args.plot), ("--channels", args.channels),
-                              ("--duration", args.duration is not None)):
+                              ("--duration", args.duration is not None), ("--starts", args.starts != DEFAULT_STARTS),
+                              ("--seed", args.seed != SCATTER_SEED), ("--no-data-start", args.no_data_start),
+                              ("--fixed-windows", args.fixed_windows), ("--profile", args.profile)):
             if given:
                 raise ParameterError(f"--table2 fits no record: {option} does not apply; drop it"
                                      + (" (--corr-plot draws the fit's correlations)" if option == "--plot" else ""))
@@ -112,11 +141,13 @@ def run(args) -> int:
                                 sigma_deg=args.sigma_deg, max_steps=args.max_iterations, progress=progress.stream)
             fit = None
         else:
-            from .._identify import experiment, identify
+            from .._identify import HORIZONS_S, experiment, identify
 
             exps = [experiment(r, channels=channels, duration=args.duration) for r in args.records]
             vexps = [experiment(r, channels=channels, duration=args.duration) for r in args.validate or ()]
             fit = identify(exps, free, start=start, max_steps=args.max_iterations, validate=vexps,
+                           starts=args.starts, seed=args.seed, start_from_data=not args.no_data_start,
+                           horizons=HORIZONS_S if args.fixed_windows else None, profile=tuple(args.profile or ()),
                            progress=progress.stream)
             result = fit.result
     finally:
@@ -157,6 +188,7 @@ def run(args) -> int:
                     for k, d in zip(prof["joint_stiffness"], prof["delta_cost"])))
                 print("  95 % lower bound: " + (prof["bound_note"] if bound is None else f"{bound:g} N m/rad"))
         else:
+            _print_starts(result)
             for name, chans in result["fit"].items():
                 _print_channels("fit", name, chans, result["quality"]["channels"][name])
             for name, chans in result["validation"]["records"].items():
@@ -190,9 +222,25 @@ def _add_table2_options(ip):
 
 
 def _add_optimiser_options(ip):
+    from .._identify import DEFAULT_STARTS, KEEP_STARTS, SCATTER_SEED
+
     ip.add_argument("--max-iterations", "--max-steps", dest="max_iterations", type=int, default=50, metavar="N",
                     help="optimiser (Levenberg-Marquardt) iterations at most in the final stage, iterations "
                     "(default 50; --max-steps is the former spelling)")
+    ip.add_argument("--starts", type=int, default=DEFAULT_STARTS, metavar="N",
+                    help=f"records only: starting points of the multi-start, run as one batch through the first "
+                    f"windows; the best {KEEP_STARTS} go on (default {DEFAULT_STARTS}; 1: the start alone)")
+    ip.add_argument("--seed", type=int, default=SCATTER_SEED,
+                    help=f"records only: seed of the multi-start's scatter (default {SCATTER_SEED})")
+    ip.add_argument("--no-data-start", action="store_true",
+                    help="records only: do not start the frequency-setting parameters from the records' spectra "
+                    "(default: do; an explicit --start wins either way)")
+    ip.add_argument("--fixed-windows", action="store_true",
+                    help="records only: the fixed windows 2.5, 5, 10, 20, 40 s instead of windows from the "
+                    "model's fastest mode (default: from the model)")
+    ip.add_argument("--profile", action="append", metavar="NAME",
+                    help="records only: the profile-likelihood interval of free parameter NAME, its others "
+                    "refitted at each value; repeatable (default: none)")
 
 
 def _add_output_options(ip):
