@@ -143,6 +143,8 @@ def test_failed_solve_reports_one_line(capsys):
     code, _, err = run(capsys, "simulate", "--max-steps", "5", *SHORT)
     assert code == 3
     assert err.startswith("mtaps: error: mtaps_jax: the ODE solve failed") and "Traceback" not in err
+    # the command line's own remedies, less the option already given (--max-steps)
+    assert "Likely cause:" in err and "--solver kvaerno5" in err and "--rtol" in err and "higher --max-steps" not in err
 
 
 def test_output_names_and_modes(capsys, tmp_path):

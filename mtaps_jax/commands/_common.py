@@ -284,6 +284,13 @@ def metric_grid(args, params):
     return rate, _metrics.metric_times(args.duration, rate), fastest, notes
 
 
+def check_validity_options(args):
+    """--slack-fraction and --metric-rate, before anything runs."""
+    check_slack_fraction(args.slack_fraction)
+    if args.metric_rate is not None and not (math.isfinite(args.metric_rate) and args.metric_rate > 0):
+        raise ParameterError(f"--metric-rate must be a finite number of Hz > 0, got {args.metric_rate:g}")
+
+
 def check_slack_fraction(value):
     if not (math.isfinite(value) and 0 < value < 1):
         raise ParameterError(f"--slack-fraction must lie in (0, 1) (a fraction of the static tension), got {value:g}")

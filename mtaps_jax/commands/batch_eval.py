@@ -8,7 +8,7 @@ from pathlib import Path
 from .._params import PARAMETERS, ParameterError
 from ._common import (
     add_model_options, add_quiet, add_solver_options, add_validity_options, bent_start_warning, build_params,
-    check_conflicts, check_initial, check_slack_fraction, dumps, early_warnings, enable_compilation_cache,
+    check_conflicts, check_initial, check_validity_options, dumps, early_warnings, enable_compilation_cache,
     metric_grid, parse_initial_deg, parse_list, plausibility, progress_bar, reference_params, solver_config, status,
     warn,
 )
@@ -20,7 +20,7 @@ def run(args) -> int:
     from .._presets import CONTROLS, SEAS, initial_sway_deg
     from .._simulate import SolverConfig
 
-    check_slack_fraction(args.slack_fraction)
+    check_validity_options(args)
     seas = parse_list(args.sea, "--sea", str, "sea names")
     controls = parse_list(args.control, "--control", str, "control names")
     for name, known, option in [(s, SEAS, "--sea") for s in seas] + [(c, CONTROLS, "--control") for c in controls]:

@@ -11,7 +11,7 @@ from pathlib import Path
 from .._params import PARAMETERS, ParameterError
 from ._common import (
     INITIAL_NAMES, add_model_options, add_quiet, add_solver_options, add_validity_options, bent_start_warning,
-    build_params, check_conflicts, check_initial, check_slack_fraction, dumps, early_warnings,
+    build_params, check_conflicts, check_initial, check_validity_options, dumps, early_warnings,
     enable_compilation_cache, metric_grid, parse_initial_deg, plausibility, reference_params, solver_config, status,
     warn,
 )
@@ -142,7 +142,7 @@ def run(args) -> int:
     from .._presets import initial_sway_deg, with_control
     from .._simulate import SolverConfig, merge_times, save_times
 
-    check_slack_fraction(args.slack_fraction)
+    check_validity_options(args)
     check_conflicts(args, [args.control])
     initial = parse_initial_deg(args.initial_deg)
     check_initial(initial, args.rigid_clamp)
@@ -238,7 +238,8 @@ def add_parser(sub):
 def expand_from(argv, args, parse):
     """`--from RESULT.json`: the file's options, then the ones given beside it, parsed
     again by `parse`; a note when other software wrote the file."""
-    tokens, software = rerun_argv(args.from_file)
+    path = args.from_file
+    tokens, software = rerun_argv(path)
     rest = list(argv)
     i = next(k for k, a in enumerate(rest) if a == "--from" or a.startswith("--from="))
     del rest[i:i + (1 if "=" in rest[i] else 2)]
@@ -248,8 +249,8 @@ def expand_from(argv, args, parse):
 
     now = running()
     changed = [k for k in ("mtaps_jax", "jax", "diffrax", "git_commit") if software.get(k) != now.get(k)]
-    if changed:
-        print(f"mtaps: note: {args.from_file} was written by other software ("
+    if changed and software:
+        print(f"mtaps: note: {path} was written by other software ("
               + ", ".join(f"{k} {software.get(k)} -> {now.get(k)}" for k in changed)
               + "); the rerun may differ", file=sys.stderr)
     return args

@@ -1,0 +1,132 @@
+"""Runs one case of tests/cli_cases.toml in-process and classifies its outcome.
+
+A case gives `argv` (with `{tmp}`, a fresh folder, and `{data}`, the committed
+records, substituted), its expected outcome `expect` (`error`: exit 2 with one line
+`mtaps: error: ...`; `warning`: a `mtaps: warning: ...` line, exit 0 or 4 under
+`--strict`; `ok`: exit 0 without a warning) and `match`, text the message must hold.
+Optional: `files` ({name: text} written into `{tmp}` first), `record_meta` (a sidecar,
+JSON text, for `{tmp}/rec.csv`, a copy of a committed record), `record_meta_patch`
+(fields merged into that record's own sidecar) and `run = true` for the few cases
+that simulate. Other cases stop where the command would start its solve or fit
+(`WouldRun`): what got that far was accepted.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import io
+import json
+import shutil
+import tomllib
+import traceback
+from pathlib import Path
+from unittest import mock
+
+ROOT = Path(__file__).resolve().parent.parent
+CASES_FILE = Path(__file__).with_name("cli_cases.toml")
+DATA = ROOT / "data" / "synthetic"
+RECORD = DATA / "proto_mtaps_table2.csv"
+"""The record the sidecar cases copy (short: the fit stops before it starts)."""
+
+
+class WouldRun(Exception):
+    """Raised where a command starts its solve or fit, in a case that does not run."""
+
+
+def load_cases(path=CASES_FILE) -> list[dict]:
+    cases = tomllib.loads(Path(path).read_text())["case"]
+    for i, c in enumerate(cases):
+        c.setdefault("id", f"{i:03d}-{'-'.join(c['argv'][:3])}")
+    return cases
+
+
+@dataclasses.dataclass(frozen=True)
+class Outcome:
+    kind: str  # error | warning | ok | traceback
+    code: int | None
+    stderr: str
+    would_run: bool
+
+
+SHORT_RECORD_LINES = 201
+"""Lines kept of `RECORD` for `{short}` (header and 2 s at 100 Hz): enough for a record,
+and quick to read and check."""
+
+
+def _short_record(path: Path) -> None:
+    lines = RECORD.read_text().splitlines(keepends=True)[:SHORT_RECORD_LINES]
+    path.write_text("".join(lines))
+    shutil.copy(RECORD.with_name(RECORD.name + ".json"), path.with_name(path.name + ".json"))
+
+
+def _stop(*args, **kwargs):
+    raise WouldRun
+
+
+def run_case(case: dict, tmp: Path) -> Outcome:
+    from mtaps_jax.cli import main
+
+    tmp.mkdir(parents=True, exist_ok=True)
+    for name, text in case.get("files", {}).items():
+        (tmp / name).write_text(text)
+    if "record_meta" in case or "record_meta_patch" in case:
+        meta = case.get("record_meta")
+        if meta is None:
+            doc = json.loads(RECORD.with_name(RECORD.name + ".json").read_text())
+            doc.update(json.loads(case["record_meta_patch"]))
+            meta = json.dumps(doc)
+        (tmp / "rec.csv.json").write_text(meta)
+        lines = RECORD.read_text().splitlines(keepends=True)[:SHORT_RECORD_LINES]
+        (tmp / "rec.csv").write_text("".join(lines))
+    if any("{short}" in a for a in case["argv"]):
+        _short_record(tmp / "short.csv")
+    argv = [a.replace("{tmp}", str(tmp)).replace("{data}", str(DATA)).replace("{short}", str(tmp / "short.csv"))
+            for a in case["argv"]]
+    out, err = io.StringIO(), io.StringIO()
+    patches = [] if case.get("run") else [
+        mock.patch("mtaps_jax.commands.simulate._batch_simulate", _stop),
+        mock.patch("mtaps_jax._batch.evaluate_batch", _stop),
+        mock.patch("mtaps_jax._identify.least_squares", _stop),
+        mock.patch("mtaps_jax._table2.least_squares", _stop),
+    ]
+    would_run = False
+    with contextlib.ExitStack() as stack:
+        for p in patches:
+            stack.enter_context(p)
+        stack.enter_context(contextlib.redirect_stdout(out))
+        stack.enter_context(contextlib.redirect_stderr(err))
+        try:
+            code = main(argv)
+        except WouldRun:
+            code, would_run = 0, True
+        except SystemExit as exc:  # --help
+            code = exc.code
+        except BaseException:  # noqa: BLE001 (a traceback is the outcome to count)
+            return Outcome("traceback", None, err.getvalue() + traceback.format_exc(), False)
+    text = err.getvalue()
+    errors = [line for line in text.splitlines() if not line.startswith(("mtaps: note:", "mtaps: warning:"))
+              and not (line.startswith("mtaps: ") and not line.startswith("mtaps: error:"))]
+    if code == 2 and len(errors) == 1 and errors[0].startswith("mtaps: error:"):
+        kind = "error"
+    elif code not in (0, 4, 2):
+        kind = f"exit {code}"
+    elif "mtaps: warning:" in text and code in (0, 4):
+        kind = "warning"
+    elif code == 0:
+        kind = "ok"
+    else:
+        kind = "unclear"
+    return Outcome(kind, code, text, would_run)
+
+
+def verdict(case: dict, outcome: Outcome) -> str:
+    """`pass`, or what went wrong: `traceback`, `silent` (an error or warning was
+    expected and the input was accepted without one), or `mismatch`."""
+    if outcome.kind == "traceback":
+        return "traceback"
+    if outcome.kind == case["expect"] and case.get("match", "") in outcome.stderr:
+        return "pass"
+    if case["expect"] in ("error", "warning") and outcome.kind == "ok":
+        return "silent"
+    return "mismatch"

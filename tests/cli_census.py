@@ -1,0 +1,42 @@
+"""Census of the command line's answers to tests/cli_cases.toml: how many inputs get a
+clear error, a warning, a valid run, a traceback, or are silently accepted (an error
+or a warning was due and none came), and which cases do not get what they expect.
+
+    python tests/cli_census.py [--verbose]
+"""
+
+from __future__ import annotations
+
+import collections
+import sys
+import tempfile
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from cli_cases import load_cases, run_case, verdict  # noqa: E402
+
+
+def main(argv) -> int:
+    cases = load_cases()
+    counts, bad = collections.Counter(), []
+    with tempfile.TemporaryDirectory() as tmp:
+        for i, case in enumerate(cases):
+            outcome = run_case(case, Path(tmp) / f"case{i}")
+            v = verdict(case, outcome)
+            counts[{"error": "clear errors", "warning": "warnings", "ok": "valid runs"}.get(outcome.kind, outcome.kind)
+                   if v == "pass" else v] += 1
+            if v != "pass":
+                bad.append((case, outcome, v))
+    print(f"{len(cases)} cases in tests/cli_cases.toml")
+    for key in ("clear errors", "warnings", "valid runs", "traceback", "silent", "mismatch"):
+        print(f"  {key:14s} {counts.get(key, 0)}")
+    for case, outcome, v in bad:
+        print(f"{v}: {' '.join(case['argv'])}: expected {case['expect']} {case.get('match', '')!r}, got "
+              f"{outcome.kind} (exit {outcome.code}): {outcome.stderr.strip()[-300:] if '--verbose' in argv else outcome.stderr.strip()[:200]}")
+    return 1 if counts.get("traceback") or counts.get("silent") or counts.get("mismatch") else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))

@@ -1,0 +1,258 @@
+"""One test per command-line guard (docs/reliability.md), and property tests of the
+parsers, the record reader and the parameter validators: whatever they are given, they
+answer or raise `ParameterError`, nothing else. Hypothesis runs few examples by
+default; MTAPS_HYPOTHESIS_EXAMPLES=N runs N."""
+
+import json
+import math
+import os
+from pathlib import Path
+
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from mtaps_jax import _io
+from mtaps_jax._control import SAFETY_PLAUSIBLE, TABLE1, safety, safety_warnings
+from mtaps_jax._params import PARAMETERS, ParameterError, check_params, plausibility_warnings, plausible_range, set_param
+from mtaps_jax._presets import CONTROLS, PRESETS, preset
+from mtaps_jax._records import check_metadata, read_record
+from mtaps_jax.cli import main
+from mtaps_jax.commands import COMMANDS, build_parser
+from mtaps_jax.commands._common import check_conflicts, check_initial, parse_assignments, parse_initial_deg, parse_list
+from mtaps_jax.commands._outputs import Output, check_outputs, out_prefix, sidecar
+
+EXAMPLES = int(os.environ.get("MTAPS_HYPOTHESIS_EXAMPLES", "30"))
+"""Examples per property: 30 keeps the file near a second in CI; raise it to search."""
+PROPERTY = settings(max_examples=EXAMPLES, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+PROTOTYPE = preset("prototype")
+
+
+def _args(**kw):
+    import argparse
+
+    base = {"set": None, "K": None, "B": None, "Ki": None, "Ko": None, "paper_safe_force": False, "m2": None}
+    return argparse.Namespace(**{**base, **kw})
+
+
+# --- outputs ---
+
+
+def test_outputs_checked_before_the_run(tmp_path):
+    csv = tmp_path / "run.png"
+    with pytest.raises(ParameterError, match="the same file as --csv"):
+        check_outputs([Output("--csv", csv), Output("--csv (sidecar)", sidecar(csv)),
+                       Output("--plot", csv, image=True)], force=True)
+    with pytest.raises(ParameterError, match=r"the same file as --csv \(sidecar\)"):
+        check_outputs([Output("--csv (sidecar)", sidecar(csv)), Output("--out", sidecar(csv))], force=True)
+    csv = tmp_path / "run.csv"
+    with pytest.raises(ParameterError, match="a plot is a PNG"):
+        check_outputs([Output("--plot", tmp_path / "run.csv.json", image=True)], force=True)
+    with pytest.raises(ParameterError, match="does not exist"):
+        check_outputs([Output("--csv", tmp_path / "no" / "run.csv")], force=False)
+    with pytest.raises(ParameterError, match="is a folder"):
+        check_outputs([Output("--csv", tmp_path)], force=True)
+    with pytest.raises(ParameterError, match="not writable"):
+        check_outputs([Output("--csv", Path("/proc/mtaps-run.csv"))], force=False)
+    check_outputs([Output("--csv", csv), Output("--csv (sidecar)", sidecar(csv)),
+                   Output("--plot", tmp_path / "run.png", image=True)], force=False)
+
+
+def test_out_is_a_prefix():
+    assert out_prefix("grid.csv", "--out", (".csv", ".json")) == "grid"
+    assert out_prefix("grid.json", "--out", (".csv", ".json")) == "grid"
+    assert out_prefix("res/grid", "--out", (".csv", ".json")) == "res/grid"
+    with pytest.raises(ParameterError, match="cannot share standard output"):
+        out_prefix("-", "--out", (".csv", ".json"))
+
+
+def test_a_record_is_never_left_without_its_sidecar(tmp_path, monkeypatch):
+    """Interrupted between the CSV and its sidecar, the new CSV goes too."""
+    real = _io.atomic_write
+    calls = []
+
+    def interrupted(path, data, force=False):
+        calls.append(path)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        return real(path, data, force=force)
+
+    monkeypatch.setattr(_io, "atomic_write", interrupted)
+    monkeypatch.setattr(_io, "trajectory_csv", lambda traj: "time [s]\n0\n")
+    with pytest.raises(KeyboardInterrupt):
+        _io.write_trajectory(tmp_path / "r.csv", None, {})
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_an_unwritable_path_is_one_line(tmp_path):
+    with pytest.raises(ParameterError, match="cannot write"):
+        _io.atomic_write(Path("/proc/mtaps-out.json"), "{}")
+
+
+# --- plausible ranges ---
+
+
+def test_every_parameter_has_a_plausible_range_holding_every_preset():
+    for name in PRESETS:
+        for control in CONTROLS:
+            p = preset(name, "ss3", control)
+            assert plausibility_warnings(p, p) == []
+            for k in PARAMETERS:
+                lo, hi = plausible_range(k, p)
+                assert lo <= hi and math.isfinite(lo) and math.isfinite(hi)
+    assert plausible_range("g", PROTOTYPE) == (9.7, 9.9)
+    assert plausible_range("L1", preset("full-scale")) == pytest.approx((0.4, 10.0))
+
+
+def test_implausible_values_warn_naming_value_and_range():
+    for name, value in (("L1", 1e6), ("g", 1000.0), ("beta1", 1e6), ("theta2z", 720.0)):
+        (w,) = plausibility_warnings(set_param(PROTOTYPE, name, value), PROTOTYPE, names=[name])
+        assert f"{name} = {value:g}" in w and "plausible range [" in w
+    assert safety_warnings(mass=1e9) and safety_warnings(safety_factor=1e-9)
+    assert safety_warnings() == [] and set(SAFETY_PLAUSIBLE) == set(TABLE1)
+
+
+def test_implausible_input_under_strict_exits_4_before_any_run(capsys):
+    assert main(["simulate", "--strict", "--set", "L1=1e6"]) == 4  # would take minutes had it run
+    err = capsys.readouterr().err
+    assert "L1 = 1e+06 m is outside its plausible range" in err and "nothing was run" in err
+
+
+# --- conflicts ---
+
+
+def test_a_name_given_twice_is_an_error():
+    with pytest.raises(ParameterError, match="theta1 is given twice"):
+        parse_initial_deg("theta1=10,theta1=20")
+    with pytest.raises(ParameterError, match="K is given twice"):
+        parse_assignments(["K=1", "K=2"], "--set")
+
+
+def test_list_entries_empty_or_repeated_are_errors():
+    for text in ("1e3,,2e3", "", ",", "1e3,"):
+        with pytest.raises(ParameterError, match="an empty entry"):
+            parse_list(text, "--K")
+    with pytest.raises(ParameterError, match="appears twice"):
+        parse_list("ss3,ss3", "--sea", str, "sea names")
+    assert parse_list("1e3, 2e3", "--K") == [1e3, 2e3] and parse_list(None, "--K") is None
+
+
+def test_gains_a_control_does_not_use_are_errors():
+    with pytest.raises(ParameterError, match="Ki is a gain of control hmclm"):
+        check_conflicts(_args(Ki=5.0), ["mtaps"])
+    with pytest.raises(ParameterError, match="K is a gain"):
+        check_conflicts(_args(set=["K=5"]), ["none"])
+    with pytest.raises(ParameterError, match="--paper-safe-force and --set safe_force"):
+        check_conflicts(_args(paper_safe_force=True, set=["safe_force=300"]), ["hmclm"])
+    check_conflicts(_args(Ki=5.0), ["mtaps", "hmclm"])
+
+
+def test_a_rigid_clamp_refuses_a_bent_start():
+    with pytest.raises(ParameterError, match="--rigid-clamp"):
+        check_initial({"theta1": 10.0}, rigid=True)
+    check_initial({"theta1": 10.0, "theta2": 10.0}, rigid=True)
+    check_initial({"theta1": 10.0}, rigid=False)
+
+
+def test_an_option_a_command_does_not_take_is_an_error(capsys):
+    assert main(["params", "--sea", "ss3"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "does not take --sea ss3" in err
+
+
+# --- no tracebacks ---
+
+
+def test_sidecar_fields_of_the_wrong_form_name_file_and_field(tmp_path):
+    path = tmp_path / "r.csv.json"
+    for meta, field in (([1], "JSON object"), ({"noise": "theta1"}, "noise"), ({"noise": {"theta1": -1}}, "noise.theta1"),
+                        ({"control": ["mtaps"]}, "control"), ({"initial_state_deg": {"theta1": "x"}}, "initial_state_deg")):
+        with pytest.raises(ParameterError, match=field) as err:
+            check_metadata(meta, path)
+        assert str(path) in str(err.value)
+
+
+def test_ctrl_c_exits_130_in_one_line(capsys, monkeypatch):
+    from mtaps_jax.commands import safety
+
+    def interrupted(args):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(safety, "run", interrupted)
+    assert main(["safety"]) == 130
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "interrupted" in err
+
+
+def test_identify_names_optimiser_iterations(capsys):
+    assert main(["identify", "--table2", "--max-steps", "0"]) == 2
+    assert "--max-iterations (optimiser steps) must be >= 1" in capsys.readouterr().err
+
+
+# --- help ---
+
+
+def test_every_option_names_its_default():
+    sub = next(a for a in build_parser()._actions if a.__class__.__name__ == "_SubParsersAction")
+    assert set(sub.choices) == {m.__name__.rsplit(".", 1)[1].replace("_", "-") for m in COMMANDS}
+    for name, parser in sub.choices.items():
+        for action in parser._actions:
+            if action.option_strings and action.dest != "help" and action.dest != "strict":
+                assert "default" in (action.help or ""), f"mtaps {name} {action.option_strings[0]}: no default"
+
+
+# --- properties ---
+
+text = st.text(alphabet=st.characters(codec="utf-8", exclude_categories=("Cs",)), max_size=40)
+assignment_text = st.lists(st.one_of(text, st.builds(lambda a, b: f"{a}={b}", st.sampled_from(
+    ["K", "theta1", "psi2", "L1", "", " "]), st.one_of(text, st.floats().map(repr)))), max_size=4).map(",".join)
+
+
+@PROPERTY
+@given(assignment_text)
+def test_parsers_raise_only_parameter_error(s):
+    for parse in (lambda: parse_assignments([s], "--set"), lambda: parse_initial_deg(s), lambda: parse_list(s, "--K"),
+                  lambda: parse_list(s, "--sea", str, "sea names"), lambda: out_prefix(s, "--out", (".csv", ".json"))):
+        try:
+            parse()
+        except ParameterError:
+            pass
+
+
+json_values = st.recursive(st.none() | st.booleans() | st.floats(allow_nan=False) | st.integers() | text,
+                           lambda c: st.lists(c, max_size=3) | st.dictionaries(text, c, max_size=3), max_leaves=8)
+sidecar_docs = st.one_of(json_values, st.fixed_dictionaries({}, optional={
+    k: json_values for k in ("preset", "control", "control_law", "clamp", "parameters", "noise", "initial_state_deg",
+                             "frames")}))
+
+
+@PROPERTY
+@given(sidecar_docs, st.lists(text, min_size=0, max_size=12))
+def test_the_record_reader_raises_only_parameter_error(tmp_path, meta, rows):
+    path = tmp_path / "r.csv"
+    path.write_text("\n".join(["time [s],roll [deg],pitch [deg],theta1 [deg]"] + rows))
+    path.with_name("r.csv.json").write_text(json.dumps(meta))
+    try:
+        read_record(path)
+    except ParameterError:
+        pass
+
+
+@PROPERTY
+@given(st.sampled_from(sorted(PARAMETERS)), st.floats())
+def test_parameter_validators_raise_only_parameter_error(name, value):
+    try:
+        p = check_params(set_param(PROTOTYPE, name, value))
+        plausibility_warnings(p, PROTOTYPE)
+    except ParameterError:
+        pass
+
+
+@PROPERTY
+@given(st.dictionaries(st.sampled_from(sorted(TABLE1)), st.floats(), max_size=4))
+def test_safety_raises_only_parameter_error(values):
+    try:
+        safety(**values)
+        safety_warnings(**values)
+    except ParameterError:
+        pass
