@@ -176,7 +176,7 @@ def _metadata_params(record: Record) -> tuple[Params, list[str]]:
 
 
 def _frame(meta: dict, channel: str) -> str:
-    frames = meta.get("frames", {})
+    frames = meta.get("frames") or {}
     for key, text in frames.items():
         if channel in [k.strip() for k in key.split(",")]:
             return "earth" if "earth" in str(text).lower() else "crane"

@@ -129,7 +129,8 @@ def test_bent_start_slackens_the_cable_and_is_refused_under_strict(capsys):
     code, out, err = run(capsys, *argv, "--strict")
     assert code == EXIT_UNTRUSTED
     # the paper's straight 10 deg sway keeps the cable taut and passes --strict
-    code, out, err = run(capsys, "simulate", *SHORT, "--initial-deg", "theta1=10,theta2=10", "--json", "--strict")
+    code, out, err = run(capsys, "simulate", *SHORT, "--initial-deg", "theta1=10,theta2=10", "--json", "--strict",
+                         "--quiet")
     assert code == 0, err
     v = json.loads(out)["validity"]
     assert v["valid"] and v["min_cable_tension_ratio"] > 0.5 and err == ""
