@@ -133,10 +133,15 @@ class Solution(NamedTuple):
     starts: list
 
 
-VMAP_STARTS = True
-"""Evaluate a batch of starts with the residual and Jacobian vmapped over them (one
-compiled call per batch size), or with the single start's compiled functions called
-once per start (no compilation beyond the single start's)."""
+VMAP_STARTS = False
+"""How a batch of starts is evaluated: False, with the single start's compiled
+residual and Jacobian called once per start, all dispatched before any result is
+gathered (JAX runs them concurrently on the CPU's cores), so that a multi-start
+compiles nothing beyond the single start; True, with the residual and Jacobian
+vmapped over the starts, one compiled call per batch size. Measured on the README's
+identification example with six starts (docs/identification.md, "Multi-start"): the
+vmapped batch runs 14 % faster once compiled but adds ~40 s of compilation, which a
+fit in a fresh process (the command line) pays every time."""
 
 
 def _compiled(fn, n_lanes, cache_key):

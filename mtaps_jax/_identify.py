@@ -613,15 +613,13 @@ def _validate(experiments, values, free, targets, solver):
 
 def _bounds(f: FreeParameter, target: _Target, params: Params) -> tuple[float, float]:
     """Edge-unit bounds within which starts are drawn: the parameter's plausible range
-    where the parameters define one (`_params.plausible_range`), else `DEFAULT_SPAN`
-    about its start."""
+    (`_params.plausible_range`, scaled by the record's own nominal values, `params`)
+    for a model parameter, else `DEFAULT_SPAN` about its start."""
     from . import _params
 
-    rng = getattr(_params, "plausible_range", None)
-    if target.kind == "param" and rng is not None:
+    if target.kind == "param":
         try:
-            lo, hi = rng(target.key, params)
-            lo, hi = PARAMETERS[target.key].to_edge(lo), PARAMETERS[target.key].to_edge(hi)
+            lo, hi = _params.plausible_range(target.key, params)  # edge units
             if f.transform == "log":
                 lo = max(lo, f.start / 1e3, 1e-300)
             if lo < hi:

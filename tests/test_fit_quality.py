@@ -135,7 +135,7 @@ FREE = ["L1"] + FREE_HELD
 @pytest.fixture(scope="module")
 def good_fit(records):
     return identify([records["good"]], FREE, duration=DURATION, progress=None,
-                    validate=[records["same"], records["other"]])
+                    validate=[records["same"], records["other"]], profile=("cable_damping",))
 
 
 @pytest.fixture(scope="module")
@@ -306,3 +306,24 @@ def test_a_fit_whose_model_goes_slack_is_infeasible(good_fit):
     report, warnings = _fitted_validity([dataclasses.replace(e, y0=y0)], [], [], [], FIT_SOLVER)
     assert not report["proto_swing"]["valid"] and report["proto_swing"]["min_cable_tension_N"] < 0
     assert len(warnings) == 1 and "goes slack" in warnings[0] and "infeasible" in warnings[0]
+
+
+PROFILE_AGREEMENT = 0.05
+"""The profile's 95 % interval against the Gauss-Newton one, for a parameter the data
+determine well (its cost quadratic over the interval in the log coordinate): the
+half-widths agree to a few percent, set by the interpolation between ladder points
+and the cubic term of the cost."""
+
+
+def test_profile_interval_of_a_well_determined_parameter(good_fit):
+    prof = good_fit["profile"]["cable_damping"]
+    lo, hi = prof["ci95"]
+    glo, ghi = good_fit["estimates"]["cable_damping"]["ci95"]
+    value = good_fit["estimates"]["cable_damping"]["value"]
+    assert lo is not None and hi is not None and lo < value < hi
+    # half-widths in the log coordinate, the profile's and the Gauss-Newton one
+    for a, b in ((math.log(value / lo), math.log(value / glo)), (math.log(hi / value), math.log(ghi / value))):
+        assert a == pytest.approx(b, rel=PROFILE_AGREEMENT)
+    d = [x for x in prof["delta_chi2"] if x is not None]
+    assert min(d) == 0.0 and max(d) > prof["level"]  # the ladder reached past the level on a side
+    assert all(prof["refit_ok"])
