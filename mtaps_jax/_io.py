@@ -124,13 +124,17 @@ def software() -> dict:
 
 def changed_parameters(params, reference) -> dict:
     """Every named parameter whose value differs from `reference`'s (the preset's), in
-    edge units: {name: {"value", "preset", "unit"}}."""
+    edge units: {name: {"value", "preset", "unit"}}, and `rigid_clamp` (1 or 0) when
+    the clamp differs."""
     now, ref = param_table(params), param_table(reference)
-    return {
+    out = {
         k: {"value": v["value"], "preset": ref[k]["value"], "unit": v["unit"]}
         for k, v in now.items()
         if v["value"] != ref[k]["value"]
     }
+    if params.rigid_clamp != reference.rigid_clamp:  # the static flag, `--set rigid_clamp=0`
+        out["rigid_clamp"] = {"value": int(params.rigid_clamp), "preset": int(reference.rigid_clamp), "unit": "1"}
+    return out
 
 
 def provenance(argv, *, params=None, reference=None, rerun=None) -> dict:

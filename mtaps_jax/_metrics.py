@@ -40,9 +40,13 @@ the Hermite curve, would need only 10 (a sinusoid's peak is then found within
 and a sharp peak of an operator's pull or a short excursion of a command out of its
 band needs 20 to stay within 0.5 % of a 1 kHz sampling (10 gave up to 4.5 % on the
 operator's peak and 1.7 % on the saturation in a study of 38 runs)."""
-MIN_METRIC_RATE_HZ = 20.0
-"""Hz, the metrics' rate when every mode is slow: the sea's periods (6 s and more) are
-then sampled 120 times a period or more."""
+MIN_METRIC_RATE_HZ = 40.0
+"""Hz, the metrics' rate when every mode is slow, as with the presets' rigid clamp
+(0.9 Hz on the prototype under MTAPS): the sea's periods (6 s and more) are then
+sampled 240 times a period or more. The exact law's switches set it, not the sea: a
+line's share of time out of its band, read on straight lines, missed a 1 kHz
+sampling by 0.58 % at 20 Hz and by 0.10 % at 40 Hz (prototype, hmclm, `stewart-table2`,
+60 s from theta1 = theta2 = 10 deg)."""
 MAX_METRIC_RATE_HZ = 2000.0
 """Hz, the cap on the metrics' rate (a joint of absurd stiffness); `metric_rate` says
 when it binds."""

@@ -234,12 +234,30 @@ _RANGES = {
 }
 
 
+CLAMP_FLAG = "rigid_clamp"
+"""The name `set_param` (and `--set`) takes for the static flag `Params.rigid_clamp`."""
+
+
 def _resolve(name: str) -> ParamSpec:
     try:
         return PARAMETERS[name]
     except KeyError:
         known = ", ".join(PARAMETERS)
-        raise ParameterError(f"unknown parameter {name!r}; known parameters: {known}") from None
+        raise ParameterError(
+            f"unknown parameter {name!r}; known parameters: {known}; and {CLAMP_FLAG} (1 rigid clamp, 0 elastic joint)"
+        ) from None
+
+
+def _set_clamp(params: Params, value) -> Params:
+    """`params` with the rigid clamp (value 1) or the elastic joint (value 0)."""
+    if isinstance(value, bool):
+        value = int(value)
+    if not isinstance(value, (int, float)) or value not in (0, 1):
+        raise ParameterError(
+            f"{CLAMP_FLAG} must be 0 (the elastic joint) or 1 (the rigid clamp), got {value!r}; it is a static "
+            "flag, one value for a whole batch"
+        )
+    return dataclasses.replace(params, rigid_clamp=bool(value))
 
 
 def set_param(params: Params, name: str, value: float, *, edge_units: bool = True) -> Params:
@@ -249,8 +267,12 @@ def set_param(params: Params, name: str, value: float, *, edge_units: bool = Tru
     `edge_units=False`. `value` may be an array (one value per element of a batch) or
     a traced value (inside `jax.grad`). `F_s` and `delta` set all four lines at once.
     Setting `sbp_length` of a uniform beam hung by its end (L2 = l/2) keeps it so (L2
-    follows).
+    follows). `rigid_clamp` (0 or 1, a plain number: it is the static flag
+    `Params.rigid_clamp`, not a parameter of `PARAMETERS`) switches between the rigid
+    clamp and the elastic joint (`--set rigid_clamp=0`).
     """
+    if name == CLAMP_FLAG:
+        return _set_clamp(params, value)
     if name in ("F_s", "delta"):
         for n in LINE_NAMES:
             params = set_param(params, f"{name}_{n}", value, edge_units=edge_units)

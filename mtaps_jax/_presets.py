@@ -29,6 +29,11 @@ G = 9.81  # m/s^2, standard gravity for the simulations (Table 1's safety figure
 PRETENSION_FRACTION = 0.25  # F_s = 0.25 m2 g for every line
 THRESHOLD_FRACTION = 0.20  # delta = 0.2 m2 g: band 0.05 to 0.45 m2 g
 PULL_ANGLE_DEG = 10.0  # theta_h of Table 1: the operators' lines rise 10 deg to the SBP's tip
+RIGID_CLAMP = True
+"""Both presets clamp the SBP rigidly to the ASPD (the paper's Assumption 2; Table 2's
+stiffness profile has its lowest cost there, docs/presets.md, "Clamp"). Their
+joint_stiffness and joint_damping are the elastic joint's, used with
+`set_param(p, "rigid_clamp", 0)` (`--set rigid_clamp=0`)."""
 
 _D = math.radians
 
@@ -48,8 +53,11 @@ def _preset_values(name):
             m1=300.0,  # (assumed) the prototype's ASPD-to-SBP mass ratio of 1/2
             m2=600.0, L1=2.0, sbp_length=5.0,  # (paper)
             L2=2.5,  # uniform beam
-            joint_stiffness=2.56e5,  # (assumed) the prototype's, Froude-scaled by 4^4
-            joint_damping=2.56e3,  # (assumed) Froude-scaled by 4^4.5
+            # The joint, used with rigid_clamp=False: the prototype's by similarity, equal
+            # kappa = k / (m2 g L2) (81.5) and equal joint damping ratio
+            # c / (2 sqrt(k I_rel)) (0.0305), docs/presets.md.
+            joint_stiffness=1.2e6,  # (assumed) 5000 x 240, the ratio of m2 g L2
+            joint_damping=1.66e3,  # (assumed)
             cable_damping=51.2,  # (assumed) Froude-scaled by 4^4.5
         )
         gains = dict(K=6.4e4, B=4.8e3)  # (assumed) see docs/presets.md
@@ -69,7 +77,8 @@ def _preset_values(name):
             m1=5.0, m2=10.0, L1=1.2,  # (paper)
             sbp_length=1.25,  # (assumed) the full-scale 5 m at 1:4
             L2=0.625,
-            joint_stiffness=5000.0,  # (Table 2 profile) within one SE of the rigid clamp
+            # The joint, used with rigid_clamp=False (Table 2 bounds it from below only).
+            joint_stiffness=5000.0,  # (assumed) above the Table 2 profile's bound, 1,700 at 95 %
             joint_damping=5.0,  # (assumed)
             cable_damping=10.0,  # (assumed) 5 % of critical; Table 2 asks for >= 3
         )
@@ -111,6 +120,7 @@ def preset(name: str = "prototype", sea: str = "stewart-table2", control: str = 
         sea=sea_state(sea),
         g=G,
         sharpness=0.01 * m2 * G,
+        rigid_clamp=RIGID_CLAMP,
     )
     return with_control(p, control)
 

@@ -199,12 +199,17 @@ def _check_slack_fraction(value):
 
 def bent_start_warning(initial: dict, rigid: bool) -> list[str]:
     """A start with the joint bent (theta2 != theta1 or psi2 != psi1): released against
-    the joint's stiffness, it is a start no lift has (docs/model.md, initial states)."""
-    if rigid:
-        return []
+    the joint's stiffness, it is a start no lift has (docs/model.md, initial states).
+    The rigid clamp has no such start: it is refused."""
     a = {k: initial.get(k, 0.0) for k in _INITIAL_NAMES}
     if a["theta1"] == a["theta2"] and a["psi1"] == a["psi2"]:
         return []
+    if rigid:
+        raise ParameterError(
+            f"--initial-deg: with the rigid clamp the SBP hangs on the cable's angles, so theta2 = theta1 and "
+            f"psi2 = psi1 (got theta1 {a['theta1']:g}, theta2 {a['theta2']:g}, psi1 {a['psi1']:g}, psi2 {a['psi2']:g} "
+            "deg); give equal angles, or --set rigid_clamp=0 for the elastic joint"
+        )
     return [
         f"a bent start: theta1 = {a['theta1']:g}, theta2 = {a['theta2']:g}, psi1 = {a['psi1']:g}, psi2 = {a['psi2']:g} deg "
         "releases the ASPD-SBP joint pre-bent against its stiffness, a start no lift has (its snap can slacken the "
@@ -289,6 +294,7 @@ def cmd_simulate(args) -> int:
     _check_slack_fraction(args.slack_fraction)
     params = _build_params(args)
     initial = parse_initial_deg(args.initial_deg)
+    bent = bent_start_warning(initial, params.rigid_clamp)
     y0 = initial_sway_deg(**initial)
     ts = save_times(args.duration, args.save_rate)
     solver = SolverConfig(rtol=args.rtol, atol=args.atol, max_steps=args.max_steps)
@@ -309,7 +315,7 @@ def cmd_simulate(args) -> int:
         params, pick(fine, 0), pick(fine, 1) if len(runs) == 2 else None, y0, slack_fraction=args.slack_fraction,
         metrics=pick(metrics, 0), none_metrics=pick(metrics, 1) if len(runs) == 2 else None,
     )
-    warnings = bent_start_warning(initial, params.rigid_clamp) + summary["validity"]["warnings"]
+    warnings = bent + summary["validity"]["warnings"]
     summary["validity"]["warnings"] = warnings
     summary["validity"]["notes"] = notes
     prov = provenance(args.argv, params=params, reference=_reference_params(args), rerun=_rerun_options(args))
@@ -397,6 +403,7 @@ def cmd_batch_eval(args) -> int:
     masses = _floats(args.m2, "--m2") if args.m2 else ()
     batch, rows = _batch.grid(base, seas=seas, controls=controls, masses=masses, **gains)
     initial = parse_initial_deg(args.initial_deg)
+    warnings = bent_start_warning(initial, base.rigid_clamp)
     y0 = initial_sway_deg(**initial)
     outputs = [f"{args.out}.csv", f"{args.out}.json"] if args.out else []
     for out in outputs:
@@ -418,7 +425,6 @@ def cmd_batch_eval(args) -> int:
     rate, ts, fastest, notes = _metric_grid(args, batch)
     metrics = _batch.evaluate_batch(batch, ts, y0, solver=solver, dtype=dtype, slack_fraction=args.slack_fraction)
     records = _batch.table(rows, metrics)
-    warnings = bent_start_warning(initial, base.rigid_clamp)
     invalid = [r for r in records if not r["valid"]]
     if invalid:
         reasons = sorted({why for r in invalid for why in r["invalid"].split(";")})

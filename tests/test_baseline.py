@@ -34,9 +34,15 @@ def rollouts(simulate_jit):
     solver = m.SolverConfig(rtol=SOLVER_RTOL, atol=SOLVER_ATOL)
     out = {}
     for control in CONTROLS:
-        p = m.preset("prototype", "stewart-table2", control)
+        p = _preset("prototype", "stewart-table2", control)
         out[control] = (p, np.asarray(simulate_jit(p, ts, y0, solver=solver).q))
     return np.asarray(ts), np.asarray(y0), out
+
+
+def _preset(*args):
+    """A preset with the elastic joint, which the baseline implements (the presets clamp
+    rigidly)."""
+    return m.set_param(m.preset(*args), "rigid_clamp", 0)
 
 
 _field = jax.jit(jax.vmap(m.vector_field, in_axes=(0, 0, None)))
@@ -64,7 +70,7 @@ def _assert_same_field(p, ts, ys):
 
 @pytest.mark.parametrize("control", CONTROLS)
 def test_vector_field_matches_mtaps_jax(control):
-    p = m.preset("prototype", "stewart-table2", control)
+    p = _preset("prototype", "stewart-table2", control)
     ts, ys = _states(seed=CONTROLS.index(control))
     ev = _assert_same_field(p, ts, ys)
     if control != "none":  # the sample reaches both branches of the band's clip
@@ -86,7 +92,7 @@ def test_vector_field_matches_with_every_frame_term():
     every term of sections 1, 3 and 5 that the prototype leaves at its default."""
     sea = m.sinusoids(roll=[(0.10, 7.0, 0.3), (0.03, 3.0, 1.0)], pitch=[(0.07, 9.0, -0.4)],
                       heave=[(0.4, 6.0, 0.2)])
-    p = m.with_sea(m.preset("full-scale", "calm", "hmclm"), sea)
+    p = m.with_sea(_preset("full-scale", "calm", "hmclm"), sea)
     for name, value in (("theta2z", 25.0), ("Lx", 0.4), ("Ly", -0.7), ("feedforward", 1.0),
                         ("roll_axis_z", 1.5), ("pitch_axis_z", -2.5),
                         ("hand_in_y", 0.3), ("hand_out_z", 1.0), ("L2", 3.5), ("attach_from_tip", 0.6)):
@@ -129,7 +135,8 @@ def test_finite_difference_gradient_matches_the_same_differences_in_jax(rollouts
         assert fd.grad[name] == pytest.approx((loss[0] - loss[1]) / (2 * h), rel=FD_RTOL), name
 
 
-def test_baseline_refuses_what_it_does_not_model(prototype):
+def test_baseline_refuses_what_it_does_not_model():
+    joint = _preset("prototype")
     for flag in ("smooth", "rigid_clamp"):
         with pytest.raises(ValueError, match=flag):
-            nm.numpy_args(dataclasses.replace(prototype, **{flag: True}))
+            nm.numpy_args(dataclasses.replace(joint, **{flag: True}))

@@ -155,7 +155,8 @@ def test_output_names_and_modes(capsys, tmp_path):
 
 
 def test_batch_eval_failed_solve_reports_one_line(capsys):
-    code, _, err = run(capsys, "batch-eval", "--sea", "ss3", "--duration", "6", "--set", "joint_stiffness=1e10")
+    code, _, err = run(capsys, "batch-eval", "--sea", "ss3", "--duration", "6", "--set", "rigid_clamp=0",
+                       "--set", "joint_stiffness=1e10")
     assert code == 3
     assert err.startswith("mtaps: error: mtaps_jax: the ODE solve failed") and "Traceback" not in err
 

@@ -135,8 +135,9 @@ DAMPED_FRACTION = 0.1  # the swing energy left after 20 s of the default B (abou
 
 def test_allocation_damps_a_free_swing():
     """In a calm sea with no other damping, the MTAPS removes a free swing's energy
-    (counting the lines' minimum tensions as a potential, which they are)."""
-    p = m.preset("prototype", "calm", "mtaps")
+    (counting the lines' minimum tensions as a potential, which they are), with the
+    elastic joint undamped (its equilibrium found on all four angles)."""
+    p = m.set_param(m.preset("prototype", "calm", "mtaps"), "rigid_clamp", 0)
     for k in ("joint_damping", "cable_damping", "K"):
         p = m.set_param(p, k, 0.0)
     _, E_rest = _equilibrium(p)

@@ -40,7 +40,7 @@ def _moving(params):
 @pytest.mark.parametrize("name", ["prototype", "full-scale"])
 @pytest.mark.parametrize("control", ["none", "hmclm"])
 def test_matches_autodiff_lagrangian(name, control):
-    p = _moving(m.preset(name, "calm", control))
+    p = _moving(_joint(m.preset(name, "calm", control)))
     fx = fixed(p)
     rng = np.random.default_rng(0)
     f_ours = jax.jit(lambda t, y: evaluate(t, y, p, fx).qdd)
@@ -58,8 +58,13 @@ def test_mass_matrix_symmetric_positive_definite(prototype):
     assert np.all(np.linalg.eigvalsh(M) > 0)
 
 
+def _joint(p):
+    """The elastic joint (the presets clamp rigidly): the full model these checks test."""
+    return m.set_param(p, "rigid_clamp", 0)
+
+
 def _conservative(name):
-    p = m.preset(name, "calm", "none")
+    p = _joint(m.preset(name, "calm", "none"))
     for k in ("joint_damping", "cable_damping"):
         p = m.set_param(p, k, 0.0)
     return p
@@ -153,7 +158,7 @@ def test_quasi_static_roll_keeps_the_pendulum_vertical():
     """Under a very slow roll the free pendulum stays near the earth's vertical, so its
     crane-frame angles follow the ship: psi = +roll for a pure roll about x (a
     positive roll lifts the +y2 side, and psi > 0 points toward -y2)."""
-    p = m.preset("prototype", "calm", "none")
+    p = _joint(m.preset("prototype", "calm", "none"))
     p = m.with_sea(p, m.sinusoids(roll=[(math.radians(5.0), 400.0, 0.0)]))
     p = m.set_param(p, "joint_damping", 50.0)
     p = m.set_param(p, "cable_damping", 5.0)
@@ -257,11 +262,12 @@ STIFF_LIMIT_TOL_DEG = 0.01  # a 1e6 N m/rad joint bends by ~(load moment)/k ~ 1e
 def test_rigid_clamp_is_the_stiff_joint_limit():
     import dataclasses
 
-    p = m.preset("prototype", "stewart-table2", "mtaps")
+    p = _joint(m.preset("prototype", "stewart-table2", "mtaps"))
     ts = m.save_times(10.0, 10.0)
     y0 = m.initial_sway_deg(theta1=3.0, theta2=3.0)
     stiff = m.simulate(m.set_param(p, "joint_stiffness", 1e6), ts, y0, solver=m.SolverConfig(max_steps=400_000))
     rigid = m.simulate(dataclasses.replace(p, rigid_clamp=True), ts, y0)
+    assert m.preset("prototype").rigid_clamp  # the presets' default clamp
     assert np.max(np.abs(np.degrees(np.asarray(stiff.q - rigid.q)))) < STIFF_LIMIT_TOL_DEG
     assert int(rigid.num_steps) < int(stiff.num_steps) / 5
 

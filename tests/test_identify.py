@@ -231,7 +231,8 @@ def test_cli_round_trip_from_a_simulated_record(tmp_path, capsys):
 
     rec = tmp_path / "sim.csv"
     assert main(["simulate", "--set", "L1=1.3", "--duration", "12", "--save-rate", "50",
-                 "--initial-deg", "theta1=4,psi1=2", "--csv", str(rec)]) == 0
+                 "--initial-deg", "theta1=4,psi1=2,theta2=4,psi2=2", "--csv", str(rec)]) == 0
+    assert json.loads(rec.with_name("sim.csv.json").read_text())["clamp"] == "rigid"  # the presets' clamp
     out, plot, corr = tmp_path / "fit.json", tmp_path / "fit.png", tmp_path / "corr.png"
     args = ["identify", str(rec), "--free", "L1", "--start", "L1=1.2", "--channels", "theta1,psi1",
             "--out", str(out), "--plot", str(plot), "--corr-plot", str(corr), "--quiet"]

@@ -17,6 +17,20 @@ def test_every_named_parameter_round_trips(prototype):
         assert m.param_table(q)[name]["value"] != row["value"] or m.PARAMETERS[name].kind == "flag"
 
 
+def test_the_clamp_is_switched_by_name(prototype):
+    """`rigid_clamp` is the static flag, not a leaf: 0 or 1, one value for a run or batch."""
+    joint = m.set_param(prototype, "rigid_clamp", 0)
+    assert prototype.rigid_clamp and not joint.rigid_clamp and m.set_param(joint, "rigid_clamp", 1.0).rigid_clamp
+    for bad in (0.5, 2, jnp.array([0.0, 1.0])):
+        with pytest.raises(m.ParameterError, match="rigid_clamp must be 0"):
+            m.set_param(prototype, "rigid_clamp", bad)
+    with pytest.raises(m.ParameterError, match="and rigid_clamp"):  # named beside the parameters
+        m.set_param(prototype, "rigid", 0)
+    from mtaps_jax._io import changed_parameters
+
+    assert changed_parameters(joint, prototype) == {"rigid_clamp": {"value": 0, "preset": 1, "unit": "1"}}
+
+
 def test_angles_are_degrees_at_the_edges(prototype):
     assert m.param_table(prototype)["beta1"]["value"] == pytest.approx(20.0)
     assert m.param_table(prototype)["beta1"]["unit"] == "deg"

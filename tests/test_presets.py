@@ -13,9 +13,10 @@ FIT_COST_MAX = 1.2  # the rigid clamp's floor is 1.125 (the paper's theta2 diffe
 
 
 def test_prototype_reproduces_table2():
-    """The preset as shipped (elastic joint, exact law) gives all eight amplitudes of
+    """The preset as shipped (the rigid clamp, exact law) gives all eight amplitudes of
     Table 2 within the stated sigma."""
     p = m.preset("prototype", "stewart-table2", "mtaps")
+    assert p.rigid_clamp
     amp = np.asarray(table2_amplitudes(p))
     paper = paper_table2()
     target = np.stack([paper["none"], paper["mtaps"]])
@@ -49,7 +50,7 @@ def test_table2_profile_bounds_the_joint_from_below(table2_fit):
     assert np.all(np.diff(delta) < 0)  # the stiffer the joint, the closer to the clamp's fit
     bound = prof["joint_stiffness_lower_bound_95"]
     assert bound is not None and prof["joint_stiffness"][0] < bound < prof["joint_stiffness"][-1]
-    assert float(m.preset("prototype").bodies.joint_stiffness) > bound
+    assert float(m.preset("prototype").bodies.joint_stiffness) > bound  # the joint of rigid_clamp=0
 
 
 @pytest.mark.parametrize(

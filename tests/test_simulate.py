@@ -21,7 +21,8 @@ SOLVER_ATOL = {"q": 1e-4, "qd": 1e-3, "tip": 1e-4, "tension": 0.1, "tension_cmd"
 
 
 def _mixed_batch(p):
-    """Four runs differing in gains, controls, sea phase and initial state."""
+    """Four runs differing in gains, controls, sea phase and initial state (bent
+    starts with the elastic joint; the rigid clamp's follow the cable)."""
     runs = []
     for i, control in enumerate(["none", "mtaps", "hmclm", "mtaps"]):
         q = m.with_control(p, control)
@@ -29,7 +30,11 @@ def _mixed_batch(p):
         q = m.set_param(q, "Ki", 0.1 * i)
         q = eqx.tree_at(lambda r: r.sea.phase, q, q.sea.phase + 0.2 * i)
         runs.append(q)
-    y0s = jnp.stack([m.initial_sway_deg(theta1=2.0 * i, psi2=-1.0 * i) for i in range(4)])
+    if p.rigid_clamp:
+        y0s = jnp.stack([m.initial_sway_deg(theta1=2.0 * i, theta2=2.0 * i, psi1=-1.0 * i, psi2=-1.0 * i)
+                         for i in range(4)])
+    else:
+        y0s = jnp.stack([m.initial_sway_deg(theta1=2.0 * i, psi2=-1.0 * i) for i in range(4)])
     return runs, y0s
 
 
@@ -37,10 +42,10 @@ def _stack(trees):
     return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *trees)
 
 
-@pytest.mark.parametrize("smooth", [True, False])
-def test_jit_vmap_and_loop_agree(prototype, smooth):
+@pytest.mark.parametrize("smooth, rigid", [(True, False), (False, False), (False, True)])
+def test_jit_vmap_and_loop_agree(prototype, smooth, rigid):
     ts = m.save_times(10.0, 10.0)
-    runs, y0s = _mixed_batch(dataclasses.replace(prototype, smooth=smooth))
+    runs, y0s = _mixed_batch(dataclasses.replace(prototype, smooth=smooth, rigid_clamp=rigid))
     loop = [m.simulate(r, ts, y0) for r, y0 in zip(runs, y0s)]
     jitted = jax.jit(m.simulate)
     batched = jax.jit(jax.vmap(m.simulate, in_axes=(0, None, 0)))(_stack(runs), ts, y0s)
@@ -77,7 +82,7 @@ GRAD_NAMES = ("L1", "cable_damping", "joint_damping", "joint_stiffness", "K", "B
 @pytest.mark.slow
 def test_gradients_match_finite_differences():
     p = m.preset("full-scale", "ss3", "hmclm")
-    p = dataclasses.replace(p, smooth=True)
+    p = dataclasses.replace(p, smooth=True, rigid_clamp=False)  # the joint's gradients too
     ts = m.save_times(8.0, 10.0)
     y0 = m.initial_sway_deg(theta1=4.0, psi1=2.0, theta2=5.0, psi2=3.0)
     solver = m.SolverConfig(rtol=1e-10, atol=1e-12)
@@ -164,7 +169,9 @@ def test_tolerances_are_traced(prototype):
 
 
 def test_rigid_clamp_integrates_two_coordinates(prototype):
-    p = dataclasses.replace(prototype, rigid_clamp=True)
+    p = prototype
+    assert p.rigid_clamp and m.preset("full-scale").rigid_clamp  # the presets' default
+    assert not m.set_param(p, "rigid_clamp", 0).rigid_clamp
     ts = m.save_times(5.0)
     tr = m.simulate(p, ts, m.initial_sway_deg(theta1=3.0, theta2=3.0))
     np.testing.assert_array_equal(tr.q[:, 2:], tr.q[:, :2])

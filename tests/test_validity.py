@@ -120,6 +120,9 @@ def test_time_share_reads_straight_lines():
 
 def test_bent_start_slackens_the_cable_and_is_refused_under_strict(capsys):
     argv = ["simulate", *SHORT, "--initial-deg", "theta1=10", "--json"]
+    code, out, err = run(capsys, *argv)  # the presets' rigid clamp has no bent start
+    assert code == 2 and "rigid clamp" in err and "rigid_clamp=0" in err
+    argv += ["--set", "rigid_clamp=0"]  # the elastic joint, released bent
     code, out, err = run(capsys, *argv)
     assert code == 0
     r = json.loads(out)
@@ -247,7 +250,7 @@ def test_provenance_reruns_a_result(capsys, tmp_path):
 
 def test_batch_eval_marks_invalid_runs(capsys, tmp_path):
     argv = ["batch-eval", "--duration", "6", "--sea", "stewart-table2", "--control", "mtaps", "--initial-deg",
-            "theta1=10", "--out", str(tmp_path / "grid")]
+            "theta1=10", "--set", "rigid_clamp=0", "--out", str(tmp_path / "grid")]  # the joint released bent
     code, out, err = run(capsys, *argv, "--strict")
     assert code == EXIT_UNTRUSTED and "leave the model's validity" in err
     doc = json.loads((tmp_path / "grid.json").read_text())
@@ -271,8 +274,9 @@ def test_random_physical_rollouts_stay_valid(prototype):
     names = ("m1", "m2", "L1", "sbp_length", "joint_stiffness", "joint_damping", "cable_damping", "K", "B", "Ki", "Ko")
     seas = ("stewart-table2", "stewart-fig11", "ss3")
     runs = []
+    joint = m.set_param(prototype, "rigid_clamp", 0)  # the elastic joint: its bent releases too
     for i in range(RANDOM_RUNS):
-        p = m.with_sea(m.with_control(prototype, ("none", "mtaps", "hmclm")[i % 3]), seas[(i // 3) % 3])
+        p = m.with_sea(m.with_control(joint, ("none", "mtaps", "hmclm")[i % 3]), seas[(i // 3) % 3])
         for n in names:
             value = float(m.PARAMETERS[n].get(prototype)) * rng.uniform(1 - RANDOM_SPREAD, 1 + RANDOM_SPREAD)
             # a payload mass is the lift's payload: its band scales with it (docs/presets.md)
