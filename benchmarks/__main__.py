@@ -5,7 +5,9 @@ over repeated runs after compilation (compile times aside), measured side by sid
 one process on this machine (except where a table says "one run"); ratios compare
 figures from the same run. Settings:
 float64, rtol 1e-6, atol 1e-8, the exact control law (the smooth one for gradients),
-saving at 10 Hz; the `prototype` preset under `stewart-table2` with MTAPS, from rest.
+saving at 10 Hz; the `prototype` preset under `stewart-table2` with MTAPS, from rest,
+with its elastic ASPD-SBP joint of 5,000 N m/rad (`BENCH_JOINT`; the presets' default
+clamp is rigid).
 The identification section (`identify.py`, one run) fits three synthetic records
 with `mtaps_jax.identify` and with SciPy's `least_squares` on the NumPy model;
 `--only identify` (or `--only batch-eval`, batch-eval's own path on the metrics' grid)
@@ -64,8 +66,17 @@ def compile_time(fn, *args):
     return time.perf_counter() - t0
 
 
+BENCH_JOINT = {"rigid_clamp": 0, "joint_stiffness": 5000.0, "joint_damping": 5.0}
+"""The ASPD-SBP coupling every figure was measured with: the prototype's elastic joint
+(5,000 N m/rad, 5 N m s/rad). The presets' default clamp is rigid (docs/presets.md,
+"Clamp"); pinned here so the committed figures keep their meaning."""
+
+
 def base_params():
-    return m.preset("prototype", "stewart-table2", "mtaps")
+    p = m.preset("prototype", "stewart-table2", "mtaps")
+    for name, value in BENCH_JOINT.items():
+        p = m.set_param(p, name, value)
+    return p
 
 
 def machine():
@@ -440,7 +451,8 @@ def markdown(r) -> str:
         f"Mode: {'quick' if r['quick'] else 'full'}. Written by `python -m benchmarks` on {r['date']}.",
         "",
         "Settings: float64, rtol 1e-6, atol 1e-8, Tsit5 with a PID controller, the exact control law "
-        "(smooth for gradients), saving at 10 Hz; `prototype` under `stewart-table2` with MTAPS, 60 s from rest. "
+        "(smooth for gradients), saving at 10 Hz; `prototype` under `stewart-table2` with MTAPS, 60 s from rest, "
+        "with the elastic ASPD-SBP joint of 5,000 N m/rad (`BENCH_JOINT`; the presets' default clamp is rigid). "
         "Medians after compilation; the float32 batch ratio to SciPy compares both at rtol 1e-4.",
         "",
         "## Single rollout (60 s)",
