@@ -73,7 +73,8 @@ BIASED = ("proto_none_table2", "proto_mtaps_table2", "proto_swing")
 
 
 def make(name, control, sea, initial, extra, duration, rng, bias=None):
-    nominal = dataclasses.replace(mj.preset("prototype", sea, control), smooth=True)
+    # the records' elastic joint ("clamp": "joint"), whatever the preset's default clamp
+    nominal = dataclasses.replace(mj.preset("prototype", sea, control), smooth=True, rigid_clamp=False)
     for k, v in NOMINAL.items():
         nominal = mj.set_param(nominal, k, v)
     truth = nominal
