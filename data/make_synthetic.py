@@ -90,6 +90,7 @@ records above stay as they were."""
 
 def make(name, control, sea, initial, extra, duration, rng, bias=None, true_values=None):
     true_values = TRUTH if true_values is None else true_values
+    # the records' elastic joint ("clamp": "joint"), whatever the preset's default clamp
     nominal = dataclasses.replace(mj.preset("prototype", sea, control), smooth=True, rigid_clamp=False)
     for k, v in NOMINAL.items():
         nominal = mj.set_param(nominal, k, v)

@@ -159,7 +159,8 @@ def test_output_names_and_modes(capsys, tmp_path):
 
 
 def test_batch_eval_failed_solve_reports_one_line(capsys):
-    code, _, err = run(capsys, "batch-eval", "--sea", "ss3", "--duration", "6", "--set", "joint_stiffness=1e10", "--quiet")
+    code, _, err = run(capsys, "batch-eval", "--sea", "ss3", "--duration", "6", "--set", "rigid_clamp=0",
+                       "--set", "joint_stiffness=1e10", "--quiet")
     assert code == 3
     *warnings, error = err.strip().splitlines()  # the implausible stiffness is warned before the run
     assert all(w.startswith("mtaps: warning:") for w in warnings) and "joint_stiffness = 1e+10" in warnings[0]

@@ -148,7 +148,7 @@ def test_gains_a_control_does_not_use_are_errors():
 
 
 def test_a_rigid_clamp_refuses_a_bent_start():
-    with pytest.raises(ParameterError, match="--rigid-clamp"):
+    with pytest.raises(ParameterError, match="with the rigid clamp"):
         check_initial({"theta1": 10.0}, rigid=True)
     check_initial({"theta1": 10.0, "theta2": 10.0}, rigid=True)
     check_initial({"theta1": 10.0}, rigid=False)

@@ -188,9 +188,9 @@ def check_initial(initial: dict, rigid: bool) -> None:
     a = {k: initial.get(k, 0.0) for k in INITIAL_NAMES}
     if rigid and (a["theta1"] != a["theta2"] or a["psi1"] != a["psi2"]):
         raise ParameterError(
-            f"--rigid-clamp with --initial-deg theta1 = {a['theta1']:g}, theta2 = {a['theta2']:g}, psi1 = "
-            f"{a['psi1']:g}, psi2 = {a['psi2']:g} deg: a rigid clamp keeps theta2 = theta1 and psi2 = psi1; "
-            "give equal angles"
+            f"--initial-deg theta1 = {a['theta1']:g}, theta2 = {a['theta2']:g}, psi1 = {a['psi1']:g}, psi2 = "
+            f"{a['psi2']:g} deg with the rigid clamp (the presets' default): it keeps theta2 = theta1 and "
+            "psi2 = psi1; give equal angles, or the elastic joint (--clamp joint, or --set rigid_clamp=0)"
         )
 
 
@@ -232,8 +232,11 @@ def build_params(args, *, sea=None, control=None):
     for name, v in assignments:  # an explicit L2 wins over sbp_length's uniform-beam rule
         if name == "L2":
             p = set_param(p, name, v)
-    if getattr(args, "rigid_clamp", False):
-        p = dataclasses.replace(p, rigid_clamp=True)
+    clamp = getattr(args, "clamp", None)
+    if clamp is not None:
+        if any(name == "rigid_clamp" for name, _ in assignments):
+            raise ParameterError("--clamp and --set rigid_clamp both set the clamp; give one")
+        p = dataclasses.replace(p, rigid_clamp=clamp == "rigid")
     return check_params(p)
 
 
@@ -300,7 +303,7 @@ def bent_start_warning(initial: dict, rigid: bool) -> list[str]:
     """A start with the joint bent (theta2 != theta1 or psi2 != psi1): released against
     the joint's stiffness, it is a start no lift has (docs/model.md, initial states)."""
     if rigid:
-        return []
+        return []  # refused before the run (`check_initial`)
     a = {k: initial.get(k, 0.0) for k in INITIAL_NAMES}
     if a["theta1"] == a["theta2"] and a["psi1"] == a["psi2"]:
         return []
@@ -378,7 +381,7 @@ def failure_advice(args) -> str:
         params, reference = args.run_params
         causes = [w.split(" is outside")[0].removeprefix("parameter ") for w in plausibility_warnings(params, reference)]
         ratio = float(PARAMETERS["joint_stiffness"].get(params).max() / PARAMETERS["joint_stiffness"].get(reference))
-        if ratio > STIFF_JOINT_RATIO and not getattr(args, "rigid_clamp", False):
+        if ratio > STIFF_JOINT_RATIO and not bool(params.rigid_clamp):
             causes.append(f"joint_stiffness {ratio:.3g} times the preset's (a stiff problem)")
     except (AttributeError, TypeError, ValueError, ZeroDivisionError):
         pass

@@ -46,13 +46,16 @@ def _rerun_options(args) -> dict:
         "initial_deg": args.initial_deg or "",
         "duration": args.duration, "save_rate": args.save_rate, "metric_rate": args.metric_rate,
         "solver": args.solver, "rtol": args.rtol, "atol": args.atol, "max_steps": args.max_steps,
-        "rigid_clamp": bool(args.rigid_clamp), "paper_safe_force": bool(args.paper_safe_force),
+        "clamp": args.clamp, "paper_safe_force": bool(args.paper_safe_force),
         "slack_fraction": args.slack_fraction,
     }
 
 
 RERUN_KEYS = ("preset", "sea", "control", "set", "K", "B", "Ki", "Ko", "initial_deg", "duration", "save_rate",
-              "metric_rate", "solver", "rtol", "atol", "max_steps", "rigid_clamp", "paper_safe_force", "slack_fraction")
+              "metric_rate", "solver", "rtol", "atol", "max_steps", "clamp", "rigid_clamp", "paper_safe_force",
+              "slack_fraction")
+"""The options a result records for `--from`; `rigid_clamp` (true) is how results before `--clamp` recorded
+`--clamp rigid`."""
 
 
 _RERUN_FLAGS = {"rigid_clamp": "--rigid-clamp", "paper_safe_force": "--paper-safe-force"}
@@ -145,8 +148,8 @@ def run(args) -> int:
     check_validity_options(args)
     check_conflicts(args, [args.control])
     initial = parse_initial_deg(args.initial_deg)
-    check_initial(initial, args.rigid_clamp)
     params = build_params(args)
+    check_initial(initial, params.rigid_clamp)
     reference = reference_params(args)
     y0 = initial_sway_deg(**initial)
     ts = save_times(args.duration, args.save_rate)
@@ -217,8 +220,11 @@ def add_parser(sub):
     for g in ("K", "B", "Ki", "Ko"):
         sp.add_argument(f"--{g}", type=float, help=f"gain {g}, {PARAMETERS[g].unit} (default: the preset's)")
     sp.add_argument("--initial-deg", help="theta1=..,psi1=..,theta2=..,psi2=.., deg (default: all 0, at rest)")
-    sp.add_argument("--rigid-clamp", action="store_true",
-                    help="clamp the SBP rigidly to the ASPD, no joint (default: the elastic joint)")
+    sp.add_argument("--clamp", choices=("rigid", "joint"),
+                    help="the ASPD-SBP coupling: rigid (Assumption 2) or the elastic joint with the preset's "
+                    "joint_stiffness and joint_damping (default: the preset's, rigid; docs/presets.md)")
+    sp.add_argument("--rigid-clamp", dest="clamp", action="store_const", const="rigid",
+                    help="the former spelling of --clamp rigid (default: the preset's clamp)")
     sp.add_argument("--paper-safe-force", action="store_true",
                     help="cap operators at 280 N, the paper's figure (default: 239 N from Table 1)")
     add_solver_options(sp)
