@@ -92,10 +92,14 @@ PARAM_SCALES = {"m": 0.1, "deg": 1.0, "N": 1.0}
 SINGLE_CENTRE = {"roll_axis_z": 0.0, "pitch_axis_z": 0.0}
 """The axes of a record whose `parameters` name every parameter but the two axes: a
 whole table written before the model had them (docs/data.md)."""
-FITTED_PRESET_VALUES = {"prototype": ("roll_axis_z", "pitch_axis_z", "K", "joint_stiffness")}
+FITTED_PRESET_VALUES = {"prototype": ("roll_axis_z", "pitch_axis_z", "K")}
 """Per preset, the parameters whose preset values were fitted (to the paper's Table 2,
 docs/presets.md) rather than taken from the rig: a record's `parameters` table that
 leaves one out gets the fit's value, which is worth a warning."""
+ASSUMED_JOINT = ("joint_stiffness", "joint_damping")
+"""The joint's values, which the presets assume (they clamp rigidly; Table 2 bounds the
+prototype's stiffness from below only): a record of the elastic joint that leaves one
+out gets a warning of its own."""
 NAME_SCALES = {"roll_axis_z": 1.0, "pitch_axis_z": 1.0}
 """Scales by name, where the unit's misleads: Table 2's amplitudes move by only 0.1 to
 0.3 deg per metre of an axis's height, so a fit moves it by metres; in metres, the
@@ -197,6 +201,14 @@ def _metadata_params(record: Record) -> tuple[Params, list[str]]:
     clamp = meta.get("clamp", "joint")
     if law not in ("smooth", "exact") or clamp not in ("joint", "rigid"):
         raise ParameterError(f"{path}.json: control_law must be smooth or exact and clamp joint or rigid")
+    assumed = [k for k in ASSUMED_JOINT if k not in given] if clamp == "joint" else []
+    if assumed:
+        values = ", ".join(f"{k} {float(PARAMETERS[k].get(p)):g} {PARAMETERS[k].unit}" for k in assumed)
+        warnings.append(
+            f"{path.name}.json: a record of the elastic joint whose parameters leave out {', '.join(assumed)}; "
+            f"the {name} preset's assumed values are used ({values}; the presets clamp rigidly, and Table 2 "
+            "bounds the prototype's stiffness from below only, docs/presets.md); give the rig's values, or free them"
+        )
     p = dataclasses.replace(p, smooth=law == "smooth", rigid_clamp=clamp == "rigid")
     p = with_control(p, control or "none")
     p = with_sea(p, record.ship_motion())

@@ -179,10 +179,11 @@ def test_a_wrong_fixed_parameter_fails_the_checks(wrong_fit):
 def test_the_sidecar_omission_is_warned_once_per_record(wrong_fit, records, tmp_path):
     omitted = [w for w in wrong_fit.result["warnings"] if "leave out" in w]
     assert len(omitted) == 1 and "leave out K;" in omitted[0] and "1800 N/rad" in omitted[0]
-    # two parameters left out: one warning naming both
+    # a fitted value and an assumed joint value left out: one warning each
     path = _write_record(tmp_path, "proto_none_table2", "partial", drop=("joint_stiffness", "roll_axis_z"))
-    (w,) = experiment(path).warnings
-    assert "roll_axis_z, joint_stiffness" in w and "-0.49 m" in w and "5000 N m/rad" in w
+    fitted, joint = experiment(path).warnings
+    assert "leave out roll_axis_z;" in fitted and "-0.49 m" in fitted
+    assert "elastic joint" in joint and "leave out joint_stiffness;" in joint and "5000 N m/rad" in joint
     # a whole table without the axes is the single rotation centre (axes at 0): no warning
     path = _write_record(tmp_path, "proto_none_table2", "old", drop=("roll_axis_z", "pitch_axis_z"))
     e = experiment(path)
