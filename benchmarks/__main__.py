@@ -433,6 +433,14 @@ def markdown_identify(ident) -> list[str]:
                   ident["scipy_identify_cost"], ident["scipy_identify_estimates"])]
     bound = "" if ident["scipy_reached_target"] else " (a lower bound: SciPy never reached the target)"
     jac1, jac2 = ident["identify_first_jacobian_s"]
+    d = ident.get("identify_defaults")
+    if d:
+        lines += ["", f"`identify` on its defaults (the data's start, {d['starts']['count']} starts of which "
+                  f"{d['starts']['kept']} went on, windows from the model: "
+                  + ", ".join(f"{h:.3g}" for h in d["horizons_s"]) + f" s), in a process of its own: "
+                  f"{d['with_compile_s']:.1f} s on a first call, {d['s']:.1f} s on a second, "
+                  f"{d['ratio_to_same_continuation_with_compile']:.2f}x and {d['ratio_to_same_continuation']:.2f}x "
+                  f"the figures above (one start, the fixed windows, SciPy's continuation); cost {d['cost']:.6g}."]
     lines += ["", f"identify_speedup_vs_scipy: {ident['identify_speedup_vs_scipy']:.1f}x warm, "
               f"{ident['identify_speedup_vs_scipy_with_compile']:.1f}x including our compile{bound}. "
               f"Our first Jacobian (tracing, compilation and one evaluation) came after {jac1:.1f} s in the "

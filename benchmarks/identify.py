@@ -27,6 +27,7 @@ window) and at our optimum (full records) against the costs ours reports there.
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import os
 import sys
@@ -43,6 +44,8 @@ import mtaps_jax as mj
 from mtaps_jax._identify import FIT_SOLVER, HORIZONS_S, SWING, TENSIONS
 
 from . import numpy_model as nm
+
+ROOT = Path(__file__).resolve().parent.parent
 
 DATA = Path(__file__).resolve().parent.parent / "data" / "synthetic"
 RECORDS = tuple(DATA / f"{name}.csv" for name in ("proto_none_table2", "proto_mtaps_table2", "proto_swing"))
@@ -335,17 +338,36 @@ def check_costs(problem: ScipyIdentification, ours: dict) -> dict:
 # --- the benchmark --------------------------------------------------------------------
 
 
-def run_ours(duration: float | None) -> tuple[list[float], list[dict]]:
+SAME_CONTINUATION = {"horizons": HORIZONS_S, "starts": 1, "start_from_data": False}
+"""The settings of ours that SciPy's side reproduces: one start, the given start, the
+fixed windows. `identify`'s defaults (the data's start, six starts, windows from the
+model) are timed beside them, in a process of their own (`run_defaults`)."""
+
+
+def run_ours(duration: float | None, settings=SAME_CONTINUATION) -> tuple[list[float], list[dict]]:
     """Two `mtaps_jax.identify` calls in this process: the first compiles, the second
     is warm. Returns both wall times and both results."""
     times, results = [], []
     for _ in range(2):
         t0 = time.perf_counter()
         fit = mj.identify([str(p) for p in RECORDS], list(FREE), start=start_values(), duration=duration,
-                          progress=None)
+                          progress=None, **settings)
         times.append(time.perf_counter() - t0)
         results.append(fit.result)
     return times, results
+
+
+def run_defaults(duration: float | None) -> dict:
+    """`identify` on its defaults, first and second call, in a fresh process (so that
+    the first call compiles as a user's does): wall times and the final cost."""
+    import subprocess
+
+    code = ("import json, sys; sys.path.insert(0, %r); from benchmarks import identify as b; "
+            "t, r = b.run_ours(%r, {}); print(json.dumps({'times': t, 'cost': r[-1]['cost'], "
+            "'starts': {k: v for k, v in r[-1]['starts'].items() if k != 'table'}, "
+            "'horizons_s': r[-1]['optimizer']['horizons_s']}))") % (str(ROOT), duration)
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    return json.loads(out.stdout.strip().splitlines()[-1])
 
 
 def _time_to(history, cost, stage) -> float | None:
@@ -359,7 +381,9 @@ def bench_identify(quick: bool) -> dict:
     duration = QUICK_DURATION_S if quick else None
     cap = QUICK_TIME_CAP_S if quick else TIME_CAP_S
     load_before = os.getloadavg()[0]
-    print("  ours ...", flush=True)
+    print("  ours, defaults (own process) ...", flush=True)
+    defaults = run_defaults(duration)
+    print("  ours, SciPy's continuation ...", flush=True)
     (t_compile, t_warm), (first, ours) = run_ours(duration)
     problem = ScipyIdentification(duration)
     print("  checks ...", flush=True)
@@ -392,6 +416,11 @@ def bench_identify(quick: bool) -> dict:
                      "rtol": problem.rtol, "atol": problem.atol, "cost_rtol": COST_RTOL, "time_cap_s": cap},
         "model_check": model_check,
         "cost_check": cost_check,
+        "identify_defaults": {"with_compile_s": defaults["times"][0], "s": defaults["times"][1],
+                              "cost": defaults["cost"], "starts": defaults["starts"],
+                              "horizons_s": defaults["horizons_s"],
+                              "ratio_to_same_continuation": defaults["times"][1] / t_warm,
+                              "ratio_to_same_continuation_with_compile": defaults["times"][0] / t_compile},
         "identify_with_compile_s": t_compile,
         "identify_s": t_warm,
         "identify_to_target_s": t_ours_target,

@@ -375,8 +375,15 @@ def least_squares(
                  "elapsed_s": round(time.perf_counter() - t0, 3)}
         histories[int(lane_ids[s])].append(entry)
 
+    shown = set()
+
     def report(stage, steps, cost, lam, active):
-        b = int(np.argmin(cost))
+        """One progress line per accepted step of the best active start."""
+        live = np.where(active, cost, np.inf)
+        b = int(np.argmin(live))
+        if (stage, int(lane_ids[b]), int(steps[b])) in shown:
+            return
+        shown.add((stage, int(lane_ids[b]), int(steps[b])))
         _print(progress, {"stage": stage, "step": int(steps[b]), "cost": float(cost[b]), "lambda": float(lam[b]),
                           "elapsed_s": time.perf_counter() - t0, "active": int(active.sum()), "starts": len(cost)})
 
@@ -412,7 +419,9 @@ def least_squares(
     entry = {"stage": len(stages) - 1, "step": int(steps[b]), "cost": float(cost[b]), "lambda": float(lam[b]),
              "values": [float(f.from_internal(ui)) for f, ui in zip(free, u)],
              "elapsed_s": round(time.perf_counter() - t0, 3)}
-    histories[best].append(entry)
+    last_entry = histories[best][-1] if histories[best] else None
+    if last_entry is None or (last_entry["cost"], last_entry["values"]) != (entry["cost"], entry["values"]):
+        histories[best].append(entry)  # the optimum, unless its last Jacobian's entry already is
     table[best]["best"] = True
     return Solution(u, fn, histories[best], bool(converged[b]), int(steps[b]), J, r, table)
 

@@ -120,6 +120,7 @@ class Experiment:
     sigma_source: tuple[str, ...]
     frames: tuple[str, ...]  # per channel: "crane" or "earth"
     warnings: tuple[str, ...] = ()  # about the record's metadata, once per record
+    omissions: dict = dataclasses.field(default_factory=dict)  # what the warnings come from
     peaks: tuple = ()  # `_starts.Peak`s of the swing channels, strongest first
     initial: dict = dataclasses.field(default_factory=dict)
     """How y0 was set: `source` per angle (metadata, rate columns, first samples) and,
@@ -145,7 +146,8 @@ def estimate_noise(y: np.ndarray) -> float:
 
 
 def _metadata_params(record: Record) -> tuple[Params, list[str]]:
-    """The record's model parameters, and the warnings its metadata draws."""
+    """The record's model parameters, and what its metadata leaves out of the preset's
+    fitted or assumed values (`omission_warnings`)."""
     from ._presets import PRESETS, preset, with_control, with_sea
 
     meta, path = record.metadata, record.path
@@ -186,36 +188,48 @@ def _metadata_params(record: Record) -> tuple[Params, list[str]]:
         # the paper's single rotation centre.
         for key, value in SINGLE_CENTRE.items():
             p = set_param(p, key, value)
-    warnings = []
     omitted = [k for k in FITTED_PRESET_VALUES.get(name, ())
                if k not in given and not (single_centre and k in SINGLE_CENTRE)]
-    if omitted:
-        values = ", ".join(
-            f"{k} {PARAMETERS[k].to_edge(float(PARAMETERS[k].get(p))):g} {PARAMETERS[k].unit}" for k in omitted)
-        warnings.append(
-            f"{path.name}.json: its parameters leave out {', '.join(omitted)}; the {name} preset's values, "
-            f"fitted to the paper's Table 2 rather than measured on a rig, are used ({values}; docs/presets.md); "
-            "give the rig's values in `parameters`, or free them"
-        )
     law = meta.get("control_law", "smooth")
     clamp = meta.get("clamp", "joint")
     if law not in ("smooth", "exact") or clamp not in ("joint", "rigid"):
         raise ParameterError(f"{path}.json: control_law must be smooth or exact and clamp joint or rigid")
     assumed = [k for k in ASSUMED_JOINT if k not in given] if clamp == "joint" else []
-    if assumed:
-        values = ", ".join(f"{k} {float(PARAMETERS[k].get(p)):g} {PARAMETERS[k].unit}" for k in assumed)
-        warnings.append(
-            f"{path.name}.json: a record of the elastic joint whose parameters leave out {', '.join(assumed)}; "
-            f"the {name} preset's assumed values are used ({values}; the presets clamp rigidly, and Table 2 "
-            "bounds the prototype's stiffness from below only, docs/presets.md); give the rig's values, or free them"
-        )
+    unused = {"none": ("K", "B", "Ki", "Ko"), "mtaps": ("Ki", "Ko")}.get(control or "none", ())
+    omissions = {"file": f"{path.name}.json", "preset": name,
+                 "fitted": {k: f"{PARAMETERS[k].to_edge(float(PARAMETERS[k].get(p))):g} {PARAMETERS[k].unit}"
+                            for k in omitted if k not in unused},
+                 "assumed": {k: f"{float(PARAMETERS[k].get(p)):g} {PARAMETERS[k].unit}" for k in assumed}}
     p = dataclasses.replace(p, smooth=law == "smooth", rigid_clamp=clamp == "rigid")
     p = with_control(p, control or "none")
     p = with_sea(p, record.ship_motion())
     try:
-        return check_params(p), warnings
+        return check_params(p), omissions
     except ParameterError as err:
         raise ParameterError(f"{path}.json: {err}") from None
+
+
+def omission_warnings(omissions: dict, free=()) -> list[str]:
+    """The warnings of a sidecar that leaves out values the preset fitted (Table 2) or
+    assumed (the elastic joint's), less the parameters in `free` (a fit estimates them)
+    and the gains of a control the record does not use."""
+    out = []
+    fitted = {k: v for k, v in omissions.get("fitted", {}).items() if k not in free}
+    if fitted:
+        out.append(
+            f"{omissions['file']}: its parameters leave out {', '.join(fitted)}; the {omissions['preset']} preset's "
+            f"values, fitted to the paper's Table 2 rather than measured on a rig, are used ("
+            + ", ".join(f"{k} {v}" for k, v in fitted.items())
+            + "; docs/presets.md); give the rig's values in `parameters`, or free them")
+    assumed = {k: v for k, v in omissions.get("assumed", {}).items() if k not in free}
+    if assumed:
+        out.append(
+            f"{omissions['file']}: a record of the elastic joint whose parameters leave out {', '.join(assumed)}; "
+            f"the {omissions['preset']} preset's assumed values are used ("
+            + ", ".join(f"{k} {v}" for k, v in assumed.items())
+            + "; the presets clamp rigidly, and Table 2 bounds the prototype's stiffness from below only, "
+            "docs/presets.md); give the rig's values, or free them")
+    return out
 
 
 def _frame(meta: dict, channel: str) -> str:
@@ -254,7 +268,7 @@ def experiment(
             raise ParameterError(f"{rec.path}: no column {c!r} to fit (it has {', '.join(present)})")
     if not channels:
         raise ParameterError(f"{rec.path}: no channel to fit")
-    params, warnings = _metadata_params(rec)
+    params, omissions = _metadata_params(rec)
     noise = meta.get("noise", {}) or {}
     sigma, source = [], []
     for c in channels:
@@ -280,12 +294,13 @@ def experiment(
         elif a in rec.channels:
             angle, rate, angle_se, rate_se = initial_state(rec.time[:n0], rec[a][:n0])
             y0[i] = angle
+            initial[a] = {"source": f"first {n0} samples", "angle_se_deg": math.degrees(angle_se)}
             if f"{a}_dot" not in rec.channels:
                 y0[4 + i] = rate
-            initial[a] = {"source": f"first {n0} samples", "angle_se_deg": math.degrees(angle_se),
-                          "rate_deg_s": math.degrees(y0[4 + i]), "rate_se_deg_s": math.degrees(rate_se)}
+                initial[a].update(rate_deg_s=math.degrees(rate), rate_se_deg_s=math.degrees(rate_se))
         if f"{a}_dot" in rec.channels:
             y0[4 + i] = rec[f"{a}_dot"][0]
+            initial.setdefault(a, {})["rate_source"] = f"column {a}_dot"
     frames = tuple(_frame(meta, c) if c in SWING else "crane" for c in channels)
     data = np.stack([rec[c] for c in channels], axis=1)
     return Experiment(
@@ -298,7 +313,8 @@ def experiment(
         sigma=sigma,
         sigma_source=tuple(source),
         frames=frames,
-        warnings=tuple(warnings),
+        warnings=tuple(omission_warnings(omissions)),
+        omissions=omissions,
         peaks=tuple(peaks),
         initial=initial,
     )
@@ -646,25 +662,43 @@ def _bounds(f: FreeParameter, target: _Target, params: Params) -> tuple[float, f
 def _data_start(exps, fparams, targets, explicit):
     """The start the records suggest: the shared positive parameters that move the
     model's modes, from the spectral peaks (`_starts.spectral_start`), and each
-    record's initial state (already in its y0). Returns (report, values in edge units
-    for every free parameter)."""
+    record's initial state (already in its y0). Returns (report, start, data): edge-unit
+    values for every free parameter, `start` with the explicitly started ones held at
+    their given values in the search, `data` with every searchable one searched."""
     from ._starts import spectral_start
 
-    values = np.array([f.start for f in fparams], dtype=float)
+    given = np.array([f.start for f in fparams], dtype=float)
     idx = [j for j, (f, t) in enumerate(zip(fparams, targets))
            if t.kind == "param" and t.record is None and f.transform == "log"]
-    names = [targets[j].key for j in idx]
-    to_si = [fparams[j].to_si for j in idx]
-    bases = [_apply_shared(e, values, fparams, targets)[0] for e in exps]
-    bounds = [tuple(b * s for b in _bounds(fparams[j], targets[j], bases[0])) for j, s in zip(idx, to_si)]
     peaks = [list(e.peaks) for e in exps]
-    found = spectral_start(bases, peaks, names, [values[j] * s for j, s in zip(idx, to_si)], bounds)
-    mapped = {}
-    for j, s, nm in zip(idx, to_si, names):
-        if nm in found["names"]:
-            v = found["values"][names.index(nm)] / s
-            mapped[fparams[j].name] = {"value": v, "unit": fparams[j].unit, "used": fparams[j].name not in explicit}
-            values[j] = v
+
+    def search(held):
+        """The spectral search over the searchable parameters not in `held` (names)."""
+        values = given.copy()
+        free_idx = [j for j in idx if fparams[j].name not in held]
+        names = [targets[j].key for j in free_idx]
+        to_si = [fparams[j].to_si for j in free_idx]
+        bases = [_apply_shared(e, values, fparams, targets)[0] for e in exps]
+        # plausible ranges scaled by each parameter's value in the record, not by the start
+        bounds = [tuple(b * s for b in _bounds(dataclasses.replace(fparams[j], start=float(
+            PARAMETERS[targets[j].key].to_edge(float(PARAMETERS[targets[j].key].get(exps[0].params))))),
+            targets[j], exps[0].params)) for j, s in zip(free_idx, to_si)]
+        found = spectral_start(bases, peaks, names, [values[j] * s for j, s in zip(free_idx, to_si)], bounds)
+        mapped = {}
+        for j, s, nm in zip(free_idx, to_si, names):
+            if nm in found["names"]:
+                values[j] = found["values"][names.index(nm)] / s
+                mapped[fparams[j].name] = {"value": float(values[j]), "unit": fparams[j].unit}
+        return values, mapped, found
+
+    data, mapped, found = search(())
+    held = [fparams[j].name for j in idx if fparams[j].name in explicit]
+    start = search(held)[0] if held and mapped else data.copy()
+    for j, f in enumerate(fparams):
+        if f.name in explicit:
+            start[j] = given[j]
+    for nm, entry in mapped.items():
+        entry["used"] = nm not in explicit
     report = {
         "peaks_hz": {e.name: [{"hz": round(p.frequency_hz, 5), "channel": p.channel, "snr": float(f"{p.snr:.3g}")}
                               for p in e.peaks] for e in exps},
@@ -673,9 +707,10 @@ def _data_start(exps, fparams, targets, explicit):
         "match_cost": {"start": found["cost_start"], "found": found["cost"]},
         "initial_state": {e.name: e.initial for e in exps},
         "note": "parameters whose d log f / d log p exceeds "
-                f"{_SENSITIVITY} are set from the peaks through the linearised model; an explicit start wins",
+                f"{_SENSITIVITY} are set from the peaks through the linearised model; an explicit start wins "
+                "(the others are then searched with it held; `parameters` are from the search of all)",
     }
-    return report, values
+    return report, start, data
 
 
 def _mode_range(exps, values, fparams, targets) -> tuple[float, float]:
@@ -768,6 +803,9 @@ PROFILE_STEP_NO_SE = 0.25
 Gauss-Newton standard error."""
 PROFILE_ITERATIONS = 20
 """Levenberg-Marquardt iterations of each profile point's refit."""
+PROFILE_BELOW = 1e-3
+"""A refit below the optimum by more than this share of the 95 % level (in
+chi-square) says the fit itself stopped short of the minimum: noted."""
 
 
 def profile_likelihood(residual, fparams, stage, u_opt, cost_opt, s2, name, se_internal, *, key, coarse,
@@ -797,8 +835,8 @@ def profile_likelihood(residual, fparams, stage, u_opt, cost_opt, s2, name, se_i
         return residual(full, st[:3])
 
     h = se_internal if se_internal is not None and se_internal > 0 else PROFILE_STEP_NO_SE
-    points = [(0.0, float(f.from_internal(u_opt[j])), 0.0, True)]
-    bounds = []
+    points = [(0.0, float(f.from_internal(u_opt[j])), 0.0, True, True)]
+    bounds, notes = [], []
     for side in (-1.0, 1.0):
         rest = [float(g.from_internal(u_opt[i])) for i, g in enumerate(fparams) if i != j]
         crossed = None
@@ -813,11 +851,14 @@ def profile_likelihood(residual, fparams, stage, u_opt, cost_opt, s2, name, se_i
                                     cache_key=None if key is None else (key, "profile", j),
                                     coarse=lambda s: (s[0], s[1], coarse, s[3]), progress=None)
                 cost = float(sol.r @ sol.r)
-                ok = bool(np.all(np.isfinite(sol.r)))
+                ok, conv = bool(np.all(np.isfinite(sol.r))), bool(sol.converged)
             except FloatingPointError:
-                cost, ok = math.nan, False
+                cost, ok, conv = math.nan, False, False
             d = (cost - cost_opt) / s2 if ok else math.nan
-            points.append((side * k, value, d, ok))
+            points.append((side * k, value, d, ok, conv))
+            if ok and d < -PROFILE_BELOW * level:
+                notes.append(f"the refit at {name} = {value:.6g} {f.unit} costs {-d:.3g} (in chi-square) less than "
+                             "the fit's optimum: the fit stopped short of the minimum; refit from the profile's point")
             if progress is not None:
                 print(f"  profile {name} = {value:.5g} {f.unit}: delta chi-square "
                       + ("failed" if not ok else f"{d:.3g}"), file=progress, flush=True)
@@ -828,6 +869,10 @@ def profile_likelihood(residual, fparams, stage, u_opt, cost_opt, s2, name, se_i
                 a, b = math.sqrt(max(prev_d, 0.0)), math.sqrt(d)
                 kk = prev_k + (k - prev_k) * (math.sqrt(level) - a) / (b - a) if b > a else k
                 crossed = float(f.from_internal(u_opt[j] + side * kk * h))
+                if not conv:  # an unconverged refit overstates the rise: the bound would be too tight
+                    notes.append(f"the refit at {name} = {value:.6g} {f.unit} did not converge in "
+                                 f"{PROFILE_ITERATIONS} iterations; that side's bound is left out")
+                    crossed = None
                 break
             prev_k, prev_d = k, d
         bounds.append(crossed)
@@ -838,6 +883,8 @@ def profile_likelihood(residual, fparams, stage, u_opt, cost_opt, s2, name, se_i
         "values": [p[1] for p in points],
         "delta_chi2": [None if not math.isfinite(p[2]) else round(p[2], 4) for p in points],
         "refit_ok": [p[3] for p in points],
+        "refit_converged": [p[4] for p in points],
+        "notes": notes,
         "ci95": bounds,
         "level": round(level, 4),
         "step_internal": h,
@@ -950,10 +997,10 @@ def identify(
             raise ParameterError(f"profile {name!r}: not a free parameter (free: {', '.join(f.name for f in fparams)})")
         if len(fparams) < 2:
             raise ParameterError(f"profile {name!r}: a profile refits the other free parameters; free at least two")
-    data_report, data_values = _data_start(exps, fparams, targets, explicit) if start_from_data else ({}, None)
-    if data_values is not None:
-        fparams = [dataclasses.replace(f, start=float(data_values[j])) if f.name not in explicit else f
-                   for j, f in enumerate(fparams)]
+    data_report, data_values = {}, None
+    if start_from_data:
+        data_report, first, data_values = _data_start(exps, fparams, targets, explicit)
+        fparams = [dataclasses.replace(f, start=float(v)) for f, v in zip(fparams, first)]
     residual, args, groups = _build_residual(exps, fparams, targets)
     if progress is not None:
         m = sum(e.data.size for e in exps)
@@ -968,15 +1015,23 @@ def identify(
     start_points, start_kinds = _start_points(exps, fparams, targets, data_values, starts, seed)
     shared = sum(1 for h in windows if h < SHARED_PERIODS / slowest) + 1 if slowest > 0 else len(windows)
     shared = min(shared, len(windows))
+    if shared == 0 and len(start_points) > 1:
+        # no window to share (records shorter than the first, or horizons=()): the starts share a
+        # first pass over the full records on the windows' iteration budget, then the best go on
+        stages = [stages[-1]] + stages
+        shared = 1
     coarse = eqx.tree_at(lambda s: (s.rtol, s.atol), solver, (JACOBIAN_RTOL, JACOBIAN_ATOL))
     key = ("identify", tuple((f.name, f.unit, f.transform, f.scale, f.to_si) for f in fparams), tuple(targets), tuple(map(tuple, groups)),
            tuple((e.name, e.channels, e.frames) for e in exps),
            (solver.solver, solver.max_steps, solver.adjoint))
-    u_opt, fn, history, converged, steps, J, r, table = least_squares(
-        residual, fparams, stages, max_steps=max_steps, cache_key=key,
-        coarse=lambda stage: (stage[0], stage[1], coarse), progress=progress,
-        starts=start_points, shared_stages=shared, keep=KEEP_STARTS,
-    )
+    try:
+        u_opt, fn, history, converged, steps, J, r, table = least_squares(
+            residual, fparams, stages, max_steps=max_steps, cache_key=key,
+            coarse=lambda stage: (stage[0], stage[1], coarse), progress=progress,
+            starts=start_points, shared_stages=shared, keep=KEEP_STARTS,
+        )
+    except FloatingPointError as err:
+        raise ParameterError(f"{err} (every one of the {len(start_points)} starts failed)") from None
     for entry, kind in zip(table, start_kinds):
         entry["kind"] = kind
     report = uncertainty(J, r, u_opt, fparams)
@@ -1004,7 +1059,9 @@ def identify(
     predicted, vreport, vwarnings = _validate(vexps, values, fparams, targets, solver)
     validity, infeasible = _fitted_validity(exps, values, fparams, targets, solver)
     quality["warnings"] += infeasible
-    record_warnings = [w for e in exps + vexps for w in e.warnings]
+    shared_free = {t.key for t in targets if t.kind == "param" and t.record is None}
+    record_warnings = [w for e in exps for w in omission_warnings(e.omissions, shared_free)] + [
+        w for e in vexps for w in omission_warnings(e.omissions)]
     report["warnings"] = record_warnings + report["warnings"] + quality["warnings"] + vwarnings
     result = {
         "schema_version": SCHEMA_VERSION,

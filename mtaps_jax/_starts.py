@@ -57,8 +57,13 @@ bins of the record's resolution from it: the envelope of a sinusoid cut at the
 record's start (a release is cut there; the taper only softens the end)."""
 PEAKS_PER_CHANNEL = 3
 EXCITATION_POWER = 1e-3
-"""Platform peaks above this share of the platform's largest are its excitation
-frequencies."""
+"""Platform peaks above this share of the platform's largest (and `SIGNIFICANCE` times
+its noise floor) are its excitation frequencies."""
+EXCITATION_LINES = 4
+"""At most the four strongest per platform channel: a programme's or a sea's dominant
+lines (an irregular sea's are a band, which the exclusions cannot follow anyway);
+their harmonics and pairwise sums and differences are regressed out, at most ~70
+sinusoids for two channels."""
 CAP = math.log(1.15)
 """The distance of a peak to the nearest model mode (log frequency) counts up to 15 %:
 a peak that no mode explains (a nonlinear combination, the SBP's own bending) costs
@@ -125,7 +130,11 @@ def excitation_frequencies(t, platform) -> np.ndarray:
         f, P = _periodogram(t, y, np.hanning(y.size))
         interior = (P[1:-1] > P[:-2]) & (P[1:-1] >= P[2:])
         idx = np.flatnonzero(interior) + 1
-        idx = idx[P[idx] > EXCITATION_POWER * P[idx].max()] if idx.size else idx
+        if not idx.size:
+            continue
+        floor = float(np.median(P[1:]))
+        idx = idx[(P[idx] > EXCITATION_POWER * P[idx].max()) & (P[idx] > SIGNIFICANCE * floor)]
+        idx = idx[np.argsort(-P[idx])][:EXCITATION_LINES]  # a still platform's noise has none
         found += [_refine(f, P, i) for i in idx]
     return np.unique(np.round(np.asarray(found, dtype=float), 6))
 
@@ -244,9 +253,18 @@ def _eigenvalues(params_list) -> np.ndarray:
     """(n, d) eigenvalues of the model linearised at rest in calm water, one row per
     parameter set: `params_list` is a list of sets of one structure, or a stacked
     batch (leading axis n). Linearised in chunks of `CHUNK`."""
-    batch = params_list if not isinstance(params_list, list) else _stack(
-        [dataclasses.replace(p, sea=None) for p in params_list])
-    batch = dataclasses.replace(batch, sea=None)
+    if isinstance(params_list, list):
+        sets = [dataclasses.replace(p, sea=None) for p in params_list]
+        groups: dict = {}
+        for i, p in enumerate(sets):  # one batch per structure (the clamp and the law are static)
+            groups.setdefault(jax.tree_util.tree_structure(p), []).append(i)
+        rows: list = [None] * len(sets)
+        for idx in groups.values():
+            for i, row in zip(idx, _eigenvalues(_stack([sets[i] for i in idx]))):
+                rows[i] = row
+        width = max(r.size for r in rows)
+        return np.stack([np.pad(r, (0, width - r.size), constant_values=np.nan) for r in rows])
+    batch = dataclasses.replace(params_list, sea=None)
     n = int(np.shape(batch.bodies.m1)[0])
     pad = -n % CHUNK
     batch = jax.tree_util.tree_map(lambda x: np.concatenate([x, np.repeat(x[-1:], pad, axis=0)]), batch)
@@ -261,14 +279,15 @@ def damped_frequencies(params_list) -> list[np.ndarray]:
     """Hz, the damped frequencies |Im lambda| / 2 pi of the oscillating modes of each
     parameter set, linearised at rest in calm water (one of each conjugate pair),
     ascending."""
-    return [np.sort(row.imag[row.imag > 1e-9]) / (2 * math.pi) for row in _eigenvalues(params_list)]
+    return [np.sort(row.imag[np.isfinite(row) & (row.imag > 1e-9)]) / (2 * math.pi)
+            for row in _eigenvalues(params_list)]
 
 
 def mode_range(params_list) -> tuple[float, float]:
     """Hz, the fastest and the slowest natural frequency |lambda| / 2 pi of an
     oscillating mode over the parameter sets (0, 0 if none oscillates)."""
     lam = _eigenvalues(params_list).ravel()
-    w = np.abs(lam[np.abs(lam.imag) > 1e-9]) / (2 * math.pi)
+    w = np.abs(lam[np.isfinite(lam) & (np.abs(lam.imag) > 1e-9)]) / (2 * math.pi)
     return (float(w.max()), float(w.min())) if w.size else (0.0, 0.0)
 
 
@@ -301,25 +320,26 @@ def _stack(trees):
     return jax.tree_util.tree_map(lambda *xs: np.stack([np.asarray(x) for x in xs]), *trees)
 
 
-def _batch(base_params, names, rows):
-    """Every record's parameters (sea dropped) with each row (G, k) of SI values set:
-    one stacked batch, record-major (record r's rows at r G ... r G + G - 1)."""
+def _batch(params, names, rows):
+    """One record's parameters (sea dropped) with each row (G, k) of SI values set: a
+    stacked batch of G sets."""
     rows = np.asarray(rows, dtype=float)
-    G = rows.shape[0]
-    parts = []
-    for p in base_params:
-        p = dataclasses.replace(p, sea=None)
-        stacked = jax.tree_util.tree_map(lambda x: np.repeat(np.asarray(x)[None], G, axis=0), p)
-        parts.append(_with(stacked, names, [rows[:, j] for j in range(len(names))]))
-    return jax.tree_util.tree_map(lambda *xs: np.concatenate([np.asarray(x) for x in xs]), *parts)
+    p = dataclasses.replace(params, sea=None)
+    stacked = jax.tree_util.tree_map(lambda x: np.repeat(np.asarray(x)[None], rows.shape[0], axis=0), p)
+    return _with(stacked, names, [rows[:, j] for j in range(len(names))])
+
+
+def _record_frequencies(base_params, names, rows) -> list[list[np.ndarray]]:
+    """[record][row] damped frequencies, each record linearised as its own batch (records
+    may differ in structure: clamp, control law)."""
+    return [damped_frequencies(_batch(p, names, rows)) for p in base_params]
 
 
 def _grid_costs(base_params, peaks, names, grid):
     """Cost of every grid point (G, k) of SI values: every record's parameters with the
     values set."""
-    G = grid.shape[0]
-    freqs = damped_frequencies(_batch(base_params, names, grid))
-    return np.array([match_cost(peaks, [freqs[r * G + g] for r in range(len(base_params))]) for g in range(G)])
+    freqs = _record_frequencies(base_params, names, grid)
+    return np.array([match_cost(peaks, [f[g] for f in freqs]) for g in range(grid.shape[0])])
 
 
 def sensitivities(base_params, peaks, names, values) -> np.ndarray:
@@ -334,16 +354,14 @@ def sensitivities(base_params, peaks, names, values) -> np.ndarray:
             v = np.array(values, dtype=float)
             v[j] *= math.exp(step)
             rows.append(v)
-    G, R = len(rows), len(base_params)
-    freqs = damped_frequencies(_batch(base_params, names, rows))
     out = np.zeros(len(names))
-    for r in range(R):
-        centre = freqs[r * G]
+    for r, freqs in enumerate(_record_frequencies(base_params, names, rows)):
+        centre = freqs[0]
         if not centre.size:
             continue
         nearest = [int(np.argmin(np.abs(np.log(p.frequency_hz) - np.log(centre)))) for p in peaks[r]]
         for j in range(len(names)):
-            lo, hi = freqs[r * G + 1 + 2 * j], freqs[r * G + 2 + 2 * j]
+            lo, hi = freqs[1 + 2 * j], freqs[2 + 2 * j]
             if lo.size == centre.size == hi.size:
                 for k in nearest:
                     out[j] = max(out[j], abs(math.log(hi[k] / lo[k])) / 0.2)

@@ -177,13 +177,17 @@ def test_a_wrong_fixed_parameter_fails_the_checks(wrong_fit):
 
 
 def test_the_sidecar_omission_is_warned_once_per_record(wrong_fit, records, tmp_path):
-    omitted = [w for w in wrong_fit.result["warnings"] if "leave out" in w]
-    assert len(omitted) == 1 and "leave out K;" in omitted[0] and "1800 N/rad" in omitted[0]
+    # the uncontrolled record leaves out K, which no line applies there: nothing to warn about
+    assert not [w for w in wrong_fit.result["warnings"] if "leave out" in w]
     # a fitted value and an assumed joint value left out: one warning each
     path = _write_record(tmp_path, "proto_none_table2", "partial", drop=("joint_stiffness", "roll_axis_z"))
     fitted, joint = experiment(path).warnings
     assert "leave out roll_axis_z;" in fitted and "-0.49 m" in fitted
     assert "elastic joint" in joint and "leave out joint_stiffness;" in joint and "5000 N m/rad" in joint
+    # a fit that frees them estimates them: no warning
+    from mtaps_jax._identify import omission_warnings
+
+    assert omission_warnings(experiment(path).omissions, {"roll_axis_z", "joint_stiffness"}) == []
     # a whole table without the axes is the single rotation centre (axes at 0): no warning
     path = _write_record(tmp_path, "proto_none_table2", "old", drop=("roll_axis_z", "pitch_axis_z"))
     e = experiment(path)
@@ -310,10 +314,11 @@ def test_a_fit_whose_model_goes_slack_is_infeasible(good_fit):
 
 
 PROFILE_AGREEMENT = 0.05
-"""The profile's 95 % interval against the Gauss-Newton one, for a parameter the data
-determine well (its cost quadratic over the interval in the log coordinate): the
-half-widths agree to a few percent, set by the interpolation between ladder points
-and the cubic term of the cost."""
+"""The width of the profile's 95 % interval against the Gauss-Newton one (in the log
+coordinate), for a parameter the data determine well: they agree to about 1 % (the
+cable damping over 10 s: 0.333 against 0.331); each side alone differs by up to
+~10 %, where the profile shows the cost's asymmetry (delta chi-square 0.91 and 1.10
+at -1 and +1 standard error), which the Gauss-Newton interval cannot."""
 
 
 def test_profile_interval_of_a_well_determined_parameter(good_fit):
@@ -322,9 +327,10 @@ def test_profile_interval_of_a_well_determined_parameter(good_fit):
     glo, ghi = good_fit["estimates"]["cable_damping"]["ci95"]
     value = good_fit["estimates"]["cable_damping"]["value"]
     assert lo is not None and hi is not None and lo < value < hi
-    # half-widths in the log coordinate, the profile's and the Gauss-Newton one
-    for a, b in ((math.log(value / lo), math.log(value / glo)), (math.log(hi / value), math.log(ghi / value))):
-        assert a == pytest.approx(b, rel=PROFILE_AGREEMENT)
+    assert math.log(hi / lo) == pytest.approx(math.log(ghi / glo), rel=PROFILE_AGREEMENT)
     d = [x for x in prof["delta_chi2"] if x is not None]
-    assert min(d) == 0.0 and max(d) > prof["level"]  # the ladder reached past the level on a side
+    assert min(d) == 0.0 and max(d) > prof["level"]  # the ladder reached past the level
+    # one standard error each way: near 1, as a chi-square with one degree of freedom
+    i = prof["values"].index(value)
+    assert 0.7 < prof["delta_chi2"][i - 1] < 1.3 and 0.7 < prof["delta_chi2"][i + 1] < 1.3
     assert all(prof["refit_ok"])

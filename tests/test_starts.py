@@ -95,7 +95,8 @@ FREE = ["L1", "cable_damping", "joint_stiffness", "joint_damping"]
 def test_spectral_start_recovers_the_cable_and_the_joint(joint_records, factor):
     start = {k: v * factor for k, v in JOINT_TRUTH.items()}
     fp, tg = _parse_free(FREE, joint_records, start)
-    report, values = _data_start(joint_records, fp, tg, {})
+    report, first, values = _data_start(joint_records, fp, tg, {})
+    assert list(first) == list(values)  # nothing explicit: the start is the data's
     got = dict(zip(FREE, values))
     assert got["L1"] == pytest.approx(JOINT_TRUTH["L1"], rel=L1_TOLERANCE)
     assert got["joint_stiffness"] == pytest.approx(JOINT_TRUTH["joint_stiffness"], rel=STIFFNESS_TOLERANCE)
@@ -104,9 +105,34 @@ def test_spectral_start_recovers_the_cable_and_the_joint(joint_records, factor):
     assert set(report["parameters"]) == {"L1", "joint_stiffness"}
     # the forced record alone: no joint mode is seen, so the stiffness keeps its start
     fp1, tg1 = _parse_free(FREE, joint_records[1:], start)
-    report1, values1 = _data_start(joint_records[1:], fp1, tg1, {})
+    report1, _, values1 = _data_start(joint_records[1:], fp1, tg1, {})
     assert values1[0] == pytest.approx(JOINT_TRUTH["L1"], rel=L1_TOLERANCE)
     assert values1[2] == start["joint_stiffness"] and "joint_stiffness" not in report1["parameters"]
+    # an explicit start is held where it is given; the others are searched with it
+    _, held, data = _data_start(joint_records, fp, tg, {"L1": start["L1"]})
+    assert held[0] == start["L1"] and data[0] == pytest.approx(JOINT_TRUTH["L1"], rel=L1_TOLERANCE)
+
+
+def test_records_of_two_structures_are_linearised_apart(joint_records, tmp_path):
+    """A joint record and a rigid-clamp record (static fields differ) fitted together:
+    the spectral start and the mode range linearise each structure on its own."""
+    import json
+    import shutil
+
+    rigid = tmp_path / "rigid_rig.csv"
+    shutil.copy(DATA / "proto_joint_table2.csv", rigid)
+    meta = json.loads((DATA / "proto_joint_table2.csv.json").read_text())
+    meta["clamp"] = "rigid"
+    (tmp_path / "rigid_rig.csv.json").write_text(json.dumps(meta))
+    exps = [joint_records[0], experiment(rigid)]
+    assert exps[1].params.rigid_clamp and not exps[0].params.rigid_clamp
+    fp, tg = _parse_free(FREE, exps, None)
+    _, _, values = _data_start(exps, fp, tg, {})
+    assert values[0] == pytest.approx(JOINT_TRUTH["L1"], rel=3 * L1_TOLERANCE)  # the rigid model's pendulum
+    from mtaps_jax._identify import _mode_range
+
+    fast, slow = _mode_range(exps, [f.start for f in fp], fp, tg)
+    assert 3.0 < fast < 6.0 and 0.3 < slow < 0.45
 
 
 # --- the batched Levenberg-Marquardt ---

@@ -252,14 +252,17 @@ def test_provenance_reruns_a_result(capsys, tmp_path):
 def test_batch_eval_marks_invalid_runs(capsys, tmp_path):
     argv = ["batch-eval", "--duration", "6", "--sea", "stewart-table2", "--control", "mtaps", "--initial-deg",
             "theta1=10", "--set", "rigid_clamp=0", "--out", str(tmp_path / "grid")]  # the joint released bent
-    code, out, err = run(capsys, *argv, "--strict")
-    assert code == EXIT_UNTRUSTED and "leave the model's validity" in err
+    code, out, err = run(capsys, *argv)
+    assert code == 0 and "leave the model's validity" in err and "a bent start" in err
     doc = json.loads((tmp_path / "grid.json").read_text())
     assert all(not r["valid"] and "slack cable" in r["invalid"] for r in doc["runs"])
     assert doc["provenance"]["command_line"].startswith("mtaps batch-eval")
     header = (tmp_path / "grid.csv").read_text().splitlines()[0].split(",")
     for col in ("valid", "invalid", "slack", "min_cable_tension_ratio", "max_abs_psi_deg", "lines_past_outlet"):
         assert col in header
+    # under --strict the bent start alone ends the command before anything runs
+    code, _, err = run(capsys, *argv, "--strict", "--force")
+    assert code == EXIT_UNTRUSTED and "nothing was run" in err
 
 
 RANDOM_RUNS = 200

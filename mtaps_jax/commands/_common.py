@@ -237,7 +237,22 @@ def build_params(args, *, sea=None, control=None):
         if any(name == "rigid_clamp" for name, _ in assignments):
             raise ParameterError("--clamp and --set rigid_clamp both set the clamp; give one")
         p = dataclasses.replace(p, rigid_clamp=clamp == "rigid")
+    unused = [name for name, _ in assignments if name in JOINT_NAMES]
+    if p.rigid_clamp and unused and getattr(args, "func", None) is not _params_command():
+        raise ParameterError(
+            f"--set {unused[0]}: the joint's values act only with the elastic joint, and the clamp is rigid (the "
+            "presets' default); add --clamp joint (simulate) or --set rigid_clamp=0, or drop it")
     return check_params(p)
+
+
+JOINT_NAMES = ("joint_stiffness", "joint_damping")
+"""Parameters of the elastic joint, which the rigid clamp does not use."""
+
+
+def _params_command():
+    from .params import run
+
+    return run
 
 
 def reference_params(args, *, sea=None, control=None):

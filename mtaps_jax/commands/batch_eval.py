@@ -40,7 +40,7 @@ def run(args) -> int:
     solver = solver_config(args, _batch.FLOAT32_SOLVER if args.float32 else SolverConfig())
     batch, rows = _batch.grid(base, seas=seas, controls=controls, masses=masses, **gains)
     swept = [(g, v) for g, values in gains.items() for v in values] + [("m2", m) for m in masses]
-    early = plausibility(base, reference, swept)
+    early = plausibility(base, reference, swept) + bent_start_warning(initial, base.rigid_clamp)
     stop = early_warnings(args, early)
     if stop is not None:
         return stop
@@ -58,7 +58,7 @@ def run(args) -> int:
     finally:
         bar.close()
     records = _batch.table(rows, metrics)
-    warnings = bent_start_warning(initial, base.rigid_clamp)
+    warnings = []
     invalid = [r for r in records if not r["valid"]]
     if invalid:
         reasons = sorted({why for r in invalid for why in r["invalid"].split(";")})

@@ -98,6 +98,13 @@ def _check(args) -> None:
         raise ParameterError(f"--sigma-deg must be a finite number of deg > 0, got {args.sigma_deg:g}")
     if args.starts < 1:
         raise ParameterError(f"--starts must be a whole number >= 1 (1: the start alone), got {args.starts}")
+    if args.seed < 0:
+        raise ParameterError(f"--seed must be a whole number >= 0, got {args.seed}")
+    from .._identify import SCATTER_SEED
+
+    if args.starts == 1 and args.seed != SCATTER_SEED:
+        raise ParameterError("--seed draws the multi-start's scatter, and --starts 1 has none; give --starts N > 1 "
+                             "or drop --seed")
     if args.table2:
         if args.records:
             raise ParameterError("--table2 fits the paper's Table 2; give no record files with it")

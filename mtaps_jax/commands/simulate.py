@@ -115,6 +115,7 @@ def _without_overridden(tokens, beside) -> list[str]:
     """The file's option tokens less the parameters that the options given beside
     `--from` set again (they win; giving both would be a conflict)."""
     again, out, i = _named(beside), [], 0
+    set_beside = {part.partition("=")[0].strip() for item in beside.set or [] for part in item.split(",")}
     while i < len(tokens):
         option = tokens[i]
         if option == "--set":
@@ -126,9 +127,12 @@ def _without_overridden(tokens, beside) -> list[str]:
             out += [option, tokens[i + 1]] if option[2:] not in again else []
             i += 2
         elif option == "--paper-safe-force":
-            set_beside = {part.partition("=")[0].strip() for item in beside.set or [] for part in item.split(",")}
             out += [option] if "safe_force" not in set_beside else []
             i += 1
+        elif option in ("--clamp", "--rigid-clamp"):  # the clamp given beside, either way, wins
+            width = 2 if option == "--clamp" else 1
+            out += tokens[i : i + width] if beside.clamp is None and "rigid_clamp" not in set_beside else []
+            i += width
         else:
             out.append(option)
             i += 1
@@ -157,7 +161,7 @@ def run(args) -> int:
     outputs = [Output("--csv", Path(args.csv)), Output("--csv (sidecar)", sidecar(args.csv))] if args.csv else []
     outputs += [Output("--plot", Path(args.plot), image=True)] if args.plot else []
     check_outputs(outputs, force=args.force)
-    early = plausibility(params, reference)
+    early = plausibility(params, reference) + bent_start_warning(initial, params.rigid_clamp)
     stop = early_warnings(args, early)
     if stop is not None:
         return stop
@@ -178,8 +182,8 @@ def run(args) -> int:
         params, pick(fine, 0), pick(fine, 1) if len(runs) == 2 else None, y0, slack_fraction=args.slack_fraction,
         metrics=pick(metrics, 0), none_metrics=pick(metrics, 1) if len(runs) == 2 else None,
     )
-    warnings = bent_start_warning(initial, params.rigid_clamp) + summary["validity"]["warnings"]
-    summary["validity"]["warnings"] = early + warnings
+    warnings = early + summary["validity"]["warnings"]
+    summary["validity"]["warnings"] = warnings
     summary["validity"]["notes"] = notes
     prov = provenance(args.argv, params=params, reference=reference, rerun=_rerun_options(args))
     result = {"schema_version": 1, "preset": args.preset, "sea": args.sea, "control": args.control}
