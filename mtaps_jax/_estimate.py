@@ -167,10 +167,11 @@ class _Lanes:
     Residuals and Jacobians of the starts that need them come from one vmapped call
     (every start rides along) or from one call per start (`VMAP_STARTS`)."""
 
-    def __init__(self, u, compiled, coarse):
+    def __init__(self, u, compiled, coarse, bounds=None):
         self.u = np.array(u, dtype=float)
         self.res, self.jac, self.vmapped = compiled
         self.coarse = coarse
+        self.bounds = bounds  # ((n,), (n,)) internal coordinates, or None
 
     def residuals(self, U, args, which):
         """(S, m) residuals at the points U (S, n), computed for the starts `which`
@@ -240,6 +241,8 @@ def _lm_stage(lanes: _Lanes, args, budget, tol, xtol, log, report, stage):
             H = J[s].T @ J[s]
             D = np.maximum(np.diag(H), 1e-12 * max(float(np.max(np.diag(H))), 1e-300))
             delta[s] = np.clip(-np.linalg.lstsq(H + lam[s] * np.diag(D), g, rcond=None)[0], -MAX_STEP, MAX_STEP)
+            if lanes.bounds is not None:  # a step that would leave the bounds stops on them
+                delta[s] = np.clip(lanes.u[s] + delta[s], *lanes.bounds) - lanes.u[s]
         trial = np.where(active[:, None], lanes.u + delta, lanes.u)
         r_new = lanes.residuals(trial, args, active)
         accepted = np.zeros(S, dtype=bool)
@@ -319,6 +322,7 @@ def least_squares(
     starts=None,
     shared_stages: int = 0,
     keep: int = 1,
+    bounds=None,
 ) -> Solution:
     """Minimise |residual(values, args)|^2 over the free parameters by
     Levenberg-Marquardt with Marquardt's diagonal scaling and Nielsen's damping update,
@@ -388,7 +392,12 @@ def least_squares(
                           "elapsed_s": time.perf_counter() - t0, "active": int(active.sum()), "starts": len(cost)})
 
     table = [{"values": [float(v) for v in row], "shared_cost": None, "final_cost": None} for row in starts]
-    lanes = _Lanes(u0, _compiled(fn, u0.shape[0], cache_key), coarse)
+    ib = None
+    if bounds is not None:
+        ib = (np.array([f.to_internal(lo) for f, (lo, _) in zip(free, bounds)]),
+              np.array([f.to_internal(hi) for f, (_, hi) in zip(free, bounds)]))
+        u0 = np.clip(u0, *ib)
+    lanes = _Lanes(u0, _compiled(fn, u0.shape[0], cache_key), coarse, ib)
     converged = steps = cost = J = r = None
     for k, args in enumerate(stages):
         if k == shared_stages and k > 0 and lanes.u.shape[0] > 1:
@@ -396,7 +405,7 @@ def least_squares(
             for s, c in zip(lane_ids, cost):
                 table[int(s)]["shared_cost"] = float(c) if np.isfinite(c) else None
             lane_ids = lane_ids[order]
-            lanes = _Lanes(lanes.u[order], _compiled(fn, len(order), cache_key), coarse)
+            lanes = _Lanes(lanes.u[order], _compiled(fn, len(order), cache_key), coarse, ib)
         last = k == len(stages) - 1
         budget, tol = (max_steps, ftol) if last else (stage_steps, stage_ftol)
         converged, steps, J, r, cost, lam = _lm_stage(lanes, args, budget, tol, xtol, log, report, k)

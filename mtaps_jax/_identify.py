@@ -84,6 +84,8 @@ a factor of 1.5."""
 SCATTER_SCALES = 1.0
 """The scatter of a signed parameter, in its internal scales (1 deg for an angle)."""
 SCATTER_SEED = 0
+BOUND_TOLERANCE = 1e-6
+"""An estimate within this (internal coordinate) of its plausible bound stopped there."""
 DEFAULT_SPAN = 10.0
 """Where a parameter has no plausible range, the scatter and the spectral search stay
 within a factor of 10 of its start (10 internal scales for a signed one)."""
@@ -659,6 +661,17 @@ def _bounds(f: FreeParameter, target: _Target, params: Params) -> tuple[float, f
     return f.start - DEFAULT_SPAN * f.scale, f.start + DEFAULT_SPAN * f.scale
 
 
+def _at_record_value(f: FreeParameter, target: _Target, params: Params) -> FreeParameter:
+    """`f` started at its value in `params` (a model parameter's), so that `_bounds`
+    scales a plausible range, or spans `DEFAULT_SPAN`, about the record's value rather
+    than about a rough start."""
+    if target.kind != "param":
+        return f
+    spec = PARAMETERS[target.key]
+    value = float(spec.to_edge(float(spec.get(params))))
+    return dataclasses.replace(f, start=value) if (value > 0 or f.transform == "linear") else f
+
+
 def _data_start(exps, fparams, targets, explicit):
     """The start the records suggest: the shared positive parameters that move the
     model's modes, from the spectral peaks (`_starts.spectral_start`), and each
@@ -680,9 +693,8 @@ def _data_start(exps, fparams, targets, explicit):
         to_si = [fparams[j].to_si for j in free_idx]
         bases = [_apply_shared(e, values, fparams, targets)[0] for e in exps]
         # plausible ranges scaled by each parameter's value in the record, not by the start
-        bounds = [tuple(b * s for b in _bounds(dataclasses.replace(fparams[j], start=float(
-            PARAMETERS[targets[j].key].to_edge(float(PARAMETERS[targets[j].key].get(exps[0].params))))),
-            targets[j], exps[0].params)) for j, s in zip(free_idx, to_si)]
+        bounds = [tuple(b * s for b in _bounds(_at_record_value(fparams[j], targets[j], exps[0].params),
+                                                 targets[j], exps[0].params)) for j, s in zip(free_idx, to_si)]
         found = spectral_start(bases, peaks, names, [values[j] * s for j, s in zip(free_idx, to_si)], bounds)
         mapped = {}
         for j, s, nm in zip(free_idx, to_si, names):
@@ -1013,6 +1025,10 @@ def identify(
         windows = [h for h in horizons if h < longest] if horizons else []
     stages = [(args, jnp.asarray(h), solver) for h in windows] + [(args, jnp.asarray(np.inf), solver)]
     start_points, start_kinds = _start_points(exps, fparams, targets, data_values, starts, seed)
+    # model parameters stay within their plausible ranges (a log-scaled one the early windows
+    # do not inform would otherwise drift onto a plateau near 0); biases and angles are free
+    search_bounds = [_bounds(_at_record_value(f, t, exps[0].params), t, exps[0].params) if t.kind == "param"
+                     else (-math.inf, math.inf) for f, t in zip(fparams, targets)]
     shared = sum(1 for h in windows if h < SHARED_PERIODS / slowest) + 1 if slowest > 0 else len(windows)
     shared = min(shared, len(windows))
     if shared == 0 and len(start_points) > 1:
@@ -1028,7 +1044,7 @@ def identify(
         u_opt, fn, history, converged, steps, J, r, table = least_squares(
             residual, fparams, stages, max_steps=max_steps, cache_key=key,
             coarse=lambda stage: (stage[0], stage[1], coarse), progress=progress,
-            starts=start_points, shared_stages=shared, keep=KEEP_STARTS,
+            starts=start_points, shared_stages=shared, keep=KEEP_STARTS, bounds=search_bounds,
         )
     except FloatingPointError as err:
         raise ParameterError(f"{err} (every one of the {len(start_points)} starts failed)") from None
@@ -1044,6 +1060,15 @@ def identify(
         report["warnings"].append(
             f"the optimiser stopped after {steps} steps without converging; raise --max-steps or start closer"
         )
+    at_bound = [(f, lo, hi) for f, (lo, hi), ui in zip(fparams, search_bounds, np.asarray(u_opt))
+                if min(abs(ui - f.to_internal(lo)), abs(ui - f.to_internal(hi))) < BOUND_TOLERANCE]
+    if at_bound:
+        report["warnings"].append(
+            "stopped at the bound of the plausible range: " + ", ".join(
+                f"{f.name} {float(f.from_internal(f.to_internal(lo if abs(u_opt[fparams.index(f)] - f.to_internal(lo)) < BOUND_TOLERANCE else hi))):.4g} "
+                f"{f.unit} (range [{lo:.4g}, {hi:.4g}])" for f, lo, hi in at_bound)
+            + "; the records may want a value outside it: check the value's unit and the fixed parameters, "
+            "or give a --start inside the range")
     profiles = {}
     s2 = report["residual_variance"] or 1.0
     for name in profile or ():
@@ -1052,6 +1077,7 @@ def identify(
         se_int = math.sqrt(cov_row[j]) if cov_row is not None and cov_row[j] is not None and cov_row[j] > 0 else None
         profiles[name] = profile_likelihood(residual, fparams, stages[-1], np.asarray(u_opt), float(r @ r), s2, name,
                                             se_int, key=key, coarse=coarse, progress=progress)
+        report["warnings"] += [f"profile {name}: {note}" for note in profiles[name]["notes"]]
     cost0 = history[0]["cost"] if history else None
     errors = _residual_blocks(exps, groups, r)
     quality = assess(exps, errors, report["residual_variance"], report["dof"])
