@@ -20,8 +20,14 @@ from ._simulate import SolverConfig, as_dtype, simulate
 GAINS = ("K", "B", "Ki", "Ko")
 
 
-def grid(base: Params, *, seas=("stewart-table2",), controls=("mtaps",), masses=(), **gains):
+def grid(base: Params, *, seas=("stewart-table2",), controls=("mtaps",), masses=(), preset: str = "prototype",
+         duration: float | None = None, **gains):
     """The cartesian product of sea states, controls, payload masses and gains.
+
+    `seas`: specs or `_seas` seas at `preset`'s scale (`_seas.parse_sea`), made into
+    ship motions of one layout (`_seas.motions`, tabulated over [0, `duration`] s
+    when they are not all regular seas of as many components), so that one compiled
+    call runs them all. A run's `sea` label is its spec.
 
     `gains` maps K, B, Ki or Ko to a sequence of values (edge units); an empty
     `masses` keeps the preset's. Each sea and mass gets one `none` run (the reference
@@ -38,9 +44,12 @@ def grid(base: Params, *, seas=("stewart-table2",), controls=("mtaps",), masses=
             raise ParameterError(f"unknown control {c!r}; choose from {sorted(CONTROLS)}")
     gain_names = [g for g in GAINS if g in gains]
     combos = list(itertools.product(*[list(gains[g]) for g in gain_names]))
+    from ._seas import motions, parse_sea
+
+    parsed = [parse_sea(s, preset) for s in seas]
     runs, rows = [], []
-    for sea in seas:
-        p_sea = eqx.tree_at(lambda q: q.sea, base, sea_state(sea))
+    for sea, motion in zip((s.label for s in parsed), motions(parsed, duration)):
+        p_sea = eqx.tree_at(lambda q: q.sea, base, motion)
         for m2 in list(masses) or [float(base.bodies.m2)]:
             p_m = with_payload_mass(p_sea, m2)
             label = {"sea": sea, "m2": m2}
@@ -162,10 +171,11 @@ def table(rows, metrics) -> list[dict]:
     from ._metrics import ANGLES
 
     records = []
-    ref = {}
+    ref, ref_rms = {}, {}
     for i, row in enumerate(rows):
         if row["control"] == "none":
             ref[(row["sea"], row["m2"])] = metrics["amplitude_deg"][i]
+            ref_rms[(row["sea"], row["m2"])] = metrics["rms_deg"][i]
     for i, row in enumerate(rows):
         rec = dict(row)
         amp = metrics["amplitude_deg"][i]
@@ -178,6 +188,17 @@ def table(rows, metrics) -> list[dict]:
             for k, a in enumerate(ANGLES):
                 rec[f"reduction_{a}_pct"] = _metrics._none_if_nan(red[k])
             rec["reduction_mean_pct"] = _metrics._none_if_nan(red.mean())
+        rms = metrics["rms_deg"][i]
+        for k, a in enumerate(ANGLES):
+            rec[f"rms_{a}_deg"] = float(rms[k])
+            rec[f"significant_amplitude_{a}_deg"] = float(2.0 * rms[k])
+            rec[f"most_probable_max_{a}_deg"] = float(metrics["most_probable_max_deg"][i][k])
+        base_rms = ref_rms.get((row["sea"], row["m2"]))
+        if row["control"] != "none" and base_rms is not None:
+            red, mean = _metrics.reduction_pct(rms, base_rms)
+            for k, a in enumerate(ANGLES):
+                rec[f"reduction_significant_{a}_pct"] = _metrics._none_if_nan(red[k])
+            rec["reduction_significant_mean_pct"] = _metrics._none_if_nan(mean)
         for k, line in enumerate(("F", "N", "S", "K")):
             rec[f"peak_tension_{line}_N"] = float(metrics["peak_tension_N"][i][k])
         rec["peak_operator_in_N"] = float(metrics["peak_operator_force_N"][i][0])

@@ -138,6 +138,34 @@ def amplitude_deg(q, qd=None, t=None):
     return jnp.degrees(hi.max(0) - lo.min(0)) / 2.0
 
 
+def rms_deg(q):
+    """The RMS about the mean of each angle over the last third, deg. q: (n, k) rad on
+    a uniform grid (the metrics'). Twice it is the significant amplitude: for a
+    narrow-band Gaussian sway, the mean of the highest third of its amplitudes."""
+    w = q[_window(q.shape[0]):]
+    return jnp.degrees(jnp.sqrt(jnp.mean((w - w.mean(0)) ** 2, axis=0)))
+
+
+EXPOSURE_S = 3 * 3600.0
+"""The exposure of the most probable maximum, s: 3 h, the standard duration of a
+short-term sea state (DNV-RP-C205), for which a sea's statistics are taken as
+stationary."""
+
+
+def most_probable_max_deg(q, qd, exposure_s=EXPOSURE_S):
+    """The most probable largest |angle| over `exposure_s`, deg, of each angle taken as
+    a narrow-band Gaussian process (Rayleigh peaks) with the last third's statistics:
+    |mean| + sigma sqrt(2 ln(exposure / T_z)), T_z = 2 pi sigma / sigma_rate the mean
+    zero-upcrossing period (Rice). q (n, k) rad and qd (n, k) rad/s on a uniform grid."""
+    start = _window(q.shape[0])
+    w, wd = q[start:], qd[start:]
+    sigma = jnp.sqrt(jnp.mean((w - w.mean(0)) ** 2, axis=0))
+    sigma_rate = jnp.sqrt(jnp.mean((wd - wd.mean(0)) ** 2, axis=0))
+    tz = 2.0 * jnp.pi * sigma / jnp.where(sigma_rate > 0, sigma_rate, 1.0)
+    crossings = jnp.maximum(exposure_s / jnp.where(tz > 0, tz, 1.0), 1.0)
+    return jnp.degrees(jnp.abs(w.mean(0)) + sigma * jnp.sqrt(2.0 * jnp.log(crossings)))
+
+
 def max_abs_deg(q, qd, t):
     """The largest |angle| over the whole run, deg, per column (Hermite reading)."""
     hi, lo = _hermite_extrema(t, q, qd)
@@ -288,6 +316,8 @@ def run_metrics(params, traj, y0=None, *, slack_fraction=SLACK_FRACTION):
         settle = jnp.where(jnp.all(y0 == 0), jnp.nan, settle)
     return {
         "amplitude_deg": amplitude_deg(traj.q, traj.qd, traj.t),
+        "rms_deg": rms_deg(traj.q),
+        "most_probable_max_deg": most_probable_max_deg(traj.q, traj.qd),
         "peak_tension_N": traj.tension.max(0),
         "peak_operator_force_N": traj.operator.max(0),
         "saturation_tension_pct": sat_t,
@@ -397,6 +427,7 @@ def summary(params, traj, none_traj=None, y0=None, *, slack_fraction=SLACK_FRACT
         mn = jax.tree_util.tree_map(np.asarray, none_metrics)
         red, mean = reduction_pct(amp, mn["amplitude_deg"])
         out["reduction_pct"] = {**dict(zip(ANGLES, map(_none_if_nan, red))), "mean": _none_if_nan(mean)}
+    out.update(irregular_summary(m, mn if none_traj is not None else None))
     peak_op = m["peak_operator_force_N"]
     settle = None if at_rest else _none_if_nan(m["settling_time_s"])
     out.update(
@@ -426,6 +457,30 @@ def summary(params, traj, none_traj=None, y0=None, *, slack_fraction=SLACK_FRACT
     }
     if none_traj is not None:
         out["validity"]["warnings"] += validity_warnings(mn, slack_fraction=slack_fraction, what="the uncontrolled reference run")
+    return out
+
+
+IRREGULAR_DEFINITION = (
+    "rms_deg: RMS about the mean over the last third; significant_amplitude_deg: 2 x rms_deg; "
+    "reduction_significant_pct: 100 (1 - significant amplitude / the uncontrolled run's); most_probable_max_deg: "
+    "the most probable largest |angle| over exposure_s (narrow-band Gaussian, Rayleigh peaks)"
+)
+
+
+def irregular_summary(m, none=None) -> dict:
+    """The metrics for irregular seas from `run_metrics`' entries (and the uncontrolled
+    run's, for the reduction): plain data, angles in deg (`IRREGULAR_DEFINITION`)."""
+    rms = np.asarray(m["rms_deg"])
+    out = {
+        "rms_deg": dict(zip(ANGLES, map(float, rms))),
+        "significant_amplitude_deg": dict(zip(ANGLES, map(float, 2.0 * rms))),
+        "most_probable_max_deg": dict(zip(ANGLES, map(float, np.asarray(m["most_probable_max_deg"])))),
+        "exposure_s": EXPOSURE_S,
+        "irregular_definition": IRREGULAR_DEFINITION,
+    }
+    if none is not None:
+        red, mean = reduction_pct(rms, np.asarray(none["rms_deg"]))
+        out["reduction_significant_pct"] = {**dict(zip(ANGLES, map(_none_if_nan, red))), "mean": _none_if_nan(mean)}
     return out
 
 

@@ -23,7 +23,7 @@ from ._params import (
     Taglines,
     as_params,
 )
-from ._ship import ShipMotion, sinusoids
+from ._ship import SampledMotion, ShipMotion, sinusoids
 
 G = 9.81  # m/s^2, standard gravity for the simulations (Table 1's safety figures use 9.8)
 PRETENSION_FRACTION = 0.25  # F_s = 0.25 m2 g for every line
@@ -89,8 +89,13 @@ def _preset_values(name):
     return crane, bodies, gains, ops
 
 
-def preset(name: str = "prototype", sea: str = "stewart-table2", control: str = "mtaps") -> Params:
-    """Parameters of a named crane preset under a named sea state and control."""
+def preset(name: str = "prototype", sea="stewart-table2", control: str = "mtaps", *,
+           duration: float | None = None) -> Params:
+    """Parameters of a named crane preset under a sea and a named control.
+
+    `sea`: a named sea, a spec (`sine:...`, `jonswap:...`, `pm:...`; `_seas.SPEC_HELP`)
+    or a `_seas` sea, at the preset's scale; a sea other than a regular one is
+    tabulated over [0, `duration`] s (default `_seas.SEA_TABLE_DURATION_S`)."""
     crane_v, bodies_v, gains, ops = _preset_values(name)
     crane = CraneGeometry(**{k: jnp.asarray(v, dtype=float) for k, v in crane_v.items()})
     m2 = bodies_v["m2"]
@@ -117,7 +122,7 @@ def preset(name: str = "prototype", sea: str = "stewart-table2", control: str = 
         bodies=Bodies(**bodies_v),
         taglines=Taglines(**taglines),
         operators=Operators(**operators),
-        sea=sea_state(sea),
+        sea=sea_state(sea, name, duration),
         g=G,
         sharpness=0.01 * m2 * G,
         rigid_clamp=RIGID_CLAMP,
@@ -143,12 +148,15 @@ SEAS = {
 }
 
 
-def sea_state(name: str) -> ShipMotion:
-    """A named sea state (paper): calm, ss3, ss4, stewart-fig11, stewart-table2."""
-    try:
-        return sinusoids(**SEAS[name])
-    except KeyError:
-        raise ParameterError(f"unknown sea {name!r}; choose from {sorted(SEAS)}") from None
+def sea_state(sea, preset: str = "prototype", duration: float | None = None):
+    """The ship motion of a sea: a named sea of the paper (calm, ss3, ss4,
+    stewart-fig11, stewart-table2) or `ss3-irregular`, `ss4-irregular`, a spec or a
+    `_seas` sea, at the preset's scale (`_seas.motion`)."""
+    from ._seas import motion, parse_sea
+
+    if isinstance(sea, str) and sea in SEAS:
+        return sinusoids(**SEAS[sea])
+    return motion(parse_sea(sea, preset), duration)
 
 
 CONTROLS = {"none": (0.0, 0.0), "mtaps": (1.0, 0.0), "hmclm": (1.0, 1.0)}
@@ -165,9 +173,9 @@ def with_control(params: Params, control: str) -> Params:
     return eqx.tree_at(lambda p: p.operators.enabled, params, jnp.asarray(op))
 
 
-def with_sea(params: Params, sea) -> Params:
-    """Replace the sea state (a name or a ship-motion object)."""
-    motion = sea_state(sea) if isinstance(sea, str) else sea
+def with_sea(params: Params, sea, preset: str = "prototype", duration: float | None = None) -> Params:
+    """Replace the sea state: a ship-motion object, or a sea for `sea_state`."""
+    motion = sea if isinstance(sea, (ShipMotion, SampledMotion)) else sea_state(sea, preset, duration)
     return eqx.tree_at(lambda p: p.sea, params, motion)
 
 

@@ -89,16 +89,19 @@ def _fail(path, where, what):
     raise ParameterError(f"{path}: {where}: {what}")
 
 
-def read_record(path) -> Record:
-    """Read and check a record CSV and its sidecar `<path>.json`."""
+def read_record(path, *, motion_only: bool = False) -> Record:
+    """Read and check a record CSV and its sidecar `<path>.json`.
+
+    `motion_only`: a record of the ship's motion alone (`--sea-record`): no swing angle
+    is needed, and the sidecar is optional."""
     path = Path(path)
     if not path.is_file():
         raise ParameterError(f"{path}: no such record file")
     meta_path = path.with_name(path.name + ".json")
-    if not meta_path.is_file():
+    if not meta_path.is_file() and not motion_only:
         raise ParameterError(f"{path}: its metadata sidecar {meta_path.name} is missing (docs/data.md)")
     try:
-        metadata = json.loads(meta_path.read_text())
+        metadata = json.loads(meta_path.read_text()) if meta_path.is_file() else {}
     except (json.JSONDecodeError, UnicodeDecodeError) as err:
         raise ParameterError(f"{meta_path}: not valid JSON ({err})") from None
     check_metadata(metadata, meta_path)
@@ -123,10 +126,12 @@ def read_record(path) -> Record:
     for name in REQUIRED:
         if name not in units:
             _fail(path, "line 1", f"missing column {name!r} (needed: {', '.join(REQUIRED)} and a swing angle)")
-    if not any(a in units for a in SWING):
+    if not motion_only and not any(a in units for a in SWING):
         _fail(path, "line 1", f"no swing angle column; give at least one of {', '.join(SWING)}")
     if units["time"] != "s":
         _fail(path, "line 1", f"time must be in s, got {units['time']}")
+    if "heave" in units and units["heave"] != "m":
+        _fail(path, "line 1", f"heave must be in m, got {units['heave']}")
     for a in ("roll", "pitch", *SWING):
         if a in units and units[a] not in ANGLE_UNITS:
             _fail(path, "line 1", f"{a} must be an angle (deg or rad), got {units[a]}")

@@ -7,7 +7,9 @@ derivatives:
 - `ShipMotion`: a sum of sinusoids per axis (the paper's sea states and Stewart
   platform programmes);
 - `SampledMotion`: a measured record, interpolated by a natural cubic spline so that
-  the second derivative (which drives the pendulum) exists and is continuous.
+  the second derivative (which drives the pendulum) exists and is continuous; or any
+  sea tabulated on a uniform grid (`tabulated`), the one layout in which regular,
+  irregular and recorded seas batch together (mtaps_jax/_seas.py).
 """
 
 from __future__ import annotations
@@ -154,3 +156,30 @@ def sampled(times, roll, pitch, heave=None) -> SampledMotion:
     M[:, 1:-1] = inner
     uniform = bool(np.allclose(h, h[0], rtol=1e-9, atol=0.0))
     return SampledMotion(jnp.asarray(t), jnp.asarray(y), jnp.asarray(M), uniform)
+
+
+def tabulated(times, values, accelerations) -> SampledMotion:
+    """A `SampledMotion` through known values and second derivatives at uniform knots.
+
+    The piecewise cubic with these values and curvatures at the knots is the one
+    `SampledMotion` evaluates; given the exact accelerations (a sum of harmonics), it
+    needs no spline solve and has no natural spline's end effects: between knots the
+    acceleration is interpolated linearly, an error of at most (w h)^2 / 8 of a
+    harmonic's acceleration at w rad/s on knots h s apart.
+
+    **Arguments:** `times` (n,) s, uniform and increasing; `values` (3, n) roll, pitch
+    (rad) and heave (m); `accelerations` (3, n) their second derivatives (rad/s^2, m/s^2).
+    """
+    from ._params import ParameterError
+
+    t = np.asarray(times, dtype=float)
+    y, a = np.asarray(values, dtype=float), np.asarray(accelerations, dtype=float)
+    if t.ndim != 1 or t.size < 4 or np.any(np.diff(t) <= 0):
+        raise ParameterError("tabulated ship motion needs at least 4 increasing times")
+    if not np.allclose(np.diff(t), t[1] - t[0], rtol=1e-9, atol=0.0):
+        raise ParameterError("tabulated ship motion needs uniformly spaced times")
+    if y.shape != (3, t.size) or a.shape != (3, t.size):
+        raise ParameterError(f"tabulated ship motion: values and accelerations must have shape (3, {t.size})")
+    if not (np.all(np.isfinite(y)) and np.all(np.isfinite(a))):
+        raise ParameterError("tabulated ship motion: non-finite values")
+    return SampledMotion(jnp.asarray(t), jnp.asarray(y), jnp.asarray(a), True)

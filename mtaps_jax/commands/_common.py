@@ -245,7 +245,23 @@ def reference_params(args, *, sea=None, control=None):
     `provenance` compares against."""
     from .._presets import preset
 
-    return preset(args.preset, sea or getattr(args, "sea", "calm"), control or getattr(args, "control", "mtaps"))
+    return preset(args.preset, sea or getattr(args, "sea", "calm"), control or getattr(args, "control", "mtaps"),
+                  duration=getattr(args, "duration", None))
+
+
+def command_seas(args, many: bool = False) -> list:
+    """The seas a command's options give, parsed (`_seas.parse_sea`) and checked before
+    anything runs: `--sea` (a comma-separated list when `many`) and `--sea-record`.
+    With a record, `--sea` is added only when typed (its default gives way)."""
+    from .._seas import parse_sea, record_sea
+
+    record = getattr(args, "sea_record", None)
+    typed = any(a == "--sea" or a.startswith("--sea=") for a in getattr(args, "argv", ()))
+    if record and typed and not many:
+        raise ParameterError("--sea and --sea-record both give the sea; give one")
+    specs = (parse_list(args.sea, "--sea", str, "seas") if many else [args.sea]) if (typed or not record) else []
+    seas = [parse_sea(s, args.preset) for s in specs]
+    return seas + ([record_sea(record)] if record else [])
 
 
 def add_model_options(sp, *, control: bool, many_seas: bool = False, sea: bool = True):
@@ -253,8 +269,16 @@ def add_model_options(sp, *, control: bool, many_seas: bool = False, sea: bool =
 
     sp.add_argument("--preset", default="prototype", help=f"one of {', '.join(PRESETS)} (default prototype)")
     if sea:
-        which = "comma-separated seas from" if many_seas else "one of"
-        sp.add_argument("--sea", default="stewart-table2", help=f"{which} {', '.join(SEAS)} (default stewart-table2)")
+        from .._seas import IRREGULAR, SPEC_HELP
+
+        which = "comma-separated seas, each" if many_seas else "the sea:"
+        sp.add_argument("--sea", default="stewart-table2",
+                        help=f"{which} one of {', '.join([*SEAS, *IRREGULAR])}, or {SPEC_HELP}; at the preset's "
+                        "scale, docs/seas.md (default stewart-table2)")
+        sp.add_argument("--sea-record", metavar="FILE.csv",
+                        help="the ship's measured roll, pitch (and heave) as a record CSV (docs/data.md; no swing "
+                        "angle needed)" + (", run beside the --sea list when --sea is given" if many_seas else "")
+                        + " (default: none)")
     if control:
         sp.add_argument("--control", default="mtaps", help=f"one of {', '.join(CONTROLS)} (default mtaps)")
     sp.add_argument(

@@ -7,7 +7,7 @@ from pathlib import Path
 
 from .._params import PARAMETERS, ParameterError
 from ._common import (
-    add_model_options, add_quiet, add_solver_options, add_validity_options, bent_start_warning, build_params,
+    add_model_options, add_quiet, command_seas, add_solver_options, add_validity_options, bent_start_warning, build_params,
     check_conflicts, check_initial, check_validity_options, dumps, early_warnings, enable_compilation_cache,
     metric_grid, parse_initial_deg, parse_list, plausibility, progress_bar, reference_params, solver_config, status,
     warn,
@@ -17,15 +17,15 @@ from ._outputs import Output, check_outputs, out_prefix
 def run(args) -> int:
     from .. import _batch
     from .._io import atomic_write, provenance
-    from .._presets import CONTROLS, SEAS, initial_sway_deg
+    from .._presets import CONTROLS, initial_sway_deg
     from .._simulate import SolverConfig
 
     check_validity_options(args)
-    seas = parse_list(args.sea, "--sea", str, "sea names")
+    seas = command_seas(args, many=True)
     controls = parse_list(args.control, "--control", str, "control names")
-    for name, known, option in [(s, SEAS, "--sea") for s in seas] + [(c, CONTROLS, "--control") for c in controls]:
-        if name not in known:
-            raise ParameterError(f"{option}: unknown {option[2:]} {name!r}; choose from {sorted(known)}")
+    for c in controls:
+        if c not in CONTROLS:
+            raise ParameterError(f"--control: unknown control {c!r}; choose from {sorted(CONTROLS)}")
     check_conflicts(args, controls)
     base = build_params(args, sea=seas[0], control="mtaps")
     reference = reference_params(args, sea=seas[0], control="mtaps")
@@ -38,7 +38,8 @@ def run(args) -> int:
     outputs = [f"{prefix}.csv", f"{prefix}.json"] if prefix else []
     check_outputs([Output("--out", Path(o)) for o in outputs], force=args.force)
     solver = solver_config(args, _batch.FLOAT32_SOLVER if args.float32 else SolverConfig())
-    batch, rows = _batch.grid(base, seas=seas, controls=controls, masses=masses, **gains)
+    batch, rows = _batch.grid(base, seas=seas, controls=controls, masses=masses, preset=args.preset,
+                              duration=args.duration, **gains)
     swept = [(g, v) for g, values in gains.items() for v in values] + [("m2", m) for m in masses]
     early = plausibility(base, reference, swept)
     stop = early_warnings(args, early)

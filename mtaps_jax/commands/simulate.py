@@ -10,7 +10,7 @@ from pathlib import Path
 
 from .._params import PARAMETERS, ParameterError
 from ._common import (
-    INITIAL_NAMES, add_model_options, add_quiet, add_solver_options, add_validity_options, bent_start_warning,
+    INITIAL_NAMES, add_model_options, add_quiet, command_seas, add_solver_options, add_validity_options, bent_start_warning,
     build_params, check_conflicts, check_initial, check_validity_options, dumps, early_warnings,
     enable_compilation_cache, metric_grid, parse_initial_deg, plausibility, reference_params, solver_config, status,
     warn,
@@ -40,8 +40,8 @@ def _rerun_options(args) -> dict:
     """simulate's options as data, for a result's provenance and `--from`."""
     return {
         "command": "simulate",
-        "preset": args.preset, "sea": args.sea, "control": args.control,
-        "set": list(args.set or []),
+        "preset": args.preset, "sea": None if args.sea_record else args.sea, "sea_record": args.sea_record,
+        "control": args.control, "set": list(args.set or []),
         **{g: getattr(args, g) for g in ("K", "B", "Ki", "Ko") if getattr(args, g) is not None},
         "initial_deg": args.initial_deg or "",
         "duration": args.duration, "save_rate": args.save_rate, "metric_rate": args.metric_rate,
@@ -51,7 +51,7 @@ def _rerun_options(args) -> dict:
     }
 
 
-RERUN_KEYS = ("preset", "sea", "control", "set", "K", "B", "Ki", "Ko", "initial_deg", "duration", "save_rate",
+RERUN_KEYS = ("preset", "sea", "sea_record", "control", "set", "K", "B", "Ki", "Ko", "initial_deg", "duration", "save_rate",
               "metric_rate", "solver", "rtol", "atol", "max_steps", "clamp", "rigid_clamp", "paper_safe_force",
               "slack_fraction")
 """The options a result records for `--from`; `rigid_clamp` (true) is how results before `--clamp` recorded
@@ -148,9 +148,10 @@ def run(args) -> int:
     check_validity_options(args)
     check_conflicts(args, [args.control])
     initial = parse_initial_deg(args.initial_deg)
-    params = build_params(args)
+    sea = command_seas(args)[0]
+    params = build_params(args, sea=sea)
     check_initial(initial, params.rigid_clamp)
-    reference = reference_params(args)
+    reference = reference_params(args, sea=sea)
     y0 = initial_sway_deg(**initial)
     ts = save_times(args.duration, args.save_rate)
     solver = solver_config(args, SolverConfig())
@@ -182,7 +183,7 @@ def run(args) -> int:
     summary["validity"]["warnings"] = early + warnings
     summary["validity"]["notes"] = notes
     prov = provenance(args.argv, params=params, reference=reference, rerun=_rerun_options(args))
-    result = {"schema_version": 1, "preset": args.preset, "sea": args.sea, "control": args.control}
+    result = {"schema_version": 1, "preset": args.preset, "sea": sea.label, "control": args.control}
     result.update(
         duration_s=args.duration,
         initial_state_deg={k: initial.get(k, 0.0) for k in INITIAL_NAMES},
@@ -195,7 +196,7 @@ def run(args) -> int:
     result["provenance"] = prov
     if args.csv:
         meta = trajectory_metadata(
-            params, preset=args.preset, sea=args.sea, control=args.control, y0=y0,
+            params, preset=args.preset, sea=sea.label, control=args.control, y0=y0,
             solver=solver, save_rate=args.save_rate, provenance=prov,
         )
         write_trajectory(args.csv, traj, meta, force=args.force)
@@ -203,7 +204,7 @@ def run(args) -> int:
         from .._plot import time_histories_png
 
         named = {args.control: traj} if none_traj is None else {"none": none_traj, args.control: traj}
-        title = f"{args.preset}, sea {args.sea}"
+        title = f"{args.preset}, sea {sea.label}"
         atomic_write(args.plot, time_histories_png(named, title), force=args.force)
     if args.json:
         print(dumps(result))

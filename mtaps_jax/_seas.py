@@ -1,0 +1,302 @@
+"""Sea states as data: regular, irregular and recorded seas, parsed from their
+command-line specs and made into the ship motion a run takes.
+
+- `Regular`: sums of sinusoids per axis (the paper's named seas, `sine:` specs);
+- `Irregular`: a JONSWAP spectrum (`_waves`) through the ship's RAOs (`_rao`), as a
+  sum of seeded harmonics (`jonswap:` and `pm:` specs, `ss3-irregular`,
+  `ss4-irregular`);
+- `Recorded`: a measured roll, pitch (and heave) record (`--sea-record`).
+
+A regular sea alone runs as a `ShipMotion`, exact and cheap for a few components.
+Every sea also tabulates (`tabulate`) on a uniform grid as a `SampledMotion` (values
+and exact accelerations at the knots, `_ship.tabulated`): the one layout, with one
+array shape per grid, in which a batch mixes regular, irregular and recorded seas,
+seeds, heights and headings without recompiling (`motions`). docs/seas.md states the
+conventions.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import re
+
+import numpy as np
+
+from ._params import ParameterError
+from ._rao import CRANE_SHIP, BoxHull, RaoTable, read_rao_csv
+from ._ship import SampledMotion, ShipMotion, sinusoids, tabulated
+from ._waves import HARMONICS, Jonswap, realise
+
+SEA_TABLE_DURATION_S = 1200.0
+"""Span of a tabulated sea when the run's is not given (`preset`, `sea_state`): the
+irregular presets' run length, 20 min."""
+MAX_KNOT_STEP_S = 0.1
+"""Knot spacing of a tabulated sea at most: the spacing of a record's smoothed
+excitation (`_records.EXCITATION_KNOT_SPACING_S`)."""
+KNOTS_PER_SHORTEST_PERIOD = 32
+"""Knots per period of the fastest harmonic: the acceleration, interpolated linearly
+between knots, is then within (2 pi / 32)^2 / 8 = 0.5 % of that harmonic's (and far
+closer for the energetic ones)."""
+FROUDE_SCALE = {"full-scale": 1.0, "prototype": 4.0}
+"""Each preset's scale: the prototype is the full-scale crane at 1:4 (paper)."""
+IRREGULAR = {
+    "ss3-irregular": dict(Hs=1.25, Tp=12.8, heading=125.0),
+    "ss4-irregular": dict(Hs=2.5, Tp=12.5, heading=120.0),
+}
+"""The irregular presets at full scale (JONSWAP, gamma 3.3, seed 0): Hs at the top of
+the WMO code's range, Tp inside the range of the sea state's modal periods, the
+heading that brings the significant roll and pitch amplitudes closest to the paper's
+ss3 and ss4 amplitudes on the crane ship (`CRANE_SHIP`); docs/seas.md says how close.
+The prototype takes them Froude-scaled to 1:4 (Hs / 4, Tp / 2)."""
+AXIS_UNITS = {"roll": "deg", "pitch": "deg", "heave": "m"}
+
+
+def hull(preset: str) -> BoxHull:
+    """The preset's default hull: the crane ship, Froude-scaled to the preset."""
+    return CRANE_SHIP.scaled(FROUDE_SCALE[preset]) if FROUDE_SCALE.get(preset, 1.0) != 1.0 else CRANE_SHIP
+
+
+@dataclasses.dataclass(frozen=True)
+class Regular:
+    """Sinusoids per axis: tuples of (amplitude, period s, phase rad), amplitudes in rad
+    (roll, pitch) or m (heave): x(t) = sum amplitude sin(2 pi t / period + phase)."""
+
+    label: str
+    roll: tuple = ()
+    pitch: tuple = ()
+    heave: tuple = ()
+
+    def ship_motion(self) -> ShipMotion:
+        return sinusoids(roll=self.roll, pitch=self.pitch, heave=self.heave)
+
+    def response(self):
+        """(omega (m,) rad/s, coef (3, m) complex): x_a(t) = Re sum_k coef[a, k] exp(i omega_k t)."""
+        omega, coef = [], []
+        for a, comps in enumerate((self.roll, self.pitch, self.heave)):
+            for amp, period, phase in comps:
+                c = np.zeros(3, dtype=complex)
+                c[a] = amp * np.exp(1j * (phase - math.pi / 2.0))  # sin(x) = cos(x - pi/2)
+                omega.append(2.0 * math.pi / period)
+                coef.append(c)
+        if not omega:
+            return np.zeros(1), np.zeros((3, 1), dtype=complex)
+        return np.array(omega), np.array(coef).T
+
+
+@dataclasses.dataclass(frozen=True)
+class Irregular:
+    """A wave spectrum seen by the ship: `spectrum` (`_waves.Jonswap`), the wave
+    `heading` (deg, docs/seas.md), `seed` of the phases and frequencies, `harmonics`
+    and `rao` (`_rao.BoxHull` or `_rao.RaoTable`)."""
+
+    label: str
+    spectrum: Jonswap
+    heading: float
+    seed: int = 0
+    harmonics: int = HARMONICS
+    rao: BoxHull | RaoTable = CRANE_SHIP
+
+    def waves(self):
+        return realise(self.spectrum, self.seed, self.harmonics)
+
+    def response(self):
+        h = self.waves()
+        H = self.rao(h.omega, self.heading)
+        return h.omega, H * (h.amplitude * np.exp(1j * h.phase))[None, :]
+
+
+@dataclasses.dataclass(frozen=True)
+class Recorded:
+    """A measured record of the ship's motion (`_records.Record.ship_motion`)."""
+
+    label: str
+    motion: SampledMotion
+
+
+Sea = Regular | Irregular | Recorded
+
+
+def evaluate(sea, t):
+    """Roll, pitch (rad), heave (m) and their second derivatives at times `t` (n,) s:
+    two (3, n) arrays, from the sea's harmonics (or its record's spline)."""
+    t = np.asarray(t, dtype=float)
+    if isinstance(sea, Recorded):
+        import jax
+
+        x, _, xdd = jax.vmap(sea.motion.motion)(t)
+        return np.asarray(x).T, np.asarray(xdd).T
+    omega, coef = sea.response()
+    x = np.zeros((3, t.size))
+    xdd = np.zeros((3, t.size))
+    for start in range(0, t.size, 4096):  # (4096, m) complex at a time
+        e = np.exp(1j * np.outer(t[start:start + 4096], omega))
+        x[:, start:start + 4096] = (e @ coef.T).real.T
+        xdd[:, start:start + 4096] = (e @ (-(omega**2) * coef).T).real.T
+    return x, xdd
+
+
+def knot_step(sea) -> float:
+    """The knot spacing a sea needs, s (`KNOTS_PER_SHORTEST_PERIOD`, `MAX_KNOT_STEP_S`)."""
+    if isinstance(sea, Recorded):
+        return MAX_KNOT_STEP_S
+    omega, _ = sea.response()
+    return min(MAX_KNOT_STEP_S, 2.0 * math.pi / (KNOTS_PER_SHORTEST_PERIOD * float(np.max(omega))))
+
+
+def tabulate(sea, duration: float, step: float | None = None) -> SampledMotion:
+    """The sea on uniform knots over [0, `duration`] s, `step` s apart at most
+    (default `knot_step`)."""
+    if not (math.isfinite(duration) and duration > 0):
+        raise ParameterError(f"a tabulated sea needs a positive duration, got {duration:g} s")
+    if isinstance(sea, Recorded):
+        lo, hi = float(sea.motion.times[0]), float(sea.motion.times[-1])
+        if lo > 1e-9 or hi < duration - 1e-9:
+            raise ParameterError(f"{sea.label}: the record covers [{lo:g}, {hi:g}] s, not the run [0, {duration:g}] s; "
+                                 "shorten the run (--duration) or give a longer record")
+    n = max(3, math.ceil(duration / (step or knot_step(sea))))
+    t = np.linspace(0.0, duration, n + 1)
+    return tabulated(t, *evaluate(sea, t))
+
+
+def motions(seas, duration: float | None = None) -> list:
+    """The ship motions of `seas` with one pytree layout, for a batch: each regular sea's
+    `ShipMotion` when every sea is regular with as many components; otherwise every
+    sea tabulated on one grid over [0, `duration`] (default `SEA_TABLE_DURATION_S`) at
+    the finest spacing any of them needs."""
+    seas = list(seas)
+    if all(isinstance(s, Regular) for s in seas):
+        out = [s.ship_motion() for s in seas]
+        if len({m.amplitude.shape for m in out}) == 1:
+            return out
+    duration = SEA_TABLE_DURATION_S if duration is None else duration
+    step = min(knot_step(s) for s in seas)
+    return [tabulate(s, duration, step) for s in seas]
+
+
+def motion(sea, duration: float | None = None):
+    """The ship motion of one sea (`motions`)."""
+    return motions([sea], duration)[0]
+
+
+# ---- specs --------------------------------------------------------------------------
+
+_FLOAT = r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?"
+_SINE = re.compile(rf"^\s*({_FLOAT})\s*@\s*({_FLOAT})\s*(?:\+\s*({_FLOAT}))?\s*$")
+JONSWAP_KEYS = {"Hs": "m", "Tp": "s", "gamma": "1", "heading": "deg", "seed": "integer", "harmonics": "integer",
+                "rao": "an RAO table CSV"}
+SPEC_HELP = ("a named sea, sine:roll=AMP@PERIOD[+PHASE];pitch=...;heave=... (deg or m, s, deg), or "
+             "jonswap:Hs=M;Tp=S;heading=DEG[;gamma=G;seed=N;harmonics=N;rao=FILE.csv] (pm: for gamma = 1)")
+
+
+def _entries(text: str, kind: str):
+    body = text.split(":", 1)[1]
+    parts = [p.strip() for p in body.split(";")]
+    if not body.strip() or any(not p for p in parts):
+        raise ParameterError(f"sea {text!r}: an empty entry; give {kind}:NAME=VALUE;NAME=VALUE")
+    out = []
+    for p in parts:
+        name, eq, value = p.partition("=")
+        if not eq or not name.strip() or not value.strip():
+            raise ParameterError(f"sea {text!r}: entry {p!r} is not NAME=VALUE")
+        out.append((name.strip(), value.strip()))
+    return out
+
+
+def parse_sine(text: str) -> Regular:
+    """`sine:roll=4.6@13;pitch=1.2@8+90;heave=0.3@9`: amplitude (deg, or m for heave)
+    @ period (s) [+ phase (deg)]; an axis may be given several times (summed)."""
+    axes = {a: [] for a in AXIS_UNITS}
+    for name, value in _entries(text, "sine"):
+        if name not in axes:
+            raise ParameterError(f"sea {text!r}: unknown axis {name!r}; use roll, pitch, heave")
+        m = _SINE.match(value)
+        if not m:
+            raise ParameterError(f"sea {text!r}: {name}={value!r} is not AMPLITUDE@PERIOD[+PHASE] "
+                                 f"({AXIS_UNITS[name]}, s, deg)")
+        amp, period, phase = float(m.group(1)), float(m.group(2)), float(m.group(3) or 0.0)
+        if not all(map(math.isfinite, (amp, period, phase))):
+            raise ParameterError(f"sea {text!r}: {name}: values must be finite")
+        if period <= 0:
+            raise ParameterError(f"sea {text!r}: {name} period {period:g} s must be positive")
+        axes[name].append((amp if name == "heave" else math.radians(amp), period, math.radians(phase)))
+    return Regular(text, **{a: tuple(c) for a, c in axes.items()})
+
+
+def parse_spectral(text: str, preset: str) -> Irregular:
+    """`jonswap:Hs=1.9;Tp=8.5;heading=60;seed=3` (and `gamma`, `harmonics`, `rao`), or
+    `pm:` (Pierson-Moskowitz, gamma = 1), at the preset's scale."""
+    kind = text.split(":", 1)[0]
+    values = {}
+    for name, value in _entries(text, kind):
+        if name not in JONSWAP_KEYS or (kind == "pm" and name == "gamma"):
+            allowed = [k for k in JONSWAP_KEYS if not (kind == "pm" and k == "gamma")]
+            raise ParameterError(f"sea {text!r}: unknown key {name!r}; use {', '.join(allowed)}")
+        if name in values:
+            raise ParameterError(f"sea {text!r}: {name} is given twice")
+        if name == "rao":
+            values[name] = value
+            continue
+        try:
+            v = float(value)
+        except ValueError:
+            raise ParameterError(f"sea {text!r}: {name}={value!r} is not a number ({JONSWAP_KEYS[name]})") from None
+        if not math.isfinite(v):
+            raise ParameterError(f"sea {text!r}: {name} must be finite")
+        if JONSWAP_KEYS[name] == "integer" and (v != int(v) or v < 0):
+            raise ParameterError(f"sea {text!r}: {name}={value} must be a non-negative integer")
+        values[name] = v
+    for name in ("Hs", "Tp", "heading"):
+        if name not in values:
+            raise ParameterError(f"sea {text!r}: missing {name} ({JONSWAP_KEYS[name]})")
+    if not -180.0 <= values["heading"] <= 180.0:
+        raise ParameterError(f"sea {text!r}: heading {values['heading']:g} deg must lie in [-180, 180]")
+    try:
+        spectrum = Jonswap(values["Hs"], values["Tp"], 1.0 if kind == "pm" else values.get("gamma", 3.3))
+    except ParameterError as err:
+        raise ParameterError(f"sea {text!r}: {str(err).removeprefix('sea: ')}") from None
+    rao = read_rao_csv(values["rao"]) if "rao" in values else hull(preset)
+    n = int(values.get("harmonics", HARMONICS))
+    from ._waves import MIN_HARMONICS
+
+    if n < MIN_HARMONICS:
+        raise ParameterError(f"sea {text!r}: harmonics={n} must be at least {MIN_HARMONICS}")
+    sea = Irregular(text, spectrum, values["heading"], int(values.get("seed", 0)), n, rao)
+    if isinstance(rao, RaoTable):
+        rao(np.array([1.0]), sea.heading)  # the heading's check, before anything runs
+    return sea
+
+
+def irregular_preset(name: str, preset: str, seed: int = 0) -> Irregular:
+    """`ss3-irregular` or `ss4-irregular` at the preset's scale (Froude: Hs / s, Tp / sqrt s)."""
+    v = IRREGULAR[name]
+    s = FROUDE_SCALE.get(preset, 1.0)
+    return Irregular(name, Jonswap(v["Hs"] / s, v["Tp"] / math.sqrt(s)), v["heading"], seed, HARMONICS, hull(preset))
+
+
+def parse_sea(text, preset: str = "prototype"):
+    """A sea from its spec (`SPEC_HELP`) at the preset's scale; a `Sea` passes through."""
+    from ._presets import SEAS
+
+    if isinstance(text, (Regular, Irregular, Recorded)):
+        return text
+    spec = str(text).strip()
+    if spec in SEAS:
+        return Regular(spec, **{a: tuple(c) for a, c in SEAS[spec].items()})
+    if spec in IRREGULAR:
+        return irregular_preset(spec, preset)
+    kind = spec.split(":", 1)[0] if ":" in spec else None
+    if kind == "sine":
+        return parse_sine(spec)
+    if kind in ("jonswap", "pm"):
+        return parse_spectral(spec, preset)
+    raise ParameterError(f"unknown sea {spec!r}; give one of {', '.join(sorted(SEAS) + sorted(IRREGULAR))}, "
+                         f"{SPEC_HELP}")
+
+
+def record_sea(path) -> Recorded:
+    """A `Recorded` sea from a record CSV (docs/data.md); a motion-only record (time,
+    roll, pitch and optionally heave, no swing angle) is valid here."""
+    from ._records import read_record
+
+    return Recorded(str(path), read_record(path, motion_only=True).ship_motion())
