@@ -51,6 +51,8 @@ from ._records import Record as Record
 from ._records import read_record as read_record
 from ._ship import SampledMotion as SampledMotion
 from ._ship import ShipMotion as ShipMotion
+from ._ship import TabulatedMotion as TabulatedMotion
+from ._ship import tabulated as tabulated
 from ._ship import sampled as sampled
 from ._ship import sinusoids as sinusoids
 from ._simulate import SolverConfig as SolverConfig

@@ -489,6 +489,8 @@ def range_violation(params: Params):
     sea = params.sea
     if hasattr(sea, "period"):
         bad = bad | jnp.any(sea.period <= 0)
+    elif hasattr(sea, "step"):
+        bad = bad | jnp.any(sea.step <= 0)
     else:
         bad = bad | jnp.any(jnp.diff(sea.times, axis=-1) <= 0)
     for spec in PARAMETERS.values():

@@ -23,7 +23,7 @@ from ._params import (
     Taglines,
     as_params,
 )
-from ._ship import SampledMotion, ShipMotion, sinusoids
+from ._ship import ShipMotion, sinusoids
 
 G = 9.81  # m/s^2, standard gravity for the simulations (Table 1's safety figures use 9.8)
 PRETENSION_FRACTION = 0.25  # F_s = 0.25 m2 g for every line
@@ -175,7 +175,7 @@ def with_control(params: Params, control: str) -> Params:
 
 def with_sea(params: Params, sea, preset: str = "prototype", duration: float | None = None) -> Params:
     """Replace the sea state: a ship-motion object, or a sea for `sea_state`."""
-    motion = sea if isinstance(sea, (ShipMotion, SampledMotion)) else sea_state(sea, preset, duration)
+    motion = sea if callable(getattr(sea, "motion", None)) else sea_state(sea, preset, duration)
     return eqx.tree_at(lambda p: p.sea, params, motion)
 
 

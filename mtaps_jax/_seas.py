@@ -8,7 +8,7 @@ command-line specs and made into the ship motion a run takes.
 - `Recorded`: a measured roll, pitch (and heave) record (`--sea-record`).
 
 A regular sea alone runs as a `ShipMotion`, exact and cheap for a few components.
-Every sea also tabulates (`tabulate`) on a uniform grid as a `SampledMotion` (values
+Every sea also tabulates (`tabulate`) on a uniform grid as a `TabulatedMotion` (values
 and exact accelerations at the knots, `_ship.tabulated`): the one layout, with one
 array shape per grid, in which a batch mixes regular, irregular and recorded seas,
 seeds, heights and headings without recompiling (`motions`). docs/seas.md states the
@@ -25,7 +25,7 @@ import numpy as np
 
 from ._params import ParameterError
 from ._rao import CRANE_SHIP, BoxHull, RaoTable, read_rao_csv
-from ._ship import SampledMotion, ShipMotion, sinusoids, tabulated
+from ._ship import SampledMotion, ShipMotion, TabulatedMotion, sinusoids, tabulated
 from ._waves import HARMONICS, Jonswap, realise
 
 SEA_TABLE_DURATION_S = 1200.0
@@ -35,9 +35,9 @@ MAX_KNOT_STEP_S = 0.1
 """Knot spacing of a tabulated sea at most: the spacing of a record's smoothed
 excitation (`_records.EXCITATION_KNOT_SPACING_S`)."""
 KNOTS_PER_SHORTEST_PERIOD = 32
-"""Knots per period of the fastest harmonic: the acceleration, interpolated linearly
-between knots, is then within (2 pi / 32)^2 / 8 = 0.5 % of that harmonic's (and far
-closer for the energetic ones)."""
+"""Knots per period of the fastest harmonic: the quintic interpolant's error is then
+about (2 pi / 32)^6 / 1e4 = 6e-9 of that harmonic's amplitude, and its acceleration's
+within ~1e-5 (`_ship.TabulatedMotion`)."""
 FROUDE_SCALE = {"full-scale": 1.0, "prototype": 4.0}
 """Each preset's scale: the prototype is the full-scale crane at 1:4 (paper)."""
 IRREGULAR = {
@@ -118,22 +118,21 @@ Sea = Regular | Irregular | Recorded
 
 
 def evaluate(sea, t):
-    """Roll, pitch (rad), heave (m) and their second derivatives at times `t` (n,) s:
-    two (3, n) arrays, from the sea's harmonics (or its record's spline)."""
+    """Roll, pitch (rad), heave (m) and their first and second derivatives at times
+    `t` (n,) s: three (3, n) arrays, from the sea's harmonics (or its record's spline)."""
     t = np.asarray(t, dtype=float)
     if isinstance(sea, Recorded):
         import jax
 
-        x, _, xdd = jax.vmap(sea.motion.motion)(t)
-        return np.asarray(x).T, np.asarray(xdd).T
+        return tuple(np.asarray(v).T for v in jax.vmap(sea.motion.motion)(t))
     omega, coef = sea.response()
-    x = np.zeros((3, t.size))
-    xdd = np.zeros((3, t.size))
+    out = np.zeros((3, 3, t.size))
+    factors = [np.ones_like(omega), 1j * omega, -(omega**2)]
     for start in range(0, t.size, 4096):  # (4096, m) complex at a time
         e = np.exp(1j * np.outer(t[start:start + 4096], omega))
-        x[:, start:start + 4096] = (e @ coef.T).real.T
-        xdd[:, start:start + 4096] = (e @ (-(omega**2) * coef).T).real.T
-    return x, xdd
+        for d, f in enumerate(factors):
+            out[d, :, start:start + 4096] = (e @ (f * coef).T).real.T
+    return out[0], out[1], out[2]
 
 
 def knot_step(sea) -> float:
@@ -144,7 +143,7 @@ def knot_step(sea) -> float:
     return min(MAX_KNOT_STEP_S, 2.0 * math.pi / (KNOTS_PER_SHORTEST_PERIOD * float(np.max(omega))))
 
 
-def tabulate(sea, duration: float, step: float | None = None) -> SampledMotion:
+def tabulate(sea, duration: float, step: float | None = None) -> TabulatedMotion:
     """The sea on uniform knots over [0, `duration`] s, `step` s apart at most
     (default `knot_step`)."""
     if not (math.isfinite(duration) and duration > 0):

@@ -7,14 +7,16 @@ derivatives:
 - `ShipMotion`: a sum of sinusoids per axis (the paper's sea states and Stewart
   platform programmes);
 - `SampledMotion`: a measured record, interpolated by a natural cubic spline so that
-  the second derivative (which drives the pendulum) exists and is continuous; or any
-  sea tabulated on a uniform grid (`tabulated`), the one layout in which regular,
-  irregular and recorded seas batch together (mtaps_jax/_seas.py).
+  the second derivative (which drives the pendulum) exists and is continuous;
+- `TabulatedMotion`: any sea on uniform knots with its exact accelerations
+  (`tabulated`), the one layout in which regular, irregular and recorded seas batch
+  together (mtaps_jax/_seas.py).
 """
 
 from __future__ import annotations
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
@@ -109,6 +111,10 @@ class SampledMotion(eqx.Module):
         xdd = (M0 * a + M1 * b) / h
         return x, jnp.where(inside, xd, 0.0), jnp.where(inside, xdd, 0.0)
 
+    def span(self):
+        """(first, last) knot time, s."""
+        return self.times[..., 0], self.times[..., -1]
+
     def check(self):
         from ._params import ParameterError
 
@@ -158,28 +164,85 @@ def sampled(times, roll, pitch, heave=None) -> SampledMotion:
     return SampledMotion(jnp.asarray(t), jnp.asarray(y), jnp.asarray(M), uniform)
 
 
-def tabulated(times, values, accelerations) -> SampledMotion:
-    """A `SampledMotion` through known values and second derivatives at uniform knots.
 
-    The piecewise cubic with these values and curvatures at the knots is the one
-    `SampledMotion` evaluates; given the exact accelerations (a sum of harmonics), it
-    needs no spline solve and has no natural spline's end effects: between knots the
-    acceleration is interpolated linearly, an error of at most (w h)^2 / 8 of a
-    harmonic's acceleration at w rad/s on knots h s apart.
+class TabulatedMotion(eqx.Module):
+    """Roll, pitch (rad) and heave (m) on uniform knots with their exact first and
+    second derivatives there, interpolated by the quintic Hermite polynomial through
+    all three at each interval's ends, packed so that one evaluation reads one (2, 9)
+    slice.
+
+    The interpolant is twice continuously differentiable, so the acceleration that
+    drives the pendulum is continuous, and its third derivative jumps at a knot only
+    by O(h^3) of the motion's sixth: an adaptive solver steps across knots as across
+    the exact motion (a cubic through values and accelerations alone, whose third
+    derivative jumps by O(h), made the solver take twice the steps at 0.1 s knots).
+    Its error is about (w h)^6 / 1e4 of a harmonic's amplitude (w rad/s, h s).
+
+    The layout every sea takes in a batch (mtaps_jax/_seas.py): its arrays' shapes
+    depend on the grid alone, not on the sea. Outside the knots the motion is held
+    at its end values (zero rates); `simulate` refuses runs that leave them.
+    """
+
+    start: Float[Array, ""]  # s, the first knot
+    step: Float[Array, ""]  # s, the knots' spacing
+    table: Float[Array, "n 9"]  # roll, pitch (rad), heave (m); their rates; their accelerations
+
+    def motion(self, t):
+        n = self.table.shape[0]
+        u = (t - self.start) / self.step
+        inside = (u >= 0) & (u <= n - 1)
+        u = jnp.clip(u, 0.0, n - 1.0)
+        i = jnp.clip(jnp.floor(u).astype(jnp.int32), 0, n - 2)
+        rows = jax.lax.dynamic_slice_in_dim(self.table, i, 2, axis=0)
+        h = self.step
+        s = u - i
+        # Axis by axis in scalars, as `ShipMotion` does (elementwise arithmetic).
+        x, xd, xdd = [], [], []
+        for k in range(3):
+            y0, v0, a0 = rows[0, k], h * rows[0, 3 + k], h * h * rows[0, 6 + k]
+            y1, v1, a1 = rows[1, k], h * rows[1, 3 + k], h * h * rows[1, 6 + k]
+            # p(s) = y0 + v0 s + a0 s^2 / 2 + c3 s^3 + c4 s^4 + c5 s^5, matching y, v, a at s = 1
+            c3 = 10.0 * (y1 - y0) - 6.0 * v0 - 4.0 * v1 - 1.5 * a0 + 0.5 * a1
+            c4 = -15.0 * (y1 - y0) + 8.0 * v0 + 7.0 * v1 + 1.5 * a0 - a1
+            c5 = 6.0 * (y1 - y0) - 3.0 * (v0 + v1) - 0.5 * (a0 - a1)
+            x.append(y0 + s * (v0 + s * (0.5 * a0 + s * (c3 + s * (c4 + s * c5)))))
+            xd.append((v0 + s * (a0 + s * (3.0 * c3 + s * (4.0 * c4 + s * 5.0 * c5)))) / h)
+            xdd.append((a0 + s * (6.0 * c3 + s * (12.0 * c4 + s * 20.0 * c5))) / (h * h))
+        out = jnp.stack(x), jnp.where(inside, jnp.stack(xd), 0.0), jnp.where(inside, jnp.stack(xdd), 0.0)
+        # Computed once per evaluation: without the barrier XLA (CPU) fuses the lookup
+        # into each of the motion's many consumers, measured 1.3x slower.
+        return jax.lax.optimization_barrier(out)
+
+    def span(self):
+        """(first, last) knot time, s."""
+        return self.start, self.start + self.step * (self.table.shape[0] - 1)
+
+    def check(self):
+        from ._params import ParameterError
+
+        if np.any(np.asarray(self.step) <= 0):
+            raise ParameterError("tabulated ship motion: the knots' spacing must be positive")
+
+
+def tabulated(times, values, rates, accelerations) -> TabulatedMotion:
+    """A `TabulatedMotion` through known values, rates and accelerations at uniform
+    knots (a sum of harmonics, a record's spline): no spline solve, no end effects.
 
     **Arguments:** `times` (n,) s, uniform and increasing; `values` (3, n) roll, pitch
-    (rad) and heave (m); `accelerations` (3, n) their second derivatives (rad/s^2, m/s^2).
+    (rad) and heave (m); `rates` (3, n) and `accelerations` (3, n) their first and
+    second derivatives (rad/s, m/s; rad/s^2, m/s^2).
     """
     from ._params import ParameterError
 
     t = np.asarray(times, dtype=float)
-    y, a = np.asarray(values, dtype=float), np.asarray(accelerations, dtype=float)
+    arrays = [np.asarray(v, dtype=float) for v in (values, rates, accelerations)]
     if t.ndim != 1 or t.size < 4 or np.any(np.diff(t) <= 0):
         raise ParameterError("tabulated ship motion needs at least 4 increasing times")
     if not np.allclose(np.diff(t), t[1] - t[0], rtol=1e-9, atol=0.0):
         raise ParameterError("tabulated ship motion needs uniformly spaced times")
-    if y.shape != (3, t.size) or a.shape != (3, t.size):
-        raise ParameterError(f"tabulated ship motion: values and accelerations must have shape (3, {t.size})")
-    if not (np.all(np.isfinite(y)) and np.all(np.isfinite(a))):
+    if any(a.shape != (3, t.size) for a in arrays):
+        raise ParameterError(f"tabulated ship motion: values, rates and accelerations must have shape (3, {t.size})")
+    if not all(np.all(np.isfinite(a)) for a in arrays):
         raise ParameterError("tabulated ship motion: non-finite values")
-    return SampledMotion(jnp.asarray(t), jnp.asarray(y), jnp.asarray(a), True)
+    step = (t[-1] - t[0]) / (t.size - 1)
+    return TabulatedMotion(jnp.asarray(t[0]), jnp.asarray(step), jnp.asarray(np.concatenate(arrays).T))

@@ -13,7 +13,6 @@ from jaxtyping import Array, Float
 
 from ._dynamics import evaluate, fixed, vector_field
 from ._params import ParameterError, _is_concrete, check_params, range_violation
-from ._ship import SampledMotion
 
 _SOLVERS = {
     "tsit5": diffrax.Tsit5,
@@ -156,8 +155,9 @@ def _check_times(params, ts):
     if np.any(np.diff(t) <= 0):
         raise ParameterError("ts must be strictly increasing")
     sea = params.sea
-    if isinstance(sea, SampledMotion) and not isinstance(sea.times, jax.core.Tracer):
-        lo, hi = float(np.min(sea.times)), float(np.max(sea.times))
+    if hasattr(sea, "span") and not any(isinstance(x, jax.core.Tracer) for x in jax.tree_util.tree_leaves(sea)):
+        first, last = sea.span()
+        lo, hi = float(np.max(np.asarray(first))), float(np.min(np.asarray(last)))
         if t[0] < lo - 1e-12 or t[-1] > hi + 1e-12:
             raise ParameterError(
                 f"the run [{t[0]:g}, {t[-1]:g}] s leaves the ship-motion record [{lo:g}, {hi:g}] s; "
