@@ -34,10 +34,12 @@ irregular presets' run length, 20 min."""
 MAX_KNOT_STEP_S = 0.1
 """Knot spacing of a tabulated sea at most: the spacing of a record's smoothed
 excitation (`_records.EXCITATION_KNOT_SPACING_S`)."""
-KNOTS_PER_SHORTEST_PERIOD = 32
-"""Knots per period of the fastest harmonic: the quintic interpolant's error is then
-about (2 pi / 32)^6 / 1e4 = 6e-9 of that harmonic's amplitude, and its acceleration's
-within ~1e-5 (`_ship.TabulatedMotion`)."""
+KNOTS_PER_SHORTEST_PERIOD = 16
+"""Knots per period of the fastest harmonic at least: the quintic interpolant's error
+is then below (2 pi / 16)^6 / 46080 = 8e-8 of that harmonic's amplitude
+(`_ship.TabulatedMotion`), and far below for the energetic ones. The spacing is
+`MAX_KNOT_STEP_S` halved as often as that needs, so that seas of nearby periods share
+one grid (one array shape: one compiled batch)."""
 FROUDE_SCALE = {"full-scale": 1.0, "prototype": 4.0}
 """Each preset's scale: the prototype is the full-scale crane at 1:4 (paper)."""
 IRREGULAR = {
@@ -140,7 +142,8 @@ def knot_step(sea) -> float:
     if isinstance(sea, Recorded):
         return MAX_KNOT_STEP_S
     omega, _ = sea.response()
-    return min(MAX_KNOT_STEP_S, 2.0 * math.pi / (KNOTS_PER_SHORTEST_PERIOD * float(np.max(omega))))
+    needed = 2.0 * math.pi / (KNOTS_PER_SHORTEST_PERIOD * float(np.max(omega)))
+    return MAX_KNOT_STEP_S / 2.0 ** max(0, math.ceil(math.log2(MAX_KNOT_STEP_S / needed)))
 
 
 def tabulate(sea, duration: float, step: float | None = None) -> TabulatedMotion:

@@ -14,6 +14,7 @@ sum_k a_k^2 / 2, which tends to the spectrum's integral as the bins narrow
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 
 import numpy as np
@@ -67,8 +68,9 @@ class Jonswap:
 
     def __call__(self, omega):
         wp = self.peak_frequency
-        return self._scale() * _shape(omega, wp, self.gamma)
+        return self._scale * _shape(omega, wp, self.gamma)
 
+    @functools.cached_property
     def _scale(self) -> float:
         from scipy.integrate import quad
 

@@ -1,0 +1,234 @@
+"""Seas (mtaps_jax/_waves.py, _rao.py, _seas.py, _ship.TabulatedMotion): the spectrum
+and its realisation against independent integrals and formulas, the RAOs' table and
+closed-form limits, the tabulated layout against the exact motion, and a batch that
+mixes seas in one compilation. NumPy-level but for one short batch."""
+
+import math
+
+import numpy as np
+import pytest
+from scipy.integrate import quad
+
+import mtaps_jax as m
+from mtaps_jax import _batch, _rao, _seas, _waves
+from mtaps_jax._params import ParameterError
+
+G = 9.81
+SPECTRUM_RTOL = 1e-6
+"""The spectrum's zeroth moment against Hs^2 / 16 by an independent quadrature: the
+normalisation's own quadrature is to 1e-10, the check's over (0, inf) to ~1e-8."""
+PM_RTOL = 1e-9
+"""gamma = 1 against the closed-form Pierson-Moskowitz spectrum: floating point only."""
+DNV_NORMALISATION_RTOL = 0.02
+"""JONSWAP's normalisation against DNV-RP-C205's approximation 1 - 0.287 ln(gamma),
+which that standard states to be a few per cent."""
+DISCRETE_SUM_RTOL = 0.03
+"""The realisation's variance (its harmonics' sum) against the response spectrum's
+integral, 256 harmonics: the jittered bins' sampling of the spectrum's peaks (the
+roll resonance is a few bins wide) scatters it by ~1 %, and the band drops 0.2 %."""
+TIME_VARIANCE_RTOL = 0.02
+"""A 20,000 s record's sample variance against its harmonics' sum: the cross terms of
+harmonics k, l average to ~1 / (|w_k - w_l| T) over T s."""
+UNCORRELATED = 0.1
+"""|correlation| of two seeds' roll over 20,000 s: independent phases and jitters give
+~1 / sqrt(harmonics in the roll's band); 0.1 is several times that scatter."""
+TABLE_ATOL = 1e-7
+"""RAO table points read back from the CSV: the writer's 10 significant digits."""
+
+
+def test_pierson_moskowitz_and_hs():
+    Hs, Tp = 2.0, 9.0
+    wp = 2 * math.pi / Tp
+    w = np.linspace(0.2, 4.0, 50)
+    pm = 5.0 / 16.0 * Hs**2 * wp**4 * w**-5 * np.exp(-1.25 * (wp / w) ** 4)
+    np.testing.assert_allclose(_waves.Jonswap(Hs, Tp, 1.0)(w), pm, rtol=PM_RTOL)
+    for gamma in (1.0, 3.3, 7.0):
+        S = _waves.Jonswap(Hs, Tp, gamma)
+        m0 = sum(quad(S, a, b, limit=200, epsabs=0, epsrel=1e-11)[0]
+                 for a, b in ((0.05, wp), (wp, 3 * wp), (3 * wp, 200.0)))
+        assert abs(m0 - Hs**2 / 16) <= SPECTRUM_RTOL * Hs**2 / 16, gamma
+        w_peak = np.linspace(0.5 * wp, 2 * wp, 20001)
+        assert abs(w_peak[np.argmax(S(w_peak))] - wp) < 1e-3 * wp
+    ratio = _waves.Jonswap(Hs, Tp, 3.3)._scale / (5.0 / 16.0 * Hs**2 * wp**4)
+    assert abs(ratio - (1 - 0.287 * math.log(3.3))) <= DNV_NORMALISATION_RTOL
+
+
+def test_variance_matches_response_spectrum():
+    sea = _seas.parse_sea("jonswap:Hs=2.0;Tp=10;heading=60;seed=4", "full-scale")
+    omega, coef = sea.response()
+    discrete = np.sum(np.abs(coef) ** 2, axis=1) / 2.0
+    S, H = sea.spectrum, sea.rao
+    for a in range(3):
+        integral = sum(quad(lambda w: S(w) * abs(H(np.array([w]), sea.heading)[a, 0]) ** 2, lo, hi, limit=400)[0]
+                       for lo, hi in ((0.05, 0.5), (0.5, 0.7), (0.7, 2.0), (2.0, 8.0)))
+        assert abs(discrete[a] - integral) <= DISCRETE_SUM_RTOL * integral, (a, discrete[a], integral)
+    t = np.arange(0.0, 20000.0, 0.25)
+    x, _, _ = _seas.evaluate(sea, t)
+    np.testing.assert_allclose(x.var(axis=1), discrete, rtol=TIME_VARIANCE_RTOL)
+    # the wave elevation itself: Hs = 4 sqrt(variance) within the same sampling
+    assert abs(sea.waves().variance - 2.0**2 / 16) <= DISCRETE_SUM_RTOL * 2.0**2 / 16
+
+
+def test_seeds_repeat_and_differ():
+    spec = "jonswap:Hs=1.5;Tp=9;heading=90;seed={}"
+    t = np.arange(0.0, 20000.0, 0.5)
+    a = _seas.evaluate(_seas.parse_sea(spec.format(1)), t)[0]
+    b = _seas.evaluate(_seas.parse_sea(spec.format(1)), t)[0]
+    c = _seas.evaluate(_seas.parse_sea(spec.format(2)), t)[0]
+    np.testing.assert_array_equal(a, b)
+    for axis in (0, 2):  # roll, heave (pitch vanishes in beam seas)
+        assert abs(np.corrcoef(a[axis], c[axis])[0, 1]) < UNCORRELATED
+
+
+def test_no_repeat_within_a_run():
+    """Jittered frequencies: the record 1200 s on is not the record again (an equal
+    spacing dw would repeat it after 2 pi / dw)."""
+    sea = _seas.parse_sea("ss3-irregular", "full-scale")
+    omega, _ = sea.response()
+    period = 2 * math.pi / np.mean(np.diff(omega))
+    t = np.arange(0.0, 600.0, 0.5)
+    x0 = _seas.evaluate(sea, t)[0][0]
+    x1 = _seas.evaluate(sea, t + period)[0][0]
+    assert np.abs(x1 - x0).max() > 0.5 * np.abs(x0).max()
+
+
+def test_regular_sea_as_harmonics_and_tabulated():
+    """A one-component sea through the harmonic path and the table equals the
+    sinusoid `ShipMotion` evaluates (independent code)."""
+    import jax
+
+    sea = _seas.parse_sine("sine:roll=4.6@13+30;pitch=1.2@8;heave=0.3@9")
+    exact = sea.ship_motion()
+    t = np.linspace(0.0, 60.0, 997)  # off the knots
+    ref = [np.asarray(v).T for v in jax.vmap(exact.motion)(t)]
+    for got, want in zip(_seas.evaluate(sea, t), ref):
+        np.testing.assert_allclose(got, want, atol=1e-12)
+    tab = _seas.tabulate(sea, 60.0)
+    TABLE_RTOL = 1e-6  # the quintic's error at 16 knots a period, with margin (`KNOTS_PER_SHORTEST_PERIOD`)
+    for got, want in zip(jax.vmap(tab.motion)(t), ref):
+        np.testing.assert_allclose(np.asarray(got).T, want, atol=TABLE_RTOL * np.abs(want).max())
+
+
+def test_box_hull_limits():
+    hull = _rao.CRANE_SHIP
+    long_w = np.array([0.02])
+    k = long_w**2 / G
+    for mu in (0.0, 30.0, 60.0, 150.0, 180.0):
+        H = hull(long_w, mu)[:, 0]
+        assert abs(H[2] - 1.0) < 1e-3  # heave follows the surface
+        assert abs(abs(H[1]) - k[0] * abs(math.cos(math.radians(mu)))) < 1e-3 * k[0]  # pitch: the slope along
+    # roll: the slope across in long waves, peaking at its natural period
+    very_long = np.array([0.005])  # r = w T_n / 2 pi = 0.01: no amplification
+    assert abs(abs(hull(very_long, 90.0)[0, 0]) - very_long[0] ** 2 / G) < 1e-3 * very_long[0] ** 2 / G
+    w = np.linspace(0.1, 2.0, 20000)
+    wn = 2 * math.pi / hull.roll_period
+    peak = w[np.argmax(np.abs(hull(w, 90.0)[0]))]
+    ROLL_PEAK_RTOL = 0.05  # the slope k ~ w^2 and the length average shift a peak of 10 % damping a little
+    assert abs(peak - wn) < ROLL_PEAK_RTOL * wn
+    short = np.array([6.0])  # waves of 1.7 m on a 60 m hull
+    for mu in (0.0, 45.0, 90.0, 180.0):
+        assert np.all(np.abs(hull(short, mu)) < 1e-3), mu
+
+
+def test_rao_table_reproduces_its_points(tmp_path):
+    w = np.linspace(0.2, 2.0, 13)
+    headings = [0.0, 45.0, 90.0, 135.0, 180.0]
+    path = tmp_path / "rao.csv"
+    _rao.write_rao_csv(path, _rao.CRANE_SHIP, w, headings)
+    table = _rao.read_rao_csv(path)
+    for h in headings:
+        np.testing.assert_allclose(table(w, h), _rao.CRANE_SHIP(w, h), atol=TABLE_ATOL)
+    mid = table(w, 67.5)  # between rows: the mean of its neighbours (bilinear)
+    np.testing.assert_allclose(mid, 0.5 * (table(w, 45.0) + table(w, 90.0)), atol=1e-12)
+    sea = _seas.parse_sea(f"jonswap:Hs=1;Tp=8;heading=60;rao={path}", "full-scale")
+    assert isinstance(sea.rao, _rao.RaoTable)
+
+
+RAO_HEADER = ("omega [rad/s],heading [deg],roll_amp [deg/m],roll_phase [deg],pitch_amp [deg/m],pitch_phase [deg],"
+              "heave_amp [m/m],heave_phase [deg]\n")
+
+
+@pytest.mark.parametrize("text, match", [
+    ("omega [rad/s],heading [deg],roll_amp [deg/m]\n0.5,0,1\n", "missing column"),
+    (RAO_HEADER + "0.5,0,1,0,1,0,1,0\n0.4,0,1,0,1,0,1,0\n", "strictly increasing"),
+    (RAO_HEADER + "0.5,0,nan,0,1,0,1,0\n0.6,0,1,0,1,0,1,0\n", "roll_amp: NaN"),
+    (RAO_HEADER + "0.5,0,1,0,1,0,1,0\n0.6,0,x,0,1,0,1,0\n", "not a number"),
+    (RAO_HEADER + "0.5,0,1,0,1,0,1,0\n0.6,0,1,0,1,0,1,0\n0.5,90,1,0,1,0,1,0\n", "other frequencies"),
+])
+def test_bad_rao_tables(tmp_path, text, match):
+    path = tmp_path / "rao.csv"
+    path.write_text(text)
+    with pytest.raises(ParameterError, match=match):
+        _rao.read_rao_csv(path)
+
+
+def test_irregular_presets_froude_scaled():
+    full = _seas.parse_sea("ss3-irregular", "full-scale")
+    proto = _seas.parse_sea("ss3-irregular", "prototype")
+    assert proto.spectrum.Hs == pytest.approx(full.spectrum.Hs / 4)
+    assert proto.spectrum.Tp == pytest.approx(full.spectrum.Tp / 2)
+    # Froude similarity: the same angles at twice the frequencies
+    t = np.arange(0.0, 300.0, 0.5)
+    np.testing.assert_allclose(_seas.evaluate(proto, t / 2)[0][:2], _seas.evaluate(full, t)[0][:2], atol=1e-9)
+
+
+def test_mixed_batch_compiles_once():
+    """Seeds, heights, headings and a regular sea, as data: a second batch of other
+    values takes the first's compilation."""
+    traces = []
+    original = _batch.run_metrics
+
+    def counted(*a, **k):
+        traces.append(1)
+        return original(*a, **k)
+
+    base = m.preset("prototype", "calm", "mtaps")
+    first = ["jonswap:Hs=0.2;Tp=4;heading=60;seed=1", "jonswap:Hs=0.3;Tp=4.2;heading=120;seed=2", "ss3"]
+    second = ["jonswap:Hs=0.25;Tp=4.1;heading=-30;seed=7", "pm:Hs=0.2;Tp=4;heading=90;seed=3",
+              "sine:roll=2@6;pitch=1@5"]
+    ts = m.save_times(1.0, 20.0)
+    _batch.run_metrics = counted
+    try:
+        out = []
+        for seas in (first, second):
+            batch, rows = _batch.grid(base, seas=seas, preset="prototype", duration=1.0)
+            out.append(_batch.evaluate_batch(batch, ts))
+            if seas is first:
+                after_first = len(traces)
+    finally:
+        _batch.run_metrics = original
+    assert len(traces) == after_first <= 1
+    assert all(np.all(np.isfinite(o["rms_deg"])) for o in out)
+
+
+@pytest.mark.parametrize("spec, match", [
+    ("sine:yaw=1@5", "unknown axis 'yaw'"),
+    ("sine:roll=4.6", "AMPLITUDE@PERIOD"),
+    ("sine:roll=4.6@0", "roll period 0 s must be positive"),
+    ("sine:", "an empty entry"),
+    ("jonswap:Hs=1;Tp=8", "missing heading"),
+    ("jonswap:Hs=0;Tp=8;heading=0", "Hs = 0 must be a positive"),
+    ("jonswap:Hs=1;Tp=-8;heading=0", "Tp = -8 must be a positive"),
+    ("jonswap:Hs=1;Tp=8;heading=0;gamma=0.5", "gamma = 0.5 must be at least 1"),
+    ("jonswap:Hs=1;Tp=8;heading=190", "heading 190 deg must lie in"),
+    ("jonswap:Hs=1;Tp=8;heading=0;colour=2", "unknown key 'colour'"),
+    ("pm:Hs=1;Tp=8;heading=0;gamma=2", "unknown key 'gamma'"),
+    ("jonswap:Hs=1;Tp=8;heading=0;seed=1.5", "seed=1.5 must be a non-negative integer"),
+    ("jonswap:Hs=1;Tp=8;heading=0;harmonics=50", "harmonics=50 must be at least 200"),
+    ("swell", "unknown sea 'swell'"),
+])
+def test_bad_specs(spec, match):
+    with pytest.raises(ParameterError, match=match):
+        _seas.parse_sea(spec, "full-scale")
+
+
+def test_record_must_cover_the_run(tmp_path):
+    path = tmp_path / "ship.csv"
+    t = np.arange(0.0, 10.0, 0.05)
+    rows = "\n".join(f"{a:.3f},{2 * math.sin(a):.6f},{math.cos(a):.6f}" for a in t)
+    path.write_text("time [s],roll [deg],pitch [deg]\n" + rows + "\n")
+    sea = _seas.record_sea(path)  # a motion-only record, no sidecar
+    tab = _seas.tabulate(sea, 9.0)
+    assert tab.table.shape[1] == 9
+    with pytest.raises(ParameterError, match="does not cover|not the run"):
+        _seas.tabulate(sea, 20.0)
