@@ -144,3 +144,47 @@ def correlation_png(result: dict) -> bytes:
 
     matplotlib.use("Agg")
     return _png(correlation_figure(result))
+
+
+def sea_png(description: dict) -> bytes:
+    """PNG bytes of a sea (`_seas.describe`): the wave spectrum and the RAOs (an
+    irregular sea), the roll, pitch and heave series and their periodograms."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    s, c = description["summary"], description["curves"]
+    names = [f"{a} ({u})" for a, u in s["units"].items()]
+    fig, axes = plt.subplots(2, 2, figsize=(11, 7))
+    ax = axes[0, 0]
+    if "wave_spectrum" in c:
+        ax.plot(c["omega"], c["wave_spectrum"], "k", lw=1.2)
+        ax.set_title(f"JONSWAP Hs {s['Hs_m']:g} m, Tp {s['Tp_s']:g} s, gamma {s['gamma']:g}", fontsize=10)
+        ax.set_ylabel("S (m$^2$ s/rad)")
+        ax = axes[0, 1]
+        for k, name in enumerate(names):
+            ax.plot(c["omega"], c["rao"][k], label=name.replace("(deg)", "(deg/m)").replace("(m)", "(m/m)"))
+        ax.set_title(f"RAOs at heading {s['heading_deg']:g} deg", fontsize=10)
+        ax.legend(fontsize=8)
+    else:
+        ax.set_axis_off()
+        axes[0, 1].set_axis_off()
+    for ax in axes[0]:
+        if ax.axison:
+            ax.set_xlabel("frequency (rad/s)")
+            ax.grid(alpha=0.3)
+    for k, name in enumerate(names):
+        axes[1, 0].plot(c["t"], c["series"][k], lw=0.8, label=name)
+        axes[1, 1].semilogy(c["periodogram_omega"], np.maximum(c["periodogram"][k], 1e-12), lw=0.8, label=name)
+    axes[1, 0].set_xlabel("time (s)")
+    axes[1, 0].set_title("ship motion", fontsize=10)
+    axes[1, 1].set_xlabel("frequency (rad/s)")
+    axes[1, 1].set_xlim(0, 4 * max(1.0, float(c["periodogram_omega"][np.argmax(c["periodogram"].max(0))])))
+    axes[1, 1].set_title("periodograms (per rad/s)", fontsize=10)
+    for ax in axes[1]:
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.suptitle(f"sea {s['sea']}")
+    fig.tight_layout()
+    return _png(fig)

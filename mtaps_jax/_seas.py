@@ -302,3 +302,42 @@ def record_sea(path) -> Recorded:
     from ._records import read_record
 
     return Recorded(str(path), read_record(path, motion_only=True).ship_motion())
+
+
+def describe(sea, duration: float, rate: float = 10.0) -> dict:
+    """A sea as data (what `mtaps sea` prints and plots): its kind and parameters, per
+    axis the significant amplitude (2 x RMS; deg, deg, m) of its harmonics and of its
+    series over [0, `duration`] s, and the curves: the wave spectrum and RAOs (for an
+    irregular sea), the series sampled at `rate` Hz and their periodograms."""
+    t = np.arange(0.0, duration + 0.5 / rate, 1.0 / rate)
+    t = t[t <= duration]
+    if isinstance(sea, Recorded):
+        tab = tabulate(sea, duration)
+        x = np.asarray(__import__("jax").vmap(tab.motion)(t)[0]).T
+    else:
+        x = evaluate(sea, t)[0]
+    to_edge = np.array([180.0 / math.pi, 180.0 / math.pi, 1.0])
+    series = x * to_edge[:, None]
+    out = {"sea": sea.label, "kind": type(sea).__name__.lower(), "duration_s": duration,
+           "series_significant_amplitude": dict(zip(AXIS_UNITS, map(float, 2.0 * series.std(axis=1)))),
+           "units": dict(AXIS_UNITS)}
+    curves = {"t": t, "series": series}
+    freq = np.fft.rfftfreq(t.size, 1.0 / rate) * 2.0 * math.pi
+    spectra = np.abs(np.fft.rfft(series - series.mean(axis=1, keepdims=True), axis=1)) ** 2
+    curves["periodogram_omega"] = freq
+    curves["periodogram"] = spectra * 2.0 / (t.size * rate * 2.0 * math.pi) * 2.0 * math.pi  # one-sided, per rad/s
+    if not isinstance(sea, Recorded):
+        omega, coef = sea.response()
+        out["harmonics"] = int(omega.size)
+        out["significant_amplitude"] = dict(zip(AXIS_UNITS, map(float, 2.0 * np.sqrt(np.sum(np.abs(coef) ** 2, axis=1) / 2.0) * to_edge)))
+    if isinstance(sea, Irregular):
+        s = sea.spectrum
+        out.update(Hs_m=s.Hs, Tp_s=s.Tp, gamma=s.gamma, heading_deg=sea.heading, seed=sea.seed,
+                   band_rad_s=[float(omega.min()), float(omega.max())],
+                   rao=getattr(sea.rao, "source", None) or dataclasses.asdict(sea.rao))
+        w = np.linspace(0.5 * omega.min(), omega.max(), 600)
+        curves.update(omega=w, wave_spectrum=s(w), rao=np.abs(sea.rao(w, sea.heading)) * to_edge[:, None])
+    if isinstance(sea, Regular):
+        out["components"] = {a: [{"amplitude": amp * (1.0 if a == "heave" else 180.0 / math.pi), "period_s": T,
+                                  "phase_deg": math.degrees(ph)} for amp, T, ph in getattr(sea, a)] for a in AXIS_UNITS}
+    return {"summary": out, "curves": curves}

@@ -1,0 +1,57 @@
+"""`mtaps sea`: a sea as the simulator takes it: its spectrum and RAOs, the roll,
+pitch and heave series and their spectra, printed or plotted (`--plot sea.png`)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from .._params import ParameterError
+from ._common import command_seas, dumps
+from ._outputs import Output, check_outputs
+
+
+def run(args) -> int:
+    from .._io import atomic_write
+    from .._seas import describe
+
+    if not (args.duration > 0 and args.duration < float("inf")):
+        raise ParameterError(f"--duration must be a positive number of s, got {args.duration:g}")
+    sea = command_seas(args)[0]
+    if args.plot:
+        check_outputs([Output("--plot", Path(args.plot), image=True)], force=args.force)
+    d = describe(sea, args.duration)
+    s = {"schema_version": 1, "preset": args.preset, **d["summary"]}
+    if args.plot:
+        from .._plot import sea_png
+
+        atomic_write(args.plot, sea_png(d), force=args.force)
+    if args.json:
+        print(dumps(s))
+        return 0
+    print(f"sea {s['sea']} ({s['kind']}) at the {args.preset} preset's scale, {args.duration:g} s")
+    for key in ("Hs_m", "Tp_s", "gamma", "heading_deg", "seed", "harmonics", "band_rad_s", "rao"):
+        if key in s:
+            print(f"  {key}: {s[key]}")
+    for a, unit in s["units"].items():
+        spectral = s.get("significant_amplitude", {}).get(a)
+        text = f"  {a:6s} significant amplitude (2 x RMS): series {s['series_significant_amplitude'][a]:.4g} {unit}"
+        print(text + (f", harmonics {spectral:.4g} {unit}" if spectral is not None else ""))
+    return 0
+
+
+def add_parser(sub):
+    sp = sub.add_parser("sea", help="print or plot a sea: spectrum, RAOs, roll/pitch/heave series and their spectra")
+    from .._presets import PRESETS, SEAS
+    from .._seas import IRREGULAR, SPEC_HELP
+
+    sp.add_argument("--preset", default="prototype", help=f"the scale: one of {', '.join(PRESETS)} (default prototype)")
+    sp.add_argument("--sea", default="stewart-table2",
+                    help=f"one of {', '.join([*SEAS, *IRREGULAR])}, or {SPEC_HELP} (default stewart-table2)")
+    sp.add_argument("--sea-record", metavar="FILE.csv", help="a record of the ship's motion (docs/data.md) "
+                    "(default: none)")
+    sp.add_argument("--duration", type=float, default=600.0, help="length of the series, s (default 600)")
+    sp.add_argument("--plot", help="write the spectrum, RAOs, series and their spectra, a .png image (default: none)")
+    sp.add_argument("--json", action="store_true", help="print one JSON object (default: a text summary)")
+    sp.add_argument("--force", action="store_true", help="overwrite an existing plot (default: keep it)")
+    sp.set_defaults(func=run)
+    return sp
