@@ -15,14 +15,7 @@ import time
 
 import jax
 
-
-def _time(fn, repeats=5):
-    walls = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        jax.block_until_ready(fn())
-        walls.append(time.perf_counter() - t0)
-    return statistics.median(walls)
+from benchmarks.__main__ import median_time
 
 
 def main(argv=None):
@@ -52,7 +45,7 @@ def main(argv=None):
     walls = {name: [] for name, *_ in compiled}
     for _ in range(7):  # interleaved, so that a busy machine slows every case alike
         for name, run, p, _ in compiled:
-            walls[name].append(_time(lambda: run(p), repeats=1))
+            walls[name].append(median_time(lambda: run(p), repeats=1, warmup=0))
     for name, run, p, compile_s in compiled:
         rows.append((name, statistics.median(walls[name]), int(m.simulate(p, ts).num_steps), compile_s))
     base = rows[0][1]

@@ -232,3 +232,18 @@ def test_record_must_cover_the_run(tmp_path):
     assert tab.table.shape[1] == 9
     with pytest.raises(ParameterError, match="does not cover|not the run"):
         _seas.tabulate(sea, 20.0)
+
+
+def test_irregular_metrics_on_known_signals():
+    """RMS of a sinusoid is A / sqrt 2; its zero-upcrossing period is its period, so
+    the most probable maximum over T_exp is sigma sqrt(2 ln(T_exp / T))."""
+    from mtaps_jax import _metrics
+
+    t = np.linspace(0.0, 300.0, 30001)
+    A, T = np.radians(3.0), 10.0
+    q = np.stack([A * np.sin(2 * np.pi * t / T)] * 4, axis=1)
+    qd = np.stack([A * 2 * np.pi / T * np.cos(2 * np.pi * t / T)] * 4, axis=1)
+    sigma = 3.0 / math.sqrt(2.0)
+    np.testing.assert_allclose(_metrics.rms_deg(q), sigma, rtol=1e-3)
+    expected = sigma * math.sqrt(2.0 * math.log(_metrics.EXPOSURE_S / T))
+    np.testing.assert_allclose(_metrics.most_probable_max_deg(q, qd), expected, rtol=1e-3)
