@@ -23,7 +23,7 @@ from ._params import (
     Taglines,
     as_params,
 )
-from ._ship import ShipMotion, sinusoids
+from ._ship import sinusoids
 
 G = 9.81  # m/s^2, standard gravity for the simulations (Table 1's safety figures use 9.8)
 PRETENSION_FRACTION = 0.25  # F_s = 0.25 m2 g for every line
