@@ -247,3 +247,16 @@ def test_irregular_metrics_on_known_signals():
     np.testing.assert_allclose(_metrics.rms_deg(q), sigma, rtol=1e-3)
     expected = sigma * math.sqrt(2.0 * math.log(_metrics.EXPOSURE_S / T))
     np.testing.assert_allclose(_metrics.most_probable_max_deg(q, qd), expected, rtol=1e-3)
+
+
+def test_sea_command_and_irregular_default_duration(capsys):
+    import json
+
+    from mtaps_jax.cli import main
+
+    assert main(["sea", "--preset", "full-scale", "--sea", "ss3-irregular", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["duration_s"] == _seas.SEA_TABLE_DURATION_S  # 20 min unless --duration is given
+    SIGNIFICANT_RTOL = 0.05  # a 20 min series' 2 x RMS against its harmonics' (several dozen roll cycles)
+    for a, v in out["significant_amplitude"].items():
+        assert abs(out["series_significant_amplitude"][a] - v) <= SIGNIFICANT_RTOL * v, a

@@ -261,7 +261,20 @@ def command_seas(args, many: bool = False) -> list:
         raise ParameterError("--sea and --sea-record both give the sea; give one")
     specs = (parse_list(args.sea, "--sea", str, "seas") if many else [args.sea]) if (typed or not record) else []
     seas = [parse_sea(s, args.preset) for s in specs]
+    irregular_default_duration(args, seas)
     return seas + ([record_sea(record)] if record else [])
+
+
+def irregular_default_duration(args, seas) -> None:
+    """Irregular seas run 20 min (`_seas.SEA_TABLE_DURATION_S`) unless `--duration` is
+    typed: their RMS and significant amplitudes need the length (docs/seas.md)."""
+    from .._seas import SEA_TABLE_DURATION_S, Irregular
+
+    typed = any(a == "--duration" or a.startswith("--duration=") for a in getattr(args, "argv", ()))
+    if hasattr(args, "duration") and not typed and any(isinstance(s, Irregular) for s in seas):
+        if args.duration < SEA_TABLE_DURATION_S:
+            args.duration = SEA_TABLE_DURATION_S
+            status(args, f"an irregular sea: {SEA_TABLE_DURATION_S:g} s by default (--duration to change it)")
 
 
 def add_model_options(sp, *, control: bool, many_seas: bool = False, sea: bool = True):

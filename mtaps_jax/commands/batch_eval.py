@@ -118,7 +118,7 @@ def add_parser(sub):
     for g in ("K", "B", "Ki", "Ko"):
         bp.add_argument(f"--{g}", help=f"comma-separated values of {g}, {PARAMETERS[g].unit} (default: the preset's)")
     bp.add_argument("--m2", help="comma-separated SBP masses, kg; the tension band scales with m2 (default: the preset's)")
-    bp.add_argument("--duration", type=float, default=60.0, help="simulated time of each run, s (default 60)")
+    bp.add_argument("--duration", type=float, default=60.0, help="simulated time of each run, s (default 60; 1200 when a sea is irregular)")
     bp.add_argument("--initial-deg", help="theta1=..,psi1=..,theta2=..,psi2=.., deg (default: all 0, at rest)")
     add_solver_options(bp, rtol=None, atol=None, rtol_text="1e-6; 1e-4 with --float32",
                        atol_text="1e-8; 1e-6 with --float32", max_steps=False)

@@ -49,7 +49,7 @@ def add_parser(sub):
                     help=f"one of {', '.join([*SEAS, *IRREGULAR])}, or {SPEC_HELP} (default stewart-table2)")
     sp.add_argument("--sea-record", metavar="FILE.csv", help="a record of the ship's motion (docs/data.md) "
                     "(default: none)")
-    sp.add_argument("--duration", type=float, default=600.0, help="length of the series, s (default 600)")
+    sp.add_argument("--duration", type=float, default=600.0, help="length of the series, s (default 600; 1200 for an irregular sea)")
     sp.add_argument("--plot", help="write the spectrum, RAOs, series and their spectra, a .png image (default: none)")
     sp.add_argument("--json", action="store_true", help="print one JSON object (default: a text summary)")
     sp.add_argument("--force", action="store_true", help="overwrite an existing plot (default: keep it)")

@@ -216,7 +216,7 @@ def run(args) -> int:
 def add_parser(sub):
     sp = sub.add_parser("simulate", help="simulate a preset under a sea state and control")
     add_model_options(sp, control=True)
-    sp.add_argument("--duration", type=float, default=120.0, help="simulated time, s (default 120)")
+    sp.add_argument("--duration", type=float, default=120.0, help="simulated time, s (default 120; 1200 for an irregular sea)")
     sp.add_argument("--save-rate", type=float, default=20.0, help="saved samples per second, Hz (default 20)")
     for g in ("K", "B", "Ki", "Ko"):
         sp.add_argument(f"--{g}", type=float, help=f"gain {g}, {PARAMETERS[g].unit} (default: the preset's)")
