@@ -209,8 +209,9 @@ class TabulatedMotion(eqx.Module):
             xd.append((v0 + s * (a0 + s * (3.0 * c3 + s * (4.0 * c4 + s * 5.0 * c5)))) / h)
             xdd.append((a0 + s * (6.0 * c3 + s * (12.0 * c4 + s * 20.0 * c5))) / (h * h))
         out = jnp.stack(x), jnp.where(inside, jnp.stack(xd), 0.0), jnp.where(inside, jnp.stack(xdd), 0.0)
-        # Computed once per evaluation: without the barrier XLA (CPU) fuses the lookup
-        # into each of the motion's many consumers, measured 1.3x slower.
+        # Computed once per evaluation: without the barrier XLA (CPU) may fuse the lookup
+        # into each of the motion's many consumers; measured 6.6 against 5.0 us per
+        # evaluation of the vector field (docs/seas.md, "Cost").
         return jax.lax.optimization_barrier(out)
 
     def span(self):
