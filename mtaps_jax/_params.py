@@ -122,7 +122,7 @@ class Params(eqx.Module):
     bodies: Bodies
     taglines: Taglines
     operators: Operators
-    sea: ShipMotion
+    sea: ShipMotion  # or a SampledMotion or TabulatedMotion: anything with motion(t) (_ship.py)
     g: Float[Array, ""]  # m/s^2, gravitational acceleration
     sharpness: Float[Array, ""]  # N, width of the smooth switches (used when smooth=True)
     smooth: bool = eqx.field(static=True, default=False)

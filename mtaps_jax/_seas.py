@@ -116,8 +116,6 @@ class Recorded:
     motion: SampledMotion
 
 
-Sea = Regular | Irregular | Recorded
-
 
 def evaluate(sea, t):
     """Roll, pitch (rad), heave (m) and their first and second derivatives at times
@@ -292,8 +290,8 @@ def parse_sea(text, preset: str = "prototype"):
         return parse_sine(spec)
     if kind in ("jonswap", "pm"):
         return parse_spectral(spec, preset)
-    raise ParameterError(f"unknown sea {spec!r}; give one of {', '.join(sorted(SEAS) + sorted(IRREGULAR))}, "
-                         f"{SPEC_HELP}")
+    raise ParameterError(f"unknown sea {spec!r}; give one of {', '.join(sorted(SEAS) + sorted(IRREGULAR))}, or "
+                         f"{SPEC_HELP.removeprefix('a named sea, ')}")
 
 
 def record_sea(path) -> Recorded:
