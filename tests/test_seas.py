@@ -172,9 +172,16 @@ def test_irregular_presets_froude_scaled():
     np.testing.assert_allclose(_seas.evaluate(proto, t / 2)[0][:2], _seas.evaluate(full, t)[0][:2], atol=1e-9)
 
 
-def test_mixed_batch_compiles_once():
-    """Seeds, heights, headings and a regular sea, as data: a second batch of other
-    values takes the first's compilation."""
+def _motion_record(path, amplitude_deg):
+    t = np.arange(0.0, 10.0, 0.05)
+    rows = "\n".join(f"{a:.3f},{amplitude_deg * math.sin(a):.6f},{math.cos(a):.6f}" for a in t)
+    path.write_text("time [s],roll [deg],pitch [deg]\n" + rows + "\n")
+    return _seas.record_sea(path)
+
+
+def test_mixed_batch_compiles_once(tmp_path):
+    """Seeds, heights, headings, a regular and a recorded sea, as data: a second batch
+    of other values takes the first's compilation."""
     traces = []
     original = _batch.run_metrics
 
@@ -183,9 +190,10 @@ def test_mixed_batch_compiles_once():
         return original(*a, **k)
 
     base = m.preset("prototype", "calm", "mtaps")
-    first = ["jonswap:Hs=0.2;Tp=4;heading=60;seed=1", "jonswap:Hs=0.3;Tp=4.2;heading=120;seed=2", "ss3"]
+    first = ["jonswap:Hs=0.2;Tp=4;heading=60;seed=1", "jonswap:Hs=0.3;Tp=4.2;heading=120;seed=2", "ss3",
+             _motion_record(tmp_path / "a.csv", 2.0)]
     second = ["jonswap:Hs=0.25;Tp=4.1;heading=-30;seed=7", "pm:Hs=0.2;Tp=4;heading=90;seed=3",
-              "sine:roll=2@6;pitch=1@5"]
+              "sine:roll=2@6;pitch=1@5", _motion_record(tmp_path / "b.csv", 3.0)]
     ts = m.save_times(1.0, 20.0)
     _batch.run_metrics = counted
     try:
@@ -223,11 +231,7 @@ def test_bad_specs(spec, match):
 
 
 def test_record_must_cover_the_run(tmp_path):
-    path = tmp_path / "ship.csv"
-    t = np.arange(0.0, 10.0, 0.05)
-    rows = "\n".join(f"{a:.3f},{2 * math.sin(a):.6f},{math.cos(a):.6f}" for a in t)
-    path.write_text("time [s],roll [deg],pitch [deg]\n" + rows + "\n")
-    sea = _seas.record_sea(path)  # a motion-only record, no sidecar
+    sea = _motion_record(tmp_path / "ship.csv", 2.0)  # a motion-only record, no sidecar
     tab = _seas.tabulate(sea, 9.0)
     assert tab.table.shape[1] == 9
     with pytest.raises(ParameterError, match="does not cover|not the run"):
