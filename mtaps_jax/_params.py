@@ -122,7 +122,7 @@ class Params(eqx.Module):
     bodies: Bodies
     taglines: Taglines
     operators: Operators
-    sea: ShipMotion
+    sea: ShipMotion  # or a SampledMotion or TabulatedMotion: anything with motion(t) (_ship.py)
     g: Float[Array, ""]  # m/s^2, gravitational acceleration
     sharpness: Float[Array, ""]  # N, width of the smooth switches (used when smooth=True)
     smooth: bool = eqx.field(static=True, default=False)
@@ -489,6 +489,8 @@ def range_violation(params: Params):
     sea = params.sea
     if hasattr(sea, "period"):
         bad = bad | jnp.any(sea.period <= 0)
+    elif hasattr(sea, "step"):
+        bad = bad | jnp.any(sea.step <= 0)
     else:
         bad = bad | jnp.any(jnp.diff(sea.times, axis=-1) <= 0)
     for spec in PARAMETERS.values():
