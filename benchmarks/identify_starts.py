@@ -14,7 +14,8 @@ the joint's stiffness, and the swing record's four initial angles. A fit recover
 the truth when every estimate is within `Z_LIMIT` standard errors of it and the
 reduced chi-square is below `CHI2_LIMIT`; a fit that does not is in a wrong minimum,
 and should say so (a fit-quality warning). Wall times are of one process on this
-machine, the first fit of each mode including its compilation.
+machine, the first fit of each mode including its compilation; the modes alternate start by
+start, so that both see alike loads.
 """
 
 from __future__ import annotations
@@ -82,23 +83,32 @@ def one_fit(start, mode, duration=None) -> dict:
     }
 
 
-def table(n, duration=None, modes=tuple(MODES), progress=sys.stderr) -> dict:
-    """The fits of `n` seeded starts in each mode, and the counts."""
+def table(n, duration=None, modes=tuple(MODES), progress=sys.stderr, partial=None) -> dict:
+    """The fits of `n` seeded starts in each mode, and the counts; `partial(result)`,
+    if given, receives the table so far after every fit (a long run keeps what it has)."""
     starts = draw_starts(n)
     rows = []
-    for mode in modes:
-        for i, s in enumerate(starts):
-            row = one_fit(s, mode, duration)
-            row["index"] = i
-            rows.append(row)
-            if progress is not None:
-                zmax = max((abs(v) for v in row["z"].values() if v is not None), default=math.nan)
-                print(f"{mode:>8} start {i}: chi2 {row['reduced_chi2']:.3f}, max |z| {zmax:.3g}, "
-                      f"{'recovered' if row['recovered'] else 'WRONG MINIMUM'}"
-                      f"{', warned' if row['warned'] else ''} ({row['wall_s']:.1f} s)", file=progress, flush=True)
+    order = [(mode, i) for i in range(n) for mode in modes]  # the modes interleaved: alike loads
+    for mode, i in order:
+        row = one_fit(starts[i], mode, duration)
+        row["index"] = i
+        rows.append(row)
+        if partial is not None:
+            partial(_result(rows, modes, duration))
+        if progress is not None:
+            zmax = max((abs(v) for v in row["z"].values() if v is not None), default=math.nan)
+            print(f"{mode:>8} start {i}: chi2 {row['reduced_chi2']:.3f}, max |z| {zmax:.3g}, "
+                  f"{'recovered' if row['recovered'] else 'WRONG MINIMUM'}"
+                  f"{', warned' if row['warned'] else ''} ({row['wall_s']:.1f} s)", file=progress, flush=True)
+    return _result(rows, modes, duration)
+
+
+def _result(rows, modes, duration) -> dict:
     summary = {}
     for mode in modes:
         rs = [r for r in rows if r["mode"] == mode]
+        if not rs:
+            continue
         wrong = [r for r in rs if not r["recovered"]]
         summary[mode] = {
             "fits": len(rs),
@@ -114,7 +124,7 @@ def table(n, duration=None, modes=tuple(MODES), progress=sys.stderr) -> dict:
 def markdown(result) -> str:
     lines = ["| mode | start | " + " | ".join(f"z {k.split('@')[0]}" for k in FREE) + " | chi2_r | outcome | wall s |",
              "|---" * (len(FREE) + 5) + "|"]
-    for r in result["fits"]:
+    for r in sorted(result["fits"], key=lambda r: (r["mode"], r["index"])):
         zs = " | ".join("n/a" if r["z"][k] is None else f"{r['z'][k]:+.2f}" for k in FREE)
         outcome = "recovered" if r["recovered"] else ("wrong, warned" if r["warned"] else "wrong, silent")
         lines.append(f"| {r['mode']} | {r['index']} | {zs} | {r['reduced_chi2']:.3f} | {outcome} | {r['wall_s']:.1f} |")
@@ -130,9 +140,12 @@ def main(argv=None):
     ap.add_argument("--duration", type=float, default=None, help="fit the records' first DURATION s (default all)")
     ap.add_argument("--out", default=str(Path(__file__).resolve().parent / "identify_starts.json"))
     args = ap.parse_args(argv)
-    result = table(args.starts, args.duration)
-    atomic_write(args.out, json.dumps(result, indent=1) + "\n", force=True)
-    atomic_write(Path(args.out).with_suffix(".md"), markdown(result), force=True)
+    def write(result):
+        atomic_write(args.out, json.dumps(result, indent=1) + "\n", force=True)
+        atomic_write(Path(args.out).with_suffix(".md"), markdown(result), force=True)
+
+    result = table(args.starts, args.duration, partial=write)
+    write(result)
     print(markdown(result))
     return 0
 

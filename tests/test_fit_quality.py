@@ -203,7 +203,7 @@ def test_strict_exits_4_on_a_fit_that_does_not_fit(records, wrong_fit, capsys):
     out, err = capsys.readouterr()
     assert "reduced chi-square" in out and "99 % within" in out
     assert "mtaps: warning: the model does not fit" in err and "not white" in err
-    assert "warning: rig.csv.json: its parameters leave out K" in out  # other warnings print as before
+    assert "leave out" not in out  # the record's K acts on nothing in an uncontrolled record
     assert main(args + ["--strict"]) == EXIT_UNTRUSTED
     assert "--strict" in capsys.readouterr().err
     # a validation record: its fit is printed, and its misfit is a warning --strict counts

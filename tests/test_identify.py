@@ -49,7 +49,8 @@ def _check_recovery(fit, suffix=""):
 def unbiased_fit():
     names = ["proto_none_table2", "proto_mtaps_table2", "proto_swing"]
     free = FREE + [s.format("") for s in INITIAL]
-    return identify([DATA / f"{n}.csv" for n in names], free, start=START, progress=None)
+    # one start: these check the estimator and its error bars; the multi-start has its own tests
+    return identify([DATA / f"{n}.csv" for n in names], free, start=START, starts=1, progress=None)
 
 
 def test_recovers_the_truth_from_three_records(unbiased_fit):
@@ -78,7 +79,7 @@ def test_recovers_the_truth_and_biases_from_biased_records():
     names = ["proto_none_table2_bias", "proto_mtaps_table2_bias", "proto_swing_bias"]
     biases = [f"bias_{a}" for a in ("theta1", "psi1", "theta2", "psi2")]
     free = FREE + biases + [s.format("_bias") for s in INITIAL]
-    fit = identify([DATA / f"{n}.csv" for n in names], free, start=START, progress=None)
+    fit = identify([DATA / f"{n}.csv" for n in names], free, start=START, starts=1, progress=None)
     _check_recovery(fit)
     truth = json.loads((DATA / "proto_swing_bias.csv.json").read_text())["bias_deg"]
     for b in biases:
