@@ -215,22 +215,20 @@ def omission_warnings(omissions: dict, free=()) -> list[str]:
     """The warnings of a sidecar that leaves out values the preset fitted (Table 2) or
     assumed (the elastic joint's), less the parameters in `free` (a fit estimates them)
     and the gains of a control the record does not use."""
+    texts = {
+        "fitted": ("its parameters leave out {names}; the {preset} preset's values, fitted to the paper's Table 2 "
+                   "rather than measured on a rig, are used ({values}; docs/presets.md); give the rig's values in "
+                   "`parameters`, or free them"),
+        "assumed": ("a record of the elastic joint whose parameters leave out {names}; the {preset} preset's assumed "
+                    "values are used ({values}; the presets clamp rigidly, and Table 2 bounds the prototype's "
+                    "stiffness from below only, docs/presets.md); give the rig's values, or free them"),
+    }
     out = []
-    fitted = {k: v for k, v in omissions.get("fitted", {}).items() if k not in free}
-    if fitted:
-        out.append(
-            f"{omissions['file']}: its parameters leave out {', '.join(fitted)}; the {omissions['preset']} preset's "
-            f"values, fitted to the paper's Table 2 rather than measured on a rig, are used ("
-            + ", ".join(f"{k} {v}" for k, v in fitted.items())
-            + "; docs/presets.md); give the rig's values in `parameters`, or free them")
-    assumed = {k: v for k, v in omissions.get("assumed", {}).items() if k not in free}
-    if assumed:
-        out.append(
-            f"{omissions['file']}: a record of the elastic joint whose parameters leave out {', '.join(assumed)}; "
-            f"the {omissions['preset']} preset's assumed values are used ("
-            + ", ".join(f"{k} {v}" for k, v in assumed.items())
-            + "; the presets clamp rigidly, and Table 2 bounds the prototype's stiffness from below only, "
-            "docs/presets.md); give the rig's values, or free them")
+    for kind, text in texts.items():
+        left = {k: v for k, v in omissions.get(kind, {}).items() if k not in free}
+        if left:
+            out.append(f"{omissions['file']}: " + text.format(
+                names=", ".join(left), preset=omissions["preset"], values=", ".join(f"{k} {v}" for k, v in left.items())))
     return out
 
 

@@ -401,22 +401,17 @@ def spectral_start(base_params, peaks, names, values, bounds) -> dict:
         return np.stack([g.ravel() for g in np.meshgrid(*axes, indexing="ij")], axis=1), axes
 
     start_cost = _grid_costs(bases, peaks, sub, values[chosen][None, :])[0]
-    pts, axes = grid(lo, hi, GRID_POINTS[k])
-    costs = _grid_costs(bases, peaks, sub, pts)
-    best = pts[int(np.argmin(costs))]
-    step = np.array([math.log(a[1] / a[0]) if a.size > 1 else 0.0 for a in axes])
-    lo2 = np.maximum(best * np.exp(-step), lo)
-    hi2 = np.minimum(best * np.exp(step), hi)
-    for _ in range(REFINEMENTS):
-        pts2, axes = grid(lo2, hi2, REFINE_POINTS[k])
-        costs2 = _grid_costs(bases, peaks, sub, pts2)
-        best = pts2[int(np.argmin(costs2))]
+    lo2, hi2 = lo, hi
+    for n in [GRID_POINTS[k]] + [REFINE_POINTS[k]] * REFINEMENTS:  # the coarse grid, then the refinements
+        pts, axes = grid(lo2, hi2, n)
+        costs = _grid_costs(bases, peaks, sub, pts)
+        best = pts[int(np.argmin(costs))]
         step = np.array([math.log(a[1] / a[0]) if a.size > 1 else 0.0 for a in axes])
         lo2 = np.maximum(best * np.exp(-step), lo)
         hi2 = np.minimum(best * np.exp(step), hi)
     out = values.copy()
     out[chosen] = best
-    result.update(names=sub, values=out.tolist(), cost_start=float(start_cost), cost=float(np.min(costs2)))
+    result.update(names=sub, values=out.tolist(), cost_start=float(start_cost), cost=float(np.min(costs)))
     return result
 
 
