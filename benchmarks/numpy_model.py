@@ -103,6 +103,8 @@ class NumpyArgs(NamedTuple):
     # control law (section 5): exact, or smooth with softplus switches of this width
     smooth: bool = False
     sharpness: float = 0.0  # N
+    # ASPD-SBP clamp: the elastic joint, or rigid (the SBP on the cable's angles)
+    rigid: bool = False
 
 
 def _f(x) -> float:
@@ -155,7 +157,7 @@ def numpy_args(params, *, smooth_law: bool = False) -> NumpyArgs:
     the four tagline outlets), the crane origin and the operators' hands in crane axes
     (section 1), the tension band (Eq. 25) and the sea: its sinusoids (section 1,
     `ShipMotion`) or a sampled record's spline (`SampledMotion`). Only the elastic
-    joint is modelled: `params.rigid_clamp` must be False. The smooth control law is
+    joint and the rigid clamp are both modelled (`rigid_vector_field`). The smooth control law is
     opt-in: with `smooth_law=False` (the speed benchmarks, which time the exact law)
     parameters with `params.smooth` are refused; with `smooth_law=True` the law
     follows `params.smooth`.
@@ -164,9 +166,6 @@ def numpy_args(params, *, smooth_law: bool = False) -> NumpyArgs:
         raise ValueError(
             "numpy_args: the speed baseline uses the exact control law (smooth=False); "
             "pass smooth_law=True for the smooth one")
-    if params.rigid_clamp:
-        raise ValueError(
-            "numpy_args: the baseline implements the elastic joint (rigid_clamp=False)")
     if not isinstance(params.sea, (ShipMotion, SampledMotion)):
         raise TypeError(
             f"numpy_args: only ShipMotion and SampledMotion seas are supported, got {type(params.sea).__name__}")
@@ -212,7 +211,7 @@ def numpy_args(params, *, smooth_law: bool = False) -> NumpyArgs:
         taut_in=_f(op.taut_in), taut_out=_f(op.taut_out), safe_force=_f(op.safe_force),
         sea=tuple(sea), g=g, spline=spline,
         roll_axis_z=_f(c.roll_axis_z), pitch_axis_z=_f(c.pitch_axis_z),
-        smooth=bool(params.smooth), sharpness=_f(p.sharpness),
+        smooth=bool(params.smooth), sharpness=_f(p.sharpness), rigid=bool(params.rigid_clamp),
     )
 
 
@@ -344,8 +343,9 @@ def tensions(y, a: NumpyArgs) -> np.ndarray:
 def vector_field(t, y, a: NumpyArgs):
     """dy/dt for y = (theta1, psi1, theta2, psi2, their rates): docs/model.md section 4.
 
-    The same equations as `mtaps_jax._dynamics.evaluate` with `rigid_clamp=False`
-    (and the control law `a.smooth` selects): Kane's equations of three "particles" (ASPD, the SBP's centre
+    The same equations as `mtaps_jax._dynamics.evaluate` (with `a.rigid`, the rigid
+    clamp's projection onto the shared angles, for y with theta2 = theta1, psi2 = psi1;
+    `rigid_vector_field` integrates its four states; and the control law `a.smooth` selects): Kane's equations of three "particles" (ASPD, the SBP's centre
     of mass, the SBP's rotation) in the crane frame's effective gravity (section 4,
     "Kane's equations in the moving frame"), the tagline and operator forces of
     section 5, the joint and cable damping, and the mass matrix solved by its Schur
@@ -353,7 +353,7 @@ def vector_field(t, y, a: NumpyArgs):
     """
     (m1, m2, L1, L2, ell, I, kj, cj, cc, d1, d2, c12, Dp, origin, outlets, hands,
      cg, sg, tl_on, Kg, Bg, ff, lo, hi, op_on, gain_in, gain_out, taut_in, taut_out,
-     safe, sea, g, zr, zp, spline, smooth, width) = a
+     safe, sea, g, zr, zp, spline, smooth, width, rigid) = a
     th1, ps1, th2, ps2, w1, v1r, w2, v2r = y.tolist()  # angles, then rates
 
     # Ship motion and the crane frame's rates (section 1, "Angular velocity").
@@ -482,6 +482,13 @@ def vector_field(t, y, a: NumpyArgs):
     C01 = c12 * (t1x * p2x + t1z * p2z)
     C10 = c12 * (p1x * t2x + p1z * t2z)
     C11 = c12 * (p1x * p2x + p1y * p2y + p1z * p2z)
+    if rigid:  # M_r = T^T M T, Q_r = T^T Q on q = (a, b, a, b)
+        A00, A01 = D1a + D2a + 2.0 * C00, C01 + C10
+        A11 = D1b + D2b + 2.0 * C11
+        r0, r1 = Q1t + Q2t, Q1p + Q2p
+        det = A00 * A11 - A01 * A01
+        at, ap = (A11 * r0 - A01 * r1) / det, (A00 * r1 - A01 * r0) / det
+        return np.array([w1, v1r, w1, v1r, at, ap, at, ap])
     X00, X01 = C00 / D1a, C10 / D1b  # C^T D1^-1
     X10, X11 = C01 / D1a, C11 / D1b
     A00 = D2a - (X00 * C00 + X01 * C10)
@@ -496,6 +503,13 @@ def vector_field(t, y, a: NumpyArgs):
     qdd1t = (Q1t - C00 * qdd2t - C01 * qdd2p) / D1a
     qdd1p = (Q1p - C10 * qdd2t - C11 * qdd2p) / D1b
     return np.array([w1, v1r, w2, v2r, qdd1t, qdd1p, qdd2t, qdd2p])
+
+
+def rigid_vector_field(t, z, a: NumpyArgs):
+    """dz/dt for the rigid clamp's state z = (theta, psi, their rates)."""
+    th, ps, w, v = z.tolist()
+    dy = vector_field(t, np.array([th, ps, th, ps, w, v, w, v]), a)
+    return np.array([dy[0], dy[1], dy[4], dy[5]])
 
 
 class ScipyRun(NamedTuple):
@@ -517,11 +531,13 @@ def simulate_scipy(params, ts, y0=None, method: str = "DOP853", rtol: float = 1e
     a = numpy_args(params) if args is None else args
     ts = np.asarray(ts, dtype=float)
     y0 = np.zeros(8) if y0 is None else np.asarray(y0, dtype=float)
-    sol = solve_ivp(vector_field, (ts[0], ts[-1]), y0, method=method, t_eval=ts,
+    rhs, z0 = (rigid_vector_field, y0[[0, 1, 4, 5]]) if a.rigid else (vector_field, y0)
+    sol = solve_ivp(rhs, (ts[0], ts[-1]), z0, method=method, t_eval=ts,
                     rtol=rtol, atol=atol, args=(a,))
     if sol.status != 0:
         raise RuntimeError(f"solve_ivp ({method}) failed: {sol.message}")
-    return ScipyRun(sol.y.T, int(sol.nfev), int(sol.status))
+    y = sol.y.T[:, [0, 1, 0, 1, 2, 3, 2, 3]] if a.rigid else sol.y.T
+    return ScipyRun(y, int(sol.nfev), int(sol.status))
 
 
 def sway_loss(y) -> float:

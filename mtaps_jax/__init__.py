@@ -2,12 +2,17 @@
 with a multi-tagline anti-sway and positioning system (MTAPS) and human operators
 (HMCLM), after Sun et al.
 
-Float64 is enabled on import: identification and the physics checks need it.
+Float64 is enabled on import: identification and the physics checks need it. On the
+CPU, one XLA flag is added to XLA_FLAGS before any computation (`_xla`; opt out with
+MTAPS_XLA_DEFAULTS=0).
 """
 
 import jax as _jax
 
+from ._xla import apply_cpu_flags as _apply_cpu_flags
+
 _jax.config.update("jax_enable_x64", True)
+_apply_cpu_flags()
 
 from ._control import PAPER_SAFE_FORCE as PAPER_SAFE_FORCE
 from ._control import TABLE1 as TABLE1

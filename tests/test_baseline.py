@@ -18,7 +18,8 @@ GEOMETRY_ATOL = 1e-14  # m, the same few trigonometric expressions of Eqs. 3 to 
 TRAJECTORY_ATOL = 1e-6  # rad, the agreement the benchmarks require on every angle
 SOLVER_RTOL, SOLVER_ATOL = 1e-10, 1e-12  # tight: both solvers' global errors far below 1e-6 rad
 FD_RTOL = 1e-4  # losses carry the solvers' difference (~2e-13) over a change of ~5e-8 in 2h: ~1e-5
-LOSS_RTOL = 1e-8  # the nominal losses differ by the solvers' difference alone (~2e-13 of 1.4e-4)
+LOSS_RTOL = 1e-7  # the solvers' difference alone: at rtol 1e-10 the exact law's kinks leave up
+# to 2e-9 rad between two valid step sequences (measured; 1e-8 of the loss), smooth fields 1e-11
 DURATION, SAVE_RATE = 20.0, 10.0  # s, Hz
 N_STATES = 50  # random (t, y) per control
 SCALE_RANGE = (1e-3, 0.3)  # rad, log-uniform sway scales: lines within their band and saturated
@@ -135,8 +136,23 @@ def test_finite_difference_gradient_matches_the_same_differences_in_jax(rollouts
         assert fd.grad[name] == pytest.approx((loss[0] - loss[1]) / (2 * h), rel=FD_RTOL), name
 
 
+@pytest.mark.parametrize("control", CONTROLS)
+def test_rigid_clamp_matches_mtaps_jax(control):
+    """The rigid clamp: the projected field on states with the SBP on the cable's
+    angles, and a swing from 5 deg against `mtaps_jax.simulate`'s own two-angle solve."""
+    p = m.preset("prototype", "stewart-table2", control)
+    assert p.rigid_clamp
+    ts, ys = _states(seed=20 + CONTROLS.index(control))
+    ys[:, 2:4], ys[:, 6:8] = ys[:, 0:2], ys[:, 4:6]
+    _assert_same_field(p, ts, ys)
+    t = m.save_times(DURATION, SAVE_RATE)
+    y0 = m.initial_sway_deg(theta1=5.0, theta2=5.0)
+    solver = m.SolverConfig(rtol=SOLVER_RTOL, atol=SOLVER_ATOL)
+    q_jax = np.asarray(m.simulate(p, t, y0, solver=solver).q)
+    run = nm.simulate_scipy(p, np.asarray(t), np.asarray(y0), method="DOP853", rtol=SOLVER_RTOL, atol=SOLVER_ATOL)
+    assert np.all(np.abs(run.y[:, :4] - q_jax).max(axis=0) < TRAJECTORY_ATOL)
+
+
 def test_baseline_refuses_what_it_does_not_model():
-    joint = _preset("prototype")
-    for flag in ("smooth", "rigid_clamp"):
-        with pytest.raises(ValueError, match=flag):
-            nm.numpy_args(dataclasses.replace(joint, **{flag: True}))
+    with pytest.raises(ValueError, match="smooth"):
+        nm.numpy_args(dataclasses.replace(_preset("prototype"), smooth=True))

@@ -1,0 +1,56 @@
+"""XLA settings for the simulator's programs on the CPU.
+
+The vector field is a few hundred scalar operations, so on the CPU its cost is the
+number and kind of kernels XLA emits, not arithmetic. XLA's newer CPU fusion emitters
+(on by default since jaxlib 0.5) compile its forward-mode derivative to kernels that
+cost several times those of the older elemental emitter: measured on this project's
+2-core machine (jaxlib 0.10.2, docs/performance.md, "XLA's CPU emitters"), the
+identification's forward-mode Jacobian of a 60 s prototype run takes 7x less time with
+`--xla_cpu_use_fusion_emitters=false`, a reverse-mode gradient 1.3x less, a rollout
+about the same, a vmapped batch 5 % more. The results are the same to rounding.
+
+`apply_cpu_flags` adds the flag to `XLA_FLAGS` when `mtaps_jax` is imported, before
+any computation, unless
+
+- `XLA_FLAGS` already sets it (yours wins),
+- the environment sets `MTAPS_XLA_DEFAULTS=0`,
+- the installed jaxlib is outside `TESTED_JAXLIB` (an XLA that does not know a flag
+  aborts the process, so the flag is only given to versions it was measured on), or
+- JAX's backends are already initialised (a computation ran before the import): XLA
+  reads its flags once, so the setting would not take effect; nothing is changed.
+"""
+
+from __future__ import annotations
+
+import os
+
+CPU_FLAGS = ("--xla_cpu_use_fusion_emitters=false",)
+"""Added to XLA_FLAGS (see the module's docstring)."""
+OPT_OUT = "MTAPS_XLA_DEFAULTS"
+"""Set to 0 to leave XLA_FLAGS as it is."""
+TESTED_JAXLIB = ((0, 10), (0, 11))
+"""jaxlib versions [from, to) that know `CPU_FLAGS` and were measured with them."""
+
+
+def _version(text: str) -> tuple[int, int]:
+    major, minor = (int("".join(c for c in part if c.isdigit()) or 0) for part in text.split(".")[:2])
+    return major, minor
+
+
+def apply_cpu_flags(environ=os.environ) -> tuple[str, ...]:
+    """Add `CPU_FLAGS` to `environ["XLA_FLAGS"]` where safe; returns the flags added."""
+    if environ.get(OPT_OUT, "1").strip() == "0":
+        return ()
+    try:
+        import jaxlib
+        from jax._src import xla_bridge
+    except ImportError:  # pragma: no cover (jax is a dependency)
+        return ()
+    lo, hi = TESTED_JAXLIB
+    if not lo <= _version(jaxlib.__version__) < hi or xla_bridge.backends_are_initialized():
+        return ()
+    present = environ.get("XLA_FLAGS", "")
+    added = tuple(f for f in CPU_FLAGS if f.split("=")[0] not in present)
+    if added:
+        environ["XLA_FLAGS"] = " ".join([present.strip(), *added]).strip()
+    return added

@@ -1,0 +1,61 @@
+"""The CPU flag that `mtaps_jax` adds to XLA_FLAGS (`mtaps_jax._xla`)."""
+
+import os
+import subprocess
+import sys
+
+import jaxlib
+import pytest
+
+from mtaps_jax import _xla
+
+FLAG = _xla.CPU_FLAGS[0]
+pytestmark = pytest.mark.skipif(
+    not _xla.TESTED_JAXLIB[0] <= _xla._version(jaxlib.__version__) < _xla.TESTED_JAXLIB[1],
+    reason="the flag is only given to the jaxlib versions it was measured on",
+)
+
+
+def test_added_to_an_empty_environment():
+    env = {}
+    assert _xla.apply_cpu_flags(env) == _xla.CPU_FLAGS
+    assert env["XLA_FLAGS"] == " ".join(_xla.CPU_FLAGS)
+
+
+def test_appended_to_other_flags():
+    env = {"XLA_FLAGS": "--xla_force_host_platform_device_count=4"}
+    _xla.apply_cpu_flags(env)
+    assert env["XLA_FLAGS"] == f"--xla_force_host_platform_device_count=4 {FLAG}"
+
+
+def test_a_users_setting_wins():
+    env = {"XLA_FLAGS": "--xla_cpu_use_fusion_emitters=true"}
+    assert _xla.apply_cpu_flags(env) == ()
+    assert env["XLA_FLAGS"] == "--xla_cpu_use_fusion_emitters=true"
+
+
+def test_opt_out():
+    env = {_xla.OPT_OUT: "0"}
+    assert _xla.apply_cpu_flags(env) == ()
+    assert "XLA_FLAGS" not in env
+
+
+def test_version_parsing():
+    assert _xla._version("0.10.2") == (0, 10)
+    assert _xla._version("0.11.0rc1") == (0, 11)
+
+
+def _flags_after(code: str) -> str:
+    env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", _xla.OPT_OUT)}
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
+    return out.stdout.strip()
+
+
+def test_import_sets_the_flag_before_any_computation():
+    assert _flags_after("import os, mtaps_jax; print(os.environ.get('XLA_FLAGS', ''))") == FLAG
+
+
+def test_nothing_changes_after_a_computation():
+    # XLA has read its flags; a changed XLA_FLAGS would claim a setting not in force.
+    code = "import os, jax.numpy as jnp; jnp.ones(2).block_until_ready(); import mtaps_jax; print(os.environ.get('XLA_FLAGS', ''))"
+    assert _flags_after(code) == ""
