@@ -19,6 +19,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import math
 import os
 import platform
 import statistics
@@ -38,8 +39,11 @@ import numpy as np
 import mtaps_jax as m
 from mtaps_jax import _batch, _io
 
+from . import gradients as gr
 from . import identify as bi
 from . import numpy_model as nm
+from . import work_precision as wp
+from . import xla_flags as xf
 
 HERE = Path(__file__).resolve().parent
 DURATION = 60.0
@@ -171,10 +175,11 @@ def bench_scipy_gradient():
 # --- batch -----------------------------------------------------------------------
 
 
-def varied_batch(n, seed=0):
-    """n runs with gains, sea phases and controls varying across the batch."""
+def varied_batch(n, seed=0, rigid=False):
+    """n runs with gains, sea phases and controls varying across the batch (with the
+    elastic joint, or the rigid clamp)."""
     rng = np.random.default_rng(seed)
-    p = base_params()
+    p = dataclasses.replace(base_params(), rigid_clamp=rigid)
     controls = np.array([m.CONTROLS[c] for c in ("none", "mtaps", "hmclm")])[rng.integers(0, 3, n)]
     leaves = {
         "K": rng.uniform(1000.0, 3000.0, n),
@@ -206,6 +211,34 @@ def bench_batch(sizes, repeats, dtype=jnp.float64):
         reps = repeats if n <= 256 else 1
         t = median_time(lambda: f(b), reps, warmup=0 if n > 256 else 1)
         out[str(n)] = {"s": t, "sim_s_per_s": n * DURATION / t, "compile_s": c, "metrics": f(b) if n == 256 else None}
+    return out
+
+
+ACCURACY_LANES = 8
+"""Lanes of the N = 256 batch whose angles are checked against the reference solve."""
+
+
+def bench_batch_accurate(work_precision, n, repeats):
+    """The varied batch at each case's fastest accurate setting (work against
+    precision), with the achieved accuracy of its first `ACCURACY_LANES` lanes."""
+    ts = m.save_times(DURATION, RATE)
+    y0 = jnp.zeros(8)
+    out = {}
+    for case, v in work_precision.items():
+        row = v["fastest"]["mtaps_jax"]
+        if row is None:
+            out[case] = None
+            continue
+        solver = wp.solver_of(row)
+        b = varied_batch(n, rigid=case == "rigid")
+        f = jax.jit(lambda b, s: jax.vmap(lambda p: _batch.run_metrics(p, ts, y0, s))(b))
+        c = compile_time(f, b, solver)
+        t = median_time(lambda: f(b, solver), repeats if n <= 256 else 1, warmup=0 if n > 256 else 1)
+        lanes = jax.tree_util.tree_map(lambda x: x[:ACCURACY_LANES], varied_batch(256, rigid=case == "rigid"))
+        q = jax.jit(lambda b, s: jax.vmap(lambda p: m.simulate(p, ts, solver=s).q)(b))
+        err = float(jnp.max(jnp.abs(q(lanes, solver) - q(lanes, wp.REFERENCE))))
+        out[case] = {"n": n, "solver": row["method"], "rtol": row["rtol"], "s": t, "sim_s_per_s": n * DURATION / t,
+                     "compile_s": c, "accuracy_deg": math.degrees(err)}
     return out
 
 
@@ -375,7 +408,43 @@ def summarise(r):
         / min(v["ms"] for v in grads.values()),
         **(summarise_identify(r["identify"]) if "identify" in r else {}),
         **(summarise_batch_eval(r["batch_eval"]) if "batch_eval" in r else {}),
+        **(summarise_accurate(r) if "work_precision" in r else {}),
     }
+
+
+def summarise_accurate(r):
+    """The figures at the accuracy target (docs/performance.md, "Accuracy"): each the
+    fastest setting whose angles stay within `wp.ACCURACY_DEG` of the reference.
+    `rollout_ms` becomes the joint's fastest accurate rollout; the default-tolerance
+    rollout stays in `rollout`."""
+    fw = {case: v["fastest"] for case, v in r["work_precision"].items()}
+    out, acc = {}, {}
+    for case, suffix in (("joint", ""), ("rigid", "_rigid")):
+        ours, theirs = fw[case]["mtaps_jax"], fw[case]["scipy"]
+        if ours:
+            out[f"rollout_ms{suffix}"] = ours["ms"]
+            out[f"rollout_setting{suffix}"] = f"{ours['method']} rtol {ours['rtol']:g}"
+            acc[f"rollout{suffix}"] = ours["error_deg"]
+            if theirs:
+                out.setdefault("speedup_vs_scipy_accurate", {})[case] = theirs["ms"] / ours["ms"]
+        b = r.get("batch_accurate", {}).get(case)
+        if b:
+            out["throughput_sim_s_per_s_rigid" if suffix else "throughput_sim_s_per_s_accurate"] = b["sim_s_per_s"]
+            acc[f"batch{suffix}"] = b["accuracy_deg"]
+    out["accuracy_deg"] = acc
+    tg = r.get("tuner_gradient")
+    if tg:
+        best = tg["methods"][tg["fastest"]]
+        out["batch_grad_to_forward_ratio"] = best["ratio_to_forward"]
+        out["batch_grad_peak_mib"] = best["peak_mib"]
+        out["batch_grad_method"] = tg["fastest"]
+        out["accuracy_rel"] = {"batch_grad": best["error_rel"]}
+    ij = r.get("identify_jacobian")
+    if ij:
+        out["jacobian_to_forward_ratio"] = ij["ratio"]
+        out.setdefault("accuracy_rel", {})["jacobian"] = ij["error_rel"]
+        out["compile_s"] = {**r["compile"]["cold"], "identify": ij["compile_s"]["jacobian"]}
+    return out
 
 
 def summarise_batch_eval(be):
@@ -475,6 +544,8 @@ def markdown(r) -> str:
     roll = r["rollout"]["default joint"]["ms"]
     for name, v in r["scipy"].items():
         lines.append(f"| {name} | {v['ms']:.1f} | {v['rhs_calls']} | {v['max_angle_difference_rad']:.1e} | {v['ms'] / roll:.1f}x |")
+    if "work_precision" in r:
+        lines += wp.markdown(r["work_precision"])
     lines += ["", "## Batch throughput (gains, sea phases and controls varying; metrics reduced in the compiled call)", "",
               "| N | wall time (s) | simulated s per wall s | trace + compile (s) |", "|---|---|---|---|"]
     for n, v in r["batch"].items():
@@ -485,6 +556,11 @@ def markdown(r) -> str:
         lines.append(f"| {n}, float32 (rtol 1e-4, atol 1e-6{one}) | {v['s']:.3f} | {v['sim_s_per_s']:.0f} | {v['compile_s']:.1f} |")
     for name, v in r["scipy_batch"].items():
         lines.append(f"| SciPy RK45 {name}, {v['runs']} runs of the batch one after another | {v['s']:.3f} | {v['sim_s_per_s']:.0f} | |")
+    for case, v in r.get("batch_accurate", {}).items():
+        if v:
+            lines.append(f"| {v['n']}, {case}, at its fastest accurate setting ({v['solver']}, rtol {v['rtol']:g}; "
+                         f"{ACCURACY_LANES} lanes within {v['accuracy_deg']:.1e} deg of the reference) | {v['s']:.3f} | "
+                         f"{v['sim_s_per_s']:.0f} | {v['compile_s']:.1f} |")
     fe = r["float32_error"]
     lines += ["", f"float32 against float64 over the N = 256 batch: amplitudes within {fe['amplitude_deg']:.1e} deg, "
               f"peak tensions within {fe['peak_tension_N']:.1e} N (worst case)."]
@@ -511,10 +587,13 @@ def markdown(r) -> str:
     lines += ["", "Peak memory of a gradient through a 120 s solve (XLA buffer assignment: temporaries, arguments, outputs):", ""]
     for name, v in g["memory_120s_MiB"].items():
         lines.append(f"- {name}: {v:.1f} MiB")
+    lines += gr.markdown(r.get("tuner_gradient"), r.get("identify_jacobian"))
     lines += ["", "## Compile time in a fresh process (tracing plus XLA compilation, no run; s)", "",
               "| function | empty cache | warm persistent cache |", "|---|---|---|"]
     for k in ("forward", "batch", "grad"):
         lines.append(f"| {k} | {r['compile']['cold'][k]:.1f} | {r['compile']['warm cache'][k]:.1f} |")
+    if "xla_flags" in r:
+        lines += xf.markdown(r["xla_flags"])
     lines += ["", "## Headline", "",
               f"- rollout_ms: {s['rollout_ms']:.2f}",
               f"- speedup_vs_scipy: single {s['speedup_vs_scipy']['single']:.1f}x, batch {s['speedup_vs_scipy']['batch']:.0f}x "
@@ -522,7 +601,24 @@ def markdown(r) -> str:
               "- throughput_sim_s_per_s: " + ", ".join(f"N={n}: {v:.0f}" for n, v in s["throughput_sim_s_per_s"].items()),
               "- throughput_sim_s_per_s_float32: " + ", ".join(f"N={n}: {v:.0f}" for n, v in s["throughput_sim_s_per_s_float32"].items()),
               f"- grad_to_forward_ratio: {s['grad_to_forward_ratio']:.1f}",
-              f"- compile_s: forward {s['compile_s']['forward']:.1f}, batch {s['compile_s']['batch']:.1f}, grad {s['compile_s']['grad']:.1f}"]
+              f"- compile_s: forward {s['compile_s']['forward']:.1f}, batch {s['compile_s']['batch']:.1f}, grad {s['compile_s']['grad']:.1f}"
+              + (f", identify {s['compile_s']['identify']:.1f} (the identification Jacobian, in this process)"
+                 if "identify" in s["compile_s"] else "")]
+    if "accuracy_deg" in s:
+        lines += [f"- at the accuracy target ({wp.ACCURACY_DEG:g} deg): rollout_ms {s.get('rollout_ms', float('nan')):.2f} "
+                  f"({s.get('rollout_setting')}), rollout_ms_rigid {s.get('rollout_ms_rigid', float('nan')):.2f} "
+                  f"({s.get('rollout_setting_rigid')}); against SciPy's fastest accurate: "
+                  + ", ".join(f"{k} {v:.1f}x" for k, v in s.get("speedup_vs_scipy_accurate", {}).items()),
+                  f"- throughput_sim_s_per_s_accurate (joint): {s.get('throughput_sim_s_per_s_accurate', float('nan')):.0f}; "
+                  f"throughput_sim_s_per_s_rigid: {s.get('throughput_sim_s_per_s_rigid', float('nan')):.0f}",
+                  "- accuracy_deg: " + ", ".join(f"{k} {v:.1e}" for k, v in s["accuracy_deg"].items())]
+    if "batch_grad_to_forward_ratio" in s:
+        lines += [f"- batch_grad_to_forward_ratio: {s['batch_grad_to_forward_ratio']:.2f} ({s['batch_grad_method']}), "
+                  f"batch_grad_peak_mib: {s['batch_grad_peak_mib']:.1f}"]
+    if "jacobian_to_forward_ratio" in s:
+        lines += [f"- jacobian_to_forward_ratio: {s['jacobian_to_forward_ratio']:.2f}"]
+    if "accuracy_rel" in s:
+        lines += ["- accuracy_rel: " + ", ".join(f"{k} {v:.1e}" for k, v in s["accuracy_rel"].items())]
     if "identify" in r:
         lines += [f"- identify_s: {s['identify_s']:.1f} warm, {s['identify_with_compile_s']:.1f} with compile; "
                   f"scipy_identify_s: {s['scipy_identify_s']:.1f}; identify_speedup_vs_scipy: "
@@ -567,10 +663,21 @@ def main(argv=None):
     r["batch"] = bench_batch(sizes, max(3, repeats // 3))
     r["batch_float32"] = bench_batch(sizes, max(3, repeats // 3), jnp.float32)
     r["float32_error"] = _float32_error(r["batch"], r["batch_float32"])
+    out.mkdir(parents=True, exist_ok=True)
+    print("work against precision ...", flush=True)
+    r["work_precision"] = wp.measure(base_params(), m.save_times(DURATION, RATE), repeats, median_time,
+                                     scipy_repeats=1 if args.quick else 3)
+    _io.atomic_write(out / "work_precision.png", wp.plot_png(r["work_precision"]), force=True)
+    r["batch_accurate"] = bench_batch_accurate(r["work_precision"], max(sizes), max(3, repeats // 3))
     print("gradient ...", flush=True)
     r["gradient"] = bench_gradient(repeats, steps=2 * r["rollout"]["default joint"]["steps"])
+    print("tuner gradient ...", flush=True)
+    r["tuner_gradient"] = gr.bench_tuner(median_time, args.quick)
+    r["identify_jacobian"] = gr.bench_identify_jacobian(median_time, args.quick)
     print("compile ...", flush=True)
     r["compile"] = bench_compile()
+    print("XLA flags ...", flush=True)
+    r["xla_flags"] = xf.bench_xla_flags(1 if args.quick else 2)
     print("batch-eval ...", flush=True)
     r["batch_eval"] = {**bench_batch_eval((256,) if args.quick else (256, 4096), max(3, repeats // 3)),
                        "machine": machine(), "date": r["date"]}

@@ -49,8 +49,14 @@ def apply_cpu_flags(environ=os.environ) -> tuple[str, ...]:
     lo, hi = TESTED_JAXLIB
     if not lo <= _version(jaxlib.__version__) < hi or xla_bridge.backends_are_initialized():
         return ()
-    present = environ.get("XLA_FLAGS", "")
-    added = tuple(f for f in CPU_FLAGS if f.split("=")[0] not in present)
+    flags, added = merged_flags(environ.get("XLA_FLAGS", ""))
     if added:
-        environ["XLA_FLAGS"] = " ".join([present.strip(), *added]).strip()
+        environ["XLA_FLAGS"] = flags
     return added
+
+
+def merged_flags(present: str) -> tuple[str, tuple[str, ...]]:
+    """`present` XLA_FLAGS with each of `CPU_FLAGS` that it does not set appended, and
+    those added."""
+    added = tuple(f for f in CPU_FLAGS if f.split("=")[0] not in present)
+    return " ".join([present.strip(), *added]).strip(), added

@@ -16,22 +16,17 @@ pytestmark = pytest.mark.skipif(
 )
 
 
-def test_added_to_an_empty_environment():
-    env = {}
-    assert _xla.apply_cpu_flags(env) == _xla.CPU_FLAGS
-    assert env["XLA_FLAGS"] == " ".join(_xla.CPU_FLAGS)
+def test_added_to_empty_flags():
+    assert _xla.merged_flags("") == (" ".join(_xla.CPU_FLAGS), _xla.CPU_FLAGS)
 
 
 def test_appended_to_other_flags():
-    env = {"XLA_FLAGS": "--xla_force_host_platform_device_count=4"}
-    _xla.apply_cpu_flags(env)
-    assert env["XLA_FLAGS"] == f"--xla_force_host_platform_device_count=4 {FLAG}"
+    flags, _ = _xla.merged_flags("--xla_force_host_platform_device_count=4")
+    assert flags == f"--xla_force_host_platform_device_count=4 {FLAG}"
 
 
 def test_a_users_setting_wins():
-    env = {"XLA_FLAGS": "--xla_cpu_use_fusion_emitters=true"}
-    assert _xla.apply_cpu_flags(env) == ()
-    assert env["XLA_FLAGS"] == "--xla_cpu_use_fusion_emitters=true"
+    assert _xla.merged_flags("--xla_cpu_use_fusion_emitters=true") == ("--xla_cpu_use_fusion_emitters=true", ())
 
 
 def test_opt_out():
@@ -45,14 +40,20 @@ def test_version_parsing():
     assert _xla._version("0.11.0rc1") == (0, 11)
 
 
-def _flags_after(code: str) -> str:
-    env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", _xla.OPT_OUT)}
+def _flags_after(code: str, **extra) -> str:
+    env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", _xla.OPT_OUT)} | extra
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
     return out.stdout.strip()
 
 
 def test_import_sets_the_flag_before_any_computation():
     assert _flags_after("import os, mtaps_jax; print(os.environ.get('XLA_FLAGS', ''))") == FLAG
+
+
+def test_import_keeps_a_users_flags():
+    code = "import os, mtaps_jax; print(os.environ.get('XLA_FLAGS', ''))"
+    assert _flags_after(code, XLA_FLAGS="--xla_force_host_platform_device_count=2") == (
+        f"--xla_force_host_platform_device_count=2 {FLAG}")
 
 
 def test_nothing_changes_after_a_computation():
