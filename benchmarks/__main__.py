@@ -219,26 +219,38 @@ ACCURACY_LANES = 8
 
 
 def bench_batch_accurate(work_precision, n, repeats):
-    """The varied batch at each case's fastest accurate setting (work against
-    precision), with the achieved accuracy of its first `ACCURACY_LANES` lanes."""
+    """The varied batch at each case's fastest setting that is accurate on its first
+    `ACCURACY_LANES` lanes (varied gains, controls and phases) as well as on the single
+    rollout: our settings that the work against precision found accurate, fastest
+    first, each checked on those lanes against the reference until one passes."""
     ts = m.save_times(DURATION, RATE)
     y0 = jnp.zeros(8)
+    q = jax.jit(lambda b, s: jax.vmap(lambda p: m.simulate(p, ts, solver=s).q)(b))
+    f = jax.jit(lambda b, s: jax.vmap(lambda p: _batch.run_metrics(p, ts, y0, s))(b))
     out = {}
     for case, v in work_precision.items():
-        row = v["fastest"]["mtaps_jax"]
-        if row is None:
-            out[case] = None
+        rigid = case == "rigid"
+        lanes = jax.tree_util.tree_map(lambda x: x[:ACCURACY_LANES], varied_batch(256, rigid=rigid))
+        ref = q(lanes, wp.REFERENCE)
+        candidates = sorted((r for r in v["rows"] if r["side"] == "mtaps_jax" and r["error_deg"] <= wp.ACCURACY_DEG),
+                            key=lambda r: r["ms"])
+        tried, chosen = [], None
+        for row in candidates:
+            err = math.degrees(float(jnp.max(jnp.abs(q(lanes, wp.solver_of(row)) - ref))))
+            tried.append({"solver": row["method"], "rtol": row["rtol"], "lanes_error_deg": err})
+            if err <= wp.ACCURACY_DEG:
+                chosen = (row, err)
+                break
+        if chosen is None:
+            out[case] = {"tried": tried}
             continue
+        row, err = chosen
         solver = wp.solver_of(row)
-        b = varied_batch(n, rigid=case == "rigid")
-        f = jax.jit(lambda b, s: jax.vmap(lambda p: _batch.run_metrics(p, ts, y0, s))(b))
+        b = varied_batch(n, rigid=rigid)
         c = compile_time(f, b, solver)
         t = median_time(lambda: f(b, solver), repeats if n <= 256 else 1, warmup=0 if n > 256 else 1)
-        lanes = jax.tree_util.tree_map(lambda x: x[:ACCURACY_LANES], varied_batch(256, rigid=case == "rigid"))
-        q = jax.jit(lambda b, s: jax.vmap(lambda p: m.simulate(p, ts, solver=s).q)(b))
-        err = float(jnp.max(jnp.abs(q(lanes, solver) - q(lanes, wp.REFERENCE))))
         out[case] = {"n": n, "solver": row["method"], "rtol": row["rtol"], "s": t, "sim_s_per_s": n * DURATION / t,
-                     "compile_s": c, "accuracy_deg": math.degrees(err)}
+                     "compile_s": c, "accuracy_deg": err, "tried": tried}
     return out
 
 
@@ -427,8 +439,8 @@ def summarise_accurate(r):
             acc[f"rollout{suffix}"] = ours["error_deg"]
             if theirs:
                 out.setdefault("speedup_vs_scipy_accurate", {})[case] = theirs["ms"] / ours["ms"]
-        b = r.get("batch_accurate", {}).get(case)
-        if b:
+        b = r.get("batch_accurate", {}).get(case, {})
+        if "n" in b:
             out["throughput_sim_s_per_s_rigid" if suffix else "throughput_sim_s_per_s_accurate"] = b["sim_s_per_s"]
             acc[f"batch{suffix}"] = b["accuracy_deg"]
     out["accuracy_deg"] = acc
@@ -557,7 +569,7 @@ def markdown(r) -> str:
     for name, v in r["scipy_batch"].items():
         lines.append(f"| SciPy RK45 {name}, {v['runs']} runs of the batch one after another | {v['s']:.3f} | {v['sim_s_per_s']:.0f} | |")
     for case, v in r.get("batch_accurate", {}).items():
-        if v:
+        if "n" in v:
             lines.append(f"| {v['n']}, {case}, at its fastest accurate setting ({v['solver']}, rtol {v['rtol']:g}; "
                          f"{ACCURACY_LANES} lanes within {v['accuracy_deg']:.1e} deg of the reference) | {v['s']:.3f} | "
                          f"{v['sim_s_per_s']:.0f} | {v['compile_s']:.1f} |")
