@@ -20,6 +20,7 @@ from ._control import operator_law as operator_law
 from ._control import safety as safety
 from ._control import static_tagline_force as static_tagline_force
 from ._control import tagline_law as tagline_law
+from ._grad import value_and_jacfwd as value_and_jacfwd
 from ._dynamics import energy as energy
 from ._dynamics import evaluate as evaluate
 from ._dynamics import fixed as fixed

@@ -232,6 +232,30 @@ def settling_time(t, q):
     return jnp.where(never, jnp.nan, settle)
 
 
+TRANSIENT_BAND_DEG = 0.5
+"""An initial sway has settled when theta2 and psi2 stay this close to the run from rest."""
+
+
+def transient_settling_time(t, q, q_rest, band_deg=TRANSIENT_BAND_DEG):
+    """First time after which theta2 and psi2 stay within `band_deg` of the same
+    scenario started from rest (same sea, phases, gains): how long the initial sway
+    takes to die out, whatever the sea keeps up. The moment of the last exit is read
+    on a straight line between the samples; t[0] when they never leave the band; NaN
+    when they are outside it at the last sample (not settled within the run).
+
+    Unlike `settling_time`, which asks when the sway enters its own steady envelope
+    and is NaN for most 40 s runs under ss3 and ss4, this separates the transient
+    from the forced response; both are reported (docs/model.md, section 8)."""
+    gap = jnp.abs(q[:, 2:] - q_rest[:, 2:]).max(axis=1) - jnp.radians(band_deg)  # > 0 outside
+    n = t.shape[0]
+    idx = jnp.arange(n)
+    last_out = jnp.max(jnp.where(gap > 0, idx, -1))
+    k = jnp.clip(last_out, 0, n - 2)
+    a, b = gap[k], gap[k + 1]
+    cross = t[k] + (t[k + 1] - t[k]) * a / jnp.where(a - b == 0, 1.0, a - b)
+    return jnp.where(last_out < 0, t[0], jnp.where(last_out >= n - 1, jnp.nan, cross))
+
+
 def saturation_pct(traj, params):
     """Percentage of time with a line's command outside its band (`tension`) or an
     operator's command above the safe force (`operator`), reading the commands as
@@ -406,12 +430,13 @@ _run_metrics_jit = jax.jit(run_metrics)
 
 
 def summary(params, traj, none_traj=None, y0=None, *, slack_fraction=SLACK_FRACTION, metrics=None,
-            none_metrics=None) -> dict:
+            none_metrics=None, rest_traj=None) -> dict:
     """The metrics of one run as plain data (the `mtaps simulate --json` object, less
     `schema_version` and provenance). `traj` (and `none_traj`, the uncontrolled run
     for `reduction_pct`) are sampled on the metrics' grid (`metric_times`); `y0` is
-    the initial state, for the settling time (not applicable to a run from rest).
-    `metrics` and `none_metrics` are their `run_metrics`, when computed already (in
+    the initial state, for the settling time (not applicable to a run from rest);
+    `rest_traj`, the same run from rest on the same grid, for the transient settling
+    time (`transient_settling_time`; None when the run starts at rest). `metrics` and `none_metrics` are their `run_metrics`, when computed already (in
     the simulation's compiled call)."""
     at_rest = y0 is not None and not np.any(np.asarray(y0))
     if metrics is None:
@@ -430,9 +455,17 @@ def summary(params, traj, none_traj=None, y0=None, *, slack_fraction=SLACK_FRACT
     out.update(irregular_summary(m, mn if none_traj is not None else None))
     peak_op = m["peak_operator_force_N"]
     settle = None if at_rest else _none_if_nan(m["settling_time_s"])
+    transient = None
+    if rest_traj is not None and not at_rest:
+        transient = _none_if_nan(transient_settling_time(jnp.asarray(traj.t), jnp.asarray(traj.q),
+                                                         jnp.asarray(rest_traj.q)))
     out.update(
         settling_time_s=settle,
         settling_status="n/a: the run starts at rest" if at_rest else ("never settles" if settle is None else "settled"),
+        transient_settling_s=transient,
+        transient_status=("n/a: the run starts at rest" if at_rest else "not computed" if rest_traj is None
+                          else "not settled within the run" if transient is None else "settled"),
+        transient_band_deg=TRANSIENT_BAND_DEG,
         projected_area_m2=projected_area(traj),
         peak_tension_N=[float(v) for v in m["peak_tension_N"]],
         tension_band_N=[[float(a), float(b)] for a, b in zip(np.asarray(lo), np.asarray(hi))],

@@ -37,6 +37,24 @@ def test_simulate_json(capsys):
     assert all(np.isfinite(v) for v in r["amplitude_deg"].values())
 
 
+def test_simulate_reports_the_transients_settling(capsys):
+    """After the paper's 10 deg sway, high gains bring the SBP to the run from rest
+    within seconds (the tuning issue measured 1.3 to 1.7 s at full scale); without
+    control the lightly damped pendulum has not settled in 12 s; from rest: n/a."""
+    base = ["simulate", "--json", "--preset", "full-scale", "--sea", "ss3", "--duration", "12"]
+    sway = ["--initial-deg", "theta1=10,theta2=10"]
+    code, out, err = run(capsys, *base, *sway, "--set", "K=256000", "--set", "B=153600")
+    assert code == 0, err
+    r = json.loads(out)
+    assert r["transient_status"] == "settled" and 0.5 < r["transient_settling_s"] < 3.0
+    code, out, err = run(capsys, *base, *sway, "--control", "none")
+    r = json.loads(out)
+    assert r["transient_settling_s"] is None and r["transient_status"] == "not settled within the run"
+    code, out, err = run(capsys, *base)
+    r = json.loads(out)
+    assert r["transient_settling_s"] is None and r["transient_status"].startswith("n/a")
+
+
 def test_simulate_none_has_no_reduction(capsys):
     code, out, _ = run(capsys, "simulate", "--json", "--control", "none", *SHORT)
     assert code == 0 and "reduction_pct" not in json.loads(out)

@@ -40,6 +40,25 @@ def test_settling_time():
     assert math.isnan(float(_metrics.settling_time(jnp.asarray(t), jnp.asarray(q))))
 
 
+def test_transient_settling_time():
+    """A decaying transient on top of a forced sway: it settles when the gap to the run
+    from rest falls below the band, whatever the forced sway does."""
+    t = np.linspace(0, 30, 30001)
+    forced = np.radians(3.0) * np.sin(2 * np.pi * t / 13.0)
+    rest = np.zeros((t.size, 4))
+    rest[:, 2] = rest[:, 3] = forced
+    q = rest.copy()
+    tau, amp = 2.0, 10.0  # s, deg: exp(-t/tau) amp = 0.5 at tau ln(20)
+    q[:, 2] += np.radians(amp) * np.exp(-t / tau)
+    q[:, 3] += np.radians(0.5 * amp) * np.exp(-t / tau)
+    st = float(_metrics.transient_settling_time(jnp.asarray(t), jnp.asarray(q), jnp.asarray(rest)))
+    assert st == pytest.approx(tau * math.log(amp / _metrics.TRANSIENT_BAND_DEG), abs=1e-3)
+    # inside the band from the start: t[0]; still outside at the end: not settled (NaN)
+    assert float(_metrics.transient_settling_time(jnp.asarray(t), jnp.asarray(rest), jnp.asarray(rest))) == 0.0
+    q[:, 2] = rest[:, 2] + np.radians(1.0)
+    assert math.isnan(float(_metrics.transient_settling_time(jnp.asarray(t), jnp.asarray(q), jnp.asarray(rest))))
+
+
 def test_hull_area_of_known_shapes():
     s = np.linspace(0, 2 * np.pi, 2001)
     ellipse = np.stack([3 * np.cos(s), 2 * np.sin(s)], 1)

@@ -176,3 +176,22 @@ def test_shared_stages_keep_the_best():
     assert len(kept) == 1 and all(s["shared_cost"] is not None for s in sol.starts)
     assert kept[0]["shared_cost"] == min(s["shared_cost"] for s in sol.starts)
     assert math.exp(sol.u[0]) == pytest.approx(OMEGA, rel=1e-8)
+
+
+# One of the ten seeded rough starts of `python -m benchmarks.identify_starts` (which
+# fits all ten in both modes: benchmarks/identify_starts.md), fitted here in both modes
+# on the joint rig's full records.
+ROUGH_START = 7
+
+
+@pytest.mark.slow
+def test_a_rough_start_recovered_on_defaults_and_warned_without():
+    from benchmarks import identify_starts as bs
+
+    start = bs.draw_starts(ROUGH_START + 1)[ROUGH_START]
+    assert all(bs.FACTORS[0] <= start[k] / v <= bs.FACTORS[1] for k, v in bs.PHYSICAL.items())
+    defaults = bs.one_fit(start, "defaults")
+    assert defaults["recovered"], (defaults["z"], defaults["reduced_chi2"])
+    assert defaults["reduced_chi2"] < bs.CHI2_LIMIT and not defaults["warned"]
+    off = bs.one_fit(start, "off")  # the start alone, the fixed windows
+    assert not off["recovered"] and off["warned"], (off["z"], off["reduced_chi2"])

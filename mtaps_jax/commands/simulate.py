@@ -32,7 +32,7 @@ def _batch_simulate():
         fine = traj.at(metric_idx)
         return traj.at(save_idx), fine, run_metrics(p, fine, y0, slack_fraction=slack_fraction)
 
-    return jax.jit(jax.vmap(one, in_axes=(0,) + (None,) * 6))
+    return jax.jit(jax.vmap(one, in_axes=(0, None, None, None, 0, None, None)))
 
 
 
@@ -169,19 +169,26 @@ def run(args) -> int:
     args.run_params = (params, reference)
     enable_compilation_cache()
     runs = [params] if args.control == "none" else [params, with_control(params, "none")]
+    y0s = [y0] * len(runs)
+    from_rest = bool(np.any(np.asarray(y0)))  # the same run from rest: the transient's settling
+    if from_rest:
+        runs, y0s = runs + [params], y0s + [jnp.zeros_like(y0)]
     status(args, f"compiling and solving {len(runs)} run(s) of {args.duration:g} s ({args.control}"
-           + (" and its uncontrolled reference)" if len(runs) == 2 else ")"))
+           + (", its uncontrolled reference" if args.control != "none" else "")
+           + (", the same from rest" if from_rest else "") + ")")
     batch = jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *runs)
     rate, metric_ts, fastest, notes = metric_grid(args, batch)
     merged, (save_idx, metric_idx) = merge_times(ts, metric_ts)
     saved, fine, metrics = jax.block_until_ready(
-        _batch_simulate()(batch, merged, save_idx, metric_idx, y0, solver, jnp.asarray(args.slack_fraction))
+        _batch_simulate()(batch, merged, save_idx, metric_idx, jnp.stack(y0s), solver, jnp.asarray(args.slack_fraction))
     )
     pick = lambda tree, i: jax.tree_util.tree_map(lambda x: np.asarray(x[i]), tree)  # noqa: E731
-    traj, none_traj = pick(saved, 0), pick(saved, 1) if len(runs) == 2 else None
+    has_none = args.control != "none"
+    traj, none_traj = pick(saved, 0), pick(saved, 1) if has_none else None
     summary = _metrics.summary(
-        params, pick(fine, 0), pick(fine, 1) if len(runs) == 2 else None, y0, slack_fraction=args.slack_fraction,
-        metrics=pick(metrics, 0), none_metrics=pick(metrics, 1) if len(runs) == 2 else None,
+        params, pick(fine, 0), pick(fine, 1) if has_none else None, y0, slack_fraction=args.slack_fraction,
+        metrics=pick(metrics, 0), none_metrics=pick(metrics, 1) if has_none else None,
+        rest_traj=pick(fine, len(runs) - 1) if from_rest else None,
     )
     warnings = early + summary["validity"]["warnings"]
     summary["validity"]["warnings"] = warnings
@@ -283,6 +290,9 @@ def _print_summary(r):
     st = r["settling_time_s"]
     status = r["settling_status"]
     print(f"  settling: {f'{st:.2f} s' if st is not None else status}")
+    tt = r["transient_settling_s"]
+    print(f"  transient settling (within {r['transient_band_deg']:g} deg of the run from rest): "
+          f"{f'{tt:.2f} s' if tt is not None else r['transient_status']}")
     print(f"  projected area ASPD {r['projected_area_m2']['aspd']:.3e} m^2, SBP {r['projected_area_m2']['sbp']:.3e} m^2")
     print("  peak tension (F, N, S, K) " + ", ".join(f"{v:.1f}" for v in r["peak_tension_N"]) + " N")
     print(f"  saturation: tension {r['saturation_pct']['tension']:.1f} %, operator {r['saturation_pct']['operator']:.1f} %")
