@@ -542,7 +542,9 @@ def markdown(r) -> str:
         "Settings: float64, rtol 1e-6, atol 1e-8, Tsit5 with a PID controller, the exact control law "
         "(smooth for gradients), saving at 10 Hz; `prototype` under `stewart-table2` with MTAPS, 60 s from rest, "
         "with the elastic ASPD-SBP joint of 5,000 N m/rad (`BENCH_JOINT`; the presets' default clamp is rigid). "
-        "Medians after compilation; the float32 batch ratio to SciPy compares both at rtol 1e-4.",
+        "Medians after compilation; the float32 batch ratio to SciPy compares both at rtol 1e-4. "
+        "The sections on work against precision, the accurate batch and the derivatives choose or state their own "
+        "settings; the headline's figures at the accuracy target come from them.",
         "",
         "## Single rollout (60 s)",
         "",

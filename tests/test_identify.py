@@ -320,3 +320,22 @@ def test_unbounded_interval_is_null_not_infinity():
     report = uncertainty(J, np.array([0.1, -0.1, 0.05]), np.zeros(2), free)
     assert report["estimates"]["b"]["ci95"][1] is None
     json.dumps(report, allow_nan=False)
+
+
+def test_a_second_fit_compiles_nothing_new(unbiased_fit, caplog):
+    """The same problem from another start reuses every compiled function (the
+    residual, its Jacobian, the validity and prediction passes): the second fit in a
+    process pays no compilation."""
+    names = ["proto_none_table2", "proto_mtaps_table2", "proto_swing"]
+    free = FREE + [s.format("") for s in INITIAL]
+    start = {k: 1.2 * TRUTH[k] for k in FREE}
+    jax.config.update("jax_log_compiles", True)
+    try:
+        with caplog.at_level("WARNING"):
+            fit = identify([DATA / f"{n}.csv" for n in names], free, start=start, starts=1, progress=None)
+    finally:
+        jax.config.update("jax_log_compiles", False)
+    compiled = [r.getMessage().splitlines()[0] for r in caplog.records if "Compiling" in r.getMessage()]
+    assert not compiled, compiled  # (jax_log_compiles logs "Compiling <name> ..." at WARNING)
+    # the same minimum: within a unit of chi-square (~96,000 weighted residuals)
+    assert fit.result["cost"] == pytest.approx(unbiased_fit.result["cost"], abs=1.0)
