@@ -609,8 +609,9 @@ def markdown(r) -> str:
     if "xla_flags" in r:
         lines += xf.markdown(r["xla_flags"])
     lines += ["", "## Headline", "",
-              f"- rollout_ms: {s['rollout_ms']:.2f}",
-              f"- speedup_vs_scipy: single {s['speedup_vs_scipy']['single']:.1f}x, batch {s['speedup_vs_scipy']['batch']:.0f}x "
+              f"- rollout_ms: {s['rollout_ms']:.2f}" + (" (the joint's fastest accurate rollout; at rtol 1e-6: "
+                                                     f"{r['rollout']['default joint']['ms']:.2f})" if "rollout_setting" in s else ""),
+              f"- speedup_vs_scipy (both at rtol 1e-6, the `rollout` table's joint run): single {s['speedup_vs_scipy']['single']:.1f}x, batch {s['speedup_vs_scipy']['batch']:.0f}x "
               f"(float32: {s['speedup_vs_scipy']['batch_float32']:.0f}x)",
               "- throughput_sim_s_per_s: " + ", ".join(f"N={n}: {v:.0f}" for n, v in s["throughput_sim_s_per_s"].items()),
               "- throughput_sim_s_per_s_float32: " + ", ".join(f"N={n}: {v:.0f}" for n, v in s["throughput_sim_s_per_s_float32"].items()),
@@ -681,7 +682,6 @@ def main(argv=None):
     print("work against precision ...", flush=True)
     r["work_precision"] = wp.measure(base_params(), m.save_times(DURATION, RATE), repeats, median_time,
                                      scipy_repeats=1 if args.quick else 3)
-    _io.atomic_write(out / "work_precision.png", wp.plot_png(r["work_precision"]), force=True)
     r["batch_accurate"] = bench_batch_accurate(r["work_precision"], max(sizes), max(3, repeats // 3))
     print("gradient ...", flush=True)
     r["gradient"] = bench_gradient(repeats, steps=2 * r["rollout"]["default joint"]["steps"])
@@ -702,8 +702,11 @@ def main(argv=None):
 
 
 def _write(out: Path, r: dict) -> None:
+    """results.json, RESULTS.md and the work-precision plot, together at the end."""
     out.mkdir(parents=True, exist_ok=True)
     _io.atomic_write(out / "results.json", json.dumps(r, indent=2) + "\n", force=True)
+    if "work_precision" in r:
+        _io.atomic_write(out / "work_precision.png", wp.plot_png(r["work_precision"]), force=True)
     _io.atomic_write(out / "RESULTS.md", markdown(r), force=True)
     print(markdown(r))
 

@@ -52,7 +52,10 @@ def _one(with_flag: bool) -> dict:
     env = dict(os.environ)
     env.pop("XLA_FLAGS", None)
     env["MTAPS_XLA_DEFAULTS"] = "1" if with_flag else "0"
-    res = subprocess.run([sys.executable, "-c", _SCRIPT, str(ROOT)], env=env, capture_output=True, text=True, check=True)
+    res = subprocess.run([sys.executable, "-c", _SCRIPT, str(ROOT)], env=env, capture_output=True, text=True)
+    if res.returncode != 0:
+        raise RuntimeError(f"the XLA-flag measurement ({'with' if with_flag else 'without'} the flag) failed:\n"
+                           + res.stderr[-3000:])
     return json.loads(res.stdout.strip().splitlines()[-1])
 
 

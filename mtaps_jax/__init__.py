@@ -2,9 +2,9 @@
 with a multi-tagline anti-sway and positioning system (MTAPS) and human operators
 (HMCLM), after Sun et al.
 
-Float64 is enabled on import: identification and the physics checks need it. On the
-CPU, one XLA flag is added to XLA_FLAGS before any computation (`_xla`; opt out with
-MTAPS_XLA_DEFAULTS=0).
+Float64 is enabled on import: identification and the physics checks need it. One
+flag for XLA's CPU backend is added to XLA_FLAGS before any computation (`_xla`; opt
+out with MTAPS_XLA_DEFAULTS=0).
 """
 
 import jax as _jax

@@ -246,7 +246,11 @@ def transient_settling_time(t, q, q_rest, band_deg=TRANSIENT_BAND_DEG):
     Unlike `settling_time`, which asks when the sway enters its own steady envelope
     and is NaN for most 40 s runs under ss3 and ss4, this separates the transient
     from the forced response; both are reported (docs/model.md, section 8)."""
-    gap = jnp.abs(q[:, 2:] - q_rest[:, 2:]).max(axis=1) - jnp.radians(band_deg)  # > 0 outside
+    d = jnp.abs(q[:, 2:] - q_rest[:, 2:])
+    # A non-finite sample is never inside; replaced before the reduction, since XLA's
+    # CPU max over a long axis does not always propagate NaN (measured: 30,001 rows).
+    d = jnp.where(jnp.isnan(d), jnp.inf, d)
+    gap = d.max(axis=1) - jnp.radians(band_deg)  # > 0 outside
     n = t.shape[0]
     idx = jnp.arange(n)
     last_out = jnp.max(jnp.where(gap > 0, idx, -1))

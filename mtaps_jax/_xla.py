@@ -5,9 +5,13 @@ number and kind of kernels XLA emits, not arithmetic. XLA's newer CPU fusion emi
 (on by default since jaxlib 0.5) compile its forward-mode derivative to kernels that
 cost several times those of the older elemental emitter: measured on this project's
 2-core machine (jaxlib 0.10.2, docs/performance.md, "XLA's CPU emitters"), the
-identification's forward-mode Jacobian of a 60 s prototype run takes 7x less time with
-`--xla_cpu_use_fusion_emitters=false`, a reverse-mode gradient 1.3x less, a rollout
-about the same, a vmapped batch 5 % more. The results are the same to rounding.
+forward-mode Jacobian of a 60 s prototype run takes 7x less time with
+`--xla_cpu_use_fusion_emitters=false`, a full-scale batch 9x less, a reverse-mode
+gradient 1.3x less and the rigid clamp's rollout 1.9x less; the elastic joint's
+rollout and a prototype batch were within the run-to-run spread. The results agree
+to round-off (the exact law's kinks aside, where two compilations may take different
+valid step sequences). The flag only affects XLA's CPU backend; it is set in
+`os.environ`, so child processes inherit it.
 
 `apply_cpu_flags` adds the flag to `XLA_FLAGS` when `mtaps_jax` is imported, before
 any computation, unless

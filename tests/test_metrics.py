@@ -57,6 +57,9 @@ def test_transient_settling_time():
     assert float(_metrics.transient_settling_time(jnp.asarray(t), jnp.asarray(rest), jnp.asarray(rest))) == 0.0
     q[:, 2] = rest[:, 2] + np.radians(1.0)
     assert math.isnan(float(_metrics.transient_settling_time(jnp.asarray(t), jnp.asarray(q), jnp.asarray(rest))))
+    q = rest.copy()
+    q[t.size // 2, 2] = np.nan  # a non-finite sample never counts as settled
+    assert math.isnan(float(_metrics.transient_settling_time(jnp.asarray(t), jnp.asarray(q), jnp.asarray(rest))))
 
 
 def test_hull_area_of_known_shapes():

@@ -170,12 +170,12 @@ def run(args) -> int:
     enable_compilation_cache()
     runs = [params] if args.control == "none" else [params, with_control(params, "none")]
     y0s = [y0] * len(runs)
-    from_rest = bool(np.any(np.asarray(y0)))  # the same run from rest: the transient's settling
-    if from_rest:
+    swaying = bool(np.any(np.asarray(y0)))  # an initial sway: the same run from rest too, for its settling
+    if swaying:
         runs, y0s = runs + [params], y0s + [jnp.zeros_like(y0)]
     status(args, f"compiling and solving {len(runs)} run(s) of {args.duration:g} s ({args.control}"
            + (", its uncontrolled reference" if args.control != "none" else "")
-           + (", the same from rest" if from_rest else "") + ")")
+           + (", the same from rest" if swaying else "") + ")")
     batch = jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *runs)
     rate, metric_ts, fastest, notes = metric_grid(args, batch)
     merged, (save_idx, metric_idx) = merge_times(ts, metric_ts)
@@ -188,7 +188,7 @@ def run(args) -> int:
     summary = _metrics.summary(
         params, pick(fine, 0), pick(fine, 1) if has_none else None, y0, slack_fraction=args.slack_fraction,
         metrics=pick(metrics, 0), none_metrics=pick(metrics, 1) if has_none else None,
-        rest_traj=pick(fine, len(runs) - 1) if from_rest else None,
+        rest_traj=pick(fine, len(runs) - 1) if swaying else None,
     )
     warnings = early + summary["validity"]["warnings"]
     summary["validity"]["warnings"] = warnings
