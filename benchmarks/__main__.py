@@ -19,7 +19,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import math
 import os
 import platform
 import statistics
@@ -231,12 +230,12 @@ def bench_batch_accurate(work_precision, n, repeats):
     for case, v in work_precision.items():
         rigid = case == "rigid"
         lanes = jax.tree_util.tree_map(lambda x: x[:ACCURACY_LANES], varied_batch(256, rigid=rigid))
-        ref = q(lanes, wp.REFERENCE)
+        ref = np.asarray(q(lanes, wp.REFERENCE))
         candidates = sorted((r for r in v["rows"] if r["side"] == "mtaps_jax" and r["error_deg"] <= wp.ACCURACY_DEG),
                             key=lambda r: r["ms"])
         tried, chosen = [], None
         for row in candidates:
-            err = math.degrees(float(jnp.max(jnp.abs(q(lanes, wp.solver_of(row)) - ref))))
+            err = wp.error_deg(q(lanes, wp.solver_of(row)), ref)
             tried.append({"solver": row["method"], "rtol": row["rtol"], "lanes_error_deg": err})
             if err <= wp.ACCURACY_DEG:
                 chosen = (row, err)
@@ -336,9 +335,7 @@ def bench_gradient(repeats, steps):
     out["memory_120s_MiB"] = {}
     for name, solver in (("default checkpoints", m.SolverConfig()), (f"checkpoints={2 * steps}", m.SolverConfig(checkpoints=2 * steps))):
         lf, _ = sway_loss(solver, duration=120.0)
-        ma = jax.jit(jax.grad(lf)).lower(x0).compile().memory_analysis()
-        total = ma.temp_size_in_bytes + ma.argument_size_in_bytes + ma.output_size_in_bytes
-        out["memory_120s_MiB"][name] = total / 2**20
+        out["memory_120s_MiB"][name] = gr.peak_mib(jax.jit(jax.grad(lf)).lower(x0).compile())
     return out
 
 
@@ -678,7 +675,6 @@ def main(argv=None):
     r["batch"] = bench_batch(sizes, max(3, repeats // 3))
     r["batch_float32"] = bench_batch(sizes, max(3, repeats // 3), jnp.float32)
     r["float32_error"] = _float32_error(r["batch"], r["batch_float32"])
-    out.mkdir(parents=True, exist_ok=True)
     print("work against precision ...", flush=True)
     r["work_precision"] = wp.measure(base_params(), m.save_times(DURATION, RATE), repeats, median_time,
                                      scipy_repeats=1 if args.quick else 3)

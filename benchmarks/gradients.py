@@ -85,7 +85,9 @@ def tuner_loss(batch, solver):
     return loss
 
 
-def _peak_mib(compiled) -> float:
+def peak_mib(compiled) -> float:
+    """Peak memory of a compiled function from XLA's buffer assignment (temporaries,
+    arguments, outputs), MiB."""
     ma = compiled.memory_analysis()
     return (ma.temp_size_in_bytes + ma.argument_size_in_bytes + ma.output_size_in_bytes) / 2**20
 
@@ -116,7 +118,7 @@ def bench_tuner(median_time, quick: bool) -> dict:
     reps = 1 if quick else 3
     out = {"members": n, "duration_s": TUNER_DURATION, "gains": dict(zip(GAINS, TUNER_GAINS))}
     fwd, c = _compiled(tuner_loss(batch, m.SolverConfig()), x0)
-    out["forward"] = {"ms": 1e3 * median_time(lambda: fwd(x0), reps, warmup=1), "compile_s": c, "peak_mib": _peak_mib(fwd)}
+    out["forward"] = {"ms": 1e3 * median_time(lambda: fwd(x0), reps, warmup=1), "compile_s": c, "peak_mib": peak_mib(fwd)}
     steps = jax.jit(jax.vmap(lambda p: m.simulate(_with_gains(p, x0), m.save_times(TUNER_DURATION, TUNER_RATE)).num_steps))(batch)
     out["steps"] = {"mean": float(jnp.mean(steps)), "max": int(jnp.max(steps))}
     ref_loss = jax.jit(tuner_loss(batch, REFERENCE))
@@ -132,7 +134,7 @@ def bench_tuner(median_time, quick: bool) -> dict:
         g, c = _compiled(fn, x0)
         t = median_time(lambda: g(x0), reps, warmup=1)
         out["methods"][name] = {"ms": 1e3 * t, "ratio_to_forward": 1e3 * t / out["forward"]["ms"], "compile_s": c,
-                                "peak_mib": _peak_mib(g), "error_rel": _rel(g(x0), g_ref)}
+                                "peak_mib": peak_mib(g), "error_rel": _rel(g(x0), g_ref)}
     best = min(out["methods"], key=lambda k: out["methods"][k]["ms"])
     out["fastest"] = best
     return out
@@ -146,7 +148,7 @@ def bench_identify_jacobian(median_time, quick: bool) -> dict:
 
     duration = bi.QUICK_DURATION_S if quick else None
     exps = [experiment(str(p), duration=duration) for p in bi.RECORDS]
-    truth = {**bi.truth(bi.RECORDS[0])}
+    truth = bi.truth(bi.RECORDS[0])
     free, targets = _parse_free(list(bi.FREE), exps, {k: v for k, v in truth.items() if k in bi.FREE})
     residual, args, _ = _build_residual(exps, free, targets)
     u0 = jnp.asarray([f.to_internal(f.start) for f in free])

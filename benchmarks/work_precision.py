@@ -37,8 +37,10 @@ SCIPY_SLOW_S = 1.0
 """A SciPy setting whose first solve takes longer is timed once."""
 
 
-def _error_deg(q, ref) -> float:
-    return math.degrees(float(np.max(np.abs(np.asarray(q)[:, :4] - ref))))
+def error_deg(q, ref) -> float:
+    """The largest difference of the four angles (the last axis' first four: states or
+    angles, one run or a batch) from the reference's, deg."""
+    return math.degrees(float(np.max(np.abs(np.asarray(q)[..., :4] - ref))))
 
 
 def cases(base: m.Params) -> dict[str, m.Params]:
@@ -60,7 +62,7 @@ def measure(base: m.Params, ts, repeats: int, median_time, rtols=RTOLS, scipy_re
                 traj = run(p, s)
                 rows.append({"side": "mtaps_jax", "method": solver, "rtol": rtol,
                              "ms": 1e3 * median_time(lambda: run(p, s), repeats),
-                             "steps": int(traj.num_steps), "error_deg": _error_deg(traj.q, ref)})
+                             "steps": int(traj.num_steps), "error_deg": error_deg(traj.q, ref)})
         args = nm.numpy_args(p)
         for method in SCIPY_METHODS:
             for rtol in rtols:
@@ -74,9 +76,9 @@ def measure(base: m.Params, ts, repeats: int, median_time, rtols=RTOLS, scipy_re
                 reps = 1 if first > SCIPY_SLOW_S else scipy_repeats
                 ms = 1e3 * (first if reps == 1 else median_time(lambda: nm.simulate_scipy(p, np.asarray(ts), **kw).y, reps, warmup=0))
                 rows.append({"side": "scipy", "method": method, "rtol": rtol, "ms": ms,
-                             "rhs_calls": res.nfev, "error_deg": _error_deg(res.y, ref)})
+                             "rhs_calls": res.nfev, "error_deg": error_deg(res.y, ref)})
         out[case] = {"rows": rows, "reference_steps": int(ref_traj.num_steps),
-                     "reference_self_error_deg": _error_deg(check.q, ref),
+                     "reference_self_error_deg": error_deg(check.q, ref),
                      "fastest": {side: fastest(rows, side) for side in ("mtaps_jax", "scipy")}}
     return out
 

@@ -201,6 +201,16 @@ def time_share(t, excess):
     return (frac * dt).sum() / (t[-1] - t[0])
 
 
+def _last_exit(t, excess):
+    """The last sample with `excess` > 0 (outside; -1 if none) and the time, read on a
+    straight line to the next sample, at which `excess` falls to 0 after it."""
+    n = t.shape[0]
+    last_out = jnp.max(jnp.where(excess > 0, jnp.arange(n), -1))
+    k = jnp.clip(last_out, 0, n - 2)
+    a, b = excess[k], excess[k + 1]
+    return last_out, t[k] + (t[k + 1] - t[k]) * a / jnp.where(a - b == 0, 1.0, a - b)
+
+
 def settling_time(t, q):
     """First time after which theta2 and psi2 stay inside their steady-state envelope.
 
@@ -221,12 +231,7 @@ def settling_time(t, q):
     hi = s[start:].max(0) + band
     drifting = jnp.any((s[mid:].min(0) < s[start:mid].min(0) - band) | (s[mid:].max(0) > s[start:mid].max(0) + band))
     out_by = jnp.maximum(s - hi, lo - s).max(axis=1)  # > 0 outside the envelope
-    outside = out_by > 0
-    idx = jnp.arange(n)
-    last_out = jnp.max(jnp.where(outside, idx, -1))
-    k = jnp.clip(last_out, 0, n - 2)
-    a, b = out_by[k], out_by[k + 1]
-    cross = t[k] + (t[k + 1] - t[k]) * a / jnp.where(a - b == 0, 1.0, a - b)
+    last_out, cross = _last_exit(t, out_by)
     settle = jnp.where(last_out < 0, t[0], cross)
     never = drifting | (last_out + 1 >= start)
     return jnp.where(never, jnp.nan, settle)
@@ -250,14 +255,8 @@ def transient_settling_time(t, q, q_rest, band_deg=TRANSIENT_BAND_DEG):
     # A non-finite sample is never inside; replaced before the reduction, since XLA's
     # CPU max over a long axis does not always propagate NaN (measured: 30,001 rows).
     d = jnp.where(jnp.isnan(d), jnp.inf, d)
-    gap = d.max(axis=1) - jnp.radians(band_deg)  # > 0 outside
-    n = t.shape[0]
-    idx = jnp.arange(n)
-    last_out = jnp.max(jnp.where(gap > 0, idx, -1))
-    k = jnp.clip(last_out, 0, n - 2)
-    a, b = gap[k], gap[k + 1]
-    cross = t[k] + (t[k + 1] - t[k]) * a / jnp.where(a - b == 0, 1.0, a - b)
-    return jnp.where(last_out < 0, t[0], jnp.where(last_out >= n - 1, jnp.nan, cross))
+    last_out, cross = _last_exit(t, d.max(axis=1) - jnp.radians(band_deg))
+    return jnp.where(last_out < 0, t[0], jnp.where(last_out >= t.shape[0] - 1, jnp.nan, cross))
 
 
 def saturation_pct(traj, params):
@@ -440,8 +439,9 @@ def summary(params, traj, none_traj=None, y0=None, *, slack_fraction=SLACK_FRACT
     for `reduction_pct`) are sampled on the metrics' grid (`metric_times`); `y0` is
     the initial state, for the settling time (not applicable to a run from rest);
     `rest_traj`, the same run from rest on the same grid, for the transient settling
-    time (`transient_settling_time`; None when the run starts at rest). `metrics` and `none_metrics` are their `run_metrics`, when computed already (in
-    the simulation's compiled call)."""
+    time (`transient_settling_time`; None when the run starts at rest). `metrics` and
+    `none_metrics` are their `run_metrics`, when computed already (in the simulation's
+    compiled call)."""
     at_rest = y0 is not None and not np.any(np.asarray(y0))
     if metrics is None:
         metrics = _run_metrics_jit(params, traj, slack_fraction=slack_fraction)

@@ -168,13 +168,14 @@ def run(args) -> int:
         return stop
     args.run_params = (params, reference)
     enable_compilation_cache()
-    runs = [params] if args.control == "none" else [params, with_control(params, "none")]
+    has_none = args.control != "none"  # the uncontrolled reference of the reductions
+    runs = [params, with_control(params, "none")] if has_none else [params]
     y0s = [y0] * len(runs)
     swaying = bool(np.any(np.asarray(y0)))  # an initial sway: the same run from rest too, for its settling
     if swaying:
         runs, y0s = runs + [params], y0s + [jnp.zeros_like(y0)]
     status(args, f"compiling and solving {len(runs)} run(s) of {args.duration:g} s ({args.control}"
-           + (", its uncontrolled reference" if args.control != "none" else "")
+           + (", its uncontrolled reference" if has_none else "")
            + (", the same from rest" if swaying else "") + ")")
     batch = jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *runs)
     rate, metric_ts, fastest, notes = metric_grid(args, batch)
@@ -183,7 +184,6 @@ def run(args) -> int:
         _batch_simulate()(batch, merged, save_idx, metric_idx, jnp.stack(y0s), solver, jnp.asarray(args.slack_fraction))
     )
     pick = lambda tree, i: jax.tree_util.tree_map(lambda x: np.asarray(x[i]), tree)  # noqa: E731
-    has_none = args.control != "none"
     traj, none_traj = pick(saved, 0), pick(saved, 1) if has_none else None
     summary = _metrics.summary(
         params, pick(fine, 0), pick(fine, 1) if has_none else None, y0, slack_fraction=args.slack_fraction,
