@@ -405,7 +405,8 @@ def summarise(r):
         "throughput_sim_s_per_s": {n: v["sim_s_per_s"] for n, v in sizes.items()},
         "throughput_sim_s_per_s_float32": {n: v["sim_s_per_s"] for n, v in r["batch_float32"].items()},
         "grad_to_forward_ratio": best_grad,
-        "compile_s": r["compile"]["cold"],
+        "compile_s": {**r["compile"]["cold"],  # and the identification Jacobian's, in this process
+                      **({"identify": r["identify_jacobian"]["compile_s"]["jacobian"]} if "identify_jacobian" in r else {})},
         "compile_s_warm_cache": r["compile"]["warm cache"],
         "speedup_vs_scipy": {
             "single": scipy_best / roll,
@@ -452,7 +453,6 @@ def summarise_accurate(r):
     if ij:
         out["jacobian_to_forward_ratio"] = ij["ratio"]
         out.setdefault("accuracy_rel", {})["jacobian"] = ij["error_rel"]
-        out["compile_s"] = {**r["compile"]["cold"], "identify": ij["compile_s"]["jacobian"]}
     return out
 
 
