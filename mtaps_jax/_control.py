@@ -67,10 +67,11 @@ class TaglineForces(NamedTuple):
     force: jnp.ndarray  # (3,) N, net tagline force on P1, crane frame
 
 
-def tagline_components(taglines, outlets, p1, q, qd, smooth: bool, sharpness):
+def tagline_targets(taglines, outlets, p1, q, qd, smooth: bool, sharpness):
     """The tagline law on components: `outlets` a sequence of four 3-tuples, `p1` a
-    3-tuple, `q` and `qd` sequences of scalars. Returns (commanded, applied,
-    directions, force) as lists of scalars, a list of 3-tuples and a 3-tuple."""
+    3-tuple, `q` and `qd` sequences of scalars. Returns (commanded, target,
+    directions): the law's tensions before and after the band's clip (the winches'
+    target), as lists of scalars, and the unit vectors from P1 to the outlets."""
     dirs = _unit_towards(outlets, p1)
     lo, hi = taglines.band
     lo = [lo[i] for i in range(4)]
@@ -82,7 +83,7 @@ def tagline_components(taglines, outlets, p1, q, qd, smooth: bool, sharpness):
         for k in (0, 1)
     ]
     on = taglines.enabled
-    commanded, applied = [], []
+    commanded, target = [], []
     for i in range(4):
         side, k = _LINE_SIDE[i], _LINE_AXIS[i]
         c = side * axis_cos[i][k]
@@ -90,9 +91,54 @@ def tagline_components(taglines, outlets, p1, q, qd, smooth: bool, sharpness):
         cmd = lo[i] + gate * ramp(-side * u[k], smooth, sharpness) / jnp.maximum(c, MIN_DIRECTION_COSINE)
         app = jnp.clip(cap(cmd, hi[i], smooth, sharpness), lo[i], hi[i])
         commanded.append(on * cmd)
-        applied.append(on * app)
-    force = vec.total([vec.scale(applied[i], dirs[i]) for i in range(4)])
-    return commanded, applied, dirs, force
+        target.append(on * app)
+    return commanded, target, dirs
+
+
+def line_force(applied, dirs):
+    """N, the net pull (a 3-tuple) on P1 of lines with tensions `applied` along `dirs`."""
+    return vec.total([vec.scale(applied[i], dirs[i]) for i in range(4)])
+
+
+def tagline_components(taglines, outlets, p1, q, qd, smooth: bool, sharpness):
+    """The tagline law with an ideal winch (`tagline_targets`): returns (commanded,
+    applied, directions, force), the applied tensions being the target."""
+    commanded, applied, dirs = tagline_targets(taglines, outlets, p1, q, qd, smooth, sharpness)
+    return commanded, applied, dirs, line_force(applied, dirs)
+
+
+def winch(taglines, target, state, smooth: bool):
+    """The tagline winches: each line's applied tension and its rate, from the law's
+    `target` and the winch's `state` (lists of four scalars, N).
+
+    A first-order lag, dT/dt = (target - T) / winch_tau, limited to +-winch_rate when
+    that is positive: exactly (a clip) for the exact law, smoothly
+    (winch_rate tanh(x / winch_rate), equal to first order) for the smooth one. A
+    line whose winch_tau is 0 is ideal: it applies the target, its state kept still.
+    The target lies in the band, so a state that starts in it stays in it; the
+    applied tension is clipped into the band as well, so that the solver's round-off
+    never takes it out (the band holds exactly, as for the ideal winch).
+
+    **Returns:** (applied, rates), lists of four scalars (N, N/s).
+    """
+    tau, rate = taglines.winch_tau, taglines.winch_rate
+    lag = tau > 0
+    safe_tau = jnp.where(lag, tau, 1.0)
+    limited = rate > 0
+    safe_rate = jnp.where(limited, rate, 1.0)
+    lo, hi = taglines.band
+    applied, rates = [], []
+    for i in range(4):
+        r = (target[i] - state[i]) / safe_tau
+        if smooth:
+            capped = safe_rate * jnp.tanh(r / safe_rate)
+        else:
+            capped = jnp.clip(r, -safe_rate, safe_rate)
+        r = jnp.where(limited, capped, r)
+        held = taglines.enabled * jnp.clip(state[i], lo[i], hi[i])
+        applied.append(jnp.where(lag, held, target[i]))
+        rates.append(jnp.where(lag, r, 0.0))
+    return applied, rates
 
 
 def tagline_law(taglines, outlets, p1, q, qd, smooth: bool, sharpness) -> TaglineForces:

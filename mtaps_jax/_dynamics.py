@@ -38,7 +38,7 @@ from typing import NamedTuple
 import jax.numpy as jnp
 
 from . import _vec as vec
-from ._control import operator_components, tagline_components
+from ._control import line_force, operator_components, tagline_targets, winch
 from ._kinematics import direction, frame_motion, hoist_outlet, ship_to_crane, tagline_outlets
 
 
@@ -72,6 +72,7 @@ class Evaluation(NamedTuple):
     tip: jnp.ndarray  # (3,) m, SBP's lower tip, crane frame
     ship: jnp.ndarray  # (3,) roll rad, pitch rad, heave m
     cable_tension: jnp.ndarray  # () N, hoist cable (positive: taut)
+    tension_rate: jnp.ndarray  # (4,) N/s, the winches' rates (zero without winch states)
 
 
 def _solve2(a00, a01, a10, a11, r0, r1):
@@ -80,8 +81,17 @@ def _solve2(a00, a01, a10, a11, r0, r1):
     return (a11 * r0 - a01 * r1) / det, (a00 * r1 - a10 * r0) / det
 
 
+WINCH_STATES = 4
+"""The state's entries beyond (q, q_dot) when the winches lag: each line's applied
+tension (F, N, S, K), N."""
+
+
 def evaluate(t, y, params, fx: Fixed) -> Evaluation:
     """Accelerations, forces and positions at time t and state y.
+
+    `y` is (q, q_dot), 8 entries, with an ideal winch; or (q, q_dot, T), 12 entries,
+    with the lines' applied tensions T as the winches' state (`Params.winch_lag`,
+    `_control.winch`).
 
     Works on scalar components throughout (`_vec`), so that the whole right-hand side
     is elementwise arithmetic that XLA fuses; the arrays of `Evaluation` are
@@ -125,9 +135,12 @@ def evaluate(t, y, params, fx: Fixed) -> Evaluation:
     # External forces: taglines on P1 (Eqs. 12, 24, 25), operators on the tip (Eq. 26).
     outlets = [vec.of(fx.outlets[i]) for i in range(4)]
     hands = [vec.of(fx.hands[j]) for j in range(2)]
-    t_cmd, t_app, _, f_lines = tagline_components(
-        params.taglines, outlets, p1, q, qd, params.smooth, params.sharpness
-    )
+    t_cmd, t_app, dirs = tagline_targets(params.taglines, outlets, p1, q, qd, params.smooth, params.sharpness)
+    if y.shape[0] == 8 + WINCH_STATES:
+        t_app, t_rate = winch(params.taglines, t_app, [y[8 + i] for i in range(4)], params.smooth)
+    else:
+        t_rate = [jnp.zeros_like(y[0])] * 4
+    f_lines = line_force(t_app, dirs)
     o_cmd, o_app, _, f_tip = operator_components(
         params.operators, hands, attach, qd, b.m2, params.g, params.smooth, params.sharpness
     )
@@ -180,14 +193,18 @@ def evaluate(t, y, params, fx: Fixed) -> Evaluation:
     pull = vec.total([f_lines, f_tip, vec.scale(b.m1, vec.sub(g1, a1)), vec.scale(b.m2, vec.sub(g2, a2))])
     return Evaluation(
         jnp.stack(qdd), jnp.stack(t_cmd), jnp.stack(t_app), jnp.stack(o_cmd), jnp.stack(o_app),
-        vec.array(p1), vec.array(tip), fm.ship, vec.dot(e1, pull),
+        vec.array(p1), vec.array(tip), fm.ship, vec.dot(e1, pull), jnp.stack(t_rate),
     )
 
 
 def vector_field(t, y, args):
-    """dy/dt = (q_dot, q_ddot): the pure ODE right-hand side f(t, y, (params, fixed))."""
+    """dy/dt = (q_dot, q_ddot), and the winches' rates when `y` carries their state
+    (`evaluate`): the pure ODE right-hand side f(t, y, (params, fixed))."""
     params, fx = args
-    return jnp.concatenate([y[4:], evaluate(t, y, params, fx).qdd])
+    ev = evaluate(t, y, params, fx)
+    if y.shape[0] == 8 + WINCH_STATES:
+        return jnp.concatenate([y[4:8], ev.qdd, ev.tension_rate])
+    return jnp.concatenate([y[4:], ev.qdd])
 
 
 def mass_matrix(q, params):

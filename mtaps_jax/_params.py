@@ -79,7 +79,14 @@ class Bodies(eqx.Module):
 
 
 class Taglines(eqx.Module):
-    """The four anti-sway taglines and the MTAPS tension law (Eqs. 12, 24, 25)."""
+    """The four anti-sway taglines, the MTAPS tension law (Eqs. 12, 24, 25) and the
+    winches that apply it.
+
+    The law's tension, clipped into the band, is the winch's target. An ideal winch
+    (`winch_tau = winch_rate = 0`, the presets) applies it at once; a real one
+    (`Params.winch_lag`) follows it as dT/dt = (target - T) / winch_tau, that rate
+    limited to +-winch_rate when `winch_rate > 0` (docs/model.md, section 3).
+    """
 
     enabled: Float[Array, ""]  # 1 attaches the taglines (controls mtaps, hmclm), 0 detaches them
     K: Float[Array, ""]  # N/rad, stiffness gain of Eq. 24
@@ -87,6 +94,8 @@ class Taglines(eqx.Module):
     pretension: Float[Array, "4"]  # N, F_is of Eq. 25, lines (F, N, S, K)
     threshold: Float[Array, "4"]  # N, delta_i of Eq. 25: band [F_s - delta, F_s + delta]
     feedforward: Float[Array, ""]  # 1 cancels the net pull of the lines at their minimum
+    winch_tau: Float[Array, ""]  # s, first-order lag from the law's tension to the line's (0: ideal winch)
+    winch_rate: Float[Array, ""]  # N/s, limit on the rate of each line's tension (0: unlimited)
 
     @property
     def band(self) -> tuple[Float[Array, "4"], Float[Array, "4"]]:
@@ -116,6 +125,10 @@ class Params(eqx.Module):
     (`smooth=False`) is for evaluation, the smooth one for gradients.
     `rigid_clamp` (static) replaces the ASPD-SBP joint by a rigid clamp
     (theta2 = theta1, psi2 = psi1): the infinitely stiff limit, without its fast mode.
+    `winch_lag` (static) gives the state the four lines' applied tensions, so that
+    the winches lag (`Taglines.winch_tau`, `winch_rate`); `set_param` sets it when
+    either is set (True when any is non-zero), and without it both must be 0, which
+    is the ideal winch exactly.
     """
 
     crane: CraneGeometry
@@ -127,6 +140,7 @@ class Params(eqx.Module):
     sharpness: Float[Array, ""]  # N, width of the smooth switches (used when smooth=True)
     smooth: bool = eqx.field(static=True, default=False)
     rigid_clamp: bool = eqx.field(static=True, default=False)
+    winch_lag: bool = eqx.field(static=True, default=False)
 
 
 def as_params(**groups) -> Params:
@@ -217,6 +231,11 @@ _SPECS = [
     ("K", "taglines.K", None, "N/rad", "nonneg", "MTAPS stiffness gain (Eq. 24)", _GAIN),
     ("B", "taglines.B", None, "N s/rad", "nonneg", "MTAPS damping gain (Eq. 24)", _GAIN),
     ("feedforward", "taglines.feedforward", None, "1", "flag", "cancel the lines' net static pull", ("abs", 0.0, 1.0)),
+    # A tagline winch's response: an ideal one (0) to a sluggish 2 s; rates to 1 MN/s.
+    ("winch_tau", "taglines.winch_tau", None, "s", "nonneg", "tagline winches' lag time constant (0: ideal)",
+     ("abs", 0.0, 2.0)),
+    ("winch_rate", "taglines.winch_rate", None, "N/s", "nonneg", "tagline winches' tension rate limit (0: unlimited)",
+     ("abs", 0.0, 1e6)),
 ] + [
     (f"F_s_{n}", "taglines.pretension", i, "N", "positive", f"pretension of line {n} (Eq. 25)", _MASS)
     for i, n in enumerate(LINE_NAMES)
@@ -372,7 +391,17 @@ def set_param(params: Params, name: str, value: float, *, edge_units: bool = Tru
     where = lambda p: _getpath(p, spec.path)  # noqa: E731
     leaf = where(params)
     new = jnp.full_like(leaf, v) if spec.index is None else leaf.at[..., spec.index].set(v)
-    return eqx.tree_at(where, params, new)
+    params = eqx.tree_at(where, params, new)
+    if name in WINCH_NAMES and _is_concrete(params.taglines):
+        tl = params.taglines
+        lag = bool(np.any(np.asarray(tl.winch_tau) > 0) or np.any(np.asarray(tl.winch_rate) > 0))
+        params = dataclasses.replace(params, winch_lag=lag)
+    return params
+
+
+WINCH_NAMES = ("winch_tau", "winch_rate")
+"""The winch's parameters: setting either (concretely) with `set_param` switches the
+static `Params.winch_lag` on when any is non-zero and off when both are 0."""
 
 
 def param_table(params: Params) -> dict[str, dict]:
@@ -452,6 +481,19 @@ def check_params(params: Params) -> Params:
                 f"exceeds F_s_{n} = {fs[..., i][k]:g} N, so its lower bound F_s - delta would be negative; "
                 f"use 0 <= delta_{n} <= F_s_{n}"
             )
+    tau, rate = np.asarray(tl.winch_tau), np.asarray(tl.winch_rate)
+    bad = (rate > 0) & ~(tau > 0)
+    if np.any(bad):
+        raise ParameterError(
+            f"parameter winch_rate > 0 needs winch_tau > 0{_where(bad, batch)}: a rate limit alone would switch "
+            "the tension at an infinite rate; give the winch's lag time constant winch_tau (s) too"
+        )
+    bad = ((tau > 0) | (rate > 0)) & (not params.winch_lag)
+    if np.any(bad):
+        raise ParameterError(
+            f"parameter winch_tau or winch_rate is non-zero{_where(bad, batch)} but the state carries no winch "
+            "(Params.winch_lag is False); set them with mtaps_jax.set_param (or --set), which switches it on"
+        )
     b = params.bodies
     bad = np.asarray(b.L2) > np.asarray(b.sbp_length)
     if np.any(bad):
@@ -496,6 +538,10 @@ def range_violation(params: Params):
     for spec in PARAMETERS.values():
         bad = bad | jnp.any(~_RANGES[spec.kind][1](_values(spec, params, jnp)))
     bad = bad | jnp.any(params.taglines.threshold > params.taglines.pretension)
+    tl = params.taglines
+    bad = bad | jnp.any((tl.winch_rate > 0) & ~(tl.winch_tau > 0))
+    if not params.winch_lag:
+        bad = bad | jnp.any((tl.winch_tau > 0) | (tl.winch_rate > 0))
     bad = bad | jnp.any(params.bodies.L2 > params.bodies.sbp_length)
     bad = bad | jnp.any(params.operators.attach_from_tip > params.bodies.sbp_length)
     return bad | jnp.any(line_sides_at_rest(params) <= 0)

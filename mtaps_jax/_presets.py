@@ -103,7 +103,7 @@ def preset(name: str = "prototype", sea="stewart-table2", control: str = "mtaps"
     dl = THRESHOLD_FRACTION * m2 * G
     taglines = dict(
         enabled=1.0, K=gains["K"], B=gains["B"], pretension=[fs] * 4, threshold=[dl] * 4,
-        feedforward=0.0,
+        feedforward=0.0, winch_tau=0.0, winch_rate=0.0,  # (assumed) an ideal winch, docs/presets.md
     )
     # Operators' hands: `reach` m from the SBP's tip at rest, on the sides where Eq. 26
     # damps (in-plane on +x2, out-of-plane on -y2), their lines rising 10 deg to the tip.

@@ -66,7 +66,7 @@ class Trajectory(eqx.Module):
     q: Float[Array, "n 4"]  # rad, (theta1, psi1, theta2, psi2)
     qd: Float[Array, "n 4"]  # rad/s
     tension_cmd: Float[Array, "n 4"]  # N, commanded line tensions (F, N, S, K), before clipping
-    tension: Float[Array, "n 4"]  # N, applied line tensions
+    tension: Float[Array, "n 4"]  # N, applied line tensions (the winches' output)
     operator_cmd: Float[Array, "n 2"]  # N, commanded operator pulls (in-plane, out-of-plane)
     operator: Float[Array, "n 2"]  # N, applied operator pulls
     aspd: Float[Array, "n 3"]  # m, ASPD (P1) position, crane frame
@@ -166,10 +166,11 @@ def _check_times(params, ts):
 
 
 def _rigid_field(t, z, args):
-    """The rigid clamp's vector field on its own state (theta, psi, their rates)."""
-    y = jnp.stack([z[0], z[1], z[0], z[1], z[2], z[3], z[2], z[3]])
+    """The rigid clamp's vector field on its own state (theta, psi, their rates, and
+    the winches' tensions when it carries them)."""
+    y = jnp.concatenate([jnp.stack([z[0], z[1], z[0], z[1], z[2], z[3], z[2], z[3]]), z[4:]])
     dy = vector_field(t, y, args)
-    return jnp.stack([dy[0], dy[1], dy[4], dy[5]])
+    return jnp.concatenate([jnp.stack([dy[0], dy[1], dy[4], dy[5]]), dy[8:]])
 
 
 def simulate(params, ts, y0=None, *, solver: SolverConfig = SolverConfig(), throw: bool = True) -> Trajectory:
@@ -225,6 +226,8 @@ def simulate(params, ts, y0=None, *, solver: SolverConfig = SolverConfig(), thro
         term, z0 = diffrax.ODETerm(_rigid_field), jnp.stack([y0[0], y0[1], y0[4], y0[5]])
     else:
         term, z0 = diffrax.ODETerm(vector_field), y0
+    if params.winch_lag:  # the winches start at the law's target: in equilibrium
+        z0 = jnp.concatenate([z0, evaluate(ts[0], y0, params, fx).tension])
     sol = diffrax.diffeqsolve(
         term,
         _SOLVERS[solver.solver](),
@@ -276,12 +279,12 @@ def _as_times(ts):
 def _trajectory(params, fx, ts, ys, num_steps) -> Trajectory:
     """The trajectory pytree from the solver's states on one grid."""
     if params.rigid_clamp:
-        ys = jnp.concatenate([ys[:, :2], ys[:, :2], ys[:, 2:], ys[:, 2:]], axis=1)
+        ys = jnp.concatenate([ys[:, :2], ys[:, :2], ys[:, 2:4], ys[:, 2:4], ys[:, 4:]], axis=1)
     ev = jax.vmap(lambda t, y: evaluate(t, y, params, fx))(ts, ys)
     return Trajectory(
         t=ts,
         q=ys[:, :4],
-        qd=ys[:, 4:],
+        qd=ys[:, 4:8],
         tension_cmd=ev.tension_cmd,
         tension=ev.tension,
         operator_cmd=ev.operator_cmd,
