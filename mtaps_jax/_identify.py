@@ -30,7 +30,7 @@ import numpy as np
 
 from ._estimate import FreeParameter, least_squares, uncertainty
 from ._quality import MAX_RMS_SIGMA, assess, channel_fit
-from ._params import LINE_NAMES, PARAMETERS, ParameterError, Params, check_params, set_param
+from ._params import WINCH_NAMES, LINE_NAMES, PARAMETERS, ParameterError, Params, check_params, set_param
 from ._records import SWING, UNITS, Record, read_record
 from ._simulate import SolverConfig, simulate
 from ._starts import SENSITIVITY as _SENSITIVITY
@@ -183,7 +183,8 @@ def _metadata_params(record: Record) -> tuple[Params, list[str]]:
             explicit_l2 = float(value)
     if explicit_l2 is not None:
         p = set_param(p, "L2", explicit_l2)
-    single_centre = set(PARAMETERS) - set(given) == set(SINGLE_CENTRE)
+    # a table from before the winch had parameters describes the ideal winch (their 0)
+    single_centre = set(PARAMETERS) - set(given) - set(WINCH_NAMES) == set(SINGLE_CENTRE)
     if single_centre:
         # A whole parameter table (every parameter but the axes, as `mtaps simulate --csv`
         # writes it) from before the model had roll and pitch axes of their own describes

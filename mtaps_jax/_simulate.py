@@ -45,6 +45,7 @@ class SolverConfig(eqx.Module):
     max_steps: int = eqx.field(static=True, default=100_000)
     adjoint: str = eqx.field(static=True, default="recursive")
     checkpoints: int | None = eqx.field(static=True, default=None)
+    stop_deg: float | None = eqx.field(static=True, default=None)
 
     def __check_init__(self):
         if self.solver not in _SOLVERS:
@@ -53,6 +54,8 @@ class SolverConfig(eqx.Module):
             raise ParameterError(f"unknown adjoint {self.adjoint!r}; choose from {sorted(_ADJOINTS)}")
         if not self.max_steps >= 1:
             raise ParameterError(f"max_steps must be >= 1, got {self.max_steps}")
+        if self.stop_deg is not None and not (0 < self.stop_deg < 180):
+            raise ParameterError(f"stop_deg must lie in (0, 180) deg or be None, got {self.stop_deg}")
         if isinstance(self.rtol, jax.core.Tracer) or isinstance(self.atol, jax.core.Tracer):
             return  # traced tolerances, checked when they were built
         if not (np.all(np.asarray(self.rtol) > 0) and np.all(np.asarray(self.atol) > 0)):
@@ -228,6 +231,11 @@ def simulate(params, ts, y0=None, *, solver: SolverConfig = SolverConfig(), thro
         term, z0 = diffrax.ODETerm(vector_field), y0
     if params.winch_lag:  # the winches start at the law's target: in equilibrium
         z0 = jnp.concatenate([z0, evaluate(ts[0], y0, params, fx).tension])
+    event = None
+    if solver.stop_deg is not None:
+        n_angles = 2 if params.rigid_clamp else 4
+        limit = math.radians(solver.stop_deg)
+        event = diffrax.Event(lambda t, z, args, **kw: jnp.max(jnp.abs(z[:n_angles])) > limit)
     sol = diffrax.diffeqsolve(
         term,
         _SOLVERS[solver.solver](),
@@ -240,13 +248,17 @@ def simulate(params, ts, y0=None, *, solver: SolverConfig = SolverConfig(), thro
         stepsize_controller=diffrax.PIDController(rtol=solver.rtol, atol=solver.atol),
         max_steps=solver.max_steps,
         adjoint=_ADJOINTS[solver.adjoint](solver.checkpoints),
+        event=event,
         throw=False,
     )
+    ok = sol.result == diffrax.RESULTS.successful
+    if event is not None:  # stopped: the samples after the stop are inf (diffrax's fill)
+        ok = ok | (sol.result == diffrax.RESULTS.event_occurred)
     if throw:
-        ys = eqx.error_if(sol.ys, sol.result != diffrax.RESULTS.successful, _FAILED)
+        ys = eqx.error_if(sol.ys, ~ok, _FAILED)
         ys = eqx.error_if(ys, ~jnp.all(jnp.isfinite(ys)), _NONFINITE)
     else:
-        ys = jnp.where(sol.result == diffrax.RESULTS.successful, sol.ys, jnp.nan)
+        ys = jnp.where(ok, sol.ys, jnp.nan)
     return _trajectory(params, fx, ts, ys, sol.stats["num_steps"])
 
 

@@ -1,4 +1,4 @@
-"""The `mtaps` command line: simulate, batch-eval, identify, params, safety, sea.
+"""The `mtaps` command line: simulate, batch-eval, identify, tune, params, safety, sea.
 
 One module per command behind one entry point (`main`), sharing `_common`.
 
@@ -16,10 +16,10 @@ import os
 import sys
 
 from .._params import ParameterError
-from . import batch_eval, identify, params, safety, sea, simulate
+from . import batch_eval, identify, params, safety, sea, simulate, tune
 from ._common import EXIT_BAD_INPUT, EXIT_SOLVE_FAILED, EXIT_UNTRUSTED, failure_advice  # noqa: F401 (re-exported)
 
-COMMANDS = (simulate, batch_eval, params, identify, safety, sea)
+COMMANDS = (simulate, batch_eval, params, identify, tune, safety, sea)
 """Each command's module: `add_parser(subparsers)` declares its options, `run(args)`
 returns its exit status."""
 

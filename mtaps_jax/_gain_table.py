@@ -1,0 +1,422 @@
+"""A tune's rows and its gain table: each row searched (`_tuning.Tuner`), verified and
+recorded; the table as CSV, Markdown and JSON; a checkpoint after every step.
+
+Rows run in a fixed order, (m2, sea, then kind: mtaps, hmclm-operators, hmclm), since
+an `hmclm-operators` row tunes the operators on top of its MTAPS row's K and B, and
+the jointly tuned `hmclm` row starts from both as well as from its own screen. The
+checkpoint (`Checkpoint`) holds every finished row and the current row's screen and
+refinement states, so that a resumed tune finishes with the table an uninterrupted
+one gives (the same seed, the same arithmetic).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+
+from . import _metrics
+from ._params import ParameterError, set_param
+from ._simulate import simulate
+from ._tuning import (CONSTRAINTS, GAIN_NAMES, ROW_KINDS, Problem, RefineState, Tuner, judge, nominal, steady_start,
+                      verify)
+
+SCHEMA_VERSION = 1
+WINCH_SWEEP_S = (0.0, 0.1, 0.2, 0.3, 0.4, 0.5)
+"""Full-scale winch lags (s; Froude-scaled for the prototype) at which each row's
+nominal figures are recomputed with the row's gains: the reduction's sensitivity."""
+
+
+def row_plan(seas, controls, masses):
+    """The rows, in the order they run: (m2, sea, kind) for each mass, sea and the
+    controls' row kinds (mtaps: one row; hmclm: the operators on the MTAPS row, whose
+    row then runs as well, and all four gains together)."""
+    for c in controls:
+        if c not in ("mtaps", "hmclm"):
+            raise ParameterError(f"control {c!r}: a tune tunes mtaps or hmclm (none has no gains)")
+    kinds = ["mtaps"] if "mtaps" in controls or "hmclm" in controls else []
+    if "hmclm" in controls:
+        kinds += ["hmclm-operators", "hmclm"]
+    return [(m2, sea, kind) for m2 in masses for sea in seas for kind in kinds]
+
+
+def config_digest(doc: dict) -> str:
+    return hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()[:16]
+
+
+class Checkpoint:
+    """A tune's state in `folder/state.json`, written atomically after each step."""
+
+    def __init__(self, folder: Path | None, digest: str):
+        self.folder, self.digest = folder, digest
+        self.state = {"digest": digest, "rows": [], "current": None}
+
+    def load(self) -> bool:
+        path = self.folder / "state.json"
+        if not path.exists():
+            return False
+        doc = json.loads(path.read_text())
+        if doc.get("digest") != self.digest:
+            raise ParameterError(
+                f"--resume: the checkpoint in {self.folder} is for another configuration (digest {doc.get('digest')}, "
+                f"this one {self.digest}); rerun with the same options or without --resume")
+        self.state = doc
+        return True
+
+    def save(self):
+        if self.folder is None:
+            return
+        from ._io import atomic_write
+
+        self.folder.mkdir(exist_ok=True)
+        atomic_write(self.folder / "state.json", json.dumps(self.state) + "\n", force=True)
+
+
+def _finite(x):
+    x = float(x)
+    return x if math.isfinite(x) else None
+
+
+def nominal_figures(problem: Problem, sea: str, control: str, gains: dict, m2, *, tau: float | None = None) -> dict:
+    """The row's figures at the nominal parameters, as `mtaps simulate` computes them
+    (its metrics' grid over `problem.check_duration`): the positioning run from rest
+    against the uncontrolled run, and the transient from the initial sway against the
+    run from rest. `tau` overrides the winch's lag (0: the ideal winch)."""
+    from ._presets import initial_sway_deg, with_control
+
+    p = nominal(problem, sea, control, gains, m2)
+    if tau is not None:
+        if tau == 0:
+            p = set_param(set_param(p, "winch_rate", 0.0), "winch_tau", 0.0)
+        else:
+            p = set_param(p, "winch_tau", tau)
+    rate, _ = _metrics.metric_rate(p)
+    ts = _metrics.metric_times(problem.check_duration, rate)
+    a = problem.initial_sway_deg
+    sway = initial_sway_deg(theta1=a, theta2=a)
+    pos = simulate(p, ts)
+    tra = simulate(p, ts, sway)
+    none = simulate(with_control(p, "none"), ts)
+    amp = np.asarray(_metrics.amplitude_deg(pos.q, pos.qd, pos.t))
+    amp_none = np.asarray(_metrics.amplitude_deg(none.q, none.qd, none.t))
+    red = 100.0 * (1.0 - amp / amp_none)
+    settle = float(_metrics.transient_settling_time(ts, tra.q, pos.q))
+    lo, hi = (np.asarray(x) for x in p.taglines.band)
+    upper = hi - problem.limits.headroom * (hi - lo)
+    static = float(_metrics.static_cable_tension(p))
+    steady = steady_start(len(ts))
+    cmd = np.asarray(pos.tension_cmd)[steady:].max(0)
+    out = {
+        **{f"amplitude_{n}_deg": float(v) for n, v in zip(_metrics.ANGLES, amp)},
+        **{f"reduction_{n}_pct": float(v) for n, v in zip(_metrics.ANGLES, red)},
+        "reduction_mean_pct": float(red.mean()),
+        "transient_settling_s": _finite(settle),
+        "sbp_area_m2": _metrics.projected_area(pos)["sbp"],
+        "sbp_area_none_m2": _metrics.projected_area(none)["sbp"],
+        **{f"peak_tension_{n}_N": float(v) for n, v in zip("FNSK", np.asarray(pos.tension).max(0))},
+        **{f"headroom_{n}_N": float(v) for n, v in zip("FNSK", upper - cmd)},
+        "peak_operator_N": float(np.asarray(pos.operator).max()) if control == "hmclm" else None,
+        "operator_margin_N": (float(p.operators.safe_force) - float(np.asarray(pos.operator_cmd)[steady:].max())
+                              if control == "hmclm" else None),
+        "min_cable_ratio": float(min(np.asarray(pos.cable_tension).min(), np.asarray(tra.cable_tension).min()) / static),
+        "saturation_tension_pct": float(_metrics.saturation_pct(pos, p)[0]),
+        "transient_band_pct": float(_metrics.saturation_pct(tra, p)[0]),
+        "transient_operator_pct": float(_metrics.saturation_pct(tra, p)[1]),
+    }
+    return out
+
+
+def worst(m: dict) -> dict:
+    """The verification batch's worst member of each figure (host arrays), over the
+    members that did not diverge (`judge` counts those); None when all did."""
+    ok = ~np.asarray(m["diverged"])
+
+    def pick(key, fn, axis=None):
+        a = np.asarray(m[key])[ok]
+        return _finite(fn(a if axis is None else a[:, axis])) if a.size else None
+
+    return {
+        "worst_reduction_mean_pct": pick("reduction_mean_pct", np.min),
+        **{f"worst_reduction_{n}_pct": pick("reduction_pct", np.min, k) for k, n in enumerate(_metrics.ANGLES)},
+        "worst_transient_settling_s": pick("transient_settling_s", np.max),
+        "worst_area_ratio": pick("area_ratio", np.max),
+        "worst_headroom_N": pick("tension_margin_N", np.min),
+        "worst_operator_margin_N": pick("operator_margin_N", np.min),
+        "worst_min_cable_ratio": pick("min_cable_ratio", np.min),
+        "worst_transient_band_pct": pick("transient_band_pct", np.max),
+        "worst_transient_operator_pct": pick("transient_operator_pct", np.max),
+        "median_reduction_mean_pct": pick("reduction_mean_pct", np.median),
+        "diverged_members": int(np.count_nonzero(~ok)),
+    }
+
+
+def tune_rows(problem: Problem, seas, controls, masses=(), *, checkpoint: Checkpoint | None = None,
+              report=None, targets: dict | None = None):
+    """Tune every row (`row_plan`) and return their records, resuming from
+    `checkpoint`'s state when it holds one. `report(text)` gets progress lines."""
+    report = report or (lambda text: None)
+    checkpoint = checkpoint or Checkpoint(None, "")
+    from ._presets import preset as make_preset
+
+    m2_default = float(make_preset(problem.preset).bodies.m2)
+    plan = row_plan(seas, controls, [float(m) for m in masses] or [m2_default])
+    done = {(r["m2"], r["sea"], r["kind"]): r for r in checkpoint.state["rows"]}
+    t_start = time.perf_counter()
+    for index, (m2, sea, kind) in enumerate(plan):
+        key = (m2, sea, kind)
+        if key in done:
+            continue
+        fixed = {}
+        mt = done.get((m2, sea, "mtaps"))
+        op = done.get((m2, sea, "hmclm-operators"))
+        if kind == "hmclm-operators":
+            fixed = {"K": mt["K"], "B": mt["B"]}
+        record = _tune_row(problem, sea, kind, fixed, m2, index, len(plan), checkpoint, report, mt, op, t_start,
+                           targets or {})
+        done[key] = record
+        checkpoint.state["rows"].append(record)
+        checkpoint.state["current"] = None
+        checkpoint.save()
+    return [done[k] for k in plan]
+
+
+def _tune_row(problem, sea, kind, fixed, m2, index, total, checkpoint, report, mt, op, t_start, targets):
+    control, names = ROW_KINDS[kind]
+    label = f"row {index + 1}/{total} ({sea}, {kind}, m2 {m2:g} kg)"
+    stages = {}
+    t0 = time.perf_counter()
+    tuner = Tuner(problem, sea, kind, fixed, m2)
+    cur = checkpoint.state.get("current")
+    if not (cur and cur["key"] == [m2, sea, kind]):
+        cur = {"key": [m2, sea, kind], "screen": None, "starts": [], "stages": {}}
+        checkpoint.state["current"] = cur
+    extra = []
+    if kind == "hmclm" and mt and op:
+        extra = [tuner.x_of({"K": mt["K"], "B": mt["B"], "Ki": op["Ki"], "Ko": op["Ko"]})]
+    if cur["screen"] is None:
+        report(f"{label}: screening {problem.search.screen} gain sets on {problem.search.screen_members} members")
+        xs, values, sc = tuner.screen(extra)
+        order = [int(i) for i in np.argsort(sc, kind="stable")]
+        cur["screen"] = {"x": xs.tolist(), "values": values.tolist(), "score": [_finite(v) for v in sc],
+                         "order": order}
+        cur["stages"]["screen_s"] = time.perf_counter() - t0
+        checkpoint.save()
+    screen = cur["screen"]
+    stages["screen_s"] = cur["stages"].get("screen_s", 0.0)
+    xs = np.asarray(screen["x"])
+    picks = list(screen["order"][: problem.search.starts])
+    if extra:  # the MTAPS row with its operators is always a start of the joint row
+        picks = [1] + [i for i in picks if i != 1][: problem.search.starts - 1]
+    import optax
+    import jax.numpy as jnp
+
+    template = optax.adam(problem.search.learning_rate).init(jnp.zeros(len(names)))
+    t1 = time.perf_counter()
+    states = []
+    for k, i in enumerate(picks):
+        saved = cur["starts"][k] if k < len(cur["starts"]) else None
+        state = RefineState.from_json(saved, template) if saved else None
+
+        def on_step(st, k=k):
+            doc = st.to_json()
+            if k < len(cur["starts"]):
+                cur["starts"][k] = doc
+            else:
+                cur["starts"].append(doc)
+            checkpoint.save()
+            h = st.history[-1]
+            elapsed = time.perf_counter() - t_start
+            report(f"{label}: refine start {k + 1}/{len(picks)} iteration {st.it}/{problem.search.iterations} "
+                   f"objective {h['objective']:.5g} violation {h['violation']:.3g} ({elapsed:.0f} s elapsed)")
+
+        states.append(tuner.refine(xs[i], state, on_step))
+    stages["refine_s"] = cur["stages"].get("refine_s", 0.0) + time.perf_counter() - t1
+    cur["stages"]["refine_s"] = stages["refine_s"]
+    # Candidates: each start's best smooth-feasible iterate, its last, and the screen's best.
+    cands = [xs[screen["order"][0]]] + [np.asarray(st.x) for st in states]
+    cands += [np.asarray(st.best["x"]) for st in states if st.best]
+    t2 = time.perf_counter()
+    values = tuner.robust(np.stack(cands))
+    feasible = np.all(values[:, 1:] <= 0, axis=1) & np.isfinite(values[:, 0])
+    if np.any(feasible):
+        pick = int(np.flatnonzero(feasible)[np.argmin(values[feasible, 0])])
+    else:
+        pick = int(np.argmin(np.maximum(values[:, 1:], 0).max(1)))
+    x = cands[pick]
+    gains = tuner.gains_of(x)
+    report(f"{label}: verifying {gains_text(gains)} on {problem.verify_members} new members")
+    m = verify(problem, sea, control, gains, m2)
+    m_ideal = verify(problem, sea, control, gains, m2, ideal=True)
+    stages["verify_s"] = time.perf_counter() - t2
+    t3 = time.perf_counter()
+    nom = nominal_figures(problem, sea, control, gains, m2)
+    ideal = nominal_figures(problem, sea, control, gains, m2, tau=0.0)
+    sweep = []
+    for tau in WINCH_SWEEP_S:
+        f = nominal_figures(problem, sea, control, gains, m2, tau=tau * problem.time_scale)
+        sweep.append({"winch_tau_s": tau * problem.time_scale, "reduction_mean_pct": f["reduction_mean_pct"],
+                      "transient_settling_s": f["transient_settling_s"]})
+    stages["nominal_s"] = time.perf_counter() - t3
+    violations = judge(m)
+    w = worst(m)
+    wi = worst(m_ideal)
+    base = nominal(problem, sea, control, gains, m2)
+    record = {
+        "preset": problem.preset, "control": control, "kind": kind, "sea": sea, "m2": m2,
+        "sbp_length": float(base.bodies.sbp_length),
+        **{g: gains.get(g) for g in GAIN_NAMES},
+        "winch_tau_s": float(base.taglines.winch_tau), "winch_rate_N_per_s": float(base.taglines.winch_rate),
+        **nom, **w,
+        "ideal_reduction_mean_pct": ideal["reduction_mean_pct"],
+        "ideal_transient_settling_s": ideal["transient_settling_s"],
+        "ideal_worst_reduction_mean_pct": wi["worst_reduction_mean_pct"],
+        "ideal_worst_transient_settling_s": wi["worst_transient_settling_s"],
+        "violations": violations,
+        "violated": ",".join(f"{c} in {n} of {problem.verify_members}" for c, n in violations.items() if n),
+        "targets_missed": missed_targets(sea, nom, w, targets),
+        "robust_objective": float(values[pick, 0]),
+        "robust_constraints": dict(zip(CONSTRAINTS, map(float, values[pick, 1:]))),
+        "screen_best": tuner.gains_of(xs[screen["order"][0]]),
+        "winch_sweep": sweep,
+        "history": [st.history for st in states],
+        "stages_s": stages,
+    }
+    if kind == "hmclm-operators" and mt:
+        record["operators_add_pct"] = {n: nom[f"reduction_{n}_pct"] - mt[f"reduction_{n}_pct"]
+                                       for n in (*_metrics.ANGLES, "mean")}
+    report(f"{label}: done in {sum(stages.values()):.0f} s: reduction {_f(nom['reduction_mean_pct'])} % nominal, "
+           f"{_f(w['worst_reduction_mean_pct'])} % worst; settling {_f(w['worst_transient_settling_s'], 2)} s worst; "
+           f"{record['violated'] or 'every constraint met'}")
+    return record
+
+
+def missed_targets(sea: str, nom: dict, w: dict, targets: dict) -> str:
+    """The targets (`targets`: nominal_reduction_pct per sea, worst_reduction_pct,
+    settling_s) a row misses, in words ('' when none)."""
+    out = []
+    want = targets.get("nominal_reduction_pct", {}).get(sea)
+    if want is not None and nom["reduction_mean_pct"] < want:
+        out.append(f"nominal reduction {nom['reduction_mean_pct']:.1f} < {want:g} %")
+    want = targets.get("worst_reduction_pct")
+    if want is not None and (w["worst_reduction_mean_pct"] is None or w["worst_reduction_mean_pct"] < want):
+        out.append(f"worst reduction {w['worst_reduction_mean_pct']:.1f} < {want:g} %")
+    want = targets.get("settling_s")
+    s = w["worst_transient_settling_s"]
+    if want is not None and (s is None or s > want):
+        out.append(f"worst settling {'not settled' if s is None else f'{s:.2f} s'} > {want:g} s")
+    return "; ".join(out)
+
+
+def gains_text(gains: dict) -> str:
+    return ", ".join(f"{g} {v:.4g}" for g, v in gains.items() if v is not None)
+
+
+# --- the table's files ---
+
+TABLE_COLUMNS = (
+    "preset", "control", "kind", "sea", "m2", "sbp_length", "K", "B", "Ki", "Ko", "winch_tau_s", "winch_rate_N_per_s",
+    *[f"amplitude_{n}_deg" for n in _metrics.ANGLES], *[f"reduction_{n}_pct" for n in _metrics.ANGLES],
+    "reduction_mean_pct", "transient_settling_s", "sbp_area_m2", "sbp_area_none_m2",
+    *[f"peak_tension_{n}_N" for n in "FNSK"], *[f"headroom_{n}_N" for n in "FNSK"],
+    "peak_operator_N", "operator_margin_N", "min_cable_ratio", "saturation_tension_pct", "transient_band_pct",
+    "transient_operator_pct",
+    "worst_reduction_mean_pct", *[f"worst_reduction_{n}_pct" for n in _metrics.ANGLES], "median_reduction_mean_pct",
+    "worst_transient_settling_s", "worst_area_ratio", "worst_headroom_N", "worst_operator_margin_N",
+    "worst_min_cable_ratio", "worst_transient_band_pct", "worst_transient_operator_pct",
+    "ideal_reduction_mean_pct", "ideal_transient_settling_s", "ideal_worst_reduction_mean_pct",
+    "ideal_worst_transient_settling_s", "violated", "targets_missed",
+)
+
+
+def table_csv(records) -> str:
+    import csv
+    import io
+
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=TABLE_COLUMNS, extrasaction="ignore")
+    w.writeheader()
+    for r in records:
+        w.writerow({k: ("" if r.get(k) is None else r.get(k)) for k in TABLE_COLUMNS})
+    return buf.getvalue()
+
+
+def _g(x):
+    return "-" if x is None else f"{x:.3g}"
+
+
+def _f(x, digits=1):
+    return "-" if x is None else f"{x:.{digits}f}"
+
+
+def table_markdown(records, doc: dict) -> str:
+    """The table for people: the gains, the nominal and worst reductions, settling,
+    headroom and margins, the ideal winch beside, and what a row violates or misses."""
+    lines = [
+        f"# Gain table: {doc['preset']}",
+        "",
+        f"Winch lag {doc['winch_tau_s']:g} s, rate limit {doc['winch_rate_N_per_s']:.4g} N/s; robust batch "
+        f"{doc['members']} members, verification {doc['verify_members']} new members of {doc['verify_duration_s']:g} s; "
+        f"risk {doc['risk']}; seed {doc['seed']}. Reductions of the amplitude (half of max - min over the last third) "
+        "against the uncontrolled run; settling of the initial sway to within 0.5 deg of the run from rest.",
+        "",
+        "| sea | control | row | m2 kg | K N/rad | B N s/rad | Ki s/rad | Ko s/rad | reduction % nominal "
+        "(theta1, psi1, theta2, psi2) | mean | worst | settling s nominal / worst | line headroom N worst | "
+        "operator margin N worst | ideal winch: mean, worst % | status |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in records:
+        red = ", ".join(_f(r[f"reduction_{n}_pct"]) for n in _metrics.ANGLES)
+        status = "; ".join(x for x in ("VIOLATED: " + r["violated"] if r["violated"] else "",
+                                       "misses: " + r["targets_missed"] if r["targets_missed"] else "") if x) or "ok"
+        lines.append(
+            f"| {r['sea']} | {r['control']} | {r['kind']} | {r['m2']:g} | {r['K']:.4g} | {r['B']:.4g} | "
+            f"{_g(r['Ki'])} | {_g(r['Ko'])} | "
+            f"{red} | {_f(r['reduction_mean_pct'])} | {_f(r['worst_reduction_mean_pct'])} | "
+            f"{_f(r['transient_settling_s'], 2)} / {_f(r['worst_transient_settling_s'], 2)} | "
+            f"{_f(r['worst_headroom_N'], 0)} | {_f(r['worst_operator_margin_N'], 0)} | "
+            f"{_f(r['ideal_reduction_mean_pct'])}, {_f(r['ideal_worst_reduction_mean_pct'])} | {status} |"
+        )
+    lines += ["", "Each row's wall time (s): screen, refine, verify, nominal figures:", ""]
+    for r in records:
+        st = r["stages_s"]
+        lines.append(f"- {r['sea']} {r['kind']}: {st['screen_s']:.0f}, {st['refine_s']:.0f}, {st['verify_s']:.0f}, "
+                     f"{st['nominal_s']:.0f}")
+    lines += ["", "Winch sensitivity (nominal mean reduction % and settling s, at each lag, the row's gains):", ""]
+    taus = [s["winch_tau_s"] for s in records[0]["winch_sweep"]] if records else []
+    lines.append("| sea | row | " + " | ".join(f"tau {t:g} s" for t in taus) + " |")
+    lines.append("|---|---|" + "---|" * len(taus))
+    for r in records:
+        cells = " | ".join(f"{_f(s['reduction_mean_pct'])} %, {_f(s['transient_settling_s'], 2)} s"
+                           for s in r["winch_sweep"])
+        lines.append(f"| {r['sea']} | {r['kind']} | {cells} |")
+    return "\n".join(lines) + "\n"
+
+
+def convergence_png(records) -> bytes:
+    """Objective and constraint violation against iteration, one panel pair per row."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from ._plot import _png
+
+    n = max(1, len(records))
+    fig, axes = plt.subplots(2, n, figsize=(3.2 * n, 5.0), squeeze=False, sharex="col")
+    for j, r in enumerate(records):
+        for k, hist in enumerate(r["history"]):
+            it = [h["iteration"] for h in hist]
+            axes[0, j].plot(it, [h["objective"] for h in hist], label=f"start {k + 1}")
+            axes[1, j].plot(it, [max(h["violation"], 1e-6) for h in hist])
+        axes[0, j].set_title(f"{r['sea']} {r['kind']}", fontsize=9)
+        axes[1, j].set_yscale("log")
+        axes[1, j].set_xlabel("iteration")
+    axes[0, 0].set_ylabel("objective (smooth law)")
+    axes[1, 0].set_ylabel("constraint violation")
+    axes[0, 0].legend(fontsize=7)
+    fig.tight_layout()
+    return _png(fig)

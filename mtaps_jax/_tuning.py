@@ -1,0 +1,641 @@
+"""Gain tuning: the problem (robust batch, objective, constraints) and its search.
+
+A row of a gain table tunes a few of the gains K, B (MTAPS, Eq. 24) and K_i, K_o
+(HMCLM, Eq. 26) for one preset, sea and control, with real winches
+(`Taglines.winch_tau`, `winch_rate`), so that one gain set serves both phases of a
+lift: positioning (the sea from rest) and the recovery from an initial sway (the
+paper's 10 deg). docs/tuning.md states every choice; in short:
+
+- **Members.** A robust batch of `phases x draws` members: seeded phase offsets of
+  the sea's components times a Latin hypercube of parameter draws (default +-20 % on
+  the masses, L1, the dampings and the joint), each in both scenarios.
+- **Objective** (smooth law, per member, then their mean or CVaR): the weighted sum
+  of the angles' mean square over the last third against the uncontrolled run's, a
+  time-weighted mean square of the transient's distance to the run from rest, the
+  SBP tip's path ellipse (sqrt det of its covariance) against the uncontrolled one,
+  and the effort: the lines' mean raise above their minimum (share of the band) and
+  the operators' mean pull (share of the safe force).
+- **Constraints** on the commanded values, each the smooth maximum (log-sum-exp of
+  width `SMOOTH_MAX_WIDTH`, above the true maximum) over members and time: in the
+  positioning scenarios no line's command above its band less a headroom, no
+  operator's command above the safe force; in both, the hoist cable never slack.
+  An augmented Lagrangian carries them.
+- **Search.** A Latin-hypercube screen of gain sets on the exact law (one compiled
+  call), the best few refined by Adam (optax) on the augmented Lagrangian through
+  forward-mode derivatives (`value_and_jacfwd`), the best feasible kept; then
+  verified with the exact law on members the optimiser never saw.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import _metrics
+from ._grad import value_and_jacfwd
+from ._params import PARAMETERS, ParameterError, Params, check_params, set_param
+from ._presets import PAPER_INITIAL_SWAY, initial_sway_deg, preset, with_control, with_payload_mass
+from ._ship import ShipMotion
+from ._simulate import SolverConfig, simulate
+
+GAIN_NAMES = ("K", "B", "Ki", "Ko")
+ROW_KINDS = {
+    "mtaps": ("mtaps", ("K", "B")),
+    "hmclm-operators": ("hmclm", ("Ki", "Ko")),
+    "hmclm": ("hmclm", ("K", "B", "Ki", "Ko")),
+}
+"""Each kind of row: the control it runs and the gains it tunes. `hmclm-operators`
+tunes K_i, K_o on top of its sea's MTAPS row (what the operators add); `hmclm`
+tunes all four together."""
+
+SPREAD_NAMES = ("m1", "m2", "L1", "cable_damping", "joint_damping", "joint_stiffness")
+"""The parameters the robust batch draws by default (docs/tuning.md, "Members")."""
+
+SMOOTH_MAX_WIDTH = 2e-3
+"""Width of the constraints' log-sum-exp (in their normalised units: shares of a band's
+width, of the safe force, of the static cable tension). It lies above the true maximum
+by at most this times log(samples), and by far less where few samples are near it:
+conservative."""
+FEASIBLE_TOL = 0.0
+"""A constraint's smooth measure at or below this is met (no slack is granted)."""
+SCREEN_PENALTY = 100.0
+"""Per unit of a constraint's excess, added to the screen's score: any infeasible gain
+set ranks below every feasible one of the objective's usual range (0 to about 3)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Weights:
+    """The objective's weights (docs/tuning.md, "Objective")."""
+
+    sway: float = 1.0
+    settle: float = 1.0
+    area: float = 0.25
+    effort: float = 0.05
+    angles: tuple[float, float, float, float] = (1.0, 1.0, 1.0, 1.0)  # theta1, psi1, theta2, psi2
+
+
+@dataclasses.dataclass(frozen=True)
+class Limits:
+    headroom: float = 0.05  # share of a line's band width kept free below its upper bound
+    safe_force: float | None = None  # N; None: the preset's (Table 1, 239 N)
+    slack_fraction: float = _metrics.SLACK_FRACTION
+
+
+@dataclasses.dataclass(frozen=True)
+class Search:
+    screen: int = 256  # gain sets of the Latin-hypercube screen
+    screen_members: int = 4  # robust members each screened set runs (both scenarios)
+    span: tuple[float, float] = (0.1, 30.0)  # the screen spans these times the preset's gains
+    starts: int = 2  # best screened sets refined
+    iterations: int = 30  # Adam steps per start
+    rounds: int = 3  # augmented-Lagrangian multiplier updates, evenly spread over the iterations
+    learning_rate: float = 0.08  # Adam's, in log-gain space
+    penalty: float = 10.0  # the augmented Lagrangian's initial rho
+    penalty_growth: float = 4.0  # rho's growth at each round while a constraint is violated
+
+
+@dataclasses.dataclass(frozen=True)
+class Problem:
+    """Everything a tune of one preset needs but its rows (validated on construction)."""
+
+    preset: str = "full-scale"
+    duration: float | None = None  # s of each tuning run; None: 60 s full scale, Froude-scaled
+    verify_duration: float | None = None  # s of each verification run; None: twice `duration`
+    rate: float | None = None  # Hz of the tuning measures' grid; None: 20 Hz full scale, Froude-scaled
+    initial_sway_deg: float = PAPER_INITIAL_SWAY["theta2"]  # theta1 = theta2 of the transient scenario
+    winch_tau: float | None = None  # s; None: 0.2 s full scale, Froude-scaled
+    winch_rate: float | None = None  # N/s; None: the band's width in 2.5 winch_tau
+    phases: int = 16
+    draws: int = 4
+    verify_members: int = 256
+    spread: tuple[tuple[str, float], ...] = tuple((n, 0.2) for n in SPREAD_NAMES)
+    risk: str = "mean"  # or "cvar:ALPHA"
+    seed: int = 0
+    weights: Weights = Weights()
+    limits: Limits = Limits()
+    search: Search = Search()
+
+    def __post_init__(self):
+        from ._presets import PRESETS
+
+        if self.preset not in PRESETS:
+            raise ParameterError(f"preset: unknown preset {self.preset!r}; choose from {sorted(PRESETS)}")
+        for name in ("duration", "verify_duration", "rate", "winch_tau", "winch_rate"):
+            v = getattr(self, name)
+            if v is not None and not (math.isfinite(v) and v > (0 if name != "winch_rate" else -1e-300)):
+                raise ParameterError(f"{name} = {v} must be finite and > 0{' (or 0: unlimited)' if name == 'winch_rate' else ''}")
+        if not (math.isfinite(self.initial_sway_deg) and 0 < self.initial_sway_deg <= 30):
+            raise ParameterError(f"initial_sway_deg = {self.initial_sway_deg} must lie in (0, 30] deg")
+        for name in ("phases", "draws", "verify_members"):
+            if not (isinstance(getattr(self, name), int) and getattr(self, name) >= 1):
+                raise ParameterError(f"{name} = {getattr(self, name)!r} must be an integer >= 1")
+        for name, s in self.spread:
+            if name not in PARAMETERS:
+                raise ParameterError(f"spread: unknown parameter {name!r}; known: {', '.join(PARAMETERS)}")
+            if not (math.isfinite(s) and 0 < s < 1):
+                raise ParameterError(f"spread of {name} = {s} must lie in (0, 1) (a relative half-width; 0.2 is +-20 %)")
+        risk_alpha(self.risk)
+        w = self.weights
+        for name in ("sway", "settle", "area", "effort"):
+            v = getattr(w, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise ParameterError(f"weights.{name} = {v} must be finite and >= 0")
+        if len(w.angles) != 4 or not all(math.isfinite(a) and a >= 0 for a in w.angles) or sum(w.angles) <= 0:
+            raise ParameterError(f"weights.angles = {list(w.angles)} must be four finite weights >= 0, not all 0")
+        lim = self.limits
+        if not (math.isfinite(lim.headroom) and 0 <= lim.headroom < 0.5):
+            raise ParameterError(f"limits.headroom = {lim.headroom} must lie in [0, 0.5) (a share of the band's width)")
+        if lim.safe_force is not None and not (math.isfinite(lim.safe_force) and lim.safe_force > 0):
+            raise ParameterError(f"limits.safe_force = {lim.safe_force} N must be finite and > 0")
+        if not (math.isfinite(lim.slack_fraction) and 0 < lim.slack_fraction < 1):
+            raise ParameterError(f"limits.slack_fraction = {lim.slack_fraction} must lie in (0, 1)")
+        s = self.search
+        lo, hi = s.span
+        if not (math.isfinite(lo) and math.isfinite(hi) and 0 < lo < hi):
+            raise ParameterError(f"search.span = [{lo}, {hi}] must be an increasing pair of positive factors")
+        for name in ("screen", "screen_members", "starts", "iterations", "rounds"):
+            if not (isinstance(getattr(s, name), int) and getattr(s, name) >= 1):
+                raise ParameterError(f"search.{name} = {getattr(s, name)!r} must be an integer >= 1")
+        if s.starts > s.screen:
+            raise ParameterError(f"search.starts = {s.starts} exceeds search.screen = {s.screen}")
+        if s.screen_members > self.phases * self.draws:
+            raise ParameterError(f"search.screen_members = {s.screen_members} exceeds the {self.phases * self.draws} "
+                                 "robust members (phases x draws)")
+        for name in ("learning_rate", "penalty", "penalty_growth"):
+            v = getattr(s, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ParameterError(f"search.{name} = {v} must be finite and > 0")
+
+    # --- the preset's scale (Froude, docs/tuning.md, "Winch") ---
+    @property
+    def time_scale(self) -> float:
+        from ._seas import FROUDE_SCALE
+
+        return 1.0 / math.sqrt(FROUDE_SCALE[self.preset])
+
+    @property
+    def run_duration(self) -> float:
+        return self.duration or 60.0 * self.time_scale
+
+    @property
+    def check_duration(self) -> float:
+        return self.verify_duration or 2.0 * self.run_duration
+
+    @property
+    def measure_rate(self) -> float:
+        return self.rate or 20.0 / self.time_scale
+
+    @property
+    def tau(self) -> float:
+        return 0.2 * self.time_scale if self.winch_tau is None else self.winch_tau
+
+    def rate_limit(self, params: Params) -> float:
+        if self.winch_rate is not None:
+            return self.winch_rate
+        lo, hi = params.taglines.band
+        return float(np.max(np.asarray(hi - lo))) / (2.5 * self.tau) if self.tau > 0 else 0.0
+
+
+def risk_alpha(risk: str) -> float | None:
+    """None for `mean`, alpha for `cvar:alpha` (the mean of the worst 1 - alpha share)."""
+    if risk == "mean":
+        return None
+    if risk.startswith("cvar:"):
+        try:
+            a = float(risk[5:])
+        except ValueError:
+            a = float("nan")
+        if 0 < a < 1:
+            return a
+    raise ParameterError(f"risk {risk!r}: give mean or cvar:ALPHA with 0 < ALPHA < 1 (e.g. cvar:0.9)")
+
+
+# --- the robust batch ---
+
+
+def latin_hypercube(rng: np.random.Generator, n: int, d: int) -> np.ndarray:
+    """n points in [0, 1)^d, one in each of n equal strata of every axis."""
+    u = (rng.permuted(np.tile(np.arange(n), (d, 1)), axis=1).T + rng.uniform(size=(n, d))) / n
+    return u
+
+
+def nominal(problem: Problem, sea: str, control: str, gains: dict | None = None, m2: float | None = None) -> Params:
+    """The preset under `sea` and `control` for payload mass `m2` (kg, default the
+    preset's; the band scales with it, `with_payload_mass`) with the tuning winch and
+    `gains` (edge units; default the preset's), checked."""
+    p = preset(problem.preset, sea, control)
+    if m2 is not None:
+        p = with_payload_mass(p, m2)
+    if problem.limits.safe_force is not None:
+        p = set_param(p, "safe_force", problem.limits.safe_force)
+    p = set_param(p, "winch_tau", problem.tau)
+    p = set_param(p, "winch_rate", problem.rate_limit(p))
+    for g, v in (gains or {}).items():
+        p = set_param(p, g, v)
+    return check_params(p)
+
+
+def members(base: Params, problem: Problem, n: int, stream: int) -> Params:
+    """`n` members of the robust batch around `base` as one stacked `Params`: phase
+    offsets of each sea component (uniform) and a Latin hypercube over the spread
+    (uniform within +-spread, relative). `stream` 0 gives the tuning batch (its
+    `phases x draws` grid when `n` is that), 1 the verification batch: the same seed
+    never gives the verification the optimiser's members."""
+    if not isinstance(base.sea, ShipMotion):
+        raise ParameterError("tune: the robust batch offsets a regular sea's phases; give a regular sea (calm, ss3, "
+                             "ss4, stewart-fig11, stewart-table2 or sine:...)")
+    rng = np.random.default_rng([problem.seed, stream])
+    names = [s[0] for s in problem.spread]
+    half = np.array([s[1] for s in problem.spread])
+    if stream == 0 and n == problem.phases * problem.draws:
+        phase = rng.uniform(0, 2 * np.pi, (problem.phases,) + base.sea.phase.shape)
+        draw = latin_hypercube(rng, problem.draws, len(names))
+        phase = np.repeat(phase, problem.draws, axis=0)
+        draw = np.tile(draw, (problem.phases, 1))
+    else:
+        phase = rng.uniform(0, 2 * np.pi, (n,) + base.sea.phase.shape)
+        draw = latin_hypercube(rng, n, len(names))
+    factor = 1.0 + half * (2.0 * draw - 1.0)
+    batch = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (n,) + jnp.shape(x)), base)
+    batch = eqx.tree_at(lambda p: p.sea.phase, batch, jnp.asarray(base.sea.phase)[None] + jnp.asarray(phase))
+    for k, name in enumerate(names):
+        v = np.asarray(PARAMETERS[name].get(base)) * factor[:, k]
+        batch = set_param(batch, name, jnp.asarray(v), edge_units=False)
+    return check_params(batch)
+
+
+def scenarios(batch: Params, problem: Problem):
+    """Each member twice, from rest (positioning) then with the initial sway
+    (transient): the stacked batch and its (2n, 8) initial states."""
+    n = jnp.shape(batch.bodies.m1)[0]
+    a = problem.initial_sway_deg
+    sway = initial_sway_deg(theta1=a, theta2=a)
+    both = jax.tree_util.tree_map(lambda x: jnp.concatenate([x, x]), batch)
+    y0 = jnp.concatenate([jnp.zeros((n, 8)), jnp.broadcast_to(sway, (n, 8))])
+    return both, y0
+
+
+# --- the measures ---
+
+
+class Reference(eqx.Module):
+    """The uncontrolled runs of a batch's members, from rest, over the last third."""
+
+    mean_square: jax.Array  # (n, 4) rad^2
+    amplitude_deg: jax.Array  # (n, 4)
+    ellipse: jax.Array  # (n,) m^2, sqrt det of the tip's horizontal path covariance
+
+
+def steady_start(n: int) -> int:
+    """Index from which a positioning run's constraints are judged: its last two
+    thirds. A sea switched on at t0 with a random phase tilts the crane at once, a
+    start-up transient of the simulation, not of the lift (docs/tuning.md)."""
+    return _metrics._window(n) // 2
+
+
+def _ellipse(xy):
+    """sqrt det of the covariance of a (m, 2) path: the path ellipse's area over pi."""
+    c = xy - xy.mean(0)
+    sxx, syy, sxy = (c[:, 0] ** 2).mean(), (c[:, 1] ** 2).mean(), (c[:, 0] * c[:, 1]).mean()
+    return jnp.sqrt(jnp.maximum(sxx * syy - sxy * sxy, 0.0) + 1e-30)
+
+
+def _smax(x):
+    return SMOOTH_MAX_WIDTH * jax.nn.logsumexp(jnp.ravel(x) / SMOOTH_MAX_WIDTH)
+
+
+def reference(batch: Params, ts, solver: SolverConfig) -> Reference:
+    """The uncontrolled reference of every member (`Reference`), exact law."""
+    def one(p):
+        tr = simulate(with_control(p, "none"), ts, jnp.zeros(8, ts.dtype), solver=solver)
+        w = _metrics._window(ts.shape[0])
+        return Reference((tr.q[w:] ** 2).mean(0), _metrics.amplitude_deg(tr.q, tr.qd, tr.t), _ellipse(tr.tip[w:, :2]))
+
+    return jax.lax.map(one, batch, batch_size=CHUNK)
+
+
+CHUNK = 32
+"""Runs vmapped at once inside `jax.lax.map` (memory: a run's saved samples times this)."""
+
+
+def with_gains(batch: Params, names, x) -> Params:
+    """`batch` with its gains `names` multiplied by exp(x): the decision variables are
+    the logarithms of the gains over the preset's (which the batch holds)."""
+    for k, g in enumerate(names):
+        leaf = PARAMETERS[g].get(batch)
+        batch = eqx.tree_at(lambda p: PARAMETERS[g].get(p), batch, leaf * jnp.exp(x[k]))
+    return batch
+
+
+def measures(both: Params, y0, ts, solver: SolverConfig, ref: Reference, problem: Problem):
+    """The objective and the constraints of a scenario batch (`scenarios`), traced.
+
+    **Returns:** `(values, parts)`: values = [objective, band, operator, slack] (the
+    constraints met at <= 0) and parts, the per-member terms and diagnostics.
+    """
+    w = problem.weights
+    lim = problem.limits
+    traj = jax.vmap(lambda p, y: simulate(p, ts, y, solver=solver, throw=False))(both, y0)
+    n = y0.shape[0] // 2
+    pos = jax.tree_util.tree_map(lambda x: x[:n], traj)
+    tra = jax.tree_util.tree_map(lambda x: x[n:], traj)
+    p = jax.tree_util.tree_map(lambda x: x[:n], both)
+    start = _metrics._window(ts.shape[0])
+    angles = jnp.asarray(w.angles) / sum(w.angles)
+    sway = ((pos.q[:, start:] ** 2).mean(1) / ref.mean_square) @ angles
+    d = tra.q[:, :, 2:] - pos.q[:, :, 2:]
+    a0 = math.radians(problem.initial_sway_deg)
+    tw = (ts - ts[0]) / (ts[-1] - ts[0])
+    settle = (tw[None, :, None] * d * d).mean((1, 2)) / (a0 * a0) * 100.0
+    area = jax.vmap(lambda xy: _ellipse(xy))(pos.tip[:, start:, :2]) / ref.ellipse
+    lo, hi = p.taglines.band
+    width = hi - lo
+    on = p.taglines.enabled[:, None, None]
+    ops_on = p.operators.enabled[:, None, None]
+    safe = p.operators.safe_force[:, None, None]
+    raise_ = (on * (pos.tension - lo[:, None]) / width[:, None]).mean((1, 2))
+    pull = (ops_on * pos.operator / safe).mean((1, 2))
+    effort = raise_ + pull
+    cost = w.sway * sway + w.settle * settle + w.area * area + w.effort * effort
+    diverged = ~(jnp.all(jnp.isfinite(pos.q), axis=(1, 2)) & jnp.all(jnp.isfinite(tra.q), axis=(1, 2)))
+    cost = jnp.where(diverged | ~jnp.isfinite(cost), DIVERGED_COST, cost)
+    alpha = risk_alpha(problem.risk)
+    if alpha is None:
+        objective = cost.mean()
+    else:
+        k = max(1, int(math.ceil((1 - alpha) * n)))
+        objective = jax.lax.top_k(cost, k)[0].mean()
+    steady = slice(steady_start(ts.shape[0]), None)
+    cmd = pos.tension_cmd[:, steady]
+    band = jnp.where(on > 0, (cmd - (hi - lim.headroom * width)[:, None]) / width[:, None], -1.0)
+    operator = jnp.where(ops_on > 0, (pos.operator_cmd[:, steady] - safe) / safe, -1.0)
+    static = jax.vmap(_metrics.static_cable_tension)(both)
+    slack = (lim.slack_fraction * static[:, None] - traj.cable_tension) / static[:, None]
+    clean = lambda e: jnp.where(jnp.isfinite(e), e, DIVERGED_EXCESS)  # noqa: E731
+    values = jnp.stack([objective, _smax(clean(band)), _smax(clean(operator)), _smax(clean(slack))])
+    parts = {"cost": cost, "sway": sway, "settle": settle, "area": area, "effort": effort, "diverged": diverged}
+    return values, parts
+
+
+CONSTRAINTS = ("band", "operator", "slack")
+STOP_DEG = _metrics.MAX_PSI_DEG
+"""deg: a tuning or verification run whose angle leaves +-this has diverged (beyond the
+model's validity); it stops there (`SolverConfig.stop_deg`), so that it costs no more
+steps than its batch's stable runs."""
+DIVERGED_COST = 1e3
+"""A diverged member's cost: above any stable member's (0 to about 3), finite, so that
+the mean and the screen's ranking stay defined; its tangent is zero."""
+DIVERGED_EXCESS = 1.0
+"""A diverged member's constraint excess at each non-finite sample: a whole band, safe
+force or static tension over, so that it counts as violated."""
+
+
+# --- the exact-law verification ---
+
+
+def exact_metrics(both: Params, y0, ts, solver: SolverConfig, ref: Reference, problem: Problem) -> dict:
+    """Per member, on the exact law: amplitudes and reductions (deg, %), the transient's
+    settling (s, inf when not within the run), the tip's path ellipse against the
+    uncontrolled one, peak commanded and applied tensions and their headroom to the
+    band less its headroom (N), the operators' peak command and margin (N), the
+    cable's minimum over both scenarios against its static tension, and the shares
+    of time the transient's commands spend outside the band or above the safe force."""
+    n = y0.shape[0] // 2
+    lim = problem.limits
+
+    def one(p, yp, yt):
+        pos = simulate(p, ts, yp, solver=solver, throw=False)
+        tra = simulate(p, ts, yt, solver=solver, throw=False)
+        start = _metrics._window(ts.shape[0])
+        amp = _metrics.amplitude_deg(pos.q, pos.qd, pos.t)
+        settle = _metrics.transient_settling_time(ts, tra.q, pos.q)
+        lo, hi = p.taglines.band
+        width = hi - lo
+        upper = hi - lim.headroom * width
+        on = p.taglines.enabled > 0
+        ops_on = p.operators.enabled > 0
+        safe = p.operators.safe_force
+        steady = steady_start(ts.shape[0])
+        peak_cmd = pos.tension_cmd[steady:].max(0)
+        op_cmd = pos.operator_cmd[steady:].max(0)
+        static = _metrics.static_cable_tension(p)
+        sat_t, sat_o = _metrics.saturation_pct(tra, p)
+        return {
+            "amplitude_deg": amp,
+            "mean_square": (pos.q[start:] ** 2).mean(0),
+            "transient_settling_s": jnp.where(jnp.isnan(settle), jnp.inf, settle),
+            "ellipse": _ellipse(pos.tip[start:, :2]),
+            "peak_tension_cmd_N": peak_cmd,
+            "peak_tension_N": pos.tension.max(0),
+            "tension_margin_N": jnp.where(on, upper - peak_cmd, jnp.inf),
+            "peak_operator_cmd_N": op_cmd,
+            "operator_margin_N": jnp.where(ops_on, safe - op_cmd, jnp.inf),
+            "min_cable_ratio": jnp.minimum(pos.cable_tension.min(), tra.cable_tension.min()) / static,
+            "transient_band_pct": sat_t,
+            "transient_operator_pct": sat_o,
+            "saturation_tension_pct": _metrics.saturation_pct(pos, p)[0],
+            "diverged": ~(jnp.all(jnp.isfinite(pos.q)) & jnp.all(jnp.isfinite(tra.q))),
+        }
+
+    p = jax.tree_util.tree_map(lambda x: x[:n], both)
+    out = jax.lax.map(lambda a: one(*a), (p, y0[:n], y0[n:]), batch_size=CHUNK)
+    out["reduction_pct"] = 100.0 * (1.0 - out["amplitude_deg"] / ref.amplitude_deg)
+    out["reduction_mean_pct"] = out["reduction_pct"].mean(-1)
+    out["area_ratio"] = out["ellipse"] / ref.ellipse
+    out["slack_margin"] = out["min_cable_ratio"] - lim.slack_fraction
+    return out
+
+
+def judge(m: dict) -> dict:
+    """Which constraints the exact metrics `m` (host arrays, per member) violate, and
+    in how many members: {constraint: count}."""
+    ok = ~m["diverged"]
+    return {
+        "diverged": int(np.count_nonzero(m["diverged"])),
+        "band": int(np.count_nonzero(ok & (np.min(m["tension_margin_N"], axis=-1) < 0))),
+        "operator": int(np.count_nonzero(ok & (np.min(m["operator_margin_N"], axis=-1) < 0))),
+        "slack": int(np.count_nonzero(ok & (m["slack_margin"] < 0))),
+    }
+
+
+# --- the search ---
+
+
+SCREEN_CHUNK = 8
+"""Gain sets of the screen vmapped at once (times the screen's runs each)."""
+
+
+@functools.partial(jax.jit, static_argnames=("names", "problem"))
+def _value_and_jacobian(x, both, y0, ts, solver, ref, names, problem):
+    """The smooth law's values (`measures`) and their Jacobian in x, forward mode."""
+    smooth = dataclasses.replace(both, smooth=True)
+    loss = lambda x: measures(with_gains(smooth, names, x), y0, ts, solver, ref, problem)  # noqa: E731
+    return value_and_jacfwd(loss, x, has_aux=True)
+
+
+@functools.partial(jax.jit, static_argnames=("names", "problem"))
+def _exact_values(xs, both, y0, ts, solver, ref, names, problem):
+    """The exact law's values (`measures`) at each row of xs (m, d)."""
+    f = lambda x: measures(with_gains(both, names, x), y0, ts, solver, ref, problem)[0]  # noqa: E731
+    return jax.lax.map(f, xs, batch_size=SCREEN_CHUNK)
+
+
+_reference = jax.jit(lambda batch, ts, solver: reference(batch, ts, solver))
+_exact_metrics = jax.jit(exact_metrics, static_argnames=("problem",))
+
+
+class Tuner:
+    """One row's problem on its robust batch, and the search's steps on it."""
+
+    def __init__(self, problem: Problem, sea: str, kind: str, fixed: dict, m2: float | None = None):
+        if kind not in ROW_KINDS:
+            raise ParameterError(f"unknown row kind {kind!r}; choose from {sorted(ROW_KINDS)}")
+        self.problem, self.sea, self.kind = problem, sea, kind
+        self.control, self.names = ROW_KINDS[kind]
+        self.fixed = dict(fixed)
+        self.base = nominal(problem, sea, self.control, self.fixed, m2)
+        self.preset_gains = {g: float(PARAMETERS[g].get(preset(problem.preset))) for g in GAIN_NAMES}
+        d = problem.run_duration
+        self.ts = jnp.linspace(0.0, d, int(round(d * problem.measure_rate)) + 1)
+        self.solver = SolverConfig(rtol=TUNE_RTOL, atol=TUNE_ATOL, stop_deg=STOP_DEG)
+        self.fwd = SolverConfig(rtol=TUNE_RTOL, atol=TUNE_ATOL, adjoint="forward", stop_deg=STOP_DEG)
+        n = problem.phases * problem.draws
+        batch = members(self.base, problem, n, 0)
+        self.ref = _reference(batch, self.ts, SolverConfig(rtol=TUNE_RTOL, atol=TUNE_ATOL))
+        self.both, self.y0 = scenarios(batch, problem)
+        s = problem.search.screen_members
+        pick = lambda x: jnp.concatenate([x[:s], x[n:n + s]])  # noqa: E731
+        self.screen_both = jax.tree_util.tree_map(pick, self.both)
+        self.screen_y0 = pick(self.y0)
+        self.screen_ref = jax.tree_util.tree_map(lambda x: x[:s], self.ref)
+
+    def x_of(self, gains: dict) -> np.ndarray:
+        return np.log(np.array([gains[g] / self.preset_gains[g] for g in self.names]))
+
+    def gains_of(self, x) -> dict:
+        return {**self.fixed, **{g: float(self.preset_gains[g] * math.exp(float(v))) for g, v in zip(self.names, x)}}
+
+    def screen(self, extra_starts=()):
+        """The Latin-hypercube screen on the exact law over the first
+        `screen_members` members, with the preset's gains and `extra_starts` (x
+        vectors) first: (xs (m, d), values (m, 4), scores (m,))."""
+        p = self.problem
+        lo, hi = (math.log(v) for v in p.search.span)
+        rng = np.random.default_rng([p.seed, 2, len(self.names)])
+        xs = lo + (hi - lo) * latin_hypercube(rng, p.search.screen, len(self.names))
+        xs = np.concatenate([np.zeros((1, len(self.names))), *[np.asarray(e)[None] for e in extra_starts], xs])
+        values = np.asarray(_exact_values(jnp.asarray(xs), self.screen_both, self.screen_y0, self.ts, self.solver,
+                                          self.screen_ref, self.names, p))
+        return xs, values, score(values)
+
+    def robust(self, xs):
+        """The exact law's values on the whole robust batch at each row of xs."""
+        return np.asarray(_exact_values(jnp.asarray(np.atleast_2d(xs)), self.both, self.y0, self.ts, self.solver,
+                                        self.ref, self.names, self.problem))
+
+    def value_and_jacobian(self, x):
+        (values, parts), jac = _value_and_jacobian(jnp.asarray(x), self.both, self.y0, self.ts, self.fwd, self.ref,
+                                                   self.names, self.problem)
+        return np.asarray(values), jax.tree_util.tree_map(np.asarray, parts), np.asarray(jac)
+
+    def refine(self, x0, state=None, on_step=None):
+        """Adam (optax) on the augmented Lagrangian from `x0`, or from a saved `state`
+        (`RefineState`, resumed where it stopped); returns the final state, with its
+        history and its best iterate feasible on the smooth measures."""
+        import optax
+
+        s = self.problem.search
+        opt = optax.adam(s.learning_rate)
+        if state is None:
+            x0 = np.asarray(x0, float)
+            state = RefineState(x=x0, opt=opt.init(jnp.asarray(x0)), lam=np.zeros(len(CONSTRAINTS)),
+                                rho=float(s.penalty), it=0, history=[], best=None)
+        every = max(1, s.iterations // s.rounds)
+        while state.it < s.iterations:
+            values, _, jac = self.value_and_jacobian(state.x)
+            if not (np.all(np.isfinite(values)) and np.all(np.isfinite(jac))):
+                raise ParameterError(
+                    f"tune: a non-finite objective or gradient at gains {self.gains_of(state.x)}; the solve "
+                    "diverged (narrow search.span, or check the winch and the preset)")
+            lam, rho = state.lam, state.rho
+            mult = np.maximum(0.0, lam + rho * values[1:])
+            grad = jac[0] + mult @ jac[1:]
+            feasible = bool(np.all(values[1:] <= FEASIBLE_TOL))
+            state.history.append({
+                "iteration": state.it, "x": state.x.tolist(), "objective": float(values[0]),
+                "violation": float(np.maximum(values[1:], 0).max()),
+                "lagrangian": float(values[0] + ((mult**2 - lam**2) / (2 * rho)).sum()),
+                "constraints": values[1:].tolist(), "feasible": feasible,
+            })
+            if feasible and (state.best is None or values[0] < state.best["objective"]):
+                state.best = {"x": state.x.tolist(), "objective": float(values[0]), "iteration": state.it}
+            updates, state.opt = opt.update(jnp.asarray(grad), state.opt, jnp.asarray(state.x))
+            state.x = np.asarray(optax.apply_updates(jnp.asarray(state.x), updates))
+            state.it += 1
+            if state.it % every == 0:
+                state.lam = mult
+                if np.any(values[1:] > FEASIBLE_TOL):
+                    state.rho = rho * s.penalty_growth
+            if on_step is not None:
+                on_step(state)
+        return state
+
+
+TUNE_RTOL = 1e-6
+TUNE_ATOL = 1e-8
+"""The tuning solves' tolerances: as `simulate`'s defaults, so that the exact law's
+values on the robust batch are those a user's runs would give."""
+
+
+def score(values) -> np.ndarray:
+    """The screen's ranking: the objective plus `SCREEN_PENALTY` per unit of excess;
+    a non-finite value ranks last."""
+    s = values[:, 0] + SCREEN_PENALTY * np.maximum(values[:, 1:], 0.0).sum(1)
+    return np.where(np.isfinite(s), s, np.inf)
+
+
+@dataclasses.dataclass
+class RefineState:
+    x: np.ndarray
+    opt: object
+    lam: np.ndarray
+    rho: float
+    it: int
+    history: list
+    best: dict | None
+
+    def to_json(self) -> dict:
+        leaves = [np.asarray(v).tolist() for v in jax.tree_util.tree_leaves(self.opt)]
+        return {"x": self.x.tolist(), "opt": leaves, "lam": self.lam.tolist(), "rho": self.rho, "it": self.it,
+                "history": self.history, "best": self.best}
+
+    @classmethod
+    def from_json(cls, doc: dict, template) -> "RefineState":
+        treedef = jax.tree_util.tree_structure(template)
+        like = jax.tree_util.tree_leaves(template)
+        leaves = [jnp.asarray(v, dtype=jnp.asarray(t).dtype) for v, t in zip(doc["opt"], like)]
+        return cls(np.asarray(doc["x"], float), jax.tree_util.tree_unflatten(treedef, leaves),
+                   np.asarray(doc["lam"], float), float(doc["rho"]), int(doc["it"]), list(doc["history"]), doc["best"])
+
+
+def verify(problem: Problem, sea: str, control: str, gains: dict, m2: float | None = None, *, ideal: bool = False):
+    """The exact law on `problem.verify_members` members the optimiser never saw
+    (stream 1), over `problem.check_duration` on the metrics' grid: per-member metrics
+    (`exact_metrics`). `ideal` runs them with an ideal winch instead."""
+    base = nominal(problem, sea, control, gains, m2)
+    if ideal:
+        base = set_param(set_param(base, "winch_rate", 0.0), "winch_tau", 0.0)
+    batch = members(base, problem, problem.verify_members, 1)
+    rate, _ = _metrics.metric_rate(base)
+    ts = _metrics.metric_times(problem.check_duration, rate)
+    ref = _reference(batch, ts, SolverConfig())
+    solver = SolverConfig(stop_deg=STOP_DEG)
+    both, y0 = scenarios(batch, problem)
+    return jax.tree_util.tree_map(np.asarray, _exact_metrics(both, y0, ts, solver, ref, problem=problem))
+

@@ -1,0 +1,263 @@
+"""`mtaps tune` (also the `tune` script): tune K, B, K_i and K_o for a preset's seas,
+controls and payload masses with real winches, verify them on scenarios the optimiser
+never saw, and write the gain table (docs/tuning.md)."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import sys
+import time
+import tomllib
+from pathlib import Path
+
+from .._params import ParameterError
+from ._common import add_quiet, add_strict, dumps, enable_compilation_cache, parse_list, status, warn
+from ._outputs import Output, check_outputs, out_prefix
+
+EXIT_VIOLATED = 5
+"""A row's verified gains violate a constraint (a line's command above its band less
+the headroom, an operator above the safe force, a slack cable) in some verification
+member: the table marks the row, and the command exits with this status."""
+
+TOP_KEYS = {"preset", "seas", "controls", "masses", "duration", "verify_duration", "rate", "initial_sway_deg",
+            "winch_tau", "winch_rate", "phases", "draws", "verify_members", "risk", "seed"}
+TABLES = {"spread", "weights", "limits", "search", "targets"}
+TARGET_KEYS = {"nominal_reduction_pct", "worst_reduction_pct", "settling_s"}
+OUT_SUFFIXES = (".csv", ".md", ".json")
+
+
+def read_config(path: str) -> dict:
+    """A tune's TOML configuration as a dict, every key checked (docs/tuning.md)."""
+    try:
+        doc = tomllib.loads(Path(path).read_text())
+    except FileNotFoundError:
+        raise ParameterError(f"--config {path}: no such file") from None
+    except (OSError, UnicodeDecodeError) as err:
+        raise ParameterError(f"--config {path}: cannot be read ({err})") from None
+    except tomllib.TOMLDecodeError as err:
+        raise ParameterError(f"--config {path}: not valid TOML ({err})") from None
+    unknown = set(doc) - TOP_KEYS - TABLES
+    if unknown:
+        raise ParameterError(f"--config {path}: unknown key(s) {sorted(unknown)}; known: {sorted(TOP_KEYS | TABLES)}")
+    from .._tuning import Limits, Search, Weights
+
+    for table, cls in (("weights", Weights), ("limits", Limits), ("search", Search)):
+        if table in doc:
+            if not isinstance(doc[table], dict):
+                raise ParameterError(f"--config {path}: [{table}] must be a table")
+            known = {f.name for f in dataclasses.fields(cls)}
+            bad = set(doc[table]) - known
+            if bad:
+                raise ParameterError(f"--config {path}: unknown key(s) {sorted(bad)} in [{table}]; known: {sorted(known)}")
+    bad = set(doc.get("targets", {})) - TARGET_KEYS
+    if bad:
+        raise ParameterError(f"--config {path}: unknown key(s) {sorted(bad)} in [targets]; known: {sorted(TARGET_KEYS)}")
+    return doc
+
+
+def problem_from(doc: dict, args):
+    """The `Problem` (and the seas, controls, masses and targets) from a configuration
+    `doc` and the command line (which wins)."""
+    from .._tuning import Limits, Problem, Search, Weights
+
+    def pick(key, option):
+        v = getattr(args, option, None)
+        return v if v is not None else doc.get(key)
+
+    top = {}
+    for key in ("preset", "duration", "verify_duration", "rate", "initial_sway_deg", "winch_tau", "winch_rate",
+                "phases", "draws", "verify_members", "risk", "seed"):
+        v = pick(key, key)
+        if v is not None:
+            top[key] = v
+    for key in ("phases", "draws", "verify_members", "seed"):
+        if key in top and not (isinstance(top[key], int) and not isinstance(top[key], bool)):
+            raise ParameterError(f"{key} = {top[key]!r} must be an integer")
+    for key in ("duration", "verify_duration", "rate", "initial_sway_deg", "winch_tau", "winch_rate"):
+        if key in top:
+            if isinstance(top[key], bool) or not isinstance(top[key], (int, float)):
+                raise ParameterError(f"{key} = {top[key]!r} must be a number")
+            top[key] = float(top[key])
+    if "winch_tau" in top and top["winch_tau"] == 0:
+        raise ParameterError("winch_tau = 0: a tune uses a real winch (winch_tau > 0, docs/tuning.md); the ideal "
+                             "winch's figures are reported beside every row")
+    spread = doc.get("spread")
+    if spread is not None:
+        top["spread"] = tuple((k, float(v)) for k, v in spread.items())
+        if not top["spread"]:
+            raise ParameterError("[spread] is empty; give at least one parameter's relative half-width")
+    weights = dict(doc.get("weights", {}))
+    if "angles" in weights:
+        weights["angles"] = tuple(float(a) for a in weights["angles"])
+    search = dict(doc.get("search", {}))
+    if "span" in search:
+        if len(search["span"]) != 2:
+            raise ParameterError(f"search.span = {search['span']} must be two factors [lo, hi]")
+        search["span"] = tuple(float(v) for v in search["span"])
+    for key in ("screen", "screen_members", "starts", "iterations"):
+        if getattr(args, key, None) is not None:
+            search[key] = getattr(args, key)
+    limits = dict(doc.get("limits", {}))
+    if args.safe_force is not None:
+        limits["safe_force"] = args.safe_force
+    if args.headroom is not None:
+        limits["headroom"] = args.headroom
+    problem = Problem(**top, weights=Weights(**weights), limits=Limits(**limits), search=Search(**search))
+    seas = parse_list(args.sea, "--sea", str, "sea names") if args.sea else doc.get("seas", ["ss3", "ss4"])
+    controls = (parse_list(args.control, "--control", str, "control names") if args.control
+                else doc.get("controls", ["mtaps", "hmclm"]))
+    masses = parse_list(args.m2, "--m2") if args.m2 else doc.get("masses", [])
+    for m in masses:
+        if not (isinstance(m, (int, float)) and math.isfinite(m) and m > 0):
+            raise ParameterError(f"masses: {m!r} must be a positive mass in kg")
+    return problem, list(seas), list(controls), [float(m) for m in masses], dict(doc.get("targets", {}))
+
+
+def check_problem(problem, seas, controls, masses):
+    """Every input error before anything compiles: the seas and controls exist and
+    are regular, the safe force and the winch can hold the pretension."""
+    from .._gain_table import row_plan
+    from .._presets import preset
+    from .._seas import parse_sea
+    from .._tuning import nominal
+
+    if not seas:
+        raise ParameterError("--sea: give at least one sea")
+    row_plan(seas, controls, masses or [1.0])
+    for sea in seas:
+        parsed = parse_sea(sea, problem.preset)
+        if type(parsed).__name__ != "Regular":
+            raise ParameterError(f"--sea {sea}: a tune offsets a regular sea's phases; give a regular sea (calm, ss3, "
+                                 "ss4, stewart-fig11, stewart-table2 or sine:...)")
+    base = preset(problem.preset)
+    for m2 in masses or [float(base.bodies.m2)]:
+        p = nominal(problem, seas[0], "hmclm", None, m2)
+        taut = max(float(p.operators.taut_in), float(p.operators.taut_out))
+        if float(p.operators.safe_force) <= taut:
+            raise ParameterError(f"limits.safe_force = {float(p.operators.safe_force):g} N is at or below the "
+                                 f"operators' taut tension {taut:g} N; raise it")
+        lo, hi = p.taglines.band
+        width = float((hi - lo).max())
+        if problem.winch_rate is not None and 0 < problem.winch_rate * problem.tau < 0.01 * width:
+            raise ParameterError(
+                f"winch_rate = {problem.winch_rate:g} N/s moves the tension {problem.winch_rate * problem.tau:.3g} N "
+                f"in one winch_tau, under 1 % of the band's width {width:.4g} N at m2 = {m2:g} kg: the winch could "
+                "not follow any command; raise winch_rate")
+
+
+def run(args) -> int:
+    from .. import _gain_table as gt
+    from .._io import atomic_write, provenance
+
+    doc = read_config(args.config) if args.config else {}
+    problem, seas, controls, masses, targets = problem_from(doc, args)
+    check_problem(problem, seas, controls, masses)
+    if not args.out and not args.json:
+        raise ParameterError("give --out PREFIX for the gain table's files, or --json to print it")
+    prefix = out_prefix(args.out, "--out", OUT_SUFFIXES) if args.out else None
+    files = [f"{prefix}{s}" for s in OUT_SUFFIXES] + [f"{prefix}-convergence.png"] if prefix else []
+    check_outputs([Output("--out", Path(f), image=f.endswith(".png")) for f in files], force=args.force)
+    config = {"problem": dataclasses.asdict(problem), "seas": seas, "controls": controls, "masses": masses,
+              "targets": targets}
+    folder = Path(f"{prefix}.checkpoint") if prefix else None
+    checkpoint = gt.Checkpoint(folder, gt.config_digest(config))
+    if args.resume:
+        if folder is None:
+            raise ParameterError("--resume needs --out (the checkpoint lies beside the table)")
+        if not checkpoint.load():
+            raise ParameterError(f"--resume: no checkpoint in {folder}; run without --resume")
+        status(args, f"resuming from {folder}: {len(checkpoint.state['rows'])} row(s) done")
+    elif folder is not None and (folder / "state.json").exists() and not args.force:
+        raise ParameterError(f"--out {args.out}: a checkpoint exists in {folder}; pass --resume to finish that tune, "
+                             "or --force to start again")
+    enable_compilation_cache()
+    t0 = time.perf_counter()
+    records = gt.tune_rows(problem, seas, controls, masses, checkpoint=checkpoint,
+                           report=lambda text: status(args, text), targets=targets)
+    wall = time.perf_counter() - t0
+    base = gt.nominal(problem, seas[0], controls[0], None, masses[0] if masses else None)
+    table = {
+        "schema_version": gt.SCHEMA_VERSION,
+        "preset": problem.preset,
+        "winch_tau_s": float(base.taglines.winch_tau),
+        "winch_rate_N_per_s": float(base.taglines.winch_rate),
+        "members": problem.phases * problem.draws,
+        "verify_members": problem.verify_members,
+        "duration_s": problem.run_duration,
+        "verify_duration_s": problem.check_duration,
+        "initial_sway_deg": problem.initial_sway_deg,
+        "risk": problem.risk,
+        "seed": problem.seed,
+        "config": config,
+        "wall_s": wall,
+        "rerun": "mtaps simulate --preset P --sea S --control C --set K=.. --set B=.. [--set Ki=.. --set Ko=..] "
+                 "--set winch_tau=.. --set winch_rate=.. --duration VERIFY_DURATION [--initial-deg theta1=A,theta2=A]",
+        "provenance": provenance(args.argv),
+        "rows": records,
+    }
+    violated = [r for r in records if r["violated"]]
+    missed = [r for r in records if r["targets_missed"]]
+    warnings = [f"{r['sea']} {r['kind']}: VIOLATES {r['violated']}" for r in violated]
+    warnings += [f"{r['sea']} {r['kind']}: misses its targets ({r['targets_missed']})" for r in missed]
+    table["warnings"] = warnings
+    if prefix:
+        atomic_write(f"{prefix}.csv", gt.table_csv(records), force=True)
+        atomic_write(f"{prefix}.md", gt.table_markdown(records, table), force=True)
+        atomic_write(f"{prefix}.json", dumps(table) + "\n", force=True)
+        atomic_write(f"{prefix}-convergence.png", gt.convergence_png(records), force=True)
+        status(args, f"wrote {', '.join(files)} in {wall:.0f} s")
+    if args.json:
+        print(dumps(table))
+    code = warn(args, warnings)
+    if violated:
+        print(f"mtaps: {len(violated)} row(s) violate a constraint on the verification batch; exit status "
+              f"{EXIT_VIOLATED}", file=sys.stderr)
+        return EXIT_VIOLATED
+    return code
+
+
+def add_parser(sub):
+    tp = sub.add_parser("tune", help="tune the gains under the constraints, robustly, and write gain tables")
+    tp.add_argument("--config", metavar="FILE.toml", help="a tune's configuration, docs/tuning.md (default: none; "
+                    "the options below win over it)")
+    tp.add_argument("--preset", help="full-scale or prototype (default full-scale)")
+    tp.add_argument("--sea", help="comma-separated regular seas (default ss3,ss4)")
+    tp.add_argument("--control", help="comma-separated controls from mtaps, hmclm (default mtaps,hmclm)")
+    tp.add_argument("--m2", help="comma-separated SBP masses, kg, for a gain schedule; the band scales with m2 "
+                    "(default: the preset's)")
+    tp.add_argument("--risk", help="mean or cvar:ALPHA over the robust members (default mean)")
+    tp.add_argument("--seed", type=int, help="seed of the members and the screen (default 0)")
+    tp.add_argument("--winch-tau", dest="winch_tau", type=float,
+                    help="winch lag, s (default 0.2 full scale, Froude-scaled)")
+    tp.add_argument("--winch-rate", dest="winch_rate", type=float,
+                    help="winch tension rate limit, N/s, 0 unlimited (default: the band's width in 2.5 lags)")
+    tp.add_argument("--safe-force", dest="safe_force", type=float, help="operator's safe force, N (default 239)")
+    tp.add_argument("--headroom", type=float, help="share of the band kept free below its top (default 0.05)")
+    tp.add_argument("--duration", type=float, help="s of each tuning run (default 60 full scale, Froude-scaled)")
+    tp.add_argument("--verify-duration", dest="verify_duration", type=float,
+                    help="s of each verification run (default twice --duration)")
+    tp.add_argument("--phases", type=int, help="sea phase offsets of the robust batch (default 16)")
+    tp.add_argument("--draws", type=int, help="parameter draws of the robust batch (default 4)")
+    tp.add_argument("--verify-members", dest="verify_members", type=int, help="verification members (default 256)")
+    tp.add_argument("--screen", type=int, help="gain sets screened (default 256)")
+    tp.add_argument("--screen-members", dest="screen_members", type=int,
+                    help="robust members each screened set runs (default 4)")
+    tp.add_argument("--starts", type=int, help="screened sets refined (default 2)")
+    tp.add_argument("--iterations", type=int, help="Adam iterations per start (default 30)")
+    tp.add_argument("--out", metavar="PREFIX", help="write PREFIX.csv, .md, .json, -convergence.png and the "
+                    "checkpoint folder PREFIX.checkpoint (default: none; then --json)")
+    tp.add_argument("--resume", action="store_true", help="finish an interrupted tune from its checkpoint (default: start anew)")
+    tp.add_argument("--json", action="store_true", help="print the table's JSON document (default: progress only)")
+    tp.add_argument("--force", action="store_true", help="overwrite existing outputs and start a new checkpoint (default: keep them)")
+    add_strict(tp)
+    add_quiet(tp)
+    tp.set_defaults(func=run)
+    return tp
+
+
+def main(argv=None) -> int:
+    """The `tune` console script: `mtaps tune` under its own name."""
+    from . import main as mtaps_main
+
+    return mtaps_main(["tune", *(sys.argv[1:] if argv is None else argv)])

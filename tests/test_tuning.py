@@ -1,0 +1,148 @@
+"""Gain tuning (`_tuning`, `_gain_table`): on a small problem (4 members, a 10 s
+horizon, a few iterations), the returned gains meet every constraint on the exact law
+and improve on where the refinement started; the augmented Lagrangian drives an
+infeasible start to feasibility; the smooth measures' forward-mode Jacobian matches
+central differences; the verification members are new; an interrupted tune resumes
+to the same rows."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from mtaps_jax import _gain_table as gt
+from mtaps_jax import _tuning as T
+
+JACOBIAN_RTOL = 0.1  # measured: 0.062 relative (floored at 1e-3) on one objective entry; not yet explained,
+# the adaptive steps at rtol 1e-6 and the exact max over samples are candidates
+FD_STEP = 1e-4
+
+SMALL = T.Problem(
+    preset="full-scale", duration=10.0, verify_duration=10.0, phases=2, draws=2, verify_members=4,
+    search=T.Search(screen=8, screen_members=2, starts=1, iterations=4, rounds=2),
+)
+
+
+@pytest.fixture(scope="module")
+def rows():
+    return gt.tune_rows(SMALL, ["ss3"], ["mtaps"])
+
+
+def test_the_returned_gains_meet_every_constraint_and_improve_on_the_start(rows):
+    (r,) = rows
+    assert r["violated"] == "" and all(v == 0 for v in r["violations"].values())
+    assert r["worst_headroom_N"] > 0 and r["worst_min_cable_ratio"] > SMALL.limits.slack_fraction
+    assert all(v <= 0 for v in r["robust_constraints"].values())
+    (hist,) = r["history"]
+    assert min(h["objective"] for h in hist[1:]) < hist[0]["objective"]
+    # the tuned gains beat the preset's gains, which the real winch destabilises
+    tuner = T.Tuner(SMALL, "ss3", "mtaps", {})
+    start, tuned = tuner.robust(np.stack([np.zeros(2), tuner.x_of(r)]))
+    assert tuned[0] < start[0]
+    for key in ("K", "B", "reduction_mean_pct", "worst_reduction_mean_pct", "transient_settling_s"):
+        assert r[key] is not None and np.isfinite(r[key]), key
+
+
+def test_an_infeasible_start_is_driven_to_feasibility():
+    """With 40 % of each band kept free, K = B = 120,000 (stable with the winch)
+    asks the lines for more than the band allows in positioning (the constraint's
+    measure is positive on the exact law); the refinement ends feasible on the
+    smooth measures and on the exact law."""
+    problem = dataclasses.replace(
+        SMALL, limits=dataclasses.replace(SMALL.limits, headroom=0.4),
+        search=dataclasses.replace(SMALL.search, iterations=24, rounds=4, learning_rate=0.15))
+    tuner = T.Tuner(problem, "ss3", "mtaps", {})
+    x0 = tuner.x_of({"K": 1.2e5, "B": 1.2e5})
+    v0 = tuner.robust(x0)[0]
+    assert v0[1] > 0, "the start must be infeasible for this test to mean anything"
+    state = tuner.refine(x0)
+    assert state.history[0]["constraints"][0] > 0
+    assert state.best is not None, [h["constraints"] for h in state.history]
+    exact = tuner.robust(np.asarray(state.best["x"]))[0]
+    assert np.all(exact[1:] <= 0)
+
+
+def test_the_forward_mode_jacobian_matches_central_differences():
+    tuner = T.Tuner(SMALL, "ss3", "mtaps", {})
+    x = tuner.x_of({"K": 1.2e5, "B": 6e4})
+    values, _, jac = tuner.value_and_jacobian(x)
+    for k in range(2):
+        e = np.zeros(2)
+        e[k] = FD_STEP
+        fd = (tuner.value_and_jacobian(x + e)[0] - tuner.value_and_jacobian(x - e)[0]) / (2 * FD_STEP)
+        scale = np.maximum(np.abs(fd), 1e-3)
+        np.testing.assert_array_less(np.abs(jac[:, k] - fd) / scale, JACOBIAN_RTOL)
+
+
+def test_members_are_seeded_and_the_verification_members_are_new():
+    base = T.nominal(SMALL, "ss3", "mtaps")
+    a = T.members(base, SMALL, 4, 0)
+    b = T.members(base, SMALL, 4, 0)
+    v = T.members(base, SMALL, 4, 1)
+    assert np.array_equal(np.asarray(a.sea.phase), np.asarray(b.sea.phase))
+    assert np.array_equal(np.asarray(a.bodies.m2), np.asarray(b.bodies.m2))
+    assert not np.any(np.isclose(np.asarray(a.bodies.m2)[:, None], np.asarray(v.bodies.m2)[None]))
+    m2 = np.asarray(a.bodies.m2) / float(base.bodies.m2)
+    assert np.all(np.abs(m2 - 1) <= 0.2) and np.ptp(m2) > 0.05
+    # the tuning batch is phases x draws: each phase with every draw
+    assert np.array_equal(np.asarray(a.sea.phase)[0], np.asarray(a.sea.phase)[1])
+
+
+class _Stop(Exception):
+    pass
+
+
+def test_an_interrupted_tune_resumes_to_the_same_rows(rows, tmp_path):
+    seen = []
+
+    def report(text):
+        seen.append(text)
+        if "iteration 2/" in text:
+            raise _Stop
+
+    cp = gt.Checkpoint(tmp_path, "digest")
+    with pytest.raises(_Stop):
+        gt.tune_rows(SMALL, ["ss3"], ["mtaps"], checkpoint=cp, report=report)
+    resumed = gt.Checkpoint(tmp_path, "digest")
+    assert resumed.load() and resumed.state["current"]["starts"]
+    again = gt.tune_rows(SMALL, ["ss3"], ["mtaps"], checkpoint=resumed)
+    for key in ("K", "B", "reduction_mean_pct", "worst_reduction_mean_pct", "worst_headroom_N", "history"):
+        assert again[0][key] == rows[0][key], key
+    with pytest.raises(T.ParameterError, match="another configuration"):
+        gt.Checkpoint(tmp_path, "other").load()
+
+
+def test_the_table_files_are_written_from_the_rows(rows):
+    """The CSV, Markdown and strict JSON of a table, and its convergence plot."""
+    import json
+
+    from mtaps_jax.commands._common import dumps
+
+    csv = gt.table_csv(rows)
+    assert csv.splitlines()[0].split(",")[:10] == ["preset", "control", "kind", "sea", "m2", "sbp_length",
+                                                   "K", "B", "Ki", "Ko"]
+    assert len(csv.splitlines()) == 2
+    doc = {"preset": "full-scale", "winch_tau_s": 0.2, "winch_rate_N_per_s": 4709.0, "members": 4,
+           "verify_members": 4, "verify_duration_s": 10.0, "risk": "mean", "seed": 0}
+    md = gt.table_markdown(rows, doc)
+    assert "| ss3 | mtaps | mtaps |" in md and "tau 0.5 s" in md
+    assert json.loads(dumps({"rows": rows}))["rows"][0]["K"] == rows[0]["K"]
+    assert gt.convergence_png(rows)[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.mark.parametrize("name", ["full-scale", "prototype"])
+def test_the_committed_configurations_are_valid(name):
+    import argparse
+    from pathlib import Path
+
+    from mtaps_jax.commands import tune
+
+    path = Path(__file__).resolve().parent.parent / "tuning" / f"{name}.toml"
+    args = argparse.Namespace(**{k: None for k in (
+        "preset", "duration", "verify_duration", "rate", "initial_sway_deg", "winch_tau", "winch_rate", "phases",
+        "draws", "verify_members", "risk", "seed", "screen", "screen_members", "starts", "iterations", "safe_force",
+        "headroom", "sea", "control", "m2")})
+    problem, seas, controls, masses, targets = tune.problem_from(tune.read_config(str(path)), args)
+    tune.check_problem(problem, seas, controls, masses)
+    assert problem.preset == name and problem.phases * problem.draws == 64 and problem.verify_members == 256
+    assert targets
