@@ -22,8 +22,7 @@ import numpy as np
 from . import _metrics
 from ._params import ParameterError, set_param
 from ._simulate import simulate
-from ._tuning import (CONSTRAINTS, GAIN_NAMES, ROW_KINDS, Problem, RefineState, Tuner, judge, nominal, steady_start,
-                      verify)
+from ._tuning import CONSTRAINTS, GAIN_NAMES, ROW_KINDS, Problem, Tuner, judge, nominal, steady_start, verify
 
 SCHEMA_VERSION = 1
 WINCH_SWEEP_S = (0.0, 0.1, 0.2, 0.3, 0.4, 0.5)
@@ -81,52 +80,56 @@ def _finite(x):
     return x if math.isfinite(x) else None
 
 
-def nominal_figures(problem: Problem, sea: str, control: str, gains: dict, m2, *, tau: float | None = None) -> dict:
-    """The row's figures at the nominal parameters, as `mtaps simulate` computes them
-    (its metrics' grid over `problem.check_duration`): the positioning run from rest
-    against the uncontrolled run, and the transient from the initial sway against the
-    run from rest. `tau` overrides the winch's lag (0: the ideal winch)."""
+def nominal_figures(problem: Problem, sea: str, control: str, gains: dict, m2, taus) -> list[dict]:
+    """The row's figures at the nominal parameters for each winch lag of `taus` (s; 0
+    the ideal winch), as `mtaps simulate` computes them (its metrics' grid over
+    `problem.check_duration`, the row's winch rate): the positioning run from rest
+    against the uncontrolled run (one for all lags: it has no winch to lag), and the
+    transient from the initial sway against the run from rest."""
     from ._presets import initial_sway_deg, with_control
 
-    p = nominal(problem, sea, control, gains, m2)
-    if tau is not None:
-        if tau == 0:
-            p = set_param(set_param(p, "winch_rate", 0.0), "winch_tau", 0.0)
-        else:
-            p = set_param(p, "winch_tau", tau)
-    rate, _ = _metrics.metric_rate(p)
+    base = nominal(problem, sea, control, gains, m2)
+    rate, _ = _metrics.metric_rate(base)
     ts = _metrics.metric_times(problem.check_duration, rate)
     a = problem.initial_sway_deg
     sway = initial_sway_deg(theta1=a, theta2=a)
-    pos = simulate(p, ts)
-    tra = simulate(p, ts, sway)
-    none = simulate(with_control(p, "none"), ts)
-    amp = np.asarray(_metrics.amplitude_deg(pos.q, pos.qd, pos.t))
+    none = simulate(with_control(base, "none"), ts)
     amp_none = np.asarray(_metrics.amplitude_deg(none.q, none.qd, none.t))
-    red = 100.0 * (1.0 - amp / amp_none)
-    settle = float(_metrics.transient_settling_time(ts, tra.q, pos.q))
-    lo, hi = (np.asarray(x) for x in p.taglines.band)
+    area_none = _metrics.projected_area(none)["sbp"]
+    lo, hi = (np.asarray(x) for x in base.taglines.band)
     upper = hi - problem.limits.headroom * (hi - lo)
-    static = float(_metrics.static_cable_tension(p))
+    static = float(_metrics.static_cable_tension(base))
     steady = steady_start(len(ts))
-    cmd = np.asarray(pos.tension_cmd)[steady:].max(0)
-    out = {
-        **{f"amplitude_{n}_deg": float(v) for n, v in zip(_metrics.ANGLES, amp)},
-        **{f"reduction_{n}_pct": float(v) for n, v in zip(_metrics.ANGLES, red)},
-        "reduction_mean_pct": float(red.mean()),
-        "transient_settling_s": _finite(settle),
-        "sbp_area_m2": _metrics.projected_area(pos)["sbp"],
-        "sbp_area_none_m2": _metrics.projected_area(none)["sbp"],
-        **{f"peak_tension_{n}_N": float(v) for n, v in zip("FNSK", np.asarray(pos.tension).max(0))},
-        **{f"headroom_{n}_N": float(v) for n, v in zip("FNSK", upper - cmd)},
-        "peak_operator_N": float(np.asarray(pos.operator).max()) if control == "hmclm" else None,
-        "operator_margin_N": (float(p.operators.safe_force) - float(np.asarray(pos.operator_cmd)[steady:].max())
-                              if control == "hmclm" else None),
-        "min_cable_ratio": float(min(np.asarray(pos.cable_tension).min(), np.asarray(tra.cable_tension).min()) / static),
-        "saturation_tension_pct": float(_metrics.saturation_pct(pos, p)[0]),
-        "transient_band_pct": float(_metrics.saturation_pct(tra, p)[0]),
-        "transient_operator_pct": float(_metrics.saturation_pct(tra, p)[1]),
-    }
+    out = []
+    for tau in taus:
+        if tau == 0:
+            p = set_param(set_param(base, "winch_rate", 0.0), "winch_tau", 0.0)
+        else:
+            p = set_param(base, "winch_tau", tau)
+        pos = simulate(p, ts)
+        tra = simulate(p, ts, sway)
+        amp = np.asarray(_metrics.amplitude_deg(pos.q, pos.qd, pos.t))
+        red = 100.0 * (1.0 - amp / amp_none)
+        cmd = np.asarray(pos.tension_cmd)[steady:].max(0)
+        sat_band, sat_ops = (float(v) for v in _metrics.saturation_pct(tra, p))
+        out.append({
+            **{f"amplitude_{n}_deg": float(v) for n, v in zip(_metrics.ANGLES, amp)},
+            **{f"reduction_{n}_pct": float(v) for n, v in zip(_metrics.ANGLES, red)},
+            "reduction_mean_pct": float(red.mean()),
+            "transient_settling_s": _finite(_metrics.transient_settling_time(ts, tra.q, pos.q)),
+            "sbp_area_m2": _metrics.projected_area(pos)["sbp"],
+            "sbp_area_none_m2": area_none,
+            **{f"peak_tension_{n}_N": float(v) for n, v in zip("FNSK", np.asarray(pos.tension).max(0))},
+            **{f"headroom_{n}_N": float(v) for n, v in zip("FNSK", upper - cmd)},
+            "peak_operator_N": float(np.asarray(pos.operator).max()) if control == "hmclm" else None,
+            "operator_margin_N": (float(p.operators.safe_force) - float(np.asarray(pos.operator_cmd)[steady:].max())
+                                  if control == "hmclm" else None),
+            "min_cable_ratio": float(min(np.asarray(pos.cable_tension).min(),
+                                         np.asarray(tra.cable_tension).min()) / static),
+            "saturation_tension_pct": float(_metrics.saturation_pct(pos, p)[0]),
+            "transient_band_pct": sat_band,
+            "transient_operator_pct": sat_ops,
+        })
     return out
 
 
@@ -170,13 +173,9 @@ def tune_rows(problem: Problem, seas, controls, masses=(), *, checkpoint: Checkp
         key = (m2, sea, kind)
         if key in done:
             continue
-        fixed = {}
-        mt = done.get((m2, sea, "mtaps"))
-        op = done.get((m2, sea, "hmclm-operators"))
-        if kind == "hmclm-operators":
-            fixed = {"K": mt["K"], "B": mt["B"]}
-        record = _tune_row(problem, sea, kind, fixed, m2, index, len(plan), checkpoint, report, mt, op, t_start,
-                           targets or {})
+        label = f"row {index + 1}/{len(plan)} ({sea}, {kind}, m2 {m2:g} kg)"
+        record = _tune_row(problem, key, done, checkpoint, lambda text, label=label: report(f"{label}: {text}"),
+                           t_start, targets or {})
         done[key] = record
         checkpoint.state["rows"].append(record)
         checkpoint.state["current"] = None
@@ -184,9 +183,13 @@ def tune_rows(problem: Problem, seas, controls, masses=(), *, checkpoint: Checkp
     return [done[k] for k in plan]
 
 
-def _tune_row(problem, sea, kind, fixed, m2, index, total, checkpoint, report, mt, op, t_start, targets):
-    control, names = ROW_KINDS[kind]
-    label = f"row {index + 1}/{total} ({sea}, {kind}, m2 {m2:g} kg)"
+def _tune_row(problem, key, done, checkpoint, report, t_start, targets):
+    """One row, `key` = (m2, sea, kind), on top of the rows `done` before it."""
+    m2, sea, kind = key
+    control = ROW_KINDS[kind][0]
+    mt = done.get((m2, sea, "mtaps"))
+    op = done.get((m2, sea, "hmclm-operators"))
+    fixed = {"K": mt["K"], "B": mt["B"]} if kind == "hmclm-operators" else {}
     stages = {}
     t0 = time.perf_counter()
     tuner = Tuner(problem, sea, kind, fixed, m2)
@@ -198,7 +201,7 @@ def _tune_row(problem, sea, kind, fixed, m2, index, total, checkpoint, report, m
     if kind == "hmclm" and mt and op:
         extra = [tuner.x_of({"K": mt["K"], "B": mt["B"], "Ki": op["Ki"], "Ko": op["Ko"]})]
     if cur["screen"] is None:
-        report(f"{label}: screening {problem.search.screen} gain sets on {problem.search.screen_members} members")
+        report(f"screening {problem.search.screen} gain sets on {problem.search.screen_members} members")
         xs, values, sc = tuner.screen(extra)
         order = [int(i) for i in np.argsort(sc, kind="stable")]
         cur["screen"] = {"x": xs.tolist(), "values": values.tolist(), "score": [_finite(v) for v in sc],
@@ -211,15 +214,11 @@ def _tune_row(problem, sea, kind, fixed, m2, index, total, checkpoint, report, m
     picks = list(screen["order"][: problem.search.starts])
     if extra:  # the MTAPS row with its operators is always a start of the joint row
         picks = [1] + [i for i in picks if i != 1][: problem.search.starts - 1]
-    import optax
-    import jax.numpy as jnp
-
-    template = optax.adam(problem.search.learning_rate).init(jnp.zeros(len(names)))
     t1 = time.perf_counter()
     states = []
     for k, i in enumerate(picks):
         saved = cur["starts"][k] if k < len(cur["starts"]) else None
-        state = RefineState.from_json(saved, template) if saved else None
+        state = tuner.resume(saved) if saved else None
 
         def on_step(st, k=k):
             doc = st.to_json()
@@ -230,7 +229,7 @@ def _tune_row(problem, sea, kind, fixed, m2, index, total, checkpoint, report, m
             checkpoint.save()
             h = st.history[-1]
             elapsed = time.perf_counter() - t_start
-            report(f"{label}: refine start {k + 1}/{len(picks)} iteration {st.it}/{problem.search.iterations} "
+            report(f"refine start {k + 1}/{len(picks)} iteration {st.it}/{problem.search.iterations} "
                    f"objective {h['objective']:.5g} violation {h['violation']:.3g} ({elapsed:.0f} s elapsed)")
 
         states.append(tuner.refine(xs[i], state, on_step))
@@ -248,18 +247,17 @@ def _tune_row(problem, sea, kind, fixed, m2, index, total, checkpoint, report, m
         pick = int(np.argmin(np.maximum(values[:, 1:], 0).max(1)))
     x = cands[pick]
     gains = tuner.gains_of(x)
-    report(f"{label}: verifying {gains_text(gains)} on {problem.verify_members} new members")
-    m = verify(problem, sea, control, gains, m2)
-    m_ideal = verify(problem, sea, control, gains, m2, ideal=True)
+    report(f"verifying {gains_text(gains)} on {problem.verify_members} new members")
+    m, m_ideal = verify(problem, sea, control, gains, m2)
     stages["verify_s"] = time.perf_counter() - t2
     t3 = time.perf_counter()
-    nom = nominal_figures(problem, sea, control, gains, m2)
-    ideal = nominal_figures(problem, sea, control, gains, m2, tau=0.0)
-    sweep = []
-    for tau in WINCH_SWEEP_S:
-        f = nominal_figures(problem, sea, control, gains, m2, tau=tau * problem.time_scale)
-        sweep.append({"winch_tau_s": tau * problem.time_scale, "reduction_mean_pct": f["reduction_mean_pct"],
-                      "transient_settling_s": f["transient_settling_s"]})
+    # The row's own lag and the ideal winch, then the sweep's other lags: each run once.
+    taus = list(dict.fromkeys([problem.tau, 0.0] + [t * problem.time_scale for t in WINCH_SWEEP_S]))
+    figures = dict(zip(taus, nominal_figures(problem, sea, control, gains, m2, taus)))
+    nom, ideal = figures[problem.tau], figures[0.0]
+    sweep = [{"winch_tau_s": t * problem.time_scale,
+              "reduction_mean_pct": figures[t * problem.time_scale]["reduction_mean_pct"],
+              "transient_settling_s": figures[t * problem.time_scale]["transient_settling_s"]} for t in WINCH_SWEEP_S]
     stages["nominal_s"] = time.perf_counter() - t3
     violations = judge(m)
     w = worst(m)
@@ -288,7 +286,7 @@ def _tune_row(problem, sea, kind, fixed, m2, index, total, checkpoint, report, m
     if kind == "hmclm-operators" and mt:
         record["operators_add_pct"] = {n: nom[f"reduction_{n}_pct"] - mt[f"reduction_{n}_pct"]
                                        for n in (*_metrics.ANGLES, "mean")}
-    report(f"{label}: done in {sum(stages.values()):.0f} s: reduction {_f(nom['reduction_mean_pct'])} % nominal, "
+    report(f"done in {sum(stages.values()):.0f} s: reduction {_f(nom['reduction_mean_pct'])} % nominal, "
            f"{_f(w['worst_reduction_mean_pct'])} % worst; settling {_f(w['worst_transient_settling_s'], 2)} s worst; "
            f"{record['violated'] or 'every constraint met'}")
     return record
@@ -303,7 +301,7 @@ def missed_targets(sea: str, nom: dict, w: dict, targets: dict) -> str:
         out.append(f"nominal reduction {nom['reduction_mean_pct']:.1f} < {want:g} %")
     want = targets.get("worst_reduction_pct")
     if want is not None and (w["worst_reduction_mean_pct"] is None or w["worst_reduction_mean_pct"] < want):
-        out.append(f"worst reduction {w['worst_reduction_mean_pct']:.1f} < {want:g} %")
+        out.append(f"worst reduction {_f(w['worst_reduction_mean_pct'])} < {want:g} %")
     want = targets.get("settling_s")
     s = w["worst_transient_settling_s"]
     if want is not None and (s is None or s > want):

@@ -126,41 +126,44 @@ class Problem:
 
         if self.preset not in PRESETS:
             raise ParameterError(f"preset: unknown preset {self.preset!r}; choose from {sorted(PRESETS)}")
-        for name in ("duration", "verify_duration", "rate", "winch_tau", "winch_rate"):
+        for name in ("duration", "verify_duration", "rate", "winch_tau"):
             v = getattr(self, name)
-            if v is not None and not (math.isfinite(v) and v > (0 if name != "winch_rate" else -1e-300)):
-                raise ParameterError(f"{name} = {v} must be finite and > 0{' (or 0: unlimited)' if name == 'winch_rate' else ''}")
-        if not (math.isfinite(self.initial_sway_deg) and 0 < self.initial_sway_deg <= 30):
+            if v is not None and not (_real(name, v) and v > 0):
+                raise ParameterError(f"{name} = {v} must be finite and > 0")
+        if self.winch_rate is not None and not (_real("winch_rate", self.winch_rate) and self.winch_rate >= 0):
+            raise ParameterError(f"winch_rate = {self.winch_rate} must be finite and >= 0 (0: unlimited)")
+        if not (_real("initial_sway_deg", self.initial_sway_deg) and 0 < self.initial_sway_deg <= 30):
             raise ParameterError(f"initial_sway_deg = {self.initial_sway_deg} must lie in (0, 30] deg")
         for name in ("phases", "draws", "verify_members"):
-            if not (isinstance(getattr(self, name), int) and getattr(self, name) >= 1):
+            if not (_integer(name, getattr(self, name)) and getattr(self, name) >= 1):
                 raise ParameterError(f"{name} = {getattr(self, name)!r} must be an integer >= 1")
+        _integer("seed", self.seed)
         for name, s in self.spread:
             if name not in PARAMETERS:
                 raise ParameterError(f"spread: unknown parameter {name!r}; known: {', '.join(PARAMETERS)}")
-            if not (math.isfinite(s) and 0 < s < 1):
+            if not (_real(f"spread of {name}", s) and 0 < s < 1):
                 raise ParameterError(f"spread of {name} = {s} must lie in (0, 1) (a relative half-width; 0.2 is +-20 %)")
         risk_alpha(self.risk)
         w = self.weights
         for name in ("sway", "settle", "area", "effort"):
             v = getattr(w, name)
-            if not (math.isfinite(v) and v >= 0):
+            if not (_real(f"weights.{name}", v) and v >= 0):
                 raise ParameterError(f"weights.{name} = {v} must be finite and >= 0")
-        if len(w.angles) != 4 or not all(math.isfinite(a) and a >= 0 for a in w.angles) or sum(w.angles) <= 0:
+        if len(w.angles) != 4 or not all(_real("weights.angles", a) and a >= 0 for a in w.angles) or sum(w.angles) <= 0:
             raise ParameterError(f"weights.angles = {list(w.angles)} must be four finite weights >= 0, not all 0")
         lim = self.limits
-        if not (math.isfinite(lim.headroom) and 0 <= lim.headroom < 0.5):
+        if not (_real("limits.headroom", lim.headroom) and 0 <= lim.headroom < 0.5):
             raise ParameterError(f"limits.headroom = {lim.headroom} must lie in [0, 0.5) (a share of the band's width)")
-        if lim.safe_force is not None and not (math.isfinite(lim.safe_force) and lim.safe_force > 0):
+        if lim.safe_force is not None and not (_real("limits.safe_force", lim.safe_force) and lim.safe_force > 0):
             raise ParameterError(f"limits.safe_force = {lim.safe_force} N must be finite and > 0")
-        if not (math.isfinite(lim.slack_fraction) and 0 < lim.slack_fraction < 1):
+        if not (_real("limits.slack_fraction", lim.slack_fraction) and 0 < lim.slack_fraction < 1):
             raise ParameterError(f"limits.slack_fraction = {lim.slack_fraction} must lie in (0, 1)")
         s = self.search
         lo, hi = s.span
-        if not (math.isfinite(lo) and math.isfinite(hi) and 0 < lo < hi):
+        if not (_real("search.span", lo) and _real("search.span", hi) and 0 < lo < hi):
             raise ParameterError(f"search.span = [{lo}, {hi}] must be an increasing pair of positive factors")
         for name in ("screen", "screen_members", "starts", "iterations", "rounds"):
-            if not (isinstance(getattr(s, name), int) and getattr(s, name) >= 1):
+            if not (_integer(f"search.{name}", getattr(s, name)) and getattr(s, name) >= 1):
                 raise ParameterError(f"search.{name} = {getattr(s, name)!r} must be an integer >= 1")
         if s.starts > s.screen:
             raise ParameterError(f"search.starts = {s.starts} exceeds search.screen = {s.screen}")
@@ -169,7 +172,7 @@ class Problem:
                                  "robust members (phases x draws)")
         for name in ("learning_rate", "penalty", "penalty_growth"):
             v = getattr(s, name)
-            if not (math.isfinite(v) and v > 0):
+            if not (_real(f"search.{name}", v) and v > 0):
                 raise ParameterError(f"search.{name} = {v} must be finite and > 0")
 
     # --- the preset's scale (Froude, docs/tuning.md, "Winch") ---
@@ -200,6 +203,20 @@ class Problem:
             return self.winch_rate
         lo, hi = params.taglines.band
         return float(np.max(np.asarray(hi - lo))) / (2.5 * self.tau) if self.tau > 0 else 0.0
+
+
+def _real(name: str, v) -> bool:
+    """Whether `v` is finite; a value that is no real number (a string, a boolean from a
+    configuration file) is an error naming `name`."""
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise ParameterError(f"{name} = {v!r} must be a number")
+    return math.isfinite(v)
+
+
+def _integer(name: str, v) -> bool:
+    if isinstance(v, bool) or not isinstance(v, int):
+        raise ParameterError(f"{name} = {v!r} must be an integer")
+    return True
 
 
 def risk_alpha(risk: str) -> float | None:
@@ -241,6 +258,10 @@ def nominal(problem: Problem, sea: str, control: str, gains: dict | None = None,
     return check_params(p)
 
 
+REGULAR_SEA = ("the robust batch offsets a regular sea's phases; give a regular sea (calm, ss3, ss4, stewart-fig11, "
+               "stewart-table2 or sine:...)")
+
+
 def members(base: Params, problem: Problem, n: int, stream: int) -> Params:
     """`n` members of the robust batch around `base` as one stacked `Params`: phase
     offsets of each sea component (uniform) and a Latin hypercube over the spread
@@ -248,8 +269,7 @@ def members(base: Params, problem: Problem, n: int, stream: int) -> Params:
     `phases x draws` grid when `n` is that), 1 the verification batch: the same seed
     never gives the verification the optimiser's members."""
     if not isinstance(base.sea, ShipMotion):
-        raise ParameterError("tune: the robust batch offsets a regular sea's phases; give a regular sea (calm, ss3, "
-                             "ss4, stewart-fig11, stewart-table2 or sine:...)")
+        raise ParameterError(f"tune: {REGULAR_SEA}")
     rng = np.random.default_rng([problem.seed, stream])
     names = [s[0] for s in problem.spread]
     half = np.array([s[1] for s in problem.spread])
@@ -486,7 +506,7 @@ def _exact_values(xs, both, y0, ts, solver, ref, names, problem):
     return jax.lax.map(f, xs, batch_size=SCREEN_CHUNK)
 
 
-_reference = jax.jit(lambda batch, ts, solver: reference(batch, ts, solver))
+_reference = jax.jit(reference)
 _exact_metrics = jax.jit(exact_metrics, static_argnames=("problem",))
 
 
@@ -544,6 +564,16 @@ class Tuner:
                                                    self.names, self.problem)
         return np.asarray(values), jax.tree_util.tree_map(np.asarray, parts), np.asarray(jac)
 
+    def optimizer(self):
+        """Adam at the search's learning rate (optax), in log-gain space."""
+        import optax
+
+        return optax.adam(self.problem.search.learning_rate)
+
+    def resume(self, doc: dict) -> "RefineState":
+        """A refinement state saved by `RefineState.to_json`."""
+        return RefineState.from_json(doc, self.optimizer().init(jnp.zeros(len(self.names))))
+
     def refine(self, x0, state=None, on_step=None):
         """Adam (optax) on the augmented Lagrangian from `x0`, or from a saved `state`
         (`RefineState`, resumed where it stopped); returns the final state, with its
@@ -551,7 +581,7 @@ class Tuner:
         import optax
 
         s = self.problem.search
-        opt = optax.adam(s.learning_rate)
+        opt = self.optimizer()
         if state is None:
             x0 = np.asarray(x0, float)
             state = RefineState(x=x0, opt=opt.init(jnp.asarray(x0)), lam=np.zeros(len(CONSTRAINTS)),
@@ -624,18 +654,25 @@ class RefineState:
                    np.asarray(doc["lam"], float), float(doc["rho"]), int(doc["it"]), list(doc["history"]), doc["best"])
 
 
-def verify(problem: Problem, sea: str, control: str, gains: dict, m2: float | None = None, *, ideal: bool = False):
+def verify(problem: Problem, sea: str, control: str, gains: dict, m2: float | None = None):
     """The exact law on `problem.verify_members` members the optimiser never saw
     (stream 1), over `problem.check_duration` on the metrics' grid: per-member metrics
-    (`exact_metrics`). `ideal` runs them with an ideal winch instead."""
+    (`exact_metrics`) with the tuning winch and, beside them, with the ideal winch,
+    both against one uncontrolled reference (which has no winch to lag).
+
+    **Returns:** `(real, ideal)`, two dicts of host arrays."""
     base = nominal(problem, sea, control, gains, m2)
-    if ideal:
-        base = set_param(set_param(base, "winch_rate", 0.0), "winch_tau", 0.0)
-    batch = members(base, problem, problem.verify_members, 1)
+    ideal = set_param(set_param(base, "winch_rate", 0.0), "winch_tau", 0.0)
     rate, _ = _metrics.metric_rate(base)
     ts = _metrics.metric_times(problem.check_duration, rate)
-    ref = _reference(batch, ts, SolverConfig())
     solver = SolverConfig(stop_deg=STOP_DEG)
-    both, y0 = scenarios(batch, problem)
-    return jax.tree_util.tree_map(np.asarray, _exact_metrics(both, y0, ts, solver, ref, problem=problem))
+    ref = None
+    out = []
+    for p in (base, ideal):
+        batch = members(p, problem, problem.verify_members, 1)
+        if ref is None:
+            ref = _reference(batch, ts, SolverConfig())
+        both, y0 = scenarios(batch, problem)
+        out.append(jax.tree_util.tree_map(np.asarray, _exact_metrics(both, y0, ts, solver, ref, problem=problem)))
+    return tuple(out)
 

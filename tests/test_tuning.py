@@ -132,17 +132,41 @@ def test_the_table_files_are_written_from_the_rows(rows):
 
 @pytest.mark.parametrize("name", ["full-scale", "prototype"])
 def test_the_committed_configurations_are_valid(name):
-    import argparse
     from pathlib import Path
 
-    from mtaps_jax.commands import tune
+    from mtaps_jax.commands import parse, tune
 
     path = Path(__file__).resolve().parent.parent / "tuning" / f"{name}.toml"
-    args = argparse.Namespace(**{k: None for k in (
-        "preset", "duration", "verify_duration", "rate", "initial_sway_deg", "winch_tau", "winch_rate", "phases",
-        "draws", "verify_members", "risk", "seed", "screen", "screen_members", "starts", "iterations", "safe_force",
-        "headroom", "sea", "control", "m2")})
-    problem, seas, controls, masses, targets = tune.problem_from(tune.read_config(str(path)), args)
+    args = parse(["tune", "--config", str(path), "--out", "unused"])
+    problem, seas, controls, masses, targets = tune.problem_from(tune.read_config(args.config), args)
     tune.check_problem(problem, seas, controls, masses)
     assert problem.preset == name and problem.phases * problem.draws == 64 and problem.verify_members == 256
     assert targets
+
+
+def test_a_diverged_run_stops_and_counts_as_violating():
+    """The preset's gains with the tuning winch diverge (docs/tuning.md, "Winch"): the
+    solve stops at `STOP_DEG` with non-finite samples after it, in fewer steps, an
+    error under `throw=True`; in the measures such a member costs `DIVERGED_COST`
+    and violates the constraints."""
+    import jax.numpy as jnp
+
+    import mtaps_jax as m
+
+    base = T.nominal(SMALL, "ss3", "mtaps")
+    ts = jnp.linspace(0.0, 60.0, 601)
+    stop = m.SolverConfig(stop_deg=T.STOP_DEG)
+    stopped = m.simulate(base, ts, solver=stop, throw=False)
+    free = m.simulate(base, ts, throw=False)
+    q = np.asarray(stopped.q)
+    assert np.all(np.isfinite(q[0])) and not np.all(np.isfinite(q[-1]))
+    assert np.nanmax(np.abs(np.degrees(np.asarray(free.q)))) > T.STOP_DEG  # it does diverge
+    assert int(stopped.num_steps) < int(free.num_steps)
+    with pytest.raises(Exception, match="non-finite"):
+        m.simulate(base, ts, solver=stop).q.block_until_ready()
+    batch = T.members(base, SMALL, 1, 0)
+    both, y0 = T.scenarios(batch, SMALL)
+    ref = T.reference(batch, ts, m.SolverConfig())
+    values, parts = T.measures(both, y0, ts, stop, ref, SMALL)
+    assert bool(parts["diverged"][0]) and float(values[0]) == T.DIVERGED_COST
+    assert np.all(np.isfinite(np.asarray(values))) and float(values[1]) > 0

@@ -5,7 +5,8 @@ One module per command behind one entry point (`main`), sharing `_common`.
 Errors in the input exit with status 2 and a one-line message naming what is wrong
 (no traceback); a failed solve exits with status 3; a result that completed but is
 not to be trusted (outside the model's validity, or a fit that does not fit) is
-reported with warnings on stderr, and exits with status 4 under `--strict`.
+reported with warnings on stderr, and exits with status 4 under `--strict`; a tune
+whose verified gains violate a constraint exits with status 5.
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ import sys
 
 from .._params import ParameterError
 from . import batch_eval, identify, params, safety, sea, simulate, tune
-from ._common import EXIT_BAD_INPUT, EXIT_SOLVE_FAILED, EXIT_UNTRUSTED, failure_advice  # noqa: F401 (re-exported)
+from ._common import EXIT_BAD_INPUT, EXIT_SOLVE_FAILED, EXIT_UNTRUSTED, EXIT_VIOLATED, failure_advice  # noqa: F401 (re-exported)
 
 COMMANDS = (simulate, batch_eval, params, identify, tune, safety, sea)
 """Each command's module: `add_parser(subparsers)` declares its options, `run(args)`

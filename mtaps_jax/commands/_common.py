@@ -15,6 +15,10 @@ from .._params import ParameterError
 EXIT_BAD_INPUT = 2
 EXIT_SOLVE_FAILED = 3
 EXIT_UNTRUSTED = 4
+EXIT_VIOLATED = 5
+"""`tune`: a row's verified gains violate a constraint (a line's command above its band
+less the headroom, an operator above the safe force, a slack cable, a diverged run) in
+some verification member; the table marks the row."""
 STRICT_HELP = ("exit with status 4 when the result draws a warning: the run (or its uncontrolled reference run) "
                "leaves the model's validity (a slack cable, |psi| > 60 deg, a line past its outlet), a bent start, a "
                "fit that does not fit its noise or is infeasible; notes (on sampling, software) do not count")

@@ -12,13 +12,8 @@ import tomllib
 from pathlib import Path
 
 from .._params import ParameterError
-from ._common import add_quiet, add_strict, dumps, enable_compilation_cache, parse_list, status, warn
+from ._common import EXIT_VIOLATED, add_quiet, add_strict, dumps, enable_compilation_cache, parse_list, status, warn
 from ._outputs import Output, check_outputs, out_prefix
-
-EXIT_VIOLATED = 5
-"""A row's verified gains violate a constraint (a line's command above its band less
-the headroom, an operator above the safe force, a slack cable) in some verification
-member: the table marks the row, and the command exits with this status."""
 
 TOP_KEYS = {"preset", "seas", "controls", "masses", "duration", "verify_duration", "rate", "initial_sway_deg",
             "winch_tau", "winch_rate", "phases", "draws", "verify_members", "risk", "seed"}
@@ -71,30 +66,22 @@ def problem_from(doc: dict, args):
         v = pick(key, key)
         if v is not None:
             top[key] = v
-    for key in ("phases", "draws", "verify_members", "seed"):
-        if key in top and not (isinstance(top[key], int) and not isinstance(top[key], bool)):
-            raise ParameterError(f"{key} = {top[key]!r} must be an integer")
-    for key in ("duration", "verify_duration", "rate", "initial_sway_deg", "winch_tau", "winch_rate"):
-        if key in top:
-            if isinstance(top[key], bool) or not isinstance(top[key], (int, float)):
-                raise ParameterError(f"{key} = {top[key]!r} must be a number")
-            top[key] = float(top[key])
     if "winch_tau" in top and top["winch_tau"] == 0:
         raise ParameterError("winch_tau = 0: a tune uses a real winch (winch_tau > 0, docs/tuning.md); the ideal "
                              "winch's figures are reported beside every row")
     spread = doc.get("spread")
     if spread is not None:
-        top["spread"] = tuple((k, float(v)) for k, v in spread.items())
+        top["spread"] = tuple(spread.items())
         if not top["spread"]:
             raise ParameterError("[spread] is empty; give at least one parameter's relative half-width")
     weights = dict(doc.get("weights", {}))
     if "angles" in weights:
-        weights["angles"] = tuple(float(a) for a in weights["angles"])
+        weights["angles"] = tuple(weights["angles"])
     search = dict(doc.get("search", {}))
     if "span" in search:
         if len(search["span"]) != 2:
             raise ParameterError(f"search.span = {search['span']} must be two factors [lo, hi]")
-        search["span"] = tuple(float(v) for v in search["span"])
+        search["span"] = tuple(search["span"])
     for key in ("screen", "screen_members", "starts", "iterations"):
         if getattr(args, key, None) is not None:
             search[key] = getattr(args, key)
@@ -119,17 +106,15 @@ def check_problem(problem, seas, controls, masses):
     are regular, the safe force and the winch can hold the pretension."""
     from .._gain_table import row_plan
     from .._presets import preset
-    from .._seas import parse_sea
-    from .._tuning import nominal
+    from .._seas import Regular, parse_sea
+    from .._tuning import REGULAR_SEA, nominal
 
     if not seas:
         raise ParameterError("--sea: give at least one sea")
     row_plan(seas, controls, masses or [1.0])
-    for sea in seas:
-        parsed = parse_sea(sea, problem.preset)
-        if type(parsed).__name__ != "Regular":
-            raise ParameterError(f"--sea {sea}: a tune offsets a regular sea's phases; give a regular sea (calm, ss3, "
-                                 "ss4, stewart-fig11, stewart-table2 or sine:...)")
+    for sea in seas:  # parsed, not built: an irregular sea is refused before it is tabulated
+        if not isinstance(parse_sea(sea, problem.preset), Regular):
+            raise ParameterError(f"--sea {sea}: {REGULAR_SEA}")
     base = preset(problem.preset)
     for m2 in masses or [float(base.bodies.m2)]:
         p = nominal(problem, seas[0], "hmclm", None, m2)
