@@ -170,3 +170,26 @@ def test_a_diverged_run_stops_and_counts_as_violating():
     values, parts = T.measures(both, y0, ts, stop, ref, SMALL)
     assert bool(parts["diverged"][0]) and float(values[0]) == T.DIVERGED_COST
     assert np.all(np.isfinite(np.asarray(values))) and float(values[1]) > 0
+
+
+REPRODUCE_PCT = 1e-4  # % of reduction: a row's nominal figures and `mtaps simulate` solve alike but not in
+# one batch (measured 3e-7 % on the full-scale ss3 row at 120 s); the settling time is read identically
+
+
+def test_mtaps_simulate_reproduces_a_rows_nominal_figures(rows, capsys):
+    import json
+
+    from mtaps_jax.cli import main
+
+    r = rows[0]
+    argv = ["simulate", "--preset", r["preset"], "--sea", r["sea"], "--control", r["control"],
+            "--set", f"K={r['K']!r}", "--set", f"B={r['B']!r}", "--set", f"winch_tau={r['winch_tau_s']!r}",
+            "--set", f"winch_rate={r['winch_rate_N_per_s']!r}", "--duration", f"{SMALL.check_duration:g}",
+            "--json", "--quiet"]
+    assert main(argv) == 0
+    rest = json.loads(capsys.readouterr().out)
+    assert abs(rest["reduction_pct"]["mean"] - r["reduction_mean_pct"]) < REPRODUCE_PCT
+    a = SMALL.initial_sway_deg
+    assert main(argv + ["--initial-deg", f"theta1={a:g},theta2={a:g}"]) == 0
+    sway = json.loads(capsys.readouterr().out)
+    assert sway["transient_settling_s"] == pytest.approx(r["transient_settling_s"], abs=1e-6)
