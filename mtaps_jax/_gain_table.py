@@ -127,6 +127,9 @@ def nominal_figures(problem: Problem, sea: str, control: str, gains: dict, m2, t
             "min_cable_ratio": float(min(np.asarray(pos.cable_tension).min(),
                                          np.asarray(tra.cable_tension).min()) / static),
             "saturation_tension_pct": float(_metrics.saturation_pct(pos, p)[0]),
+            "line_raise_pct": float(100.0 * np.mean((np.asarray(pos.tension) - lo) / (hi - lo))),
+            "peak_tension_max_N": float(np.asarray(pos.tension).max()),
+            "operator_mean_N": float(np.asarray(pos.operator).mean()) if control == "hmclm" else None,
             "transient_band_pct": sat_band,
             "transient_operator_pct": sat_ops,
         })
@@ -238,18 +241,55 @@ def _tune_row(problem, key, done, checkpoint, report, t_start, targets):
     # Candidates: each start's best smooth-feasible iterate, its last, and the screen's best.
     cands = [xs[screen["order"][0]]] + [np.asarray(st.x) for st in states]
     cands += [np.asarray(st.best["x"]) for st in states if st.best]
-    t2 = time.perf_counter()
-    values = tuner.robust(np.stack(cands))
-    feasible = np.all(values[:, 1:] <= 0, axis=1) & np.isfinite(values[:, 0])
-    if np.any(feasible):
-        pick = int(np.flatnonzero(feasible)[np.argmin(values[feasible, 0])])
-    else:
-        pick = int(np.argmin(np.maximum(values[:, 1:], 0).max(1)))
-    x = cands[pick]
-    gains = tuner.gains_of(x)
-    report(f"verifying {gains_text(gains)} on {problem.verify_members} new members")
-    m, m_ideal = verify(problem, sea, control, gains, m2)
-    stages["verify_s"] = time.perf_counter() - t2
+    stages["verify_s"] = 0.0
+    backoff = cur.setdefault("backoff", [])
+    for attempt in range(problem.search.backoff + 1):
+        t2 = time.perf_counter()
+        values = tuner.robust(np.stack(cands))
+        feasible = np.all(values[:, 1:] <= 0, axis=1) & np.isfinite(values[:, 0])
+        if np.any(feasible):
+            pick = int(np.flatnonzero(feasible)[np.argmin(values[feasible, 0])])
+        else:
+            pick = int(np.argmin(np.maximum(values[:, 1:], 0).max(1)))
+        if attempt > 0 and pick == 0:  # the tightened search found nothing better than the verified gains
+            break
+        x = cands[pick]
+        gains = tuner.gains_of(x)
+        report(f"verifying {gains_text(gains)} on {problem.verify_members} new members")
+        m, m_ideal = verify(problem, sea, control, gains, m2)
+        stages["verify_s"] += time.perf_counter() - t2
+        if attempt == problem.search.backoff or not tuner.backoff(m):
+            break
+        # Back off: the constraints tightened by what verification found over them,
+        # refined again from the verified gains; the tightened problem's candidates
+        # are this start's iterates and the verified gains.
+        report(f"verification over a constraint; back-off {attempt + 1}/{problem.search.backoff}, margins "
+               f"{', '.join(f'{c} {v:.3g}' for c, v in zip(CONSTRAINTS, tuner.margin))}")
+        t1 = time.perf_counter()
+        saved = backoff[attempt] if attempt < len(backoff) else None
+        state = tuner.resume(saved) if saved else None
+
+        def on_backoff(st, attempt=attempt):
+            doc = st.to_json()
+            if attempt < len(backoff):
+                backoff[attempt] = doc
+            else:
+                backoff.append(doc)
+            checkpoint.save()
+            h = st.history[-1]
+            report(f"back-off {attempt + 1} iteration {st.it} objective {h['objective']:.5g} "
+                   f"violation {h['violation']:.3g} ({time.perf_counter() - t_start:.0f} s elapsed)")
+
+        st = tuner.refine(x, state, on_backoff, iterations=max(1, problem.search.iterations // 2))
+        states.append(st)
+        cands = [x, np.asarray(st.x)] + ([np.asarray(st.best["x"])] if st.best else [])
+        stages["refine_s"] += time.perf_counter() - t1
+        cur["stages"]["refine_s"] = stages["refine_s"]
+    pareto = []
+    if problem.pareto:
+        t4 = time.perf_counter()
+        pareto = pareto_points(problem, tuner, x, cur, checkpoint, report, t_start)
+        stages["pareto_s"] = time.perf_counter() - t4
     t3 = time.perf_counter()
     # The row's own lag and the ideal winch, then the sweep's other lags: each run once.
     taus = list(dict.fromkeys([problem.tau, 0.0] + [t * problem.time_scale for t in WINCH_SWEEP_S]))
@@ -277,9 +317,11 @@ def _tune_row(problem, key, done, checkpoint, report, t_start, targets):
         "violated": ",".join(f"{c} in {n} of {problem.verify_members}" for c, n in violations.items() if n),
         "targets_missed": missed_targets(sea, nom, w, targets),
         "robust_objective": float(values[pick, 0]),
+        "backoff_margins": dict(zip(CONSTRAINTS, map(float, tuner.margin))),
         "robust_constraints": dict(zip(CONSTRAINTS, map(float, values[pick, 1:]))),
         "screen_best": tuner.gains_of(xs[screen["order"][0]]),
         "winch_sweep": sweep,
+        "pareto": pareto,
         "history": [st.history for st in states],
         "stages_s": stages,
     }
@@ -290,6 +332,51 @@ def _tune_row(problem, key, done, checkpoint, report, t_start, targets):
            f"{_f(w['worst_reduction_mean_pct'])} % worst; settling {_f(w['worst_transient_settling_s'], 2)} s worst; "
            f"{record['violated'] or 'every constraint met'}")
     return record
+
+
+def pareto_points(problem: Problem, tuner: Tuner, x, cur: dict, checkpoint: Checkpoint, report, t_start) -> list:
+    """The sway-effort trade-off: for each effort weight of `problem.pareto`, the row
+    refined again from its gains `x` with that weight (half the iterations), its best
+    robust candidate, and that candidate's nominal figures at the row's winch lag:
+    mean reduction, settling, the lines' mean raise and peak tension, the operators'
+    peak pull."""
+    saved = cur.setdefault("pareto", [])
+    terms = tuner.terms.copy()
+    out = []
+    for j, weight in enumerate(problem.pareto):
+        tuner.terms = np.array([*terms[:3], weight])
+        state = tuner.resume(saved[j]) if j < len(saved) else None
+
+        def on_step(st, j=j):
+            doc = st.to_json()
+            if j < len(saved):
+                saved[j] = doc
+            else:
+                saved.append(doc)
+            checkpoint.save()
+            report(f"pareto effort weight {problem.pareto[j]:g} iteration {st.it} objective "
+                   f"{st.history[-1]['objective']:.5g} ({time.perf_counter() - t_start:.0f} s elapsed)")
+
+        st = tuner.refine(x, state, on_step, iterations=max(1, problem.search.iterations // 2))
+        cands = [np.asarray(x), np.asarray(st.x)] + ([np.asarray(st.best["x"])] if st.best else [])
+        values = tuner.robust(np.stack(cands))
+        feasible = np.all(values[:, 1:] <= 0, axis=1) & np.isfinite(values[:, 0])
+        pick = (int(np.flatnonzero(feasible)[np.argmin(values[feasible, 0])]) if np.any(feasible)
+                else int(np.argmin(np.maximum(values[:, 1:], 0).max(1))))
+        gains = tuner.gains_of(cands[pick])
+        (fig,) = nominal_figures(problem, tuner.sea, tuner.control, gains, tuner.m2, [problem.tau])
+        out.append({
+            "effort_weight": float(weight), **{g: gains.get(g) for g in GAIN_NAMES},
+            "robust_objective": float(values[pick, 0]), "robust_feasible": bool(feasible[pick]),
+            **{k: fig[k] for k in PARETO_FIGURES},
+        })
+    tuner.terms = terms
+    return out
+
+
+PARETO_FIGURES = ("reduction_mean_pct", "transient_settling_s", "line_raise_pct", "peak_tension_max_N",
+                  "peak_operator_N", "operator_mean_N")
+"""The nominal figures of each Pareto point (`nominal_figures`)."""
 
 
 def missed_targets(sea: str, nom: dict, w: dict, targets: dict) -> str:
@@ -392,6 +479,58 @@ def table_markdown(records, doc: dict) -> str:
                            for s in r["winch_sweep"])
         lines.append(f"| {r['sea']} | {r['kind']} | {cells} |")
     return "\n".join(lines) + "\n"
+
+
+PARETO_COLUMNS = ("sea", "kind", "m2", "effort_weight", "K", "B", "Ki", "Ko", "robust_objective", "robust_feasible",
+                  *PARETO_FIGURES)
+
+
+def pareto_csv(records) -> str:
+    """Every row's Pareto points, one line each (`pareto_points`)."""
+    import csv
+    import io
+
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=PARETO_COLUMNS, extrasaction="ignore")
+    w.writeheader()
+    for r in records:
+        for pt in r.get("pareto") or ():
+            row = {"sea": r["sea"], "kind": r["kind"], "m2": r["m2"], **pt}
+            w.writerow({k: ("" if row.get(k) is None else row.get(k)) for k in PARETO_COLUMNS})
+    return buf.getvalue()
+
+
+def pareto_png(records) -> bytes:
+    """Mean reduction against the lines' mean raise (and, for HMCLM rows, against the
+    operators' peak pull), each point labelled by its effort weight."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from ._plot import _png
+
+    fig, axes = plt.subplots(1, 2, figsize=(9.0, 3.8))
+    for r in records:
+        pts = r.get("pareto") or []
+        if not pts:
+            continue
+        label = f"{r['sea']} {r['kind']}"
+        red = [p["reduction_mean_pct"] for p in pts]
+        line, = axes[0].plot([p["line_raise_pct"] for p in pts], red, "o-", label=label)
+        for p in pts:
+            axes[0].annotate(f"{p['effort_weight']:g}", (p["line_raise_pct"], p["reduction_mean_pct"]), fontsize=7)
+        if r["control"] == "hmclm":
+            axes[1].plot([p["peak_operator_N"] for p in pts], red, "o-", color=line.get_color(), label=label)
+    axes[0].set_xlabel("lines' mean raise above the minimum, % of the band")
+    axes[1].set_xlabel("operators' peak pull, N")
+    for ax in axes:
+        ax.set_ylabel("mean reduction, % (nominal)")
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=7)
+    axes[0].set_title("labels: effort weight", fontsize=8)
+    fig.tight_layout()
+    return _png(fig)
 
 
 def convergence_png(records) -> bytes:

@@ -36,10 +36,11 @@ from ._simulate import SolverConfig, simulate
 from ._starts import SENSITIVITY as _SENSITIVITY
 from ._starts import excitation_frequencies, initial_samples, initial_state, merge_peaks, spectral_peaks
 
-SCHEMA_VERSION = 2
+SCHEMA_VERSION = 3
 """2: `residual_variance` is the reduced chi-square cost / dof for every fit (in 1 it
 was fixed at 1 where sigma was stated); `quality`, `validity`, `validation`,
-`covariance` and `provenance` added."""
+`covariance` and `provenance` added. 3: `preset`, the preset the records name (null
+when they name different ones), which `tune --from-fit` checks."""
 TENSIONS = tuple(f"tension_{n}" for n in LINE_NAMES)
 FITTABLE = SWING + TENSIONS + ("cable_tension",)
 """Channels a fit can use: the four swing angles, the taglines' tensions, the hoist
@@ -1088,9 +1089,11 @@ def identify(
     record_warnings = [w for e in exps for w in omission_warnings(e.omissions, shared_free)] + [
         w for e in vexps for w in omission_warnings(e.omissions)]
     report["warnings"] = record_warnings + report["warnings"] + quality["warnings"] + vwarnings
+    presets = sorted({e.omissions.get("preset") for e in exps} - {None})
     result = {
         "schema_version": SCHEMA_VERSION,
         "kind": "mtaps-jax identification",
+        "preset": presets[0] if len(presets) == 1 else None,
         "records": [
             {"name": e.name, "samples": int(e.ts.shape[0]), "duration_s": float(e.ts[-1] - e.ts[0]),
              "channels": list(e.channels), "frames": list(e.frames)}

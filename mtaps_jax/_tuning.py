@@ -76,7 +76,7 @@ class Weights:
     sway: float = 1.0
     settle: float = 1.0
     area: float = 0.25
-    effort: float = 0.05
+    effort: float = 0.25
     angles: tuple[float, float, float, float] = (1.0, 1.0, 1.0, 1.0)  # theta1, psi1, theta2, psi2
 
 
@@ -96,8 +96,85 @@ class Search:
     iterations: int = 30  # Adam steps per start
     rounds: int = 3  # augmented-Lagrangian multiplier updates, evenly spread over the iterations
     learning_rate: float = 0.08  # Adam's, in log-gain space
-    penalty: float = 10.0  # the augmented Lagrangian's initial rho
+    penalty: float = 100.0  # the augmented Lagrangian's initial rho (the objective is ~1 at its targets)
     penalty_growth: float = 4.0  # rho's growth at each round while a constraint is violated
+    patience: int = 6  # a start stops once its best feasible objective improved < 0.1 % in this many steps; 0: never
+    backoff: int = 2  # re-refinements with the constraints tightened by what verification found over them
+
+
+@dataclasses.dataclass(frozen=True)
+class FitDraws:
+    """An identification's estimates and covariance (`mtaps identify --out`), from
+    which the robust batch draws the parameters the fit freed (`fit_draws`)."""
+
+    source: str  # the result's file, for the table's provenance
+    names: tuple[str, ...]
+    values: tuple[float, ...]  # edge units, the fit's estimates
+    log: tuple[bool, ...]  # internal coordinate log(value), else value / scale
+    scale: tuple[float, ...]  # d value / d internal coordinate of a linear one (edge units)
+    chol: tuple[tuple[float, ...], ...]  # lower Cholesky factor of the internal covariance
+
+    def draw(self, rng: np.random.Generator, n: int) -> np.ndarray:
+        """n draws (n, len(names)), edge units: multivariate normal in the fit's
+        internal coordinates (log-normal for positive parameters)."""
+        z = rng.standard_normal((n, len(self.names))) @ np.asarray(self.chol).T
+        v = np.asarray(self.values)
+        return np.where(self.log, v * np.exp(z), v + np.asarray(self.scale) * z)
+
+
+FIT_KIND = "mtaps-jax identification"
+NOT_DRAWN = ("K", "B", "Ki", "Ko", "winch_tau", "winch_rate")
+"""Fitted parameters a tune does not draw: the gains it tunes and the winch it assumes."""
+
+
+def fit_draws(doc, preset_name: str, source: str) -> FitDraws:
+    """The draws of an identification result `doc` (its JSON, `mtaps identify --out`)
+    for a tune of `preset_name`: the fit's free model parameters (not its gains, winch,
+    biases or initial angles) at their estimates with their covariance. A document
+    that is no identification result, lacks a covariance, names another preset or
+    leaves a drawn parameter unidentifiable is an error naming what to fix."""
+    where = f"--from-fit {source}"
+    if not isinstance(doc, dict) or doc.get("kind") != FIT_KIND:
+        raise ParameterError(f"{where}: not an identification result (write one with mtaps identify ... --out FIT.json)")
+    cov = doc.get("covariance")
+    if not isinstance(cov, dict) or not cov.get("names") or not cov.get("internal"):
+        raise ParameterError(f"{where}: the result has no covariance; rerun mtaps identify to write one")
+    named = doc.get("preset")
+    if named is None:
+        raise ParameterError(f"{where}: the result names no preset (its records name different presets, or it "
+                             "predates schema_version 3); rerun mtaps identify on records of one preset")
+    if named != preset_name:
+        raise ParameterError(f"{where}: the fit is of the {named} preset, this tune's is {preset_name}; "
+                             f"tune --preset {named}, or give a fit of {preset_name}'s records")
+    names = list(cov["names"])
+    keep = [k for k, nm in enumerate(names) if nm in PARAMETERS and nm not in NOT_DRAWN]
+    if not keep:
+        raise ParameterError(f"{where}: the fit frees none of the model's parameters a tune draws (it frees "
+                             f"{', '.join(names)}); draw with [spread] instead")
+    est = doc.get("estimates", {})
+    internal = np.array([[np.nan if x is None else x for x in row] for row in cov["internal"]], float)
+    edge = np.array([[np.nan if x is None else x for x in row] for row in cov.get("edge", cov["internal"])], float)
+    c = internal[np.ix_(keep, keep)]
+    kept = [names[k] for k in keep]
+    bad = [nm for k, nm in zip(keep, kept) if not np.isfinite(internal[k, keep]).all()]
+    if bad:
+        raise ParameterError(f"{where}: {', '.join(bad)} unidentifiable in the fit (null covariance); fix "
+                             "it in the identification, or refit with records that excite it")
+    try:
+        chol = np.linalg.cholesky(0.5 * (c + c.T) + 1e-12 * np.diag(np.diag(c)))
+    except np.linalg.LinAlgError:
+        raise ParameterError(f"{where}: the covariance of {', '.join(kept)} is not positive definite") from None
+    values, log, scale = [], [], []
+    for k, nm in zip(keep, kept):
+        e = est.get(nm) or {}
+        v = e.get("value")
+        if not (isinstance(v, (int, float)) and math.isfinite(v)):
+            raise ParameterError(f"{where}: estimates.{nm}.value is missing or not finite")
+        values.append(float(v))
+        log.append(e.get("transform", "log") == "log")
+        scale.append(float(math.sqrt(edge[k, k] / internal[k, k])) if internal[k, k] > 0 else 0.0)
+    return FitDraws(source, tuple(kept), tuple(values), tuple(log), tuple(scale),
+                    tuple(tuple(map(float, row)) for row in chol))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -117,6 +194,8 @@ class Problem:
     spread: tuple[tuple[str, float], ...] = tuple((n, 0.2) for n in SPREAD_NAMES)
     risk: str = "mean"  # or "cvar:ALPHA"
     seed: int = 0
+    fit: FitDraws | None = None  # an identification's estimates and covariance (`fit_draws`); None: [spread] only
+    pareto: tuple[float, ...] = ()  # effort weights of the sway-effort trade-off swept per row; (): none
     weights: Weights = Weights()
     limits: Limits = Limits()
     search: Search = Search()
@@ -144,6 +223,10 @@ class Problem:
             if not (_real(f"spread of {name}", s) and 0 < s < 1):
                 raise ParameterError(f"spread of {name} = {s} must lie in (0, 1) (a relative half-width; 0.2 is +-20 %)")
         risk_alpha(self.risk)
+        if self.fit is not None and not isinstance(self.fit, FitDraws):
+            raise ParameterError("fit must be a FitDraws (fit_draws of an identification result)")
+        if not isinstance(self.pareto, tuple) or not all(_real("pareto", v) and v >= 0 for v in self.pareto):
+            raise ParameterError(f"pareto = {self.pareto!r} must be effort weights >= 0 (e.g. 0.05,0.25,1,4)")
         w = self.weights
         for name in ("sway", "settle", "area", "effort"):
             v = getattr(w, name)
@@ -162,6 +245,9 @@ class Problem:
         lo, hi = s.span
         if not (_real("search.span", lo) and _real("search.span", hi) and 0 < lo < hi):
             raise ParameterError(f"search.span = [{lo}, {hi}] must be an increasing pair of positive factors")
+        for name in ("patience", "backoff"):
+            if not (_integer(f"search.{name}", getattr(s, name)) and getattr(s, name) >= 0):
+                raise ParameterError(f"search.{name} = {getattr(s, name)!r} must be an integer >= 0")
         for name in ("screen", "screen_members", "starts", "iterations", "rounds"):
             if not (_integer(f"search.{name}", getattr(s, name)) and getattr(s, name) >= 1):
                 raise ParameterError(f"search.{name} = {getattr(s, name)!r} must be an integer >= 1")
@@ -251,6 +337,9 @@ def nominal(problem: Problem, sea: str, control: str, gains: dict | None = None,
         p = with_payload_mass(p, m2)
     if problem.limits.safe_force is not None:
         p = set_param(p, "safe_force", problem.limits.safe_force)
+    if problem.fit is not None:
+        for name, v in zip(problem.fit.names, problem.fit.values):
+            p = set_param(p, name, v)
     p = set_param(p, "winch_tau", problem.tau)
     p = set_param(p, "winch_rate", problem.rate_limit(p))
     for g, v in (gains or {}).items():
@@ -271,22 +360,27 @@ def members(base: Params, problem: Problem, n: int, stream: int) -> Params:
     if not isinstance(base.sea, ShipMotion):
         raise ParameterError(f"tune: {REGULAR_SEA}")
     rng = np.random.default_rng([problem.seed, stream])
-    names = [s[0] for s in problem.spread]
-    half = np.array([s[1] for s in problem.spread])
-    if stream == 0 and n == problem.phases * problem.draws:
-        phase = rng.uniform(0, 2 * np.pi, (problem.phases,) + base.sea.phase.shape)
-        draw = latin_hypercube(rng, problem.draws, len(names))
+    fit = problem.fit
+    drawn = fit.names if fit is not None else ()
+    names = [s[0] for s in problem.spread if s[0] not in drawn]
+    half = np.array([s[1] for s in problem.spread if s[0] not in drawn])
+    grid = stream == 0 and n == problem.phases * problem.draws
+    m = problem.draws if grid else n
+    phase = rng.uniform(0, 2 * np.pi, ((problem.phases if grid else n),) + base.sea.phase.shape)
+    draw = latin_hypercube(rng, m, len(names))
+    fitted = fit.draw(rng, m) if fit is not None else np.zeros((m, 0))
+    if grid:
         phase = np.repeat(phase, problem.draws, axis=0)
         draw = np.tile(draw, (problem.phases, 1))
-    else:
-        phase = rng.uniform(0, 2 * np.pi, (n,) + base.sea.phase.shape)
-        draw = latin_hypercube(rng, n, len(names))
+        fitted = np.tile(fitted, (problem.phases, 1))
     factor = 1.0 + half * (2.0 * draw - 1.0)
     batch = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (n,) + jnp.shape(x)), base)
     batch = eqx.tree_at(lambda p: p.sea.phase, batch, jnp.asarray(base.sea.phase)[None] + jnp.asarray(phase))
     for k, name in enumerate(names):
         v = np.asarray(PARAMETERS[name].get(base)) * factor[:, k]
         batch = set_param(batch, name, jnp.asarray(v), edge_units=False)
+    for k, name in enumerate(drawn):
+        batch = set_param(batch, name, jnp.asarray(fitted[:, k]))
     return check_params(batch)
 
 
@@ -353,8 +447,50 @@ def with_gains(batch: Params, names, x) -> Params:
     return batch
 
 
-def measures(both: Params, y0, ts, solver: SolverConfig, ref: Reference, problem: Problem):
-    """The objective and the constraints of a scenario batch (`scenarios`), traced.
+SWAY_NORM = (1.0 - 0.96) ** 2
+"""The sway and area terms' unit: the mean square ratio (and the path ellipse's, which
+scales as an amplitude squared) at a 96 % amplitude reduction, the full-scale ss3
+target. Each objective term is about 1 at its target, so that the weights trade
+targets, not units (docs/tuning.md, "Objective")."""
+SETTLE_NORM_S = 2.0
+"""s, full scale (Froude-scaled for the prototype): the settle term's unit, the
+settling target."""
+SETTLE_LOG_WIDTH = 0.1
+"""Width of the smooth settling time's step, in log of the distance over the band
+(10 %): a sample at a tenth of the band counts 1e-10 of a sample, so a settled run
+accrues no time, and one near the band's edge moves its count smoothly."""
+SETTLE_MAX_WIDTH = 0.05
+"""Width, in log distance, of the smooth maximum over theta2 and psi2 (within 3.5 %
+of the larger)."""
+
+
+def term_weights(w: Weights) -> tuple[float, float, float, float]:
+    """The objective's term weights in `measures`' order: sway, settle, area, effort."""
+    return (w.sway, w.settle, w.area, w.effort)
+
+
+def smooth_settling_time(ts, q, q_rest, band_deg=_metrics.TRANSIENT_BAND_DEG):
+    """A smooth surrogate of `_metrics.transient_settling_time` (s): with s(t) in (0, 1)
+    a smooth step of whether theta2 or psi2 is outside `band_deg` of the run from
+    rest, the time integral of 1 - prod_{t' >= t} (1 - s(t')), which is the last exit
+    time exactly when s is 0 or 1. Its tangent moves with the last peaks near the
+    band's edge."""
+    d = q[:, 2:] - q_rest[:, 2:]
+    logd = 0.5 * jnp.log(d * d + 1e-30)
+    logdev = SETTLE_MAX_WIDTH * jax.nn.logsumexp(logd / SETTLE_MAX_WIDTH, axis=-1)
+    x = (logdev - math.log(math.radians(band_deg))) / SETTLE_LOG_WIDTH
+    x = jnp.where(jnp.isfinite(x), x, 1e3)
+    inside_after = jnp.exp(-jnp.cumsum(jax.nn.softplus(x)[::-1])[::-1])
+    dt = jnp.diff(ts, prepend=ts[0])
+    return ((1.0 - inside_after) * dt).sum()
+
+
+def measures(both: Params, y0, ts, solver: SolverConfig, ref: Reference, problem: Problem, margin=None,
+             terms=None):
+    """The objective and the constraints of a scenario batch (`scenarios`), traced;
+    `margin` (3,) is added to the constraints (the back-off of `Tuner.margin`), and
+    `terms` (4,), traced, replaces the weights of sway, settle, area and effort
+    (`Tuner.terms`, which the Pareto sweep varies without recompiling).
 
     **Returns:** `(values, parts)`: values = [objective, band, operator, slack] (the
     constraints met at <= 0) and parts, the per-member terms and diagnostics.
@@ -368,12 +504,10 @@ def measures(both: Params, y0, ts, solver: SolverConfig, ref: Reference, problem
     p = jax.tree_util.tree_map(lambda x: x[:n], both)
     start = _metrics._window(ts.shape[0])
     angles = jnp.asarray(w.angles) / sum(w.angles)
-    sway = ((pos.q[:, start:] ** 2).mean(1) / ref.mean_square) @ angles
-    d = tra.q[:, :, 2:] - pos.q[:, :, 2:]
-    a0 = math.radians(problem.initial_sway_deg)
-    tw = (ts - ts[0]) / (ts[-1] - ts[0])
-    settle = (tw[None, :, None] * d * d).mean((1, 2)) / (a0 * a0) * 100.0
-    area = jax.vmap(lambda xy: _ellipse(xy))(pos.tip[:, start:, :2]) / ref.ellipse
+    sway = ((pos.q[:, start:] ** 2).mean(1) / ref.mean_square) @ angles / SWAY_NORM
+    settle_s = jax.vmap(lambda a, b: smooth_settling_time(ts, a, b))(tra.q, pos.q)
+    settle = settle_s / (SETTLE_NORM_S * problem.time_scale)
+    area = jax.vmap(lambda xy: _ellipse(xy))(pos.tip[:, start:, :2]) / ref.ellipse / SWAY_NORM
     lo, hi = p.taglines.band
     width = hi - lo
     on = p.taglines.enabled[:, None, None]
@@ -382,7 +516,8 @@ def measures(both: Params, y0, ts, solver: SolverConfig, ref: Reference, problem
     raise_ = (on * (pos.tension - lo[:, None]) / width[:, None]).mean((1, 2))
     pull = (ops_on * pos.operator / safe).mean((1, 2))
     effort = raise_ + pull
-    cost = w.sway * sway + w.settle * settle + w.area * area + w.effort * effort
+    tw = term_weights(w) if terms is None else terms
+    cost = tw[0] * sway + tw[1] * settle + tw[2] * area + tw[3] * effort
     diverged = ~(jnp.all(jnp.isfinite(pos.q), axis=(1, 2)) & jnp.all(jnp.isfinite(tra.q), axis=(1, 2)))
     cost = jnp.where(diverged | ~jnp.isfinite(cost), DIVERGED_COST, cost)
     alpha = risk_alpha(problem.risk)
@@ -399,7 +534,10 @@ def measures(both: Params, y0, ts, solver: SolverConfig, ref: Reference, problem
     slack = (lim.slack_fraction * static[:, None] - traj.cable_tension) / static[:, None]
     clean = lambda e: jnp.where(jnp.isfinite(e), e, DIVERGED_EXCESS)  # noqa: E731
     values = jnp.stack([objective, _smax(clean(band)), _smax(clean(operator)), _smax(clean(slack))])
-    parts = {"cost": cost, "sway": sway, "settle": settle, "area": area, "effort": effort, "diverged": diverged}
+    if margin is not None:
+        values = values.at[1:].add(margin)
+    parts = {"cost": cost, "sway": sway, "settle": settle, "settle_s": settle_s, "area": area, "effort": effort,
+             "diverged": diverged}
     return values, parts
 
 
@@ -492,17 +630,17 @@ SCREEN_CHUNK = 8
 
 
 @functools.partial(jax.jit, static_argnames=("names", "problem"))
-def _value_and_jacobian(x, both, y0, ts, solver, ref, names, problem):
+def _value_and_jacobian(x, both, y0, ts, solver, ref, margin, terms, names, problem):
     """The smooth law's values (`measures`) and their Jacobian in x, forward mode."""
     smooth = dataclasses.replace(both, smooth=True)
-    loss = lambda x: measures(with_gains(smooth, names, x), y0, ts, solver, ref, problem)  # noqa: E731
+    loss = lambda x: measures(with_gains(smooth, names, x), y0, ts, solver, ref, problem, margin, terms)  # noqa: E731
     return value_and_jacfwd(loss, x, has_aux=True)
 
 
 @functools.partial(jax.jit, static_argnames=("names", "problem"))
-def _exact_values(xs, both, y0, ts, solver, ref, names, problem):
+def _exact_values(xs, both, y0, ts, solver, ref, margin, terms, names, problem):
     """The exact law's values (`measures`) at each row of xs (m, d)."""
-    f = lambda x: measures(with_gains(both, names, x), y0, ts, solver, ref, problem)[0]  # noqa: E731
+    f = lambda x: measures(with_gains(both, names, x), y0, ts, solver, ref, problem, margin, terms)[0]  # noqa: E731
     return jax.lax.map(f, xs, batch_size=SCREEN_CHUNK)
 
 
@@ -516,7 +654,7 @@ class Tuner:
     def __init__(self, problem: Problem, sea: str, kind: str, fixed: dict, m2: float | None = None):
         if kind not in ROW_KINDS:
             raise ParameterError(f"unknown row kind {kind!r}; choose from {sorted(ROW_KINDS)}")
-        self.problem, self.sea, self.kind = problem, sea, kind
+        self.problem, self.sea, self.kind, self.m2 = problem, sea, kind, m2
         self.control, self.names = ROW_KINDS[kind]
         self.fixed = dict(fixed)
         self.base = nominal(problem, sea, self.control, self.fixed, m2)
@@ -534,6 +672,13 @@ class Tuner:
         self.screen_both = jax.tree_util.tree_map(pick, self.both)
         self.screen_y0 = pick(self.y0)
         self.screen_ref = jax.tree_util.tree_map(lambda x: x[:s], self.ref)
+        self.terms = np.asarray(term_weights(problem.weights), float)
+        """The objective's weights of sway, settle, area and effort (traced: the Pareto
+        sweep sets the effort's without recompiling)."""
+        self.margin = np.zeros(len(CONSTRAINTS))
+        """Added to each constraint's measure (normalised units) in the refinement and
+        the robust values: 0, raised by `backoff` where verification found members
+        over a constraint the robust batch met."""
 
     def x_of(self, gains: dict) -> np.ndarray:
         return np.log(np.array([gains[g] / self.preset_gains[g] for g in self.names]))
@@ -551,17 +696,17 @@ class Tuner:
         xs = lo + (hi - lo) * latin_hypercube(rng, p.search.screen, len(self.names))
         xs = np.concatenate([np.zeros((1, len(self.names))), *[np.asarray(e)[None] for e in extra_starts], xs])
         values = np.asarray(_exact_values(jnp.asarray(xs), self.screen_both, self.screen_y0, self.ts, self.solver,
-                                          self.screen_ref, self.names, p))
+                                          self.screen_ref, jnp.asarray(self.margin), jnp.asarray(self.terms), self.names, p))
         return xs, values, score(values)
 
     def robust(self, xs):
         """The exact law's values on the whole robust batch at each row of xs."""
         return np.asarray(_exact_values(jnp.asarray(np.atleast_2d(xs)), self.both, self.y0, self.ts, self.solver,
-                                        self.ref, self.names, self.problem))
+                                        self.ref, jnp.asarray(self.margin), jnp.asarray(self.terms), self.names, self.problem))
 
     def value_and_jacobian(self, x):
         (values, parts), jac = _value_and_jacobian(jnp.asarray(x), self.both, self.y0, self.ts, self.fwd, self.ref,
-                                                   self.names, self.problem)
+                                                   jnp.asarray(self.margin), jnp.asarray(self.terms), self.names, self.problem)
         return np.asarray(values), jax.tree_util.tree_map(np.asarray, parts), np.asarray(jac)
 
     def optimizer(self):
@@ -574,20 +719,39 @@ class Tuner:
         """A refinement state saved by `RefineState.to_json`."""
         return RefineState.from_json(doc, self.optimizer().init(jnp.zeros(len(self.names))))
 
-    def refine(self, x0, state=None, on_step=None):
+    def backoff(self, m: dict) -> bool:
+        """Raise `margin` by 1.5 times each constraint's worst excess over the exact
+        verification metrics `m` (`exact_metrics`, host arrays), in the measures'
+        normalised units, plus one smooth-maximum width; True when any was over."""
+        ok = ~np.asarray(m["diverged"])
+        width = float(np.max(np.asarray(self.base.taglines.band[1] - self.base.taglines.band[0])))
+        safe = float(self.base.operators.safe_force)
+        excess = np.array([
+            -np.min(m["tension_margin_N"][ok], initial=np.inf) / width,
+            -np.min(m["operator_margin_N"][ok], initial=np.inf) / safe,
+            -np.min(m["slack_margin"][ok], initial=np.inf),
+        ])
+        over = np.isfinite(excess) & (excess > 0)
+        self.margin = self.margin + np.where(over, 1.5 * excess + SMOOTH_MAX_WIDTH, 0.0)
+        return bool(np.any(over))
+
+    def refine(self, x0, state=None, on_step=None, iterations=None):
         """Adam (optax) on the augmented Lagrangian from `x0`, or from a saved `state`
-        (`RefineState`, resumed where it stopped); returns the final state, with its
-        history and its best iterate feasible on the smooth measures."""
+        (`RefineState`, resumed where it stopped), for `iterations` (default the
+        search's) or until `search.patience` steps improve its best feasible objective
+        by less than `PATIENCE_RTOL`; returns the final state, with its history and
+        its best iterate feasible on the smooth measures."""
         import optax
 
         s = self.problem.search
+        iterations = s.iterations if iterations is None else iterations
         opt = self.optimizer()
         if state is None:
             x0 = np.asarray(x0, float)
             state = RefineState(x=x0, opt=opt.init(jnp.asarray(x0)), lam=np.zeros(len(CONSTRAINTS)),
                                 rho=float(s.penalty), it=0, history=[], best=None)
-        every = max(1, s.iterations // s.rounds)
-        while state.it < s.iterations:
+        every = max(1, iterations // s.rounds)
+        while state.it < iterations and not stalled(state.history, s.patience):
             values, _, jac = self.value_and_jacobian(state.x)
             if not (np.all(np.isfinite(values)) and np.all(np.isfinite(jac))):
                 raise ParameterError(
@@ -615,6 +779,24 @@ class Tuner:
             if on_step is not None:
                 on_step(state)
         return state
+
+
+PATIENCE_RTOL = 1e-3
+"""A start's best feasible objective must improve by this share within
+`search.patience` steps, or the start stops: Adam's last steps then only wander."""
+
+
+def stalled(history: list, patience: int) -> bool:
+    """Whether the last `patience` steps of `history` improved its best feasible
+    objective by less than `PATIENCE_RTOL` (never with no feasible step before them)."""
+    if patience <= 0 or len(history) <= patience:
+        return False
+    before = [h["objective"] for h in history[:-patience] if h["feasible"]]
+    recent = [h["objective"] for h in history[-patience:] if h["feasible"]]
+    if not before:
+        return False
+    best = min(before)
+    return not recent or min(recent) > best - PATIENCE_RTOL * abs(best)
 
 
 TUNE_RTOL = 1e-6

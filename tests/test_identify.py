@@ -239,7 +239,7 @@ def test_cli_round_trip_from_a_simulated_record(tmp_path, capsys):
             "--out", str(out), "--plot", str(plot), "--corr-plot", str(corr), "--quiet"]
     assert main(args) == 0
     result = json.loads(out.read_text())
-    assert result["schema_version"] == 2
+    assert result["schema_version"] == 3
     assert abs(result["estimates"]["L1"]["value"] - 1.3) < ROUND_TRIP_REL_TOL * 1.3
     assert result["fit"]["sim"]["theta1"]["sigma_source"] == "estimated"
     assert plot.read_bytes()[:4] == b"\x89PNG" and corr.read_bytes()[:4] == b"\x89PNG"

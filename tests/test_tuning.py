@@ -39,8 +39,10 @@ def test_the_returned_gains_meet_every_constraint_and_improve_on_the_start(rows)
     tuner = T.Tuner(SMALL, "ss3", "mtaps", {})
     start, tuned = tuner.robust(np.stack([np.zeros(2), tuner.x_of(r)]))
     assert tuned[0] < start[0]
-    for key in ("K", "B", "reduction_mean_pct", "worst_reduction_mean_pct", "transient_settling_s"):
+    for key in ("K", "B", "reduction_mean_pct", "worst_reduction_mean_pct"):
         assert r[key] is not None and np.isfinite(r[key]), key
+    # a 10 s horizon may end before the initial sway settles: then None, never NaN or inf
+    assert r["transient_settling_s"] is None or 0 <= r["transient_settling_s"] <= SMALL.duration
 
 
 def test_an_infeasible_start_is_driven_to_feasibility():
@@ -50,7 +52,9 @@ def test_an_infeasible_start_is_driven_to_feasibility():
     smooth measures and on the exact law."""
     problem = dataclasses.replace(
         SMALL, limits=dataclasses.replace(SMALL.limits, headroom=0.4),
-        search=dataclasses.replace(SMALL.search, iterations=24, rounds=4, learning_rate=0.15))
+        search=dataclasses.replace(SMALL.search, iterations=24, rounds=4, learning_rate=0.15, penalty=1e3))
+    # rho 1e3: this band's measure moves 0.05 per unit of log-gain against the objective's 7 (the sway of
+    # a 10 s run, far from its target), so the default rho 100 needs more rounds than the test runs
     tuner = T.Tuner(problem, "ss3", "mtaps", {})
     x0 = tuner.x_of({"K": 1.2e5, "B": 1.2e5})
     v0 = tuner.robust(x0)[0]
@@ -192,4 +196,76 @@ def test_mtaps_simulate_reproduces_a_rows_nominal_figures(rows, capsys):
     a = SMALL.initial_sway_deg
     assert main(argv + ["--initial-deg", f"theta1={a:g},theta2={a:g}"]) == 0
     sway = json.loads(capsys.readouterr().out)
-    assert sway["transient_settling_s"] == pytest.approx(r["transient_settling_s"], abs=1e-6)
+    if r["transient_settling_s"] is None:  # not settled within the short run: the same in both
+        assert sway["transient_settling_s"] is None
+    else:
+        assert sway["transient_settling_s"] == pytest.approx(r["transient_settling_s"], abs=1e-6)
+
+
+FIT_DRAWS = 4000
+DRAW_SIGMAS = 5.0  # a sample moment's tolerance in its standard errors: std of a std ~ 1/sqrt(2n), of a
+# correlation ~ 1/sqrt(n); five of them fail by chance about once in a million
+
+
+@pytest.fixture(scope="module")
+def fit_file(tmp_path_factory):
+    """A real identification result: `mtaps identify` on a synthetic prototype record."""
+    from pathlib import Path
+
+    from mtaps_jax.cli import main
+
+    out = tmp_path_factory.mktemp("fit") / "fit.json"
+    rec = Path(__file__).resolve().parent.parent / "data" / "synthetic" / "proto_swing.csv"
+    assert main(["identify", str(rec), "--free", "L1,cable_damping", "--duration", "6", "--starts", "1",
+                 "--out", str(out), "--quiet"]) in (0, 4)
+    return out
+
+
+def test_from_fit_draws_the_identifications_estimates_and_covariance(fit_file):
+    import json
+
+    doc = json.loads(fit_file.read_text())
+    assert doc["preset"] == "prototype"
+    with pytest.raises(T.ParameterError, match="the fit is of the prototype preset"):
+        T.fit_draws(doc, "full-scale", str(fit_file))
+    from mtaps_jax.commands import parse, tune
+
+    args = parse(["tune", "--preset", "prototype", "--sea", "stewart-table2", "--from-fit", str(fit_file),
+                  "--verify-members", str(FIT_DRAWS), "--out", "unused"])
+    problem = tune.problem_from({}, args)[0]
+    assert problem.fit.names == ("L1", "cable_damping")
+    base = T.nominal(problem, "stewart-table2", "mtaps")
+    est = {n: doc["estimates"][n]["value"] for n in problem.fit.names}
+    assert float(base.bodies.L1) == pytest.approx(est["L1"], rel=1e-12)
+    batch = T.members(base, problem, FIT_DRAWS, 1)
+    logs = np.log(np.stack([np.asarray(batch.bodies.L1), np.asarray(batch.bodies.cable_damping)], 1))
+    cov = np.array(doc["covariance"]["internal"])
+    se = np.sqrt(np.diag(cov))
+    assert np.all(np.abs(logs.mean(0) - np.log(list(est.values()))) < DRAW_SIGMAS * se / np.sqrt(FIT_DRAWS))
+    assert np.all(np.abs(logs.std(0) / se - 1) < DRAW_SIGMAS / np.sqrt(2 * FIT_DRAWS))
+    rho = cov[0, 1] / (se[0] * se[1])
+    assert abs(np.corrcoef(logs.T)[0, 1] - rho) < DRAW_SIGMAS / np.sqrt(FIT_DRAWS)
+    # the spread's other parameters are still drawn within +-20 %
+    m2 = np.asarray(batch.bodies.m2) / float(base.bodies.m2)
+    assert np.all(np.abs(m2 - 1) <= 0.2) and np.ptp(m2) > 0.3
+
+
+def test_the_pareto_sweep_trades_sway_for_effort(rows):
+    """From a row's gains, a large effort weight refines towards less line raise than
+    no effort weight does (the first Adam steps follow the objective's gradient, the
+    effort's or the sway's and settling's); both points carry their figures, and the
+    table's Pareto files are written from them."""
+    problem = dataclasses.replace(SMALL, pareto=(0.0, 100.0),
+                                  search=dataclasses.replace(SMALL.search, iterations=6))
+    tuner = T.Tuner(problem, "ss3", "mtaps", {})
+    x = tuner.x_of(rows[0])
+    points = gt.pareto_points(problem, tuner, x, {}, gt.Checkpoint(None, ""), lambda text: None, 0.0)
+    assert [p["effort_weight"] for p in points] == [0.0, 100.0]
+    low, high = points
+    assert high["line_raise_pct"] < low["line_raise_pct"]
+    assert np.allclose(tuner.terms, T.term_weights(problem.weights))  # the row's weights are restored
+    for p in points:
+        assert all(p[k] is None or np.isfinite(p[k]) for k in gt.PARETO_FIGURES)
+    table = [{**rows[0], "pareto": points}]
+    assert len(gt.pareto_csv(table).splitlines()) == 3
+    assert gt.pareto_png(table)[:8] == b"\x89PNG\r\n\x1a\n"

@@ -16,7 +16,8 @@ from ._common import EXIT_VIOLATED, add_quiet, add_strict, dumps, enable_compila
 from ._outputs import Output, check_outputs, out_prefix
 
 TOP_KEYS = {"preset", "seas", "controls", "masses", "duration", "verify_duration", "rate", "initial_sway_deg",
-            "winch_tau", "winch_rate", "phases", "draws", "verify_members", "risk", "seed"}
+            "winch_tau", "winch_rate", "phases", "draws", "verify_members", "risk", "seed", "from_fit",
+            "pareto"}
 TABLES = {"spread", "weights", "limits", "search", "targets"}
 TARGET_KEYS = {"nominal_reduction_pct", "worst_reduction_pct", "settling_s"}
 OUT_SUFFIXES = (".csv", ".md", ".json")
@@ -90,6 +91,14 @@ def problem_from(doc: dict, args):
         limits["safe_force"] = args.safe_force
     if args.headroom is not None:
         limits["headroom"] = args.headroom
+    pareto = parse_list(args.pareto, "--pareto") if getattr(args, "pareto", None) else doc.get("pareto")
+    if pareto is not None:
+        if not isinstance(pareto, list):
+            raise ParameterError(f"pareto = {pareto!r} must be a list of effort weights")
+        top["pareto"] = tuple(pareto)
+    source = pick("from_fit", "from_fit")
+    if source is not None:
+        top["fit"] = read_fit(source, top.get("preset", "full-scale"))
     problem = Problem(**top, weights=Weights(**weights), limits=Limits(**limits), search=Search(**search))
     seas = parse_list(args.sea, "--sea", str, "sea names") if args.sea else doc.get("seas", ["ss3", "ss4"])
     controls = (parse_list(args.control, "--control", str, "control names") if args.control
@@ -99,6 +108,25 @@ def problem_from(doc: dict, args):
         if not (isinstance(m, (int, float)) and math.isfinite(m) and m > 0):
             raise ParameterError(f"masses: {m!r} must be a positive mass in kg")
     return problem, list(seas), list(controls), [float(m) for m in masses], dict(doc.get("targets", {}))
+
+
+def read_fit(source, preset_name: str):
+    """`--from-fit FILE`: an `mtaps identify` result's draws for `preset_name`."""
+    import json
+
+    from .._tuning import fit_draws
+
+    if not isinstance(source, str):
+        raise ParameterError(f"from_fit = {source!r} must be a file name")
+    try:
+        doc = json.loads(Path(source).read_text())
+    except FileNotFoundError:
+        raise ParameterError(f"--from-fit {source}: no such file") from None
+    except (OSError, UnicodeDecodeError) as err:
+        raise ParameterError(f"--from-fit {source}: cannot be read ({err})") from None
+    except json.JSONDecodeError as err:
+        raise ParameterError(f"--from-fit {source}: not JSON ({err}); give the file mtaps identify --out wrote") from None
+    return fit_draws(doc, preset_name, source)
 
 
 def check_problem(problem, seas, controls, masses):
@@ -142,6 +170,8 @@ def run(args) -> int:
         raise ParameterError("give --out PREFIX for the gain table's files, or --json to print it")
     prefix = out_prefix(args.out, "--out", OUT_SUFFIXES) if args.out else None
     files = [f"{prefix}{s}" for s in OUT_SUFFIXES] + [f"{prefix}-convergence.png"] if prefix else []
+    if prefix and problem.pareto:
+        files += [f"{prefix}-pareto.csv", f"{prefix}-pareto.png"]
     check_outputs([Output("--out", Path(f), image=f.endswith(".png")) for f in files], force=args.force)
     config = {"problem": dataclasses.asdict(problem), "seas": seas, "controls": controls, "masses": masses,
               "targets": targets}
@@ -174,6 +204,7 @@ def run(args) -> int:
         "initial_sway_deg": problem.initial_sway_deg,
         "risk": problem.risk,
         "seed": problem.seed,
+        "from_fit": problem.fit.source if problem.fit else None,
         "config": config,
         "wall_s": wall,
         "rerun": "mtaps simulate --preset P --sea S --control C --set K=.. --set B=.. [--set Ki=.. --set Ko=..] "
@@ -191,6 +222,9 @@ def run(args) -> int:
         atomic_write(f"{prefix}.md", gt.table_markdown(records, table), force=True)
         atomic_write(f"{prefix}.json", dumps(table) + "\n", force=True)
         atomic_write(f"{prefix}-convergence.png", gt.convergence_png(records), force=True)
+        if problem.pareto:
+            atomic_write(f"{prefix}-pareto.csv", gt.pareto_csv(records), force=True)
+            atomic_write(f"{prefix}-pareto.png", gt.pareto_png(records), force=True)
         status(args, f"wrote {', '.join(files)} in {wall:.0f} s")
     if args.json:
         print(dumps(table))
@@ -211,6 +245,12 @@ def add_parser(sub):
     tp.add_argument("--control", help="comma-separated controls from mtaps, hmclm (default mtaps,hmclm)")
     tp.add_argument("--m2", help="comma-separated SBP masses, kg, for a gain schedule; the band scales with m2 "
                     "(default: the preset's)")
+    tp.add_argument("--from-fit", dest="from_fit", metavar="FIT.json",
+                    help="draw the robust batch's parameters that an mtaps identify result frees from its "
+                    "covariance, around its estimates (default: the [spread]'s Latin hypercube)")
+    tp.add_argument("--pareto", metavar="W1,W2,...",
+                    help="effort weights at which every row is refined again, writing the sway-effort trade-off "
+                    "to PREFIX-pareto.csv and .png (default: none)")
     tp.add_argument("--risk", help="mean or cvar:ALPHA over the robust members (default mean)")
     tp.add_argument("--seed", type=int, help="seed of the members and the screen (default 0)")
     tp.add_argument("--winch-tau", dest="winch_tau", type=float,
