@@ -95,7 +95,7 @@ class Search:
     starts: int = 2  # best screened sets refined
     iterations: int = 30  # Adam steps per start
     rounds: int = 3  # augmented-Lagrangian multiplier updates, evenly spread over the iterations
-    learning_rate: float = 0.08  # Adam's, in log-gain space
+    learning_rate: float = 0.25  # Adam's first step, in log-gain space, decaying to a tenth (cosine)
     penalty: float = 100.0  # the augmented Lagrangian's initial rho (the objective is ~1 at its targets)
     penalty_growth: float = 4.0  # rho's growth at each round while a constraint is violated
     patience: int = 6  # a start stops once its best feasible objective improved < 0.1 % in this many steps; 0: never
@@ -122,6 +122,13 @@ class FitDraws:
         return np.where(self.log, v * np.exp(z), v + np.asarray(self.scale) * z)
 
 
+NOT_OVERRIDDEN = {
+    **{g: "a tune chooses the gains; to tune on top of fixed K and B, see the hmclm-operators row" for g in GAIN_NAMES},
+    "winch_tau": "give the winch with winch_tau (--winch-tau)", "winch_rate": "give it with winch_rate (--winch-rate)",
+    "m2": "give payload masses with masses (--m2): the band scales with them",
+    "safe_force": "give it with limits.safe_force (--safe-force)",
+}
+"""Parameters a tune's `--set` refuses, and where each is given instead."""
 FIT_KIND = "mtaps-jax identification"
 NOT_DRAWN = ("K", "B", "Ki", "Ko", "winch_tau", "winch_rate")
 """Fitted parameters a tune does not draw: the gains it tunes and the winch it assumes."""
@@ -196,6 +203,7 @@ class Problem:
     seed: int = 0
     fit: FitDraws | None = None  # an identification's estimates and covariance (`fit_draws`); None: [spread] only
     pareto: tuple[float, ...] = ()  # effort weights of the sway-effort trade-off swept per row; (): none
+    overrides: tuple[tuple[str, float], ...] = ()  # (name, edge-unit value) set on the preset (`--set`, [set])
     weights: Weights = Weights()
     limits: Limits = Limits()
     search: Search = Search()
@@ -225,6 +233,15 @@ class Problem:
         risk_alpha(self.risk)
         if self.fit is not None and not isinstance(self.fit, FitDraws):
             raise ParameterError("fit must be a FitDraws (fit_draws of an identification result)")
+        from ._params import CLAMP_FLAG
+
+        for name, v in self.overrides:
+            if name in NOT_OVERRIDDEN:
+                raise ParameterError(f"set {name}: {NOT_OVERRIDDEN[name]}")
+            if name not in PARAMETERS and name != CLAMP_FLAG:
+                raise ParameterError(f"set {name}: unknown parameter; known: {', '.join(PARAMETERS)}, {CLAMP_FLAG}")
+            if not _real(f"set {name}", v):
+                raise ParameterError(f"set {name} = {v} is not finite")
         if not isinstance(self.pareto, tuple) or not all(_real("pareto", v) and v >= 0 for v in self.pareto):
             raise ParameterError(f"pareto = {self.pareto!r} must be effort weights >= 0 (e.g. 0.05,0.25,1,4)")
         w = self.weights
@@ -335,6 +352,8 @@ def nominal(problem: Problem, sea: str, control: str, gains: dict | None = None,
     p = preset(problem.preset, sea, control)
     if m2 is not None:
         p = with_payload_mass(p, m2)
+    for name, v in problem.overrides:
+        p = set_param(p, name, v)
     if problem.limits.safe_force is not None:
         p = set_param(p, "safe_force", problem.limits.safe_force)
     if problem.fit is not None:
@@ -709,15 +728,18 @@ class Tuner:
                                                    jnp.asarray(self.margin), jnp.asarray(self.terms), self.names, self.problem)
         return np.asarray(values), jax.tree_util.tree_map(np.asarray, parts), np.asarray(jac)
 
-    def optimizer(self):
-        """Adam at the search's learning rate (optax), in log-gain space."""
+    def optimizer(self, iterations: int):
+        """Adam (optax), in log-gain space, its step decaying from the search's learning
+        rate to `LR_FLOOR` of it over `iterations` (cosine): large steps cross the
+        log-gain span, small ones settle on an active constraint."""
         import optax
 
-        return optax.adam(self.problem.search.learning_rate)
+        lr = self.problem.search.learning_rate
+        return optax.adam(optax.cosine_decay_schedule(lr, max(1, iterations), alpha=LR_FLOOR))
 
     def resume(self, doc: dict) -> "RefineState":
         """A refinement state saved by `RefineState.to_json`."""
-        return RefineState.from_json(doc, self.optimizer().init(jnp.zeros(len(self.names))))
+        return RefineState.from_json(doc, self.optimizer(1).init(jnp.zeros(len(self.names))))
 
     def backoff(self, m: dict) -> bool:
         """Raise `margin` by 1.5 times each constraint's worst excess over the exact
@@ -745,7 +767,7 @@ class Tuner:
 
         s = self.problem.search
         iterations = s.iterations if iterations is None else iterations
-        opt = self.optimizer()
+        opt = self.optimizer(iterations)
         if state is None:
             x0 = np.asarray(x0, float)
             state = RefineState(x=x0, opt=opt.init(jnp.asarray(x0)), lam=np.zeros(len(CONSTRAINTS)),
@@ -781,6 +803,8 @@ class Tuner:
         return state
 
 
+LR_FLOOR = 0.1
+"""The learning rate's last value, as a share of its first (`Tuner.optimizer`)."""
 PATIENCE_RTOL = 1e-3
 """A start's best feasible objective must improve by this share within
 `search.patience` steps, or the start stops: Adam's last steps then only wander."""

@@ -1,4 +1,4 @@
-"""The identification notebooks (identification/*.ipynb) run top to bottom in a fresh
+"""The notebooks (identification/*.ipynb, tuning/*.ipynb) run top to bottom in a fresh
 kernel of this Python, with short settings, and their committed copies carry no outputs.
 
 Each notebook is executed by nbclient with the short-duration environment variables of
@@ -19,7 +19,8 @@ from ipykernel.kernelspec import write_kernel_spec
 from nbclient import NotebookClient
 
 ROOT = Path(__file__).resolve().parent.parent
-NOTEBOOKS = ROOT / "identification"
+NOTEBOOKS = {p.name: p for folder in ("identification", "tuning") for p in sorted((ROOT / folder).glob("*.ipynb"))}
+"""Every notebook by file name (each runs in its own folder)."""
 CELL_TIMEOUT_S = 600
 KERNEL = "mtaps-jax-test"
 """A kernelspec written for the test: this interpreter (sys.executable), whatever
@@ -27,6 +28,9 @@ python3 kernels the machine has."""
 SHORT = {
     "01_synthetic_records.ipynb": {"MTAPS_NB_DURATION": "10"},
     "02_table2.ipynb": {"MTAPS_NB_TABLE2_DURATION": "60", "MTAPS_NB_MAX_STEPS": "3"},
+    "01_tune_full_scale.ipynb": {"MTAPS_NB_TUNE_DURATION": "10", "MTAPS_NB_TUNE_PHASES": "2",
+                                 "MTAPS_NB_TUNE_DRAWS": "2", "MTAPS_NB_TUNE_SCREEN": "8",
+                                 "MTAPS_NB_TUNE_ITERATIONS": "4", "MTAPS_NB_TUNE_VERIFY": "4"},
 }
 MARKER = "MTAPS-NOTEBOOK-TEST "
 
@@ -34,7 +38,7 @@ MARKER = "MTAPS-NOTEBOOK-TEST "
 def _execute(name, tmp_path, monkeypatch, probe: str):
     """Run notebook `name` with `probe` appended; return the executed notebook and the
     JSON the probe printed after MARKER."""
-    nb = nbformat.read(NOTEBOOKS / name, as_version=4)
+    nb = nbformat.read(NOTEBOOKS[name], as_version=4)
     nb.cells.append(nbformat.v4.new_code_cell(probe))
     write_kernel_spec(tmp_path / "kernels" / KERNEL, overrides={"display_name": "mtaps-jax tests"})
     monkeypatch.setenv("JUPYTER_PATH", str(tmp_path))
@@ -46,7 +50,7 @@ def _execute(name, tmp_path, monkeypatch, probe: str):
         monkeypatch.setenv("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.5")
     monkeypatch.delenv("MPLBACKEND", raising=False)
     client = NotebookClient(
-        nb, timeout=CELL_TIMEOUT_S, kernel_name=KERNEL, resources={"metadata": {"path": str(NOTEBOOKS)}}
+        nb, timeout=CELL_TIMEOUT_S, kernel_name=KERNEL, resources={"metadata": {"path": str(NOTEBOOKS[name].parent)}}
     )
     t0 = time.perf_counter()
     client.execute()  # raises CellExecutionError, with the traceback, on any cell's error
@@ -126,12 +130,38 @@ def test_table2_notebook(tmp_path, monkeypatch):
     assert _images(nb) >= 1  # the correlation figure
 
 
-@pytest.mark.parametrize("name", sorted(p.name for p in NOTEBOOKS.glob("*.ipynb")))
+def test_tuning_notebook(tmp_path, monkeypatch):
+    probe = (
+        "import json as _json\n"
+        f"print({MARKER!r} + _json.dumps({{'screened': len(xs), 'screen': SCREEN, 'history': state.history,\n"
+        "    'best': state.best, 'violations': violations, 'kept': kept, 'points': points, 'row': nominal,\n"
+        "    'committed': committed is not None, 'span': list(problem.search.span)}, default=float))\n"
+    )
+    nb, out = _execute("01_tune_full_scale.ipynb", tmp_path, monkeypatch, probe)
+    assert out["screened"] == out["screen"] + 1  # the preset's gains first
+    hist = out["history"]
+    assert 1 <= len(hist) <= int(os.environ.get("MTAPS_NB_TUNE_ITERATIONS", "4"))
+    if out["best"] is not None:  # the kept iterate is the refinement's best feasible one
+        feasible = [h["objective"] for h in hist if h["feasible"]]
+        assert out["best"]["objective"] == min(feasible)
+    assert set(out["violations"]) == {"diverged", "band", "operator", "slack"}
+    assert all(v > 0 and math.isfinite(v) for v in out["kept"].values())
+    assert [p["effort_weight"] for p in out["points"]] == [0.0, 0.25, 1.0, 4.0]
+    assert all(math.isfinite(p["reduction_mean_pct"]) and math.isfinite(p["line_raise_pct"]) for p in out["points"])
+    assert math.isfinite(out["row"]["reduction_mean_pct"])
+    assert out["committed"]  # the notebook runs in tuning/, beside the committed table
+    text = _text(nb)
+    for heading in ("screened", "iterations in", "violations per constraint", "Pareto points", "mtaps (this run)"):
+        assert heading in text, heading
+    assert _images(nb) >= 4  # the screen, the convergence, the verification and the Pareto front
+
+
+@pytest.mark.parametrize("name", sorted(NOTEBOOKS))
 def test_notebook_committed_without_outputs(name):
     """Outputs are stripped in the repository; a `parameters` cell comes first; each
     notebook has its short settings here."""
     assert name in SHORT
-    nb = nbformat.read(NOTEBOOKS / name, as_version=4)
+    nb = nbformat.read(NOTEBOOKS[name], as_version=4)
     nbformat.validate(nb)
     code = [c for c in nb.cells if c.cell_type == "code"]
     assert all(c.outputs == [] and c.execution_count is None for c in code)

@@ -52,7 +52,7 @@ def test_an_infeasible_start_is_driven_to_feasibility():
     smooth measures and on the exact law."""
     problem = dataclasses.replace(
         SMALL, limits=dataclasses.replace(SMALL.limits, headroom=0.4),
-        search=dataclasses.replace(SMALL.search, iterations=24, rounds=4, learning_rate=0.15, penalty=1e3))
+        search=dataclasses.replace(SMALL.search, iterations=24, rounds=4, learning_rate=0.3, penalty=1e3))
     # rho 1e3: this band's measure moves 0.05 per unit of log-gain against the objective's 7 (the sway of
     # a 10 s run, far from its target), so the default rho 100 needs more rounds than the test runs
     tuner = T.Tuner(problem, "ss3", "mtaps", {})
@@ -269,3 +269,59 @@ def test_the_pareto_sweep_trades_sway_for_effort(rows):
     table = [{**rows[0], "pareto": points}]
     assert len(gt.pareto_csv(table).splitlines()) == 3
     assert gt.pareto_png(table)[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_set_reaches_every_member_and_the_kappa_study_sets_the_joint():
+    """`--set` (Problem.overrides) changes the preset for the whole tune; the kappa
+    study's pairs give the elastic joint at kappa m2 g L2."""
+    import importlib.util
+    from pathlib import Path
+
+    from mtaps_jax.commands import parse, tune
+
+    path = Path(__file__).resolve().parent.parent / "tuning" / "kappa_study.py"
+    spec = importlib.util.spec_from_file_location("kappa_study", path)
+    study = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(study)
+    problem = dataclasses.replace(SMALL, overrides=study.kappa_overrides(30.0, SMALL))
+    base = T.nominal(problem, "ss3", "mtaps")
+    b = base.bodies
+    assert not base.rigid_clamp
+    assert float(b.joint_stiffness) / (float(b.m2) * study.G * float(b.L2)) == pytest.approx(30.0, rel=1e-12)
+    batch = T.members(base, problem, 4, 0)
+    assert not batch.rigid_clamp and np.all(np.abs(np.asarray(batch.bodies.joint_stiffness) / float(b.joint_stiffness)
+                                                   - 1) <= 0.2)
+    assert T.nominal(dataclasses.replace(SMALL, overrides=study.kappa_overrides(None, SMALL)), "ss3",
+                     "mtaps").rigid_clamp
+    args = parse(["tune", "--set", "L1=2.5", "--set", "rigid_clamp=0", "--out", "unused"])
+    p = tune.problem_from({"set": {"L1": 3.0}}, args)[0]  # the command line wins over the file
+    assert dict(p.overrides) == {"L1": 2.5, "rigid_clamp": 0.0}
+    assert float(T.nominal(p, "ss3", "mtaps").bodies.L1) == 2.5
+
+
+def test_a_verification_over_a_constraint_backs_off(monkeypatch):
+    """When verification finds members over the band, the row tightens the band by 1.5
+    times the worst excess (plus the smooth maximum's width), refines again and
+    verifies afresh: here the first verification is made to report every member 50 N
+    over, the second is the real one."""
+    calls = []
+    real = gt.verify
+
+    def verify(*args, **kw):
+        m, ideal = real(*args, **kw)
+        if not calls:
+            m = {**m, "tension_margin_N": m["tension_margin_N"] * 0 - 50.0}
+        calls.append(1)
+        return m, ideal
+
+    monkeypatch.setattr(gt, "verify", verify)
+    (r,) = gt.tune_rows(SMALL, ["ss3"], ["mtaps"])
+    tuner = T.Tuner(SMALL, "ss3", "mtaps", {})
+    width = float(np.max(np.asarray(tuner.base.taglines.band[1] - tuner.base.taglines.band[0])))
+    assert r["backoff_margins"]["band"] == pytest.approx(1.5 * 50.0 / width + T.SMOOTH_MAX_WIDTH, rel=1e-12)
+    assert r["backoff_margins"]["operator"] == 0 and r["backoff_margins"]["slack"] == 0
+    assert len(r["history"]) == SMALL.search.starts + 1  # the back-off's refinement is recorded
+    if len(calls) == 2:  # the tightened search found other gains: verified afresh, for real
+        assert r["violated"] == ""
+    else:  # it kept the verified gains: their (forced) verdict stands
+        assert len(calls) == 1 and "band in 4 of 4" in r["violated"]

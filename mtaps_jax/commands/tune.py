@@ -12,13 +12,14 @@ import tomllib
 from pathlib import Path
 
 from .._params import ParameterError
-from ._common import EXIT_VIOLATED, add_quiet, add_strict, dumps, enable_compilation_cache, parse_list, status, warn
+from ._common import (EXIT_VIOLATED, add_quiet, add_strict, dumps, enable_compilation_cache, parse_assignments,
+                      parse_list, status, warn)
 from ._outputs import Output, check_outputs, out_prefix
 
 TOP_KEYS = {"preset", "seas", "controls", "masses", "duration", "verify_duration", "rate", "initial_sway_deg",
             "winch_tau", "winch_rate", "phases", "draws", "verify_members", "risk", "seed", "from_fit",
             "pareto"}
-TABLES = {"spread", "weights", "limits", "search", "targets"}
+TABLES = {"spread", "weights", "limits", "search", "targets", "set"}
 TARGET_KEYS = {"nominal_reduction_pct", "worst_reduction_pct", "settling_s"}
 OUT_SUFFIXES = (".csv", ".md", ".json")
 
@@ -96,6 +97,13 @@ def problem_from(doc: dict, args):
         if not isinstance(pareto, list):
             raise ParameterError(f"pareto = {pareto!r} must be a list of effort weights")
         top["pareto"] = tuple(pareto)
+    overrides = dict(doc.get("set", {}))
+    if not isinstance(doc.get("set", {}), dict):
+        raise ParameterError("[set] must be a table of NAME = VALUE")
+    for name, v in parse_assignments(args.set or [], "--set"):
+        overrides[name] = v  # the command line wins over the file
+    if overrides:
+        top["overrides"] = tuple(overrides.items())
     source = pick("from_fit", "from_fit")
     if source is not None:
         top["fit"] = read_fit(source, top.get("preset", "full-scale"))
@@ -144,6 +152,10 @@ def check_problem(problem, seas, controls, masses):
         if not isinstance(parse_sea(sea, problem.preset), Regular):
             raise ParameterError(f"--sea {sea}: {REGULAR_SEA}")
     base = preset(problem.preset)
+    joint = [n for n, _ in problem.overrides if n in ("joint_stiffness", "joint_damping")]
+    if joint and nominal(problem, seas[0], "mtaps").rigid_clamp:
+        raise ParameterError(f"--set {joint[0]}: the joint's values act only with the elastic joint, and the clamp "
+                             "is rigid (the presets' default); add --set rigid_clamp=0, or drop it")
     for m2 in masses or [float(base.bodies.m2)]:
         p = nominal(problem, seas[0], "hmclm", None, m2)
         taut = max(float(p.operators.taut_in), float(p.operators.taut_out))
@@ -248,6 +260,10 @@ def add_parser(sub):
     tp.add_argument("--from-fit", dest="from_fit", metavar="FIT.json",
                     help="draw the robust batch's parameters that an mtaps identify result frees from its "
                     "covariance, around its estimates (default: the [spread]'s Latin hypercube)")
+    tp.add_argument("--set", action="append", metavar="NAME=VALUE",
+                    help="set a preset parameter for the whole tune, edge units, repeatable (e.g. --set L1=12, "
+                    "--set rigid_clamp=0 --set joint_stiffness=2e5); not the gains, winch, m2 or safe force, "
+                    "which have their own options (default: the preset's)")
     tp.add_argument("--pareto", metavar="W1,W2,...",
                     help="effort weights at which every row is refined again, writing the sway-effort trade-off "
                     "to PREFIX-pareto.csv and .png (default: none)")
