@@ -224,12 +224,7 @@ def _tune_row(problem, key, done, checkpoint, report, t_start, targets):
         state = tuner.resume(saved) if saved else None
 
         def on_step(st, k=k):
-            doc = st.to_json()
-            if k < len(cur["starts"]):
-                cur["starts"][k] = doc
-            else:
-                cur["starts"].append(doc)
-            checkpoint.save()
+            _save(st, cur["starts"], k, checkpoint)
             h = st.history[-1]
             elapsed = time.perf_counter() - t_start
             report(f"refine start {k + 1}/{len(picks)} iteration {st.it}/{problem.search.iterations} "
@@ -246,11 +241,7 @@ def _tune_row(problem, key, done, checkpoint, report, t_start, targets):
     for attempt in range(problem.search.backoff + 1):
         t2 = time.perf_counter()
         values = tuner.robust(np.stack(cands))
-        feasible = np.all(values[:, 1:] <= 0, axis=1) & np.isfinite(values[:, 0])
-        if np.any(feasible):
-            pick = int(np.flatnonzero(feasible)[np.argmin(values[feasible, 0])])
-        else:
-            pick = int(np.argmin(np.maximum(values[:, 1:], 0).max(1)))
+        pick = best_candidate(values)
         if attempt > 0 and pick == 0:  # the tightened search found nothing better than the verified gains
             break
         x = cands[pick]
@@ -270,19 +261,14 @@ def _tune_row(problem, key, done, checkpoint, report, t_start, targets):
         state = tuner.resume(saved) if saved else None
 
         def on_backoff(st, attempt=attempt):
-            doc = st.to_json()
-            if attempt < len(backoff):
-                backoff[attempt] = doc
-            else:
-                backoff.append(doc)
-            checkpoint.save()
+            _save(st, backoff, attempt, checkpoint)
             h = st.history[-1]
             report(f"back-off {attempt + 1} iteration {st.it} objective {h['objective']:.5g} "
                    f"violation {h['violation']:.3g} ({time.perf_counter() - t_start:.0f} s elapsed)")
 
         st = tuner.refine(x, state, on_backoff, iterations=max(1, problem.search.iterations // 2))
         states.append(st)
-        cands = [x, np.asarray(st.x)] + ([np.asarray(st.best["x"])] if st.best else [])
+        cands = _candidates(x, st)
         stages["refine_s"] += time.perf_counter() - t1
         cur["stages"]["refine_s"] = stages["refine_s"]
     pareto = []
@@ -334,6 +320,36 @@ def _tune_row(problem, key, done, checkpoint, report, t_start, targets):
     return record
 
 
+def _feasible(values) -> np.ndarray:
+    """Which rows of robust values (m, 4) meet every constraint with a finite objective."""
+    return np.all(values[:, 1:] <= 0, axis=1) & np.isfinite(values[:, 0])
+
+
+def best_candidate(values) -> int:
+    """The candidate to keep among robust values (m, 4): the feasible one with the
+    lowest objective, else the least violating."""
+    feasible = _feasible(values)
+    if np.any(feasible):
+        return int(np.flatnonzero(feasible)[np.argmin(values[feasible, 0])])
+    return int(np.argmin(np.maximum(values[:, 1:], 0).max(1)))
+
+
+def _candidates(x, state) -> list:
+    """A refinement's candidates from `x`: `x` itself, the last iterate and the best
+    iterate feasible on the smooth measures."""
+    return [np.asarray(x), np.asarray(state.x)] + ([np.asarray(state.best["x"])] if state.best else [])
+
+
+def _save(state, slots: list, k: int, checkpoint: Checkpoint):
+    """Store a refinement's state in slot `k` of a checkpoint list and save it."""
+    doc = state.to_json()
+    if k < len(slots):
+        slots[k] = doc
+    else:
+        slots.append(doc)
+    checkpoint.save()
+
+
 def pareto_points(problem: Problem, tuner: Tuner, x, cur: dict, checkpoint: Checkpoint, report, t_start) -> list:
     """The sway-effort trade-off: for each effort weight of `problem.pareto`, the row
     refined again from its gains `x` with that weight (half the iterations), its best
@@ -348,21 +364,15 @@ def pareto_points(problem: Problem, tuner: Tuner, x, cur: dict, checkpoint: Chec
         state = tuner.resume(saved[j]) if j < len(saved) else None
 
         def on_step(st, j=j):
-            doc = st.to_json()
-            if j < len(saved):
-                saved[j] = doc
-            else:
-                saved.append(doc)
-            checkpoint.save()
+            _save(st, saved, j, checkpoint)
             report(f"pareto effort weight {problem.pareto[j]:g} iteration {st.it} objective "
                    f"{st.history[-1]['objective']:.5g} ({time.perf_counter() - t_start:.0f} s elapsed)")
 
         st = tuner.refine(x, state, on_step, iterations=max(1, problem.search.iterations // 2))
-        cands = [np.asarray(x), np.asarray(st.x)] + ([np.asarray(st.best["x"])] if st.best else [])
+        cands = _candidates(x, st)
         values = tuner.robust(np.stack(cands))
-        feasible = np.all(values[:, 1:] <= 0, axis=1) & np.isfinite(values[:, 0])
-        pick = (int(np.flatnonzero(feasible)[np.argmin(values[feasible, 0])]) if np.any(feasible)
-                else int(np.argmin(np.maximum(values[:, 1:], 0).max(1))))
+        pick = best_candidate(values)
+        feasible = _feasible(values)
         gains = tuner.gains_of(cands[pick])
         (fig,) = nominal_figures(problem, tuner.sea, tuner.control, gains, tuner.m2, [problem.tau])
         out.append({

@@ -24,16 +24,22 @@ TARGET_KEYS = {"nominal_reduction_pct", "worst_reduction_pct", "settling_s"}
 OUT_SUFFIXES = (".csv", ".md", ".json")
 
 
+def _read(what: str, path: str, parse, error, bad: str):
+    """The file `path` parsed by `parse`; a missing or unreadable file, or a parse
+    `error`, is an error naming `what` (`bad` formats the parse error as {err})."""
+    try:
+        return parse(Path(path).read_text())
+    except FileNotFoundError:
+        raise ParameterError(f"{what}: no such file") from None
+    except (OSError, UnicodeDecodeError) as err:
+        raise ParameterError(f"{what}: cannot be read ({err})") from None
+    except error as err:
+        raise ParameterError(f"{what}: " + bad.format(err=err)) from None
+
+
 def read_config(path: str) -> dict:
     """A tune's TOML configuration as a dict, every key checked (docs/tuning.md)."""
-    try:
-        doc = tomllib.loads(Path(path).read_text())
-    except FileNotFoundError:
-        raise ParameterError(f"--config {path}: no such file") from None
-    except (OSError, UnicodeDecodeError) as err:
-        raise ParameterError(f"--config {path}: cannot be read ({err})") from None
-    except tomllib.TOMLDecodeError as err:
-        raise ParameterError(f"--config {path}: not valid TOML ({err})") from None
+    doc = _read(f"--config {path}", path, tomllib.loads, tomllib.TOMLDecodeError, "not valid TOML ({err})")
     unknown = set(doc) - TOP_KEYS - TABLES
     if unknown:
         raise ParameterError(f"--config {path}: unknown key(s) {sorted(unknown)}; known: {sorted(TOP_KEYS | TABLES)}")
@@ -126,14 +132,8 @@ def read_fit(source, preset_name: str):
 
     if not isinstance(source, str):
         raise ParameterError(f"from_fit = {source!r} must be a file name")
-    try:
-        doc = json.loads(Path(source).read_text())
-    except FileNotFoundError:
-        raise ParameterError(f"--from-fit {source}: no such file") from None
-    except (OSError, UnicodeDecodeError) as err:
-        raise ParameterError(f"--from-fit {source}: cannot be read ({err})") from None
-    except json.JSONDecodeError as err:
-        raise ParameterError(f"--from-fit {source}: not JSON ({err}); give the file mtaps identify --out wrote") from None
+    doc = _read(f"--from-fit {source}", source, json.loads, json.JSONDecodeError,
+                "not JSON ({err}); give the file mtaps identify --out wrote")
     return fit_draws(doc, preset_name, source)
 
 
