@@ -214,6 +214,11 @@ def read_rao_csv(path) -> RaoTable:
 def write_rao_csv(path, rao, omega, headings_deg) -> None:
     """Tabulate `rao` (a `BoxHull` or `RaoTable`) at `omega` (rad/s) and
     `headings_deg` as a CSV table `read_rao_csv` reads (angles in deg/m)."""
+    Path(path).write_text(rao_csv(rao, omega, headings_deg))
+
+
+def rao_csv(rao, omega, headings_deg) -> str:
+    """The text of `write_rao_csv`'s table (for a caller that writes it atomically)."""
     lines = ["omega [rad/s],heading [deg],roll_amp [deg/m],roll_phase [deg],pitch_amp [deg/m],"
              "pitch_phase [deg],heave_amp [m/m],heave_phase [deg]"]
     for h in headings_deg:
@@ -223,4 +228,4 @@ def write_rao_csv(path, rao, omega, headings_deg) -> None:
             lines.append(",".join(f"{v:.10g}" for v in (
                 w, h, math.degrees(abs(r)), math.degrees(np.angle(r)), math.degrees(abs(p)),
                 math.degrees(np.angle(p)), abs(z), math.degrees(np.angle(z)))))
-    Path(path).write_text("\n".join(lines) + "\n")
+    return "\n".join(lines) + "\n"

@@ -1,4 +1,4 @@
-"""The `mtaps` command line: simulate, batch-eval, identify, tune, params, safety, sea.
+"""The `mtaps` command line: simulate, batch-eval, identify, tune, params, safety, sea, rao.
 
 One module per command behind one entry point (`main`), sharing `_common`.
 
@@ -17,10 +17,10 @@ import os
 import sys
 
 from .._params import ParameterError
-from . import batch_eval, identify, params, safety, sea, simulate, tune
+from . import batch_eval, identify, params, rao, safety, sea, simulate, tune
 from ._common import EXIT_BAD_INPUT, EXIT_SOLVE_FAILED, EXIT_UNTRUSTED, EXIT_VIOLATED, failure_advice  # noqa: F401 (re-exported)
 
-COMMANDS = (simulate, batch_eval, params, identify, tune, safety, sea)
+COMMANDS = (simulate, batch_eval, params, identify, tune, safety, sea, rao)
 """Each command's module: `add_parser(subparsers)` declares its options, `run(args)`
 returns its exit status."""
 
