@@ -17,12 +17,14 @@ import math
 import time
 from pathlib import Path
 
+import jax.numpy as jnp
 import numpy as np
 
 from . import _metrics
 from ._params import ParameterError, set_param
 from ._simulate import simulate
-from ._tuning import CONSTRAINTS, GAIN_NAMES, ROW_KINDS, Problem, Tuner, judge, nominal, steady_start, verify
+from ._tuning import (CONSTRAINTS, GAIN_NAMES, ROW_KINDS, Problem, Tuner, judge, line_swing, nominal, steady_start,
+                      verify)
 
 SCHEMA_VERSION = 1
 WINCH_SWEEP_S = (0.0, 0.1, 0.2, 0.3, 0.4, 0.5)
@@ -100,6 +102,7 @@ def nominal_figures(problem: Problem, sea: str, control: str, gains: dict, m2, t
     upper = hi - problem.limits.headroom * (hi - lo)
     static = float(_metrics.static_cable_tension(base))
     steady = steady_start(len(ts))
+    window = _metrics._window(len(ts))
     out = []
     for tau in taus:
         if tau == 0:
@@ -128,6 +131,8 @@ def nominal_figures(problem: Problem, sea: str, control: str, gains: dict, m2, t
                                          np.asarray(tra.cable_tension).min()) / static),
             "saturation_tension_pct": float(_metrics.saturation_pct(pos, p)[0]),
             "line_raise_pct": float(100.0 * np.mean((np.asarray(pos.tension) - lo) / (hi - lo))),
+            "line_swing_pct": float(100.0 * line_swing(jnp.asarray(pos.tension)[None, window:],
+                                                       jnp.reshape(hi - lo, (1, 4)), 1.0)[0]),
             "peak_tension_max_N": float(np.asarray(pos.tension).max()),
             "operator_mean_N": float(np.asarray(pos.operator).mean()) if control == "hmclm" else None,
             "transient_band_pct": sat_band,
@@ -233,15 +238,16 @@ def _tune_row(problem, key, done, checkpoint, report, t_start, targets):
         states.append(tuner.refine(xs[i], state, on_step))
     stages["refine_s"] = cur["stages"].get("refine_s", 0.0) + time.perf_counter() - t1
     cur["stages"]["refine_s"] = stages["refine_s"]
-    # Candidates: each start's best smooth-feasible iterate, its last, and the screen's best.
-    cands = [xs[screen["order"][0]]] + [np.asarray(st.x) for st in states]
-    cands += [np.asarray(st.best["x"]) for st in states if st.best]
+    # Candidates: the screen's best, and each start's last iterates and best smooth-feasible one.
+    cands = [xs[screen["order"][0]]] + [c for st in states for c in _candidates(st)]
     stages["verify_s"] = 0.0
     backoff = cur.setdefault("backoff", [])
     for attempt in range(problem.search.backoff + 1):
         t2 = time.perf_counter()
         values = tuner.robust(np.stack(cands))
         pick = best_candidate(values)
+        if attempt > 0 and pick >= len(cands) - len(BACKOFF_SHRINK):
+            cands, values, pick = _finer_scale(tuner, cands[0], cands, values, pick)
         if attempt > 0 and pick == 0:  # the tightened search found nothing better than the verified gains
             break
         x = cands[pick]
@@ -268,7 +274,7 @@ def _tune_row(problem, key, done, checkpoint, report, t_start, targets):
 
         st = tuner.refine(x, state, on_backoff, iterations=max(1, problem.search.iterations // 2))
         states.append(st)
-        cands = _candidates(x, st)
+        cands = [x, *_candidates(st), *(x + math.log(f) for f in BACKOFF_SHRINK)]
         stages["refine_s"] += time.perf_counter() - t1
         cur["stages"]["refine_s"] = stages["refine_s"]
     pareto = []
@@ -320,6 +326,29 @@ def _tune_row(problem, key, done, checkpoint, report, t_start, targets):
     return record
 
 
+BACKOFF_SHRINK = (0.8, 0.64, 0.5)
+"""Factors on every gain of the verified set, candidates of each back-off beside its
+refinement's iterates: a weaker law commands less, so when the refinement cannot
+trade reduction for the tightened margin within its iterations (its iterates all
+over the tightened batch), a scaled-down set may meet it."""
+
+
+SCALE_STEPS = 7
+"""Factors tried between a kept `BACKOFF_SHRINK` factor and the one above it (`_finer_scale`)."""
+
+
+def _finer_scale(tuner: Tuner, x, cands: list, values, pick: int):
+    """When a back-off keeps a scaled-down set (the last `BACKOFF_SHRINK` candidates),
+    the `SCALE_STEPS` factors between it and the next larger one (geometric, one
+    robust call), so that the kept set gives up no more reduction than the tightened
+    constraint needs; returns the extended candidates, their values and the pick."""
+    k = pick - (len(cands) - len(BACKOFF_SHRINK))
+    above = 1.0 if k == 0 else BACKOFF_SHRINK[k - 1]
+    extra = [x + math.log(f) for f in np.geomspace(above, BACKOFF_SHRINK[k], SCALE_STEPS + 2)[1:-1]]
+    values = np.concatenate([values, tuner.robust(np.stack(extra))])
+    return cands + extra, values, best_candidate(values)
+
+
 def _feasible(values) -> np.ndarray:
     """Which rows of robust values (m, 4) meet every constraint with a finite objective."""
     return np.all(values[:, 1:] <= 0, axis=1) & np.isfinite(values[:, 0])
@@ -334,10 +363,19 @@ def best_candidate(values) -> int:
     return int(np.argmin(np.maximum(values[:, 1:], 0).max(1)))
 
 
-def _candidates(x, state) -> list:
-    """A refinement's candidates from `x`: `x` itself, the last iterate and the best
-    iterate feasible on the smooth measures."""
-    return [np.asarray(x), np.asarray(state.x)] + ([np.asarray(state.best["x"])] if state.best else [])
+def _candidates(state) -> list:
+    """A refinement's candidates for the exact law: its last iterate, the `KEEP_TAIL`
+    before it and its best iterate feasible on the smooth measures."""
+    tail = [np.asarray(h["x"]) for h in state.history[-KEEP_TAIL:]]
+    return [np.asarray(state.x), *tail] + ([np.asarray(state.best["x"])] if state.best else [])
+
+
+KEEP_TAIL = 3
+"""Iterates before a refinement's last that the exact law judges too: where a
+constraint is active the smooth measures (conservative by up to their width times
+the log of the samples) call iterates infeasible that the exact law meets, and the
+last iterates circle the constraint's edge; each costs one robust evaluation (about
+1 s at full scale)."""
 
 
 def _save(state, slots: list, k: int, checkpoint: Checkpoint):
@@ -354,8 +392,8 @@ def pareto_points(problem: Problem, tuner: Tuner, x, cur: dict, checkpoint: Chec
     """The sway-effort trade-off: for each effort weight of `problem.pareto`, the row
     refined again from its gains `x` with that weight (half the iterations), its best
     robust candidate, and that candidate's nominal figures at the row's winch lag:
-    mean reduction, settling, the lines' mean raise and peak tension, the operators'
-    peak pull."""
+    mean reduction, settling, the lines' tension swing and peak tension, the
+    operators' peak and mean pull."""
     saved = cur.setdefault("pareto", [])
     terms = tuner.terms.copy()
     out = []
@@ -369,7 +407,7 @@ def pareto_points(problem: Problem, tuner: Tuner, x, cur: dict, checkpoint: Chec
                    f"{st.history[-1]['objective']:.5g} ({time.perf_counter() - t_start:.0f} s elapsed)")
 
         st = tuner.refine(x, state, on_step, iterations=max(1, problem.search.iterations // 2))
-        cands = _candidates(x, st)
+        cands = [np.asarray(x), *_candidates(st)]
         values = tuner.robust(np.stack(cands))
         pick = best_candidate(values)
         feasible = _feasible(values)
@@ -384,7 +422,7 @@ def pareto_points(problem: Problem, tuner: Tuner, x, cur: dict, checkpoint: Chec
     return out
 
 
-PARETO_FIGURES = ("reduction_mean_pct", "transient_settling_s", "line_raise_pct", "peak_tension_max_N",
+PARETO_FIGURES = ("reduction_mean_pct", "transient_settling_s", "line_swing_pct", "peak_tension_max_N",
                   "peak_operator_N", "operator_mean_N")
 """The nominal figures of each Pareto point (`nominal_figures`)."""
 
@@ -511,7 +549,7 @@ def pareto_csv(records) -> str:
 
 
 def pareto_png(records) -> bytes:
-    """Mean reduction against the lines' mean raise (and, for HMCLM rows, against the
+    """Mean reduction against the lines' tension swing (and, for HMCLM rows, against the
     operators' peak pull), each point labelled by its effort weight."""
     import matplotlib
 
@@ -527,12 +565,12 @@ def pareto_png(records) -> bytes:
             continue
         label = f"{r['sea']} {r['kind']}"
         red = [p["reduction_mean_pct"] for p in pts]
-        line, = axes[0].plot([p["line_raise_pct"] for p in pts], red, "o-", label=label)
+        line, = axes[0].plot([p["line_swing_pct"] for p in pts], red, "o-", label=label)
         for p in pts:
-            axes[0].annotate(f"{p['effort_weight']:g}", (p["line_raise_pct"], p["reduction_mean_pct"]), fontsize=7)
+            axes[0].annotate(f"{p['effort_weight']:g}", (p["line_swing_pct"], p["reduction_mean_pct"]), fontsize=7)
         if r["control"] == "hmclm":
             axes[1].plot([p["peak_operator_N"] for p in pts], red, "o-", color=line.get_color(), label=label)
-    axes[0].set_xlabel("lines' mean raise above the minimum, % of the band")
+    axes[0].set_xlabel("lines' tension swing (RMS about the mean), % of the band")
     axes[1].set_xlabel("operators' peak pull, N")
     for ax in axes:
         ax.set_ylabel("mean reduction, % (nominal)")

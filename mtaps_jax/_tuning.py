@@ -11,10 +11,10 @@ paper's 10 deg). docs/tuning.md states every choice; in short:
   the masses, L1, the dampings and the joint), each in both scenarios.
 - **Objective** (smooth law, per member, then their mean or CVaR): the weighted sum
   of the angles' mean square over the last third against the uncontrolled run's, a
-  time-weighted mean square of the transient's distance to the run from rest, the
+  smooth settling time of the transient to the run from rest, the
   SBP tip's path ellipse (sqrt det of its covariance) against the uncontrolled one,
-  and the effort: the lines' mean raise above their minimum (share of the band) and
-  the operators' mean pull (share of the safe force).
+  and the effort: the lines' tension swing (RMS about its mean, share of the band)
+  and the operators' mean pull (share of the safe force).
 - **Constraints** on the commanded values, each the smooth maximum (log-sum-exp of
   width `SMOOTH_MAX_WIDTH`, above the true maximum) over members and time: in the
   positioning scenarios no line's command above its band less a headroom, no
@@ -504,6 +504,22 @@ def smooth_settling_time(ts, q, q_rest, band_deg=_metrics.TRANSIENT_BAND_DEG):
     return ((1.0 - inside_after) * dt).sum()
 
 
+def line_swing(tension, width, enabled):
+    """The lines' tension swing per member: the RMS over lines and samples of each
+    line's applied tension about its own mean, as a share of the band's width (so 0.5
+    is a line swinging over its whole band). Tensions (n, m, 4) N, each line's band
+    width (n, 4) N, enabled (n, 1, 1) or a scalar. K and B move it (the mean tension is Eq. 25's pretension's,
+    which they do not): the effort term the sway trades against."""
+    dev = (tension - tension.mean(1, keepdims=True)) / width[:, None, :]
+    return jnp.sqrt((enabled * dev**2).mean((1, 2)) + SWING_FLOOR)
+
+
+SWING_FLOOR = 1e-12
+"""Added under the swing's square root, so that its tangent stays finite where the
+lines do not move (disabled lines, a run at rest); 1e-6 of the band, far below any
+controlled run's swing."""
+
+
 def measures(both: Params, y0, ts, solver: SolverConfig, ref: Reference, problem: Problem, margin=None,
              terms=None):
     """The objective and the constraints of a scenario batch (`scenarios`), traced;
@@ -532,9 +548,9 @@ def measures(both: Params, y0, ts, solver: SolverConfig, ref: Reference, problem
     on = p.taglines.enabled[:, None, None]
     ops_on = p.operators.enabled[:, None, None]
     safe = p.operators.safe_force[:, None, None]
-    raise_ = (on * (pos.tension - lo[:, None]) / width[:, None]).mean((1, 2))
+    swing = line_swing(pos.tension[:, start:], width, on)
     pull = (ops_on * pos.operator / safe).mean((1, 2))
-    effort = raise_ + pull
+    effort = swing + pull
     tw = term_weights(w) if terms is None else terms
     cost = tw[0] * sway + tw[1] * settle + tw[2] * area + tw[3] * effort
     diverged = ~(jnp.all(jnp.isfinite(pos.q), axis=(1, 2)) & jnp.all(jnp.isfinite(tra.q), axis=(1, 2)))
@@ -719,9 +735,15 @@ class Tuner:
         return xs, values, score(values)
 
     def robust(self, xs):
-        """The exact law's values on the whole robust batch at each row of xs."""
-        return np.asarray(_exact_values(jnp.asarray(np.atleast_2d(xs)), self.both, self.y0, self.ts, self.solver,
-                                        self.ref, jnp.asarray(self.margin), jnp.asarray(self.terms), self.names, self.problem))
+        """The exact law's values on the whole robust batch at each row of xs (padded
+        to a multiple of `SCREEN_CHUNK` rows, so that the search's candidate lists of
+        different lengths share one compiled call)."""
+        xs = np.atleast_2d(np.asarray(xs, float))
+        m = xs.shape[0]
+        padded = np.concatenate([xs, np.repeat(xs[-1:], -m % SCREEN_CHUNK, axis=0)])
+        return np.asarray(_exact_values(jnp.asarray(padded), self.both, self.y0, self.ts, self.solver, self.ref,
+                                        jnp.asarray(self.margin), jnp.asarray(self.terms), self.names,
+                                        self.problem))[:m]
 
     def value_and_jacobian(self, x):
         (values, parts), jac = _value_and_jacobian(jnp.asarray(x), self.both, self.y0, self.ts, self.fwd, self.ref,
@@ -771,7 +793,7 @@ class Tuner:
         if state is None:
             x0 = np.asarray(x0, float)
             state = RefineState(x=x0, opt=opt.init(jnp.asarray(x0)), lam=np.zeros(len(CONSTRAINTS)),
-                                rho=float(s.penalty), it=0, history=[], best=None)
+                                rho=float(s.penalty), it=0, history=[], best=None, scale=None)
         every = max(1, iterations // s.rounds)
         while state.it < iterations and not stalled(state.history, s.patience):
             values, _, jac = self.value_and_jacobian(state.x)
@@ -779,14 +801,16 @@ class Tuner:
                 raise ParameterError(
                     f"tune: a non-finite objective or gradient at gains {self.gains_of(state.x)}; the solve "
                     "diverged (narrow search.span, or check the winch and the preset)")
+            if state.scale is None:
+                state.scale = max(abs(float(values[0])), 1.0)
             lam, rho = state.lam, state.rho
             mult = np.maximum(0.0, lam + rho * values[1:])
-            grad = jac[0] + mult @ jac[1:]
+            grad = jac[0] / state.scale + mult @ jac[1:]
             feasible = bool(np.all(values[1:] <= FEASIBLE_TOL))
             state.history.append({
                 "iteration": state.it, "x": state.x.tolist(), "objective": float(values[0]),
                 "violation": float(np.maximum(values[1:], 0).max()),
-                "lagrangian": float(values[0] + ((mult**2 - lam**2) / (2 * rho)).sum()),
+                "lagrangian": float(values[0] / state.scale + ((mult**2 - lam**2) / (2 * rho)).sum()),
                 "constraints": values[1:].tolist(), "feasible": feasible,
             })
             if feasible and (state.best is None or values[0] < state.best["objective"]):
@@ -811,16 +835,18 @@ PATIENCE_RTOL = 1e-3
 
 
 def stalled(history: list, patience: int) -> bool:
-    """Whether the last `patience` steps of `history` improved its best feasible
-    objective by less than `PATIENCE_RTOL` (never with no feasible step before them)."""
+    """Whether the last `patience` steps of `history` were feasible at times and none
+    of them improved its best feasible objective by `PATIENCE_RTOL` (never with no
+    feasible step before them, nor while the recent steps are all infeasible: a
+    refinement on an active constraint approaches it from outside)."""
     if patience <= 0 or len(history) <= patience:
         return False
     before = [h["objective"] for h in history[:-patience] if h["feasible"]]
     recent = [h["objective"] for h in history[-patience:] if h["feasible"]]
-    if not before:
+    if not before or not recent:
         return False
     best = min(before)
-    return not recent or min(recent) > best - PATIENCE_RTOL * abs(best)
+    return min(recent) > best - PATIENCE_RTOL * abs(best)
 
 
 TUNE_RTOL = 1e-6
@@ -845,11 +871,17 @@ class RefineState:
     it: int
     history: list
     best: dict | None
+    scale: float | None = None
+    """The objective's unit in the augmented Lagrangian: its value at the start (at
+    least 1), so that the penalty rho weighs a constraint's excess against the
+    objective's relative change wherever the targets are out of reach (an ss4
+    objective of 25 against ss3's 2 at the same rho left the band's penalty 10 times
+    weaker there, and the iterates oscillated about it)."""
 
     def to_json(self) -> dict:
         leaves = [np.asarray(v).tolist() for v in jax.tree_util.tree_leaves(self.opt)]
         return {"x": self.x.tolist(), "opt": leaves, "lam": self.lam.tolist(), "rho": self.rho, "it": self.it,
-                "history": self.history, "best": self.best}
+                "history": self.history, "best": self.best, "scale": self.scale}
 
     @classmethod
     def from_json(cls, doc: dict, template) -> "RefineState":
@@ -857,7 +889,8 @@ class RefineState:
         like = jax.tree_util.tree_leaves(template)
         leaves = [jnp.asarray(v, dtype=jnp.asarray(t).dtype) for v, t in zip(doc["opt"], like)]
         return cls(np.asarray(doc["x"], float), jax.tree_util.tree_unflatten(treedef, leaves),
-                   np.asarray(doc["lam"], float), float(doc["rho"]), int(doc["it"]), list(doc["history"]), doc["best"])
+                   np.asarray(doc["lam"], float), float(doc["rho"]), int(doc["it"]), list(doc["history"]), doc["best"],
+                   doc.get("scale"))
 
 
 def verify(problem: Problem, sea: str, control: str, gains: dict, m2: float | None = None):

@@ -13,8 +13,15 @@ import pytest
 from mtaps_jax import _gain_table as gt
 from mtaps_jax import _tuning as T
 
-JACOBIAN_RTOL = 0.1  # measured: 0.062 relative (floored at 1e-3) on one objective entry; not yet explained,
-# the adaptive steps at rtol 1e-6 and the exact max over samples are candidates
+JACOBIAN_RTOL = 1e-3
+"""Forward-mode Jacobian against central differences, both through solves at
+`JACOBIAN_SOLVE_RTOL`: measured 6e-5 (relative, floored at 1e-3), where the
+differences' truncation (FD_STEP^2 f'''/6) and the solves' noise (rtol |f| / FD_STEP,
+1e-6 relative) both lie. At the tuning's own rtol 1e-6 the differences' noise alone is
+rtol |f| / FD_STEP ~ 0.1 of an objective near 13, and the measured gap 0.04: the
+adaptive steps' accept/reject pattern shifts with the gains, which differences see
+and the tangent (of the discrete solve) does not."""
+JACOBIAN_SOLVE_RTOL = 1e-10
 FD_STEP = 1e-4
 
 SMALL = T.Problem(
@@ -68,6 +75,7 @@ def test_an_infeasible_start_is_driven_to_feasibility():
 
 def test_the_forward_mode_jacobian_matches_central_differences():
     tuner = T.Tuner(SMALL, "ss3", "mtaps", {})
+    tuner.fwd = dataclasses.replace(tuner.fwd, rtol=JACOBIAN_SOLVE_RTOL, atol=1e-2 * JACOBIAN_SOLVE_RTOL)
     x = tuner.x_of({"K": 1.2e5, "B": 6e4})
     values, _, jac = tuner.value_and_jacobian(x)
     for k in range(2):
@@ -251,7 +259,7 @@ def test_from_fit_draws_the_identifications_estimates_and_covariance(fit_file):
 
 
 def test_the_pareto_sweep_trades_sway_for_effort(rows):
-    """From a row's gains, a large effort weight refines towards less line raise than
+    """From a row's gains, a large effort weight refines towards less line swing than
     no effort weight does (the first Adam steps follow the objective's gradient, the
     effort's or the sway's and settling's); both points carry their figures, and the
     table's Pareto files are written from them."""
@@ -262,7 +270,7 @@ def test_the_pareto_sweep_trades_sway_for_effort(rows):
     points = gt.pareto_points(problem, tuner, x, {}, gt.Checkpoint(None, ""), lambda text: None, 0.0)
     assert [p["effort_weight"] for p in points] == [0.0, 100.0]
     low, high = points
-    assert high["line_raise_pct"] < low["line_raise_pct"]
+    assert high["line_swing_pct"] < low["line_swing_pct"]
     assert np.allclose(tuner.terms, T.term_weights(problem.weights))  # the row's weights are restored
     for p in points:
         assert all(p[k] is None or np.isfinite(p[k]) for k in gt.PARETO_FIGURES)
@@ -325,3 +333,53 @@ def test_a_verification_over_a_constraint_backs_off(monkeypatch):
         assert r["violated"] == ""
     else:  # it kept the verified gains: their (forced) verdict stands
         assert len(calls) == 1 and "band in 4 of 4" in r["violated"]
+
+
+SWING_RTOL = 1e-9
+"""A sampled sine over whole periods has its RMS exactly (the discrete sum of sin^2
+over a full period is half the count): only rounding remains."""
+
+
+def test_the_line_swing_is_the_rms_about_the_mean_as_a_share_of_the_band():
+    import jax
+    import jax.numpy as jnp
+
+    t = np.linspace(0.0, 10.0, 2000, endpoint=False)
+    amp = np.array([300.0, 150.0, 0.0, 600.0])
+    tension = 1200.0 + amp * np.sin(2 * np.pi * t)[:, None]
+    width = 2000.0
+    swing = T.line_swing(jnp.asarray(tension)[None], jnp.full((1, 4), width), 1.0)[0]
+    want = np.sqrt(np.mean((amp / np.sqrt(2) / width) ** 2))
+    assert float(swing) == pytest.approx(want, rel=SWING_RTOL)
+    # a line held still swings by the floor only, with a finite tangent
+    still = jnp.full((1, 50, 4), 800.0)
+    assert float(T.line_swing(still, jnp.full((1, 4), width), 1.0)[0]) == pytest.approx(np.sqrt(T.SWING_FLOOR))
+    g = jax.grad(lambda s: T.line_swing(still * s, jnp.full((1, 4), width), 1.0)[0])(1.0)
+    assert np.isfinite(float(g))
+
+
+def test_the_back_off_s_scaled_down_gains_command_less():
+    """The back-off's fallback candidates (`BACKOFF_SHRINK`) rest on a weaker law
+    commanding less: on an ss4 robust batch at gains whose band measure is positive,
+    each scaled-down set's band measure is below the last."""
+    tuner = T.Tuner(SMALL, "ss4", "mtaps", {})
+    x = tuner.x_of({"K": 4e5, "B": 4e5})
+    xs = np.stack([x] + [x + np.log(f) for f in gt.BACKOFF_SHRINK])
+    band = tuner.robust(xs)[:, 1]
+    assert band[0] > 0, f"the test needs gains over the band, got {band}"
+    assert np.all(np.diff(band) < 0), band
+
+
+def test_a_start_stalls_only_when_its_feasible_steps_stop_improving():
+    """`stalled`: no stop before `patience` steps, nor while the recent steps are all
+    infeasible (a refinement on an active constraint approaches it from outside); a
+    stop when the recent feasible steps do not improve on the best before them by
+    `PATIENCE_RTOL`."""
+    step = lambda f, ok: {"objective": f, "feasible": ok}  # noqa: E731
+    flat = [step(2.0, True)] + [step(2.0 * (1 - T.PATIENCE_RTOL / 2), True)] * 3
+    assert not T.stalled(flat[:3], 3)
+    assert T.stalled(flat, 3)
+    assert not T.stalled([step(2.0, True)] + [step(1.0, False)] * 3, 3)
+    assert not T.stalled([step(2.0, True)] + [step(1.0, False), step(1.9, True), step(1.0, False)], 3)
+    assert T.stalled([step(2.0, True)] + [step(1.0, False), step(2.1, True), step(1.0, False)], 3)
+    assert not T.stalled(flat, 0)  # patience 0: never
