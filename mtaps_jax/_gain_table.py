@@ -23,8 +23,8 @@ import numpy as np
 from . import _metrics
 from ._params import ParameterError, set_param
 from ._simulate import simulate
-from ._tuning import (CONSTRAINTS, GAIN_NAMES, ROW_KINDS, Problem, Tuner, judge, line_swing, nominal, steady_start,
-                      verify)
+from ._tuning import (CONSTRAINTS, GAIN_NAMES, ROW_KINDS, TERMS, Problem, Tuner, judge, line_swing, nominal,
+                      steady_start, verify)
 
 SCHEMA_VERSION = 1
 WINCH_SWEEP_S = (0.0, 0.1, 0.2, 0.3, 0.4, 0.5)
@@ -45,7 +45,15 @@ def row_plan(seas, controls, masses):
     return [(m2, sea, kind) for m2 in masses for sea in seas for kind in kinds]
 
 
+SEARCH_VERSION = 2
+"""Bumped when the objective's terms or the search's state change meaning (2: the
+lines' tension swing as the effort, the scaled augmented Lagrangian), so that
+`--resume` refuses a checkpoint whose values another version computed."""
+
+
 def config_digest(doc: dict) -> str:
+    """A tune's configuration (and `SEARCH_VERSION`) as 16 hex digits."""
+    doc = {"config": doc, "search_version": SEARCH_VERSION}
     return hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()[:16]
 
 
@@ -63,8 +71,8 @@ class Checkpoint:
         doc = json.loads(path.read_text())
         if doc.get("digest") != self.digest:
             raise ParameterError(
-                f"--resume: the checkpoint in {self.folder} is for another configuration (digest {doc.get('digest')}, "
-                f"this one {self.digest}); rerun with the same options or without --resume")
+                f"--resume: the checkpoint in {self.folder} is for another configuration or version of the tuner "
+                f"(digest {doc.get('digest')}, this one {self.digest}); rerun with the same options or without --resume")
         self.state = doc
         return True
 
@@ -97,6 +105,7 @@ def nominal_figures(problem: Problem, sea: str, control: str, gains: dict, m2, t
     sway = initial_sway_deg(theta1=a, theta2=a)
     none = simulate(with_control(base, "none"), ts)
     amp_none = np.asarray(_metrics.amplitude_deg(none.q, none.qd, none.t))
+    rms_none = np.asarray(_metrics.rms_deg(none.q))
     area_none = _metrics.projected_area(none)["sbp"]
     lo, hi = (np.asarray(x) for x in base.taglines.band)
     upper = hi - problem.limits.headroom * (hi - lo)
@@ -119,6 +128,8 @@ def nominal_figures(problem: Problem, sea: str, control: str, gains: dict, m2, t
             **{f"amplitude_{n}_deg": float(v) for n, v in zip(_metrics.ANGLES, amp)},
             **{f"reduction_{n}_pct": float(v) for n, v in zip(_metrics.ANGLES, red)},
             "reduction_mean_pct": float(red.mean()),
+            "reduction_significant_mean_pct": float(np.mean(100.0 * (1.0 - np.asarray(_metrics.rms_deg(pos.q))
+                                                                    / rms_none))),
             "transient_settling_s": _finite(_metrics.transient_settling_time(ts, tra.q, pos.q)),
             "sbp_area_m2": _metrics.projected_area(pos)["sbp"],
             "sbp_area_none_m2": area_none,
@@ -239,14 +250,15 @@ def _tune_row(problem, key, done, checkpoint, report, t_start, targets):
     stages["refine_s"] = cur["stages"].get("refine_s", 0.0) + time.perf_counter() - t1
     cur["stages"]["refine_s"] = stages["refine_s"]
     # Candidates: the screen's best, and each start's last iterates and best smooth-feasible one.
-    cands = [xs[screen["order"][0]]] + [c for st in states for c in _candidates(st)]
+    cands = _distinct([xs[screen["order"][0]]] + [c for st in states for c in _candidates(st)])
     stages["verify_s"] = 0.0
     backoff = cur.setdefault("backoff", [])
+    trail = []  # each verification: the gains, what they violated, the margins and robust measures they met
     for attempt in range(problem.search.backoff + 1):
         t2 = time.perf_counter()
         values = tuner.robust(np.stack(cands))
         pick = best_candidate(values)
-        if attempt > 0 and pick >= len(cands) - len(BACKOFF_SHRINK):
+        if attempt > 0 and pick >= len(cands) - len(BACKOFF_SHRINK) and _feasible(values)[pick]:
             cands, values, pick = _finer_scale(tuner, cands[0], cands, values, pick)
         if attempt > 0 and pick == 0:  # the tightened search found nothing better than the verified gains
             break
@@ -255,11 +267,14 @@ def _tune_row(problem, key, done, checkpoint, report, t_start, targets):
         report(f"verifying {gains_text(gains)} on {problem.verify_members} new members")
         m, m_ideal = verify(problem, sea, control, gains, m2)
         stages["verify_s"] += time.perf_counter() - t2
-        if attempt == problem.search.backoff or not tuner.backoff(m):
+        trail.append({"gains": gains, "violations": judge(m), "margins": dict(zip(CONSTRAINTS, map(float, tuner.margin))),
+                      "robust_constraints": dict(zip(CONSTRAINTS, map(float, values[pick, 1:])))})
+        if attempt == problem.search.backoff or not tuner.backoff(m, values[pick]):
             break
         # Back off: the constraints tightened by what verification found over them,
         # refined again from the verified gains; the tightened problem's candidates
-        # are this start's iterates and the verified gains.
+        # are the verified gains first, the refinement's iterates and the verified
+        # gains scaled down (BACKOFF_SHRINK).
         report(f"verification over a constraint; back-off {attempt + 1}/{problem.search.backoff}, margins "
                f"{', '.join(f'{c} {v:.3g}' for c, v in zip(CONSTRAINTS, tuner.margin))}")
         t1 = time.perf_counter()
@@ -274,7 +289,7 @@ def _tune_row(problem, key, done, checkpoint, report, t_start, targets):
 
         st = tuner.refine(x, state, on_backoff, iterations=max(1, problem.search.iterations // 2))
         states.append(st)
-        cands = [x, *_candidates(st), *(x + math.log(f) for f in BACKOFF_SHRINK)]
+        cands = _distinct([x, *_candidates(st)]) + [x + math.log(f) for f in BACKOFF_SHRINK]
         stages["refine_s"] += time.perf_counter() - t1
         cur["stages"]["refine_s"] = stages["refine_s"]
     pareto = []
@@ -310,6 +325,7 @@ def _tune_row(problem, key, done, checkpoint, report, t_start, targets):
         "targets_missed": missed_targets(sea, nom, w, targets),
         "robust_objective": float(values[pick, 0]),
         "backoff_margins": dict(zip(CONSTRAINTS, map(float, tuner.margin))),
+        "verifications": trail,
         "robust_constraints": dict(zip(CONSTRAINTS, map(float, values[pick, 1:]))),
         "screen_best": tuner.gains_of(xs[screen["order"][0]]),
         "winch_sweep": sweep,
@@ -363,6 +379,16 @@ def best_candidate(values) -> int:
     return int(np.argmin(np.maximum(values[:, 1:], 0).max(1)))
 
 
+def _distinct(xs) -> list:
+    """`xs` without repeats (equal arrays), in order: a candidate list whose first
+    entry stands for itself alone."""
+    out = []
+    for x in xs:
+        if not any(np.array_equal(x, y) for y in out):
+            out.append(np.asarray(x))
+    return out
+
+
 def _candidates(state) -> list:
     """A refinement's candidates for the exact law: its last iterate, the `KEEP_TAIL`
     before it and its best iterate feasible on the smooth measures."""
@@ -389,32 +415,34 @@ def _save(state, slots: list, k: int, checkpoint: Checkpoint):
 
 
 def pareto_points(problem: Problem, tuner: Tuner, x, cur: dict, checkpoint: Checkpoint, report, t_start) -> list:
-    """The sway-effort trade-off: for each effort weight of `problem.pareto`, the row
-    refined again from its gains `x` with that weight (half the iterations), its best
+    """The trade-off: for each weight of `problem.pareto` on `problem.pareto_term`
+    (default the effort), the row refined again from its gains `x` with that weight
+    (the other weights the row's; half the iterations), its best
     robust candidate, and that candidate's nominal figures at the row's winch lag:
     mean reduction, settling, the lines' tension swing and peak tension, the
     operators' peak and mean pull."""
     saved = cur.setdefault("pareto", [])
     terms = tuner.terms.copy()
+    term = problem.pareto_term
     out = []
     for j, weight in enumerate(problem.pareto):
-        tuner.terms = np.array([*terms[:3], weight])
+        tuner.terms = np.where(np.arange(len(terms)) == TERMS.index(term), weight, terms)
         state = tuner.resume(saved[j]) if j < len(saved) else None
 
         def on_step(st, j=j):
             _save(st, saved, j, checkpoint)
-            report(f"pareto effort weight {problem.pareto[j]:g} iteration {st.it} objective "
+            report(f"pareto {term} weight {problem.pareto[j]:g} iteration {st.it} objective "
                    f"{st.history[-1]['objective']:.5g} ({time.perf_counter() - t_start:.0f} s elapsed)")
 
         st = tuner.refine(x, state, on_step, iterations=max(1, problem.search.iterations // 2))
-        cands = [np.asarray(x), *_candidates(st)]
+        cands = _distinct([x, *_candidates(st)])
         values = tuner.robust(np.stack(cands))
         pick = best_candidate(values)
         feasible = _feasible(values)
         gains = tuner.gains_of(cands[pick])
         (fig,) = nominal_figures(problem, tuner.sea, tuner.control, gains, tuner.m2, [problem.tau])
         out.append({
-            "effort_weight": float(weight), **{g: gains.get(g) for g in GAIN_NAMES},
+            "term": term, "weight": float(weight), **{g: gains.get(g) for g in GAIN_NAMES},
             "robust_objective": float(values[pick, 0]), "robust_feasible": bool(feasible[pick]),
             **{k: fig[k] for k in PARETO_FIGURES},
         })
@@ -453,8 +481,8 @@ def gains_text(gains: dict) -> str:
 TABLE_COLUMNS = (
     "preset", "control", "kind", "sea", "m2", "sbp_length", "K", "B", "Ki", "Ko", "winch_tau_s", "winch_rate_N_per_s",
     *[f"amplitude_{n}_deg" for n in _metrics.ANGLES], *[f"reduction_{n}_pct" for n in _metrics.ANGLES],
-    "reduction_mean_pct", "transient_settling_s", "sbp_area_m2", "sbp_area_none_m2",
-    *[f"peak_tension_{n}_N" for n in "FNSK"], *[f"headroom_{n}_N" for n in "FNSK"],
+    "reduction_mean_pct", "reduction_significant_mean_pct", "line_swing_pct", "transient_settling_s", "sbp_area_m2",
+    "sbp_area_none_m2", *[f"peak_tension_{n}_N" for n in "FNSK"], *[f"headroom_{n}_N" for n in "FNSK"],
     "peak_operator_N", "operator_margin_N", "min_cable_ratio", "saturation_tension_pct", "transient_band_pct",
     "transient_operator_pct",
     "worst_reduction_mean_pct", *[f"worst_reduction_{n}_pct" for n in _metrics.ANGLES], "median_reduction_mean_pct",
@@ -529,7 +557,7 @@ def table_markdown(records, doc: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-PARETO_COLUMNS = ("sea", "kind", "m2", "effort_weight", "K", "B", "Ki", "Ko", "robust_objective", "robust_feasible",
+PARETO_COLUMNS = ("sea", "kind", "m2", "term", "weight", "K", "B", "Ki", "Ko", "robust_objective", "robust_feasible",
                   *PARETO_FIGURES)
 
 
@@ -549,8 +577,9 @@ def pareto_csv(records) -> str:
 
 
 def pareto_png(records) -> bytes:
-    """Mean reduction against the lines' tension swing (and, for HMCLM rows, against the
-    operators' peak pull), each point labelled by its effort weight."""
+    """Mean reduction against the lines' tension swing, against the transient settling
+    time and, for HMCLM rows, against the operators' peak pull, each point labelled
+    by the swept term's weight."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -558,25 +587,32 @@ def pareto_png(records) -> bytes:
 
     from ._plot import _png
 
-    fig, axes = plt.subplots(1, 2, figsize=(9.0, 3.8))
+    fig, axes = plt.subplots(1, 3, figsize=(12.0, 3.8))
+    xs = (("line_swing_pct", "lines' tension swing (RMS about the mean), % of the band"),
+          ("transient_settling_s", "transient settling, s (nominal)"), ("peak_operator_N", "operators' peak pull, N"))
+    terms = set()
     for r in records:
         pts = r.get("pareto") or []
         if not pts:
             continue
+        terms.update(p["term"] for p in pts)
         label = f"{r['sea']} {r['kind']}"
-        red = [p["reduction_mean_pct"] for p in pts]
-        line, = axes[0].plot([p["line_swing_pct"] for p in pts], red, "o-", label=label)
-        for p in pts:
-            axes[0].annotate(f"{p['effort_weight']:g}", (p["line_swing_pct"], p["reduction_mean_pct"]), fontsize=7)
-        if r["control"] == "hmclm":
-            axes[1].plot([p["peak_operator_N"] for p in pts], red, "o-", color=line.get_color(), label=label)
-    axes[0].set_xlabel("lines' tension swing (RMS about the mean), % of the band")
-    axes[1].set_xlabel("operators' peak pull, N")
-    for ax in axes:
+        color = None
+        for ax, (key, _) in zip(axes, xs):
+            if key == "peak_operator_N" and r["control"] != "hmclm":
+                continue
+            kept = [p for p in pts if p.get(key) is not None]
+            line, = ax.plot([p[key] for p in kept], [p["reduction_mean_pct"] for p in kept], "o-", label=label,
+                            color=color)
+            color = line.get_color()
+            for p in kept:
+                ax.annotate(f"{p['weight']:g}", (p[key], p["reduction_mean_pct"]), fontsize=7)
+    for ax, (_, xlabel) in zip(axes, xs):
+        ax.set_xlabel(xlabel)
         ax.set_ylabel("mean reduction, % (nominal)")
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=7)
-    axes[0].set_title("labels: effort weight", fontsize=8)
+    axes[0].set_title(f"labels: {', '.join(sorted(terms))} weight", fontsize=8)
     fig.tight_layout()
     return _png(fig)
 

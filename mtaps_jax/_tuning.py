@@ -96,7 +96,7 @@ class Search:
     iterations: int = 30  # Adam steps per start
     rounds: int = 3  # augmented-Lagrangian multiplier updates, evenly spread over the iterations
     learning_rate: float = 0.25  # Adam's first step, in log-gain space, decaying to a tenth (cosine)
-    penalty: float = 100.0  # the augmented Lagrangian's initial rho (the objective is ~1 at its targets)
+    penalty: float = 100.0  # the augmented Lagrangian's initial rho (on the objective over its start's value)
     penalty_growth: float = 4.0  # rho's growth at each round while a constraint is violated
     patience: int = 6  # a start stops once its best feasible objective improved < 0.1 % in this many steps; 0: never
     backoff: int = 2  # re-refinements with the constraints tightened by what verification found over them
@@ -202,7 +202,8 @@ class Problem:
     risk: str = "mean"  # or "cvar:ALPHA"
     seed: int = 0
     fit: FitDraws | None = None  # an identification's estimates and covariance (`fit_draws`); None: [spread] only
-    pareto: tuple[float, ...] = ()  # effort weights of the sway-effort trade-off swept per row; (): none
+    pareto: tuple[float, ...] = ()  # weights of `pareto_term` swept per row (the trade-off); (): none
+    pareto_term: str = "effort"  # the objective term whose weight `pareto` sweeps: one of TERMS
     overrides: tuple[tuple[str, float], ...] = ()  # (name, edge-unit value) set on the preset (`--set`, [set])
     weights: Weights = Weights()
     limits: Limits = Limits()
@@ -243,7 +244,9 @@ class Problem:
             if not _real(f"set {name}", v):
                 raise ParameterError(f"set {name} = {v} is not finite")
         if not isinstance(self.pareto, tuple) or not all(_real("pareto", v) and v >= 0 for v in self.pareto):
-            raise ParameterError(f"pareto = {self.pareto!r} must be effort weights >= 0 (e.g. 0.05,0.25,1,4)")
+            raise ParameterError(f"pareto = {self.pareto!r} must be weights >= 0 (e.g. 0.05,0.25,1,4)")
+        if self.pareto_term not in TERMS:
+            raise ParameterError(f"pareto_term = {self.pareto_term!r}: choose one of {', '.join(TERMS)}")
         w = self.weights
         for name in ("sway", "settle", "area", "effort"):
             v = getattr(w, name)
@@ -366,18 +369,28 @@ def nominal(problem: Problem, sea: str, control: str, gains: dict | None = None,
     return check_params(p)
 
 
-REGULAR_SEA = ("the robust batch offsets a regular sea's phases; give a regular sea (calm, ss3, ss4, stewart-fig11, "
-               "stewart-table2 or sine:...)")
+REGULAR_SEA = ("the robust batch offsets a regular sea's phases or draws an irregular sea's seeds, and a recorded "
+               "sea has neither; give a regular sea (calm, ss3, ss4, stewart-fig11, stewart-table2 or sine:...) or "
+               "an irregular one (ss3-irregular, ss4-irregular, jonswap:... or pm:...)")
 
 
-def members(base: Params, problem: Problem, n: int, stream: int) -> Params:
-    """`n` members of the robust batch around `base` as one stacked `Params`: phase
-    offsets of each sea component (uniform) and a Latin hypercube over the spread
-    (uniform within +-spread, relative). `stream` 0 gives the tuning batch (its
-    `phases x draws` grid when `n` is that), 1 the verification batch: the same seed
-    never gives the verification the optimiser's members."""
-    if not isinstance(base.sea, ShipMotion):
+def members(base: Params, problem: Problem, n: int, stream: int, sea=None, duration: float | None = None) -> Params:
+    """`n` members of the robust batch around `base` as one stacked `Params`: for a
+    regular sea, phase offsets of each of its components (uniform); for an irregular
+    `sea` (its spec or `_seas.Irregular`), new seeds of its phases and frequencies,
+    each realisation tabulated over [0, `duration`] s on one grid (`_seas.motions`);
+    and a Latin hypercube over the spread (uniform within +-spread, relative).
+    `stream` 0 gives the tuning batch (its `phases x draws` grid when `n` is that), 1
+    the verification batch: the same seed never gives the verification the
+    optimiser's members."""
+    from ._seas import Irregular, motions, parse_sea
+
+    spec = parse_sea(sea, problem.preset) if sea is not None else None
+    irregular = isinstance(spec, Irregular)
+    if not (irregular or isinstance(base.sea, ShipMotion)):
         raise ParameterError(f"tune: {REGULAR_SEA}")
+    if irregular and duration is None:
+        raise ParameterError("members: an irregular sea's members need the runs' duration")
     rng = np.random.default_rng([problem.seed, stream])
     fit = problem.fit
     drawn = fit.names if fit is not None else ()
@@ -385,7 +398,11 @@ def members(base: Params, problem: Problem, n: int, stream: int) -> Params:
     half = np.array([s[1] for s in problem.spread if s[0] not in drawn])
     grid = stream == 0 and n == problem.phases * problem.draws
     m = problem.draws if grid else n
-    phase = rng.uniform(0, 2 * np.pi, ((problem.phases if grid else n),) + base.sea.phase.shape)
+    k = problem.phases if grid else n
+    if irregular:
+        phase = rng.integers(0, 2**31 - 1, k)
+    else:
+        phase = rng.uniform(0, 2 * np.pi, (k,) + base.sea.phase.shape)
     draw = latin_hypercube(rng, m, len(names))
     fitted = fit.draw(rng, m) if fit is not None else np.zeros((m, 0))
     if grid:
@@ -393,8 +410,16 @@ def members(base: Params, problem: Problem, n: int, stream: int) -> Params:
         draw = np.tile(draw, (problem.phases, 1))
         fitted = np.tile(fitted, (problem.phases, 1))
     factor = 1.0 + half * (2.0 * draw - 1.0)
-    batch = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (n,) + jnp.shape(x)), base)
-    batch = eqx.tree_at(lambda p: p.sea.phase, batch, jnp.asarray(base.sea.phase)[None] + jnp.asarray(phase))
+    if irregular:
+        tables = motions([dataclasses.replace(spec, seed=int(s)) for s in phase], duration)
+        seas = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *tables)
+        is_sea = lambda x: x is base.sea  # noqa: E731  (not broadcast: replaced by the members' own)
+        batch = jax.tree_util.tree_map(lambda x: x if is_sea(x) else jnp.broadcast_to(x, (n,) + jnp.shape(x)),
+                                       base, is_leaf=is_sea)
+        batch = eqx.tree_at(lambda p: p.sea, batch, seas)
+    else:
+        batch = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (n,) + jnp.shape(x)), base)
+        batch = eqx.tree_at(lambda p: p.sea.phase, batch, jnp.asarray(base.sea.phase)[None] + jnp.asarray(phase))
     for k, name in enumerate(names):
         v = np.asarray(PARAMETERS[name].get(base)) * factor[:, k]
         batch = set_param(batch, name, jnp.asarray(v), edge_units=False)
@@ -483,9 +508,13 @@ SETTLE_MAX_WIDTH = 0.05
 of the larger)."""
 
 
+TERMS = ("sway", "settle", "area", "effort")
+"""The objective's terms, in `measures`' order of their weights."""
+
+
 def term_weights(w: Weights) -> tuple[float, float, float, float]:
-    """The objective's term weights in `measures`' order: sway, settle, area, effort."""
-    return (w.sway, w.settle, w.area, w.effort)
+    """The objective's term weights in `measures`' order (`TERMS`)."""
+    return tuple(getattr(w, t) for t in TERMS)
 
 
 def smooth_settling_time(ts, q, q_rest, band_deg=_metrics.TRANSIENT_BAND_DEG):
@@ -506,8 +535,9 @@ def smooth_settling_time(ts, q, q_rest, band_deg=_metrics.TRANSIENT_BAND_DEG):
 
 def line_swing(tension, width, enabled):
     """The lines' tension swing per member: the RMS over lines and samples of each
-    line's applied tension about its own mean, as a share of the band's width (so 0.5
-    is a line swinging over its whole band). Tensions (n, m, 4) N, each line's band
+    line's applied tension about its own mean, as a share of the band's width (at most
+    0.5, a square wave between the band's ends; a sinusoid across the whole band gives
+    0.35). Tensions (n, m, 4) N, each line's band
     width (n, 4) N, enabled (n, 1, 1) or a scalar. K and B move it (the mean tension is Eq. 25's pretension's,
     which they do not): the effort term the sway trades against."""
     dev = (tension - tension.mean(1, keepdims=True)) / width[:, None, :]
@@ -699,7 +729,7 @@ class Tuner:
         self.solver = SolverConfig(rtol=TUNE_RTOL, atol=TUNE_ATOL, stop_deg=STOP_DEG)
         self.fwd = SolverConfig(rtol=TUNE_RTOL, atol=TUNE_ATOL, adjoint="forward", stop_deg=STOP_DEG)
         n = problem.phases * problem.draws
-        batch = members(self.base, problem, n, 0)
+        batch = members(self.base, problem, n, 0, sea, problem.run_duration)
         self.ref = _reference(batch, self.ts, SolverConfig(rtol=TUNE_RTOL, atol=TUNE_ATOL))
         self.both, self.y0 = scenarios(batch, problem)
         s = problem.search.screen_members
@@ -735,9 +765,10 @@ class Tuner:
         return xs, values, score(values)
 
     def robust(self, xs):
-        """The exact law's values on the whole robust batch at each row of xs (padded
-        to a multiple of `SCREEN_CHUNK` rows, so that the search's candidate lists of
-        different lengths share one compiled call)."""
+        """The exact law's values on the whole robust batch at each row of xs, padded
+        to a multiple of `SCREEN_CHUNK` rows (the batch `_exact_values` maps over): the
+        search's candidate lists of 1 to 8 rows share one compiled call, 9 to 16
+        another, and a list shorter than 8 costs as much as 8."""
         xs = np.atleast_2d(np.asarray(xs, float))
         m = xs.shape[0]
         padded = np.concatenate([xs, np.repeat(xs[-1:], -m % SCREEN_CHUNK, axis=0)])
@@ -763,10 +794,14 @@ class Tuner:
         """A refinement state saved by `RefineState.to_json`."""
         return RefineState.from_json(doc, self.optimizer(1).init(jnp.zeros(len(self.names))))
 
-    def backoff(self, m: dict) -> bool:
-        """Raise `margin` by 1.5 times each constraint's worst excess over the exact
-        verification metrics `m` (`exact_metrics`, host arrays), in the measures'
-        normalised units, plus one smooth-maximum width; True when any was over."""
+    def backoff(self, m: dict, values=None) -> bool:
+        """Tighten each constraint that the exact verification metrics `m`
+        (`exact_metrics`, host arrays) found over, by 1.5 times its worst excess e (in
+        the measures' normalised units) plus one smooth-maximum width w: `margin` rises
+        to the larger of margin + 1.5 e + w and, when the verified gains' robust
+        values `values` (4,) are given, 1.5 (e - g) + w with g their constraint's
+        robust measure less the margin, so that the verified gains themselves fail
+        the tightened batch however far inside it they were; True when any was over."""
         ok = ~np.asarray(m["diverged"])
         width = float(np.max(np.asarray(self.base.taglines.band[1] - self.base.taglines.band[0])))
         safe = float(self.base.operators.safe_force)
@@ -776,7 +811,11 @@ class Tuner:
             -np.min(m["slack_margin"][ok], initial=np.inf),
         ])
         over = np.isfinite(excess) & (excess > 0)
-        self.margin = self.margin + np.where(over, 1.5 * excess + SMOOTH_MAX_WIDTH, 0.0)
+        tightened = self.margin + 1.5 * excess + SMOOTH_MAX_WIDTH
+        if values is not None:
+            g = np.asarray(values, float)[1:] - self.margin
+            tightened = np.maximum(tightened, np.where(np.isfinite(g), 1.5 * (excess - g) + SMOOTH_MAX_WIDTH, 0.0))
+        self.margin = np.where(over, tightened, self.margin)
         return bool(np.any(over))
 
     def refine(self, x0, state=None, on_step=None, iterations=None):
@@ -796,13 +835,13 @@ class Tuner:
                                 rho=float(s.penalty), it=0, history=[], best=None, scale=None)
         every = max(1, iterations // s.rounds)
         while state.it < iterations and not stalled(state.history, s.patience):
-            values, _, jac = self.value_and_jacobian(state.x)
+            values, parts, jac = self.value_and_jacobian(state.x)
             if not (np.all(np.isfinite(values)) and np.all(np.isfinite(jac))):
                 raise ParameterError(
                     f"tune: a non-finite objective or gradient at gains {self.gains_of(state.x)}; the solve "
                     "diverged (narrow search.span, or check the winch and the preset)")
             if state.scale is None:
-                state.scale = max(abs(float(values[0])), 1.0)
+                state.scale = objective_scale(values[0], parts)
             lam, rho = state.lam, state.rho
             mult = np.maximum(0.0, lam + rho * values[1:])
             grad = jac[0] / state.scale + mult @ jac[1:]
@@ -825,6 +864,14 @@ class Tuner:
             if on_step is not None:
                 on_step(state)
         return state
+
+
+def objective_scale(objective, parts) -> float:
+    """The augmented Lagrangian's unit of the objective (`RefineState.scale`): the
+    members' mean cost over those that did not diverge (a diverged member's
+    `DIVERGED_COST` would inflate it a hundredfold), at least 1."""
+    kept = np.asarray(parts["cost"])[~np.asarray(parts["diverged"])]
+    return max(float(np.mean(kept)) if kept.size else abs(float(objective)), 1.0)
 
 
 LR_FLOOR = 0.1
@@ -890,7 +937,7 @@ class RefineState:
         leaves = [jnp.asarray(v, dtype=jnp.asarray(t).dtype) for v, t in zip(doc["opt"], like)]
         return cls(np.asarray(doc["x"], float), jax.tree_util.tree_unflatten(treedef, leaves),
                    np.asarray(doc["lam"], float), float(doc["rho"]), int(doc["it"]), list(doc["history"]), doc["best"],
-                   doc.get("scale"))
+                   doc["scale"])
 
 
 def verify(problem: Problem, sea: str, control: str, gains: dict, m2: float | None = None):
@@ -908,7 +955,7 @@ def verify(problem: Problem, sea: str, control: str, gains: dict, m2: float | No
     ref = None
     out = []
     for p in (base, ideal):
-        batch = members(p, problem, problem.verify_members, 1)
+        batch = members(p, problem, problem.verify_members, 1, sea, problem.check_duration)
         if ref is None:
             ref = _reference(batch, ts, SolverConfig())
         both, y0 = scenarios(batch, problem)

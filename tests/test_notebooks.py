@@ -146,7 +146,7 @@ def test_tuning_notebook(tmp_path, monkeypatch):
         assert out["best"]["objective"] == min(feasible)
     assert set(out["violations"]) == {"diverged", "band", "operator", "slack"}
     assert all(v > 0 and math.isfinite(v) for v in out["kept"].values())
-    assert [p["effort_weight"] for p in out["points"]] == [0.0, 0.25, 1.0, 4.0]
+    assert [p["weight"] for p in out["points"]] == [0.0, 0.25, 1.0, 4.0]
     assert all(math.isfinite(p["reduction_mean_pct"]) and math.isfinite(p["line_swing_pct"]) for p in out["points"])
     assert math.isfinite(out["row"]["reduction_mean_pct"])
     assert out["committed"]  # the notebook runs in tuning/, beside the committed table

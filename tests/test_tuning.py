@@ -15,13 +15,17 @@ from mtaps_jax import _tuning as T
 
 JACOBIAN_RTOL = 1e-3
 """Forward-mode Jacobian against central differences, both through solves at
-`JACOBIAN_SOLVE_RTOL`: measured 6e-5 (relative, floored at 1e-3), where the
-differences' truncation (FD_STEP^2 f'''/6) and the solves' noise (rtol |f| / FD_STEP,
-1e-6 relative) both lie. At the tuning's own rtol 1e-6 the differences' noise alone is
-rtol |f| / FD_STEP ~ 0.1 of an objective near 13, and the measured gap 0.04: the
-adaptive steps' accept/reject pattern shifts with the gains, which differences see
-and the tangent (of the discrete solve) does not."""
+`JACOBIAN_SOLVE_RTOL`: measured 6e-5 (relative, floored at 1e-3). An adaptive solve's
+result moves with its parameters smoothly between the points where its accepted
+steps change, and by about rtol |f| at them: differences see those jumps as noise of
+about rtol |f| / (FD_STEP |f'|), the tangent (of the discrete solve) does not. At the
+tuning's rtol 1e-6 that noise is near 0.1 for an objective of 13 and the measured gap
+0.04; at 1e-10 it is 1e-5, near the 6e-5 measured."""
 JACOBIAN_SOLVE_RTOL = 1e-10
+TANGENT_RTOL = 1e-2
+"""The tuner's own tangent (at `TUNE_RTOL`) against the tangent at
+`JACOBIAN_SOLVE_RTOL` (relative 2-norm per output, floored at 1e-3): measured 3.4e-3,
+the accuracy of the gradient Adam follows."""
 FD_STEP = 1e-4
 
 SMALL = T.Problem(
@@ -59,9 +63,8 @@ def test_an_infeasible_start_is_driven_to_feasibility():
     smooth measures and on the exact law."""
     problem = dataclasses.replace(
         SMALL, limits=dataclasses.replace(SMALL.limits, headroom=0.4),
-        search=dataclasses.replace(SMALL.search, iterations=24, rounds=4, learning_rate=0.3, penalty=1e3))
-    # rho 1e3: this band's measure moves 0.05 per unit of log-gain against the objective's 7 (the sway of
-    # a 10 s run, far from its target), so the default rho 100 needs more rounds than the test runs
+        search=dataclasses.replace(SMALL.search, iterations=24, rounds=4, learning_rate=0.3))
+    # the default rho (100, on the objective over its start's value): feasible from iteration 17 of 24
     tuner = T.Tuner(problem, "ss3", "mtaps", {})
     x0 = tuner.x_of({"K": 1.2e5, "B": 1.2e5})
     v0 = tuner.robust(x0)[0]
@@ -75,9 +78,12 @@ def test_an_infeasible_start_is_driven_to_feasibility():
 
 def test_the_forward_mode_jacobian_matches_central_differences():
     tuner = T.Tuner(SMALL, "ss3", "mtaps", {})
-    tuner.fwd = dataclasses.replace(tuner.fwd, rtol=JACOBIAN_SOLVE_RTOL, atol=1e-2 * JACOBIAN_SOLVE_RTOL)
     x = tuner.x_of({"K": 1.2e5, "B": 6e4})
+    coarse = tuner.value_and_jacobian(x)[2]
+    tuner.fwd = dataclasses.replace(tuner.fwd, rtol=JACOBIAN_SOLVE_RTOL, atol=1e-2 * JACOBIAN_SOLVE_RTOL)
     values, _, jac = tuner.value_and_jacobian(x)
+    gap = np.linalg.norm(coarse - jac, axis=1) / np.maximum(np.linalg.norm(jac, axis=1), 1e-3)
+    np.testing.assert_array_less(gap, TANGENT_RTOL)
     for k in range(2):
         e = np.zeros(2)
         e[k] = FD_STEP
@@ -268,7 +274,7 @@ def test_the_pareto_sweep_trades_sway_for_effort(rows):
     tuner = T.Tuner(problem, "ss3", "mtaps", {})
     x = tuner.x_of(rows[0])
     points = gt.pareto_points(problem, tuner, x, {}, gt.Checkpoint(None, ""), lambda text: None, 0.0)
-    assert [p["effort_weight"] for p in points] == [0.0, 100.0]
+    assert [p["weight"] for p in points] == [0.0, 100.0] and {p["term"] for p in points} == {"effort"}
     low, high = points
     assert high["line_swing_pct"] < low["line_swing_pct"]
     assert np.allclose(tuner.terms, T.term_weights(problem.weights))  # the row's weights are restored
@@ -309,7 +315,8 @@ def test_set_reaches_every_member_and_the_kappa_study_sets_the_joint():
 
 def test_a_verification_over_a_constraint_backs_off(monkeypatch):
     """When verification finds members over the band, the row tightens the band by 1.5
-    times the worst excess (plus the smooth maximum's width), refines again and
+    times the worst excess (plus the smooth maximum's width; at least enough that the
+    verified gains fail the tightened robust batch), refines again and
     verifies afresh: here the first verification is made to report every member 50 N
     over, the second is the real one."""
     calls = []
@@ -326,8 +333,13 @@ def test_a_verification_over_a_constraint_backs_off(monkeypatch):
     (r,) = gt.tune_rows(SMALL, ["ss3"], ["mtaps"])
     tuner = T.Tuner(SMALL, "ss3", "mtaps", {})
     width = float(np.max(np.asarray(tuner.base.taglines.band[1] - tuner.base.taglines.band[0])))
-    assert r["backoff_margins"]["band"] == pytest.approx(1.5 * 50.0 / width + T.SMOOTH_MAX_WIDTH, rel=1e-12)
+    first = r["verifications"][0]
+    assert first["violations"]["band"] == 4 and first["margins"]["band"] == 0
+    e, g = 50.0 / width, first["robust_constraints"]["band"]
+    want = max(1.5 * e, 1.5 * (e - g)) + T.SMOOTH_MAX_WIDTH
+    assert r["backoff_margins"]["band"] == pytest.approx(want, rel=1e-12)
     assert r["backoff_margins"]["operator"] == 0 and r["backoff_margins"]["slack"] == 0
+    assert len(r["verifications"]) == len(calls)
     assert len(r["history"]) == SMALL.search.starts + 1  # the back-off's refinement is recorded
     if len(calls) == 2:  # the tightened search found other gains: verified afresh, for real
         assert r["violated"] == ""
@@ -383,3 +395,111 @@ def test_a_start_stalls_only_when_its_feasible_steps_stop_improving():
     assert not T.stalled([step(2.0, True)] + [step(1.0, False), step(1.9, True), step(1.0, False)], 3)
     assert T.stalled([step(2.0, True)] + [step(1.0, False), step(2.1, True), step(1.0, False)], 3)
     assert not T.stalled(flat, 0)  # patience 0: never
+    assert not T.stalled([step(1.0, False)] * 2 + [step(2.0, True)] * 3, 3)  # nothing feasible before the window
+
+
+IRREGULAR_RMS_RTOL = 0.5
+"""A member's roll RMS over a 10 s table against the nominal realisation's over the
+same span: both are one short sample of the same spectrum (10 s is under one roll
+period of ss3-irregular's 12.8 s peak), so only a gross error (a wrong scale, a zero
+table) falls outside half of it."""
+
+
+def test_an_irregular_sea_s_members_draw_new_seeds():
+    """For an irregular sea the members are new realisations (seeds) of its spectrum,
+    each tabulated over the runs; the phases x draws grid shares a realisation across
+    a phase's draws, the verification draws others, and the tuner's robust values and
+    the verification on them are finite."""
+    from mtaps_jax import _seas
+
+    sea = "ss3-irregular"
+    base = T.nominal(SMALL, sea, "mtaps")
+    a = T.members(base, SMALL, 4, 0, sea, SMALL.run_duration)
+    b = T.members(base, SMALL, 4, 0, sea, SMALL.run_duration)
+    v = T.members(base, SMALL, 4, 1, sea, SMALL.run_duration)
+    ta, tv = np.asarray(a.sea.table), np.asarray(v.sea.table)
+    assert ta.shape[0] == 4 and np.array_equal(ta, np.asarray(b.sea.table))
+    assert np.array_equal(ta[0], ta[1]) and np.array_equal(ta[2], ta[3])  # draws of one realisation
+    assert not np.allclose(ta[0], ta[2]) and not any(np.allclose(x, y) for x in ta for y in tv)
+    start, step = float(a.sea.start[0]), float(a.sea.step[0])
+    assert start == 0.0 and step * (ta.shape[1] - 1) >= SMALL.run_duration - 1e-9
+    t = start + step * np.arange(ta.shape[1])
+    roll = _seas.evaluate(_seas.parse_sea(sea, SMALL.preset), t)[0][0]
+    rms = lambda x: np.sqrt(np.mean((x - x.mean()) ** 2))  # noqa: E731
+    for x in ta[::2, :, 0]:
+        assert abs(rms(x) / rms(roll) - 1) < IRREGULAR_RMS_RTOL
+    m2 = np.asarray(a.bodies.m2) / float(base.bodies.m2)
+    assert np.all(np.abs(m2 - 1) <= 0.2) and np.ptp(m2) > 0.05
+    tuner = T.Tuner(SMALL, sea, "mtaps", {})
+    values = tuner.robust(np.stack([tuner.x_of({"K": 1.2e5, "B": 1.2e5}), tuner.x_of({"K": 2.4e5, "B": 2.4e5})]))
+    assert np.all(np.isfinite(values))
+    real, ideal = T.verify(SMALL, sea, "mtaps", {"K": 1.2e5, "B": 1.2e5})
+    assert np.all(np.isfinite(real["reduction_mean_pct"])) and real["reduction_mean_pct"].shape == (4,)
+
+
+def test_the_pareto_sweep_sets_the_named_term_s_weight():
+    """`pareto_term` picks the weight the sweep sets: a settle sweep at weight 0 keeps
+    a point whose robust objective is that of the row's weights with settle's at 0."""
+    problem = dataclasses.replace(SMALL, pareto=(0.0,), pareto_term="settle",
+                                  search=dataclasses.replace(SMALL.search, iterations=2))
+    tuner = T.Tuner(problem, "ss3", "mtaps", {})
+    (point,) = gt.pareto_points(problem, tuner, tuner.x_of({"K": 1.2e5, "B": 1.2e5}), {}, gt.Checkpoint(None, ""),
+                                lambda text: None, 0.0)
+    assert point["term"] == "settle" and point["weight"] == 0.0
+    w = problem.weights
+    tuner.terms = np.array([w.sway, 0.0, w.area, w.effort])
+    assert tuner.robust(tuner.x_of(point))[0, 0] == pytest.approx(point["robust_objective"], rel=1e-12)
+    tuner.terms = np.asarray(T.term_weights(w))
+    assert tuner.robust(tuner.x_of(point))[0, 0] != pytest.approx(point["robust_objective"], rel=1e-6)
+
+
+class _Robust:
+    """A stand-in for `Tuner.robust` over log-gains: objective -sum(x) (larger gains
+    better), one band constraint sum(x) - edge (met at or below the edge)."""
+
+    def __init__(self, edge):
+        self.edge, self.calls = edge, 0
+
+    def robust(self, xs):
+        self.calls += 1
+        xs = np.atleast_2d(xs)
+        return np.stack([-xs.sum(1), xs.sum(1) - self.edge, -np.ones(len(xs)), -np.ones(len(xs))], axis=1)
+
+
+def test_a_kept_scaled_down_set_is_refined_between_its_factor_and_the_next():
+    """`_finer_scale`: when the back-off keeps a `BACKOFF_SHRINK` candidate, the factors
+    between it and the next larger one are tried, and the largest feasible is kept."""
+    x = np.zeros(2)
+    lo, hi = np.log(gt.BACKOFF_SHRINK[1]), np.log(gt.BACKOFF_SHRINK[0])
+    stub = _Robust(edge=2 * (lo + 0.7 * (hi - lo)))  # the edge between the 0.8 and 0.64 sets
+    cands = [x, x + 0.5] + [x + np.log(f) for f in gt.BACKOFF_SHRINK]
+    values = stub.robust(np.stack(cands))
+    pick = gt.best_candidate(values)
+    assert pick == 3  # the 0.64 set, the largest feasible of the list
+    cands, values, pick = gt._finer_scale(stub, x, cands, values, pick)
+    assert len(cands) == 5 + gt.SCALE_STEPS and stub.calls == 2
+    factors = np.exp(np.asarray(cands[5:])[:, 0])
+    assert np.all((factors < gt.BACKOFF_SHRINK[0]) & (factors > gt.BACKOFF_SHRINK[1]))
+    kept = float(np.exp(cands[pick][0]))
+    feasible = factors[2 * np.log(factors) <= stub.edge]
+    assert kept == pytest.approx(feasible.max()) and kept > gt.BACKOFF_SHRINK[1]
+    assert len(gt._distinct([x, x.copy(), x + 1, x])) == 2
+
+
+def test_the_back_off_margin_makes_the_verified_gains_fail_the_tightened_batch():
+    """`Tuner.backoff`: however far inside the robust batch the verified gains were,
+    the tightened band puts them outside it, by at least the verification's excess."""
+    fake = type("T", (), {})()
+    fake.base = T.nominal(SMALL, "ss3", "mtaps")
+    fake.margin = np.zeros(3)
+    width = float(np.max(np.asarray(fake.base.taglines.band[1] - fake.base.taglines.band[0])))
+    m = {"diverged": np.zeros(3, bool), "tension_margin_N": np.array([100.0, -0.02 * width, 50.0]),
+         "operator_margin_N": np.array([10.0, 20.0, 30.0]), "slack_margin": np.array([0.5, 0.4, 0.6])}
+    inside = np.array([1.0, -0.3, -0.5, -0.6])  # the robust band measure 0.3 of the band's width inside
+    assert T.Tuner.backoff(fake, m, inside)
+    assert fake.margin[0] == pytest.approx(1.5 * (0.02 + 0.3) + T.SMOOTH_MAX_WIDTH)
+    assert fake.margin[1] == 0 and fake.margin[2] == 0
+    assert inside[1] + fake.margin[0] > 0.02  # x now fails the tightened batch by more than its excess
+    fake.margin = np.zeros(3)
+    assert T.Tuner.backoff(fake, m)  # without the robust values: 1.5 e + w
+    assert fake.margin[0] == pytest.approx(1.5 * 0.02 + T.SMOOTH_MAX_WIDTH)

@@ -18,7 +18,7 @@ from ._outputs import Output, check_outputs, out_prefix
 
 TOP_KEYS = {"preset", "seas", "controls", "masses", "duration", "verify_duration", "rate", "initial_sway_deg",
             "winch_tau", "winch_rate", "phases", "draws", "verify_members", "risk", "seed", "from_fit",
-            "pareto"}
+            "pareto", "pareto_term"}
 TABLES = {"spread", "weights", "limits", "search", "targets", "set"}
 TARGET_KEYS = {"nominal_reduction_pct", "worst_reduction_pct", "settling_s"}
 OUT_SUFFIXES = (".csv", ".md", ".json")
@@ -101,8 +101,11 @@ def problem_from(doc: dict, args):
     pareto = parse_list(args.pareto, "--pareto") if getattr(args, "pareto", None) else doc.get("pareto")
     if pareto is not None:
         if not isinstance(pareto, list):
-            raise ParameterError(f"pareto = {pareto!r} must be a list of effort weights")
+            raise ParameterError(f"pareto = {pareto!r} must be a list of weights")
         top["pareto"] = tuple(pareto)
+    term = args.pareto_term if getattr(args, "pareto_term", None) else doc.get("pareto_term")
+    if term is not None:
+        top["pareto_term"] = term
     overrides = dict(doc.get("set", {}))
     if not isinstance(doc.get("set", {}), dict):
         raise ParameterError("[set] must be a table of NAME = VALUE")
@@ -139,18 +142,17 @@ def read_fit(source, preset_name: str):
 
 def check_problem(problem, seas, controls, masses):
     """Every input error before anything compiles: the seas and controls exist and
-    are regular, the safe force and the winch can hold the pretension."""
+    parse, the safe force and the winch can hold the pretension."""
     from .._gain_table import row_plan
     from .._presets import preset
-    from .._seas import Regular, parse_sea
-    from .._tuning import REGULAR_SEA, nominal
+    from .._seas import parse_sea
+    from .._tuning import nominal
 
     if not seas:
         raise ParameterError("--sea: give at least one sea")
     row_plan(seas, controls, masses or [1.0])
-    for sea in seas:  # parsed, not built: an irregular sea is refused before it is tabulated
-        if not isinstance(parse_sea(sea, problem.preset), Regular):
-            raise ParameterError(f"--sea {sea}: {REGULAR_SEA}")
+    for sea in seas:  # parsed, not built: a bad spec is refused before anything is tabulated
+        parse_sea(sea, problem.preset)
     base = preset(problem.preset)
     joint = [n for n, _ in problem.overrides if n in ("joint_stiffness", "joint_damping")]
     if joint and nominal(problem, seas[0], "mtaps").rigid_clamp:
@@ -253,7 +255,7 @@ def add_parser(sub):
     tp.add_argument("--config", metavar="FILE.toml", help="a tune's configuration, docs/tuning.md (default: none; "
                     "the options below win over it)")
     tp.add_argument("--preset", help="full-scale or prototype (default full-scale)")
-    tp.add_argument("--sea", help="comma-separated regular seas (default ss3,ss4)")
+    tp.add_argument("--sea", help="comma-separated seas, regular or irregular (default ss3,ss4)")
     tp.add_argument("--control", help="comma-separated controls from mtaps, hmclm (default mtaps,hmclm)")
     tp.add_argument("--m2", help="comma-separated SBP masses, kg, for a gain schedule; the band scales with m2 "
                     "(default: the preset's)")
@@ -265,8 +267,11 @@ def add_parser(sub):
                     "--set rigid_clamp=0 --set joint_stiffness=2e5); not the gains, winch, m2 or safe force, "
                     "which have their own options (default: the preset's)")
     tp.add_argument("--pareto", metavar="W1,W2,...",
-                    help="effort weights at which every row is refined again, writing the sway-effort trade-off "
+                    help="weights of --pareto-term at which every row is refined again, writing the trade-off "
                     "to PREFIX-pareto.csv and .png (default: none)")
+    tp.add_argument("--pareto-term", metavar="TERM",
+                    help="the objective term whose weight --pareto sweeps: sway, settle, area or effort "
+                    "(default effort)")
     tp.add_argument("--risk", help="mean or cvar:ALPHA over the robust members (default mean)")
     tp.add_argument("--seed", type=int, help="seed of the members and the screen (default 0)")
     tp.add_argument("--winch-tau", dest="winch_tau", type=float,
