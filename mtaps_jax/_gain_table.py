@@ -128,8 +128,7 @@ def nominal_figures(problem: Problem, sea: str, control: str, gains: dict, m2, t
             **{f"amplitude_{n}_deg": float(v) for n, v in zip(_metrics.ANGLES, amp)},
             **{f"reduction_{n}_pct": float(v) for n, v in zip(_metrics.ANGLES, red)},
             "reduction_mean_pct": float(red.mean()),
-            "reduction_significant_mean_pct": float(np.mean(100.0 * (1.0 - np.asarray(_metrics.rms_deg(pos.q))
-                                                                    / rms_none))),
+            "reduction_significant_mean_pct": float(_metrics.reduction_pct(_metrics.rms_deg(pos.q), rms_none)[1]),
             "transient_settling_s": _finite(_metrics.transient_settling_time(ts, tra.q, pos.q)),
             "sbp_area_m2": _metrics.projected_area(pos)["sbp"],
             "sbp_area_none_m2": area_none,
