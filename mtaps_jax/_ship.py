@@ -210,8 +210,9 @@ class TabulatedMotion(eqx.Module):
             xdd.append((a0 + s * (6.0 * c3 + s * (12.0 * c4 + s * 20.0 * c5))) / (h * h))
         out = jnp.stack(x), jnp.where(inside, jnp.stack(xd), 0.0), jnp.where(inside, jnp.stack(xdd), 0.0)
         # Computed once per evaluation: without the barrier XLA (CPU) may fuse the lookup
-        # into each of the motion's many consumers; measured 6.6 against 5.0 us per
-        # evaluation of the vector field (docs/seas.md, "Cost").
+        # into each of the motion's many consumers, each then reading the table; measured
+        # 6.6 against 5.0 us per evaluation of the vector field in one unbatched loop
+        # (docs/seas.md, "Cost", for why unbatched rollouts pay for the table at all).
         return jax.lax.optimization_barrier(out)
 
     def span(self):
