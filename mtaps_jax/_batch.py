@@ -235,3 +235,52 @@ def _validity_columns(v) -> dict:
         "valid": bool(v["valid"]),
         "invalid": ";".join(why),
     }
+
+
+ENSEMBLE_PREFIXES = ("rms_", "significant_amplitude_", "most_probable_max_", "reduction_significant_", "amplitude_",
+                     "reduction_")
+"""The columns an ensemble averages (`ensembles`): the irregular-sea figures and the
+max - min amplitudes and their reductions."""
+ENSEMBLE_SCATTER_PCT = 5.0
+"""An ensemble's significant amplitudes should be known to this share (their
+standard error over the seeds, %): `batch-eval` warns above it."""
+
+
+def ensembles(records, of: dict, confidence: float = 0.95) -> list[dict]:
+    """The seed ensembles of a batch's records (`table`): the runs whose sea `of` maps
+    to one label (an irregular sea's realisations, `_seas.ensemble`), grouped with
+    their mass, control and gains. Per group: `sea` (the ensemble's label), `seeds`
+    (how many), every `ENSEMBLE_PREFIXES` column's mean under its own name and the
+    half-width of its `confidence` interval (Student's t over the seeds) as
+    `<column>_ci95` (for 0.95), and `scatter_pct`, the largest standard error of a
+    significant amplitude as a share of its mean (%). Groups of one run are left out."""
+    from scipy import stats
+
+    groups = {}
+    for r in records:
+        if r["sea"] not in of:
+            continue
+        key = (of[r["sea"]], r["m2"], r["control"], *((g, r.get(g)) for g in GAINS if g in r))
+        groups.setdefault(key, []).append(r)
+    tag = f"_ci{round(100 * confidence)}"
+    out = []
+    for key, runs in groups.items():
+        n = len(runs)
+        if n < 2:
+            continue
+        t = float(stats.t.ppf(0.5 + confidence / 2.0, n - 1))
+        rec = {"sea": key[0], "m2": key[1], "control": key[2], **dict(key[3:]), "seeds": n}
+        scatter = []
+        columns = [c for c in runs[0] if c.startswith(ENSEMBLE_PREFIXES)]
+        for c in columns:
+            v = np.array([np.nan if r.get(c) is None else float(r[c]) for r in runs])
+            if not np.all(np.isfinite(v)):
+                rec[c], rec[c + tag] = None, None
+                continue
+            se = float(v.std(ddof=1) / np.sqrt(n))
+            rec[c], rec[c + tag] = float(v.mean()), t * se
+            if c.startswith("significant_amplitude_") and v.mean() > 0:
+                scatter.append(100.0 * se / float(v.mean()))
+        rec["scatter_pct"] = max(scatter) if scatter else None
+        out.append(rec)
+    return out

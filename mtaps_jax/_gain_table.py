@@ -264,7 +264,7 @@ def _tune_row(problem, key, done, checkpoint, report, t_start, targets):
         x = cands[pick]
         gains = tuner.gains_of(x)
         report(f"verifying {gains_text(gains)} on {problem.verify_members} new members")
-        m, m_ideal = verify(problem, sea, control, gains, m2)
+        m, _ = verify(problem, sea, control, gains, m2, ideal=False)
         stages["verify_s"] += time.perf_counter() - t2
         trail.append({"gains": gains, "violations": judge(m), "margins": dict(zip(CONSTRAINTS, map(float, tuner.margin))),
                       "robust_constraints": dict(zip(CONSTRAINTS, map(float, values[pick, 1:])))})
@@ -291,6 +291,9 @@ def _tune_row(problem, key, done, checkpoint, report, t_start, targets):
         cands = _distinct([x, *_candidates(st)]) + [x + math.log(f) for f in BACKOFF_SHRINK]
         stages["refine_s"] += time.perf_counter() - t1
         cur["stages"]["refine_s"] = stages["refine_s"]
+    t2 = time.perf_counter()  # the ideal winch's verification, of the kept gains alone
+    _, m_ideal = verify(problem, sea, control, gains, m2, real=False)
+    stages["verify_s"] += time.perf_counter() - t2
     pareto = []
     if problem.pareto:
         t4 = time.perf_counter()
@@ -341,11 +344,15 @@ def _tune_row(problem, key, done, checkpoint, report, t_start, targets):
     return record
 
 
-BACKOFF_SHRINK = (0.8, 0.64, 0.5)
+BACKOFF_SHRINK = (0.8, 0.64, 0.5, 0.25, 0.1)
 """Factors on every gain of the verified set, candidates of each back-off beside its
 refinement's iterates: a weaker law commands less, so when the refinement cannot
 trade reduction for the tightened margin within its iterations (its iterates all
-over the tightened batch), a scaled-down set may meet it."""
+over the tightened batch), a scaled-down set may meet it. The last two are a last
+resort, kept only where nothing stronger meets the tightened batch: for the
+operators' row, whose K and B are the MTAPS row's (met on its own verification), a
+tenth of the verified K_i and K_o leaves the operators little to add and the lines
+close to that row's commands."""
 
 
 SCALE_STEPS = 7

@@ -285,6 +285,9 @@ def parse_sea(text, preset: str = "prototype"):
         return Regular(spec, **{a: tuple(c) for a, c in SEAS[spec].items()})
     if spec in IRREGULAR:
         return irregular_preset(spec, preset)
+    name, sep, rest = spec.partition(";")
+    if sep and name.strip() in IRREGULAR:
+        return _seeded_preset(spec, name.strip(), rest, preset)
     kind = spec.split(":", 1)[0] if ":" in spec else None
     if kind == "sine":
         return parse_sine(spec)
@@ -292,6 +295,51 @@ def parse_sea(text, preset: str = "prototype"):
         return parse_spectral(spec, preset)
     raise ParameterError(f"unknown sea {spec!r}; give one of {', '.join(sorted(SEAS) + sorted(IRREGULAR))}, or "
                          f"{SPEC_HELP.removeprefix('a named sea, ')}")
+
+
+def _seeded_preset(spec: str, name: str, rest: str, preset: str) -> Irregular:
+    """`ss3-irregular;seed=N`: an irregular preset's realisation N (`with_seed`)."""
+    key, eq, value = rest.partition("=")
+    if key.strip() != "seed" or not eq:
+        raise ParameterError(f"sea {spec!r}: an irregular preset takes only ;seed=N after its name")
+    try:
+        seed = int(value.strip())
+    except ValueError:
+        seed = -1
+    if seed < 0:
+        raise ParameterError(f"sea {spec!r}: seed={value.strip()!r} must be a non-negative integer")
+    return with_seed(irregular_preset(name, preset), seed)
+
+
+ENSEMBLE_SEEDS = 16
+"""Realisations (seeds) an irregular sea runs by default in `batch-eval` and
+`simulate`'s ensemble: one 20 min realisation's significant roll-driven sway scatters
+by 14 to 18 % between seeds (8 seeds of `ss3-irregular` at full scale, uncontrolled
+and MTAPS, docs/seas.md), so the mean of 16 scatters by about 18 / 4 = 4.5 %, under
+the 5 % a planning figure needs."""
+
+
+def seeded_label(label: str, seed: int) -> str:
+    """`label` naming realisation `seed`: a spec's `seed=` entry replaced, or
+    `;seed=N` appended (a preset's name, a spec without one); `parse_sea` reads it back."""
+    parts = label.split(";")
+    kept = [q for q in parts if q.split("=", 1)[0].split(":")[-1].strip() != "seed"]
+    if len(kept) < len(parts) and ":" in parts[0] and ":" not in kept[0]:  # the seed was the spec's first entry
+        kept[0] = parts[0].split(":", 1)[0] + ":" + kept[0]
+    return ";".join(kept + [f"seed={int(seed)}"])
+
+
+def with_seed(sea: Irregular, seed: int) -> Irregular:
+    """Realisation `seed` of an irregular sea, labelled so (`seeded_label`)."""
+    return dataclasses.replace(sea, seed=int(seed), label=seeded_label(sea.label, seed))
+
+
+def ensemble(sea, n: int) -> list:
+    """`n` realisations of an irregular sea, seeds `sea.seed` to `sea.seed + n - 1`
+    (the first the sea as given, relabelled); any other sea alone (it has one)."""
+    if not isinstance(sea, Irregular):
+        return [sea]
+    return [with_seed(sea, sea.seed + k) for k in range(n)]
 
 
 def record_sea(path) -> Recorded:

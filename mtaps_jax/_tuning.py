@@ -940,25 +940,39 @@ class RefineState:
                    doc["scale"])
 
 
-def verify(problem: Problem, sea: str, control: str, gains: dict, m2: float | None = None):
+def verify(problem: Problem, sea: str, control: str, gains: dict, m2: float | None = None, *, real: bool = True,
+           ideal: bool = True):
     """The exact law on `problem.verify_members` members the optimiser never saw
     (stream 1), over `problem.check_duration` on the metrics' grid: per-member metrics
-    (`exact_metrics`) with the tuning winch and, beside them, with the ideal winch,
-    both against one uncontrolled reference (which has no winch to lag).
+    (`exact_metrics`) with the tuning winch (`real`) and beside them with the ideal
+    winch (`ideal`), both against one uncontrolled reference (which has no winch to
+    lag, nor gains: `verification_reference`).
 
-    **Returns:** `(real, ideal)`, two dicts of host arrays."""
+    **Returns:** `(real, ideal)`, two dicts of host arrays (None where not asked)."""
     base = nominal(problem, sea, control, gains, m2)
-    ideal = set_param(set_param(base, "winch_rate", 0.0), "winch_tau", 0.0)
     rate, _ = _metrics.metric_rate(base)
     ts = _metrics.metric_times(problem.check_duration, rate)
     solver = SolverConfig(stop_deg=STOP_DEG)
-    ref = None
+    ref = verification_reference(problem, sea, control, m2, rate)
     out = []
-    for p in (base, ideal):
+    for p, asked in ((base, real), (set_param(set_param(base, "winch_rate", 0.0), "winch_tau", 0.0), ideal)):
+        if not asked:
+            out.append(None)
+            continue
         batch = members(p, problem, problem.verify_members, 1, sea, problem.check_duration)
-        if ref is None:
-            ref = _reference(batch, ts, SolverConfig())
         both, y0 = scenarios(batch, problem)
         out.append(jax.tree_util.tree_map(np.asarray, _exact_metrics(both, y0, ts, solver, ref, problem=problem)))
     return tuple(out)
 
+
+@functools.lru_cache(maxsize=8)
+def verification_reference(problem: Problem, sea: str, control: str, m2: float | None, rate: float) -> Reference:
+    """The uncontrolled runs of the verification members (`verify`) on the metrics'
+    grid at `rate` Hz, computed once per (problem, sea, control, m2, rate): the
+    members' draws do not depend on the gains, and the uncontrolled law ignores them,
+    so a row's verifications (each back-off's, the ideal winch's) share one
+    (tests/test_tuning.py holds it equal to one drawn with other gains)."""
+    base = nominal(problem, sea, control, None, m2)
+    ts = _metrics.metric_times(problem.check_duration, rate)
+    batch = members(base, problem, problem.verify_members, 1, sea, problem.check_duration)
+    return _reference(batch, ts, SolverConfig())

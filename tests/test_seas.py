@@ -264,3 +264,73 @@ def test_sea_command_and_irregular_default_duration(capsys):
     SIGNIFICANT_RTOL = 0.05  # a 20 min series' 2 x RMS against its harmonics' (several dozen roll cycles)
     for a, v in out["significant_amplitude"].items():
         assert abs(out["series_significant_amplitude"][a] - v) <= SIGNIFICANT_RTOL * v, a
+
+
+@pytest.mark.parametrize("spec", ["ss3-irregular", "jonswap:seed=2;Hs=0.3;Tp=4;heading=60", "pm:Hs=0.3;Tp=4;heading=60"])
+def test_seeded_labels_name_their_realisation(spec):
+    """An ensemble's members are seeds seed..seed + n - 1, and each member's label
+    parses back to the same realisation (the same harmonics)."""
+    sea = _seas.parse_sea(spec, "prototype")
+    members = _seas.ensemble(sea, 3)
+    assert [s.seed for s in members] == [sea.seed + k for k in range(3)]
+    for s in members:
+        again = _seas.parse_sea(s.label, "prototype")
+        assert again.seed == s.seed and again.label == s.label
+        for a, b in zip(again.response(), s.response()):
+            np.testing.assert_array_equal(a, b)
+    assert _seas.ensemble(_seas.parse_sea("ss3"), 3) == [_seas.parse_sea("ss3")]  # one realisation only
+
+
+@pytest.mark.parametrize("spec, match", [
+    ("ss3-irregular;seed=x", "must be a non-negative integer"),
+    ("ss3-irregular;seed=-2", "must be a non-negative integer"),
+    ("ss4-irregular;Hs=2", "takes only ;seed=N"),
+])
+def test_bad_seeded_presets(spec, match):
+    with pytest.raises(ParameterError, match=match):
+        _seas.parse_sea(spec, "full-scale")
+
+
+def test_ensemble_mean_and_interval():
+    """Hand-computed: values 1, 2, 3, 4 have mean 2.5, sample deviation sqrt(5 / 3) and
+    t(0.975, 3) = 3.182446, so the 95 % half-width is 3.182446 sqrt(5 / 3) / 2 = 2.0542;
+    a group of one run (a regular sea) and another control stay apart."""
+    runs = [{"sea": f"s;seed={k}", "m2": 600.0, "control": "mtaps", "significant_amplitude_psi1_deg": float(k + 1),
+             "reduction_mean_pct": 80.0} for k in range(4)]
+    runs += [{"sea": "s;seed=0", "m2": 600.0, "control": "none", "significant_amplitude_psi1_deg": 9.0,
+              "reduction_mean_pct": None}]
+    runs += [{"sea": "ss3", "m2": 600.0, "control": "mtaps", "significant_amplitude_psi1_deg": 1.0}]
+    of = {f"s;seed={k}": "s" for k in range(4)}
+    (e,) = _batch.ensembles(runs, of)
+    assert (e["sea"], e["control"], e["seeds"]) == ("s", "mtaps", 4)
+    assert e["significant_amplitude_psi1_deg"] == pytest.approx(2.5, rel=1e-12)
+    assert e["significant_amplitude_psi1_deg_ci95"] == pytest.approx(3.182446 * math.sqrt(5.0 / 3.0) / 2.0, rel=1e-6)
+    assert e["reduction_mean_pct_ci95"] == pytest.approx(0.0, abs=1e-12)
+    assert e["scatter_pct"] == pytest.approx(100.0 * math.sqrt(5.0 / 3.0) / 2.0 / 2.5, rel=1e-9)
+
+
+def test_batch_eval_ensemble_outputs(tmp_path, capsys):
+    """`batch-eval --seeds 2` runs each irregular sea's two realisations, writes their
+    ensemble (PREFIX-ensemble.csv, the JSON's `ensembles`), and warns when a 5 s run's
+    significant amplitudes are far from settled."""
+    import csv
+    import json
+
+    from mtaps_jax.cli import main
+
+    out = tmp_path / "e"
+    code = main(["batch-eval", "--sea", "ss3,ss3-irregular", "--seeds", "2", "--duration", "5", "--out", str(out),
+                 "--quiet"])
+    err = capsys.readouterr().err
+    assert code == 0
+    doc = json.loads((tmp_path / "e.json").read_text())
+    assert sorted({r["sea"] for r in doc["runs"]}) == ["ss3", "ss3-irregular;seed=0", "ss3-irregular;seed=1"]
+    rows = list(csv.DictReader(open(tmp_path / "e-ensemble.csv")))
+    assert {(r["sea"], r["control"], r["seeds"]) for r in rows} == {("ss3-irregular", "none", "2"),
+                                                                   ("ss3-irregular", "mtaps", "2")}
+    assert [e["seeds"] for e in doc["ensembles"]] == [2, 2]
+    runs = [r for r in doc["runs"] if r["sea"].startswith("ss3-irregular") and r["control"] == "mtaps"]
+    mean = np.mean([r["rms_psi1_deg"] for r in runs])
+    (e,) = [e for e in doc["ensembles"] if e["control"] == "mtaps"]
+    assert e["rms_psi1_deg"] == pytest.approx(mean, rel=1e-12)
+    assert ("known only to" in err) == (e["scatter_pct"] > _batch.ENSEMBLE_SCATTER_PCT), (e["scatter_pct"], err)

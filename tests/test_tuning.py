@@ -324,9 +324,10 @@ def test_a_verification_over_a_constraint_backs_off(monkeypatch):
 
     def verify(*args, **kw):
         m, ideal = real(*args, **kw)
-        if not calls:
-            m = {**m, "tension_margin_N": m["tension_margin_N"] * 0 - 50.0}
-        calls.append(1)
+        if kw.get("real", True):  # not the kept gains' ideal-winch figures
+            if not calls:
+                m = {**m, "tension_margin_N": m["tension_margin_N"] * 0 - 50.0}
+            calls.append(1)
         return m, ideal
 
     monkeypatch.setattr(gt, "verify", verify)
@@ -477,8 +478,9 @@ def test_a_kept_scaled_down_set_is_refined_between_its_factor_and_the_next():
     pick = gt.best_candidate(values)
     assert pick == 3  # the 0.64 set, the largest feasible of the list
     cands, values, pick = gt._finer_scale(stub, x, cands, values, pick)
-    assert len(cands) == 5 + gt.SCALE_STEPS and stub.calls == 2
-    factors = np.exp(np.asarray(cands[5:])[:, 0])
+    listed = 2 + len(gt.BACKOFF_SHRINK)
+    assert len(cands) == listed + gt.SCALE_STEPS and stub.calls == 2
+    factors = np.exp(np.asarray(cands[listed:])[:, 0])
     assert np.all((factors < gt.BACKOFF_SHRINK[0]) & (factors > gt.BACKOFF_SHRINK[1]))
     kept = float(np.exp(cands[pick][0]))
     feasible = factors[2 * np.log(factors) <= stub.edge]
@@ -503,3 +505,19 @@ def test_the_back_off_margin_makes_the_verified_gains_fail_the_tightened_batch()
     fake.margin = np.zeros(3)
     assert T.Tuner.backoff(fake, m)  # without the robust values: 1.5 e + w
     assert fake.margin[0] == pytest.approx(1.5 * 0.02 + T.SMOOTH_MAX_WIDTH)
+
+
+def test_the_verification_reference_does_not_depend_on_the_gains():
+    """`verification_reference` (one per row, shared by its verifications) equals the
+    uncontrolled runs of verification members drawn around other gains: the draws and
+    the uncontrolled law ignore the gains, so sharing it changes no figure."""
+    import jax
+
+    base = T.nominal(SMALL, "ss3", "mtaps", {"K": 3.3e5, "B": 7.7e4})
+    rate, _ = T._metrics.metric_rate(base)
+    ts = T._metrics.metric_times(SMALL.check_duration, rate)
+    drawn = T._reference(T.members(base, SMALL, SMALL.verify_members, 1, "ss3", SMALL.check_duration), ts,
+                         T.SolverConfig())
+    shared = T.verification_reference(SMALL, "ss3", "mtaps", None, rate)
+    for a, b in zip(jax.tree_util.tree_leaves(drawn), jax.tree_util.tree_leaves(shared)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))

@@ -20,8 +20,21 @@ def run(args) -> int:
     from .._presets import CONTROLS, initial_sway_deg
     from .._simulate import SolverConfig
 
+    from .._seas import ENSEMBLE_SEEDS, Irregular, ensemble
+
     check_validity_options(args)
     seas = command_seas(args, many=True)
+    n_seeds = ENSEMBLE_SEEDS if args.seeds is None else args.seeds
+    if not (isinstance(n_seeds, int) and 1 <= n_seeds <= MAX_SEEDS):
+        raise ParameterError(f"--seeds {n_seeds}: give a whole number of realisations from 1 to {MAX_SEEDS}")
+    of = {}  # each seeded realisation's label -> its sea's
+    runs = []
+    for sea in seas:
+        members = ensemble(sea, n_seeds)
+        if len(members) > 1:
+            of.update({m.label: sea.label for m in members})
+        runs += members
+    single = [s.label for s in seas if isinstance(s, Irregular) and n_seeds == 1]
     controls = parse_list(args.control, "--control", str, "control names")
     for c in controls:
         if c not in CONTROLS:
@@ -35,10 +48,10 @@ def run(args) -> int:
     check_initial(initial, base.rigid_clamp)
     y0 = initial_sway_deg(**initial)
     prefix = out_prefix(args.out, "--out", (".csv", ".json")) if args.out else None
-    outputs = [f"{prefix}.csv", f"{prefix}.json"] if prefix else []
+    outputs = [f"{prefix}.csv", f"{prefix}.json"] + ([f"{prefix}-ensemble.csv"] if of else []) if prefix else []
     check_outputs([Output("--out", Path(o)) for o in outputs], force=args.force)
     solver = solver_config(args, _batch.FLOAT32_SOLVER if args.float32 else SolverConfig())
-    batch, rows = _batch.grid(base, seas=seas, controls=controls, masses=masses, preset=args.preset,
+    batch, rows = _batch.grid(base, seas=runs, controls=controls, masses=masses, preset=args.preset,
                               duration=args.duration, **gains)
     swept = [(g, v) for g, values in gains.items() for v in values] + [("m2", m) for m in masses]
     early = plausibility(base, reference, swept) + bent_start_warning(initial, base.rigid_clamp)
@@ -59,7 +72,18 @@ def run(args) -> int:
     finally:
         bar.close()
     records = _batch.table(rows, metrics)
+    ens = _batch.ensembles(records, of)
     warnings = []
+    for e in ens:
+        if e["scatter_pct"] is not None and e["scatter_pct"] > _batch.ENSEMBLE_SCATTER_PCT:
+            warnings.append(
+                f"{e['sea']} ({e['control']}, m2 {e['m2']:g} kg): its significant amplitudes are known only to "
+                f"{e['scatter_pct']:.1f} % (standard error over {e['seeds']} seeds, above "
+                f"{_batch.ENSEMBLE_SCATTER_PCT:g} %); give more --seeds or a longer --duration")
+    if single:
+        warnings.append(
+            f"{', '.join(single)}: one realisation (--seeds 1); its RMS and significant amplitudes scatter by 14 to "
+            f"18 % between seeds at 20 min (docs/seas.md), so take them as one sample, not the sea's")
     invalid = [r for r in records if not r["valid"]]
     if invalid:
         reasons = sorted({why for r in invalid for why in r["invalid"].split(";")})
@@ -83,16 +107,24 @@ def run(args) -> int:
         "warnings": early + warnings,
         "notes": notes,
         "provenance": provenance(args.argv, params=base, reference=reference),
+        "seeds": n_seeds,
         "runs": records,
+        "ensembles": ens,
     }
     if outputs:
         atomic_write(outputs[0], _records_csv(records), force=args.force)
         atomic_write(outputs[1], dumps(doc) + "\n", force=args.force)
+        if of:
+            atomic_write(outputs[2], _records_csv(ens), force=args.force)
     if args.json:
         print(dumps(doc))
     elif not outputs:
         print(_records_csv(records), end="")
     return warn(args, warnings, notes, shown=early)
+
+
+MAX_SEEDS = 1000
+"""A bound on `--seeds` (each seed is one more run per control and mass)."""
 
 
 def _records_csv(records) -> str:
@@ -119,6 +151,9 @@ def add_parser(sub):
         bp.add_argument(f"--{g}", help=f"comma-separated values of {g}, {PARAMETERS[g].unit} (default: the preset's)")
     bp.add_argument("--m2", help="comma-separated SBP masses, kg; the tension band scales with m2 (default: the preset's)")
     bp.add_argument("--duration", type=float, default=60.0, help="simulated time of each run, s (default 60; 1200 when a sea is irregular)")
+    bp.add_argument("--seeds", type=int, metavar="N",
+                    help="realisations of each irregular sea, seeds SEED to SEED + N - 1, averaged with 95 %% "
+                    "intervals into PREFIX-ensemble.csv and the JSON's ensembles (default 16, docs/seas.md)")
     bp.add_argument("--initial-deg", help="theta1=..,psi1=..,theta2=..,psi2=.., deg (default: all 0, at rest)")
     add_solver_options(bp, rtol=None, atol=None, rtol_text="1e-6; 1e-4 with --float32",
                        atol_text="1e-8; 1e-6 with --float32", max_steps=False)
@@ -126,8 +161,8 @@ def add_parser(sub):
                     help="float32 state, about twice the throughput, docs/performance.md (default: float64)")
     add_validity_options(bp)
     bp.add_argument("--out", metavar="PREFIX",
-                    help="write PREFIX.csv and PREFIX.json; a .csv or .json ending is stripped (default: the CSV "
-                    "table on standard output)")
+                    help="write PREFIX.csv and PREFIX.json (and PREFIX-ensemble.csv with an irregular sea); a .csv or "
+                    ".json ending is stripped (default: the CSV table on standard output)")
     bp.add_argument("--json", action="store_true", help="print the JSON document (default: the CSV table)")
     bp.add_argument("--force", action="store_true", help="overwrite existing output files (default: keep them)")
     add_quiet(bp)
