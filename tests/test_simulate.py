@@ -16,8 +16,19 @@ import mtaps_jax as m
 # adaptive controller sensitive to round-off: if a step accepted in one run is rejected
 # in the other (different step counts), the runs agree to the solver's accuracy (rtol
 # 1e-6 over a 10 s run) instead.
+# The lines' commands follow the angles through the law, K theta + B theta_dot, so their
+# tolerance is the angles' carried through it (`_solver_atol`): one machine's rounding
+# took 448 against 468 steps in a prototype run at K 3,420 N/rad, with angles 2.7e-5 rad
+# and rates 1.8e-4 rad/s apart and commands 0.10 N apart (K 2.7e-5 + B 1.8e-4 = 0.12 N).
 ROUND_OFF_ATOL = {"q": 1e-9, "qd": 1e-9, "tip": 1e-9, "tension": 1e-6, "tension_cmd": 1e-6, "operator": 1e-6}
-SOLVER_ATOL = {"q": 1e-4, "qd": 1e-3, "tip": 1e-4, "tension": 0.1, "tension_cmd": 0.1, "operator": 0.1}
+SOLVER_ATOL = {"q": 1e-4, "qd": 1e-3, "tip": 1e-4, "operator": 0.1}
+
+
+def _solver_atol(p) -> dict:
+    """`SOLVER_ATOL` with the lines' tensions' tolerance, N: the angles' and rates'
+    carried through the tension law's gains."""
+    law = float(p.taglines.K) * SOLVER_ATOL["q"] + float(p.taglines.B) * SOLVER_ATOL["qd"]
+    return {**SOLVER_ATOL, "tension": law, "tension_cmd": law}
 
 
 def _mixed_batch(p):
@@ -54,7 +65,7 @@ def test_jit_vmap_and_loop_agree(prototype, smooth, rigid):
         for other in (one, jax.tree_util.tree_map(lambda x: x[i], batched)):
             same_steps = int(other.num_steps) == int(ref.num_steps)
             assert same_steps or not smooth  # the smooth law never diverges in its steps
-            for field, atol in (ROUND_OFF_ATOL if same_steps else SOLVER_ATOL).items():
+            for field, atol in (ROUND_OFF_ATOL if same_steps else _solver_atol(runs[i])).items():
                 np.testing.assert_allclose(getattr(other, field), getattr(ref, field), rtol=0, atol=atol)
 
 
