@@ -148,8 +148,9 @@ def test_the_table_files_are_written_from_the_rows(rows):
     assert gt.convergence_png(rows)[:8] == b"\x89PNG\r\n\x1a\n"
 
 
-@pytest.mark.parametrize("name", ["full-scale", "prototype"])
-def test_the_committed_configurations_are_valid(name):
+@pytest.mark.parametrize("name, preset", [("full-scale", "full-scale"), ("prototype", "prototype"),
+                                          ("full-scale-irregular", "full-scale")])
+def test_the_committed_configurations_are_valid(name, preset):
     from pathlib import Path
 
     from mtaps_jax.commands import parse, tune
@@ -158,7 +159,7 @@ def test_the_committed_configurations_are_valid(name):
     args = parse(["tune", "--config", str(path), "--out", "unused"])
     problem, seas, controls, masses, targets = tune.problem_from(tune.read_config(args.config), args)
     tune.check_problem(problem, seas, controls, masses)
-    assert problem.preset == name and problem.phases * problem.draws == 64 and problem.verify_members == 256
+    assert problem.preset == preset and problem.phases * problem.draws == 64 and problem.verify_members == 256
     assert targets
 
 
