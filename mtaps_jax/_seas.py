@@ -311,12 +311,14 @@ def _seeded_preset(spec: str, name: str, rest: str, preset: str) -> Irregular:
     return with_seed(irregular_preset(name, preset), seed)
 
 
+REALISATION_SCATTER = "14 to 18 %"
+"""How much one 20 min realisation's significant roll-driven sway scatters between
+seeds (standard deviation over mean; 8 seeds of `ss3-irregular` at full scale,
+uncontrolled and MTAPS, docs/seas.md): quoted where a command runs one realisation."""
 ENSEMBLE_SEEDS = 16
-"""Realisations (seeds) an irregular sea runs by default in `batch-eval` and
-`simulate`'s ensemble: one 20 min realisation's significant roll-driven sway scatters
-by 14 to 18 % between seeds (8 seeds of `ss3-irregular` at full scale, uncontrolled
-and MTAPS, docs/seas.md), so the mean of 16 scatters by about 18 / 4 = 4.5 %, under
-the 5 % a planning figure needs."""
+"""Realisations (seeds) `batch-eval` runs of an irregular sea by default: one
+realisation scatters by `REALISATION_SCATTER` (at most 18 %), so the mean of 16 by
+about 18 / 4 = 4.5 %, under the 5 % a planning figure needs."""
 
 
 def seeded_label(label: str, seed: int) -> str:

@@ -224,6 +224,9 @@ def test_mixed_batch_compiles_once(tmp_path):
     ("jonswap:Hs=1;Tp=8;heading=0;seed=1.5", "seed=1.5 must be a non-negative integer"),
     ("jonswap:Hs=1;Tp=8;heading=0;harmonics=50", "harmonics=50 must be at least 200"),
     ("swell", "unknown sea 'swell'"),
+    ("ss3-irregular;seed=x", "must be a non-negative integer"),
+    ("ss3-irregular;seed=-2", "must be a non-negative integer"),
+    ("ss4-irregular;Hs=2", "takes only ;seed=N"),
 ])
 def test_bad_specs(spec, match):
     with pytest.raises(ParameterError, match=match):
@@ -279,16 +282,6 @@ def test_seeded_labels_name_their_realisation(spec):
         for a, b in zip(again.response(), s.response()):
             np.testing.assert_array_equal(a, b)
     assert _seas.ensemble(_seas.parse_sea("ss3"), 3) == [_seas.parse_sea("ss3")]  # one realisation only
-
-
-@pytest.mark.parametrize("spec, match", [
-    ("ss3-irregular;seed=x", "must be a non-negative integer"),
-    ("ss3-irregular;seed=-2", "must be a non-negative integer"),
-    ("ss4-irregular;Hs=2", "takes only ;seed=N"),
-])
-def test_bad_seeded_presets(spec, match):
-    with pytest.raises(ParameterError, match=match):
-        _seas.parse_sea(spec, "full-scale")
 
 
 def test_ensemble_mean_and_interval():

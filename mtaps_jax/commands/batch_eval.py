@@ -20,7 +20,7 @@ def run(args) -> int:
     from .._presets import CONTROLS, initial_sway_deg
     from .._simulate import SolverConfig
 
-    from .._seas import ENSEMBLE_SEEDS, Irregular, ensemble
+    from .._seas import ENSEMBLE_SEEDS, REALISATION_SCATTER, Irregular, ensemble
 
     check_validity_options(args)
     seas = command_seas(args, many=True)
@@ -82,8 +82,8 @@ def run(args) -> int:
                 f"{_batch.ENSEMBLE_SCATTER_PCT:g} %); give more --seeds or a longer --duration")
     if single:
         warnings.append(
-            f"{', '.join(single)}: one realisation (--seeds 1); its RMS and significant amplitudes scatter by 14 to "
-            f"18 % between seeds at 20 min (docs/seas.md), so take them as one sample, not the sea's")
+            f"{', '.join(single)}: one realisation (--seeds 1); its RMS and significant amplitudes scatter by "
+            f"{REALISATION_SCATTER} between seeds at 20 min (docs/seas.md), so take them as one sample, not the sea's")
     invalid = [r for r in records if not r["valid"]]
     if invalid:
         reasons = sorted({why for r in invalid for why in r["invalid"].split(";")})

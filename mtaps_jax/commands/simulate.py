@@ -179,11 +179,11 @@ def run(args) -> int:
            + (", the same from rest" if swaying else "") + ")")
     batch = jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *runs)
     rate, metric_ts, fastest, notes = metric_grid(args, batch)
-    from .._seas import ENSEMBLE_SEEDS, Irregular
+    from .._seas import ENSEMBLE_SEEDS, REALISATION_SCATTER, Irregular
 
     if isinstance(sea, Irregular):
         notes = [*notes, f"{sea.label} is one realisation (seed {sea.seed}): at 20 min its RMS and significant "
-                 "amplitudes scatter by 14 to 18 % between seeds; `mtaps batch-eval` averages "
+                 f"amplitudes scatter by {REALISATION_SCATTER} between seeds; `mtaps batch-eval` averages "
                  f"{ENSEMBLE_SEEDS} seeds with 95 % intervals (docs/seas.md)"]
     merged, (save_idx, metric_idx) = merge_times(ts, metric_ts)
     saved, fine, metrics = jax.block_until_ready(
