@@ -216,7 +216,7 @@ def _tune_row(problem, key, done, checkpoint, report, t_start, targets):
         cur = {"key": [m2, sea, kind], "screen": None, "starts": [], "stages": {}}
         checkpoint.state["current"] = cur
     extra = []
-    if kind == "hmclm" and mt and op:
+    if kind == "hmclm" and mt and op and op["Ki"] and op["Ko"]:  # none after the operators' fallback (`operators_off`)
         extra = [tuner.x_of({"K": mt["K"], "B": mt["B"], "Ki": op["Ki"], "Ko": op["Ko"]})]
     if cur["screen"] is None:
         report(f"screening {problem.search.screen} gain sets on {problem.search.screen_members} members")
@@ -291,6 +291,14 @@ def _tune_row(problem, key, done, checkpoint, report, t_start, targets):
         cands = _distinct([x, *_candidates(st)]) + [x + math.log(f) for f in BACKOFF_SHRINK]
         stages["refine_s"] += time.perf_counter() - t1
         cur["stages"]["refine_s"] = stages["refine_s"]
+    fallback = None
+    if kind != "mtaps" and any(judge(m).values()) and mt and not any(mt["violations"].values()):
+        t2 = time.perf_counter()
+        kept = operators_off(problem, tuner, sea, mt, m2, report, trail)
+        stages["verify_s"] += time.perf_counter() - t2
+        if kept:
+            control, gains, m, robust_values, fallback = kept
+            values, pick = robust_values[None], 0
     t2 = time.perf_counter()  # the ideal winch's verification, of the kept gains alone
     _, m_ideal = verify(problem, sea, control, gains, m2, real=False)
     stages["verify_s"] += time.perf_counter() - t2
@@ -323,6 +331,7 @@ def _tune_row(problem, key, done, checkpoint, report, t_start, targets):
         "ideal_worst_reduction_mean_pct": wi["worst_reduction_mean_pct"],
         "ideal_worst_transient_settling_s": wi["worst_transient_settling_s"],
         "violations": violations,
+        "fallback": fallback,
         "violated": ",".join(f"{c} in {n} of {problem.verify_members}" for c, n in violations.items() if n),
         "targets_missed": missed_targets(sea, nom, w, targets),
         "robust_objective": float(values[pick, 0]),
@@ -342,6 +351,39 @@ def _tune_row(problem, key, done, checkpoint, report, t_start, targets):
            f"{_f(w['worst_reduction_mean_pct'])} % worst; settling {_f(w['worst_transient_settling_s'], 2)} s worst; "
            f"{record['violated'] or 'every constraint met'}")
     return record
+
+
+def operators_off(problem: Problem, tuner: Tuner, sea: str, mt: dict, m2: float, report, trail: list):
+    """The fallback of an HMCLM row whose every kept gain set stays over a constraint
+    on verification, when its sea's MTAPS row met every one: the MTAPS row's K and B
+    with the operators' gains at zero (they hold their lines at the taut tension of
+    Eq. 26 and pull no more), then, if those lines alone break a constraint, the
+    operators detached (the MTAPS control itself). Each is verified on the row's own
+    new members; the first that meets every constraint is returned as (control,
+    gains, verification metrics, robust values (4,), note), else None (the row keeps
+    its least violating set). A detached row's robust values are its MTAPS row's (the
+    same gains, law and robust draws). `trail` gets each verification."""
+    options = (
+        ("hmclm", {"K": mt["K"], "B": mt["B"], "Ki": 0.0, "Ko": 0.0},
+         "operators at zero gains (K_i = K_o = 0: taut lines, no pull)"),
+        ("mtaps", {"K": mt["K"], "B": mt["B"]},
+         "operators detached (the MTAPS row's law and gains)"),
+    )
+    for control, gains, note in options:
+        report(f"every kept gain set over a constraint; verifying the fallback: {note}")
+        m, _ = verify(problem, sea, control, gains, m2, ideal=False)
+        violations = judge(m)
+        if control == "hmclm":
+            with np.errstate(divide="ignore"):  # log(0) = -inf: exp(-inf) = 0 exactly in `with_gains`
+                values = tuner.robust(tuner.x_of({**tuner.fixed, **gains}))[0]
+        else:
+            values = np.array([mt["robust_objective"], *(mt["robust_constraints"][c] for c in CONSTRAINTS)])
+        trail.append({"gains": gains, "violations": violations, "fallback": note,
+                      "margins": dict(zip(CONSTRAINTS, map(float, tuner.margin))),
+                      "robust_constraints": dict(zip(CONSTRAINTS, map(float, values[1:])))})
+        if not any(violations.values()):
+            return control, gains, m, values, note
+    return None
 
 
 BACKOFF_SHRINK = (0.8, 0.64, 0.5, 0.25, 0.1)
@@ -538,6 +580,7 @@ def table_markdown(records, doc: dict) -> str:
     for r in records:
         red = ", ".join(_f(r[f"reduction_{n}_pct"]) for n in _metrics.ANGLES)
         status = "; ".join(x for x in ("VIOLATED: " + r["violated"] if r["violated"] else "",
+                                       "fallback: " + r["fallback"] if r.get("fallback") else "",
                                        "misses: " + r["targets_missed"] if r["targets_missed"] else "") if x) or "ok"
         lines.append(
             f"| {r['sea']} | {r['control']} | {r['kind']} | {r['m2']:g} | {r['K']:.4g} | {r['B']:.4g} | "

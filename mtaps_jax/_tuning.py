@@ -281,6 +281,16 @@ class Problem:
             if not (_real(f"search.{name}", v) and v > 0):
                 raise ParameterError(f"search.{name} = {v} must be finite and > 0")
 
+    @property
+    def traced(self) -> "Problem":
+        """The fields that the compiled measures (`measures`, `exact_metrics`) read: the
+        preset (its time scale), the weights, the limits and the risk, all else at its
+        default. The jitted search and verification take this as their static
+        argument, so that problems that differ only in their batch sizes, seeds,
+        durations (the arrays' shapes carry those), spread, overrides, search or Pareto
+        sweep share their compilations."""
+        return Problem(preset=self.preset, weights=self.weights, limits=self.limits, risk=self.risk)
+
     # --- the preset's scale (Froude, docs/tuning.md, "Winch") ---
     @property
     def time_scale(self) -> float:
@@ -761,7 +771,8 @@ class Tuner:
         xs = lo + (hi - lo) * latin_hypercube(rng, p.search.screen, len(self.names))
         xs = np.concatenate([np.zeros((1, len(self.names))), *[np.asarray(e)[None] for e in extra_starts], xs])
         values = np.asarray(_exact_values(jnp.asarray(xs), self.screen_both, self.screen_y0, self.ts, self.solver,
-                                          self.screen_ref, jnp.asarray(self.margin), jnp.asarray(self.terms), self.names, p))
+                                          self.screen_ref, jnp.asarray(self.margin), jnp.asarray(self.terms), self.names,
+                                          p.traced))
         return xs, values, score(values)
 
     def robust(self, xs):
@@ -774,11 +785,12 @@ class Tuner:
         padded = np.concatenate([xs, np.repeat(xs[-1:], -m % SCREEN_CHUNK, axis=0)])
         return np.asarray(_exact_values(jnp.asarray(padded), self.both, self.y0, self.ts, self.solver, self.ref,
                                         jnp.asarray(self.margin), jnp.asarray(self.terms), self.names,
-                                        self.problem))[:m]
+                                        self.problem.traced))[:m]
 
     def value_and_jacobian(self, x):
         (values, parts), jac = _value_and_jacobian(jnp.asarray(x), self.both, self.y0, self.ts, self.fwd, self.ref,
-                                                   jnp.asarray(self.margin), jnp.asarray(self.terms), self.names, self.problem)
+                                                   jnp.asarray(self.margin), jnp.asarray(self.terms), self.names,
+                                                   self.problem.traced)
         return np.asarray(values), jax.tree_util.tree_map(np.asarray, parts), np.asarray(jac)
 
     def optimizer(self, iterations: int):
@@ -961,7 +973,7 @@ def verify(problem: Problem, sea: str, control: str, gains: dict, m2: float | No
             continue
         batch = members(p, problem, problem.verify_members, 1, sea, problem.check_duration)
         both, y0 = scenarios(batch, problem)
-        out.append(jax.tree_util.tree_map(np.asarray, _exact_metrics(both, y0, ts, solver, ref, problem=problem)))
+        out.append(jax.tree_util.tree_map(np.asarray, _exact_metrics(both, y0, ts, solver, ref, problem=problem.traced)))
     return tuple(out)
 
 

@@ -522,3 +522,59 @@ def test_the_verification_reference_does_not_depend_on_the_gains():
     shared = T.verification_reference(SMALL, "ss3", "mtaps", None, rate)
     for a, b in zip(jax.tree_util.tree_leaves(drawn), jax.tree_util.tree_leaves(shared)):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+def _forced(real, over):
+    """`verify` with its real-winch metrics made 50 N over the band wherever
+    `over(control, gains)` holds, otherwise the real verification."""
+
+    def verify(problem, sea, control, gains, m2=None, **kw):
+        m, ideal = real(problem, sea, control, gains, m2, **kw)
+        if m is not None and over(control, gains):
+            m = {**m, "tension_margin_N": m["tension_margin_N"] * 0 - 50.0}
+        return m, ideal
+
+    return verify
+
+
+def _pulling(control, gains):
+    return control == "hmclm" and (gains["Ki"] > 0 or gains["Ko"] > 0)
+
+
+def test_an_operators_row_over_a_constraint_falls_back_to_zero_gains(rows, monkeypatch):
+    """When every operators' gain set that pulls is over the band on verification (made
+    so here), the operators' row keeps the MTAPS row's K and B with K_i = K_o = 0,
+    verified for real on its own members, and says so in its record and the table.
+    (The joint row takes the same fallback; after it, its start from the operators'
+    row is skipped, as log 0 is no start.)"""
+    (mt,) = rows
+    assert not any(mt["violations"].values())  # the fallback stands on a met MTAPS row
+    monkeypatch.setattr(gt, "verify", _forced(gt.verify, _pulling))
+    problem = dataclasses.replace(SMALL, search=dataclasses.replace(SMALL.search, backoff=0, iterations=2))
+    key = (mt["m2"], "ss3", "hmclm-operators")
+    r = gt._tune_row(problem, key, {(mt["m2"], "ss3", "mtaps"): mt}, gt.Checkpoint(None, ""), lambda text: None,
+                     0.0, {})
+    assert (r["K"], r["B"], r["Ki"], r["Ko"]) == (mt["K"], mt["B"], 0.0, 0.0)
+    assert r["control"] == "hmclm" and r["violated"] == "" and "zero gains" in r["fallback"]
+    assert r["verifications"][0]["violations"]["band"] == SMALL.verify_members  # the forced verdict
+    assert r["verifications"][-1]["fallback"] == r["fallback"]
+    assert r["worst_headroom_N"] > 0 and np.isfinite(r["robust_objective"])
+    assert "fallback: operators at zero gains" in gt.table_markdown([mt, r], {
+        "preset": "full-scale", "winch_tau_s": 0.2, "winch_rate_N_per_s": 1.0, "members": 4, "verify_members": 4,
+        "verify_duration_s": 10.0, "risk": "mean", "seed": 0})
+
+
+def test_the_fallback_detaches_the_operators_when_their_taut_lines_break_a_constraint(rows, monkeypatch):
+    """With the taut lines at zero gains over the band as well, the fallback is the
+    MTAPS law with the MTAPS row's gains, verified afresh (and met, as that row was);
+    when that is over too, there is no fallback."""
+    (mt,) = rows
+    tuner = T.Tuner(SMALL, "ss3", "hmclm-operators", {"K": mt["K"], "B": mt["B"]})
+    monkeypatch.setattr(gt, "verify", _forced(gt.verify, lambda control, gains: control == "hmclm"))
+    trail = []
+    control, gains, m, values, note = gt.operators_off(SMALL, tuner, "ss3", mt, None, lambda text: None, trail)
+    assert control == "mtaps" and gains == {"K": mt["K"], "B": mt["B"]} and "detached" in note
+    assert not any(T.judge(m).values()) and [t["violations"]["band"] for t in trail] == [SMALL.verify_members, 0]
+    assert values[0] == mt["robust_objective"]
+    monkeypatch.setattr(gt, "verify", _forced(T.verify, lambda control, gains: True))
+    assert gt.operators_off(SMALL, tuner, "ss3", mt, None, lambda text: None, []) is None
