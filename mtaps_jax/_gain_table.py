@@ -216,8 +216,9 @@ def _tune_row(problem, key, done, checkpoint, report, t_start, targets):
         cur = {"key": [m2, sea, kind], "screen": None, "starts": [], "stages": {}}
         checkpoint.state["current"] = cur
     extra = []
-    if kind == "hmclm" and mt and op and op["Ki"] and op["Ko"]:  # none after the operators' fallback (`operators_off`)
-        extra = [tuner.x_of({"K": mt["K"], "B": mt["B"], "Ki": op["Ki"], "Ko": op["Ko"]})]
+    if kind == "hmclm" and mt and op:  # the operators' tuned gains, also where that row fell back (`operators_off`)
+        tuned = op.get("tuned_gains") or op
+        extra = [tuner.x_of({"K": mt["K"], "B": mt["B"], "Ki": tuned["Ki"], "Ko": tuned["Ko"]})]
     if cur["screen"] is None:
         report(f"screening {problem.search.screen} gain sets on {problem.search.screen_members} members")
         xs, values, sc = tuner.screen(extra)
@@ -291,7 +292,7 @@ def _tune_row(problem, key, done, checkpoint, report, t_start, targets):
         cands = _distinct([x, *_candidates(st)]) + [x + math.log(f) for f in BACKOFF_SHRINK]
         stages["refine_s"] += time.perf_counter() - t1
         cur["stages"]["refine_s"] = stages["refine_s"]
-    fallback = None
+    fallback, tuned = None, gains
     if kind != "mtaps" and any(judge(m).values()) and mt and not any(mt["violations"].values()):
         t2 = time.perf_counter()
         kept = operators_off(problem, tuner, sea, mt, m2, report, trail)
@@ -332,6 +333,7 @@ def _tune_row(problem, key, done, checkpoint, report, t_start, targets):
         "ideal_worst_transient_settling_s": wi["worst_transient_settling_s"],
         "violations": violations,
         "fallback": fallback,
+        "tuned_gains": tuned,
         "violated": ",".join(f"{c} in {n} of {problem.verify_members}" for c, n in violations.items() if n),
         "targets_missed": missed_targets(sea, nom, w, targets),
         "robust_objective": float(values[pick, 0]),
@@ -361,8 +363,10 @@ def operators_off(problem: Problem, tuner: Tuner, sea: str, mt: dict, m2: float,
     operators detached (the MTAPS control itself). Each is verified on the row's own
     new members; the first that meets every constraint is returned as (control,
     gains, verification metrics, robust values (4,), note), else None (the row keeps
-    its least violating set). A detached row's robust values are its MTAPS row's (the
-    same gains, law and robust draws). `trail` gets each verification."""
+    its least violating set). A detached row's robust values are its MTAPS row's
+    (the same gains, law and robust draws). `trail` gets each verification. The
+    row's record keeps the search's own last verified gains as `tuned_gains`, from
+    which the joint row starts as it does from an operators' row that met them."""
     options = (
         ("hmclm", {"K": mt["K"], "B": mt["B"], "Ki": 0.0, "Ko": 0.0},
          "operators at zero gains (K_i = K_o = 0: taut lines, no pull)"),

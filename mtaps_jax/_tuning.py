@@ -284,12 +284,14 @@ class Problem:
     @property
     def traced(self) -> "Problem":
         """The fields that the compiled measures (`measures`, `exact_metrics`) read: the
-        preset (its time scale), the weights, the limits and the risk, all else at its
-        default. The jitted search and verification take this as their static
+        preset (its time scale), the weights, the headroom and slack limits and the
+        risk, all else at its default (the safe force reaches them through the
+        parameters). The jitted search and verification take this as their static
         argument, so that problems that differ only in their batch sizes, seeds,
-        durations (the arrays' shapes carry those), spread, overrides, search or Pareto
-        sweep share their compilations."""
-        return Problem(preset=self.preset, weights=self.weights, limits=self.limits, risk=self.risk)
+        durations (the arrays' shapes carry those), spread, overrides, safe force,
+        search or Pareto sweep share their compilations."""
+        return Problem(preset=self.preset, weights=self.weights, risk=self.risk,
+                       limits=dataclasses.replace(self.limits, safe_force=None))
 
     # --- the preset's scale (Froude, docs/tuning.md, "Winch") ---
     @property

@@ -544,9 +544,8 @@ def _pulling(control, gains):
 def test_an_operators_row_over_a_constraint_falls_back_to_zero_gains(rows, monkeypatch):
     """When every operators' gain set that pulls is over the band on verification (made
     so here), the operators' row keeps the MTAPS row's K and B with K_i = K_o = 0,
-    verified for real on its own members, and says so in its record and the table.
-    (The joint row takes the same fallback; after it, its start from the operators'
-    row is skipped, as log 0 is no start.)"""
+    verified for real on its own members, and says so in its record and the table;
+    the record keeps the search's gains (`tuned_gains`, the joint row's start)."""
     (mt,) = rows
     assert not any(mt["violations"].values())  # the fallback stands on a met MTAPS row
     monkeypatch.setattr(gt, "verify", _forced(gt.verify, _pulling))
@@ -558,6 +557,8 @@ def test_an_operators_row_over_a_constraint_falls_back_to_zero_gains(rows, monke
     assert r["control"] == "hmclm" and r["violated"] == "" and "zero gains" in r["fallback"]
     assert r["verifications"][0]["violations"]["band"] == SMALL.verify_members  # the forced verdict
     assert r["verifications"][-1]["fallback"] == r["fallback"]
+    tuned = r["tuned_gains"]
+    assert tuned == r["verifications"][0]["gains"] and tuned["Ki"] > 0 and tuned["Ko"] > 0
     assert r["worst_headroom_N"] > 0 and np.isfinite(r["robust_objective"])
     assert "fallback: operators at zero gains" in gt.table_markdown([mt, r], {
         "preset": "full-scale", "winch_tau_s": 0.2, "winch_rate_N_per_s": 1.0, "members": 4, "verify_members": 4,
@@ -578,3 +579,37 @@ def test_the_fallback_detaches_the_operators_when_their_taut_lines_break_a_const
     assert values[0] == mt["robust_objective"]
     monkeypatch.setattr(gt, "verify", _forced(T.verify, lambda control, gains: True))
     assert gt.operators_off(SMALL, tuner, "ss3", mt, None, lambda text: None, []) is None
+
+
+def test_the_compiled_measures_see_only_the_fields_they_read():
+    """`Problem.traced`, the jitted search's static argument, keeps the preset, weights,
+    risk, headroom and slack limit and drops the rest (search, sizes, seed, spread,
+    overrides, Pareto sweep, safe force), so that changing those does not recompile;
+    and the measures of a problem trace to the same program as those of its traced
+    view (a field read but not kept would differ as a constant)."""
+    import jax
+    import jax.numpy as jnp
+
+    import mtaps_jax as m
+
+    L1 = float(m.PARAMETERS["L1"].get(m.preset(SMALL.preset)))
+    other = dataclasses.replace(
+        SMALL, seed=3, phases=3, verify_members=8, pareto=(1.0,), overrides=(("L1", 1.05 * L1),),
+        limits=dataclasses.replace(SMALL.limits, safe_force=200.0),
+        search=dataclasses.replace(SMALL.search, iterations=9, learning_rate=0.1))
+    assert other.traced == SMALL.traced and hash(other.traced) == hash(SMALL.traced)
+    for changed in (dataclasses.replace(SMALL, risk="cvar:0.9"), dataclasses.replace(SMALL, preset="prototype"),
+                    dataclasses.replace(SMALL, limits=dataclasses.replace(SMALL.limits, headroom=0.1)),
+                    dataclasses.replace(SMALL, weights=dataclasses.replace(SMALL.weights, area=1.0))):
+        assert changed.traced != SMALL.traced
+    problem = dataclasses.replace(other, risk="cvar:0.5", limits=dataclasses.replace(other.limits, headroom=0.2))
+    batch = T.members(T.nominal(problem, "ss3", "mtaps"), problem, 1, 0)
+    both, y0 = T.scenarios(batch, problem)
+    ts = jnp.linspace(0.0, 2.0, 21)
+    ref = jax.eval_shape(lambda b: T.reference(b, ts, m.SolverConfig()), batch)
+
+    def program(pr):
+        return str(jax.make_jaxpr(lambda b, y, r: T.measures(b, y, ts, m.SolverConfig(), r, pr))(both, y0, ref))
+
+    assert program(problem) == program(problem.traced)
+    assert program(problem) != program(SMALL.traced)  # the risk and headroom do reach it
