@@ -379,7 +379,7 @@ def operators_off(problem: Problem, tuner: Tuner, sea: str, mt: dict, m2: float,
         violations = judge(m)
         if control == "hmclm":
             with np.errstate(divide="ignore"):  # log(0) = -inf: exp(-inf) = 0 exactly in `with_gains`
-                values = tuner.robust(tuner.x_of({**tuner.fixed, **gains}))[0]
+                values = tuner.robust(tuner.x_of(gains))[0]
         else:
             values = np.array([mt["robust_objective"], *(mt["robust_constraints"][c] for c in CONSTRAINTS)])
         trail.append({"gains": gains, "violations": violations, "fallback": note,
