@@ -299,12 +299,12 @@ def _set(p, x):
     return p
 
 
-def sway_loss(solver, duration=DURATION):
+def sway_loss(solver, duration=DURATION, throw=True):
     p = dataclasses.replace(base_params(), smooth=True)
     ts = m.save_times(duration, RATE)
 
     def loss(x):
-        return jnp.mean(m.simulate(_set(p, x), ts, solver=solver).q ** 2)
+        return jnp.mean(m.simulate(_set(p, x), ts, solver=solver, throw=throw).q ** 2)
 
     x0 = jnp.array([float(m.PARAMETERS[n].get(p)) for n in GRAD_NAMES])
     return loss, x0
@@ -355,12 +355,16 @@ _COMPILE_SCRIPT = textwrap.dedent(
     ts = m.save_times(DURATION, RATE)
     p = base_params()
     def timed(f, *a):
-        t0 = time.perf_counter(); f.lower(*a).compile(); return time.perf_counter() - t0
-    out["forward"] = timed(jax.jit(lambda p: m.simulate(p, ts)), p)
+        t0 = time.perf_counter(); lowered = f.lower(*a); t1 = time.perf_counter(); lowered.compile()
+        return {"total": time.perf_counter() - t0, "trace": t1 - t0, "xla": time.perf_counter() - t1}
+    # the commands' form: no host callback (throw=False, the status checked after the call)
+    out["forward"] = timed(jax.jit(lambda p: m.simulate(p, ts, throw=False)), p)
     b = varied_batch(256)
     out["batch"] = timed(jax.jit(lambda b: jax.vmap(lambda p: _batch.run_metrics(p, ts, jnp.zeros(8), m.SolverConfig()))(b)), b)
-    loss, x0 = sway_loss(m.SolverConfig())
+    loss, x0 = sway_loss(m.SolverConfig(), throw=False)
     out["grad"] = timed(jax.jit(jax.grad(loss)), x0)
+    # a traced throw=True run raises through a host callback, which the cache does not store
+    out["forward, throw=True"] = timed(jax.jit(lambda p: m.simulate(p, ts)), p)
     print(json.dumps(out))
     """
 )
@@ -379,6 +383,7 @@ def bench_compile():
             if r.returncode != 0:
                 raise RuntimeError(r.stderr[-2000:])
             out[label] = json.loads(r.stdout.strip().splitlines()[-1])
+    out["identify"] = bi.first_calls_with_cache()
     return out
 
 
@@ -393,6 +398,18 @@ def summarise_identify(ident):
         "identify_estimates", "scipy_identify_estimates")}
 
 
+def summarise_compile(r):
+    """The compile section's headline keys: total seconds per function."""
+    total = lambda v: v["total"] if isinstance(v, dict) else v  # noqa: E731 (older results: totals only)
+    return {
+        "compile_s": {**{k: total(v) for k, v in r["compile"]["cold"].items()},  # and the identification Jacobian's
+                      **({"identify": r["identify_jacobian"]["compile_s"]["jacobian"]} if "identify_jacobian" in r else {})},
+        "compile_s_warm_cache": {k: total(v) for k, v in r["compile"]["warm cache"].items()},
+        **({"identify_first_call_s": {k: r["compile"]["identify"][k]["first_call_s"] for k in ("empty cache", "warm cache")}}
+           if "identify" in r["compile"] else {}),
+    }
+
+
 def summarise(r):
     roll = r["rollout"]["default joint"]["ms"]
     scipy_best = min(v["ms"] for v in r["scipy"].values())
@@ -405,9 +422,7 @@ def summarise(r):
         "throughput_sim_s_per_s": {n: v["sim_s_per_s"] for n, v in sizes.items()},
         "throughput_sim_s_per_s_float32": {n: v["sim_s_per_s"] for n, v in r["batch_float32"].items()},
         "grad_to_forward_ratio": best_grad,
-        "compile_s": {**r["compile"]["cold"],  # and the identification Jacobian's, in this process
-                      **({"identify": r["identify_jacobian"]["compile_s"]["jacobian"]} if "identify_jacobian" in r else {})},
-        "compile_s_warm_cache": r["compile"]["warm cache"],
+        **summarise_compile(r),
         "speedup_vs_scipy": {
             "single": scipy_best / roll,
             "batch": big["sim_s_per_s"] / r["scipy_batch"]["rtol 1e-06"]["sim_s_per_s"],
@@ -600,9 +615,29 @@ def markdown(r) -> str:
         lines.append(f"- {name}: {v:.1f} MiB")
     lines += gr.markdown(r.get("tuner_gradient"), r.get("identify_jacobian"))
     lines += ["", "## Compile time in a fresh process (tracing plus XLA compilation, no run; s)", "",
-              "| function | empty cache | warm persistent cache |", "|---|---|---|"]
-    for k in ("forward", "batch", "grad"):
-        lines.append(f"| {k} | {r['compile']['cold'][k]:.1f} | {r['compile']['warm cache'][k]:.1f} |")
+              *([f"Measured {r['compile']['date']} (`python -m benchmarks --only compile`), not side by side "
+                 "with the other sections.", ""] if "date" in r["compile"] else []),
+              "JAX's persistent cache stores the XLA part of a program without host callbacks; tracing is "
+              "redone in every process. The first three are the commands' form (`throw=False`, the status "
+              "checked after the call); a traced `throw=True` run raises through a callback, which the "
+              "cache does not store.", "",
+              "| function | empty cache: trace | XLA | total | warm cache: trace | XLA | total |",
+              "|---|---|---|---|---|---|---|"]
+    for k, cold in r["compile"]["cold"].items():
+        warm = r["compile"]["warm cache"][k]
+        if isinstance(cold, dict):
+            lines.append(f"| {k} | {cold['trace']:.1f} | {cold['xla']:.1f} | {cold['total']:.1f} "
+                         f"| {warm['trace']:.1f} | {warm['xla']:.1f} | {warm['total']:.1f} |")
+        else:
+            lines.append(f"| {k} | | | {cold:.1f} | | | {warm:.1f} |")
+    if "identify" in r["compile"]:
+        ci = r["compile"]["identify"]
+        lines += ["", "`identify` on its defaults (the three synthetic records, nine parameters) in two fresh "
+                  f"processes sharing one persistent cache ({ci['cache_entries']} entries after both), s:", "",
+                  "| process | first call (compile and fit) | second call | final cost |", "|---|---|---|---|"]
+        for label in ("empty cache", "warm cache"):
+            v = ci[label]
+            lines.append(f"| {label} | {v['first_call_s']:.1f} | {v['second_call_s']:.1f} | {v['cost']:.6g} |")
     if "xla_flags" in r:
         lines += xf.markdown(r["xla_flags"])
     lines += ["", "## Headline", "",
@@ -615,7 +650,10 @@ def markdown(r) -> str:
               f"- grad_to_forward_ratio: {s['grad_to_forward_ratio']:.1f}",
               f"- compile_s: forward {s['compile_s']['forward']:.1f}, batch {s['compile_s']['batch']:.1f}, grad {s['compile_s']['grad']:.1f}"
               + (f", identify {s['compile_s']['identify']:.1f} (the identification Jacobian, in this process)"
-                 if "identify" in s["compile_s"] else "")]
+                 if "identify" in s["compile_s"] else "")
+              + (f"; measured {r['compile']['date']}, warm persistent cache: forward "
+                 f"{s['compile_s_warm_cache']['forward']:.1f}, batch {s['compile_s_warm_cache']['batch']:.1f}, "
+                 f"grad {s['compile_s_warm_cache']['grad']:.1f}" if "date" in r["compile"] else "")]
     if "accuracy_deg" in s:
         lines += [f"- at the accuracy target ({wp.ACCURACY_DEG:g} deg): rollout_ms {s.get('rollout_ms', float('nan')):.2f} "
                   f"({s.get('rollout_setting')}), rollout_ms_rigid {s.get('rollout_ms_rigid', float('nan')):.2f} "
@@ -643,7 +681,7 @@ def main(argv=None):
     ap = argparse.ArgumentParser(prog="python -m benchmarks", description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="fewer repeats, batches up to N=256")
     ap.add_argument("--out", default=str(HERE), help="folder for results.json and RESULTS.md")
-    ap.add_argument("--only", choices=("identify", "batch-eval"),
+    ap.add_argument("--only", choices=("identify", "batch-eval", "compile"),
                     help="run only this section and merge it into the folder's existing results.json")
     args = ap.parse_args(argv)
     out = Path(args.out)
@@ -653,7 +691,10 @@ def main(argv=None):
             ap.error(f"--only {args.only} merges into an existing {path}; run the full suite first")
         r = json.loads(path.read_text())
         print(f"{args.only} ...", flush=True)
-        if args.only == "batch-eval":
+        if args.only == "compile":
+            r["compile"] = {**bench_compile(), "machine": machine(), "date": time.strftime("%Y-%m-%d")}
+            r["summary"].update(summarise_compile(r))
+        elif args.only == "batch-eval":
             r["batch_eval"] = {**bench_batch_eval((256,) if args.quick else (256, 4096), 3), "machine": machine(),
                                "date": time.strftime("%Y-%m-%d")}
             r["summary"].update(summarise_batch_eval(r["batch_eval"]))

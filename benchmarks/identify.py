@@ -357,17 +357,35 @@ def run_ours(duration: float | None, settings=SAME_CONTINUATION) -> tuple[list[f
     return times, results
 
 
-def run_defaults(duration: float | None) -> dict:
+def run_defaults(duration: float | None, env: dict | None = None) -> dict:
     """`identify` on its defaults, first and second call, in a fresh process (so that
-    the first call compiles as a user's does): wall times and the final cost."""
+    the first call compiles as a user's does): wall times and the final cost. `env`
+    is the process's environment (default: this one's)."""
     import subprocess
 
     code = ("import json, sys; sys.path.insert(0, %r); from benchmarks import identify as b; "
             "t, r = b.run_ours(%r, {}); print(json.dumps({'times': t, 'cost': r[-1]['cost'], "
             "'starts': {k: v for k, v in r[-1]['starts'].items() if k != 'table'}, "
             "'horizons_s': r[-1]['optimizer']['horizons_s']}))") % (str(ROOT), duration)
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, env=env)
     return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def first_calls_with_cache(duration: float | None = None) -> dict:
+    """`run_defaults` in two fresh processes sharing one persistent compilation
+    cache, empty for the first: each process's first and second call (s). The second
+    process's first call is what a user's next `mtaps identify` costs."""
+    import os
+    import tempfile
+
+    out = {}
+    with tempfile.TemporaryDirectory() as cache:
+        env = {**os.environ, "JAX_COMPILATION_CACHE_DIR": cache, "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0.5"}
+        for label in ("empty cache", "warm cache"):
+            r = run_defaults(duration, env)
+            out[label] = {"first_call_s": r["times"][0], "second_call_s": r["times"][1], "cost": r["cost"]}
+        out["cache_entries"] = len(os.listdir(cache))
+    return out
 
 
 def _time_to(history, cost, stage) -> float | None:

@@ -68,5 +68,7 @@ from ._simulate import initial_state as initial_state
 from ._simulate import save_times as save_times
 from ._simulate import simulate as simulate
 from ._simulate import merge_times as merge_times
+from ._simulate import SolveError as SolveError
+from ._simulate import check_status as check_status
 from ._table2 import fit_table2 as fit_table2
 from ._table2 import paper_table2 as paper_table2

@@ -15,7 +15,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from . import _metrics
 from ._params import ParameterError, Params, check_params, set_param
 from ._presets import CONTROLS, sea_state, with_control, with_payload_mass  # noqa: F401 (re-exported)
-from ._simulate import SolverConfig, as_dtype, simulate
+from ._simulate import SolverConfig, as_dtype, check_status, simulate
 
 GAINS = ("K", "B", "Ki", "Ko")
 
@@ -70,8 +70,9 @@ def run_metrics(params: Params, ts, y0, solver: SolverConfig, slack_fraction=_me
     """Metrics of one run, computed inside the compiled function (no trajectory is
     returned): `_metrics.run_metrics` on a solve saved at `ts`, which should be the
     metrics' grid (`_metrics.metric_times` at `_metrics.metric_rate`) for the metrics
-    to be independent of how often anyone saves."""
-    traj = simulate(params, ts, y0, solver=solver)
+    to be independent of how often anyone saves. A failed run's metrics are NaN and
+    its `status` says why (`check_status` raises for it on the host)."""
+    traj = simulate(params, ts, y0, solver=solver, throw=False)
     return _metrics.run_metrics(params, traj, y0, slack_fraction=slack_fraction)
 
 
@@ -128,6 +129,7 @@ def evaluate_batch(
     result). Each chunk is sharded along the batch axis, so the same call spreads
     over several CPU, GPU or TPU devices without code changes. `progress(runs)`, if
     given, is called with the number of runs done as each chunk's result arrives.
+    A failed run raises `SolveError` once every chunk is gathered (`check_status`).
     """
     mesh = mesh or batch_mesh()
     n = jax.tree_util.tree_leaves(batch)[0].shape[0]
@@ -162,7 +164,9 @@ def evaluate_batch(
         if progress is not None:
             progress(min((k + 1) * chunk, n))
     parts = gathered
-    return jax.tree_util.tree_map(lambda *xs: np.concatenate(xs)[:n], *parts)
+    out = jax.tree_util.tree_map(lambda *xs: np.concatenate(xs)[:n], *parts)
+    check_status(out["status"])
+    return out
 
 
 def table(rows, metrics) -> list[dict]:

@@ -32,7 +32,7 @@ from ._estimate import FreeParameter, least_squares, uncertainty
 from ._quality import MAX_RMS_SIGMA, assess, channel_fit
 from ._params import WINCH_NAMES, LINE_NAMES, PARAMETERS, ParameterError, Params, check_params, set_param
 from ._records import SWING, UNITS, Record, read_record
-from ._simulate import SolverConfig, simulate
+from ._simulate import SolverConfig, check_status, simulate
 from ._starts import SENSITIVITY as _SENSITIVITY
 from ._starts import excitation_frequencies, initial_samples, initial_state, merge_peaks, spectral_peaks
 
@@ -587,7 +587,11 @@ def _fitted_run(e: Experiment, values, free, targets) -> tuple[Params, np.ndarra
 def _validity_jit():
     from ._metrics import validity
 
-    return jax.jit(lambda p, ts, y0, solver: validity(p, simulate(p, ts, y0, solver=solver)))
+    def one(p, ts, y0, solver):
+        traj = simulate(p, ts, y0, solver=solver, throw=False)  # the caller checks the status
+        return {**validity(p, traj), "status": traj.status}
+
+    return jax.jit(one)
 
 
 def _fitted_validity(experiments, values, free, targets, solver) -> tuple[dict, list[str]]:
@@ -603,6 +607,7 @@ def _fitted_validity(experiments, values, free, targets, solver) -> tuple[dict, 
         span = float(e.ts[-1] - e.ts[0])
         ts = jnp.asarray(np.asarray(metric_times(span, rate)) + float(e.ts[0]))
         v = jax.tree_util.tree_map(np.asarray, _validity_jit()(params, ts, jnp.asarray(y0), solver))
+        check_status(v["status"])
         warn = validity_warnings(v, what=f"record {e.name} at the fitted parameters")
         report[e.name] = {
             "valid": bool(v["valid"]),

@@ -336,7 +336,8 @@ def run_metrics(params, traj, y0=None, *, slack_fraction=SLACK_FRACTION):
     """Every metric of one run on the metrics' grid, as traced arrays (jit/vmap):
     amplitudes (deg, Hermite reading), peak tensions and operator forces (N),
     saturation (%), settling time (s; NaN when it never settles or, given `y0` at
-    rest, when it does not apply), solver steps and `validity`'s entries."""
+    rest, when it does not apply), solver steps, the run's `Trajectory.status` and
+    `validity`'s entries."""
     sat_t, sat_o = saturation_pct(traj, params)
     settle = settling_time(traj.t, traj.q)
     if y0 is not None:
@@ -351,6 +352,7 @@ def run_metrics(params, traj, y0=None, *, slack_fraction=SLACK_FRACTION):
         "saturation_operator_pct": sat_o,
         "settling_time_s": settle,
         "num_steps": traj.num_steps,
+        "status": traj.status,
         **validity(params, traj, slack_fraction=slack_fraction),
     }
 

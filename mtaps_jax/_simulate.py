@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import sys
 
 import diffrax
 import equinox as eqx
@@ -77,6 +78,7 @@ class Trajectory(eqx.Module):
     ship: Float[Array, "n 3"]  # roll rad, pitch rad, heave m
     cable_tension: Float[Array, " n"]  # N, hoist cable (positive: taut; a slack cable is outside the model)
     num_steps: Array  # accepted and rejected solver steps
+    status: Array  # int, `OK` or why the run failed (`NONFINITE`, `FAILED`, `OUT_OF_RANGE`)
 
     @property
     def y(self):
@@ -84,7 +86,7 @@ class Trajectory(eqx.Module):
 
     def at(self, index) -> "Trajectory":
         """The trajectory at the samples `index` of its time axis (batched or not);
-        `num_steps` is kept."""
+        `num_steps` and `status` are kept."""
         rows = lambda x: jnp.take(x, index, axis=-2)  # noqa: E731  (..., n, k) fields
         return Trajectory(
             t=jnp.take(self.t, index, axis=-1), q=rows(self.q), qd=rows(self.qd),
@@ -92,6 +94,7 @@ class Trajectory(eqx.Module):
             operator_cmd=rows(self.operator_cmd), operator=rows(self.operator),
             aspd=rows(self.aspd), tip=rows(self.tip), ship=rows(self.ship),
             cable_tension=jnp.take(self.cable_tension, index, axis=-1), num_steps=self.num_steps,
+            status=self.status,
         )
 
 
@@ -149,6 +152,35 @@ _OUT_OF_RANGE = (
     "ASPD); call mtaps_jax.check_params on the concrete parameters to see which."
 )
 
+OK, NONFINITE, FAILED, OUT_OF_RANGE = 0, 1, 2, 3
+"""`Trajectory.status` codes, in the order of precedence that `check_status` reports
+(the largest code among a batch's runs names its error)."""
+STATUS_MESSAGES = {NONFINITE: _NONFINITE, FAILED: _FAILED, OUT_OF_RANGE: _OUT_OF_RANGE}
+
+
+class SolveError(RuntimeError):
+    """A run that failed: its parameters were out of range, the solver stopped before
+    the end time, or the solution diverged (`Trajectory.status`)."""
+
+
+def check_status(status, what: str = "run") -> None:
+    """Raise `SolveError` when any entry of a concrete `status` (one run's, or a
+    batch's) is not `OK`, with the message of the largest code and how many of the
+    runs it failed.
+
+    The compiled programs of this package return their runs' status and call this
+    on the host after the call, rather than raising from inside the program through
+    a host callback: a program without callbacks is one that JAX's persistent
+    compilation cache can store (docs/performance.md, "The compilation cache")."""
+    s = np.asarray(status)
+    if s.size == 0 or int(s.max()) == OK:
+        return
+    code = int(s.max())
+    text = STATUS_MESSAGES[code]
+    if s.size > 1:
+        text += f" ({int(np.count_nonzero(s == code))} of {s.size} {what}s)"
+    raise SolveError(text)
+
 
 def _check_times(params, ts):
     """Concrete checks of the save times against each other and the sea's record."""
@@ -166,6 +198,25 @@ def _check_times(params, ts):
                 f"the run [{t[0]:g}, {t[-1]:g}] s leaves the ship-motion record [{lo:g}, {hi:g}] s; "
                 "shorten the run or give a longer record"
             )
+
+
+def _diffeqsolve(*args, **kwargs):
+    """`diffrax.diffeqsolve` with the equinox run-time checks inside it (that the save
+    times increase and lie in [t0, t1]) resolved to NaN rather than raised through a
+    host callback, while equinox's mode is its default, "raise": `simulate` checked
+    concrete save times on the host before, and a traced grid that breaks them gives
+    a NaN solution and a `Trajectory.status` that is not `OK`. A program without host
+    callbacks is one that JAX's persistent compilation cache can store. equinox reads
+    its mode (`EQX_ON_ERROR`) when a check is traced; where that module attribute is
+    missing (another equinox), the checks stay as they are."""
+    errors = sys.modules.get("equinox._errors")
+    if getattr(errors, "EQX_ON_ERROR", None) != "raise":
+        return diffrax.diffeqsolve(*args, **kwargs)
+    errors.EQX_ON_ERROR = "nan"
+    try:
+        return diffrax.diffeqsolve(*args, **kwargs)
+    finally:
+        errors.EQX_ON_ERROR = "raise"
 
 
 def _rigid_field(t, z, args):
@@ -194,9 +245,14 @@ def simulate(params, ts, y0=None, *, solver: SolverConfig = SolverConfig(), thro
       (`Trajectory.at`) from one solve.
     - `y0`: (8,) initial state (theta1, psi1, theta2, psi2 in rad, then their rates).
     - `solver`: `SolverConfig`.
-    - `throw`: with False a failed solve returns NaN states instead of raising, for
-      an optimiser that rejects such a trial point (identification); results must be
-      checked with `jnp.isfinite`.
+    - `throw`: with True (default) a failed run raises `SolveError`: on the host
+      when `simulate` is called outside a transformation, and at run time through an
+      equinox error check (a host callback) when it is traced. With False a failed
+      solve returns NaN states and its reason in `Trajectory.status`, for an
+      optimiser that rejects such a trial point (identification, tuning) and for
+      compiled programs that return the status and call `check_status` after the
+      call: a program without host callbacks can be stored by JAX's persistent
+      compilation cache (docs/performance.md, "The compilation cache").
     """
     check_params(params)
     ts = _as_times(ts)
@@ -222,9 +278,10 @@ def simulate(params, ts, y0=None, *, solver: SolverConfig = SolverConfig(), thro
                 f"and equal rates, got {a.tolist()}"
             )
     fx = fixed(params)
-    if not _is_concrete(params):
+    bad = jnp.asarray(False)
+    if not _is_concrete(params):  # concrete parameters were checked by check_params
         bad = range_violation(params)
-        y0 = eqx.error_if(y0, bad, _OUT_OF_RANGE) if throw else jnp.where(bad, jnp.nan, y0)
+        y0 = eqx.error_if(y0, bad, _OUT_OF_RANGE, on_error="raise") if throw else jnp.where(bad, jnp.nan, y0)
     if params.rigid_clamp:  # two coordinates: the SBP on the cable's angles
         term, z0 = diffrax.ODETerm(_rigid_field), jnp.stack([y0[0], y0[1], y0[4], y0[5]])
     else:
@@ -236,7 +293,7 @@ def simulate(params, ts, y0=None, *, solver: SolverConfig = SolverConfig(), thro
         n_angles = 2 if params.rigid_clamp else 4
         limit = math.radians(solver.stop_deg)
         event = diffrax.Event(lambda t, z, args, **kw: jnp.max(jnp.abs(z[:n_angles])) > limit)
-    sol = diffrax.diffeqsolve(
+    sol = _diffeqsolve(
         term,
         _SOLVERS[solver.solver](),
         ts[0],
@@ -254,12 +311,13 @@ def simulate(params, ts, y0=None, *, solver: SolverConfig = SolverConfig(), thro
     ok = sol.result == diffrax.RESULTS.successful
     if event is not None:  # stopped: the samples after the stop are inf (diffrax's fill)
         ok = ok | (sol.result == diffrax.RESULTS.event_occurred)
-    if throw:
-        ys = eqx.error_if(sol.ys, ~ok, _FAILED)
-        ys = eqx.error_if(ys, ~jnp.all(jnp.isfinite(ys)), _NONFINITE)
-    else:
-        ys = jnp.where(ok, sol.ys, jnp.nan)
-    return _trajectory(params, fx, ts, ys, sol.stats["num_steps"])
+    status = jnp.where(bad, OUT_OF_RANGE, jnp.where(~ok, FAILED, jnp.where(jnp.all(jnp.isfinite(sol.ys)), OK, NONFINITE)))
+    ys = jnp.where(ok, sol.ys, jnp.nan)
+    if throw and isinstance(status, jax.core.Tracer):  # under a transformation: raise at run time
+        ys = eqx.branched_error_if(ys, status != OK, status, ["", _NONFINITE, _FAILED, _OUT_OF_RANGE], on_error="raise")
+    elif throw:
+        check_status(status)
+    return _trajectory(params, fx, ts, ys, sol.stats["num_steps"], status)
 
 
 def merge_times(*grids):
@@ -288,7 +346,7 @@ def _as_times(ts):
     return ts
 
 
-def _trajectory(params, fx, ts, ys, num_steps) -> Trajectory:
+def _trajectory(params, fx, ts, ys, num_steps, status) -> Trajectory:
     """The trajectory pytree from the solver's states on one grid."""
     if params.rigid_clamp:
         ys = jnp.concatenate([ys[:, :2], ys[:, :2], ys[:, 2:4], ys[:, 2:4], ys[:, 4:]], axis=1)
@@ -306,4 +364,5 @@ def _trajectory(params, fx, ts, ys, num_steps) -> Trajectory:
         ship=ev.ship,
         cable_tension=ev.cable_tension,
         num_steps=num_steps,
+        status=status,
     )

@@ -42,7 +42,7 @@ from ._grad import value_and_jacfwd
 from ._params import PARAMETERS, ParameterError, Params, check_params, set_param
 from ._presets import PAPER_INITIAL_SWAY, initial_sway_deg, preset, with_control, with_payload_mass
 from ._ship import ShipMotion
-from ._simulate import SolverConfig, simulate
+from ._simulate import SolverConfig, check_status, simulate
 
 GAIN_NAMES = ("K", "B", "Ki", "Ko")
 ROW_KINDS = {
@@ -460,6 +460,7 @@ class Reference(eqx.Module):
     mean_square: jax.Array  # (n, 4) rad^2
     amplitude_deg: jax.Array  # (n, 4)
     ellipse: jax.Array  # (n,) m^2, sqrt det of the tip's horizontal path covariance
+    status: jax.Array  # (n,) int, each run's `Trajectory.status` (`_reference` raises unless OK)
 
 
 def steady_start(n: int) -> int:
@@ -483,9 +484,10 @@ def _smax(x):
 def reference(batch: Params, ts, solver: SolverConfig) -> Reference:
     """The uncontrolled reference of every member (`Reference`), exact law."""
     def one(p):
-        tr = simulate(with_control(p, "none"), ts, jnp.zeros(8, ts.dtype), solver=solver)
+        tr = simulate(with_control(p, "none"), ts, jnp.zeros(8, ts.dtype), solver=solver, throw=False)
         w = _metrics._window(ts.shape[0])
-        return Reference((tr.q[w:] ** 2).mean(0), _metrics.amplitude_deg(tr.q, tr.qd, tr.t), _ellipse(tr.tip[w:, :2]))
+        return Reference((tr.q[w:] ** 2).mean(0), _metrics.amplitude_deg(tr.q, tr.qd, tr.t),
+                         _ellipse(tr.tip[w:, :2]), tr.status)
 
     return jax.lax.map(one, batch, batch_size=CHUNK)
 
@@ -721,7 +723,15 @@ def _exact_values(xs, both, y0, ts, solver, ref, margin, terms, names, problem):
     return jax.lax.map(f, xs, batch_size=SCREEN_CHUNK)
 
 
-_reference = jax.jit(reference)
+_reference_jit = jax.jit(reference)
+
+
+def _reference(batch: Params, ts, solver: SolverConfig) -> Reference:
+    """`reference`, compiled, with a failed uncontrolled run raised on the host
+    (`check_status`): the tuner's measures are ratios to these runs."""
+    ref = _reference_jit(batch, ts, solver)
+    check_status(ref.status, "uncontrolled reference run")
+    return ref
 _exact_metrics = jax.jit(exact_metrics, static_argnames=("problem",))
 
 

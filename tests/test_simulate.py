@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 import mtaps_jax as m
+from mtaps_jax._simulate import FAILED, OK, OUT_OF_RANGE
 
 # Batched arithmetic may round differently (fused, vectorised). While the runs take the
 # same steps they agree to round-off. The exact law's kinks (ramp and clip) make the
@@ -120,6 +121,51 @@ def test_solver_failure_raises(prototype):
         jax.block_until_ready(m.simulate(prototype, ts, solver=m.SolverConfig(max_steps=5)))
     with pytest.raises(Exception, match="ODE solve failed"):  # NaN met inside jit
         jax.block_until_ready(jax.jit(m.simulate)(prototype, ts, jnp.full(8, jnp.nan)))
+
+
+def test_a_failed_run_s_status_names_why_and_check_status_raises_for_it(prototype):
+    """Without `throw`, a failure is data: NaN states and `Trajectory.status`, which
+    `check_status` turns into the error `throw` raises (on the host, no callback)."""
+    ts = m.save_times(5.0)
+    short = m.simulate(prototype, ts, solver=m.SolverConfig(max_steps=5), throw=False)
+    assert int(short.status) == FAILED and np.all(np.isnan(np.asarray(short.q)))
+    with pytest.raises(m.SolveError, match="ODE solve failed"):
+        m.check_status(short.status)
+    ok = m.simulate(prototype, ts, throw=False)
+    assert int(ok.status) == OK
+    m.check_status(ok.status)  # no error
+    bad = m.set_param(prototype, "m2", -10.0)
+    batch = _stack([prototype, bad, prototype])
+    runs = jax.jit(jax.vmap(lambda p: m.simulate(p, ts, throw=False).status))(batch)
+    assert np.asarray(runs).tolist() == [OK, OUT_OF_RANGE, OK]
+    with pytest.raises(m.SolveError, match=r"out of its range .*\(1 of 3 runs\)"):
+        m.check_status(runs)
+
+
+def test_the_commands_compiled_programs_hold_no_host_callback(prototype):
+    """JAX's persistent compilation cache does not store a program with a host
+    callback, so the programs the commands compile return their runs' status instead
+    of raising from inside (`check_status` after the call); diffrax's own run-time
+    checks of the save times are resolved to NaN there (`_simulate._diffeqsolve`).
+    The traced `throw=True` path keeps its run-time check, a callback."""
+    from mtaps_jax import _batch
+    from mtaps_jax._identify import _validity_jit
+    from mtaps_jax.commands.simulate import _batch_simulate
+
+    ts = m.save_times(2.0)
+    batch = _stack([prototype, prototype])
+    y0 = jnp.zeros(8)
+    solver = m.SolverConfig()
+    merged, (save_idx, metric_idx) = m.merge_times(ts, ts)
+    programs = {
+        "batch-eval": jax.make_jaxpr(_batch._batched)(batch, ts, y0, solver, 0.1),
+        "simulate": jax.make_jaxpr(_batch_simulate())(batch, merged, save_idx, metric_idx, jnp.zeros((2, 8)), solver, 0.1),
+        "identify's validity": jax.make_jaxpr(_validity_jit())(prototype, ts, y0, solver),
+        "gradient": jax.make_jaxpr(jax.grad(lambda p: m.simulate(p, ts, throw=False).q.sum()))(prototype),
+    }
+    for name, jaxpr in programs.items():
+        assert "callback" not in str(jaxpr), name
+    assert "callback" in str(jax.make_jaxpr(lambda p: m.simulate(p, ts).q)(prototype))
 
 
 def test_bad_arguments_fail_before_compiling(prototype):

@@ -60,8 +60,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    # A solver failure raises through a JAX callback, which also logs its traceback;
-    # the command reports the failure itself, in one line.
+    # A solver failure raised at run time through a JAX callback (a traced
+    # `simulate(throw=True)`; the commands' own programs check the runs' status on
+    # the host instead) also logs its traceback; the command reports it in one line.
     logging.getLogger("jax._src.callback").setLevel(logging.CRITICAL)
     args = None
     try:

@@ -28,7 +28,7 @@ def _batch_simulate():
     from .._simulate import simulate
 
     def one(p, ts, save_idx, metric_idx, y0, solver, slack_fraction):
-        traj = simulate(p, ts, y0, solver=solver)
+        traj = simulate(p, ts, y0, solver=solver, throw=False)  # the caller checks the status
         fine = traj.at(metric_idx)
         return traj.at(save_idx), fine, run_metrics(p, fine, y0, slack_fraction=slack_fraction)
 
@@ -147,7 +147,7 @@ def run(args) -> int:
     from .. import _metrics
     from .._io import atomic_write, provenance, trajectory_metadata, write_trajectory
     from .._presets import initial_sway_deg, with_control
-    from .._simulate import SolverConfig, merge_times, save_times
+    from .._simulate import SolverConfig, check_status, merge_times, save_times
 
     check_validity_options(args)
     check_conflicts(args, [args.control])
@@ -189,6 +189,7 @@ def run(args) -> int:
     saved, fine, metrics = jax.block_until_ready(
         _batch_simulate()(batch, merged, save_idx, metric_idx, jnp.stack(y0s), solver, jnp.asarray(args.slack_fraction))
     )
+    check_status(saved.status)
     pick = lambda tree, i: jax.tree_util.tree_map(lambda x: np.asarray(x[i]), tree)  # noqa: E731
     traj, none_traj = pick(saved, 0), pick(saved, 1) if has_none else None
     summary = _metrics.summary(
