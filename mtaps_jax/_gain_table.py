@@ -377,16 +377,18 @@ def operators_off(problem: Problem, tuner: Tuner, sea: str, mt: dict, m2: float,
         report(f"every kept gain set over a constraint; verifying the fallback: {note}")
         m, _ = verify(problem, sea, control, gains, m2, ideal=False)
         violations = judge(m)
-        if control == "hmclm":
+        entry = {"gains": gains, "violations": violations, "fallback": note,
+                 "margins": dict(zip(CONSTRAINTS, map(float, tuner.margin)))}
+        trail.append(entry)
+        if any(violations.values()):
+            continue
+        if control == "hmclm":  # the robust batch's values, only for the option kept
             with np.errstate(divide="ignore"):  # log(0) = -inf: exp(-inf) = 0 exactly in `with_gains`
                 values = tuner.robust(tuner.x_of(gains))[0]
         else:
             values = np.array([mt["robust_objective"], *(mt["robust_constraints"][c] for c in CONSTRAINTS)])
-        trail.append({"gains": gains, "violations": violations, "fallback": note,
-                      "margins": dict(zip(CONSTRAINTS, map(float, tuner.margin))),
-                      "robust_constraints": dict(zip(CONSTRAINTS, map(float, values[1:])))})
-        if not any(violations.values()):
-            return control, gains, m, values, note
+        entry["robust_constraints"] = dict(zip(CONSTRAINTS, map(float, values[1:])))
+        return control, gains, m, values, note
     return None
 
 
