@@ -207,6 +207,7 @@ def bench_batch(sizes, repeats, dtype=jnp.float64):
     for n in sizes:
         b = m.as_dtype(varied_batch(n), dtype)
         c = compile_time(f, b)
+        m.check_status(f(b)["status"])  # run_metrics solves with throw=False: a failed run must not be timed
         reps = repeats if n <= 256 else 1
         t = median_time(lambda: f(b), reps, warmup=0 if n > 256 else 1)
         out[str(n)] = {"s": t, "sim_s_per_s": n * DURATION / t, "compile_s": c, "metrics": f(b) if n == 256 else None}
@@ -247,6 +248,7 @@ def bench_batch_accurate(work_precision, n, repeats):
         solver = wp.solver_of(row)
         b = varied_batch(n, rigid=rigid)
         c = compile_time(f, b, solver)
+        m.check_status(f(b, solver)["status"])  # throw=False inside: a failed run must not be timed
         t = median_time(lambda: f(b, solver), repeats if n <= 256 else 1, warmup=0 if n > 256 else 1)
         out[case] = {"n": n, "solver": row["method"], "rtol": row["rtol"], "s": t, "sim_s_per_s": n * DURATION / t,
                      "compile_s": c, "accuracy_deg": err, "tried": tried}

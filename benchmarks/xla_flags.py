@@ -39,6 +39,7 @@ j = jax.jit(jax.jacfwd(lf))
 out["forward-mode Jacobian, 6 parameters (ms)"] = 1e3 * median_time(lambda: j(x0), 5)
 b = varied_batch(256)
 bf = jax.jit(lambda b: jax.vmap(lambda p: _batch.run_metrics(p, ts, jnp.zeros(8), m.SolverConfig()))(b))
+m.check_status(bf(b)["status"])  # run_metrics solves with throw=False: a failed run must not be timed
 out["batch N = 256, joint (s)"] = median_time(lambda: bf(b), 3, warmup=1)
 tb = gr.tuner_batch(2)
 tl = jax.jit(gr.tuner_loss(tb, m.SolverConfig()))

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import sys
+import threading
 
 import diffrax
 import equinox as eqx
@@ -78,7 +79,7 @@ class Trajectory(eqx.Module):
     ship: Float[Array, "n 3"]  # roll rad, pitch rad, heave m
     cable_tension: Float[Array, " n"]  # N, hoist cable (positive: taut; a slack cable is outside the model)
     num_steps: Array  # accepted and rejected solver steps
-    status: Array  # int, `OK` or why the run failed (`NONFINITE`, `FAILED`, `OUT_OF_RANGE`)
+    status: Array  # int, `OK` or why the run failed (`NONFINITE`, `FAILED`, `OUT_OF_RANGE`, `BAD_TIMES`)
 
     @property
     def y(self):
@@ -152,10 +153,11 @@ _OUT_OF_RANGE = (
     "ASPD); call mtaps_jax.check_params on the concrete parameters to see which."
 )
 
-OK, NONFINITE, FAILED, OUT_OF_RANGE = 0, 1, 2, 3
+_BAD_TIMES = "mtaps_jax: the save times ts must be strictly increasing (a traced grid that is not)."
+OK, NONFINITE, FAILED, OUT_OF_RANGE, BAD_TIMES = 0, 1, 2, 3, 4
 """`Trajectory.status` codes, in the order of precedence that `check_status` reports
 (the largest code among a batch's runs names its error)."""
-STATUS_MESSAGES = {NONFINITE: _NONFINITE, FAILED: _FAILED, OUT_OF_RANGE: _OUT_OF_RANGE}
+STATUS_MESSAGES = {NONFINITE: _NONFINITE, FAILED: _FAILED, OUT_OF_RANGE: _OUT_OF_RANGE, BAD_TIMES: _BAD_TIMES}
 
 
 class SolveError(RuntimeError):
@@ -177,8 +179,8 @@ def check_status(status, what: str = "run") -> None:
         return
     code = int(s.max())
     text = STATUS_MESSAGES[code]
-    if s.size > 1:
-        text += f" ({int(np.count_nonzero(s == code))} of {s.size} {what}s)"
+    if s.size > 1:  # the count first: the command line keeps a message's first sentence
+        text = text.replace("mtaps_jax: ", f"mtaps_jax: {int(np.count_nonzero(s == code))} of {s.size} {what}s: ", 1)
     raise SolveError(text)
 
 
@@ -208,15 +210,23 @@ def _diffeqsolve(*args, **kwargs):
     a NaN solution and a `Trajectory.status` that is not `OK`. A program without host
     callbacks is one that JAX's persistent compilation cache can store. equinox reads
     its mode (`EQX_ON_ERROR`) when a check is traced; where that module attribute is
-    missing (another equinox), the checks stay as they are."""
+    missing (another equinox), the checks stay as they are. A lock keeps two threads
+    from tracing under each other's mode. equinox's trace cache of a check does not
+    hold the mode, so in a process that also calls `diffrax.diffeqsolve` directly on
+    a grid of the same length, one mode's trace of the save-time check can serve the
+    other's call (a direct call then gets NaN for a bad grid, or this one a callback)."""
     errors = sys.modules.get("equinox._errors")
-    if getattr(errors, "EQX_ON_ERROR", None) != "raise":
-        return diffrax.diffeqsolve(*args, **kwargs)
-    errors.EQX_ON_ERROR = "nan"
-    try:
-        return diffrax.diffeqsolve(*args, **kwargs)
-    finally:
-        errors.EQX_ON_ERROR = "raise"
+    with _MODE_LOCK:
+        if getattr(errors, "EQX_ON_ERROR", None) != "raise":
+            return diffrax.diffeqsolve(*args, **kwargs)
+        errors.EQX_ON_ERROR = "nan"
+        try:
+            return diffrax.diffeqsolve(*args, **kwargs)
+        finally:
+            errors.EQX_ON_ERROR = "raise"
+
+
+_MODE_LOCK = threading.RLock()
 
 
 def _rigid_field(t, z, args):
@@ -312,9 +322,12 @@ def simulate(params, ts, y0=None, *, solver: SolverConfig = SolverConfig(), thro
     if event is not None:  # stopped: the samples after the stop are inf (diffrax's fill)
         ok = ok | (sol.result == diffrax.RESULTS.event_occurred)
     status = jnp.where(bad, OUT_OF_RANGE, jnp.where(~ok, FAILED, jnp.where(jnp.all(jnp.isfinite(sol.ys)), OK, NONFINITE)))
+    if isinstance(ts, jax.core.Tracer):  # concrete times were checked on the host
+        status = jnp.where(jnp.any(ts[1:] <= ts[:-1]), BAD_TIMES, status)
     ys = jnp.where(ok, sol.ys, jnp.nan)
     if throw and isinstance(status, jax.core.Tracer):  # under a transformation: raise at run time
-        ys = eqx.branched_error_if(ys, status != OK, status, ["", _NONFINITE, _FAILED, _OUT_OF_RANGE], on_error="raise")
+        ys = eqx.branched_error_if(ys, status != OK, status, ["", _NONFINITE, _FAILED, _OUT_OF_RANGE, _BAD_TIMES],
+                                   on_error="raise")
     elif throw:
         check_status(status)
     return _trajectory(params, fx, ts, ys, sol.stats["num_steps"], status)

@@ -2,6 +2,7 @@
 
 import json
 import os
+import re
 import subprocess
 import sys
 
@@ -160,7 +161,7 @@ def test_calm_sea_gives_null_reductions_in_strict_json(capsys):
 def test_failed_solve_reports_one_line(capsys):
     code, _, err = run(capsys, "simulate", "--max-steps", "5", "--quiet", *SHORT)
     assert code == 3
-    assert err.startswith("mtaps: error: mtaps_jax: the ODE solve failed") and "Traceback" not in err
+    assert re.match(r"mtaps: error: mtaps_jax: \d+ of \d+ runs: the ODE solve failed", err) and "Traceback" not in err
     assert err.count("\n") == 1
     # the command line's own remedies, less the option already given (--max-steps)
     assert "Likely cause:" in err and "--solver kvaerno5" in err and "--rtol" in err and "higher --max-steps" not in err
@@ -182,7 +183,7 @@ def test_batch_eval_failed_solve_reports_one_line(capsys):
     assert code == 3
     *warnings, error = err.strip().splitlines()  # the implausible stiffness is warned before the run
     assert all(w.startswith("mtaps: warning:") for w in warnings) and "joint_stiffness = 1e+10" in warnings[0]
-    assert error.startswith("mtaps: error: mtaps_jax: the ODE solve failed") and "Traceback" not in err
+    assert re.match(r"mtaps: error: mtaps_jax: \d+ of \d+ runs: the ODE solve failed", error) and "Traceback" not in err
     assert "Likely cause: joint_stiffness" in error and "a stiff problem" in error
 
 

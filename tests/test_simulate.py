@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import mtaps_jax as m
-from mtaps_jax._simulate import FAILED, OK, OUT_OF_RANGE
+from mtaps_jax._simulate import BAD_TIMES, FAILED, OK, OUT_OF_RANGE
 
 # Batched arithmetic may round differently (fused, vectorised). While the runs take the
 # same steps they agree to round-off. The exact law's kinks (ramp and clip) make the
@@ -138,8 +138,12 @@ def test_a_failed_run_s_status_names_why_and_check_status_raises_for_it(prototyp
     batch = _stack([prototype, bad, prototype])
     runs = jax.jit(jax.vmap(lambda p: m.simulate(p, ts, throw=False).status))(batch)
     assert np.asarray(runs).tolist() == [OK, OUT_OF_RANGE, OK]
-    with pytest.raises(m.SolveError, match=r"out of its range .*\(1 of 3 runs\)"):
+    with pytest.raises(m.SolveError, match=r"1 of 3 runs: a parameter is out of its range"):
         m.check_status(runs)
+    backwards = jax.jit(lambda p, t: m.simulate(p, t, throw=False).status)(prototype, ts[::-1])
+    assert int(backwards) == BAD_TIMES  # a traced grid is checked in the program
+    with pytest.raises(Exception, match="save times ts must be strictly increasing"):
+        jax.block_until_ready(jax.jit(lambda p, t: m.simulate(p, t).q)(prototype, ts[::-1]))
 
 
 def test_the_commands_compiled_programs_hold_no_host_callback(prototype):
