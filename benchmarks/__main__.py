@@ -207,10 +207,11 @@ def bench_batch(sizes, repeats, dtype=jnp.float64):
     for n in sizes:
         b = m.as_dtype(varied_batch(n), dtype)
         c = compile_time(f, b)
-        m.check_status(f(b)["status"])  # run_metrics solves with throw=False: a failed run must not be timed
+        first = f(b)
+        m.check_status(first["status"])  # run_metrics solves with throw=False: a failed run must not be timed
         reps = repeats if n <= 256 else 1
         t = median_time(lambda: f(b), reps, warmup=0 if n > 256 else 1)
-        out[str(n)] = {"s": t, "sim_s_per_s": n * DURATION / t, "compile_s": c, "metrics": f(b) if n == 256 else None}
+        out[str(n)] = {"s": t, "sim_s_per_s": n * DURATION / t, "compile_s": c, "metrics": first if n == 256 else None}
     return out
 
 
@@ -402,11 +403,10 @@ def summarise_identify(ident):
 
 def summarise_compile(r):
     """The compile section's headline keys: total seconds per function."""
-    total = lambda v: v["total"] if isinstance(v, dict) else v  # noqa: E731 (older results: totals only)
     return {
-        "compile_s": {**{k: total(v) for k, v in r["compile"]["cold"].items()},  # and the identification Jacobian's
+        "compile_s": {**{k: v["total"] for k, v in r["compile"]["cold"].items()},  # and the identification Jacobian's
                       **({"identify": r["identify_jacobian"]["compile_s"]["jacobian"]} if "identify_jacobian" in r else {})},
-        "compile_s_warm_cache": {k: total(v) for k, v in r["compile"]["warm cache"].items()},
+        "compile_s_warm_cache": {k: v["total"] for k, v in r["compile"]["warm cache"].items()},
         **({"identify_first_call_s": {k: r["compile"]["identify"][k]["first_call_s"] for k in ("empty cache", "warm cache")}}
            if "identify" in r["compile"] else {}),
     }
@@ -627,11 +627,8 @@ def markdown(r) -> str:
               "|---|---|---|---|---|---|---|"]
     for k, cold in r["compile"]["cold"].items():
         warm = r["compile"]["warm cache"][k]
-        if isinstance(cold, dict):
-            lines.append(f"| {k} | {cold['trace']:.1f} | {cold['xla']:.1f} | {cold['total']:.1f} "
-                         f"| {warm['trace']:.1f} | {warm['xla']:.1f} | {warm['total']:.1f} |")
-        else:
-            lines.append(f"| {k} | | | {cold:.1f} | | | {warm:.1f} |")
+        lines.append(f"| {k} | {cold['trace']:.1f} | {cold['xla']:.1f} | {cold['total']:.1f} "
+                     f"| {warm['trace']:.1f} | {warm['xla']:.1f} | {warm['total']:.1f} |")
     if "identify" in r["compile"]:
         ci = r["compile"]["identify"]
         lines += ["", "`identify` on its defaults (the three synthetic records, nine parameters) in two fresh "

@@ -175,9 +175,9 @@ def check_status(status, what: str = "run") -> None:
     a host callback: a program without callbacks is one that JAX's persistent
     compilation cache can store (docs/performance.md, "The compilation cache")."""
     s = np.asarray(status)
-    if s.size == 0 or int(s.max()) == OK:
+    code = int(s.max(initial=OK))
+    if code == OK:
         return
-    code = int(s.max())
     text = STATUS_MESSAGES[code]
     if s.size > 1:  # the count first: the command line keeps a message's first sentence
         text = text.replace("mtaps_jax: ", f"mtaps_jax: {int(np.count_nonzero(s == code))} of {s.size} {what}s: ", 1)
@@ -206,8 +206,8 @@ def _diffeqsolve(*args, **kwargs):
     """`diffrax.diffeqsolve` with the equinox run-time checks inside it (that the save
     times increase and lie in [t0, t1]) resolved to NaN rather than raised through a
     host callback, while equinox's mode is its default, "raise": `simulate` checked
-    concrete save times on the host before, and a traced grid that breaks them gives
-    a NaN solution and a `Trajectory.status` that is not `OK`. A program without host
+    concrete save times on the host before, and checks a traced grid in the program
+    (`BAD_TIMES`). A program without host
     callbacks is one that JAX's persistent compilation cache can store. equinox reads
     its mode (`EQX_ON_ERROR`) when a check is traced; where that module attribute is
     missing (another equinox), the checks stay as they are. A lock keeps two threads

@@ -732,6 +732,8 @@ def _reference(batch: Params, ts, solver: SolverConfig) -> Reference:
     ref = _reference_jit(batch, ts, solver)
     check_status(ref.status, "uncontrolled reference run")
     return ref
+
+
 _exact_metrics = jax.jit(exact_metrics, static_argnames=("problem",))
 
 
