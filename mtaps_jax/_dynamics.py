@@ -35,6 +35,7 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
 
 from . import _vec as vec
@@ -197,9 +198,19 @@ def evaluate(t, y, params, fx: Fixed) -> Evaluation:
     )
 
 
+@jax.jit
 def vector_field(t, y, args):
     """dy/dt = (q_dot, q_ddot), and the winches' rates when `y` carries their state
-    (`evaluate`): the pure ODE right-hand side f(t, y, (params, fixed))."""
+    (`evaluate`): the pure ODE right-hand side f(t, y, (params, fixed)).
+
+    Jitted so that a solve traces the field once: a Runge-Kutta step calls it once per
+    stage, and JAX's trace cache then serves every stage's call (and those of its
+    JVP and transpose, which forward and reverse sensitivities trace) from that one
+    trace, where the inlined field would be traced anew at each call. XLA inlines the
+    call again when it compiles, so the compiled program and its results are the same
+    (bit for bit) and only tracing is shorter: measured on a 40 s full-scale run, 2.6
+    against 7.6 s to trace and compile a forward-mode Jacobian, 10 against 21 s for a
+    reverse-mode gradient (docs/performance.md, "Compile time")."""
     params, fx = args
     ev = evaluate(t, y, params, fx)
     if y.shape[0] == 8 + WINCH_STATES:
