@@ -208,9 +208,9 @@ def vector_field(t, y, args):
     JVP and transpose, which forward and reverse sensitivities trace) from that one
     trace, where the inlined field would be traced anew at each call. XLA inlines the
     call again when it compiles, so the compiled program and its results are the same
-    (bit for bit) and only tracing is shorter: measured on a 40 s full-scale run, 2.6
-    against 7.6 s to trace and compile a forward-mode Jacobian, 10 against 21 s for a
-    reverse-mode gradient (docs/performance.md, "Compile time")."""
+    (bit for bit) and only tracing is shorter: a reverse-mode gradient's tracing fell
+    from 13.9 to 6.3 s in fresh processes (docs/performance.md, "Tracing: the vector
+    field once")."""
     params, fx = args
     ev = evaluate(t, y, params, fx)
     if y.shape[0] == 8 + WINCH_STATES:
