@@ -203,14 +203,14 @@ def vector_field(t, y, args):
     """dy/dt = (q_dot, q_ddot), and the winches' rates when `y` carries their state
     (`evaluate`): the pure ODE right-hand side f(t, y, (params, fixed)).
 
-    Jitted so that a solve traces the field once: a Runge-Kutta step calls it once per
-    stage, and JAX's trace cache then serves every stage's call (and those of its
-    JVP and transpose, which forward and reverse sensitivities trace) from that one
-    trace, where the inlined field would be traced anew at each call. XLA inlines the
-    call again when it compiles, so the compiled program and its results are the same
-    (bit for bit) and only tracing is shorter: a reverse-mode gradient's tracing fell
-    from 13.9 to 6.3 s in fresh processes (docs/performance.md, "Tracing: the vector
-    field once")."""
+    Jitted so that a solve holds the field as one call: JAX traces it once (diffrax
+    calls it in three places) and builds its batched, JVP and transposed forms once,
+    where every transformation of the solve worked through the inlined field's
+    equations at each place and at each re-trace of the loops' bodies. XLA inlines
+    the call again when it compiles, so the compiled program and its results are the
+    same (bit for bit) and only tracing is shorter: a reverse-mode gradient's tracing
+    fell from 13.9 to 6.3 s in fresh processes (docs/performance.md, "Tracing: the
+    vector field once")."""
     params, fx = args
     ev = evaluate(t, y, params, fx)
     if y.shape[0] == 8 + WINCH_STATES:

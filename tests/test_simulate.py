@@ -86,6 +86,40 @@ def test_mixed_batch_compiles_once(prototype):
     assert len(traces) == 1
     assert not np.allclose(a, b)
 
+FIELD_TRACES = 1
+"""Traces of the vector field's body in one traced solve, its derivatives' included
+(`Trajectory`'s per-sample evaluation of the forces is `_simulate`'s own call, not
+counted). The inlined field was traced three times, in every mode (measured): the
+first step size's guess, the first evaluation and the loop's step."""
+
+
+@pytest.mark.parametrize("mode", ["forward", "jacfwd", "grad"])
+def test_a_solve_traces_the_vector_field_once(prototype, monkeypatch, mode):
+    """The jitted field serves every call in the solve, and its JVP and transpose,
+    from one trace (docs/performance.md, "Tracing: the vector field once")."""
+    from mtaps_jax import _dynamics
+
+    calls = []
+    body = _dynamics.evaluate
+
+    def counted(*args):
+        calls.append(1)  # runs at trace time only
+        return body(*args)
+
+    monkeypatch.setattr(_dynamics, "evaluate", counted)
+    jax.clear_caches()  # JAX's trace cache is global: another test's trace of the field would hide this one's
+    ts = m.save_times(2.0, 10.0)
+    forward = m.SolverConfig(adjoint="forward")
+
+    def swing(k, solver=m.SolverConfig()):
+        return m.simulate(m.set_param(prototype, "K", k), ts, solver=solver, throw=False).q
+
+    fn = {"forward": swing, "jacfwd": jax.jacfwd(lambda k: swing(k, forward)),
+          "grad": jax.grad(lambda k: jnp.sum(swing(k) ** 2))}[mode]
+    jax.jit(fn).trace(jnp.asarray(float(prototype.taglines.K)))
+    assert len(calls) == FIELD_TRACES, len(calls)
+
+
 
 GRAD_RTOL = 2e-4  # central differences on an adaptive solve at rtol 1e-10, step 1e-4 relative
 GRAD_NAMES = ("L1", "cable_damping", "joint_damping", "joint_stiffness", "K", "B", "Ki", "Ko")
