@@ -326,8 +326,8 @@ def simulate(params, ts, y0=None, *, solver: SolverConfig = SolverConfig(), thro
         status = jnp.where(jnp.any(ts[1:] <= ts[:-1]), BAD_TIMES, status)
     ys = jnp.where(ok, sol.ys, jnp.nan)
     if throw and isinstance(status, jax.core.Tracer):  # under a transformation: raise at run time
-        ys = eqx.branched_error_if(ys, status != OK, status, ["", _NONFINITE, _FAILED, _OUT_OF_RANGE, _BAD_TIMES],
-                                   on_error="raise")
+        messages = [STATUS_MESSAGES.get(code, "") for code in range(max(STATUS_MESSAGES) + 1)]  # indexed by code
+        ys = eqx.branched_error_if(ys, status != OK, status, messages, on_error="raise")
     elif throw:
         check_status(status)
     return _trajectory(params, fx, ts, ys, sol.stats["num_steps"], status)

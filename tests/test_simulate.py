@@ -86,6 +86,7 @@ def test_mixed_batch_compiles_once(prototype):
     assert len(traces) == 1
     assert not np.allclose(a, b)
 
+
 FIELD_TRACES = 1
 """Traces of the vector field's body in one traced solve, its derivatives' included
 (`Trajectory`'s per-sample evaluation of the forces is `_simulate`'s own call, not
@@ -118,7 +119,6 @@ def test_a_solve_traces_the_vector_field_once(prototype, monkeypatch, mode):
           "grad": jax.grad(lambda k: jnp.sum(swing(k) ** 2))}[mode]
     jax.jit(fn).trace(jnp.asarray(float(prototype.taglines.K)))
     assert len(calls) == FIELD_TRACES, len(calls)
-
 
 
 GRAD_RTOL = 2e-4  # central differences on an adaptive solve at rtol 1e-10, step 1e-4 relative
