@@ -1,4 +1,4 @@
-"""Speed benchmarks: `python -m benchmarks [--quick] [--only identify|batch-eval]`.
+"""Speed benchmarks: `python -m benchmarks [--quick] [--only identify|batch-eval|compile|cores]`.
 
 Writes benchmarks/results.json and benchmarks/RESULTS.md. Every figure is a median
 over repeated runs after compilation (compile times aside), measured side by side in
@@ -38,6 +38,7 @@ import numpy as np
 import mtaps_jax as m
 from mtaps_jax import _batch, _io
 
+from . import cores as bc
 from . import gradients as gr
 from . import identify as bi
 from . import numpy_model as nm
@@ -639,6 +640,7 @@ def markdown(r) -> str:
             lines.append(f"| {label} | {v['first_call_s']:.1f} | {v['second_call_s']:.1f} | {v['cost']:.6g} |")
     if "xla_flags" in r:
         lines += xf.markdown(r["xla_flags"])
+    lines += bc.markdown(r.get("cores"))
     lines += ["", "## Headline", "",
               f"- rollout_ms: {s['rollout_ms']:.2f}" + (" (the joint's fastest accurate rollout; at rtol 1e-6: "
                                                      f"{r['rollout']['default joint']['ms']:.2f})" if "rollout_setting" in s else ""),
@@ -680,7 +682,7 @@ def main(argv=None):
     ap = argparse.ArgumentParser(prog="python -m benchmarks", description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="fewer repeats, batches up to N=256")
     ap.add_argument("--out", default=str(HERE), help="folder for results.json and RESULTS.md")
-    ap.add_argument("--only", choices=("identify", "batch-eval", "compile"),
+    ap.add_argument("--only", choices=("identify", "batch-eval", "compile", "cores"),
                     help="run only this section and merge it into the folder's existing results.json")
     args = ap.parse_args(argv)
     out = Path(args.out)
@@ -690,7 +692,10 @@ def main(argv=None):
             ap.error(f"--only {args.only} merges into an existing {path}; run the full suite first")
         r = json.loads(path.read_text())
         print(f"{args.only} ...", flush=True)
-        if args.only == "compile":
+        if args.only == "cores":
+            r["cores"] = {**bc.bench_cores(1 if args.quick else 2), "machine": machine(),
+                          "date": time.strftime("%Y-%m-%d")}
+        elif args.only == "compile":
             r["compile"] = {**bench_compile(), "machine": machine(), "date": time.strftime("%Y-%m-%d")}
             r["summary"].update(summarise_compile(r))
         elif args.only == "batch-eval":
@@ -728,6 +733,8 @@ def main(argv=None):
     r["compile"] = bench_compile()
     print("XLA flags ...", flush=True)
     r["xla_flags"] = xf.bench_xla_flags(1 if args.quick else 2)
+    print("cores ...", flush=True)
+    r["cores"] = {**bc.bench_cores(1 if args.quick else 2), "machine": machine(), "date": r["date"]}
     print("batch-eval ...", flush=True)
     r["batch_eval"] = {**bench_batch_eval((256,) if args.quick else (256, 4096), max(3, repeats // 3)),
                        "machine": machine(), "date": r["date"]}

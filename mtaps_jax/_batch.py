@@ -88,6 +88,44 @@ def batch_mesh(devices=None) -> Mesh:
     return Mesh(np.asarray(devices if devices is not None else jax.devices()), ("batch",))
 
 
+def spread(tree, mesh: Mesh | None = None):
+    """`tree`'s arrays sharded along their leading (member) axis over the mesh's
+    devices (default: all of them), so that a jit-compiled, vmapped call on them runs
+    each device's share of the members on that device; unchanged on one device, and
+    where the leading sizes differ or do not divide evenly (members are never padded:
+    a padded member would enter the means that the tuner's measures take). On the
+    CPU, XLA makes one device per core only when asked
+    (`--xla_force_host_platform_device_count`, which the console scripts set:
+    `_xla.apply_cpu_devices`)."""
+    mesh = mesh or batch_mesh()
+    size = mesh.devices.size
+    leaves = jax.tree_util.tree_leaves(tree)
+    sizes = {jnp.shape(x)[0] if jnp.ndim(x) else None for x in leaves}
+    if size == 1 or len(sizes) != 1 or None in sizes or next(iter(sizes)) % size:
+        return tree
+    return jax.device_put(tree, NamedSharding(mesh, PartitionSpec("batch")))
+
+
+def chunked_map(f, xs, chunk: int):
+    """`jax.vmap(f)(xs)` over the leading (member) axis, `chunk` members at a time in
+    a `lax.scan` (memory: one chunk's saved trajectories), the chunks' lanes strided
+    through the members (lane j of step i is member j * steps + i), so that members
+    sharded in blocks over devices (`spread`) stay on their device in every step
+    (`lax.map`'s contiguous chunks would put a whole step's members on one device).
+    The members are padded with copies of the last to a multiple of the steps; the
+    result is cut back to the members, in their order."""
+    n = jax.tree_util.tree_leaves(xs)[0].shape[0]
+    if n <= chunk:
+        return jax.vmap(f)(xs)
+    steps = -(-n // chunk)
+    lanes = -(-n // steps)
+    pad = steps * lanes - n
+    fold = lambda x: jnp.concatenate([x, jnp.repeat(x[-1:], pad, axis=0)]).reshape(  # noqa: E731
+        (lanes, steps) + x.shape[1:]).swapaxes(0, 1)
+    ys = jax.lax.map(jax.vmap(f), jax.tree_util.tree_map(fold, xs))
+    return jax.tree_util.tree_map(lambda y: y.swapaxes(0, 1).reshape((steps * lanes,) + y.shape[2:])[:n], ys)
+
+
 FLOAT32_SOLVER = SolverConfig(rtol=1e-4, atol=1e-6)
 """Tolerances for float32 batches: float32 resolves about 1e-7, so rtol 1e-6 would ask
 the controller for steps it cannot verify; docs/performance.md measures the metrics'

@@ -38,6 +38,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import _metrics
+from ._batch import chunked_map, spread
 from ._grad import value_and_jacfwd
 from ._params import PARAMETERS, ParameterError, Params, check_params, set_param
 from ._presets import PAPER_INITIAL_SWAY, initial_sway_deg, preset, with_control, with_payload_mass
@@ -441,14 +442,24 @@ def members(base: Params, problem: Problem, n: int, stream: int, sea=None, durat
 
 
 def scenarios(batch: Params, problem: Problem):
-    """Each member twice, from rest (positioning) then with the initial sway
-    (transient): the stacked batch and its (2n, 8) initial states."""
+    """Each member's two initial states, (n, 2, 8): from rest (positioning, [:, 0])
+    and with the initial sway (transient, [:, 1]). A member's two runs share its row
+    of the batch, so that sharding the members over devices (`_batch.spread`) gives
+    each device both scenarios of its members."""
     n = jnp.shape(batch.bodies.m1)[0]
     a = problem.initial_sway_deg
     sway = initial_sway_deg(theta1=a, theta2=a)
-    both = jax.tree_util.tree_map(lambda x: jnp.concatenate([x, x]), batch)
-    y0 = jnp.concatenate([jnp.zeros((n, 8)), jnp.broadcast_to(sway, (n, 8))])
-    return both, y0
+    return jnp.stack([jnp.zeros((n, 8)), jnp.broadcast_to(sway, (n, 8))], axis=1)
+
+
+def _both(batch: Params, y0, ts, solver: SolverConfig):
+    """Each member's two runs (`scenarios`) in one vmap over 2n lanes, a member's two
+    side by side (a nested vmap would make the scenarios' axis of 2 the arrays' minor
+    one, which XLA's CPU code vectorises over): a `Trajectory` of (n, 2, ...)."""
+    n = y0.shape[0]
+    twice = jax.tree_util.tree_map(lambda x: jnp.repeat(x, 2, axis=0), batch)
+    traj = jax.vmap(lambda p, y: simulate(p, ts, y, solver=solver, throw=False))(twice, y0.reshape(2 * n, -1))
+    return jax.tree_util.tree_map(lambda x: x.reshape((n, 2) + x.shape[1:]), traj)
 
 
 # --- the measures ---
@@ -489,7 +500,7 @@ def reference(batch: Params, ts, solver: SolverConfig) -> Reference:
         return Reference((tr.q[w:] ** 2).mean(0), _metrics.amplitude_deg(tr.q, tr.qd, tr.t),
                          _ellipse(tr.tip[w:, :2]), tr.status)
 
-    return jax.lax.map(one, batch, batch_size=CHUNK)
+    return chunked_map(one, batch, CHUNK)
 
 
 CHUNK = 32
@@ -564,9 +575,10 @@ lines do not move (disabled lines, a run at rest); 1e-6 of the band, far below a
 controlled run's swing."""
 
 
-def measures(both: Params, y0, ts, solver: SolverConfig, ref: Reference, problem: Problem, margin=None,
+def measures(batch: Params, y0, ts, solver: SolverConfig, ref: Reference, problem: Problem, margin=None,
              terms=None):
-    """The objective and the constraints of a scenario batch (`scenarios`), traced;
+    """The objective and the constraints of a batch's members in their two scenarios
+    (`y0` of `scenarios`), traced;
     `margin` (3,) is added to the constraints (the back-off of `Tuner.margin`), and
     `terms` (4,), traced, replaces the weights of sway, settle, area and effort
     (`Tuner.terms`, which the Pareto sweep varies without recompiling).
@@ -576,11 +588,11 @@ def measures(both: Params, y0, ts, solver: SolverConfig, ref: Reference, problem
     """
     w = problem.weights
     lim = problem.limits
-    traj = jax.vmap(lambda p, y: simulate(p, ts, y, solver=solver, throw=False))(both, y0)
-    n = y0.shape[0] // 2
-    pos = jax.tree_util.tree_map(lambda x: x[:n], traj)
-    tra = jax.tree_util.tree_map(lambda x: x[n:], traj)
-    p = jax.tree_util.tree_map(lambda x: x[:n], both)
+    traj = _both(batch, y0, ts, solver)
+    n = y0.shape[0]
+    pos = jax.tree_util.tree_map(lambda x: x[:, 0], traj)
+    tra = jax.tree_util.tree_map(lambda x: x[:, 1], traj)
+    p = batch
     start = _metrics._window(ts.shape[0])
     angles = jnp.asarray(w.angles) / sum(w.angles)
     sway = ((pos.q[:, start:] ** 2).mean(1) / ref.mean_square) @ angles / SWAY_NORM
@@ -609,8 +621,8 @@ def measures(both: Params, y0, ts, solver: SolverConfig, ref: Reference, problem
     cmd = pos.tension_cmd[:, steady]
     band = jnp.where(on > 0, (cmd - (hi - lim.headroom * width)[:, None]) / width[:, None], -1.0)
     operator = jnp.where(ops_on > 0, (pos.operator_cmd[:, steady] - safe) / safe, -1.0)
-    static = jax.vmap(_metrics.static_cable_tension)(both)
-    slack = (lim.slack_fraction * static[:, None] - traj.cable_tension) / static[:, None]
+    static = jax.vmap(_metrics.static_cable_tension)(batch)[:, None, None]
+    slack = (lim.slack_fraction * static - traj.cable_tension) / static
     clean = lambda e: jnp.where(jnp.isfinite(e), e, DIVERGED_EXCESS)  # noqa: E731
     values = jnp.stack([objective, _smax(clean(band)), _smax(clean(operator)), _smax(clean(slack))])
     if margin is not None:
@@ -636,17 +648,17 @@ force or static tension over, so that it counts as violated."""
 # --- the exact-law verification ---
 
 
-def exact_metrics(both: Params, y0, ts, solver: SolverConfig, ref: Reference, problem: Problem) -> dict:
+def exact_metrics(batch: Params, y0, ts, solver: SolverConfig, ref: Reference, problem: Problem) -> dict:
     """Per member, on the exact law: amplitudes and reductions (deg, %), the transient's
     settling (s, inf when not within the run), the tip's path ellipse against the
     uncontrolled one, peak commanded and applied tensions and their headroom to the
     band less its headroom (N), the operators' peak command and margin (N), the
     cable's minimum over both scenarios against its static tension, and the shares
     of time the transient's commands spend outside the band or above the safe force."""
-    n = y0.shape[0] // 2
     lim = problem.limits
 
-    def one(p, yp, yt):
+    def one(p, y):
+        yp, yt = y
         pos = simulate(p, ts, yp, solver=solver, throw=False)
         tra = simulate(p, ts, yt, solver=solver, throw=False)
         start = _metrics._window(ts.shape[0])
@@ -680,8 +692,7 @@ def exact_metrics(both: Params, y0, ts, solver: SolverConfig, ref: Reference, pr
             "diverged": ~(jnp.all(jnp.isfinite(pos.q)) & jnp.all(jnp.isfinite(tra.q))),
         }
 
-    p = jax.tree_util.tree_map(lambda x: x[:n], both)
-    out = jax.lax.map(lambda a: one(*a), (p, y0[:n], y0[n:]), batch_size=CHUNK)
+    out = chunked_map(lambda a: one(*a), (batch, y0), CHUNK)
     out["reduction_pct"] = 100.0 * (1.0 - out["amplitude_deg"] / ref.amplitude_deg)
     out["reduction_mean_pct"] = out["reduction_pct"].mean(-1)
     out["area_ratio"] = out["ellipse"] / ref.ellipse
@@ -709,17 +720,17 @@ SCREEN_CHUNK = 8
 
 
 @functools.partial(jax.jit, static_argnames=("names", "problem"))
-def _value_and_jacobian(x, both, y0, ts, solver, ref, margin, terms, names, problem):
+def _value_and_jacobian(x, batch, y0, ts, solver, ref, margin, terms, names, problem):
     """The smooth law's values (`measures`) and their Jacobian in x, forward mode."""
-    smooth = dataclasses.replace(both, smooth=True)
+    smooth = dataclasses.replace(batch, smooth=True)
     loss = lambda x: measures(with_gains(smooth, names, x), y0, ts, solver, ref, problem, margin, terms)  # noqa: E731
     return value_and_jacfwd(loss, x, has_aux=True)
 
 
 @functools.partial(jax.jit, static_argnames=("names", "problem"))
-def _exact_values(xs, both, y0, ts, solver, ref, margin, terms, names, problem):
+def _exact_values(xs, batch, y0, ts, solver, ref, margin, terms, names, problem):
     """The exact law's values (`measures`) at each row of xs (m, d)."""
-    f = lambda x: measures(with_gains(both, names, x), y0, ts, solver, ref, problem, margin, terms)[0]  # noqa: E731
+    f = lambda x: measures(with_gains(batch, names, x), y0, ts, solver, ref, problem, margin, terms)[0]  # noqa: E731
     return jax.lax.map(f, xs, batch_size=SCREEN_CHUNK)
 
 
@@ -753,14 +764,12 @@ class Tuner:
         self.solver = SolverConfig(rtol=TUNE_RTOL, atol=TUNE_ATOL, stop_deg=STOP_DEG)
         self.fwd = SolverConfig(rtol=TUNE_RTOL, atol=TUNE_ATOL, adjoint="forward", stop_deg=STOP_DEG)
         n = problem.phases * problem.draws
-        batch = members(self.base, problem, n, 0, sea, problem.run_duration)
-        self.ref = _reference(batch, self.ts, SolverConfig(rtol=TUNE_RTOL, atol=TUNE_ATOL))
-        self.both, self.y0 = scenarios(batch, problem)
+        self.batch = spread(members(self.base, problem, n, 0, sea, problem.run_duration))
+        self.ref = _reference(self.batch, self.ts, SolverConfig(rtol=TUNE_RTOL, atol=TUNE_ATOL))
+        self.y0 = spread(scenarios(self.batch, problem))
         s = problem.search.screen_members
-        pick = lambda x: jnp.concatenate([x[:s], x[n:n + s]])  # noqa: E731
-        self.screen_both = jax.tree_util.tree_map(pick, self.both)
-        self.screen_y0 = pick(self.y0)
-        self.screen_ref = jax.tree_util.tree_map(lambda x: x[:s], self.ref)
+        first = lambda tree: spread(jax.tree_util.tree_map(lambda x: x[:s], tree))  # noqa: E731
+        self.screen_batch, self.screen_y0, self.screen_ref = first(self.batch), first(self.y0), first(self.ref)
         self.terms = np.asarray(term_weights(problem.weights), float)
         """The objective's weights of sway, settle, area and effort (traced: the Pareto
         sweep sets the effort's without recompiling)."""
@@ -784,7 +793,7 @@ class Tuner:
         rng = np.random.default_rng([p.seed, 2, len(self.names)])
         xs = lo + (hi - lo) * latin_hypercube(rng, p.search.screen, len(self.names))
         xs = np.concatenate([np.zeros((1, len(self.names))), *[np.asarray(e)[None] for e in extra_starts], xs])
-        values = np.asarray(_exact_values(jnp.asarray(xs), self.screen_both, self.screen_y0, self.ts, self.solver,
+        values = np.asarray(_exact_values(jnp.asarray(xs), self.screen_batch, self.screen_y0, self.ts, self.solver,
                                           self.screen_ref, jnp.asarray(self.margin), jnp.asarray(self.terms), self.names,
                                           p.traced))
         return xs, values, score(values)
@@ -797,12 +806,12 @@ class Tuner:
         xs = np.atleast_2d(np.asarray(xs, float))
         m = xs.shape[0]
         padded = np.concatenate([xs, np.repeat(xs[-1:], -m % SCREEN_CHUNK, axis=0)])
-        return np.asarray(_exact_values(jnp.asarray(padded), self.both, self.y0, self.ts, self.solver, self.ref,
+        return np.asarray(_exact_values(jnp.asarray(padded), self.batch, self.y0, self.ts, self.solver, self.ref,
                                         jnp.asarray(self.margin), jnp.asarray(self.terms), self.names,
                                         self.problem.traced))[:m]
 
     def value_and_jacobian(self, x):
-        (values, parts), jac = _value_and_jacobian(jnp.asarray(x), self.both, self.y0, self.ts, self.fwd, self.ref,
+        (values, parts), jac = _value_and_jacobian(jnp.asarray(x), self.batch, self.y0, self.ts, self.fwd, self.ref,
                                                    jnp.asarray(self.margin), jnp.asarray(self.terms), self.names,
                                                    self.problem.traced)
         return np.asarray(values), jax.tree_util.tree_map(np.asarray, parts), np.asarray(jac)
@@ -985,9 +994,9 @@ def verify(problem: Problem, sea: str, control: str, gains: dict, m2: float | No
         if not asked:
             out.append(None)
             continue
-        batch = members(p, problem, problem.verify_members, 1, sea, problem.check_duration)
-        both, y0 = scenarios(batch, problem)
-        out.append(jax.tree_util.tree_map(np.asarray, _exact_metrics(both, y0, ts, solver, ref, problem=problem.traced)))
+        batch = spread(members(p, problem, problem.verify_members, 1, sea, problem.check_duration))
+        y0 = spread(scenarios(batch, problem))
+        out.append(jax.tree_util.tree_map(np.asarray, _exact_metrics(batch, y0, ts, solver, ref, problem=problem.traced)))
     return tuple(out)
 
 
@@ -1000,5 +1009,5 @@ def verification_reference(problem: Problem, sea: str, control: str, m2: float |
     (tests/test_tuning.py holds it equal to one drawn with other gains)."""
     base = nominal(problem, sea, control, None, m2)
     ts = _metrics.metric_times(problem.check_duration, rate)
-    batch = members(base, problem, problem.verify_members, 1, sea, problem.check_duration)
+    batch = spread(members(base, problem, problem.verify_members, 1, sea, problem.check_duration))
     return _reference(batch, ts, SolverConfig())

@@ -22,6 +22,16 @@ any computation, unless
   aborts the process, so the flag is only given to versions it was measured on), or
 - JAX's backends are already initialised (a computation ran before the import): XLA
   reads its flags once, so the setting would not take effect; nothing is changed.
+
+`apply_cpu_devices`, which the console scripts (`mtaps`, `tune`) call before they
+parse their options, gives XLA's CPU backend one device per core the process may
+use (`--xla_force_host_platform_device_count`), under the same conditions but the
+jaxlib versions (the flag is old and stable). XLA runs a small vectorised program
+such as a batch of simulations on about one core; spread over the devices
+(`_batch.spread`, `evaluate_batch`), a tune's and a batch evaluation's members run
+on every core: a refinement step of the full-scale tune measured 2x faster on two
+(docs/performance.md, "Batches across the CPU's cores"). A library user asks for it
+with the same flag in XLA_FLAGS before JAX starts.
 """
 
 from __future__ import annotations
@@ -57,6 +67,33 @@ def apply_cpu_flags(environ=os.environ) -> tuple[str, ...]:
     if added:
         environ["XLA_FLAGS"] = flags
     return added
+
+
+DEVICES_FLAG = "--xla_force_host_platform_device_count"
+"""The number of CPU devices XLA makes (`apply_cpu_devices`)."""
+
+
+def cpu_cores() -> int:
+    """The cores this process may run on (its affinity), else the machine's."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):  # pragma: no cover (not Linux)
+        return os.cpu_count() or 1
+
+
+def apply_cpu_devices(environ=os.environ, cores: int | None = None) -> tuple[str, ...]:
+    """Add `DEVICES_FLAG` = the process's cores to `environ["XLA_FLAGS"]` where safe
+    (see the module's docstring); returns the flags added."""
+    cores = cpu_cores() if cores is None else cores
+    if environ.get(OPT_OUT, "1").strip() == "0" or cores <= 1 or DEVICES_FLAG in environ.get("XLA_FLAGS", ""):
+        return ()
+    from jax._src import xla_bridge
+
+    if xla_bridge.backends_are_initialized():
+        return ()
+    flag = f"{DEVICES_FLAG}={cores}"
+    environ["XLA_FLAGS"] = f"{environ.get('XLA_FLAGS', '').strip()} {flag}".strip()
+    return (flag,)
 
 
 def merged_flags(present: str) -> tuple[str, tuple[str, ...]]:

@@ -88,6 +88,29 @@ def test_sharded_equals_single_device(tmp_path):
     assert res["worst"] <= SHARDED_RTOL
 
 
+def test_chunked_map_is_vmap_in_the_members_order():
+    import jax
+    import jax.numpy as jnp
+
+    def f(a):
+        x, y = a
+        return {"s": jnp.sin(x) * y[0], "v": y * x}
+
+    for n, chunk in ((10, 4), (12, 4), (3, 4), (7, 7)):
+        xs = (jnp.linspace(0.1, 1.0, n), jnp.arange(2.0 * n).reshape(n, 2))
+        got, want = _batch.chunked_map(f, xs, chunk), jax.vmap(f)(xs)
+        for k in want:
+            assert got[k].shape == want[k].shape
+            np.testing.assert_array_equal(got[k], want[k])
+
+
+def test_spread_leaves_a_single_device_alone():
+    import jax.numpy as jnp
+
+    tree = {"a": jnp.ones((4, 2)), "b": jnp.zeros(4)}
+    assert _batch.spread(tree) is tree  # one device here (the tuner's two-device test shards)
+
+
 FLOAT32_AMPLITUDE_TOL_DEG = 0.01  # measured 0.001 deg worst over 256 varied 60 s runs
 FLOAT32_TENSION_TOL_N = 0.1  # measured 0.008 N
 

@@ -184,9 +184,9 @@ def test_a_diverged_run_stops_and_counts_as_violating():
     with pytest.raises(Exception, match="non-finite"):
         m.simulate(base, ts, solver=stop).q.block_until_ready()
     batch = T.members(base, SMALL, 1, 0)
-    both, y0 = T.scenarios(batch, SMALL)
+    y0 = T.scenarios(batch, SMALL)
     ref = T.reference(batch, ts, m.SolverConfig())
-    values, parts = T.measures(both, y0, ts, stop, ref, SMALL)
+    values, parts = T.measures(batch, y0, ts, stop, ref, SMALL)
     assert bool(parts["diverged"][0]) and float(values[0]) == T.DIVERGED_COST
     assert np.all(np.isfinite(np.asarray(values))) and float(values[1]) > 0
 
@@ -604,12 +604,70 @@ def test_the_compiled_measures_see_only_the_fields_they_read():
         assert changed.traced != SMALL.traced
     problem = dataclasses.replace(other, risk="cvar:0.5", limits=dataclasses.replace(other.limits, headroom=0.2))
     batch = T.members(T.nominal(problem, "ss3", "mtaps"), problem, 1, 0)
-    both, y0 = T.scenarios(batch, problem)
+    y0 = T.scenarios(batch, problem)
     ts = jnp.linspace(0.0, 2.0, 21)
     ref = jax.eval_shape(lambda b: T.reference(b, ts, m.SolverConfig()), batch)
 
     def program(pr):
-        return str(jax.make_jaxpr(lambda b, y, r: T.measures(b, y, ts, m.SolverConfig(), r, pr))(both, y0, ref))
+        return str(jax.make_jaxpr(lambda b, y, r: T.measures(b, y, ts, m.SolverConfig(), r, pr))(batch, y0, ref))
 
     assert program(problem) == program(problem.traced)
     assert program(problem) != program(SMALL.traced)  # the risk and headroom do reach it
+
+
+SHARDED_RTOL = 1e-12
+"""Two CPU devices against one, relative to max(1, |value|): the same per-lane program,
+vectorised over half the lanes, and the means summed in another order (measured 7e-15
+on the full-scale row's Jacobian)."""
+
+
+@pytest.mark.slow
+def test_a_tune_spread_over_two_cpu_devices_computes_what_one_device_does():
+    """The tuner's members sharded over two forced CPU devices (in a subprocess: the
+    flag must precede JAX's start): the search's values and Jacobian, the robust
+    values and the verification's metrics as on one device."""
+    import json
+    import os
+    import subprocess
+    import sys
+    import textwrap
+    from pathlib import Path
+
+    script = textwrap.dedent(
+        """
+        import json, sys
+        import numpy as np
+        import jax
+        sys.path.insert(0, sys.argv[1])
+        from test_tuning import SMALL, _tuner_outputs
+        assert jax.device_count() == 2, jax.devices()
+        out, tuner = _tuner_outputs()
+        assert tuner.batch.bodies.m1.sharding.spec == jax.sharding.PartitionSpec("batch")
+        assert tuner.y0.sharding.spec == jax.sharding.PartitionSpec("batch")
+        print(json.dumps({k: np.asarray(v).tolist() for k, v in out.items()}))
+        """
+    )
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2")
+    r = subprocess.run([sys.executable, "-c", script, str(Path(__file__).parent)], capture_output=True, text=True,
+                       env=env, timeout=900)
+    assert r.returncode == 0, r.stderr[-2000:]
+    two = json.loads(r.stdout.strip().splitlines()[-1])
+    one, _ = _tuner_outputs()
+    assert set(two) == set(one)
+    for k, v in one.items():
+        a, b = np.asarray(two[k], float), np.asarray(v, float)
+        assert a.shape == b.shape and np.array_equal(np.isfinite(a), np.isfinite(b)), k
+        f = np.isfinite(b)
+        assert np.max(np.abs(a - b)[f] / np.maximum(1.0, np.abs(b[f])), initial=0.0) <= SHARDED_RTOL, k
+
+
+def _tuner_outputs():
+    """What the search and the verification compute on SMALL at fixed gains."""
+    tuner = T.Tuner(SMALL, "ss3", "mtaps", {})
+    x = tuner.x_of({"K": 256000.0, "B": 153600.0})
+    values, parts, jac = tuner.value_and_jacobian(x)
+    robust = tuner.robust(np.stack([x, x - 0.5]))
+    real, _ = T.verify(SMALL, "ss3", "mtaps", tuner.gains_of(x), ideal=False)
+    keys = ("reduction_pct", "transient_settling_s", "tension_margin_N", "min_cable_ratio", "transient_band_pct")
+    return {"values": values, "jacobian": jac, "cost": parts["cost"], "robust": robust,
+            **{f"verify_{k}": real[k] for k in keys}}, tuner

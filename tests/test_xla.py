@@ -60,3 +60,34 @@ def test_nothing_changes_after_a_computation():
     # XLA has read its flags; a changed XLA_FLAGS would claim a setting not in force.
     code = "import os, jax.numpy as jnp; jnp.ones(2).block_until_ready(); import mtaps_jax; print(os.environ.get('XLA_FLAGS', ''))"
     assert _flags_after(code) == ""
+
+
+def _devices_after(code: str, **extra) -> str:
+    return _flags_after("from mtaps_jax import _xla; " + code + "; import jax; print(jax.device_count())", **extra)
+
+
+def test_console_scripts_give_xla_a_cpu_device_per_core():
+    assert _devices_after("_xla.apply_cpu_devices(cores=2)") == "2"
+    assert _devices_after("_xla.apply_cpu_devices(cores=1)") == "1"
+
+
+def test_cpu_devices_keep_a_users_count_and_the_opt_out():
+    flags = f"{_xla.DEVICES_FLAG}=3"
+    assert _devices_after("_xla.apply_cpu_devices(cores=2)", XLA_FLAGS=flags) == "3"
+    assert _devices_after("_xla.apply_cpu_devices(cores=2)", **{_xla.OPT_OUT: "0"}) == "1"
+    env = {"XLA_FLAGS": flags}
+    assert _xla.apply_cpu_devices(env, cores=2) == () and env == {"XLA_FLAGS": flags}
+
+
+def test_cpu_devices_unchanged_after_a_computation():
+    code = "import jax.numpy as jnp; jnp.ones(2).block_until_ready(); _xla.apply_cpu_devices(cores=2)"
+    assert _devices_after(code) == "1"
+
+
+def test_the_cli_applies_it_before_parsing(monkeypatch):
+    from mtaps_jax import commands
+
+    seen = []
+    monkeypatch.setattr(commands, "apply_cpu_devices", lambda: seen.append(True))
+    assert commands.main(["params", "--preset", "nonexistent"]) == commands.EXIT_BAD_INPUT
+    assert seen == [True]

@@ -17,6 +17,7 @@ import os
 import sys
 
 from .._params import ParameterError
+from .._xla import apply_cpu_devices
 from . import batch_eval, identify, params, rao, safety, sea, simulate, tune
 from ._common import EXIT_BAD_INPUT, EXIT_SOLVE_FAILED, EXIT_UNTRUSTED, EXIT_VIOLATED, failure_advice  # noqa: F401 (re-exported)
 
@@ -60,6 +61,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
+    apply_cpu_devices()  # before any computation: a batch spreads over the cores
     # A solver failure raised at run time through a JAX callback (a traced
     # `simulate(throw=True)`; the commands' own programs check the runs' status on
     # the host instead) also logs its traceback; the command reports it in one line.
