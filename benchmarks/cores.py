@@ -4,7 +4,7 @@ cores (`mtaps_jax._xla.apply_cpu_devices`, which the console scripts set), alter
 so that the machine's load falls on both alike; medians over the alternations.
 
 The full-scale ss3 MTAPS row of the default tune (`tuning/full-scale.toml`: 64
-members in both scenarios, 60 s runs, the 0.2 s winch) at its committed gains: a
+members in both scenarios, 60 s runs, the 0.2 s winch) at its tuned gains (`GAINS`): a
 refinement step (the smooth measures' forward-mode Jacobian over the 128 runs), the
 exact law's robust values of 8 candidate gain sets, and a verification (256 new
 members, both scenarios, 120 s on the metrics' grid).
@@ -24,7 +24,8 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 GAINS = {"K": 823851.0, "B": 1666608.0}
-"""The committed full-scale ss3 MTAPS row's gains (tuning/gains-full-scale.json), rounded."""
+"""The full-scale ss3 MTAPS row's gains as tuned on one device, rounded (the table tuned
+on two devices has K and B within 0.1 % of them: docs/tuning.md)."""
 
 _SCRIPT = r"""
 import json, os, statistics, sys, time
