@@ -29,7 +29,7 @@ use (`--xla_force_host_platform_device_count`), under the same conditions but th
 jaxlib versions (the flag is old and stable). XLA runs a small vectorised program
 such as a batch of simulations on about one core; spread over the devices
 (`_batch.spread`, `evaluate_batch`), a tune's and a batch evaluation's members run
-on every core: a refinement step of the full-scale tune measured 2x faster on two
+on every core: a refinement step of the full-scale tune measured 1.9x faster on two
 (docs/performance.md, "Batches across the CPU's cores"). A library user asks for it
 with the same flag in XLA_FLAGS before JAX starts.
 """
@@ -51,17 +51,26 @@ def _version(text: str) -> tuple[int, int]:
     return major, minor
 
 
-def apply_cpu_flags(environ=os.environ) -> tuple[str, ...]:
-    """Add `CPU_FLAGS` to `environ["XLA_FLAGS"]` where safe; returns the flags added."""
+def _settable(environ) -> bool:
+    """Whether XLA_FLAGS may still be changed: not opted out (`OPT_OUT`), and JAX's
+    backends not yet initialised (XLA reads its flags once)."""
     if environ.get(OPT_OUT, "1").strip() == "0":
-        return ()
+        return False
     try:
-        import jaxlib
         from jax._src import xla_bridge
     except ImportError:  # pragma: no cover (jax is a dependency)
+        return False
+    return not xla_bridge.backends_are_initialized()
+
+
+def apply_cpu_flags(environ=os.environ) -> tuple[str, ...]:
+    """Add `CPU_FLAGS` to `environ["XLA_FLAGS"]` where safe; returns the flags added."""
+    if not _settable(environ):
         return ()
+    import jaxlib
+
     lo, hi = TESTED_JAXLIB
-    if not lo <= _version(jaxlib.__version__) < hi or xla_bridge.backends_are_initialized():
+    if not lo <= _version(jaxlib.__version__) < hi:
         return ()
     flags, added = merged_flags(environ.get("XLA_FLAGS", ""))
     if added:
@@ -85,11 +94,7 @@ def apply_cpu_devices(environ=os.environ, cores: int | None = None) -> tuple[str
     """Add `DEVICES_FLAG` = the process's cores to `environ["XLA_FLAGS"]` where safe
     (see the module's docstring); returns the flags added."""
     cores = cpu_cores() if cores is None else cores
-    if environ.get(OPT_OUT, "1").strip() == "0" or cores <= 1 or DEVICES_FLAG in environ.get("XLA_FLAGS", ""):
-        return ()
-    from jax._src import xla_bridge
-
-    if xla_bridge.backends_are_initialized():
+    if cores <= 1 or DEVICES_FLAG in environ.get("XLA_FLAGS", "") or not _settable(environ):
         return ()
     flag = f"{DEVICES_FLAG}={cores}"
     environ["XLA_FLAGS"] = f"{environ.get('XLA_FLAGS', '').strip()} {flag}".strip()

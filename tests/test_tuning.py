@@ -667,7 +667,6 @@ def test_a_tune_spread_over_two_cpu_devices_computes_what_one_device_does():
         assert a.shape == b.shape and np.array_equal(np.isfinite(a), np.isfinite(b)), k
         f = np.isfinite(b)
         gaps[k] = float(np.max(np.abs(a - b)[f] / np.maximum(1.0, np.abs(b[f])), initial=0.0))
-    print(gaps)
     for k, gap in gaps.items():
         assert gap <= (SHARDED_RTOL if k in ("values", "jacobian", "cost") else SHARDED_EXACT_RTOL), (k, gap)
 

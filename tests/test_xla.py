@@ -89,5 +89,5 @@ def test_the_cli_applies_it_before_parsing(monkeypatch):
 
     seen = []
     monkeypatch.setattr(commands, "apply_cpu_devices", lambda: seen.append(True))
-    assert commands.main(["params", "--preset", "nonexistent"]) == commands.EXIT_BAD_INPUT
+    assert commands.main(["params", "--no-such-option"]) == commands.EXIT_BAD_INPUT  # refused by the parser
     assert seen == [True]
