@@ -1,13 +1,17 @@
-"""The tuner's batches on one CPU device and on one per core: the same measurements in
-fresh processes with `--xla_force_host_platform_device_count` 1 and the machine's
-cores (`mtaps_jax._xla.apply_cpu_devices`, which the console scripts set), alternated
-so that the machine's load falls on both alike; medians over the alternations.
+"""The tuner's and `batch-eval`'s batches on one CPU device and on one per core: the
+same measurements in fresh processes with `--xla_force_host_platform_device_count` 1
+and the machine's cores (`mtaps_jax._xla.apply_cpu_devices`, which the console scripts
+set), alternated so that the machine's load falls on both alike; medians over the
+alternations.
 
 The full-scale ss3 MTAPS row of the default tune (`tuning/full-scale.toml`: 64
 members in both scenarios, 60 s runs, the 0.2 s winch) at its tuned gains (`GAINS`): a
 refinement step (the smooth measures' forward-mode Jacobian over the 128 runs), the
 exact law's robust values of 8 candidate gain sets, and a verification (256 new
-members, both scenarios, 120 s on the metrics' grid).
+members, both scenarios, 120 s on the metrics' grid). Then `batch-eval`'s path
+(`_batch.evaluate_batch`, sharded over the devices) on the speed benchmarks' varied
+batch of `BATCH_RUNS` 60 s prototype runs (gains, controls and sea phases varying) on
+the metrics' grid.
 
 `python -m benchmarks.cores [ALTERNATIONS]` prints the table; `python -m benchmarks`
 records it (`--only cores` alone).
@@ -26,6 +30,9 @@ ROOT = Path(__file__).resolve().parent.parent
 GAINS = {"K": 823851.0, "B": 1666608.0}
 """The full-scale ss3 MTAPS row's gains as tuned on one device, rounded (the table tuned
 on two devices has K and B within 0.1 % of them: docs/tuning.md)."""
+BATCH_RUNS = 1024
+"""Runs of the `batch-eval` measurement, chunked as `batch-eval` chunks them
+(`_batch.chunk_size`)."""
 
 _SCRIPT = r"""
 import json, os, statistics, sys, time
@@ -53,6 +60,15 @@ out = {"devices": jax.device_count()}
 out["refinement step"] = timed(lambda: tuner.value_and_jacobian(x), 3)
 out["robust values, 8 sets"] = timed(lambda: tuner.robust(xs), 2)
 out["verification, 256 members"] = timed(lambda: T.verify(problem, "ss3", "mtaps", gains, ideal=False), 1)
+
+import jax.numpy as jnp
+from benchmarks.__main__ import DURATION, varied_batch
+from mtaps_jax import _batch, _metrics
+runs = int(sys.argv[2])
+b = varied_batch(runs)
+ts = _metrics.metric_times(DURATION, _metrics.metric_rate(b)[0])
+out[f"batch-eval, {runs:,} prototype runs"] = timed(
+    lambda: jax.block_until_ready(_batch.evaluate_batch(b, ts, jnp.zeros(8))), 1)
 print(json.dumps(out))
 """
 
@@ -60,7 +76,7 @@ print(json.dumps(out))
 def _one(devices: int) -> dict:
     env = dict(os.environ)
     env["XLA_FLAGS"] = f"--xla_force_host_platform_device_count={devices}"
-    res = subprocess.run([sys.executable, "-c", _SCRIPT, json.dumps(GAINS)], env=env, capture_output=True, text=True,
+    res = subprocess.run([sys.executable, "-c", _SCRIPT, json.dumps(GAINS), str(BATCH_RUNS)], env=env, capture_output=True, text=True,
                          cwd=ROOT)
     if res.returncode != 0:
         raise RuntimeError(f"the {devices}-device measurement failed:\n" + res.stderr[-3000:])
@@ -88,7 +104,7 @@ def markdown(x: dict | None) -> list[str]:
     if not x:
         return []
     c = str(x["cores"])
-    lines = ["", f"## The tuner's batches on one CPU device and on {c} (one per core)", "",
+    lines = ["", f"## The tuner's and batch-eval's batches on one CPU device and on {c} (one per core)", "",
              f"Fresh processes, alternated {x['alternations']} times; medians. The full-scale ss3 MTAPS row of the "
              "default tune at K = {K:,.0f} N/rad, B = {B:,.0f} N s/rad (`benchmarks/cores.py`).".format(**x["gains"]),
              "CPU time is user plus system time of the process over the same call.", "",

@@ -17,6 +17,23 @@ import pytest  # noqa: E402
 
 import mtaps_jax as m  # noqa: E402
 
+FILE_SECONDS = {
+    "test_tuning.py": 778, "test_identify.py": 608, "test_presets.py": 176, "test_validity.py": 166,
+    "test_simulate.py": 144, "test_fit_quality.py": 123, "test_starts.py": 108, "test_dynamics.py": 87,
+    "test_cli.py": 83, "test_batch.py": 79,
+}
+"""Each long test file's test time, s (measured with an empty compilation cache, 2
+workers, 2026-12-21): the files run longest first, so that the workers of `-n auto
+--dist loadfile --no-loadscope-reorder` (pyproject.toml), which take the files in
+collection order, finish together. xdist's own order, by the number of tests in a
+file, started long files last: 1,387 s of tests on one worker against 1,230 on the
+other, and the run took 1,407 s; in this order 1,299 against 1,290, and 1,323 s. Other
+files follow in their own order."""
+
+
+def pytest_collection_modifyitems(items):
+    items.sort(key=lambda item: -FILE_SECONDS.get(item.path.name, 0))  # stable: a file's order kept
+
 
 @pytest.fixture(scope="session")
 def simulate_jit():

@@ -15,6 +15,8 @@ import mtaps_jax as m
 from mtaps_jax._identify import _angles_earth, estimate_noise, experiment, identify
 from mtaps_jax._records import read_record
 
+import notebooks as nbrun
+
 DATA = Path(__file__).resolve().parent.parent / "data" / "synthetic"
 TRUTH = json.loads((DATA / "proto_swing.csv.json").read_text())["truth"]
 TRUTH = {k: v["value"] for k, v in TRUTH.items()}
@@ -339,3 +341,34 @@ def test_a_second_fit_compiles_nothing_new(unbiased_fit, caplog):
     assert not compiled, compiled  # (jax_log_compiles logs "Compiling <name> ..." at WARNING)
     # the same minimum: within a unit of chi-square (~96,000 weighted residuals)
     assert fit.result["cost"] == pytest.approx(unbiased_fit.result["cost"], abs=1.0)
+
+
+def test_synthetic_records_notebook(tmp_path, monkeypatch):
+    probe = (
+        "import json as _json\n"
+        f"print({nbrun.MARKER!r} + _json.dumps({{'plain': rows, 'bias': rows_bias, 'duration': DURATION,\n"
+        "    'k': fit_k.result['estimates']['K'], 'k_warnings': fit_k.result['warnings'],\n"
+        "    'converged': [f.result['optimizer']['converged'] for f in (fit, fit_bias)]}))\n"
+    )
+    nb, out = nbrun.execute("01_synthetic_records.ipynb", tmp_path, monkeypatch, probe)
+    assert out["duration"] == float(nbrun.setting("01_synthetic_records.ipynb", "MTAPS_NB_DURATION"))
+    text = nbrun.text(nb)
+    assert text.count("error within 2 SE") == 2  # the two estimate tables
+    assert text.count("within 1 % of the truth") == 2
+    assert nbrun.images(nb) >= 4  # fit and correlation figures, inline, for both fits
+    swing = [f"{a}_0@proto_swing" for a in ("theta1", "psi1", "theta2", "psi2")]
+    physical = ["L1", "cable_damping", "joint_stiffness", "K", "B"]
+    biases = [f"bias_{a}" for a in ("theta1", "psi1", "theta2", "psi2")]
+    assert list(out["plain"]) == physical + swing
+    assert list(out["bias"]) == physical + [f"{s}_bias" for s in swing] + biases
+    assert out["converged"] == [True, True]
+    for rows in (out["plain"], out["bias"]):
+        for name, r in rows.items():
+            assert r["truth"] is not None, name  # every free parameter has its truth in the table
+            assert r["status"] == "identified", (name, r)
+            # The SEs cover the errors (tests of identify check the 1 % accuracy of full fits).
+            assert abs(r["err_se"]) < 4.0, (name, r)
+        assert abs(rows["L1"]["err_pct"]) < 1.0
+    k = out["k"]
+    assert k["status"] == "unidentifiable" and k["se"] is None and k["ci95"] is None
+    assert any("cannot identify K" in w for w in out["k_warnings"])

@@ -1,11 +1,15 @@
 """The prototype preset against the paper's Table 2, and the Table 2 fit that its
 fitted defaults come from (docs/presets.md, docs/identification.md)."""
 
+import math
+
 import numpy as np
 import pytest
 
 import mtaps_jax as m
 from mtaps_jax._table2 import TABLE2_SIGMA_DEG, paper_table2, table2_amplitudes
+
+import notebooks as nbrun
 
 TABLE2_MATCH_DEG = TABLE2_SIGMA_DEG  # each published amplitude's stated uncertainty
 PRESET_ROUNDING_SE = 0.05  # the preset rounds each fitted value to 2 or 3 digits
@@ -71,3 +75,28 @@ def test_lower_bound_interpolates_or_says_why(delta, bound, note):
         assert got is None and note in why
     else:
         assert why is None and got == pytest.approx(bound, rel=1e-12)
+
+
+def test_table2_notebook(tmp_path, monkeypatch):
+    probe = (
+        "import json as _json\n"
+        f"print({nbrun.MARKER!r} + _json.dumps({{'result': result, 'steps': MAX_STEPS, 'duration': DURATION}}))\n"
+    )
+    nb, out = nbrun.execute("02_table2.ipynb", tmp_path, monkeypatch, probe)
+    r = out["result"]
+    assert r["duration_s"] == out["duration"] == float(nbrun.setting("02_table2.ipynb", "MTAPS_NB_TABLE2_DURATION"))
+    assert r["optimizer"]["steps"] <= out["steps"]
+    free = ["K", "roll_axis_z", "pitch_axis_z"]
+    assert list(r["estimates"]) == free and r["clamp"] == "rigid"
+    assert all(math.isfinite(e["value"]) for e in r["estimates"].values())
+    angles = {"theta1", "psi1", "theta2", "psi2"}
+    for kind in ("paper", "start", "fitted"):
+        assert set(r["amplitudes_deg"][kind]) == {"none", "mtaps"}
+        assert all(set(r["amplitudes_deg"][kind][c]) == angles for c in ("none", "mtaps"))
+    assert r["cost"] <= r["optimizer"]["history"][0]["cost"]  # the optimiser never goes uphill
+    assert len(r["jacobian"]["singular_values"]) == len(free)
+    text = nbrun.text(nb)
+    for heading in ("reduction (%)", "95 % interval", "ranked by total influence", "singular values",
+                    "95 % lower bound on the joint stiffness"):
+        assert heading in text, heading
+    assert nbrun.images(nb) >= 1  # the correlation figure

@@ -6,12 +6,15 @@ central differences; the verification members are new; an interrupted tune resum
 to the same rows."""
 
 import dataclasses
+import math
 
 import numpy as np
 import pytest
 
 from mtaps_jax import _gain_table as gt
 from mtaps_jax import _tuning as T
+
+import notebooks as nbrun
 
 JACOBIAN_RTOL = 1e-3
 """Forward-mode Jacobian against central differences, both through solves at
@@ -681,3 +684,29 @@ def _tuner_outputs():
     # share of time moves by whole samples of the metrics' grid)
     return {"values": values, "jacobian": jac, "cost": parts["cost"],
             **{f"verify_{k}": real[k] for k in keys}}, tuner
+
+
+def test_tuning_notebook(tmp_path, monkeypatch):
+    probe = (
+        "import json as _json\n"
+        f"print({nbrun.MARKER!r} + _json.dumps({{'screened': len(xs), 'screen': SCREEN, 'history': state.history,\n"
+        "    'best': state.best, 'violations': violations, 'kept': kept, 'points': points, 'row': nominal,\n"
+        "    'committed': committed is not None, 'span': list(problem.search.span)}, default=float))\n"
+    )
+    nb, out = nbrun.execute("01_tune_full_scale.ipynb", tmp_path, monkeypatch, probe)
+    assert out["screened"] == out["screen"] + 1  # the preset's gains first
+    hist = out["history"]
+    assert 1 <= len(hist) <= int(nbrun.setting("01_tune_full_scale.ipynb", "MTAPS_NB_TUNE_ITERATIONS"))
+    if out["best"] is not None:  # the kept iterate is the refinement's best feasible one
+        feasible = [h["objective"] for h in hist if h["feasible"]]
+        assert out["best"]["objective"] == min(feasible)
+    assert set(out["violations"]) == {"diverged", "band", "operator", "slack"}
+    assert all(v > 0 and math.isfinite(v) for v in out["kept"].values())
+    assert [p["weight"] for p in out["points"]] == [0.0, 0.25, 1.0, 4.0]
+    assert all(math.isfinite(p["reduction_mean_pct"]) and math.isfinite(p["line_swing_pct"]) for p in out["points"])
+    assert math.isfinite(out["row"]["reduction_mean_pct"])
+    assert out["committed"]  # the notebook runs in tuning/, beside the committed table
+    text = nbrun.text(nb)
+    for heading in ("screened", "iterations in", "violations per constraint", "Pareto points", "mtaps (this run)"):
+        assert heading in text, heading
+    assert nbrun.images(nb) >= 4  # the screen, the convergence, the verification and the Pareto front
