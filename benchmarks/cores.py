@@ -100,20 +100,44 @@ def bench_cores(alternations: int = 2, cores: int | None = None) -> dict:
     return {"alternations": alternations, "cores": cores, "gains": GAINS, "median": med, "runs": runs}
 
 
+SPREAD_WARN = 1.3
+"""Largest to smallest wall time of one call over the alternations, per device count,
+above which the table flags the row: the machine's load changed while it was measured
+(a loaded two-core machine starves one process of a core), and that row's speed-up
+says more about the load than about the devices."""
+
+
+def spread(x: dict, key: str, devices: str) -> float:
+    """Largest over smallest wall time of call `key` on `devices` across the runs."""
+    walls = [r[key]["wall_s"] for r in x["runs"][devices]]
+    return max(walls) / min(walls)
+
+
 def markdown(x: dict | None) -> list[str]:
     if not x:
         return []
     c = str(x["cores"])
     lines = ["", f"## The tuner's and batch-eval's batches on one CPU device and on {c} (one per core)", "",
-             f"Fresh processes, alternated {x['alternations']} times; medians. The full-scale ss3 MTAPS row of the "
-             "default tune at K = {K:,.0f} N/rad, B = {B:,.0f} N s/rad (`benchmarks/cores.py`).".format(**x["gains"]),
-             "CPU time is user plus system time of the process over the same call.", "",
-             f"| call | 1 device: wall (s) | CPU (s) | {c} devices: wall (s) | CPU (s) | speed-up |",
-             "|---|---|---|---|---|---|"]
+             f"Measured {x.get('date', '')}: fresh processes, alternated {x['alternations']} times; medians. The "
+             "full-scale ss3 MTAPS row of the default tune at K = {K:,.0f} N/rad, B = {B:,.0f} N s/rad, and "
+             "`batch-eval`'s path on the varied prototype batch (`benchmarks/cores.py`).".format(**x["gains"]),
+             "CPU time is user plus system time of the process over the same call; spread is the largest over the "
+             "smallest wall time across the alternations.", "",
+             f"| call | 1 device: wall (s) | CPU (s) | spread | {c} devices: wall (s) | CPU (s) | spread | speed-up |",
+             "|---|---|---|---|---|---|---|---|"]
+    noisy = []
     for k, v in x["median"].items():
         a, b = v["1"], v[c]
-        lines.append(f"| {k} | {a['wall_s']:.2f} | {a['cpu_s']:.2f} | {b['wall_s']:.2f} | {b['cpu_s']:.2f} | "
-                     f"{a['wall_s'] / b['wall_s']:.2f}x |")
+        sa, sb = spread(x, k, "1"), spread(x, k, c)
+        flag = " (load changed)" if max(sa, sb) > SPREAD_WARN else ""
+        if flag:
+            noisy.append(k)
+        lines.append(f"| {k} | {a['wall_s']:.2f} | {a['cpu_s']:.2f} | {sa:.2f} | {b['wall_s']:.2f} | "
+                     f"{b['cpu_s']:.2f} | {sb:.2f} | {a['wall_s'] / b['wall_s']:.2f}x{flag} |")
+    if noisy:
+        lines += ["", f"**Not to be trusted:** {', '.join(noisy)}: a wall time moved by more than "
+                  f"{SPREAD_WARN:g}x between alternations, so the machine's load changed during the measurement; "
+                  "rerun on a quiet machine (more alternations narrow it)."]
     return lines
 
 
