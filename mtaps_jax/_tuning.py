@@ -983,6 +983,13 @@ def verify(problem: Problem, sea: str, control: str, gains: dict, m2: float | No
     winch (`ideal`), both against one uncontrolled reference (which has no winch to
     lag, nor gains: `verification_reference`).
 
+    The members stay on one device, unlike the search's (`Tuner`): a verification's
+    runs save 12,000 and more samples each, large enough for XLA to split its kernels
+    over the CPU's cores on one device, and sharded over one device per core it took
+    39 to 44 s against 22 to 28 s (fresh processes alternated three times, 2026-12-21,
+    the full-scale ss3 MTAPS row; docs/performance.md, "Batches across the CPU's
+    cores").
+
     **Returns:** `(real, ideal)`, two dicts of host arrays (None where not asked)."""
     base = nominal(problem, sea, control, gains, m2)
     rate, _ = _metrics.metric_rate(base)
@@ -994,8 +1001,8 @@ def verify(problem: Problem, sea: str, control: str, gains: dict, m2: float | No
         if not asked:
             out.append(None)
             continue
-        batch = spread(members(p, problem, problem.verify_members, 1, sea, problem.check_duration))
-        y0 = spread(scenarios(batch, problem))
+        batch = members(p, problem, problem.verify_members, 1, sea, problem.check_duration)
+        y0 = scenarios(batch, problem)
         out.append(jax.tree_util.tree_map(np.asarray, _exact_metrics(batch, y0, ts, solver, ref, problem=problem.traced)))
     return tuple(out)
 
@@ -1009,5 +1016,5 @@ def verification_reference(problem: Problem, sea: str, control: str, m2: float |
     (tests/test_tuning.py holds it equal to one drawn with other gains)."""
     base = nominal(problem, sea, control, None, m2)
     ts = _metrics.metric_times(problem.check_duration, rate)
-    batch = spread(members(base, problem, problem.verify_members, 1, sea, problem.check_duration))
-    return _reference(batch, ts, SolverConfig())
+    batch = members(base, problem, problem.verify_members, 1, sea, problem.check_duration)
+    return _reference(batch, ts, SolverConfig())  # on one device, as `verify`

@@ -632,10 +632,11 @@ values)."""
 @pytest.mark.slow
 def test_a_tune_spread_over_two_cpu_devices_computes_what_one_device_does():
     """The tuner's members sharded over two forced CPU devices (in a subprocess: the
-    flag must precede JAX's start): the search's values and Jacobian and the
-    verification's metrics as on one device (the exact law's robust values, another
-    compiled program of the same measures, are left out for the compile time: they
-    measured 4.8e-5 apart)."""
+    flag must precede JAX's start): the search's values and Jacobian as on one device,
+    and the verification's metrics, whose members stay on one device there, as in a
+    one-device process (the exact law's robust values, another compiled program of
+    the same measures, are left out for the compile time: they measured 4.8e-5
+    apart)."""
     import json
     import os
     import subprocess
