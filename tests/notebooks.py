@@ -12,7 +12,7 @@ the committed copies.
 Each notebook is executed by nbclient with the short-duration environment variables of
 `SHORT` (an environment variable already set wins, e.g. MTAPS_NB_DURATION=60 for the
 full fit) and JAX's persistent compilation cache of tests/conftest.py. A test-only cell
-appended to the in-memory copy prints the notebook's results as JSON, which are checked.
+appended to the in-memory copy prints the notebook's results as JSON (`execute`), which are checked.
 """
 
 import json
@@ -52,15 +52,19 @@ def setting(name: str, key: str) -> str:
     return os.environ.get(key, SHORT[name][key])
 
 
-def execute(name, tmp_path, monkeypatch, probe: str):
-    """Run notebook `name` with `probe` appended; return the executed notebook and the
-    JSON the probe printed after MARKER."""
+def execute(name, tmp_path, monkeypatch, results: str, default: str | None = None):
+    """Run notebook `name` with a cell appended that prints `results` (the source of a
+    Python expression over the notebook's names, JSON-serialisable, with `default` the
+    source of json.dumps's `default` where given) after MARKER; return the executed
+    notebook and those results."""
     nb = nbformat.read(NOTEBOOKS[name], as_version=4)
-    nb.cells.append(nbformat.v4.new_code_cell(probe))
+    extra = "" if default is None else f", default={default}"
+    nb.cells.append(nbformat.v4.new_code_cell(
+        f"import json as _json\nprint({MARKER!r} + _json.dumps({results}{extra}))\n"))
     write_kernel_spec(tmp_path / "kernels" / KERNEL, overrides={"display_name": "mtaps-jax tests"})
     monkeypatch.setenv("JUPYTER_PATH", str(tmp_path))
-    for key, value in SHORT[name].items():
-        monkeypatch.setenv(key, os.environ.get(key, value))
+    for key in SHORT[name]:
+        monkeypatch.setenv(key, setting(name, key))
     cache = os.environ.get("MTAPS_JAX_CACHE", "off")
     if cache != "off":
         monkeypatch.setenv("JAX_COMPILATION_CACHE_DIR", cache)

@@ -344,13 +344,12 @@ def test_a_second_fit_compiles_nothing_new(unbiased_fit, caplog):
 
 
 def test_synthetic_records_notebook(tmp_path, monkeypatch):
-    probe = (
-        "import json as _json\n"
-        f"print({nbrun.MARKER!r} + _json.dumps({{'plain': rows, 'bias': rows_bias, 'duration': DURATION,\n"
-        "    'k': fit_k.result['estimates']['K'], 'k_warnings': fit_k.result['warnings'],\n"
-        "    'converged': [f.result['optimizer']['converged'] for f in (fit, fit_bias)]}))\n"
+    results = (
+        "{'plain': rows, 'bias': rows_bias, 'duration': DURATION, 'k': fit_k.result['estimates']['K'],"
+        " 'k_warnings': fit_k.result['warnings'],"
+        " 'converged': [f.result['optimizer']['converged'] for f in (fit, fit_bias)]}"
     )
-    nb, out = nbrun.execute("01_synthetic_records.ipynb", tmp_path, monkeypatch, probe)
+    nb, out = nbrun.execute("01_synthetic_records.ipynb", tmp_path, monkeypatch, results)
     assert out["duration"] == float(nbrun.setting("01_synthetic_records.ipynb", "MTAPS_NB_DURATION"))
     text = nbrun.text(nb)
     assert text.count("error within 2 SE") == 2  # the two estimate tables

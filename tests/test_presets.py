@@ -78,11 +78,8 @@ def test_lower_bound_interpolates_or_says_why(delta, bound, note):
 
 
 def test_table2_notebook(tmp_path, monkeypatch):
-    probe = (
-        "import json as _json\n"
-        f"print({nbrun.MARKER!r} + _json.dumps({{'result': result, 'steps': MAX_STEPS, 'duration': DURATION}}))\n"
-    )
-    nb, out = nbrun.execute("02_table2.ipynb", tmp_path, monkeypatch, probe)
+    nb, out = nbrun.execute("02_table2.ipynb", tmp_path, monkeypatch,
+                            "{'result': result, 'steps': MAX_STEPS, 'duration': DURATION}")
     r = out["result"]
     assert r["duration_s"] == out["duration"] == float(nbrun.setting("02_table2.ipynb", "MTAPS_NB_TABLE2_DURATION"))
     assert r["optimizer"]["steps"] <= out["steps"]

@@ -688,13 +688,12 @@ def _tuner_outputs():
 
 
 def test_tuning_notebook(tmp_path, monkeypatch):
-    probe = (
-        "import json as _json\n"
-        f"print({nbrun.MARKER!r} + _json.dumps({{'screened': len(xs), 'screen': SCREEN, 'history': state.history,\n"
-        "    'best': state.best, 'violations': violations, 'kept': kept, 'points': points, 'row': nominal,\n"
-        "    'committed': committed is not None, 'span': list(problem.search.span)}, default=float))\n"
+    results = (
+        "{'screened': len(xs), 'screen': SCREEN, 'history': state.history, 'best': state.best,"
+        " 'violations': violations, 'kept': kept, 'points': points, 'row': nominal,"
+        " 'committed': committed is not None, 'span': list(problem.search.span)}"
     )
-    nb, out = nbrun.execute("01_tune_full_scale.ipynb", tmp_path, monkeypatch, probe)
+    nb, out = nbrun.execute("01_tune_full_scale.ipynb", tmp_path, monkeypatch, results, default="float")
     assert out["screened"] == out["screen"] + 1  # the preset's gains first
     hist = out["history"]
     assert 1 <= len(hist) <= int(nbrun.setting("01_tune_full_scale.ipynb", "MTAPS_NB_TUNE_ITERATIONS"))
