@@ -23,8 +23,8 @@ import numpy as np
 from . import _metrics
 from ._params import ParameterError, set_param
 from ._simulate import simulate
-from ._tuning import (CONSTRAINTS, GAIN_NAMES, ROW_KINDS, TERMS, Problem, Tuner, judge, line_swing, nominal,
-                      steady_start, verify)
+from ._tuning import (CONSTRAINTS, GAIN_NAMES, ROW_KINDS, START_SEPARATION, TERMS, Problem, Tuner, joins, judge,
+                      line_swing, next_start, nominal, path, steady_start, verify)
 
 SCHEMA_VERSION = 1
 WINCH_SWEEP_S = (0.0, 0.1, 0.2, 0.3, 0.4, 0.5)
@@ -230,12 +230,16 @@ def _tune_row(problem, key, done, checkpoint, report, t_start, targets):
     screen = cur["screen"]
     stages["screen_s"] = cur["stages"].get("screen_s", 0.0)
     xs = np.asarray(screen["x"])
-    picks = list(screen["order"][: problem.search.starts])
-    if extra:  # the MTAPS row with its operators is always a start of the joint row
-        picks = [1] + [i for i in picks if i != 1][: problem.search.starts - 1]
+    forced = [1] if extra else []  # the MTAPS row with its operators is always a start of the joint row
     t1 = time.perf_counter()
-    states = []
-    for k, i in enumerate(picks):
+    states, starts = [], []
+    for k in range(problem.search.starts):
+        explored = [path(st) for st in states]
+        i = next_start(xs, screen["order"], explored, forced)
+        if i is None:
+            report(f"no screened set {START_SEPARATION:.2f} in log-gain from the starts' paths; "
+                   f"{k} start{'s' if k != 1 else ''} refined")
+            break
         saved = cur["starts"][k] if k < len(cur["starts"]) else None
         state = tuner.resume(saved) if saved else None
 
@@ -243,10 +247,16 @@ def _tune_row(problem, key, done, checkpoint, report, t_start, targets):
             _save(st, cur["starts"], k, checkpoint)
             h = st.history[-1]
             elapsed = time.perf_counter() - t_start
-            report(f"refine start {k + 1}/{len(picks)} iteration {st.it}/{problem.search.iterations} "
+            report(f"refine start {k + 1}/{problem.search.starts} iteration {st.it}/{problem.search.iterations} "
                    f"objective {h['objective']:.5g} violation {h['violation']:.3g} ({elapsed:.0f} s elapsed)")
 
-        states.append(tuner.refine(xs[i], state, on_step))
+        st = tuner.refine(xs[i], state, on_step, explored=explored)
+        joined = bool(st.history and joins(st.x, explored))
+        if joined:
+            report(f"refine start {k + 1}/{problem.search.starts} joined an earlier start's path at iteration "
+                   f"{st.it}")
+        states.append(st)
+        starts.append({"screen_index": i, "iterations": st.it, "joined": joined})
     stages["refine_s"] = cur["stages"].get("refine_s", 0.0) + time.perf_counter() - t1
     cur["stages"]["refine_s"] = stages["refine_s"]
     # Candidates: the screen's best, and each start's last iterates and best smooth-feasible one.
@@ -344,6 +354,7 @@ def _tune_row(problem, key, done, checkpoint, report, t_start, targets):
         "winch_sweep": sweep,
         "pareto": pareto,
         "history": [st.history for st in states],
+        "starts": starts,
         "stages_s": stages,
     }
     if kind == "hmclm-operators" and mt:
@@ -444,9 +455,10 @@ def _distinct(xs) -> list:
 
 
 def _candidates(state) -> list:
-    """A refinement's candidates for the exact law: its last iterate, the `KEEP_TAIL`
-    before it and its best iterate feasible on the smooth measures."""
-    tail = [np.asarray(h["x"]) for h in state.history[-KEEP_TAIL:]]
+    """A refinement's candidates for the exact law: its last iterate, those of the
+    `KEEP_TAIL` before it that the smooth measures found over a constraint, and its
+    best iterate feasible on the smooth measures."""
+    tail = [np.asarray(h["x"]) for h in state.history[-KEEP_TAIL:] if not h["feasible"]]
     return [np.asarray(state.x), *tail] + ([np.asarray(state.best["x"])] if state.best else [])
 
 
@@ -454,8 +466,13 @@ KEEP_TAIL = 3
 """Iterates before a refinement's last that the exact law judges too: where a
 constraint is active the smooth measures (conservative by up to their width times
 the log of the samples) call iterates infeasible that the exact law meets, and the
-last iterates circle the constraint's edge; each costs one robust evaluation (about
-1 s at full scale)."""
+last iterates circle the constraint's edge. A tail iterate the smooth measures
+found feasible is not judged: its smooth objective lies above the best feasible
+iterate's, which is judged, and the exact law could rank them otherwise only by the
+laws' difference where lines saturate (the transient), a share of the last steps'
+small changes. Each candidate costs one robust evaluation (about 1 s at full
+scale), in chunks of `SCREEN_CHUNK`: a row of two starts that met every constraint
+to the end fits in one chunk, where it took two."""
 
 
 def _save(state, slots: list, k: int, checkpoint: Checkpoint):

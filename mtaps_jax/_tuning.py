@@ -853,12 +853,14 @@ class Tuner:
         self.margin = np.where(over, tightened, self.margin)
         return bool(np.any(over))
 
-    def refine(self, x0, state=None, on_step=None, iterations=None):
+    def refine(self, x0, state=None, on_step=None, iterations=None, explored=()):
         """Adam (optax) on the augmented Lagrangian from `x0`, or from a saved `state`
         (`RefineState`, resumed where it stopped), for `iterations` (default the
-        search's) or until `search.patience` steps improve its best feasible objective
-        by less than `PATIENCE_RTOL`; returns the final state, with its history and
-        its best iterate feasible on the smooth measures."""
+        search's), until `search.patience` steps improve its best feasible objective
+        by less than `PATIENCE_RTOL`, or until its iterate joins one of the
+        `explored` paths (earlier starts' `path`s on the same problem, `joins`);
+        returns the final state, with its history and its best iterate feasible on
+        the smooth measures."""
         import optax
 
         s = self.problem.search
@@ -869,7 +871,8 @@ class Tuner:
             state = RefineState(x=x0, opt=opt.init(jnp.asarray(x0)), lam=np.zeros(len(CONSTRAINTS)),
                                 rho=float(s.penalty), it=0, history=[], best=None, scale=None)
         every = max(1, iterations // s.rounds)
-        while state.it < iterations and not stalled(state.history, s.patience):
+        while (state.it < iterations and not stalled(state.history, s.patience)
+               and not (state.history and joins(state.x, explored))):
             values, parts, jac = self.value_and_jacobian(state.x)
             if not (np.all(np.isfinite(values)) and np.all(np.isfinite(jac))):
                 raise ParameterError(
@@ -929,6 +932,56 @@ def stalled(history: list, patience: int) -> bool:
         return False
     best = min(before)
     return min(recent) > best - PATIENCE_RTOL * abs(best)
+
+
+START_SEPARATION = math.log(2.0)
+"""Least distance (Euclidean, log-gain) from a screened set to every earlier start's
+path for it to start a refinement (`next_start`): a factor 2 in one gain. The
+screen's two best sets often sit side by side in one basin (the committed
+full-scale ss3 MTAPS row's two starts began 0.12 apart and ended 0.01 apart after 30
+steps each), and a second start there spends its steps finding the first's optimum
+again. The multi-level single-linkage rule of global optimisation (Rinnooy Kan and
+Timmer, 1987, Mathematical Programming 39) in its simplest form: start a local
+search only far from those already run."""
+MERGE_RADIUS = 0.1
+"""A start stops once its iterate comes within this log-gain distance (10 % in the
+gains) of an earlier start's path (`joins`): from there Adam retraces what that start
+found. Under the first steps' length (0.25) and over the last ones' (0.025), so that
+a start merges only where the paths cross, not where they run side by side."""
+
+
+def path(state) -> np.ndarray:
+    """A refinement's path in log-gain space: its iterates in order, the last one
+    (not yet evaluated) included, (n, d)."""
+    return np.asarray([h["x"] for h in state.history] + [np.asarray(state.x).tolist()], float)
+
+
+def distance_to_path(x, points) -> float:
+    """Euclidean distance from x (d,) to the polyline through `points` (n, d)."""
+    x, points = np.asarray(x, float), np.atleast_2d(np.asarray(points, float))
+    if len(points) == 1:
+        return float(np.linalg.norm(x - points[0]))
+    a, b = points[:-1], points[1:]
+    ab = b - a
+    t = np.clip(np.einsum("nd,nd->n", x - a, ab) / np.maximum(np.einsum("nd,nd->n", ab, ab), 1e-300), 0.0, 1.0)
+    return float(np.min(np.linalg.norm(a + t[:, None] * ab - x, axis=1)))
+
+
+def joins(x, explored, radius: float = MERGE_RADIUS) -> bool:
+    """Whether x lies within `radius` of any of the `explored` paths."""
+    return any(distance_to_path(x, p) < radius for p in explored)
+
+
+def next_start(xs, order, explored, forced=()) -> int | None:
+    """The next start of a row's refinement: the first of `forced` (screen indices)
+    not yet started, else the best-ranked screened set (`order`) at least
+    `START_SEPARATION` from every `explored` path (`path`); None when none is."""
+    if len(explored) < len(forced):
+        return int(forced[len(explored)])
+    for i in order:
+        if not joins(xs[i], explored, START_SEPARATION):
+            return int(i)
+    return None
 
 
 TUNE_RTOL = 1e-6

@@ -403,6 +403,50 @@ def test_a_start_stalls_only_when_its_feasible_steps_stop_improving():
     assert not T.stalled([step(1.0, False)] * 2 + [step(2.0, True)] * 3, 3)  # nothing feasible before the window
 
 
+def test_starts_keep_apart_from_earlier_starts_paths():
+    """`distance_to_path` is the distance to the polyline (its segments, not only its
+    points); `next_start` takes the forced starts first, then the best-ranked
+    screened set `START_SEPARATION` from every path, and None when none is."""
+    line = np.array([[0.0, 0.0], [2.0, 0.0]])
+    assert T.distance_to_path([1.0, 0.3], line) == pytest.approx(0.3)  # beside the segment, far from its ends
+    assert T.distance_to_path([3.0, 0.0], line) == pytest.approx(1.0)  # past its end
+    assert T.distance_to_path([1.0, 1.0], line[:1]) == pytest.approx(math.sqrt(2))  # one point
+    xs = np.array([[0.0, 0.0], [1.0, 0.1], [0.2, 0.2], [1.0, 2.0], [3.0, 3.0]])
+    order = [2, 0, 1, 3, 4]
+    assert T.next_start(xs, order, []) == 2
+    assert T.next_start(xs, order, [], forced=[4]) == 4
+    near = T.START_SEPARATION / 2
+    assert T.next_start(xs, order, [np.array([[0.2, 0.2], [1.0, 0.1 + near]])]) == 3  # 0 and 1 lie near that path
+    assert T.next_start(xs, order, [np.array([[0.0, 0.0], [3.0, 3.0]]), xs[[1, 3]]]) is None
+    assert T.joins([1.0, 0.05], [line]) and not T.joins([1.0, 0.5], [line])
+
+
+def test_the_keep_step_judges_the_tail_only_where_it_was_over_a_constraint():
+    """`_candidates`: the last iterate, the tail iterates the smooth measures found
+    infeasible, and the best feasible one."""
+    hist = [{"x": [float(i), 0.0], "feasible": ok} for i, ok in enumerate([True, True, False, True])]
+    state = T.RefineState(x=np.array([9.0, 0.0]), opt=None, lam=np.zeros(3), rho=1.0, it=4, history=hist,
+                          best={"x": [1.0, 0.0], "objective": 1.0, "iteration": 1})
+    got = [c.tolist() for c in gt._candidates(state)]
+    assert got == [[9.0, 0.0], [2.0, 0.0], [1.0, 0.0]]
+    assert gt.KEEP_TAIL == 3  # the tail the history above spans
+
+
+def test_a_start_stops_where_it_joins_an_earlier_path():
+    """A refinement whose first step lands on an explored path (a zig-zag covering
+    the square around its start, every point within half its 0.1 spacing, under
+    `MERGE_RADIUS`) stops there: one step, where it takes them all alone."""
+    tuner = T.Tuner(SMALL, "ss3", "mtaps", {})
+    x0 = tuner.x_of({"K": 1.2e5, "B": 1.2e5})
+    rows = [np.stack([np.linspace(-1, 1, 21)[:: 1 if j % 2 == 0 else -1], np.full(21, -1 + 0.1 * j)], 1)
+            for j in range(21)]
+    cover = x0 + np.concatenate(rows)
+    assert T.MERGE_RADIUS > 0.05
+    assert tuner.refine(x0, explored=[cover]).it == 1
+    alone = tuner.refine(x0, iterations=3)
+    assert alone.it == 3 and not T.joins(alone.x, [x0[None]], 1e-9)
+
+
 IRREGULAR_RMS_RTOL = 0.5
 """A member's roll RMS over a 10 s table against the nominal realisation's over the
 same span: both are one short sample of the same spectrum (10 s is under one roll
