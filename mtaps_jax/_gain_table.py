@@ -45,9 +45,11 @@ def row_plan(seas, controls, masses):
     return [(m2, sea, kind) for m2 in masses for sea in seas for kind in kinds]
 
 
-SEARCH_VERSION = 2
+SEARCH_VERSION = 3
 """Bumped when the objective's terms or the search's state change meaning (2: the
-lines' tension swing as the effort, the scaled augmented Lagrangian), so that
+lines' tension swing as the effort, the scaled augmented Lagrangian; 3: the starts
+kept apart and merged, `next_start`, whose saved states another version's picks
+would misplace), so that
 `--resume` refuses a checkpoint whose values another version computed."""
 
 
@@ -231,11 +233,12 @@ def _tune_row(problem, key, done, checkpoint, report, t_start, targets):
     stages["screen_s"] = cur["stages"].get("screen_s", 0.0)
     xs = np.asarray(screen["x"])
     forced = [1] if extra else []  # the MTAPS row with its operators is always a start of the joint row
+    ranked = [i for i in screen["order"] if screen["score"][i] is not None]  # a set whose solve failed never starts
     t1 = time.perf_counter()
     states, starts = [], []
     for k in range(problem.search.starts):
         explored = [path(st) for st in states]
-        i = next_start(xs, screen["order"], explored, forced)
+        i = next_start(xs, ranked, explored, forced)
         if i is None:
             report(f"no screened set {START_SEPARATION:.2f} in log-gain from the starts' paths; "
                    f"{k} start{'s' if k != 1 else ''} refined")

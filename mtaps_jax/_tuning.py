@@ -93,7 +93,7 @@ class Search:
     screen: int = 256  # gain sets of the Latin-hypercube screen
     screen_members: int = 4  # robust members each screened set runs (both scenarios)
     span: tuple[float, float] = (0.1, 30.0)  # the screen spans these times the preset's gains
-    starts: int = 2  # best screened sets refined
+    starts: int = 2  # screened sets refined, at most (kept apart: `next_start`)
     iterations: int = 30  # Adam steps per start
     rounds: int = 3  # augmented-Lagrangian multiplier updates, evenly spread over the iterations
     learning_rate: float = 0.25  # Adam's first step, in log-gain space, decaying to a tenth (cosine)
@@ -944,10 +944,12 @@ again. The multi-level single-linkage rule of global optimisation (Rinnooy Kan a
 Timmer, 1987, Mathematical Programming 39) in its simplest form: start a local
 search only far from those already run."""
 MERGE_RADIUS = 0.1
-"""A start stops once its iterate comes within this log-gain distance (10 % in the
-gains) of an earlier start's path (`joins`): from there Adam retraces what that start
-found. Under the first steps' length (0.25) and over the last ones' (0.025), so that
-a start merges only where the paths cross, not where they run side by side."""
+"""A start stops once an iterate comes within this log-gain distance (10 % in the
+gains) of an earlier start's path (`joins`, each new iterate against the path's
+segments): from there Adam would retrace what that start found. Under the first
+steps' length (0.25 in each gain) and four times the last ones' (0.025): an early
+step may jump across a path unseen, and a start running beside one within 0.1
+merges."""
 
 
 def path(state) -> np.ndarray:

@@ -133,6 +133,28 @@ def test_an_interrupted_tune_resumes_to_the_same_rows(rows, tmp_path):
         gt.Checkpoint(tmp_path, "other").load()
 
 
+def test_a_tune_interrupted_in_its_second_start_resumes_to_the_same_rows(tmp_path):
+    """With two starts, each picked after the one before it has run (`next_start`),
+    an interruption in the second start resumes to the uninterrupted rows: the same
+    starts, histories and gains."""
+    problem = dataclasses.replace(SMALL, search=dataclasses.replace(SMALL.search, starts=2))
+    whole = gt.tune_rows(problem, ["ss3"], ["mtaps"])
+    assert len(whole[0]["starts"]) == 2 and whole[0]["starts"][0]["joined"] is False
+
+    def report(text):
+        if "refine start 2/2 iteration 1/" in text:
+            raise _Stop
+
+    cp = gt.Checkpoint(tmp_path, "digest")
+    with pytest.raises(_Stop):
+        gt.tune_rows(problem, ["ss3"], ["mtaps"], checkpoint=cp, report=report)
+    resumed = gt.Checkpoint(tmp_path, "digest")
+    assert resumed.load() and len(resumed.state["current"]["starts"]) == 2
+    again = gt.tune_rows(problem, ["ss3"], ["mtaps"], checkpoint=resumed)
+    for key in ("starts", "history", "K", "B", "reduction_mean_pct"):
+        assert again[0][key] == whole[0][key], key
+
+
 def test_the_table_files_are_written_from_the_rows(rows):
     """The CSV, Markdown and strict JSON of a table, and its convergence plot."""
     import json

@@ -289,7 +289,7 @@ def add_parser(sub):
     tp.add_argument("--screen", type=int, help="gain sets screened (default 256)")
     tp.add_argument("--screen-members", dest="screen_members", type=int,
                     help="robust members each screened set runs (default 4)")
-    tp.add_argument("--starts", type=int, help="screened sets refined (default 2)")
+    tp.add_argument("--starts", type=int, help="screened sets refined, at most (default 2)")
     tp.add_argument("--iterations", type=int, help="Adam iterations per start (default 30)")
     tp.add_argument("--out", metavar="PREFIX", help="write PREFIX.csv, .md, .json, -convergence.png and the "
                     "checkpoint folder PREFIX.checkpoint (default: none; then --json)")
