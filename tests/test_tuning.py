@@ -6,6 +6,7 @@ central differences; the verification members are new; an interrupted tune resum
 to the same rows."""
 
 import dataclasses
+import json
 import math
 
 import numpy as np
@@ -113,20 +114,25 @@ class _Stop(Exception):
     pass
 
 
-def test_an_interrupted_tune_resumes_to_the_same_rows(rows, tmp_path):
-    seen = []
+def _interrupted_and_resumed(problem, folder, marker: str):
+    """A one-row tune stopped at the first progress line holding `marker`, then
+    resumed from its checkpoint: (the checkpoint's state when stopped, the rows)."""
 
     def report(text):
-        seen.append(text)
-        if "iteration 2/" in text:
+        if marker in text:
             raise _Stop
 
-    cp = gt.Checkpoint(tmp_path, "digest")
     with pytest.raises(_Stop):
-        gt.tune_rows(SMALL, ["ss3"], ["mtaps"], checkpoint=cp, report=report)
-    resumed = gt.Checkpoint(tmp_path, "digest")
-    assert resumed.load() and resumed.state["current"]["starts"]
-    again = gt.tune_rows(SMALL, ["ss3"], ["mtaps"], checkpoint=resumed)
+        gt.tune_rows(problem, ["ss3"], ["mtaps"], checkpoint=gt.Checkpoint(folder, "digest"), report=report)
+    resumed = gt.Checkpoint(folder, "digest")
+    assert resumed.load()
+    state = json.loads(json.dumps(resumed.state))
+    return state, gt.tune_rows(problem, ["ss3"], ["mtaps"], checkpoint=resumed)
+
+
+def test_an_interrupted_tune_resumes_to_the_same_rows(rows, tmp_path):
+    state, again = _interrupted_and_resumed(SMALL, tmp_path, "iteration 2/")
+    assert state["current"]["starts"]
     for key in ("K", "B", "reduction_mean_pct", "worst_reduction_mean_pct", "worst_headroom_N", "history"):
         assert again[0][key] == rows[0][key], key
     with pytest.raises(T.ParameterError, match="another configuration"):
@@ -140,17 +146,8 @@ def test_a_tune_interrupted_in_its_second_start_resumes_to_the_same_rows(tmp_pat
     problem = dataclasses.replace(SMALL, search=dataclasses.replace(SMALL.search, starts=2))
     whole = gt.tune_rows(problem, ["ss3"], ["mtaps"])
     assert len(whole[0]["starts"]) == 2 and whole[0]["starts"][0]["joined"] is False
-
-    def report(text):
-        if "refine start 2/2 iteration 1/" in text:
-            raise _Stop
-
-    cp = gt.Checkpoint(tmp_path, "digest")
-    with pytest.raises(_Stop):
-        gt.tune_rows(problem, ["ss3"], ["mtaps"], checkpoint=cp, report=report)
-    resumed = gt.Checkpoint(tmp_path, "digest")
-    assert resumed.load() and len(resumed.state["current"]["starts"]) == 2
-    again = gt.tune_rows(problem, ["ss3"], ["mtaps"], checkpoint=resumed)
+    state, again = _interrupted_and_resumed(problem, tmp_path, "refine start 2/2 iteration 1/")
+    assert len(state["current"]["starts"]) == 2
     for key in ("starts", "history", "K", "B", "reduction_mean_pct"):
         assert again[0][key] == whole[0][key], key
 
