@@ -23,7 +23,7 @@ import numpy as np
 from . import _metrics
 from ._params import ParameterError, set_param
 from ._simulate import simulate
-from ._tuning import (CONSTRAINTS, GAIN_NAMES, ROW_KINDS, START_SEPARATION, TERMS, Problem, Tuner, joins, judge,
+from ._tuning import (CONSTRAINTS, GAIN_NAMES, ROW_KINDS, START_SEPARATION, TERMS, Problem, Tuner, joined, judge,
                       line_swing, next_start, nominal, path, steady_start, verify)
 
 SCHEMA_VERSION = 1
@@ -254,12 +254,12 @@ def _tune_row(problem, key, done, checkpoint, report, t_start, targets):
                    f"objective {h['objective']:.5g} violation {h['violation']:.3g} ({elapsed:.0f} s elapsed)")
 
         st = tuner.refine(xs[i], state, on_step, explored=explored)
-        joined = bool(st.history and joins(st.x, explored))
-        if joined:
+        merged = joined(st, explored)
+        if merged:
             report(f"refine start {k + 1}/{problem.search.starts} joined an earlier start's path at iteration "
                    f"{st.it}")
         states.append(st)
-        starts.append({"screen_index": i, "iterations": st.it, "joined": joined})
+        starts.append({"screen_index": i, "iterations": st.it, "joined": merged})
     stages["refine_s"] = cur["stages"].get("refine_s", 0.0) + time.perf_counter() - t1
     cur["stages"]["refine_s"] = stages["refine_s"]
     # Candidates: the screen's best, and each start's last iterates and best smooth-feasible one.

@@ -872,7 +872,7 @@ class Tuner:
                                 rho=float(s.penalty), it=0, history=[], best=None, scale=None)
         every = max(1, iterations // s.rounds)
         while (state.it < iterations and not stalled(state.history, s.patience)
-               and not (state.history and joins(state.x, explored))):
+               and not joined(state, explored)):
             values, parts, jac = self.value_and_jacobian(state.x)
             if not (np.all(np.isfinite(values)) and np.all(np.isfinite(jac))):
                 raise ParameterError(
@@ -972,6 +972,12 @@ def distance_to_path(x, points) -> float:
 def joins(x, explored, radius: float = MERGE_RADIUS) -> bool:
     """Whether x lies within `radius` of any of the `explored` paths."""
     return any(distance_to_path(x, p) < radius for p in explored)
+
+
+def joined(state, explored) -> bool:
+    """Whether a refinement (`RefineState`) that has taken a step stands on one of the
+    `explored` paths: where `Tuner.refine` stops it."""
+    return bool(state.history) and joins(state.x, explored)
 
 
 def next_start(xs, order, explored, forced=()) -> int | None:

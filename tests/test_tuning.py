@@ -154,7 +154,6 @@ def test_a_tune_interrupted_in_its_second_start_resumes_to_the_same_rows(tmp_pat
 
 def test_the_table_files_are_written_from_the_rows(rows):
     """The CSV, Markdown and strict JSON of a table, and its convergence plot."""
-    import json
 
     from mtaps_jax.commands._common import dumps
 
@@ -218,7 +217,6 @@ REPRODUCE_PCT = 1e-4  # % of reduction: a row's nominal figures and `mtaps simul
 
 
 def test_mtaps_simulate_reproduces_a_rows_nominal_figures(rows, capsys):
-    import json
 
     from mtaps_jax.cli import main
 
@@ -259,7 +257,6 @@ def fit_file(tmp_path_factory):
 
 
 def test_from_fit_draws_the_identifications_estimates_and_covariance(fit_file):
-    import json
 
     doc = json.loads(fit_file.read_text())
     assert doc["preset"] == "prototype"
@@ -700,7 +697,6 @@ def test_a_tune_spread_over_two_cpu_devices_computes_what_one_device_does():
     one-device process (the exact law's robust values, another compiled program of
     the same measures, are left out for the compile time: they measured 4.8e-5
     apart)."""
-    import json
     import os
     import subprocess
     import sys
