@@ -177,12 +177,40 @@ def worst(m: dict) -> dict:
     }
 
 
+class Runs:
+    """The verifications and nominal figures of one tune, each computed once per
+    (sea, control, gains, m2, winch): where an HMCLM row falls back to its operators
+    detached (`operators_off`), its verification, ideal-winch verification and
+    nominal figures are its MTAPS row's, on the same members, and are reused. In
+    memory only: a resumed tune recomputes what its earlier process did. Calls go
+    through this module's `verify` and `nominal_figures`, so the results are theirs."""
+
+    def __init__(self):
+        self._done = {}
+
+    def _once(self, key, compute):
+        if key not in self._done:
+            self._done[key] = compute()
+        return self._done[key]
+
+    def verify(self, problem: Problem, sea: str, control: str, gains: dict, m2, *, real: bool) -> dict:
+        """`verify`'s metrics with the tuning winch (`real`) or the ideal one."""
+        key = ("verify", problem, sea, control, tuple(sorted(gains.items())), m2, real)
+        return self._once(key, lambda: verify(problem, sea, control, gains, m2, real=real, ideal=not real)[not real])
+
+    def figures(self, problem: Problem, sea: str, control: str, gains: dict, m2, taus) -> list[dict]:
+        """`nominal_figures`' list, one per lag of `taus`."""
+        key = ("figures", problem, sea, control, tuple(sorted(gains.items())), m2, tuple(taus))
+        return self._once(key, lambda: nominal_figures(problem, sea, control, gains, m2, taus))
+
+
 def tune_rows(problem: Problem, seas, controls, masses=(), *, checkpoint: Checkpoint | None = None,
               report=None, targets: dict | None = None):
     """Tune every row (`row_plan`) and return their records, resuming from
     `checkpoint`'s state when it holds one. `report(text)` gets progress lines."""
     report = report or (lambda text: None)
     checkpoint = checkpoint or Checkpoint(None, "")
+    runs = Runs()
     from ._presets import preset as make_preset
 
     m2_default = float(make_preset(problem.preset).bodies.m2)
@@ -195,7 +223,7 @@ def tune_rows(problem: Problem, seas, controls, masses=(), *, checkpoint: Checkp
             continue
         label = f"row {index + 1}/{len(plan)} ({sea}, {kind}, m2 {m2:g} kg)"
         record = _tune_row(problem, key, done, checkpoint, lambda text, label=label: report(f"{label}: {text}"),
-                           t_start, targets or {})
+                           t_start, targets or {}, runs)
         done[key] = record
         checkpoint.state["rows"].append(record)
         checkpoint.state["current"] = None
@@ -203,8 +231,10 @@ def tune_rows(problem: Problem, seas, controls, masses=(), *, checkpoint: Checkp
     return [done[k] for k in plan]
 
 
-def _tune_row(problem, key, done, checkpoint, report, t_start, targets):
-    """One row, `key` = (m2, sea, kind), on top of the rows `done` before it."""
+def _tune_row(problem, key, done, checkpoint, report, t_start, targets, runs: Runs | None = None):
+    """One row, `key` = (m2, sea, kind), on top of the rows `done` before it; `runs`
+    the tune's verifications and figures so far (a new `Runs` if None)."""
+    runs = runs or Runs()
     m2, sea, kind = key
     control = ROW_KINDS[kind][0]
     mt = done.get((m2, sea, "mtaps"))
@@ -278,7 +308,7 @@ def _tune_row(problem, key, done, checkpoint, report, t_start, targets):
         x = cands[pick]
         gains = tuner.gains_of(x)
         report(f"verifying {gains_text(gains)} on {problem.verify_members} new members")
-        m, _ = verify(problem, sea, control, gains, m2, ideal=False)
+        m = runs.verify(problem, sea, control, gains, m2, real=True)
         stages["verify_s"] += time.perf_counter() - t2
         trail.append({"gains": gains, "violations": judge(m), "margins": dict(zip(CONSTRAINTS, map(float, tuner.margin))),
                       "robust_constraints": dict(zip(CONSTRAINTS, map(float, values[pick, 1:])))})
@@ -308,13 +338,13 @@ def _tune_row(problem, key, done, checkpoint, report, t_start, targets):
     fallback, tuned = None, gains
     if kind != "mtaps" and any(judge(m).values()) and mt and not any(mt["violations"].values()):
         t2 = time.perf_counter()
-        kept = operators_off(problem, tuner, sea, mt, m2, report, trail)
+        kept = operators_off(problem, tuner, sea, mt, m2, report, trail, runs)
         stages["verify_s"] += time.perf_counter() - t2
         if kept:
             control, gains, m, robust_values, fallback = kept
             values, pick = robust_values[None], 0
     t2 = time.perf_counter()  # the ideal winch's verification, of the kept gains alone
-    _, m_ideal = verify(problem, sea, control, gains, m2, real=False)
+    m_ideal = runs.verify(problem, sea, control, gains, m2, real=False)
     stages["verify_s"] += time.perf_counter() - t2
     pareto = []
     if problem.pareto:
@@ -324,7 +354,7 @@ def _tune_row(problem, key, done, checkpoint, report, t_start, targets):
     t3 = time.perf_counter()
     # The row's own lag and the ideal winch, then the sweep's other lags: each run once.
     taus = list(dict.fromkeys([problem.tau, 0.0] + [t * problem.time_scale for t in WINCH_SWEEP_S]))
-    figures = dict(zip(taus, nominal_figures(problem, sea, control, gains, m2, taus)))
+    figures = dict(zip(taus, runs.figures(problem, sea, control, gains, m2, taus)))
     nom, ideal = figures[problem.tau], figures[0.0]
     sweep = [{"winch_tau_s": t * problem.time_scale,
               "reduction_mean_pct": figures[t * problem.time_scale]["reduction_mean_pct"],
@@ -369,7 +399,8 @@ def _tune_row(problem, key, done, checkpoint, report, t_start, targets):
     return record
 
 
-def operators_off(problem: Problem, tuner: Tuner, sea: str, mt: dict, m2: float, report, trail: list):
+def operators_off(problem: Problem, tuner: Tuner, sea: str, mt: dict, m2: float, report, trail: list,
+                  runs: Runs | None = None):
     """The fallback of an HMCLM row whose every kept gain set stays over a constraint
     on verification, when its sea's MTAPS row met every one: the MTAPS row's K and B
     with the operators' gains at zero (they hold their lines at the taut tension of
@@ -380,7 +411,10 @@ def operators_off(problem: Problem, tuner: Tuner, sea: str, mt: dict, m2: float,
     its least violating set). A detached row's robust values are its MTAPS row's
     (the same gains, law and robust draws). `trail` gets each verification. The
     row's record keeps the search's own last verified gains as `tuned_gains`, from
-    which the joint row starts as it does from an operators' row that met them."""
+    which the joint row starts as it does from an operators' row that met them.
+    `runs` (a new `Runs` if None) holds the tune's verifications: the detached
+    option's is its MTAPS row's, computed once."""
+    runs = runs or Runs()
     options = (
         ("hmclm", {"K": mt["K"], "B": mt["B"], "Ki": 0.0, "Ko": 0.0},
          "operators at zero gains (K_i = K_o = 0: taut lines, no pull)"),
@@ -389,7 +423,7 @@ def operators_off(problem: Problem, tuner: Tuner, sea: str, mt: dict, m2: float,
     )
     for control, gains, note in options:
         report(f"every kept gain set over a constraint; verifying the fallback: {note}")
-        m, _ = verify(problem, sea, control, gains, m2, ideal=False)
+        m = runs.verify(problem, sea, control, gains, m2, real=True)
         violations = judge(m)
         entry = {"gains": gains, "violations": violations, "fallback": note,
                  "margins": dict(zip(CONSTRAINTS, map(float, tuner.margin)))}

@@ -1056,7 +1056,7 @@ def verify(problem: Problem, sea: str, control: str, gains: dict, m2: float | No
     rate, _ = _metrics.metric_rate(base)
     ts = _metrics.metric_times(problem.check_duration, rate)
     solver = SolverConfig(stop_deg=STOP_DEG)
-    ref = verification_reference(problem, sea, control, m2, rate)
+    ref = verification_reference(problem, sea, m2, rate)
     out = []
     for p, asked in ((base, real), (set_param(set_param(base, "winch_rate", 0.0), "winch_tau", 0.0), ideal)):
         if not asked:
@@ -1069,13 +1069,15 @@ def verify(problem: Problem, sea: str, control: str, gains: dict, m2: float | No
 
 
 @functools.lru_cache(maxsize=8)
-def verification_reference(problem: Problem, sea: str, control: str, m2: float | None, rate: float) -> Reference:
+def verification_reference(problem: Problem, sea: str, m2: float | None, rate: float) -> Reference:
     """The uncontrolled runs of the verification members (`verify`) on the metrics'
-    grid at `rate` Hz, computed once per (problem, sea, control, m2, rate): the
-    members' draws do not depend on the gains, and the uncontrolled law ignores them,
-    so a row's verifications (each back-off's, the ideal winch's) share one
-    (tests/test_tuning.py holds it equal to one drawn with other gains)."""
-    base = nominal(problem, sea, control, None, m2)
+    grid at `rate` Hz, computed once per (problem, sea, m2, rate): the members' draws
+    do not depend on the gains or the control, and the uncontrolled law ignores both
+    (the presets' MTAPS and HMCLM variants differ in nothing else), so the
+    verifications of a sea's rows (each back-off's, the ideal winch's, the MTAPS and
+    HMCLM rows') share one (tests/test_tuning.py holds it equal, bit for bit, to one
+    drawn around other gains and another control)."""
+    base = nominal(problem, sea, "none", None, m2)
     ts = _metrics.metric_times(problem.check_duration, rate)
     batch = members(base, problem, problem.verify_members, 1, sea, problem.check_duration)
     return _reference(batch, ts, SolverConfig())  # on one device, as `verify`

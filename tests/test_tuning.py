@@ -571,18 +571,21 @@ def test_the_back_off_margin_makes_the_verified_gains_fail_the_tightened_batch()
     assert fake.margin[0] == pytest.approx(1.5 * 0.02 + T.SMOOTH_MAX_WIDTH)
 
 
-def test_the_verification_reference_does_not_depend_on_the_gains():
-    """`verification_reference` (one per row, shared by its verifications) equals the
-    uncontrolled runs of verification members drawn around other gains: the draws and
-    the uncontrolled law ignore the gains, so sharing it changes no figure."""
+@pytest.mark.parametrize("control, gains", [("mtaps", {"K": 3.3e5, "B": 7.7e4}),
+                                            ("hmclm", {"K": 2.1e5, "B": 9.9e4, "Ki": 0.3, "Ko": 2.0})])
+def test_the_verification_reference_depends_on_neither_gains_nor_control(control, gains):
+    """`verification_reference` (one per sea, shared by its rows' verifications) equals
+    the uncontrolled runs of verification members drawn around other gains and either
+    control: the draws and the uncontrolled law ignore both, so sharing it changes no
+    figure."""
     import jax
 
-    base = T.nominal(SMALL, "ss3", "mtaps", {"K": 3.3e5, "B": 7.7e4})
+    base = T.nominal(SMALL, "ss3", control, gains)
     rate, _ = T._metrics.metric_rate(base)
     ts = T._metrics.metric_times(SMALL.check_duration, rate)
     drawn = T._reference(T.members(base, SMALL, SMALL.verify_members, 1, "ss3", SMALL.check_duration), ts,
                          T.SolverConfig())
-    shared = T.verification_reference(SMALL, "ss3", "mtaps", None, rate)
+    shared = T.verification_reference(SMALL, "ss3", None, rate)
     for a, b in zip(jax.tree_util.tree_leaves(drawn), jax.tree_util.tree_leaves(shared)):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
 
@@ -630,14 +633,25 @@ def test_an_operators_row_over_a_constraint_falls_back_to_zero_gains(rows, monke
 
 def test_the_fallback_detaches_the_operators_when_their_taut_lines_break_a_constraint(rows, monkeypatch):
     """With the taut lines at zero gains over the band as well, the fallback is the
-    MTAPS law with the MTAPS row's gains, verified afresh (and met, as that row was);
-    when that is over too, there is no fallback."""
+    MTAPS law with the MTAPS row's gains (and met, as that row was): its verification
+    is the one the tune's `Runs` holds for that row, not computed again; when that is
+    over too, there is no fallback."""
     (mt,) = rows
     tuner = T.Tuner(SMALL, "ss3", "hmclm-operators", {"K": mt["K"], "B": mt["B"]})
-    monkeypatch.setattr(gt, "verify", _forced(gt.verify, lambda control, gains: control == "hmclm"))
+    forced = _forced(gt.verify, lambda control, gains: control == "hmclm")
+    calls = []
+
+    def counted(problem, sea, control, gains, m2=None, **kw):
+        calls.append(control)
+        return forced(problem, sea, control, gains, m2, **kw)
+
+    monkeypatch.setattr(gt, "verify", counted)
+    runs = gt.Runs()
+    mtaps_rows = runs.verify(SMALL, "ss3", "mtaps", {"K": mt["K"], "B": mt["B"]}, None, real=True)
     trail = []
-    control, gains, m, values, note = gt.operators_off(SMALL, tuner, "ss3", mt, None, lambda text: None, trail)
+    control, gains, m, values, note = gt.operators_off(SMALL, tuner, "ss3", mt, None, lambda text: None, trail, runs)
     assert control == "mtaps" and gains == {"K": mt["K"], "B": mt["B"]} and "detached" in note
+    assert m is mtaps_rows and calls == ["mtaps", "hmclm"]  # the zero-gain option verified, the detached reused
     assert not any(T.judge(m).values()) and [t["violations"]["band"] for t in trail] == [SMALL.verify_members, 0]
     assert values[0] == mt["robust_objective"]
     monkeypatch.setattr(gt, "verify", _forced(T.verify, lambda control, gains: True))
