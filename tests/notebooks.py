@@ -32,15 +32,17 @@ KERNEL = "mtaps-jax-test"
 """A kernelspec written for the test: this interpreter (sys.executable), whatever
 python3 kernels the machine has."""
 SHORT = {
-    "01_synthetic_records.ipynb": {"MTAPS_NB_DURATION": "10"},
+    # the start alone (test_starts.py tests the multi-start): 140 s against 153 s measured;
+    # its fit of L1 and K is test_gain_in_an_uncontrolled_record_is_unidentifiable's
+    "01_synthetic_records.ipynb": {"MTAPS_NB_DURATION": "10", "MTAPS_NB_STARTS": "1"},
     # 60 s, not test_presets.py's 120 s: the shared programs saved less than the longer
     # runs cost (73 s against 49 s measured)
     "02_table2.ipynb": {"MTAPS_NB_TABLE2_DURATION": "60", "MTAPS_NB_MAX_STEPS": "3"},
     # test_tuning.py's SMALL problem, whose screen, refinement and verification programs
     # the notebook's then are
     "01_tune_full_scale.ipynb": {"MTAPS_NB_TUNE_DURATION": "10", "MTAPS_NB_TUNE_PHASES": "2",
-                                 "MTAPS_NB_TUNE_DRAWS": "2", "MTAPS_NB_TUNE_SCREEN": "8",
-                                 "MTAPS_NB_TUNE_SCREEN_MEMBERS": "2", "MTAPS_NB_TUNE_ITERATIONS": "4",
+                                 "MTAPS_NB_TUNE_DRAWS": "2", "MTAPS_NB_TUNE_SCREEN": "7",
+                                 "MTAPS_NB_TUNE_SCREEN_MEMBERS": "4", "MTAPS_NB_TUNE_ITERATIONS": "4",
                                  "MTAPS_NB_TUNE_VERIFY": "4", "MTAPS_NB_TUNE_VERIFY_DURATION": "10"},
 }
 MARKER = "MTAPS-NOTEBOOK-TEST "

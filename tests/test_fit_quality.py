@@ -199,17 +199,16 @@ def test_strict_exits_4_on_a_fit_that_does_not_fit(records, wrong_fit, capsys):
     from mtaps_jax.cli import EXIT_UNTRUSTED, main
 
     args = ["identify", str(records["wrong"]), "--free", ",".join(FREE_HELD), "--duration", str(DURATION), "--quiet"]
-    assert main(args) == 0  # the same fit: compiled already
+    # the same fit (compiled already), with a validation record: its fit is printed, and
+    # its misfit is a warning as the fit's is
+    assert main(args + ["--validate", str(records["other"])]) == 0
     out, err = capsys.readouterr()
     assert "reduced chi-square" in out and "99 % within" in out
     assert "mtaps: warning: the model does not fit" in err and "not white" in err
     assert "leave out" not in out  # the record's K acts on nothing in an uncontrolled record
+    assert "validate longer_cable: theta1" in out and "does not predict validation record longer_cable" in err
     assert main(args + ["--strict"]) == EXIT_UNTRUSTED
     assert "--strict" in capsys.readouterr().err
-    # a validation record: its fit is printed, and its misfit is a warning --strict counts
-    assert main(args + ["--validate", str(records["other"])]) == 0
-    out, err = capsys.readouterr()
-    assert "validate longer_cable: theta1" in out and "does not predict validation record longer_cable" in err
 
 
 def test_a_zero_initial_angle_is_identified(good_fit):

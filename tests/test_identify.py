@@ -346,6 +346,7 @@ def test_a_second_fit_compiles_nothing_new(unbiased_fit, caplog):
 def test_synthetic_records_notebook(tmp_path, monkeypatch):
     results = (
         "{'plain': rows, 'bias': rows_bias, 'duration': DURATION, 'k': fit_k.result['estimates']['K'],"
+        " 'k_length': fit_k.result['estimates']['L1'], 'k_rank': fit_k.result['jacobian']['rank'],"
         " 'k_warnings': fit_k.result['warnings'],"
         " 'converged': [f.result['optimizer']['converged'] for f in (fit, fit_bias)]}"
     )
@@ -371,3 +372,4 @@ def test_synthetic_records_notebook(tmp_path, monkeypatch):
     k = out["k"]
     assert k["status"] == "unidentifiable" and k["se"] is None and k["ci95"] is None
     assert any("cannot identify K" in w for w in out["k_warnings"])
+    assert out["k_length"]["status"] == "identified" and out["k_rank"] == 1

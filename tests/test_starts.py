@@ -179,9 +179,14 @@ def test_shared_stages_keep_the_best():
 
 
 # One of the ten seeded rough starts of `python -m benchmarks.identify_starts` (which
-# fits all ten in both modes: benchmarks/identify_starts.md), fitted here in both modes
-# on the joint rig's full records.
+# fits all ten in both modes on the full 60 s records: benchmarks/identify_starts.md),
+# fitted here in both modes on the joint rig's first ROUGH_DURATION_S.
 ROUGH_START = 7
+ROUGH_DURATION_S = 30.0
+"""Half the records: the defaults still recover this start and the start alone still
+ends in a wrong minimum that the fit-quality checks flag (measured 2026-12-22: z within
+1.1 against up to 42, reduced chi-square 0.99 and 1.02), in 95 s against the full
+records' 134 s."""
 
 
 @pytest.mark.slow
@@ -190,8 +195,8 @@ def test_a_rough_start_recovered_on_defaults_and_warned_without():
 
     start = bs.draw_starts(ROUGH_START + 1)[ROUGH_START]
     assert all(bs.FACTORS[0] <= start[k] / v <= bs.FACTORS[1] for k, v in bs.PHYSICAL.items())
-    defaults = bs.one_fit(start, "defaults")
+    defaults = bs.one_fit(start, "defaults", duration=ROUGH_DURATION_S)
     assert defaults["recovered"], (defaults["z"], defaults["reduced_chi2"])
     assert defaults["reduced_chi2"] < bs.CHI2_LIMIT and not defaults["warned"]
-    off = bs.one_fit(start, "off")  # the start alone, the fixed windows
+    off = bs.one_fit(start, "off", duration=ROUGH_DURATION_S)  # the start alone, the fixed windows
     assert not off["recovered"] and off["warned"], (off["z"], off["reduced_chi2"])

@@ -34,8 +34,11 @@ FD_STEP = 1e-4
 
 SMALL = T.Problem(
     preset="full-scale", duration=10.0, verify_duration=10.0, phases=2, draws=2, verify_members=4,
-    search=T.Search(screen=8, screen_members=2, starts=1, iterations=4, rounds=2),
+    search=T.Search(screen=7, screen_members=4, starts=1, iterations=4, rounds=2),
 )
+"""The tests' small problem. Its screen (the preset's gains and 7 sets, on all 4
+members) has the shape of the robust values of up to `_tuning.SCREEN_CHUNK` = 8
+candidates (`Tuner.robust`), so that the two compile once."""
 
 
 @pytest.fixture(scope="module")
@@ -498,7 +501,7 @@ def test_an_irregular_sea_s_members_draw_new_seeds():
     tuner = T.Tuner(SMALL, sea, "mtaps", {})
     values = tuner.robust(np.stack([tuner.x_of({"K": 1.2e5, "B": 1.2e5}), tuner.x_of({"K": 2.4e5, "B": 2.4e5})]))
     assert np.all(np.isfinite(values))
-    real, ideal = T.verify(SMALL, sea, "mtaps", {"K": 1.2e5, "B": 1.2e5})
+    real, _ = T.verify(SMALL, sea, "mtaps", {"K": 1.2e5, "B": 1.2e5}, ideal=False)
     assert np.all(np.isfinite(real["reduction_mean_pct"])) and real["reduction_mean_pct"].shape == (4,)
 
 
@@ -732,6 +735,9 @@ def test_a_tune_spread_over_two_cpu_devices_computes_what_one_device_does():
         """
     )
     env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2")
+    cache = os.environ.get("MTAPS_JAX_CACHE", "off")
+    if cache != "off":  # the verification's one-device programs are those of this process
+        env.update(JAX_COMPILATION_CACHE_DIR=cache, JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0.5")
     r = subprocess.run([sys.executable, "-c", script, str(Path(__file__).parent)], capture_output=True, text=True,
                        env=env, timeout=900)
     assert r.returncode == 0, r.stderr[-2000:]
