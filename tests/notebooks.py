@@ -41,8 +41,8 @@ SHORT = {
     # test_tuning.py's SMALL problem, whose screen, refinement and verification programs
     # the notebook's then are
     "01_tune_full_scale.ipynb": {"MTAPS_NB_TUNE_DURATION": "10", "MTAPS_NB_TUNE_PHASES": "2",
-                                 "MTAPS_NB_TUNE_DRAWS": "2", "MTAPS_NB_TUNE_SCREEN": "7",
-                                 "MTAPS_NB_TUNE_SCREEN_MEMBERS": "4", "MTAPS_NB_TUNE_ITERATIONS": "4",
+                                 "MTAPS_NB_TUNE_DRAWS": "2", "MTAPS_NB_TUNE_SCREEN": "8",
+                                 "MTAPS_NB_TUNE_SCREEN_MEMBERS": "2", "MTAPS_NB_TUNE_ITERATIONS": "4",
                                  "MTAPS_NB_TUNE_VERIFY": "4", "MTAPS_NB_TUNE_VERIFY_DURATION": "10"},
 }
 MARKER = "MTAPS-NOTEBOOK-TEST "

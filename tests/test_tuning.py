@@ -34,11 +34,8 @@ FD_STEP = 1e-4
 
 SMALL = T.Problem(
     preset="full-scale", duration=10.0, verify_duration=10.0, phases=2, draws=2, verify_members=4,
-    search=T.Search(screen=7, screen_members=4, starts=1, iterations=4, rounds=2),
+    search=T.Search(screen=8, screen_members=2, starts=1, iterations=4, rounds=2),
 )
-"""The tests' small problem. Its screen (the preset's gains and 7 sets, on all 4
-members) has the shape of the robust values of up to `_tuning.SCREEN_CHUNK` = 8
-candidates (`Tuner.robust`), so that the two compile once."""
 
 
 @pytest.fixture(scope="module")
