@@ -32,8 +32,9 @@ KERNEL = "mtaps-jax-test"
 """A kernelspec written for the test: this interpreter (sys.executable), whatever
 python3 kernels the machine has."""
 SHORT = {
-    # the start alone (test_starts.py tests the multi-start): 140 s against 153 s measured;
-    # its fit of L1 and K is test_gain_in_an_uncontrolled_record_is_unidentifiable's
+    # the start alone (test_starts.py tests the multi-start), and its fit of L1 and K is
+    # test_gain_in_an_uncontrolled_record_is_unidentifiable's, compiled by that test:
+    # 127 s against 153 s measured alone with an empty cache (140 s for the start alone)
     "01_synthetic_records.ipynb": {"MTAPS_NB_DURATION": "10", "MTAPS_NB_STARTS": "1"},
     # 60 s, not test_presets.py's 120 s: the shared programs saved less than the longer
     # runs cost (73 s against 49 s measured)

@@ -185,8 +185,8 @@ ROUGH_START = 7
 ROUGH_DURATION_S = 30.0
 """Half the records: the defaults still recover this start and the start alone still
 ends in a wrong minimum that the fit-quality checks flag (measured 2026-12-22: z within
-1.1 against up to 42, reduced chi-square 0.99 and 1.02), in 95 s against the full
-records' 134 s."""
+1.1 against up to 42, reduced chi-square 0.99 and 1.02), in 86 and 102 s in two runs
+of the suite (.ci/run, 2 workers) against 134 s on the full records."""
 
 
 @pytest.mark.slow
