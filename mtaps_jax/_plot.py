@@ -11,10 +11,15 @@ LABELS = (r"$\theta_1$ (ASPD, in-plane)", r"$\psi_1$ (ASPD, out-of-plane)",
           r"$\theta_2$ (SBP, in-plane)", r"$\psi_2$ (SBP, out-of-plane)")
 
 
-def time_histories_png(runs: dict, title: str = "") -> bytes:
+def time_histories_png(runs: dict, title: str = "", *, bands: dict | None = None, marks: dict | None = None,
+                       until: float | None = None) -> bytes:
     """PNG bytes of the four swing angles (deg) against time for each named run.
 
-    `runs` maps a label (e.g. "none", "mtaps") to a `Trajectory`.
+    `runs` maps a label (e.g. "none", "mtaps") to a `Trajectory`; `bands` a label to a
+    half-width (deg), drawn as dashed lines at +-it on every panel (the paper's
+    reported bands); `marks` a label to a time (s), drawn as a vertical line (a
+    settling time; the first `len(runs)` in the runs' colours, the rest grey);
+    `until` cuts the time axis (s).
     """
     import matplotlib
 
@@ -25,9 +30,18 @@ def time_histories_png(runs: dict, title: str = "") -> bytes:
     for label, traj in runs.items():
         t = np.asarray(traj.t)
         q = np.degrees(np.asarray(traj.q))
+        keep = slice(None) if until is None else t <= until
         for i, ax in enumerate(axes.flat):
-            ax.plot(t, q[:, i], label=label, lw=1.0)
+            ax.plot(t[keep], q[keep, i], label=label, lw=1.0)
     for i, ax in enumerate(axes.flat):
+        for k, (label, half) in enumerate((bands or {}).items()):
+            style = dict(color=f"C{k + 3}", ls="--", lw=0.9)
+            ax.axhline(half, label=label if i == 0 else None, **style)
+            ax.axhline(-half, **style)
+        for k, (label, at) in enumerate((marks or {}).items()):
+            if at is not None:  # the first marks in the runs' colours, the rest grey
+                style = dict(color=f"C{k}", ls=":") if k < len(runs) else dict(color="0.45", ls=("--", "-.")[k % 2])
+                ax.axvline(at, lw=1.1, label=label if i == 0 else None, **style)
         ax.set_title(LABELS[i], fontsize=10)
         ax.set_ylabel("angle (deg)")
         ax.grid(alpha=0.3)
@@ -186,5 +200,65 @@ def sea_png(description: dict) -> bytes:
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
     fig.suptitle(f"sea {s['sea']}")
+    fig.tight_layout()
+    return _png(fig)
+
+
+def areas_png(runs: dict, title: str = "") -> bytes:
+    """PNG bytes of the horizontal paths (crane frame x2, y2, m) of the ASPD (P1) and the
+    SBP's lower tip over the last third of each named run, with the convex hull's area
+    (`_metrics.projected_area`, the paper's projected area of Figs. 5 and 7) in the
+    legend. `runs` maps a label to a `Trajectory`."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from ._metrics import _window, hull_area
+
+    fig, axes = plt.subplots(1, 2, figsize=(11, 5))
+    for k, (body, name) in enumerate((("aspd", "ASPD (P1)"), ("tip", "SBP's lower tip"))):
+        ax = axes[k]
+        for label, traj in runs.items():
+            xy = np.asarray(getattr(traj, body))[:, :2]
+            xy = xy[_window(xy.shape[0]):]
+            ax.plot(xy[:, 0], xy[:, 1], lw=0.9, label=f"{label}: {hull_area(xy):.3g} m²")
+        ax.set_title(f"{name}, last third", fontsize=10)
+        ax.set_xlabel("x2, in-plane (m)")
+        ax.set_ylabel("y2, out-of-plane (m)")
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8, title="projected area", title_fontsize=8)
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    return _png(fig)
+
+
+def amplitudes_png(paper: dict, simulated: dict, title: str = "") -> bytes:
+    """PNG bytes of bars of the four steady amplitudes (deg) per case, the paper's
+    beside the simulator's: `paper` and `simulated` map a case ("none", "mtaps") to
+    four amplitudes in the order theta1, psi1, theta2, psi2 (Table 2)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    cases = list(paper)
+    fig, axes = plt.subplots(1, len(cases), figsize=(5.5 * len(cases), 4.5))
+    axes = np.atleast_1d(axes)
+    x = np.arange(4)
+    names = [r"$\theta_1$", r"$\psi_1$", r"$\theta_2$", r"$\psi_2$"]
+    for ax, case in zip(axes, cases):
+        for k, (label, data) in enumerate((("paper", paper), ("simulator", simulated))):
+            bars = ax.bar(x + (k - 0.5) * 0.38, data[case], 0.38, label=label)
+            ax.bar_label(bars, fmt="%.2f", fontsize=7)
+        ax.set_xticks(x, names)
+        ax.set_ylabel("steady amplitude (deg)")
+        ax.set_title(case, fontsize=10)
+        ax.grid(alpha=0.3, axis="y")
+        ax.legend(fontsize=8)
+    if title:
+        fig.suptitle(title)
     fig.tight_layout()
     return _png(fig)

@@ -89,6 +89,17 @@ def _preset_values(name):
     return crane, bodies, gains, ops
 
 
+def hands(crane: CraneGeometry, bodies: Bodies, reach: float):
+    """The operators' hands (ship frame, m): `reach` m from the SBP's tip at rest, on
+    the sides where Eq. 26 damps (in-plane on +x2, out-of-plane on -y2), their lines
+    rising `PULL_ANGLE_DEG` (Table 1's 10 deg) to the tip."""
+    tip0 = hoist_outlet(crane) - jnp.array([0.0, 0.0, bodies.L1 + bodies.L2 + 0.5 * bodies.sbp_length])
+    th = math.radians(PULL_ANGLE_DEG)
+    hand_in = crane_to_ship(crane, tip0 + reach * jnp.array([math.cos(th), 0.0, -math.sin(th)]))
+    hand_out = crane_to_ship(crane, tip0 + reach * jnp.array([0.0, -math.cos(th), -math.sin(th)]))
+    return hand_in, hand_out
+
+
 def preset(name: str = "prototype", sea="stewart-table2", control: str = "mtaps", *,
            duration: float | None = None) -> Params:
     """Parameters of a named crane preset under a sea and a named control.
@@ -105,13 +116,7 @@ def preset(name: str = "prototype", sea="stewart-table2", control: str = "mtaps"
         enabled=1.0, K=gains["K"], B=gains["B"], pretension=[fs] * 4, threshold=[dl] * 4,
         feedforward=0.0, winch_tau=0.0, winch_rate=0.0,  # (assumed) an ideal winch, docs/presets.md
     )
-    # Operators' hands: `reach` m from the SBP's tip at rest, on the sides where Eq. 26
-    # damps (in-plane on +x2, out-of-plane on -y2), their lines rising 10 deg to the tip.
-    tip0 = hoist_outlet(crane) - jnp.array([0.0, 0.0, bodies_v["L1"] + bodies_v["L2"] + 0.5 * bodies_v["sbp_length"]])
-    th = math.radians(PULL_ANGLE_DEG)
-    r = ops["reach"]
-    hand_in = crane_to_ship(crane, tip0 + r * jnp.array([math.cos(th), 0.0, -math.sin(th)]))
-    hand_out = crane_to_ship(crane, tip0 + r * jnp.array([0.0, -math.cos(th), -math.sin(th)]))
+    hand_in, hand_out = hands(crane, Bodies(**bodies_v), ops["reach"])
     operators = dict(
         enabled=0.0, Ki=ops["Ki"], Ko=ops["Ko"], taut_in=ops["taut"], taut_out=ops["taut"],
         safe_force=safety()["safe_force_N"], hand_in=hand_in, hand_out=hand_out,

@@ -91,6 +91,8 @@ def run_case(case: dict, tmp: Path) -> Outcome:
         mock.patch("mtaps_jax._table2.least_squares", _stop),
         mock.patch("mtaps_jax._gain_table.tune_rows", _stop),
         mock.patch("mtaps_jax._hydro.box_rao", _stop),
+        mock.patch("mtaps_jax._reproduce.reproduce", _stop),
+        mock.patch("mtaps_jax._animate.gif", _stop),
     ]
     would_run = False
     with contextlib.ExitStack() as stack:

@@ -1,4 +1,5 @@
-"""The `mtaps` command line: simulate, batch-eval, identify, tune, params, safety, sea, rao.
+"""The `mtaps` command line: simulate, batch-eval, identify, tune, params, safety, sea, rao,
+reproduce, animate.
 
 One module per command behind one entry point (`main`), sharing `_common`.
 
@@ -18,10 +19,10 @@ import sys
 
 from .._params import ParameterError
 from .._xla import apply_cpu_devices
-from . import batch_eval, identify, params, rao, safety, sea, simulate, tune
+from . import animate, batch_eval, identify, params, rao, reproduce, safety, sea, simulate, tune
 from ._common import EXIT_BAD_INPUT, EXIT_SOLVE_FAILED, EXIT_UNTRUSTED, EXIT_VIOLATED, failure_advice  # noqa: F401 (re-exported)
 
-COMMANDS = (simulate, batch_eval, params, identify, tune, safety, sea, rao)
+COMMANDS = (simulate, batch_eval, params, identify, tune, safety, sea, rao, reproduce, animate)
 """Each command's module: `add_parser(subparsers)` declares its options, `run(args)`
 returns its exit status."""
 

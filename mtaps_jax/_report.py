@@ -1,0 +1,377 @@
+"""The reproduction's report (`mtaps reproduce --out DIR`): its figures (matplotlib,
+one per paper figure), `README.md` (the comparison, the calibration, Tables 1 and 2,
+the paper's inconsistencies, the sensitivity) and `reproduction.json`, built in
+memory from `_reproduce.reproduce` and then written, each file atomically."""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from . import _metrics
+from ._reproduce import LABEL as LABELS
+from ._reproduce import SENSITIVE, SWAY_DEG, paper_numbers
+
+FIGURES = {
+    "fig04-ss3-positioning.png": ("Fig. 4", 4),
+    "fig05-ss3-areas.png": ("Fig. 5", 2),
+    "fig06-ss4-positioning.png": ("Fig. 6", 4),
+    "fig07-ss4-areas.png": ("Fig. 7", 2),
+    "fig08-ss3-initial-sway.png": ("Fig. 8", 4),
+    "fig09-ss4-initial-sway.png": ("Fig. 9", 4),
+    "fig11-prototype-fig11.png": ("Fig. 11", 4),
+    "fig12-prototype-table2.png": ("Fig. 12", 4),
+    "table2-amplitudes.png": ("Table 2", 2),
+}
+"""Each figure the report writes: the paper's figure or table it stands beside, and
+its number of axes."""
+GIF = "lift.gif"
+OUTPUTS = (*FIGURES, GIF, "README.md", "reproduction.json")
+
+
+
+def _figure_bytes(result: dict, art: dict) -> dict[str, tuple[bytes, int]]:
+    """{file: (PNG bytes, axes)} of every figure in `FIGURES`."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from . import _plot
+
+    numbers = paper_numbers()
+    full, proto, s = art["full"], art["prototype"], art["summaries"]
+    gains = result["calibration"]["gains"]
+    g = f"K {gains['K']:.4g} N/rad, B {gains['B']:.4g} N s/rad, K_i = K_o {gains['Ki']:.3g} s/rad (calibrated)"
+    bands = {f"paper MTAPS ±{numbers['band_mtaps'].value:g}°": numbers["band_mtaps"].value,
+             f"paper HMCLM ±{numbers['band_hmclm'].value:g}°": numbers["band_hmclm"].value}
+    out = {}
+    captured = []
+
+    real_png = _plot._png
+
+    def grab(fig):  # count the axes of the figure each plot function draws
+        captured.append(len(fig.axes))
+        return real_png(fig)
+
+    _plot._png = grab
+    try:
+        for sea, n_pos, n_area, n_sway in (("ss3", "04", "05", "08"), ("ss4", "06", "07", "09")):
+            runs = {LABELS[c]: full[(sea, c, False)] for c in ("none", "mtaps", "hmclm")}
+            out[f"fig{n_pos}-{sea}-positioning.png"] = _plot.time_histories_png(
+                runs, f"Full scale, {sea}, positioning from rest: uncontrolled, MTAPS, HMCLM\n{g}", bands=bands)
+            out[f"fig{n_area}-{sea}-areas.png"] = _plot.areas_png(
+                {LABELS[c]: full[(sea, c, False)] for c in ("mtaps", "hmclm")},
+                f"Full scale, {sea}: horizontal paths and projected areas, MTAPS against HMCLM")
+            marks = {f"{LABELS[c]} settled, {_num(s[(sea, c, True)]['transient_settling_s'])} s":
+                     s[(sea, c, True)]["transient_settling_s"] for c in ("mtaps", "hmclm")}
+            marks.update({f"paper: HMCLM {numbers['settling_hmclm'].value:g} s": numbers["settling_hmclm"].value,
+                          f"paper: MTAPS {numbers['settling_mtaps'].value:g} s": numbers["settling_mtaps"].value})
+            out[f"fig{n_sway}-{sea}-initial-sway.png"] = _plot.time_histories_png(
+                {LABELS[c]: full[(sea, c, True)] for c in ("mtaps", "hmclm")},
+                f"Full scale, {sea}, {SWAY_DEG:g}° initial sway: MTAPS against HMCLM\n{g}", marks=marks,
+                until=result["settings"]["sway_plot_s"])
+        half = numbers["fig11_range"].value / 2
+        out["fig11-prototype-fig11.png"] = _plot.time_histories_png(
+            {LABELS[c]: proto[("stewart-fig11", c)] for c in ("none", "mtaps")},
+            "Prototype, Fig. 11's programme (4 sin(πt/3), 3 sin(πt/5) deg), Table 2 fit's parameters",
+            bands={f"paper: within a {numbers['fig11_range'].value:g}° range (±{half:g}°)": half})
+        out["fig12-prototype-table2.png"] = _plot.time_histories_png(
+            {LABELS[c]: proto[("stewart-table2", c)] for c in ("none", "mtaps")},
+            "Prototype, Table 2's programme (6 sin(πt/5), 4 sin(πt/6) deg), with and without the MTAPS")
+        paper = {c: [numbers[f"table2_{c}_{a}"].value for a in _metrics.ANGLES] for c in ("none", "mtaps")}
+        sim = {c: [result["simulated"][f"table2_{c}_{a}"] for a in _metrics.ANGLES] for c in ("none", "mtaps")}
+        out["table2-amplitudes.png"] = _plot.amplitudes_png(
+            {LABELS[c]: paper[c] for c in paper}, {LABELS[c]: sim[c] for c in sim},
+            "Table 2: steady amplitudes, the paper's against the prototype's (fitted)")
+    finally:
+        _plot._png = real_png
+        plt.close("all")
+    return {name: (data, axes) for (name, data), axes in zip(out.items(), captured)}
+
+
+def _num(v, digits=3):
+    return "n/a" if v is None else f"{v:.{digits}g}"
+
+
+def _cell(v, digits=3):
+    if v is None:
+        return "n/a"
+    if isinstance(v, dict):
+        return "; ".join(f"{k} {_cell(x, digits)}" for k, x in v.items())
+    return f"{v:.{digits}g}"
+
+
+def _signed(v, digits=2):
+    if v is None:
+        return "n/a"
+    if isinstance(v, dict):
+        return "; ".join(f"{k} {_signed(x, digits)}" for k, x in v.items())
+    return f"{v:+.{digits}f}"
+
+
+def markdown(result: dict, figures: dict) -> str:
+    """The report's README.md."""
+    cal, settings = result["calibration"], result["settings"]
+    g = cal["gains"]
+    lines = ["# The paper reproduced", ""]
+    lines += [
+        "Sun et al., \"Human-machine cooperative marine lifting of slender-beam payload with a multi-tagline "
+        "anti-sway and positioning system\", against this simulator. Written by `mtaps reproduce"
+        + (" --quick" if settings["quick"] else "") + f"` in {result['wall_s']:.0f} s"
+        + (" (the `--quick` settings: 30 s runs and the committed calibration; its numbers are not the comparison, "
+           "see the full run's report)" if settings["quick"] else "") + ".",
+        "",
+        "The paper publishes no time series and no full-scale gains. So the full-scale gains are calibrated to the "
+        "two sway bands it reports, and everything else is predicted at them; the prototype's parameters are those "
+        "fitted to its Table 2 (`data/identified/prototype-table2.json`). Every number the paper reports is read from "
+        "`data/paper_numbers.csv`. The gains of the committed gain table (`tuning/gains-full-scale.json`) are shown "
+        "beside them as what the simulator can do beyond the paper.",
+        "",
+        f"Every run: the full-scale (or prototype) preset, the rigid clamp, ideal winches, the exact law, "
+        f"{settings['duration_s']:g} s, the steady state taken over its last third.",
+        "",
+        "## In short",
+        "",
+        *[f"- {t}" for t in _in_short(result)],
+        "",
+        "## Calibration",
+        "",
+        "| step | free | start | calibrated | SE | band ss3 (deg) | band ss4 (deg) | target | cost | note |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for step in ("mtaps", "hmclm"):
+        c = cal[step]
+        e = c["estimate"]
+        tied = ", ".join(f"{k} = {v['factor']:g} x {v['to']}" for k, v in c["tied"].items())
+        note = ("at the search range's top: the band cannot be reached" if c["at_bound"] else "")
+        lines.append(f"| {step.upper()} | {c['free']} ({tied}) | {cal['start'][c['free']]:.4g} | {e['value']:.4g} "
+                     f"{e['unit']} | {e['se']:.2g} | {c['band_deg']['ss3']:.3f} | {c['band_deg']['ss4']:.3f} | "
+                     f"±{c['target_band_deg']:g} | {c['cost']:.3g} | {note} |")
+    kb = cal.get("kb_check")
+    lines += ["", f"The band is {cal['mtaps']['rule']}; each residual is (band - paper) / {cal['mtaps']['sigma_deg']:g} deg "
+              f"(the figures print one decimal). Calibrated gains: K = {g['K']:.4g} N/rad, B = {g['B']:.4g} N s/rad, "
+              f"K_i = K_o = {g['Ki']:.3g} s/rad (smooth law, {cal['duration_s']:g} s runs, "
+              f"{cal.get('elapsed_s', 'n/a')} s)."]
+    if kb:
+        r = kb["b_over_k_effect"]
+        lines += ["", f"Why B is tied to K: at the calibrated gains an e-fold of B moves the MTAPS band "
+                  f"{r['ss3']:.2g} (ss3) and {r['ss4']:.2g} (ss4) times as much as an e-fold of K (the Jacobian's "
+                  f"singular values {kb['singular_values'][0]:.3g} and {kb['singular_values'][1]:.2g}): the band "
+                  "fixes K and says nothing of B, which is kept at the preset's B / K = 0.075 s."]
+    for step in ("mtaps", "hmclm"):
+        for w in cal[step].get("warnings", []):
+            lines.append(f"\n**Warning ({step}):** {w}")
+    lines += ["", "## Every number the paper reports", "",
+              "Kind: *calibrated* (the gains are set to meet it), *fitted* (the prototype's parameters are fitted to it), "
+              "*prediction* (nothing is fitted to it). Simulated: at the calibrated gains (full scale) or the Table 2 "
+              "fit (prototype). Tuned: the committed gain tables' gains run in the same scenarios (ideal winches, as "
+              "the paper's): at full scale each sea's MTAPS and joint HMCLM rows of `tuning/gains-full-scale.json`, "
+              "on the prototype the MTAPS row of `tuning/gains-prototype.json` (it tunes no operators there).", "",
+              "| number | source | kind | paper | simulated | tuned | simulated - paper | note |",
+              "|---|---|---|---|---|---|---|---|"]
+    for row in result["comparison"]:
+        lines.append(f"| {row['id']} | {row['source']} | {row['kind']} | {row['paper']:g} {row['unit']} | "
+                     f"{_cell(row['simulated'])} | {_cell(row['tuned'])} | {_signed(row['difference'])} | "
+                     f"{row['note']} |")
+    lines += ["", "## Figures", ""]
+    captions = _captions(result)
+    for name, (paper_fig, _) in FIGURES.items():
+        lines += [f"### {paper_fig}: {captions[name][0]}", "", f"![{paper_fig}]({name})", "", captions[name][1], ""]
+    lines += ["### The lift", "", f"![the lift]({GIF})", "",
+              f"Full scale, ss3, the first {result['settings']['sway_plot_s']:g} s from the {SWAY_DEG:g}° initial "
+              "sway: uncontrolled (left) beside the HMCLM (right), in the earth frame; each tagline coloured by its "
+              "tension within its band. "
+              "`mtaps animate RUN.csv [RUN2.csv] --out lift.gif` draws any `mtaps simulate --csv` output.", ""]
+    lines += _table1(result) + _table2(result) + _inconsistencies(result) + _sensitivity(result)
+    lines += ["## How far to trust this", ""] + [f"- {t}" for t in _trust(result)] + [""]
+    if result["warnings"]:
+        lines += ["## Warnings", ""] + [f"- **{w}**" for w in result["warnings"]] + [""]
+    return "\n".join(lines) + "\n"
+
+
+def _in_short(result: dict) -> list[str]:
+    """The findings, from the numbers (no number is typed here)."""
+    sim, n = result["simulated"], paper_numbers()
+    cal = result["calibration"]
+    out = [
+        f"**Settling (Figs. 8, 9) reproduces:** from the {SWAY_DEG:g}° sway the HMCLM settles in "
+        f"{_cell(sim['settling_hmclm'])} s (paper: within {n['settling_hmclm'].value:g} s) and the MTAPS in "
+        f"{_cell(sim['settling_mtaps'])} s (paper: about {n['settling_mtaps'].value:g} s), a prediction at gains "
+        "calibrated to the bands alone.",
+        f"**Table 2 and Fig. 11 reproduce:** the prototype's fitted amplitudes are within "
+        f"{max(abs(sim[f'table2_{c}_{a}'] - n[f'table2_{c}_{a}'].value) for c in ('none', 'mtaps') for a in _metrics.ANGLES):.2f}° "
+        f"of the paper's; its mean reduction {sim['table2_reduction_mean']:.1f} % against "
+        f"{n['table2_reduction_mean'].value:g} %; under Fig. 11's programme the MTAPS keeps every angle within a "
+        f"{sim['fig11_range']:.2f}° range (paper: within {n['fig11_range'].value:g}°).",
+        f"**The +-{n['band_mtaps'].value:g}° band cannot hold in both seas:** psi follows the roll, which is 1.48 "
+        f"times larger in ss4 at the same period; the calibration gives {_cell(cal['mtaps']['band_deg'])}°.",
+        f"**The HMCLM's +-{n['band_hmclm'].value:g}° band and its 'about 10 %' gain do not reproduce:** operators "
+        f"capped at the safe force ({sim['safe_force']:.0f} N, Table 1) pulling on a 600 kg beam narrow the band "
+        f"to {_cell(sim['band_hmclm'])}° only, and raise the mean reduction from {sim['reduction_mtaps']:.1f} % "
+        f"to {sim['reduction_hmclm']:.1f} % ({sim['improvement']:.1f} points; paper: "
+        f"{n['reduction_mtaps'].value:g} % to {n['reduction_hmclm'].value:g} %).",
+        "**The projected areas (Figs. 5, 7) are smaller with the HMCLM** in both seas, as the paper says.",
+    ]
+    for r in result["sensitivity"]:
+        if r["numbers"] is not None and not r["numbers"]["valid"]:
+            out.append(f"**Moved to {r['label']} = {r['value']:g} {r['unit']}, runs leave the model** "
+                       f"({', '.join(r['numbers']['invalid_runs'])}; see the sensitivity).")
+    return out
+
+
+def _captions(result: dict) -> dict:
+    sim = result["simulated"]
+    out = {}
+    for sea, a, b, c in (("ss3", "04", "05", "08"), ("ss4", "06", "07", "09")):
+        out[f"fig{a}-{sea}-positioning.png"] = (
+            f"positioning under {sea}",
+            f"Look at the steady sway against the paper's dashed bands: MTAPS {sim['band_mtaps'][sea]:.2f}°, "
+            f"HMCLM {sim['band_hmclm'][sea]:.2f}° (the largest of the four amplitudes).")
+        area = {c_: sim[f"area_{c_}"][sea]["sbp"] for c_ in ("mtaps", "hmclm")}
+        out[f"fig{b}-{sea}-areas.png"] = (
+            f"projected areas under {sea}",
+            f"Look at the SBP's hull: {area['hmclm']:.3g} m² with the HMCLM against {area['mtaps']:.3g} m² with the "
+            f"MTAPS (the paper: smaller with the HMCLM).")
+        st = {c_: sim[f"settling_{c_}"][sea] for c_ in ("mtaps", "hmclm")}
+        out[f"fig{c}-{sea}-initial-sway.png"] = (
+            f"the {SWAY_DEG:g}° initial sway under {sea}",
+            f"Look at the dotted lines: the sway is within 0.5° of the run from rest after {_num(st['mtaps'])} s "
+            f"(MTAPS) and {_num(st['hmclm'])} s (HMCLM), against the paper's about 10 s and 5 s.")
+    out["fig11-prototype-fig11.png"] = (
+        "the prototype under Fig. 11's programme",
+        f"Look at the MTAPS curves inside the dashed band: their largest peak-to-peak range is "
+        f"{sim['fig11_range']:.2f}° (the paper: within a 1.2° range).")
+    out["fig12-prototype-table2.png"] = (
+        "the prototype with and without the MTAPS under Table 2's programme",
+        f"Look at the steady sway: mean reduction {sim['table2_reduction_mean']:.1f} % (the paper: 89.7 %).")
+    out["table2-amplitudes.png"] = (
+        "Table 2's amplitudes",
+        "Look at theta2 against theta1: the paper's differ, the rigid clamp's cannot.")
+    return out
+
+
+def _table1(result: dict) -> list[str]:
+    from ._control import safety
+
+    sf = safety()
+    n = paper_numbers()["safe_force"]
+    return ["## Table 1: the operator's limits", "",
+            "| limit | equation | simulator (Table 1's values) | paper |", "|---|---|---|---|",
+            f"| slip | Eq. 29 | {sf['slip_limit_N']:.1f} N | |",
+            f"| tip | Eq. 31 | {sf['tip_limit_N']:.1f} N | |",
+            f"| safe force | Eq. 32 over the safety factor {sf['safety_factor']:g} | {sf['safe_force_N']:.1f} N | "
+            f"about {n.value:g} N |", ""]
+
+
+def _table2(result: dict) -> list[str]:
+    sim, n = result["simulated"], paper_numbers()
+    lines = ["## Table 2", "", "| angle | paper, none | simulated, none | paper, MTAPS | simulated, MTAPS | "
+             "paper reduction | simulated reduction |", "|---|---|---|---|---|---|---|"]
+    for a in _metrics.ANGLES:
+        lines.append(f"| {a} | {n[f'table2_none_{a}'].value:g} | {sim[f'table2_none_{a}']:.2f} | "
+                     f"{n[f'table2_mtaps_{a}'].value:g} | {sim[f'table2_mtaps_{a}']:.2f} | "
+                     f"{n[f'table2_reduction_{a}'].value:g} % | {sim[f'table2_reduction_{a}']:.1f} % |")
+    fv = result["table2_fit"]["fitted_values"]
+    lines += ["", "The prototype's parameters: " + ", ".join(f"{k} = {v:.4g}" for k, v in fv.items())
+              + f" from the committed Table 2 fit (cost {result['table2_fit']['cost']:.3g} over 8 amplitudes at "
+              "sigma 0.1 deg; `mtaps identify --table2`), the rigid clamp. The amplitudes here are read on the "
+              "metrics' grid with the exact law; the fit read them at 20 Hz with the smooth law (within 0.01 deg).", ""]
+    return lines
+
+
+def _inconsistencies(result: dict) -> list[str]:
+    lines = ["## The paper's own inconsistencies", "",
+             "Flagged as the paper's, not counted as model error.", ""]
+    lines += [f"- **{x['what']}.** {x['arithmetic']}." for x in result["inconsistencies"]]
+    return lines + [""]
+
+
+def _sensitivity(result: dict) -> list[str]:
+    lines = ["## Sensitivity to what the paper does not give", "",
+             "Each value moved alone over its plausible range at the calibrated gains (not recalibrated): the change "
+             "of each reproduced number from the nominal run (bands in deg per sea, reductions and the improvement in "
+             "percentage points, settling in s per sea).", "",
+             "| value | nominal | moved to | " + " | ".join(SENSITIVE) + " | why uncertain |",
+             "|---|---|---|" + "---|" * len(SENSITIVE) + "---|"]
+    invalid = []
+    for row in result["sensitivity"]:
+        nominal = f"{row['nominal']:g}" if row["nominal"] is not None else (
+            "rigid clamp" if row["name"] == "kappa" else "unlimited")
+        if row["delta"] is None:
+            cells = ["not run in --quick"] * len(SENSITIVE)
+        elif not row["numbers"]["valid"]:
+            cells = ["leaves the model"] * len(SENSITIVE)
+            invalid.append(row)
+        else:
+            cells = [_signed(row["delta"][k]) for k in SENSITIVE]
+        lines.append(f"| {row['label']} ({row['unit']}) | {nominal} | {row['value']:g} | " + " | ".join(cells)
+                     + f" | {row['why']} |")
+    for row in invalid:
+        lines += ["", f"**{row['label']} = {row['value']:g} {row['unit']}: runs leave the model** "
+                  f"({', '.join(row['numbers']['invalid_runs'])}), so the row's numbers mean nothing:"] + [
+                  f"- {w}" for w in row["numbers"]["warnings"]]
+    return lines + [""]
+
+
+def _trust(result: dict) -> list[str]:
+    cal, sim = result["calibration"], result["simulated"]
+    out = []
+    b = cal["mtaps"]["band_deg"]
+    out.append(f"The MTAPS band is met in neither sea: {b['ss3']:.2f}° (ss3) and {b['ss4']:.2f}° (ss4) against ±1.2°, "
+               "because one set of gains cannot give both seas one band (see the inconsistencies); the predictions "
+               "at these gains inherit that compromise.")
+    h = cal["hmclm"]
+    if h["at_bound"]:
+        out.append(f"The HMCLM band is out of reach: with K_i = K_o at the search range's top ({h['bounds'][1]:g} "
+                   f"s/rad) the band is {h['band_deg']['ss3']:.2f}° (ss3) and {h['band_deg']['ss4']:.2f}° (ss4) "
+                   "against ±0.5°; the operators' pull saturates at the 239 N safe force "
+                   f"({_cell({s: v['saturation_pct'] for s, v in sim['operator_hmclm'].items()})} % of the time), "
+                   "so the HMCLM predictions here are those of operators pulling as hard as they safely can.")
+    out.append("Predictions are only as good as the values the paper does not give; the sensitivity table says "
+               "which of them move which number, and by how much.")
+    if result["settings"]["quick"]:
+        out.append("**These are the --quick settings' numbers (30 s runs): do not compare them with the paper.**")
+    return out
+
+
+def write(out_dir, result: dict, art: dict, *, force: bool, frames: int, progress=None,
+          started: float | None = None) -> list[Path]:
+    """Build every output in memory, then write each atomically into `out_dir`;
+    `started` (`time.perf_counter()` when the reproduction began) makes the report's
+    wall time the whole command's."""
+    from . import _animate
+    from ._io import atomic_write
+    from ._reproduce import full_scale
+
+    out_dir = Path(out_dir)
+    figures = _figure_bytes(result, art)
+    result["figures"] = {name: {"paper": FIGURES[name][0], "axes": axes} for name, (_, axes) in figures.items()}
+    gains = result["calibration"]["gains"]
+    if progress is not None:
+        print(f"reproduce: drawing {frames} frames of the lift", file=progress, flush=True)
+    scenes = [_animate.scene_of_trajectory(full_scale(gains, "ss3", c), art["full"][("ss3", c, True)], label)
+              for c, label in (("none", "uncontrolled"), ("hmclm", "HMCLM"))]
+    gif = _animate.gif(scenes, frames=frames, until=result["settings"]["sway_plot_s"])
+    result["animation"] = {"file": GIF, "frames": _animate.gif_frames(gif), "bytes": len(gif),
+                           "runs": ["ss3 uncontrolled", "ss3 HMCLM"], "from_deg": SWAY_DEG,
+                           "until_s": result["settings"]["sway_plot_s"]}
+    if started is not None:
+        result["wall_s"] = round(time.perf_counter() - started, 1)
+    text = markdown(result, figures)
+    data = {**{name: png for name, (png, _) in figures.items()}, GIF: gif, "README.md": text,
+            "reproduction.json": json.dumps(result, indent=1, allow_nan=False, default=_plain) + "\n"}
+    return [atomic_write(out_dir / name, blob, force=force) for name, blob in data.items()]
+
+
+def _plain(x):
+    if isinstance(x, (np.floating, np.integer)):
+        return x.item()
+    if isinstance(x, np.ndarray):
+        return x.tolist()
+    if isinstance(x, Path):
+        return str(x)
+    raise TypeError(f"{type(x).__name__} is not JSON-ready")

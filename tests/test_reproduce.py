@@ -1,0 +1,169 @@
+"""The reproduction of the paper (`mtaps reproduce`, `mtaps animate`): the paper's
+numbers are read once from data/, `--quick` writes every file (valid PNGs with their
+panels, a report with a row per number, a GIF of the asked frames), the committed
+full report agrees with itself, and the inconsistencies' arithmetic is right."""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+
+import numpy as np
+import pytest
+
+from mtaps_jax import _reproduce
+from mtaps_jax._params import ParameterError
+
+ISSUED_NUMBERS = (
+    "band_mtaps", "band_hmclm", "reduction_mtaps", "reduction_hmclm", "improvement", "settling_hmclm",
+    "settling_mtaps", "fig11_range", *[f"table2_{c}_{a}" for c in ("none", "mtaps")
+                                       for a in ("theta1", "psi1", "theta2", "psi2")],
+    *[f"table2_reduction_{a}" for a in ("theta1", "psi1", "theta2", "psi2")], "table2_reduction_mean",
+    "safe_force",
+)
+"""What the report must compare: the two bands, the two mean reductions, the
+improvement, the two settling times, Fig. 11's range, Table 2's eight amplitudes,
+four reductions and mean, and the operator's force."""
+EXPECTED_AXES = {
+    "fig04-ss3-positioning.png": 4, "fig05-ss3-areas.png": 2, "fig06-ss4-positioning.png": 4,
+    "fig07-ss4-areas.png": 2, "fig08-ss3-initial-sway.png": 4, "fig09-ss4-initial-sway.png": 4,
+    "fig11-prototype-fig11.png": 4, "fig12-prototype-table2.png": 4, "table2-amplitudes.png": 2,
+}
+"""Panels per figure: the four angles (theta1, psi1, theta2, psi2) for the time
+histories, the ASPD and the SBP for the areas, without and with the MTAPS for Table 2."""
+QUICK_FRAMES = 6
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+BAND_AGREEMENT_DEG = 0.03
+"""The calibration's band (smooth law, sampled at 20 Hz) against the report's run of
+the same gains (exact law, the metrics' Hermite reading): the law's smoothing (0.01
+m2 g) and the sampling each move an amplitude by about 0.01 deg."""
+
+
+def test_every_issued_number_is_in_data_once():
+    numbers = _reproduce.paper_numbers()
+    assert set(ISSUED_NUMBERS) <= set(numbers)
+    assert all(n.kind in _reproduce.KINDS for n in numbers.values())
+    # the bands are what the gains are calibrated to; Table 2 what the prototype is fitted to
+    assert numbers["band_mtaps"].kind == numbers["band_hmclm"].kind == "calibrated"
+    assert {n.kind for k, n in numbers.items() if k.startswith("table2_")} == {"fitted"}
+    assert numbers["reduction_mtaps"].kind == "prediction"
+    # one source for Table 2: the same amplitudes as data/paper_table2_amplitudes.csv
+    from mtaps_jax import paper_table2
+
+    t2 = paper_table2()
+    for case in ("none", "mtaps"):
+        got = [numbers[f"table2_{case}_{a}"].value for a in ("theta1", "psi1", "theta2", "psi2")]
+        np.testing.assert_array_equal(got, t2[case])
+
+
+@pytest.mark.parametrize("row, match", [
+    ("band_mtaps,abc,deg,calibrated,Fig. 4,x", "is not a number"),
+    ("band_mtaps,1.2,deg,guessed,Fig. 4,x", "kind 'guessed'"),
+    ("band_mtaps,1.2,deg,calibrated,Fig. 4", "5 fields, expected 6"),
+])
+def test_a_bad_numbers_file_names_its_line(tmp_path, row, match):
+    path = tmp_path / "numbers.csv"
+    path.write_text("# comment\nid,value,unit,kind,source,quote\n" + row + "\n")
+    with pytest.raises(ParameterError, match=rf"numbers.csv:3: .*{match}"):
+        _reproduce.paper_numbers(path)
+
+
+def test_the_comparison_takes_the_paper_values_from_data(tmp_path):
+    text = _reproduce.NUMBERS_CSV.read_text().replace("band_mtaps,1.2,", "band_mtaps,1.7,")
+    path = tmp_path / "numbers.csv"
+    path.write_text(text)
+    numbers = _reproduce.paper_numbers(path)
+    sim = {"band_mtaps": {"ss3": 1.0, "ss4": 1.5}}
+    row = next(r for r in _reproduce.comparison(numbers, sim) if r["id"] == "band_mtaps")
+    assert row["paper"] == 1.7
+    assert row["difference"] == pytest.approx({"ss3": -0.7, "ss4": -0.2})
+
+
+def test_the_inconsistencies_arithmetic():
+    """Independent arithmetic: Table 2's reductions from its amplitudes, the points
+    between the two reductions, Table 1's limits."""
+    items = {x["what"]: x["arithmetic"] for x in _reproduce.inconsistencies(_reproduce.paper_numbers())}
+    red = items["Table 2's reductions against its amplitudes"]
+    assert "88.37, 90.81, 90.13, 90.72" in red  # 100 (1 - 0.45/3.87) = 88.37, ...
+    assert "92.5 - 81.2 = 11.3 percentage points" in items["'about 10 %' improvement"]
+    mu, m, g, th = 0.6, 80.0, 9.8, math.radians(10)
+    slip = mu * m * g / (math.cos(th) + mu * math.sin(th))
+    tip = m * g * 0.9 * math.sin(math.radians(26)) / (1.2 * math.cos(math.radians(26)))
+    text = items["280 N against Table 1"]
+    assert f"slip (Eq. 29) {slip:.1f} N" in text and f"tip (Eq. 31) {tip:.1f} N" in text
+    assert f"{min(slip, tip) / 1.2:.1f} N" in text
+
+
+def test_the_committed_report_agrees_with_itself():
+    """report/ is a full run: its calibration's bands are the bands its runs show, its
+    table has every number, and its figures are there."""
+    doc = json.loads(_reproduce.COMMITTED_REPORT.read_text())
+    assert doc["kind"] == "mtaps-jax reproduction" and not doc["settings"]["quick"]
+    for control in ("mtaps", "hmclm"):
+        cal = doc["calibration"][control]["band_deg"]
+        for sea in _reproduce.SEAS:
+            assert doc["simulated"][f"band_{control}"][sea] == pytest.approx(cal[sea], abs=BAND_AGREEMENT_DEG)
+    assert {r["id"] for r in doc["comparison"]} >= set(ISSUED_NUMBERS)
+    folder = _reproduce.COMMITTED_REPORT.parent
+    for name in [*EXPECTED_AXES, "lift.gif", "README.md"]:
+        assert (folder / name).is_file(), name
+    assert doc["figures"] == {k: {"paper": doc["figures"][k]["paper"], "axes": v} for k, v in EXPECTED_AXES.items()}
+
+
+@pytest.fixture(scope="module")
+def quick(tmp_path_factory):
+    from mtaps_jax.cli import main
+
+    out = tmp_path_factory.mktemp("report")
+    code = main(["reproduce", "--quick", "--out", str(out), "--frames", str(QUICK_FRAMES), "--quiet"])
+    return code, out
+
+
+def test_quick_writes_every_file(quick):
+    from mtaps_jax import _report
+
+    code, out = quick
+    assert code == 0
+    for name in _report.OUTPUTS:
+        assert (out / name).is_file() and (out / name).stat().st_size > 0, name
+    doc = json.loads((out / "reproduction.json").read_text())
+    assert doc["settings"]["quick"]
+    assert {k: v["axes"] for k, v in doc["figures"].items()} == EXPECTED_AXES
+    from PIL import Image
+
+    for name in EXPECTED_AXES:
+        data = (out / name).read_bytes()
+        assert data.startswith(PNG_SIGNATURE), name
+        with Image.open(out / name) as im:
+            im.verify()
+            assert im.format == "PNG" and min(im.size) > 200
+    from mtaps_jax._animate import gif_frames
+
+    assert gif_frames((out / "lift.gif").read_bytes()) == QUICK_FRAMES == doc["animation"]["frames"]
+
+
+def test_quick_report_has_a_row_per_number_with_the_data_value(quick):
+    _, out = quick
+    text = (out / "README.md").read_text()
+    rows = {m.group(1): m.group(2) for m in re.finditer(r"^\| (\w+) \| [^|]+ \| \w+ \| ([^|]+) \|", text, re.M)}
+    numbers = _reproduce.paper_numbers()
+    for key, n in numbers.items():
+        assert key in rows, key
+        assert rows[key].strip() == f"{n.value:g} {n.unit}", key
+    assert "--quick" in text
+    for name in EXPECTED_AXES:
+        assert f"]({name})" in text
+
+
+def test_animate_writes_the_frames_asked(tmp_path):
+    from mtaps_jax._animate import gif_frames
+    from mtaps_jax.cli import main
+
+    run = tmp_path / "run.csv"
+    assert main(["simulate", "--preset", "prototype", "--control", "hmclm", "--duration", "3", "--save-rate", "20",
+                 "--csv", str(run), "--quiet"]) == 0
+    gif = tmp_path / "lift.gif"
+    assert main(["animate", str(run), "--out", str(gif), "--frames", "5", "--quiet"]) == 0
+    assert gif_frames(gif.read_bytes()) == 5
+    assert main(["animate", str(run), "--out", str(gif), "--frames", "5", "--quiet"]) == 2  # kept without --force
