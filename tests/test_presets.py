@@ -1,7 +1,9 @@
 """The prototype preset against the paper's Table 2, and the Table 2 fit that its
 fitted defaults come from (docs/presets.md, docs/identification.md)."""
 
+import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -28,11 +30,21 @@ def test_prototype_reproduces_table2():
     np.testing.assert_array_less(np.abs(amp - target), TABLE2_MATCH_DEG)
 
 
+COMMITTED_FIT = Path(__file__).resolve().parent.parent / "data" / "identified" / "prototype-table2.json"
+"""`mtaps identify --table2 --out data/identified/prototype-table2.json`: the default
+fit with its stiffness profile, which `mtaps reproduce` reads."""
+COMMITTED_FIT_SE = 1e-3
+"""The committed fit and a fresh one agree to this share of a standard error: the same
+code on the same data, up to the optimiser's stopping point (`TABLE2_FTOL`)."""
+
+
 @pytest.fixture(scope="module")
 def table2_fit():
     """The default Table 2 fit (rigid clamp; K and the axes free) from the values
-    before the fit: K 2000 and both axes through the reference point."""
-    return m.fit_table2(start={"K": 2000.0, "roll_axis_z": 0.0, "pitch_axis_z": 0.0}, progress=None)
+    before the fit: K 2000 and both axes through the reference point. Its stiffness
+    profile is checked on the committed fit (the profile's code runs in the Table 2
+    notebook's test, with short settings)."""
+    return m.fit_table2(start={"K": 2000.0, "roll_axis_z": 0.0, "pitch_axis_z": 0.0}, profile=False, progress=None)
 
 
 def test_table2_fit_gives_the_preset(table2_fit):
@@ -47,8 +59,15 @@ def test_table2_fit_gives_the_preset(table2_fit):
         assert abs(e["value"] - preset_value) < PRESET_ROUNDING_SE * e["se"], name
 
 
-def test_table2_profile_bounds_the_joint_from_below(table2_fit):
-    prof = table2_fit["stiffness_profile"]
+def test_the_committed_table2_fit_is_current(table2_fit):
+    committed = json.loads(COMMITTED_FIT.read_text())
+    assert committed["free"] == table2_fit["free"] and committed["clamp"] == table2_fit["clamp"]
+    for name, e in table2_fit["estimates"].items():
+        assert abs(committed["estimates"][name]["value"] - e["value"]) < COMMITTED_FIT_SE * e["se"], name
+
+
+def test_table2_profile_bounds_the_joint_from_below():
+    prof = json.loads(COMMITTED_FIT.read_text())["stiffness_profile"]
     assert all(prof["converged"]) and prof["bound_note"] is None
     delta = np.asarray(prof["delta_cost"], dtype=float)
     assert np.all(np.diff(delta) < 0)  # the stiffer the joint, the closer to the clamp's fit
