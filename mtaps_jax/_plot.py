@@ -205,10 +205,11 @@ def sea_png(description: dict) -> bytes:
 
 
 def areas_png(runs: dict, title: str = "") -> bytes:
-    """PNG bytes of the horizontal paths (crane frame x2, y2, m) of the ASPD (P1) and the
-    SBP's lower tip over the last third of each named run, with the convex hull's area
-    (`_metrics.projected_area`, the paper's projected area of Figs. 5 and 7) in the
-    legend. `runs` maps a label to a `Trajectory`."""
+    """PNG bytes of the paths in the crane frame's x2-y2 plane (m; the crane frame turns
+    with the ship) of the ASPD (P1) and the SBP's lower tip over the last third of each
+    named run, with the convex hull's area (`_metrics.projected_area`, the paper's
+    projected area of Figs. 5 and 7) in the legend. `runs` maps a label to a
+    `Trajectory`."""
     import matplotlib
 
     matplotlib.use("Agg")

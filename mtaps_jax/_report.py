@@ -65,7 +65,7 @@ def _figure_bytes(result: dict, art: dict) -> dict[str, tuple[bytes, int]]:
                 runs, f"Full scale, {sea}, positioning from rest: uncontrolled, MTAPS, HMCLM\n{g}", bands=bands)
             out[f"fig{n_area}-{sea}-areas.png"] = _plot.areas_png(
                 {LABELS[c]: full[(sea, c, False)] for c in ("mtaps", "hmclm")},
-                f"Full scale, {sea}: horizontal paths and projected areas, MTAPS against HMCLM")
+                f"Full scale, {sea}: paths in the crane frame's x2-y2 plane and projected areas, MTAPS against HMCLM")
             marks = {f"{LABELS[c]} settled, {_num(s[(sea, c, True)]['transient_settling_s'])} s":
                      s[(sea, c, True)]["transient_settling_s"] for c in ("mtaps", "hmclm")}
             marks.update({f"paper: HMCLM {numbers['settling_hmclm'].value:g} s": numbers["settling_hmclm"].value,
@@ -113,8 +113,8 @@ def _signed(v, digits=2):
     return f"{v:+.{digits}f}"
 
 
-def markdown(result: dict, figures: dict) -> str:
-    """The report's README.md."""
+def markdown(result: dict) -> str:
+    """The report's README.md, from `result` alone (reproduction.json)."""
     cal, settings = result["calibration"], result["settings"]
     g = cal["gains"]
     lines = ["# The paper reproduced", ""]
@@ -148,8 +148,9 @@ def markdown(result: dict, figures: dict) -> str:
         e = c["estimate"]
         tied = ", ".join(f"{k} = {v['factor']:g} x {v['to']}" for k, v in c["tied"].items())
         note = ("at the search range's top: the band cannot be reached" if c["at_bound"] else "")
+        se = "n/a (at a bound)" if c["at_bound"] else f"{e['se']:.2g}"
         lines.append(f"| {step.upper()} | {c['free']} ({tied}) | {cal['start'][c['free']]:.4g} | {e['value']:.4g} "
-                     f"{e['unit']} | {e['se']:.2g} | {c['band_deg']['ss3']:.3f} | {c['band_deg']['ss4']:.3f} | "
+                     f"{e['unit']} | {se} | {c['band_deg']['ss3']:.3f} | {c['band_deg']['ss4']:.3f} | "
                      f"±{c['target_band_deg']:g} | {c['cost']:.3g} | {note} |")
     kb = cal.get("kb_check")
     lines += ["", f"The band is {cal['mtaps']['rule']}; each residual is (band - paper) / {cal['mtaps']['sigma_deg']:g} deg "
@@ -163,7 +164,7 @@ def markdown(result: dict, figures: dict) -> str:
                   f"singular values {kb['singular_values'][0]:.3g} and {kb['singular_values'][1]:.2g}): the band "
                   "fixes K and says nothing of B, which is kept at the preset's B / K = 0.075 s."]
     for step in ("mtaps", "hmclm"):
-        for w in cal[step].get("warnings", []):
+        for w in ([] if cal[step]["at_bound"] else cal[step].get("warnings", [])):
             lines.append(f"\n**Warning ({step}):** {w}")
     lines += ["", "## Every number the paper reports", "",
               "Kind: *calibrated* (the gains are set to meet it), *fitted* (the prototype's parameters are fitted to it), "
@@ -193,29 +194,70 @@ def markdown(result: dict, figures: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
+AGREE = {"deg": 0.1, "s": 1.0, "%": 1.0}
+"""What the report calls agreement with a paper number, by unit: a tenth of a degree
+(the figures' one decimal, Table 2's stated sigma), a second (the paper's 'about
+10 s', 'within 5 s'), a percentage point."""
+
+
+def _agrees(v, paper: float, unit: str) -> bool:
+    vals = list(v.values()) if isinstance(v, dict) else [v]
+    return all(x is not None and abs(x - paper) <= AGREE[unit] for x in vals)
+
+
+def _verdict(v, paper: float, unit: str) -> str:
+    return "agrees" if _agrees(v, paper, unit) else "differs"
+
+
+
+def _roll_ratio() -> float:
+    """ss4's roll amplitude over ss3's (the presets' seas)."""
+    from ._presets import sea_state
+
+    amp = [float(np.max(np.abs(np.asarray(sea_state(sea, "full-scale").amplitude)[0]))) for sea in ("ss3", "ss4")]
+    return amp[1] / amp[0]
+
+
 def _in_short(result: dict) -> list[str]:
-    """The findings, from the numbers (no number is typed here)."""
+    """The findings, each verdict computed from the numbers (`AGREE`)."""
     sim, n = result["simulated"], paper_numbers()
     cal = result["calibration"]
-    out = [
-        f"**Settling (Figs. 8, 9) reproduces:** from the {SWAY_DEG:g}° sway the HMCLM settles in "
-        f"{_cell(sim['settling_hmclm'])} s (paper: within {n['settling_hmclm'].value:g} s) and the MTAPS in "
-        f"{_cell(sim['settling_mtaps'])} s (paper: about {n['settling_mtaps'].value:g} s), a prediction at gains "
-        "calibrated to the bands alone.",
-        f"**Table 2 and Fig. 11 reproduce:** the prototype's fitted amplitudes are within "
-        f"{max(abs(sim[f'table2_{c}_{a}'] - n[f'table2_{c}_{a}'].value) for c in ('none', 'mtaps') for a in _metrics.ANGLES):.2f}° "
-        f"of the paper's; its mean reduction {sim['table2_reduction_mean']:.1f} % against "
-        f"{n['table2_reduction_mean'].value:g} %; under Fig. 11's programme the MTAPS keeps every angle within a "
-        f"{sim['fig11_range']:.2f}° range (paper: within {n['fig11_range'].value:g}°).",
-        f"**The +-{n['band_mtaps'].value:g}° band cannot hold in both seas:** psi follows the roll, which is 1.48 "
-        f"times larger in ss4 at the same period; the calibration gives {_cell(cal['mtaps']['band_deg'])}°.",
-        f"**The HMCLM's +-{n['band_hmclm'].value:g}° band and its 'about 10 %' gain do not reproduce:** operators "
-        f"capped at the safe force ({sim['safe_force']:.0f} N, Table 1) pulling on a 600 kg beam narrow the band "
-        f"to {_cell(sim['band_hmclm'])}° only, and raise the mean reduction from {sim['reduction_mtaps']:.1f} % "
-        f"to {sim['reduction_hmclm']:.1f} % ({sim['improvement']:.1f} points; paper: "
-        f"{n['reduction_mtaps'].value:g} % to {n['reduction_hmclm'].value:g} %).",
-        "**The projected areas (Figs. 5, 7) are smaller with the HMCLM** in both seas, as the paper says.",
-    ]
+    bk = [r for r in result["sensitivity"] if r["name"] == "B_per_K" and r["delta"] is not None]
+    out = []
+    for key, word in (("settling_hmclm", "within"), ("settling_mtaps", "about")):
+        control = key.split("_")[1].upper()
+        verdict = ("agrees with the paper's within" if _agrees(sim[key], n[key].value, "s")
+                   else "is further than") + f" {AGREE['s']:g} s"
+        moves = "; ".join(f"{_signed(r['delta'][key])} s at B / K = {r['value']:g} s" for r in bk)
+        out.append(f"**{control}'s settling from the {SWAY_DEG:g}° sway (Figs. 8, 9) {verdict}:** "
+                   f"{_cell(sim[key])} s (paper: {word} {n[key].value:g} s). It is a prediction at the assumed "
+                   f"B / K = {result['calibration']['mtaps']['tied']['B']['factor']:g} s" + (f" ({moves})" if moves else "")
+                   + ".")
+    t2 = max(abs(sim[f"table2_{c}_{a}"] - n[f"table2_{c}_{a}"].value) for c in ("none", "mtaps") for a in _metrics.ANGLES)
+    out.append(f"**Table 2 (fitted):** the prototype's amplitudes within {t2:.2f}° of the paper's (its stated "
+               f"sigma {AGREE['deg']:g}°: {'agrees' if t2 <= AGREE['deg'] else 'differs'}); mean reduction "
+               f"{sim['table2_reduction_mean']:.1f} % against {n['table2_reduction_mean'].value:g} %.")
+    inside = sim["fig11_range"] <= n["fig11_range"].value
+    out.append(f"**Fig. 11 (prediction):** under its programme the MTAPS keeps the prototype's angles within a "
+               f"{sim['fig11_range']:.2f}° range, {'inside' if inside else 'outside'} the paper's "
+               f"{n['fig11_range'].value:g}°.")
+    out.append(f"**The MTAPS band (calibrated):** {_cell(sim['band_mtaps'])}° against ±{n['band_mtaps'].value:g}° "
+               f"in both seas: psi follows the roll, {_roll_ratio():.2f} times larger in ss4 at the same period, "
+               "so one set of gains cannot give both seas one band; the fit splits the misfit.")
+    h = cal["hmclm"]
+    out.append(f"**The HMCLM band (calibrated):** {_cell(sim['band_hmclm'])}° against ±{n['band_hmclm'].value:g}°"
+               + (f", with K_i = K_o at the top of its range ({h['bounds'][1]:g} s/rad)" if h["at_bound"] else "")
+               + f". The operators, capped at {sim['safe_force']:.0f} N (Table 1), pull from one side only: they "
+               f"narrow the sway's half-range to {_cell(sim['half_range_hmclm'])}° (MTAPS "
+               f"{_cell(sim['half_range_mtaps'])}°) but shift it off zero by {_cell(sim['offset_hmclm'])}°.")
+    out.append(f"**The mean reductions (prediction):** {sim['reduction_mtaps']:.1f} % (MTAPS) and "
+               f"{sim['reduction_hmclm']:.1f} % (HMCLM) against {n['reduction_mtaps'].value:g} % and "
+               f"{n['reduction_hmclm'].value:g} %; the improvement {sim['improvement']:.1f} points against the "
+               f"paper's 'about {n['improvement'].value:g} %' "
+               f"({_verdict(sim['improvement'], n['improvement'].value, '%')} by more than {AGREE['%']:g} point).")
+    smaller = [sea for sea in ("ss3", "ss4") if sim["area_hmclm"][sea]["sbp"] < sim["area_mtaps"][sea]["sbp"]]
+    out.append(f"**The SBP's projected area (Figs. 5, 7) is smaller with the HMCLM in "
+               f"{' and '.join(smaller) if smaller else 'neither sea'}** (the paper: smaller).")
     for r in result["sensitivity"]:
         if r["numbers"] is not None and not r["numbers"]["valid"]:
             out.append(f"**Moved to {r['label']} = {r['value']:g} {r['unit']}, runs leave the model** "
@@ -224,33 +266,38 @@ def _in_short(result: dict) -> list[str]:
 
 
 def _captions(result: dict) -> dict:
-    sim = result["simulated"]
+    sim, n = result["simulated"], paper_numbers()
     out = {}
     for sea, a, b, c in (("ss3", "04", "05", "08"), ("ss4", "06", "07", "09")):
         out[f"fig{a}-{sea}-positioning.png"] = (
             f"positioning under {sea}",
-            f"Look at the steady sway against the paper's dashed bands: MTAPS {sim['band_mtaps'][sea]:.2f}°, "
-            f"HMCLM {sim['band_hmclm'][sea]:.2f}° (the largest of the four amplitudes).")
+            f"Look at the steady sway against the paper's dashed bands: the largest |angle| is "
+            f"{sim['band_mtaps'][sea]:.2f}° with the MTAPS and {sim['band_hmclm'][sea]:.2f}° with the HMCLM, whose "
+            f"sway is off zero by {sim['offset_hmclm'][sea]:.2f}°.")
         area = {c_: sim[f"area_{c_}"][sea]["sbp"] for c_ in ("mtaps", "hmclm")}
         out[f"fig{b}-{sea}-areas.png"] = (
             f"projected areas under {sea}",
             f"Look at the SBP's hull: {area['hmclm']:.3g} m² with the HMCLM against {area['mtaps']:.3g} m² with the "
-            f"MTAPS (the paper: smaller with the HMCLM).")
+            "MTAPS (the paper: smaller with the HMCLM).")
         st = {c_: sim[f"settling_{c_}"][sea] for c_ in ("mtaps", "hmclm")}
         out[f"fig{c}-{sea}-initial-sway.png"] = (
             f"the {SWAY_DEG:g}° initial sway under {sea}",
-            f"Look at the dotted lines: the sway is within 0.5° of the run from rest after {_num(st['mtaps'])} s "
-            f"(MTAPS) and {_num(st['hmclm'])} s (HMCLM), against the paper's about 10 s and 5 s.")
+            f"Look at the coloured dotted lines: the sway is within 0.5° of the run from rest after "
+            f"{_num(st['mtaps'])} s (MTAPS) and {_num(st['hmclm'])} s (HMCLM); the grey lines are the paper's about "
+            f"{n['settling_mtaps'].value:g} s and {n['settling_hmclm'].value:g} s.")
     out["fig11-prototype-fig11.png"] = (
         "the prototype under Fig. 11's programme",
         f"Look at the MTAPS curves inside the dashed band: their largest peak-to-peak range is "
-        f"{sim['fig11_range']:.2f}° (the paper: within a 1.2° range).")
+        f"{sim['fig11_range']:.2f}° (the paper: within a {n['fig11_range'].value:g}° range).")
     out["fig12-prototype-table2.png"] = (
         "the prototype with and without the MTAPS under Table 2's programme",
-        f"Look at the steady sway: mean reduction {sim['table2_reduction_mean']:.1f} % (the paper: 89.7 %).")
+        f"Look at the steady sway: mean reduction {sim['table2_reduction_mean']:.1f} % (the paper: "
+        f"{n['table2_reduction_mean'].value:g} %).")
+    p_t = [n[f"table2_mtaps_{a}"].value for a in ("theta1", "theta2")]
     out["table2-amplitudes.png"] = (
         "Table 2's amplitudes",
-        "Look at theta2 against theta1: the paper's differ, the rigid clamp's cannot.")
+        f"Look at theta2 against theta1 with the MTAPS: the paper's differ ({p_t[1]:g}° and {p_t[0]:g}°), the rigid "
+        "clamp's cannot.")
     return out
 
 
@@ -319,22 +366,24 @@ def _sensitivity(result: dict) -> list[str]:
 
 def _trust(result: dict) -> list[str]:
     cal, sim = result["calibration"], result["simulated"]
-    out = []
-    b = cal["mtaps"]["band_deg"]
-    out.append(f"The MTAPS band is met in neither sea: {b['ss3']:.2f}° (ss3) and {b['ss4']:.2f}° (ss4) against ±1.2°, "
-               "because one set of gains cannot give both seas one band (see the inconsistencies); the predictions "
-               "at these gains inherit that compromise.")
+    n = paper_numbers()
+    out = [f"The MTAPS band is calibrated to {_cell(cal['mtaps']['band_deg'])}°, not to the paper's "
+           f"±{n['band_mtaps'].value:g}° in each sea; the predictions at these gains inherit that compromise."]
     h = cal["hmclm"]
     if h["at_bound"]:
-        out.append(f"The HMCLM band is out of reach: with K_i = K_o at the search range's top ({h['bounds'][1]:g} "
-                   f"s/rad) the band is {h['band_deg']['ss3']:.2f}° (ss3) and {h['band_deg']['ss4']:.2f}° (ss4) "
-                   "against ±0.5°; the operators' pull saturates at the 239 N safe force "
-                   f"({_cell({s: v['saturation_pct'] for s, v in sim['operator_hmclm'].items()})} % of the time), "
-                   "so the HMCLM predictions here are those of operators pulling as hard as they safely can.")
+        out.append(f"The HMCLM band is out of reach: K_i = K_o stops at the search range's top ({h['bounds'][1]:g} "
+                   f"s/rad), where the band is {_cell(h['band_deg'])}° against ±{n['band_hmclm'].value:g}° and "
+                   f"the operators' pull sits at the {sim['safe_force']:.0f} N safe force "
+                   f"{_cell({s: v['saturation_pct'] for s, v in sim['operator_hmclm'].items()})} % of the time: "
+                   "the HMCLM predictions here are those of operators pulling as hard as they safely can; the "
+                   "gain's standard error means nothing at a bound.")
+    out.append("The settling times are predictions at the assumed B / K (the band does not fix B); the "
+               "sensitivity table's B / K row says how far they move with it.")
     out.append("Predictions are only as good as the values the paper does not give; the sensitivity table says "
                "which of them move which number, and by how much.")
     if result["settings"]["quick"]:
-        out.append("**These are the --quick settings' numbers (30 s runs): do not compare them with the paper.**")
+        out.append(f"**These are the --quick settings' numbers ({result['settings']['duration_s']:g} s runs): do not "
+                   "compare them with the paper.**")
     return out
 
 
@@ -361,7 +410,7 @@ def write(out_dir, result: dict, art: dict, *, force: bool, frames: int, progres
                            "until_s": result["settings"]["sway_plot_s"]}
     if started is not None:
         result["wall_s"] = round(time.perf_counter() - started, 1)
-    text = markdown(result, figures)
+    text = markdown(result)
     data = {**{name: png for name, (png, _) in figures.items()}, GIF: gif, "README.md": text,
             "reproduction.json": json.dumps(result, indent=1, allow_nan=False, default=_plain) + "\n"}
     return [atomic_write(out_dir / name, blob, force=force) for name, blob in data.items()]

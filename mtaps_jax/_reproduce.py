@@ -8,10 +8,12 @@ leave one unknown, by Levenberg-Marquardt on forward-mode Jacobians through the
 solve (`_estimate.least_squares`, as `fit_table2`):
 
 1. MTAPS: K, with B tied to it at the preset's ratio B / K = 0.075 s, to the +-1.2 deg
-   band of Figs. 4 and 6 in both seas (two residuals). The band is read as the
-   largest steady amplitude of the four angles, half of max - min over the last
-   third of the run (`band_deg`): with the rigid clamp theta2 = theta1 and
-   psi2 = psi1, and psi, driven by the roll, is the larger in both seas. The band
+   band of Figs. 4 and 6 in both seas (two residuals). "Stabilises at +-x deg" is
+   read literally: the largest |angle| of the four over the last third of the run
+   (`band_deg`), which counts a sway's offset from zero as well as its half-range
+   (the operators pull from one side, and shift the HMCLM's sway off zero); with the
+   rigid clamp theta2 = theta1 and psi2 = psi1, and psi, driven by the roll, is the
+   larger in both seas. The report gives the half-range (the amplitude) beside it. The band
    fixes K alone: an e-fold of B moves it about a thousandth as much as an e-fold of
    K (`kb_check` measures the ratio at the result), so B is not the band's to set,
    and the tie keeps the preset's damping time (B sets the initial sway's decay,
@@ -88,9 +90,31 @@ class Number:
     quote: str  # the paper's sentence, or what the value is
 
 
+REQUIRED = ("band_mtaps", "band_hmclm", "reduction_mtaps", "reduction_hmclm", "improvement", "settling_hmclm",
+            "settling_mtaps", "fig11_range",
+            *[f"table2_{c}_{a}" for c in ("none", "mtaps", "reduction") for a in _metrics.ANGLES],
+            "table2_reduction_mean", "table2_reduction_aspd", "table2_reduction_sbp", "safe_force")
+"""The ids the reproduction reads from data/paper_numbers.csv."""
+
+
+def _read_json(path, what: str, writer: str) -> dict:
+    """A JSON file as a dict; missing or malformed is an error naming it and the
+    command that writes it."""
+    path = Path(path)
+    if not path.is_file():
+        raise ParameterError(f"{path} is missing; {writer} writes {what}")
+    try:
+        doc = json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as err:
+        raise ParameterError(f"{path} is not JSON ({err}); {writer} writes {what}") from None
+    if not isinstance(doc, dict):
+        raise ParameterError(f"{path} is not a JSON object; {writer} writes {what}")
+    return doc
+
+
 def paper_numbers(path=NUMBERS_CSV) -> dict[str, Number]:
-    """The paper's reported numbers by id, from `path`; a malformed row is an error
-    naming the file, the line and what is wrong."""
+    """The paper's reported numbers by id, from `path`; a malformed row, or a missing
+    `REQUIRED` id, is an error naming the file (and the line) and what is wrong."""
     path = Path(path)
     lines = [(i + 1, line) for i, line in enumerate(path.read_text().splitlines()) if line and not line.startswith("#")]
     rows = list(csv.reader(io.StringIO("\n".join(line for _, line in lines))))
@@ -112,7 +136,15 @@ def paper_numbers(path=NUMBERS_CSV) -> dict[str, Number]:
         if rec["id"] in out:
             raise ParameterError(f"{where}: id {rec['id']!r} appears twice")
         out[rec["id"]] = Number(**rec)
+    missing = [k for k in REQUIRED if k not in out]
+    if missing:
+        raise ParameterError(f"{path}: no row for {', '.join(missing)}; the reproduction compares each")
     return out
+
+
+MIN_DURATION_S = 60.0
+"""s, the shortest full run: a steady third of 20 s, longer than the seas' 13 s roll."""
+QUICK_MIN_DURATION_S = 20.0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -136,9 +168,25 @@ numbers are not the comparison), the committed calibration, no joint or winch
 variants."""
 
 
-def band_deg(amplitude) -> float:
-    """The +-band a run 'stabilises at': the largest of its four steady amplitudes, deg."""
-    return float(np.max(np.asarray(list(amplitude.values()) if isinstance(amplitude, dict) else amplitude)))
+def band_deg(summary: dict) -> float:
+    """The +-band a run 'stabilises at': the largest steady |angle| of the four, deg
+    (`steady_deg`, which `summaries` adds to each run's summary)."""
+    return float(max(summary["steady_deg"]["max_abs"].values()))
+
+
+def half_range_deg(summary: dict) -> float:
+    """The largest steady amplitude (half of max - min) of the four angles, deg."""
+    return float(max(summary["amplitude_deg"].values()))
+
+
+def steady_deg(traj) -> dict:
+    """The largest |angle| (Hermite reading, `_metrics.max_abs_deg`) and the mean of
+    each angle over the last third of a run, deg."""
+    t, q, qd = (np.asarray(getattr(traj, k)) for k in ("t", "q", "qd"))
+    w = slice(_metrics._window(t.shape[0]), None)
+    peak = np.asarray(_metrics.max_abs_deg(jnp.asarray(q[w]), jnp.asarray(qd[w]), jnp.asarray(t[w])))
+    return {"max_abs": dict(zip(_metrics.ANGLES, map(float, peak))),
+            "mean": dict(zip(_metrics.ANGLES, map(float, np.degrees(q[w].mean(0)))))}
 
 
 # ---------------------------------------------------------------------------------
@@ -166,11 +214,8 @@ def prototype_from_fit(fit: dict, sea: str, control: str) -> Params:
 
 
 def read_table2_fit(path=TABLE2_FIT) -> dict:
-    path = Path(path)
-    if not path.is_file():
-        raise ParameterError(f"{path} is missing; write it with `mtaps identify --table2 --out {path}`")
-    doc = json.loads(path.read_text())
-    if doc.get("kind") != "mtaps-jax table2 fit" or "fitted_values" not in doc:
+    doc = _read_json(path, "it", f"`mtaps identify --table2 --out {path}`")
+    if doc.get("kind") != "mtaps-jax table2 fit" or not isinstance(doc.get("fitted_values"), dict):
         raise ParameterError(f"{path} is not a Table 2 fit (`mtaps identify --table2` writes one)")
     return doc
 
@@ -209,6 +254,8 @@ class Variant:
             k = v * float(p.bodies.m2 * p.g * p.bodies.L2)
             p = set_param(set_param(p, "joint_stiffness", k), "joint_damping", JOINT_DAMPING[v])
             return dataclasses.replace(p, rigid_clamp=False)
+        if self.name == "B_per_K":
+            return set_param(p, "B", v * float(p.taglines.K))
         if self.name == "winch_rate":  # the tuned tables' lag with a rate limit
             return set_param(set_param(p, "winch_tau", WINCH_TAU_S), "winch_rate", v)
         p = set_param(p, self.name, v)
@@ -227,6 +274,8 @@ WINCH_RATE_N_PER_S = 4709.0
 VARIANTS = (
     Variant("m1", "ASPD mass m1", "kg", 300.0, (150.0, 600.0),
             "the paper gives the prototype's 5 kg only; the preset takes its ratio to the SBP, 1/2"),
+    Variant("B_per_K", "MTAPS damping time B / K", "s", B_PER_K_S, (0.5 * B_PER_K_S, 2.0 * B_PER_K_S),
+            "the band fixes K alone; B is tied to it at the preset's ratio"),
     Variant("L_OK", "boom tagline outlet L_OK", "m", 5.0, (3.5, 6.5), "not given"),
     Variant("theta2y", "luffing angle", "deg", 60.0, (50.0, 70.0), "not given"),
     Variant("reach", "operators' hands from the tip", "m", 4.0, (2.0, 6.0), "not given"),
@@ -253,9 +302,11 @@ SCENARIOS = tuple((sea, control, sway) for sea in SEAS
 and with the HMCLM from rest (Figs. 4 to 7, and the rest runs of the initial sway's
 settling), then the three from the 10 deg sway (Figs. 8 and 9; the uncontrolled one
 for the animation)."""
-PROTOTYPE_RUNS = tuple((sea, control) for sea in PROTOTYPE_SEAS for control in ("none", "mtaps", "tuned"))
-"""The prototype's runs: each programme uncontrolled, with the MTAPS at the Table 2
-fit's K and with the committed prototype table's tuned MTAPS gains ("tuned")."""
+PROTOTYPE_RUNS = (("stewart-fig11", "none"), ("stewart-fig11", "mtaps"),
+                  ("stewart-table2", "none"), ("stewart-table2", "mtaps"), ("stewart-table2", "tuned"))
+"""The prototype's runs: each programme uncontrolled and with the MTAPS at the Table 2
+fit's K, and Table 2's with the committed prototype table's tuned MTAPS gains
+("tuned", tuned under that programme only)."""
 
 
 def _sway_y0():
@@ -328,6 +379,7 @@ def summaries(runs, trajs, metrics) -> dict:
             p, trajs[i], None if control == "none" else trajs[none], y0,
             metrics=metrics[i], none_metrics=None if control == "none" else metrics[none],
             rest_traj=trajs[rest] if sway else None)
+        out[key]["steady_deg"] = steady_deg(trajs[i])
     return out
 
 
@@ -336,7 +388,10 @@ def full_scale_numbers(s: dict) -> dict:
     mean reductions over the four angles and both seas."""
     out = {}
     for control in ("mtaps", "hmclm"):
-        out[f"band_{control}"] = {sea: band_deg(s[(sea, control, False)]["amplitude_deg"]) for sea in SEAS}
+        out[f"band_{control}"] = {sea: band_deg(s[(sea, control, False)]) for sea in SEAS}
+        out[f"half_range_{control}"] = {sea: half_range_deg(s[(sea, control, False)]) for sea in SEAS}
+        out[f"offset_{control}"] = {sea: max(s[(sea, control, False)]["steady_deg"]["mean"].values(), key=abs)
+                                    for sea in SEAS}
         red = [s[(sea, control, False)]["reduction_pct"]["mean"] for sea in SEAS]
         out[f"reduction_{control}"] = None if None in red else float(np.mean(red))
         out[f"settling_{control}"] = {sea: s[(sea, control, True)]["transient_settling_s"] for sea in SEAS}
@@ -375,8 +430,8 @@ def _band_residual(names, tie, duration):
             v = values[names.index(of)] * factor
             batch = eqx.tree_at(lambda p: _leaf(p, name), batch, jnp.broadcast_to(v, _leaf(batch, name).shape))
         q = jax.vmap(lambda p: simulate(p, ts, solver=solver, throw=False).q)(batch)
-        amp = jax.vmap(_metrics.amplitude_deg)(q)
-        return (amp.max(axis=1) - target) / sigma
+        steady = q[:, _metrics._window(ts.shape[0]):]
+        return (jnp.degrees(jnp.abs(steady).max(axis=(1, 2))) - target) / sigma
 
     return residual
 
@@ -414,7 +469,7 @@ def _fit_band(base_gains: dict, control: str, free: str, tie: dict, target: floa
         "estimate": report["estimates"][free], "gains": gains, "at_bound": bool(at_bound),
         "bounds": None if bounds is None else list(bounds[0]),
         "converged": bool(sol.converged), "steps": int(sol.steps), "warnings": report["warnings"],
-        "rule": "the largest steady amplitude of theta1, psi1, theta2, psi2 (half of max - min over the last third)",
+        "rule": "the largest |angle| of theta1, psi1, theta2, psi2 over the last third of the run",
     }
 
 
@@ -457,14 +512,20 @@ def calibrate(duration: float, progress=None) -> dict:
 
 
 def read_calibration(path) -> dict:
-    path = Path(path)
-    if not path.is_file():
-        raise ParameterError(f"{path} is missing: --quick reads the calibration of a full run; run "
-                             "`mtaps reproduce --out report` once, or give --calibration FILE")
-    doc = json.loads(path.read_text())
-    if doc.get("kind") != "mtaps-jax reproduction" or "calibration" not in doc:
+    """The calibration of a reproduction.json (a full run's), checked: its gains K, B,
+    Ki and Ko finite and non-negative."""
+    doc = _read_json(path, "reproduction.json (--quick reads a full run's calibration)",
+                     "`mtaps reproduce --out report`")
+    cal = doc.get("calibration")
+    if doc.get("kind") != "mtaps-jax reproduction" or not isinstance(cal, dict):
         raise ParameterError(f"{path} is not a reproduction (`mtaps reproduce` writes reproduction.json)")
-    return doc["calibration"]
+    gains = cal.get("gains")
+    bad = [g for g in ("K", "B", "Ki", "Ko") if not isinstance(gains, dict) or not isinstance(gains.get(g), (int, float))
+           or not math.isfinite(gains[g]) or gains[g] < 0]
+    if bad:
+        raise ParameterError(f"{path}: calibration.gains has no valid {', '.join(bad)}; rerun the full "
+                             "`mtaps reproduce`")
+    return cal
 
 
 # ---------------------------------------------------------------------------------
@@ -477,12 +538,10 @@ def tuned_rows(path=TUNED_TABLES["full-scale"]) -> dict:
     verified with the 0.2 s winch), which the report does not compare; it runs the
     gains in its own scenarios instead."""
     path = Path(path)
-    if not path.is_file():
-        raise ParameterError(f"{path} is missing; write it with `mtaps tune --config tuning/full-scale.toml`")
-    doc = json.loads(path.read_text())
+    doc = _read_json(path, "it", "`mtaps tune --config tuning/full-scale.toml`")
     out = {}
-    for r in doc["rows"]:
-        if r["kind"] not in ("mtaps", "hmclm") or r["sea"] not in SEAS:
+    for r in doc.get("rows", []):
+        if r.get("kind") not in ("mtaps", "hmclm") or r.get("sea") not in SEAS:
             continue
         amp = [r[f"amplitude_{a}_deg"] for a in _metrics.ANGLES]
         out[(r["sea"], r["kind"])] = {
@@ -490,18 +549,26 @@ def tuned_rows(path=TUNED_TABLES["full-scale"]) -> dict:
             "band_deg": float(max(amp)), "reduction_mean_pct": r["reduction_mean_pct"],
             "transient_settling_s": r["transient_settling_s"], "status": r.get("violated") or "constraints met",
         }
+    missing = [f"{sea} {c}" for sea in SEAS for c in ("mtaps", "hmclm") if (sea, c) not in out]
+    if missing:
+        raise ParameterError(f"{path} has no row for {', '.join(missing)}; the reproduction runs each sea's tuned "
+                             "MTAPS and HMCLM gains")
     return {"source": str(path.relative_to(ROOT)) if path.is_relative_to(ROOT) else str(path),
             "winch_tau_s": doc.get("winch_tau_s"), "rows": out}
 
 
+PROTOTYPE_TUNED_SEA = "stewart-table2"
+
+
 def prototype_tuned_gains(path=TUNED_TABLES["prototype"]) -> dict:
-    """The committed prototype table's MTAPS gains (K, B) under `stewart-table2`."""
-    path = Path(path)
-    if not path.is_file():
-        raise ParameterError(f"{path} is missing; write it with `mtaps tune --config tuning/prototype.toml`")
-    row = next((r for r in json.loads(path.read_text())["rows"] if r["kind"] == "mtaps"), None)
+    """The committed prototype table's MTAPS gains (K, B), tuned under Table 2's
+    programme (`PROTOTYPE_TUNED_SEA`) on the plain preset with its Froude-scaled
+    winch; the report runs them with ideal winches."""
+    doc = _read_json(path, "it", "`mtaps tune --config tuning/prototype.toml`")
+    row = next((r for r in doc.get("rows", []) if r.get("kind") == "mtaps" and r.get("sea") == PROTOTYPE_TUNED_SEA),
+               None)
     if row is None:
-        raise ParameterError(f"{path} has no MTAPS row")
+        raise ParameterError(f"{path} has no MTAPS row for {PROTOTYPE_TUNED_SEA}")
     return {"K": float(row["K"]), "B": float(row["B"])}
 
 
@@ -543,10 +610,10 @@ def _table2_numbers(s: dict, trajs, control: str = "mtaps") -> dict:
     out["table2_reduction_mean"] = red["mean"]
     out["table2_reduction_aspd"] = float(np.mean([red["theta1"], red["psi1"]]))
     out["table2_reduction_sbp"] = float(np.mean([red["theta2"], red["psi2"]]))
-    i = PROTOTYPE_RUNS.index(("stewart-fig11", control))
-    q = np.degrees(np.asarray(trajs[i].q))
-    w = slice(_metrics._window(q.shape[0]), None)
-    out["fig11_range"] = float(np.max(q[w].max(0) - q[w].min(0)))
+    if ("stewart-fig11", control) in PROTOTYPE_RUNS:
+        q = np.degrees(np.asarray(trajs[PROTOTYPE_RUNS.index(("stewart-fig11", control))].q))
+        w = slice(_metrics._window(q.shape[0]), None)
+        out["fig11_range"] = float(np.max(q[w].max(0) - q[w].min(0)))
     return out
 
 
@@ -594,6 +661,7 @@ def sensitivity(gains: dict, nominal: dict, continuous: dict, duration: float, *
 
 SENSITIVE = ("band_mtaps", "band_hmclm", "reduction_mtaps", "reduction_hmclm", "improvement", "settling_mtaps",
              "settling_hmclm")
+"""The reproduced numbers the sensitivity table follows."""
 
 
 def _delta(num: dict, nominal: dict) -> dict:
@@ -648,7 +716,7 @@ def reproduce(settings: Settings = FULL, *, progress=sys.stderr) -> tuple[dict, 
     sim.update(_table2_numbers(ps, trajs[k:m]))
     sim["safe_force"] = safety()["safe_force_N"]
     tuned_sim = full_scale_numbers(ts)
-    tuned_sim.update(_table2_numbers(ps, trajs[k:m], "tuned"))
+    tuned_sim.update(_table2_numbers(ps, trajs[k:m], "tuned"))  # no Fig. 11 range: tuned under Table 2's only
     sens = sensitivity(gains, sim, _numbers_of(parts, trajs[m:], metrics[m:]), settings.duration_s,
                        static=settings.static_variants, progress=progress)
     warnings = sorted({w for summ in [*s.values(), *ts.values(), *ps.values()] for w in summ["validity"]["warnings"]})
@@ -693,17 +761,18 @@ def _fmt(v, digits=3):
 
 
 NOTES = {
-    "band_mtaps": "calibrated: K fitted to both seas at once (B = 0.075 s x K: the band hardly moves with B). psi follows the roll, 13 s in both "
-                  "seas, so its amplitude scales with the roll's, 6.8 / 4.6 = 1.48 from ss3 to ss4, whatever the "
-                  "gains: one band for both seas cannot hold, and the fit splits the misfit",
-    "band_hmclm": "calibrated: K_i = K_o fitted with K and B fixed; the operators' pull is capped at the safe force "
-                  "(239 N), which binds: see the calibration",
-    "reduction_mtaps": "prediction at the calibrated gains, mean over the four angles and both seas (the tuned row: "
-                       "its ss4 gains are those the band allowed under the lagging winch they were tuned for)",
+    "band_mtaps": "calibrated: the largest steady |angle|; K fitted to both seas at once (B = 0.075 s x K: the band "
+                  "hardly moves with B). psi follows the roll, 13 s in both seas, so it scales with the roll's "
+                  "amplitude from ss3 to ss4 whatever the gains: one band for both seas cannot hold",
+    "band_hmclm": "calibrated: K_i = K_o fitted with K and B fixed; the operators' pull is capped at the safe force, "
+                  "and they pull from one side, which shifts the sway off zero: see the calibration",
+    "reduction_mtaps": "prediction at the calibrated gains, from the amplitudes (half-ranges), mean over the four angles "
+                       "and both seas (the tuned row: its ss4 gains are those the band allowed under the lagging winch "
+                       "they were tuned for)",
     "reduction_hmclm": "prediction at the calibrated gains, mean over the four angles and both seas",
     "improvement": "prediction: the difference of the two mean reductions, percentage points",
-    "settling_hmclm": "prediction: time after which theta2 and psi2 stay within 0.5 deg of the same run from rest "
-                      "(the paper's criterion is not stated)",
+    "settling_hmclm": "prediction at the assumed B / K: time after which theta2 and psi2 stay within 0.5 deg of the "
+                      "same run from rest (the paper's criterion is not stated)",
     "settling_mtaps": "prediction, as above",
     "fig11_range": "prediction: the largest peak-to-peak range of the four angles over the last third, prototype "
                    "under Fig. 11's programme with the MTAPS ('within a 1.2 deg range' read as peak to peak)",
@@ -752,8 +821,14 @@ def inconsistencies(numbers: dict) -> list[dict]:
     t2 = paper_table2()
     red = 100.0 * (1.0 - t2["mtaps"] / t2["none"])
     printed = [numbers[f"table2_reduction_{a}"].value for a in _metrics.ANGLES]
+    from ._presets import sea_state
+
     sf = safety()
     a, b = numbers["reduction_mtaps"].value, numbers["reduction_hmclm"].value
+    a_band, h_band = numbers["band_mtaps"].value, numbers["band_hmclm"].value
+    seas = [sea_state(sea, "full-scale") for sea in SEAS]
+    roll = [round(math.degrees(float(np.max(np.abs(np.asarray(x.amplitude)[0])))), 6) for x in seas]
+    period = float(np.asarray(seas[0].period)[0, int(np.argmax(np.abs(np.asarray(seas[0].amplitude)[0])))])
     return [
         {"what": "Table 2's reductions against its amplitudes",
          "arithmetic": "100 (1 - with / without) = " + ", ".join(f"{x:.2f}" for x in red)
@@ -801,9 +876,10 @@ def inconsistencies(numbers: dict) -> list[dict]:
          "arithmetic": "Eq. 7 gives S's z as L_OH sin theta2y + L_MN sin beta2 sin theta2y where Eq. 6 has - for N, "
                        "breaking the symmetry the text states; the model mirrors N (docs/model.md, section 2)"},
         {"what": "One band for both seas",
-         "arithmetic": "the text gives +-1.2 deg (MTAPS) and +-0.5 deg (HMCLM) for Figs. 4 and 6 alike, but ss4's "
-                       "roll is 6.8 / 4.6 = 1.48 times ss3's at the same 13 s period, and psi follows the roll: in a "
-                       "model near linear at these angles, one set of gains cannot give both seas the same band"},
+         "arithmetic": f"the text gives +-{a_band:g} deg (MTAPS) and +-{h_band:g} deg (HMCLM) for Figs. 4 and 6 alike, "
+                       f"but ss4's roll is {roll[1]:g} / {roll[0]:g} = {roll[1] / roll[0]:.2f} times ss3's at the same "
+                       f"{period:g} s period, and psi follows the roll: in a model near linear at these angles, one set "
+                       "of gains cannot give both seas the same band"},
         {"what": "Sea state 3's pitch",
          "arithmetic": "'the pitch amplitude is 1.2 with a period of 8 s' has no unit; read as 1.2 deg, as ss4's "
                        "1.8 deg"},

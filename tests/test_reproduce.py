@@ -32,12 +32,21 @@ EXPECTED_AXES = {
 }
 """Panels per figure: the four angles (theta1, psi1, theta2, psi2) for the time
 histories, the ASPD and the SBP for the areas, without and with the MTAPS for Table 2."""
+PAPER_FIGURES = {
+    "fig04-ss3-positioning.png": "Fig. 4", "fig05-ss3-areas.png": "Fig. 5", "fig06-ss4-positioning.png": "Fig. 6",
+    "fig07-ss4-areas.png": "Fig. 7", "fig08-ss3-initial-sway.png": "Fig. 8", "fig09-ss4-initial-sway.png": "Fig. 9",
+    "fig11-prototype-fig11.png": "Fig. 11", "fig12-prototype-table2.png": "Fig. 12",
+    "table2-amplitudes.png": "Table 2",
+}
 QUICK_FRAMES = 6
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
-BAND_AGREEMENT_DEG = 0.03
+BAND_AGREEMENT_DEG = {"mtaps": 0.01, "hmclm": 0.05}
 """The calibration's band (smooth law, sampled at 20 Hz) against the report's run of
-the same gains (exact law, the metrics' Hermite reading): the law's smoothing (0.01
-m2 g) and the sampling each move an amplitude by about 0.01 deg."""
+the same gains (exact law, the metrics' Hermite reading), deg: the sampling reads a
+peak up to about 0.01 deg low, and the smooth law's switches (0.01 m2 g wide) move the
+MTAPS's band by less (4e-5 deg measured); the operators' one-sided law, smoothed at
+its switch and at the force cap where K_i = 10 s/rad holds it a third of the time,
+moves the HMCLM's by 0.02 to 0.03 deg."""
 
 
 def test_every_issued_number_is_in_data_once():
@@ -96,19 +105,24 @@ def test_the_inconsistencies_arithmetic():
 
 
 def test_the_committed_report_agrees_with_itself():
-    """report/ is a full run: its calibration's bands are the bands its runs show, its
-    table has every number, and its figures are there."""
+    """report/ is a full run: the bands its calibration reached (smooth law, 20 Hz
+    samples, inside the fit) are the bands its report runs show (exact law, the
+    metrics' grid), its table has every number, its README is its JSON's, and its
+    figures are there."""
+    from mtaps_jax import _report
+
     doc = json.loads(_reproduce.COMMITTED_REPORT.read_text())
     assert doc["kind"] == "mtaps-jax reproduction" and not doc["settings"]["quick"]
     for control in ("mtaps", "hmclm"):
         cal = doc["calibration"][control]["band_deg"]
         for sea in _reproduce.SEAS:
-            assert doc["simulated"][f"band_{control}"][sea] == pytest.approx(cal[sea], abs=BAND_AGREEMENT_DEG)
+            assert doc["simulated"][f"band_{control}"][sea] == pytest.approx(cal[sea], abs=BAND_AGREEMENT_DEG[control])
     assert {r["id"] for r in doc["comparison"]} >= set(ISSUED_NUMBERS)
     folder = _reproduce.COMMITTED_REPORT.parent
     for name in [*EXPECTED_AXES, "lift.gif", "README.md"]:
         assert (folder / name).is_file(), name
-    assert doc["figures"] == {k: {"paper": doc["figures"][k]["paper"], "axes": v} for k, v in EXPECTED_AXES.items()}
+    assert doc["figures"] == {k: {"paper": PAPER_FIGURES[k], "axes": v} for k, v in EXPECTED_AXES.items()}
+    assert (folder / "README.md").read_text() == _report.markdown(doc)
 
 
 @pytest.fixture(scope="module")
@@ -151,7 +165,7 @@ def test_quick_report_has_a_row_per_number_with_the_data_value(quick):
     for key, n in numbers.items():
         assert key in rows, key
         assert rows[key].strip() == f"{n.value:g} {n.unit}", key
-    assert "--quick" in text
+    assert "do not compare them with the paper" in text  # the quick settings say so
     for name in EXPECTED_AXES:
         assert f"]({name})" in text
 
@@ -167,3 +181,54 @@ def test_animate_writes_the_frames_asked(tmp_path):
     assert main(["animate", str(run), "--out", str(gif), "--frames", "5", "--quiet"]) == 0
     assert gif_frames(gif.read_bytes()) == 5
     assert main(["animate", str(run), "--out", str(gif), "--frames", "5", "--quiet"]) == 2  # kept without --force
+
+
+def test_each_run_is_paired_with_its_references(monkeypatch):
+    """`summaries` gives each run its own sea's uncontrolled run (for the reductions)
+    and the same control from rest (for the initial sway's settling)."""
+    from mtaps_jax import _metrics
+
+    seen = {}
+
+    def fake(p, traj, none_traj, y0, *, metrics, none_metrics, rest_traj=None):
+        seen[traj] = (none_traj, rest_traj, metrics, none_metrics)
+        return {}
+
+    monkeypatch.setattr(_metrics, "summary", fake)
+    monkeypatch.setattr(_reproduce, "steady_deg", lambda traj: None)
+    n = len(_reproduce.SCENARIOS)
+    runs = [(None, None)] * n
+    _reproduce.summaries(runs, list(range(n)), [f"m{i}" for i in range(n)])
+    at = {key: i for i, key in enumerate(_reproduce.SCENARIOS)}
+    for (sea, control, sway), i in at.items():
+        none, rest, metrics, none_metrics = seen[i]
+        assert metrics == f"m{i}"
+        if control == "none":
+            assert none is None and none_metrics is None
+        else:
+            assert none == at[(sea, "none", False)] and none_metrics == f"m{none}"
+        assert rest == (at[(sea, control, False)] if sway else None)
+
+
+def test_the_variants_move_what_they_name():
+    from mtaps_jax import PARAMETERS
+    from mtaps_jax._kinematics import crane_to_ship, hoist_outlet
+
+    gains = {"K": 8e4, "B": 6e3, "Ki": 1.0, "Ko": 1.0}
+    p = _reproduce.full_scale(gains, "ss3", "hmclm")
+    by = {v.name: v for v in _reproduce.VARIANTS}
+    # the luffing angle moves the boom and, with it, the hands: still `reach` from the tip at rest
+    q = by["theta2y"].apply(p, 70.0)
+    assert float(PARAMETERS["theta2y"].to_edge(PARAMETERS["theta2y"].get(q))) == pytest.approx(70.0)
+    b = q.bodies
+    tip = hoist_outlet(q.crane) - np.array([0.0, 0.0, float(b.L1 + b.L2 + 0.5 * b.sbp_length)])
+    reach = np.linalg.norm(np.asarray(q.operators.hand_in) - np.asarray(crane_to_ship(q.crane, tip)))
+    assert reach == pytest.approx(4.0, rel=1e-9)
+    # the coupling: the elastic joint with k = kappa m2 g L2
+    j = by["kappa"].apply(p, 17.4)
+    assert not j.rigid_clamp
+    assert float(j.bodies.joint_stiffness) == pytest.approx(17.4 * float(p.bodies.m2 * p.g * p.bodies.L2))
+    # the winch's lag switches its state on; B / K keeps K
+    assert by["winch_tau"].apply(p, 0.2).winch_lag and not p.winch_lag
+    bk = by["B_per_K"].apply(p, 0.15)
+    assert float(bk.taglines.B) == pytest.approx(0.15 * 8e4) and float(bk.taglines.K) == 8e4

@@ -28,14 +28,18 @@ def run(args) -> int:
             raise ParameterError("--calibration FILE is for --quick (a full run calibrates); drop one of them")
         settings = dataclasses.replace(settings, calibration_from=Path(args.calibration))
     if args.duration is not None:
-        if not (args.duration >= 20.0 and args.duration < float("inf")):
-            raise ParameterError(f"--duration must be at least 20 s (a steady window of a third of it), got "
-                                 f"{args.duration:g}")
+        shortest = _reproduce.QUICK_MIN_DURATION_S if args.quick else _reproduce.MIN_DURATION_S
+        if not (args.duration >= shortest and args.duration < float("inf")):
+            raise ParameterError(
+                f"--duration must be at least {shortest:g} s" + (" with --quick" if args.quick else
+                " (a steady third of at least 20 s, longer than the seas' 13 s roll; --quick allows 20 s)")
+                + f", got {args.duration:g}")
         settings = dataclasses.replace(settings, duration_s=float(args.duration))
-    # every input is read and checked before anything compiles
+    # every input is read and checked before anything compiles or the folder is made
     _reproduce.paper_numbers()
     _reproduce.read_table2_fit()
     _reproduce.tuned_rows()
+    _reproduce.prototype_tuned_gains()
     if not settings.calibrate:
         _reproduce.read_calibration(settings.calibration_from)
     parent = out.resolve().parent
@@ -64,10 +68,11 @@ def add_parser(sub):
     sp.add_argument("--out", default="report", help="folder of the report (default report; created if missing)")
     sp.add_argument("--quick", action="store_true",
                     help="CI settings: 30 s runs, the committed calibration (report/reproduction.json), no elastic-"
-                         "joint or winch variants; writes every file (default: the full run, about 5 min)")
+                         "joint or winch variants; writes every file (default: the full run, about 2 min)")
     sp.add_argument("--calibration", metavar="FILE", help="with --quick: the reproduction.json whose calibration "
                     "to use (default: the committed report/reproduction.json)")
-    sp.add_argument("--duration", type=float, help="length of every run, s (default 120; 30 with --quick)")
+    sp.add_argument("--duration", type=float, help="length of every run, s, at least 60 (20 with --quick) "
+                    "(default 120; 30 with --quick)")
     sp.add_argument("--frames", type=int, default=DEFAULT_FRAMES,
                     help=f"frames of the animation, at most 300 (default {DEFAULT_FRAMES})")
     sp.add_argument("--force", action="store_true", help="overwrite the folder's existing files (default: keep them)")
