@@ -178,7 +178,7 @@ def test_animate_writes_the_frames_asked(tmp_path):
     assert main(["simulate", "--preset", "prototype", "--control", "hmclm", "--duration", "3", "--save-rate", "20",
                  "--csv", str(run), "--quiet"]) == 0
     gif = tmp_path / "lift.gif"
-    assert main(["animate", str(run), "--out", str(gif), "--frames", "5", "--quiet"]) == 0
+    assert main(["animate", str(run), str(run), "--out", str(gif), "--frames", "5", "--until", "2", "--quiet"]) == 0
     assert gif_frames(gif.read_bytes()) == 5
     assert main(["animate", str(run), "--out", str(gif), "--frames", "5", "--quiet"]) == 2  # kept without --force
 
