@@ -93,6 +93,11 @@ def _figure_bytes(result: dict, art: dict) -> dict[str, tuple[bytes, int]]:
     return {name: (data, axes) for (name, data), axes in zip(out.items(), captured)}
 
 
+def _esc(text: str) -> str:
+    """Text for a Markdown table's cell: its pipes escaped."""
+    return text.replace("|", "\\|")
+
+
 def _num(v, digits=3):
     return "n/a" if v is None else f"{v:.{digits}g}"
 
@@ -177,7 +182,7 @@ def markdown(result: dict) -> str:
     for row in result["comparison"]:
         lines.append(f"| {row['id']} | {row['source']} | {row['kind']} | {row['paper']:g} {row['unit']} | "
                      f"{_cell(row['simulated'])} | {_cell(row['tuned'])} | {_signed(row['difference'])} | "
-                     f"{row['note']} |")
+                     f"{_esc(row['note'])} |")
     lines += ["", "## Figures", ""]
     captions = _captions(result)
     for name, (paper_fig, _) in FIGURES.items():
@@ -356,7 +361,7 @@ def _sensitivity(result: dict) -> list[str]:
         else:
             cells = [_signed(row["delta"][k]) for k in SENSITIVE]
         lines.append(f"| {row['label']} ({row['unit']}) | {nominal} | {row['value']:g} | " + " | ".join(cells)
-                     + f" | {row['why']} |")
+                     + f" | {_esc(row['why'])} |")
     for row in invalid:
         lines += ["", f"**{row['label']} = {row['value']:g} {row['unit']}: runs leave the model** "
                   f"({', '.join(row['numbers']['invalid_runs'])}), so the row's numbers mean nothing:"] + [

@@ -232,3 +232,19 @@ def test_the_variants_move_what_they_name():
     assert by["winch_tau"].apply(p, 0.2).winch_lag and not p.winch_lag
     bk = by["B_per_K"].apply(p, 0.15)
     assert float(bk.taglines.B) == pytest.approx(0.15 * 8e4) and float(bk.taglines.K) == 8e4
+
+
+def test_the_committed_report_s_tables_are_well_formed():
+    """Every row of every Markdown table in report/README.md has its header's cells (a
+    bare pipe inside a cell, such as |angle|, would split it)."""
+    lines = (_reproduce.COMMITTED_REPORT.parent / "README.md").read_text().splitlines()
+    header, tables = None, 0
+    for line in lines:
+        if not line.startswith("|"):
+            header = None
+            continue
+        cells = len(re.split(r"(?<!\\)\|", line)) - 2
+        if header is None:
+            header, tables = cells, tables + 1
+        assert cells == header, line[:80]
+    assert tables >= 5  # calibration, numbers, Table 1, Table 2, sensitivity

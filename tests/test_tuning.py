@@ -170,7 +170,8 @@ def test_the_table_files_are_written_from_the_rows(rows):
 
 
 @pytest.mark.parametrize("name, preset", [("full-scale", "full-scale"), ("prototype", "prototype"),
-                                          ("full-scale-irregular", "full-scale")])
+                                          ("full-scale-irregular", "full-scale"),
+                                          ("prototype-irregular", "prototype")])
 def test_the_committed_configurations_are_valid(name, preset):
     from pathlib import Path
 
