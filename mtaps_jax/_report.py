@@ -66,7 +66,7 @@ def _figure_bytes(result: dict, art: dict) -> dict[str, tuple[bytes, int]]:
             out[f"fig{n_area}-{sea}-areas.png"] = _plot.areas_png(
                 {LABELS[c]: full[(sea, c, False)] for c in ("mtaps", "hmclm")},
                 f"Full scale, {sea}: paths in the crane frame's x2-y2 plane and projected areas, MTAPS against HMCLM")
-            marks = {f"{LABELS[c]} settled, {_num(s[(sea, c, True)]['transient_settling_s'])} s":
+            marks = {f"{LABELS[c]} settled, {_cell(s[(sea, c, True)]['transient_settling_s'])} s":
                      s[(sea, c, True)]["transient_settling_s"] for c in ("mtaps", "hmclm")}
             marks.update({f"paper: HMCLM {numbers['settling_hmclm'].value:g} s": numbers["settling_hmclm"].value,
                           f"paper: MTAPS {numbers['settling_mtaps'].value:g} s": numbers["settling_mtaps"].value})
@@ -98,24 +98,18 @@ def _esc(text: str) -> str:
     return text.replace("|", "\\|")
 
 
-def _num(v, digits=3):
-    return "n/a" if v is None else f"{v:.{digits}g}"
+SIGNED = "+.2f"
+"""The format of a difference or a change."""
 
 
-def _cell(v, digits=3):
+def _cell(v, spec: str = ".3g") -> str:
+    """A number, or {sea: number}, as the report writes it: `spec` its format, "n/a"
+    for a missing one."""
     if v is None:
         return "n/a"
     if isinstance(v, dict):
-        return "; ".join(f"{k} {_cell(x, digits)}" for k, x in v.items())
-    return f"{v:.{digits}g}"
-
-
-def _signed(v, digits=2):
-    if v is None:
-        return "n/a"
-    if isinstance(v, dict):
-        return "; ".join(f"{k} {_signed(x, digits)}" for k, x in v.items())
-    return f"{v:+.{digits}f}"
+        return "; ".join(f"{k} {_cell(x, spec)}" for k, x in v.items())
+    return format(v, spec)
 
 
 def markdown(result: dict) -> str:
@@ -181,7 +175,7 @@ def markdown(result: dict) -> str:
               "|---|---|---|---|---|---|---|---|"]
     for row in result["comparison"]:
         lines.append(f"| {row['id']} | {row['source']} | {row['kind']} | {row['paper']:g} {row['unit']} | "
-                     f"{_cell(row['simulated'])} | {_cell(row['tuned'])} | {_signed(row['difference'])} | "
+                     f"{_cell(row['simulated'])} | {_cell(row['tuned'])} | {_cell(row['difference'], SIGNED)} | "
                      f"{_esc(row['note'])} |")
     lines += ["", "## Figures", ""]
     captions = _captions(result)
@@ -233,7 +227,7 @@ def _in_short(result: dict) -> list[str]:
         control = key.split("_")[1].upper()
         verdict = ("agrees with the paper's within" if _agrees(sim[key], n[key].value, "s")
                    else "is further than") + f" {AGREE['s']:g} s"
-        moves = "; ".join(f"{_signed(r['delta'][key])} s at B / K = {r['value']:g} s" for r in bk)
+        moves = "; ".join(f"{_cell(r['delta'][key], SIGNED)} s at B / K = {r['value']:g} s" for r in bk)
         out.append(f"**{control}'s settling from the {SWAY_DEG:g}° sway (Figs. 8, 9) {verdict}:** "
                    f"{_cell(sim[key])} s (paper: {word} {n[key].value:g} s). It is a prediction at the assumed "
                    f"B / K = {result['calibration']['mtaps']['tied']['B']['factor']:g} s" + (f" ({moves})" if moves else "")
@@ -288,7 +282,7 @@ def _captions(result: dict) -> dict:
         out[f"fig{c}-{sea}-initial-sway.png"] = (
             f"the {SWAY_DEG:g}° initial sway under {sea}",
             f"Look at the coloured dotted lines: the sway is within 0.5° of the run from rest after "
-            f"{_num(st['mtaps'])} s (MTAPS) and {_num(st['hmclm'])} s (HMCLM); the grey lines are the paper's about "
+            f"{_cell(st['mtaps'])} s (MTAPS) and {_cell(st['hmclm'])} s (HMCLM); the grey lines are the paper's about "
             f"{n['settling_mtaps'].value:g} s and {n['settling_hmclm'].value:g} s.")
     out["fig11-prototype-fig11.png"] = (
         "the prototype under Fig. 11's programme",
@@ -359,7 +353,7 @@ def _sensitivity(result: dict) -> list[str]:
             cells = ["leaves the model"] * len(SENSITIVE)
             invalid.append(row)
         else:
-            cells = [_signed(row["delta"][k]) for k in SENSITIVE]
+            cells = [_cell(row["delta"][k], SIGNED) for k in SENSITIVE]
         lines.append(f"| {row['label']} ({row['unit']}) | {nominal} | {row['value']:g} | " + " | ".join(cells)
                      + f" | {_esc(row['why'])} |")
     for row in invalid:

@@ -424,10 +424,9 @@ def _band_residual(names, tie, duration):
 
     def residual(values, args):
         batch, target, sigma = args
-        for name, v in zip(names, values):
-            batch = eqx.tree_at(lambda p: _leaf(p, name), batch, jnp.broadcast_to(v, _leaf(batch, name).shape))
-        for name, (of, factor) in tie.items():
-            v = values[names.index(of)] * factor
+        given = dict(zip(names, values))
+        given.update({name: given[of] * factor for name, (of, factor) in tie.items()})
+        for name, v in given.items():
             batch = eqx.tree_at(lambda p: _leaf(p, name), batch, jnp.broadcast_to(v, _leaf(batch, name).shape))
         q = jax.vmap(lambda p: simulate(p, ts, solver=solver, throw=False).q)(batch)
         steady = q[:, _metrics._window(ts.shape[0]):]
@@ -750,14 +749,6 @@ def reproduce(settings: Settings = FULL, *, progress=sys.stderr) -> tuple[dict, 
 
 # ---------------------------------------------------------------------------------
 # Comparison and the paper's own inconsistencies
-
-
-def _fmt(v, digits=3):
-    if v is None:
-        return "n/a"
-    if isinstance(v, dict):
-        return ", ".join(f"{_fmt(x, digits)} ({k})" for k, x in v.items())
-    return f"{v:.{digits}g}"
 
 
 NOTES = {
