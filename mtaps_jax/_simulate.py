@@ -14,6 +14,7 @@ import numpy as np
 from jaxtyping import Array, Float
 
 from ._dynamics import evaluate, fixed, vector_field
+from ._rosenbrock import Ros34PW2
 from ._params import ParameterError, _is_concrete, check_params, range_violation
 
 _SOLVERS = {
@@ -21,6 +22,7 @@ _SOLVERS = {
     "dopri5": diffrax.Dopri5,
     "dopri8": diffrax.Dopri8,
     "kvaerno5": diffrax.Kvaerno5,
+    "ros34pw2": Ros34PW2,
 }
 _ADJOINTS = {
     "recursive": lambda n: diffrax.RecursiveCheckpointAdjoint(checkpoints=n),
@@ -33,8 +35,11 @@ class SolverConfig(eqx.Module):
     """How to integrate: the solver, step limit and adjoint are static (changing one
     recompiles); the tolerances are traced.
 
-    `solver` is one of tsit5 (default), dopri5, dopri8 or kvaerno5 (implicit, for a very
-    stiff joint); `adjoint` is recursive (reverse mode, checkpointed), direct or forward
+    `solver` is one of tsit5 (default), dopri5, dopri8, kvaerno5 (implicit, for a very
+    stiff joint) or ros34pw2 (linearly implicit, third order: `_rosenbrock.Ros34PW2`,
+    for the elastic joint's stiff mode and high gains at loose tolerances, rtol 1e-4
+    to 1e-3, where it takes a fraction of the explicit solvers' steps;
+    docs/performance.md, "A Rosenbrock-W solver"); `adjoint` is recursive (reverse mode, checkpointed), direct or forward
     (for `jax.jacfwd`). `checkpoints` sets the recursive adjoint's number of
     checkpoints: None (diffrax's default, about log2(max_steps) with recomputation) or
     about the number of steps a run takes, which stores every step and recomputes
@@ -202,6 +207,14 @@ def _check_times(params, ts):
             )
 
 
+def _solver(name: str, params):
+    """The diffrax solver `name`; the Rosenbrock-W solver learns where the state's
+    positions end (the angles: 4, or 2 with the rigid clamp)."""
+    if name == "ros34pw2":
+        return Ros34PW2(positions=2 if params.rigid_clamp else 4)
+    return _SOLVERS[name]()
+
+
 def _diffeqsolve(*args, **kwargs):
     """`diffrax.diffeqsolve` with the equinox run-time checks inside it (that the save
     times increase and lie in [t0, t1]) resolved to NaN rather than raised through a
@@ -305,7 +318,7 @@ def simulate(params, ts, y0=None, *, solver: SolverConfig = SolverConfig(), thro
         event = diffrax.Event(lambda t, z, args, **kw: jnp.max(jnp.abs(z[:n_angles])) > limit)
     sol = _diffeqsolve(
         term,
-        _SOLVERS[solver.solver](),
+        _solver(solver.solver, params),
         ts[0],
         ts[-1],
         None,

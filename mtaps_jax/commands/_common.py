@@ -395,7 +395,8 @@ def add_solver_options(sp, *, rtol=1e-6, atol=1e-8, rtol_text=None, atol_text=No
     from .._simulate import _SOLVERS
 
     sp.add_argument("--solver", choices=sorted(_SOLVERS), default="tsit5",
-                    help="ODE solver (default tsit5; kvaerno5 is implicit, for a very stiff joint)")
+                    help="ODE solver (default tsit5; ros34pw2 is linearly implicit, for the elastic joint or "
+                         "high gains at rtol 1e-4 to 1e-3; kvaerno5 is implicit, for a very stiff joint)")
     sp.add_argument("--rtol", type=float, default=rtol,
                     help=f"solver's relative tolerance, 1 (default {rtol_text or format(rtol, 'g')})")
     sp.add_argument("--atol", type=float, default=atol,
@@ -444,7 +445,7 @@ def failure_advice(args) -> str:
     given = {a.split("=")[0] for a in getattr(args, "argv", ())}
     remedies = []
     if "--solver" not in given:
-        remedies.append("--solver kvaerno5 (implicit, for stiff problems)")
+        remedies.append("--solver ros34pw2 --rtol 3e-4 (linearly implicit, for stiff problems) or kvaerno5")
     if not {"--rtol", "--atol"} & given:
         remedies.append("looser --rtol 1e-4 --atol 1e-6")
     if "--max-steps" not in given and hasattr(args, "max_steps"):

@@ -1,0 +1,241 @@
+"""A linearly implicit Rosenbrock-W solver for diffrax, for the model's stiff modes.
+
+The elastic ASPD-SBP joint puts a lightly damped relative mode near 10 Hz into the
+prototype (docs/model.md), and high tension-law gains stiffen the closed loop; an
+explicit solver's step is then bound by stability, not accuracy (1,700 Dopri5 steps
+for a 60 s prototype run at any tolerance from 1e-3 to 1e-4). diffrax's implicit
+solvers take the slow motion's steps but solve a nonlinear system by Newton's method
+at every stage, which costs several times an explicit step on this small system
+(docs/performance.md, "A Rosenbrock-W solver"). A Rosenbrock-W method solves one
+*linear* system per stage with one matrix per step,
+
+    (I - h gamma W) k_i = h f(t0 + c_i h, y0 + sum_j a_ij k_j) + h W sum_j g_ij k_j,
+    y1 = y0 + sum_i b_i k_i,
+
+and keeps its order for *any* matrix W (the W-method order conditions); only its
+stability asks W to be close to the Jacobian df/dy on the stiff modes. `Ros34PW2` is
+the four-stage, order-3 (embedded order-2), L-stable W-method ROS34PW2 of Rang and
+Angermann (2005, BIT Numerical Mathematics 45, "New Rosenbrock W-methods of order 3
+for partial differential algebraic equations of index 1").
+
+What makes it cheap here:
+
+- **W is the field's Jacobian, refreshed every `jacobian_every` accepted steps** (one
+  forward-mode Jacobian, about five field evaluations on this CPU) and held in the
+  solver's state between refreshes: a W-method's order does not depend on W, so a
+  lagged W costs nothing in order, only, if it lags far, in stability. In a vmapped
+  batch every lane refreshes when any lane is due (one branch instead of a select
+  that would compute the Jacobian at every step), so a lane's W, and its result at
+  the level of the local error, can differ from its run alone.
+- **The time derivative df/dt** (the ship's motion) enters as a Rosenbrock method's
+  h^2 gamma_i df/dt term, computed and lagged with W (one more forward-mode
+  derivative, in t): the non-autonomous system is the autonomous one in (y, t), whose
+  W has df/dt as its column of t.
+- **Second-order structure**: the state is (q, v, ...) with dq/dt = v (the model's
+  angles and rates, and the winches' tensions after them), so the top rows of W are
+  [0, I, 0] and the 8 x 8 (or 12 x 12) system reduces to one of the n - m rows below
+  them, (I - h g J_zz - (h g)^2 [J_zq | 0]) z = r_z + h g J_zq r_q with
+  q = r_q + h g z[:m] (m = `positions`): a 4 x 4 LU for the model with its joint.
+- **W carries no derivative**: it is computed from `stop_gradient` values, so forward
+  and reverse-mode derivatives through a solve differentiate the method's stages
+  with W held fixed, a W-method in its own right, and never the Jacobian itself.
+- **Dense output** is the cubic Hermite interpolant through (y0, f0) and (y1, f1),
+  third order like the method; f1 is the next step's first stage (first same as
+  last), so a step costs four field evaluations.
+"""
+
+from __future__ import annotations
+
+from typing import ClassVar
+
+import diffrax
+import equinox as eqx
+import equinox.internal as eqxi
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+GAMMA = 4.3586652150845900e-01
+"""The method's diagonal coefficient gamma (Rang and Angermann 2005, Table 4.1)."""
+_ALPHA = ((), (8.7173304301691801e-01,), (8.4457060015369423e-01, -1.1299064236484185e-01), (0.0, 0.0, 1.0))
+_GAMMA_IJ = (
+    (),
+    (-8.7173304301691801e-01,),
+    (-9.0338057013044082e-01, 5.4180672388095326e-02),
+    (2.4212380706095346e-01, -1.2232505839045147e00, 5.4526025533510214e-01),
+)
+_B = (2.4212380706095346e-01, -1.2232505839045147e00, 1.5452602553351020e00, 4.3586652150845900e-01)
+_B_EMBEDDED = (3.7810903145819369e-01, -9.6042292212423178e-02, 0.5, 2.1793326075422950e-01)
+_C = tuple(sum(row) for row in _ALPHA)  # stage times, fractions of the step
+_GAMMA_SUM = tuple(GAMMA + sum(row) for row in _GAMMA_IJ)  # gamma_i, the df/dt term's weights
+
+
+_STAGES = 4
+
+
+def _padded(row):
+    """A row of coefficients over the stages' k (and the unused last row), zero-padded."""
+    return list(row) + [0.0] * (_STAGES + 1 - len(row))
+
+
+_STAGE_ROWS = tuple(
+    np.array(x) for x in zip(*[
+        (_padded(_ALPHA[i]), _padded(_GAMMA_IJ[i]), _C[i], _GAMMA_SUM[i]) for i in range(1, _STAGES)
+    ] + [(_padded(_B), _padded(()), 1.0, 0.0)])
+)
+"""Per scanned stage (1 to 3, then y1): its row of alpha_ij, of gamma_ij, its time c_i
+and gamma_i; the stages run as one `lax.scan`, so that the field is compiled once for
+them (and once more in the Jacobian), not once per stage."""
+
+
+def _weigh(coefficients, ks):
+    """sum_j c_j k_j as a broadcast product and sum (fused by XLA, unlike a dot)."""
+    return jnp.sum(coefficients[:, None] * ks, axis=0)
+
+
+def _lu(a):
+    """LU factors of a small matrix given as rows of scalars, with partial pivoting
+    written as compare-and-swap selects (elementwise, so XLA fuses it with the rest of
+    the step; LAPACK's call costs more than the arithmetic at this size). Returns the
+    packed factors and the swaps, for `_lu_solve`."""
+    n = len(a)
+    a = [list(row) for row in a]
+    swaps = []
+    for k in range(n):
+        for i in range(k + 1, n):  # bubble the largest |a_ik| into row k
+            swap = jnp.abs(a[i][k]) > jnp.abs(a[k][k])
+            a[k], a[i] = (
+                [jnp.where(swap, x, y) for x, y in zip(a[i], a[k])],
+                [jnp.where(swap, y, x) for x, y in zip(a[i], a[k])],
+            )
+            swaps.append((k, i, swap))
+        for i in range(k + 1, n):
+            a[i][k] = a[i][k] / a[k][k]
+            for j in range(k + 1, n):
+                a[i][j] = a[i][j] - a[i][k] * a[k][j]
+    return a, swaps
+
+
+def _lu_solve(factors, b):
+    """x with A x = b from `_lu`'s factors, b a list of scalars."""
+    a, swaps = factors
+    n = len(a)
+    b = list(b)
+    for k, i, swap in swaps:  # the swaps in the order they were made
+        b[k], b[i] = jnp.where(swap, b[i], b[k]), jnp.where(swap, b[k], b[i])
+    for i in range(n):  # forward substitution, unit lower triangle
+        for j in range(i):
+            b[i] = b[i] - a[i][j] * b[j]
+    x = [None] * n
+    for i in reversed(range(n)):
+        s = b[i]
+        for j in range(i + 1, n):
+            s = s - a[i][j] * x[j]
+        x[i] = s / a[i][i]
+    return x
+
+
+def _matvec(A, v):
+    """A @ v as a broadcast product and sum, which XLA fuses (a dot does not, here)."""
+    return jnp.sum(A * v[None, :], axis=1)
+
+
+class _W(eqx.Module):
+    """The matrix W = [[0, I, 0], [J_zq, J_zz]] of a state (q, z) with dq/dt = z[:m],
+    J_z = d(dz/dt)/d(q, z), and the solves with I - h gamma W (module docstring)."""
+
+    Jzq: jax.Array  # (n - m, m)
+    Jzz: jax.Array  # (n - m, n - m)
+    ft: jax.Array  # (n,), df/dt
+
+    @property
+    def m(self) -> int:
+        return self.Jzq.shape[1]
+
+    def mv(self, v):
+        m = self.m
+        return jnp.concatenate([v[m : 2 * m], _matvec(self.Jzq, v[:m]) + _matvec(self.Jzz, v[m:])])
+
+    def factor(self, hg):
+        m, nz = self.m, self.Jzz.shape[0]
+        S = jnp.eye(nz, dtype=self.Jzz.dtype) - hg * self.Jzz
+        S = S.at[:, :m].add(-(hg * hg) * self.Jzq)
+        return _lu([[S[i, j] for j in range(nz)] for i in range(nz)])
+
+    def solve(self, factors, r, hg):
+        m, nz = self.m, self.Jzz.shape[0]
+        rz = r[m:] + hg * _matvec(self.Jzq, r[:m])
+        z = jnp.stack(_lu_solve(factors, [rz[i] for i in range(nz)]))
+        return jnp.concatenate([r[:m] + hg * z[:m], z])
+
+
+class Ros34PW2(diffrax.AbstractAdaptiveSolver):
+    """ROS34PW2, a third-order L-stable Rosenbrock-W method, for states (q, dq/dt, ...)
+    whose first `positions` entries have the next `positions` entries as their time
+    derivatives (module docstring). Use with `diffrax.PIDController`.
+
+    **Fields:**
+    - `positions`: m, the number of position coordinates at the state's start (4 for
+      the model's angles, 2 with the rigid clamp).
+    - `jacobian_every`: accepted steps between refreshes of W, the field's Jacobian
+      (1: every step, a Rosenbrock method without df/dt).
+    """
+
+    positions: int = eqx.field(static=True)
+    jacobian_every: int = eqx.field(static=True, default=4)
+    term_structure: ClassVar = diffrax.AbstractTerm
+    interpolation_cls: ClassVar = diffrax.ThirdOrderHermitePolynomialInterpolation
+
+    def __check_init__(self):
+        if self.positions < 1 or self.jacobian_every < 1:
+            raise ValueError(f"positions and jacobian_every must be >= 1, got {self.positions}, {self.jacobian_every}")
+
+    def order(self, terms):
+        return 3
+
+    def _w(self, terms, t, y, args) -> _W:
+        t, y, args = jax.lax.stop_gradient((t, y, args))
+        m = self.positions
+        J = jax.jacfwd(lambda x: terms.vf(t, x, args)[m:])(y)
+        ft = jax.jvp(lambda s: terms.vf(s, y, args), (t,), (jnp.ones_like(t),))[1]
+        return _W(J[:, :m], J[:, m:], ft)
+
+    def init(self, terms, t0, t1, y0, args):
+        if y0.ndim != 1 or y0.shape[0] < 2 * self.positions:
+            raise ValueError(f"Ros34PW2 needs a 1-D state of at least {2 * self.positions} entries, got {y0.shape}")
+        return terms.vf(t0, y0, args), self._w(terms, t0, y0, args), jnp.zeros((), jnp.int32)
+
+    def func(self, terms, t0, y0, args):
+        return terms.vf(t0, y0, args)
+
+    def step(self, terms, t0, t1, y0, args, solver_state, made_jump):
+        f0, w, accepted = solver_state
+        f0 = jax.lax.cond(  # a jump (never in this project's solves) invalidates the stored f0
+            eqxi.unvmap_any(made_jump), lambda: jnp.where(made_jump, terms.vf(t0, y0, args), f0), lambda: f0
+        )
+        # One branch for all lanes of a vmapped solve (module docstring), not a select
+        # that would compute the Jacobian at every step.
+        refresh = eqxi.unvmap_any(accepted >= self.jacobian_every)
+        w = jax.lax.cond(refresh, lambda: self._w(terms, t0, y0, args), lambda: w)
+        accepted = jnp.where(refresh, 1, accepted + 1)  # diffrax keeps the old state on a rejection
+        h = t1 - t0
+        hg = h * GAMMA
+        lu = w.factor(hg)  # the controller's step carries no derivative (diffrax's PIDController)
+        dt = y0.dtype
+        ks = jnp.zeros((_STAGES + 1, y0.shape[0]), dt).at[0].set(w.solve(lu, h * (f0 + (h * _GAMMA_SUM[0]) * w.ft), hg))
+
+        def stage(ks, row):
+            # Stages 1 to 3, then y1 with its field f1 (row 4: b, at t1); its solve is unused.
+            alpha, gamma_ij, c, gamma_sum, i = row
+            fi = terms.vf(t0 + c * h, y0 + _weigh(alpha, ks), args)
+            k = w.solve(lu, h * (fi + w.mv(_weigh(gamma_ij, ks)) + (h * gamma_sum) * w.ft), hg)
+            return jax.lax.dynamic_update_index_in_dim(ks, k, i, 0), fi
+
+        rows = tuple(jnp.asarray(x, dt) for x in _STAGE_ROWS[:4]) + (jnp.arange(1, _STAGES + 1),)
+        ks, fs = jax.lax.scan(stage, ks, rows)
+        f1 = fs[-1]
+        b = jnp.asarray(_padded(_B), dt)
+        y1 = y0 + _weigh(b, ks)
+        error = _weigh(b - jnp.asarray(_padded(_B_EMBEDDED), dt), ks)
+        dense_info = dict(y0=y0, y1=y1, k0=h * f0, k1=h * f1)
+        return y1, error, dense_info, (f1, w, accepted), diffrax.RESULTS.successful

@@ -1,0 +1,199 @@
+"""The Rosenbrock-W solver (`mtaps_jax._rosenbrock.Ros34PW2`): its order on problems
+with known solutions, its stability on a stiff one, and on the model its accuracy,
+derivatives and batches against reference solves by other means."""
+
+import math
+
+import diffrax
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import mtaps_jax as m
+from mtaps_jax._rosenbrock import Ros34PW2, _lu, _lu_solve
+
+ACCURACY_DEG = 1e-3
+"""docs/performance.md's accuracy: the four angles within 1e-3 deg of a reference solve."""
+ORDER_SLACK = 0.3
+"""A measured convergence rate counts as order 3 from 2.7 up: halving the step over
+four refinements, the rate of a third-order method sits within a few hundredths of 3
+once the error is well above round-off."""
+DERIVATIVE_RTOL = 1e-3
+"""docs/performance.md's accuracy for a gradient or Jacobian (relative, 2-norm)."""
+REFERENCE = m.SolverConfig("dopri8", rtol=1e-12, atol=1e-14, max_steps=400_000)
+
+
+def _oscillator(omega, zeta, force, freq):
+    """q'' = -omega^2 q - 2 zeta omega q' + force cos(freq t): its field, and the exact
+    solution from rest as a function of t (homogeneous part plus the particular one)."""
+
+    def field(t, y, args):
+        return jnp.stack([y[1], -omega**2 * y[0] - 2 * zeta * omega * y[1] + force * jnp.cos(freq * t)])
+
+    h = force / complex(omega**2 - freq**2, 2 * zeta * omega * freq)  # particular: Re(h e^{i freq t})
+    a, b = h.real, h.imag
+    wd = omega * math.sqrt(1 - zeta**2)
+    c1 = -a  # q(0) = 0
+    c2 = (zeta * omega * c1 + b * freq) / wd  # q'(0) = 0
+
+    def exact(t):
+        t = np.asarray(t)
+        decay = np.exp(-zeta * omega * t)
+        return decay * (c1 * np.cos(wd * t) + c2 * np.sin(wd * t)) + a * np.cos(freq * t) - b * np.sin(freq * t)
+
+    return field, exact
+
+
+CHECK_TIMES = (1.0, 2.0, 3.0, 4.0)
+"""Where the fixed-step errors are read: step ends for every step count used (multiples
+of 4 over 4 s), so that no interpolation enters; the largest of the four is the error,
+since the error at one time can pass through zero as the step shrinks."""
+
+
+def _fixed_step_errors(field, y0, exact, steps, **solver):
+    errors = []
+    for n in steps:
+        sol = diffrax.diffeqsolve(diffrax.ODETerm(field), Ros34PW2(positions=1, **solver), 0.0, 4.0, 4.0 / n, y0,
+                                  saveat=diffrax.SaveAt(ts=jnp.array(CHECK_TIMES)), max_steps=n + 1)
+        errors.append(float(jnp.max(jnp.abs(sol.ys[:, 0] - exact))))
+    return np.array(errors)
+
+
+def _rates(errors):
+    return np.log2(errors[:-1] / errors[1:])
+
+
+def test_order_three_on_a_forced_oscillator():
+    field, exact = _oscillator(omega=3.0, zeta=0.05, force=2.0, freq=1.3)
+    errors = _fixed_step_errors(field, jnp.zeros(2), exact(np.array(CHECK_TIMES)), [40, 80, 160, 320, 640])
+    assert np.all(_rates(errors) > 3 - ORDER_SLACK), (errors, _rates(errors))
+
+
+@pytest.mark.parametrize("every", [1, 1_000_000])
+def test_order_three_with_a_fresh_or_a_stale_jacobian(every):
+    """A W-method's order holds for any W: the pendulum with W refreshed every step,
+    and with W from the first step only."""
+
+    def pendulum(t, y, args):
+        return jnp.stack([y[1], -9.81 * jnp.sin(y[0]) - 0.1 * y[1]])
+
+    y0 = jnp.array([1.2, 0.0])
+    ref = diffrax.diffeqsolve(diffrax.ODETerm(pendulum), diffrax.Dopri8(), 0.0, 4.0, 1e-3, y0,
+                              saveat=diffrax.SaveAt(ts=jnp.array(CHECK_TIMES)),
+                              stepsize_controller=diffrax.PIDController(rtol=1e-13, atol=1e-14), max_steps=100_000)
+    errors = _fixed_step_errors(pendulum, y0, ref.ys[:, 0], [80, 160, 320, 640], jacobian_every=every)
+    assert np.all(_rates(errors) > 3 - ORDER_SLACK), (errors, _rates(errors))
+
+
+def test_stiff_mode_takes_the_slow_motions_steps():
+    """A 1,000 rad/s mode with 1 % damping under slow forcing, started on the forced
+    response: an explicit solver's step is bound by the fast mode (h omega of a few),
+    the Rosenbrock-W solver's by the slow response, which it follows within the
+    tolerance."""
+    omega, zeta, force, freq = 1000.0, 0.01, 1000.0**2, 1.0
+
+    def field(t, y, args):
+        return jnp.stack([y[1], -omega**2 * y[0] - 2 * zeta * omega * y[1] + force * jnp.cos(freq * t)])
+
+    gain = force / complex(omega**2 - freq**2, 2 * zeta * omega * freq)
+    ts = jnp.linspace(0.0, 20.0, 201)
+    forced = gain.real * np.cos(freq * np.asarray(ts)) - gain.imag * np.sin(freq * np.asarray(ts))
+
+    def solve(solver):
+        return diffrax.diffeqsolve(diffrax.ODETerm(field), solver, 0.0, 20.0, None,
+                                   jnp.array([gain.real, -gain.imag * freq]), saveat=diffrax.SaveAt(ts=ts),
+                                   stepsize_controller=diffrax.PIDController(rtol=1e-4, atol=1e-6), max_steps=200_000)
+
+    ros, tsit = solve(Ros34PW2(positions=1)), solve(diffrax.Tsit5())
+    assert 10 * int(ros.stats["num_steps"]) < int(tsit.stats["num_steps"]), (ros.stats["num_steps"], tsit.stats["num_steps"])
+    assert np.max(np.abs(np.asarray(ros.ys[:, 0]) - forced)) < 1e-3 * np.max(np.abs(forced))
+
+
+def test_small_lu_with_pivoting_solves_what_numpy_solves():
+    rng = np.random.default_rng(3)
+    for n in (1, 2, 4, 8):
+        a = rng.normal(size=(n, n))
+        a[0, 0] = 1e-12  # a zero-ish leading pivot needs the row swap
+        b = rng.normal(size=n)
+        x = np.array([float(v) for v in _lu_solve(_lu([[jnp.asarray(v) for v in row] for row in a]), list(jnp.asarray(b)))])
+        np.testing.assert_allclose(x, np.linalg.solve(a, b), rtol=1e-9, atol=1e-12)
+
+
+def _elastic(p):
+    return m.set_param(m.set_param(m.set_param(p, "rigid_clamp", 0), "joint_stiffness", 5000.0), "joint_damping", 5.0)
+
+
+LANES = m.SolverConfig("ros34pw2", rtol=3e-4, atol=3e-6)
+"""A setting with a margin to the accuracy on runs other than the benchmark's."""
+RUN_S = 20.0
+
+
+@pytest.fixture(scope="module")
+def layouts(prototype):
+    """The state's layouts: the prototype's elastic joint of docs/performance.md
+    (8 entries), the rigid clamp (4) and the joint with the winches' lag (12)."""
+    elastic = _elastic(prototype)
+    return {
+        "joint": elastic,
+        "rigid": m.set_param(prototype, "rigid_clamp", 1),
+        "joint+winch": m.set_param(elastic, "winch_tau", 0.05),
+    }
+
+
+@pytest.mark.parametrize("layout", ["joint", "rigid", "joint+winch"])
+def test_model_runs_are_accurate(layouts, layout):
+    p = layouts[layout]
+    ts = m.save_times(RUN_S, 10.0)
+    ref = m.simulate(p, ts, solver=REFERENCE)
+    fast = m.simulate(p, ts, solver=LANES)
+    assert np.degrees(float(jnp.max(jnp.abs(fast.q - ref.q)))) < ACCURACY_DEG
+    if layout == "joint":
+        # The joint's 10 Hz mode binds Tsit5's step; the W-method's follow the slow
+        # motion (benchmarks/RESULTS.md: about 1,700 against 430 steps in 60 s).
+        tsit = m.simulate(p, ts, solver=m.SolverConfig("tsit5", rtol=1e-4, atol=1e-6))
+        assert 2 * int(fast.num_steps) < int(tsit.num_steps), (fast.num_steps, tsit.num_steps)
+
+
+def _loss(p, solver, ts):
+    def loss(x):
+        q = m.simulate(m.set_param(m.set_param(p, "K", x[0]), "joint_stiffness", x[1]), ts, solver=solver, throw=False).q
+        return jnp.mean(q**2)
+
+    return loss
+
+
+FD_REFERENCE = m.SolverConfig("dopri8", rtol=1e-10, atol=1e-12, max_steps=400_000)
+"""Central differences with a relative step of 1e-4 carry the solve's error over the
+step: 1e-10 / 1e-4 = 1e-6 of the derivative, far inside DERIVATIVE_RTOL."""
+
+
+def test_derivatives_match_central_differences_of_the_reference(layouts):
+    p = layouts["joint"]
+    ts = m.save_times(10.0, 10.0)
+    x0 = jnp.array([float(p.taglines.K), 5000.0])
+    ref_loss = jax.jit(_loss(p, FD_REFERENCE, ts))
+    step = 1e-4 * x0
+    fd = np.array([(ref_loss(x0.at[i].add(step[i])) - ref_loss(x0.at[i].add(-step[i]))) / (2 * step[i]) for i in range(2)])
+    fwd = jax.jacfwd(_loss(p, m.SolverConfig("ros34pw2", rtol=3e-4, atol=3e-6, adjoint="forward"), ts))(x0)
+    rev = jax.grad(_loss(p, m.SolverConfig("ros34pw2", rtol=3e-4, atol=3e-6), ts))(x0)
+    for g in (fwd, rev):
+        assert np.linalg.norm(np.asarray(g) - fd) < DERIVATIVE_RTOL * np.linalg.norm(fd), (g, fd)
+    np.testing.assert_allclose(fwd, rev, rtol=1e-6)  # one discrete solve, differentiated two ways
+
+
+def test_a_batch_agrees_with_the_reference_lane_by_lane(layouts):
+    """Lanes share the Jacobian's refreshes (`_rosenbrock`'s docstring), so a lane
+    need not equal its run alone to round-off: each is within the accuracy of its
+    own reference solve."""
+    p = layouts["joint"]
+    ts = m.save_times(RUN_S, 10.0)
+    batch = jax.vmap(lambda k: m.set_param(p, "K", k))(jnp.array([0.5, 2.0]) * float(p.taglines.K))
+    run = jax.vmap(lambda q, s: m.simulate(q, ts, solver=s, throw=False).q, in_axes=(0, None))
+    fast, ref = run(batch, LANES), run(batch, REFERENCE)
+    assert np.degrees(float(jnp.max(jnp.abs(fast - ref)))) < ACCURACY_DEG
+
+
+def test_bad_solver_fields_are_refused():
+    with pytest.raises(ValueError, match="positions and jacobian_every"):
+        Ros34PW2(positions=0)
