@@ -164,7 +164,7 @@ def test_failed_solve_reports_one_line(capsys):
     assert re.match(r"mtaps: error: mtaps_jax: \d+ of \d+ runs: the ODE solve failed", err) and "Traceback" not in err
     assert err.count("\n") == 1
     # the command line's own remedies, less the option already given (--max-steps)
-    assert "Likely cause:" in err and "--solver kvaerno5" in err and "--rtol" in err and "higher --max-steps" not in err
+    assert "Likely cause:" in err and "--solver ros34pw2" in err and "--rtol" in err and "higher --max-steps" not in err
 
 
 def test_output_names_and_modes(capsys, tmp_path):
