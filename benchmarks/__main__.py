@@ -236,24 +236,28 @@ def bench_batch_accurate(work_precision, n, repeats):
         ref = np.asarray(q(lanes, wp.REFERENCE))
         candidates = sorted((r for r in v["rows"] if r["side"] == "mtaps_jax" and r["error_deg"] <= wp.ACCURACY_DEG),
                             key=lambda r: r["ms"])
-        tried, chosen = [], None
-        for row in candidates:
+        tried, chosen = [], {}
+        for row in candidates:  # each solver's fastest setting accurate on the lanes
+            if row["method"] in chosen:
+                continue
             err = wp.error_deg(q(lanes, wp.solver_of(row)), ref)
             tried.append({"solver": row["method"], "rtol": row["rtol"], "lanes_error_deg": err})
             if err <= wp.ACCURACY_DEG:
-                chosen = (row, err)
-                break
-        if chosen is None:
+                chosen[row["method"]] = (row, err)
+        if not chosen:
             out[case] = {"tried": tried}
             continue
-        row, err = chosen
-        solver = wp.solver_of(row)
         b = varied_batch(n, rigid=rigid)
-        c = compile_time(f, b, solver)
-        m.check_status(f(b, solver)["status"])  # throw=False inside: a failed run must not be timed
-        t = median_time(lambda: f(b, solver), repeats if n <= 256 else 1, warmup=0 if n > 256 else 1)
-        out[case] = {"n": n, "solver": row["method"], "rtol": row["rtol"], "s": t, "sim_s_per_s": n * DURATION / t,
-                     "compile_s": c, "accuracy_deg": err, "tried": tried}
+        timed = []
+        for row, err in chosen.values():  # timed side by side: the single run's order need not hold for a batch
+            solver = wp.solver_of(row)
+            c = compile_time(f, b, solver)
+            m.check_status(f(b, solver)["status"])  # throw=False inside: a failed run must not be timed
+            t = median_time(lambda: f(b, solver), repeats if n <= 256 else 1, warmup=0 if n > 256 else 1)
+            timed.append({"solver": row["method"], "rtol": row["rtol"], "s": t, "sim_s_per_s": n * DURATION / t,
+                          "compile_s": c, "accuracy_deg": err})
+        best = min(timed, key=lambda v: v["s"])
+        out[case] = {"n": n, **best, "tried": tried, "timed": timed}
     return out
 
 
@@ -341,6 +345,56 @@ def bench_gradient(repeats, steps):
         lf, _ = sway_loss(solver, duration=120.0)
         out["memory_120s_MiB"][name] = gr.peak_mib(jax.jit(jax.grad(lf)).lower(x0).compile())
     return out
+
+
+def bench_gradient_accurate(work_precision, repeats):
+    """The six-parameter gradient of `sway_loss` at the fastest setting whose gradient
+    is accurate (within `wp.GRADIENT_RTOL` of central differences, relative step
+    `GRAD_FD_STEP`, of the reference solve): our settings with accurate rollouts, in
+    the order of their rollouts' times, each checked in forward mode until one passes
+    (the sensitivities are not under the step's error control, so a setting accurate
+    for the angles need not be for their derivatives). Forward and reverse mode are
+    timed there; the ratio's denominator is the joint's fastest accurate forward
+    solve, with the smooth law, timed here too."""
+    ref_loss, x0 = sway_loss(wp.REFERENCE)
+    ref_loss = jax.jit(ref_loss)
+    h = GRAD_FD_STEP * jnp.abs(x0)
+    fd = np.array([(ref_loss(x0.at[i].add(h[i])) - ref_loss(x0.at[i].add(-h[i]))) / (2 * h[i]) for i in range(len(x0))])
+    rows = sorted((r for r in work_precision["joint"]["rows"] if r["side"] == "mtaps_jax" and r["error_deg"] <= wp.ACCURACY_DEG),
+                  key=lambda r: r["ms"])
+    fastest = wp.solver_of(rows[0])
+    loss, _ = sway_loss(fastest, throw=False)
+    fwd = jax.jit(loss)
+    c_fwd = compile_time(fwd, x0)
+    t_fwd = median_time(lambda: fwd(x0), repeats)
+    out = {"forward_solver": rows[0]["method"], "forward_rtol": rows[0]["rtol"], "forward_ms": 1e3 * t_fwd,
+           "forward_compile_s": c_fwd, "tried": [], "adjoints": {}}
+    chosen = None
+    for row in rows:
+        solver = wp.solver_of(row)
+        g = jax.jit(jax.jacfwd(sway_loss(dataclasses.replace(solver, adjoint="forward"), throw=False)[0]))
+        err = float(np.linalg.norm(np.asarray(g(x0)) - fd) / np.linalg.norm(fd))
+        out["tried"].append({"solver": row["method"], "rtol": row["rtol"], "error_rel": err})
+        if err <= wp.GRADIENT_RTOL:
+            chosen = solver
+            break
+    if chosen is None:
+        return out
+    out["solver"], out["rtol"] = chosen.solver, float(chosen.rtol)
+    for name, make in (("forward mode, jax.jacfwd with ForwardMode", lambda: jax.jacfwd(sway_loss(
+            dataclasses.replace(chosen, adjoint="forward"), throw=False)[0])),
+                       ("reverse, RecursiveCheckpointAdjoint", lambda: jax.grad(sway_loss(chosen, throw=False)[0]))):
+        g = jax.jit(make())
+        c = compile_time(g, x0)
+        t = median_time(lambda: g(x0), max(3, repeats // 3))
+        err = float(np.linalg.norm(np.asarray(g(x0)) - fd) / np.linalg.norm(fd))
+        out["adjoints"][name] = {"ms": 1e3 * t, "ratio_to_forward": t / t_fwd, "compile_s": c, "error_rel": err}
+    return out
+
+
+GRAD_FD_STEP = 1e-4
+"""Central differences of the reference solve, relative step: truncation about 1e-8 and
+the reference's own error (1e-12) over the step, 1e-8, both far below the 1e-3 target."""
 
 
 # --- compile times in a fresh process ---------------------------------------------------
@@ -467,6 +521,11 @@ def summarise_accurate(r):
         out["batch_grad_peak_mib"] = best["peak_mib"]
         out["batch_grad_method"] = tg["fastest"]
         out["accuracy_rel"] = {"batch_grad": best["error_rel"]}
+    ga = r.get("gradient_accurate")
+    if ga and ga["adjoints"]:
+        best = min(ga["adjoints"].values(), key=lambda v: v["ms"])
+        out["grad_to_forward_ratio_accurate"] = best["ratio_to_forward"]
+        out.setdefault("accuracy_rel", {})["grad"] = best["error_rel"]
     ij = r.get("identify_jacobian")
     if ij:
         out["jacobian_to_forward_ratio"] = ij["ratio"]
@@ -575,6 +634,10 @@ def markdown(r) -> str:
         lines.append(f"| {name} | {v['ms']:.1f} | {v['rhs_calls']} | {v['max_angle_difference_rad']:.1e} | {v['ms'] / roll:.1f}x |")
     if "work_precision" in r:
         lines += wp.markdown(r["work_precision"])
+        if "work_precision_date" in r:
+            lines += [f"The work against precision, the accurate batch and the accurate gradient were measured "
+                      f"{r['work_precision_date']} (`python -m benchmarks --only work-precision`), side by side "
+                      "with each other but not with the other sections.", ""]
     lines += ["", "## Batch throughput (gains, sea phases and controls varying; metrics reduced in the compiled call)", "",
               "| N | wall time (s) | simulated s per wall s | trace + compile (s) |", "|---|---|---|---|"]
     for n, v in r["batch"].items():
@@ -586,10 +649,11 @@ def markdown(r) -> str:
     for name, v in r["scipy_batch"].items():
         lines.append(f"| SciPy RK45 {name}, {v['runs']} runs of the batch one after another | {v['s']:.3f} | {v['sim_s_per_s']:.0f} | |")
     for case, v in r.get("batch_accurate", {}).items():
-        if "n" in v:
-            lines.append(f"| {v['n']}, {case}, at its fastest accurate setting ({v['solver']}, rtol {v['rtol']:g}; "
-                         f"{ACCURACY_LANES} lanes within {v['accuracy_deg']:.1e} deg of the reference) | {v['s']:.3f} | "
-                         f"{v['sim_s_per_s']:.0f} | {v['compile_s']:.1f} |")
+        for t in v.get("timed", [v] if "n" in v else []):  # each solver's fastest lane-accurate setting
+            best = " (the fastest)" if len(v.get("timed", ())) > 1 and t["solver"] == v["solver"] else ""
+            lines.append(f"| {v['n']}, {case}, {t['solver']} at its fastest accurate setting{best} (rtol {t['rtol']:g}; "
+                         f"{ACCURACY_LANES} lanes within {t['accuracy_deg']:.1e} deg of the reference) | {t['s']:.3f} | "
+                         f"{t['sim_s_per_s']:.0f} | {t['compile_s']:.1f} |")
     fe = r["float32_error"]
     lines += ["", f"float32 against float64 over the N = 256 batch: amplitudes within {fe['amplitude_deg']:.1e} deg, "
               f"peak tensions within {fe['peak_tension_N']:.1e} N (worst case)."]
@@ -616,6 +680,20 @@ def markdown(r) -> str:
     lines += ["", "Peak memory of a gradient through a 120 s solve (XLA buffer assignment: temporaries, arguments, outputs):", ""]
     for name, v in g["memory_120s_MiB"].items():
         lines.append(f"- {name}: {v:.1f} MiB")
+    ga = r.get("gradient_accurate")
+    if ga:
+        when = f" Measured {r['work_precision_date']} (`--only work-precision`)." if "work_precision_date" in r else ""
+        tried = "; ".join(f"{v['solver']} rtol {v['rtol']:g}: {v['error_rel']:.1e}" for v in ga["tried"])
+        lines += ["", f"### The same gradient at the fastest setting whose gradient is accurate "
+                      f"({ga.get('solver', 'none')}, rtol {ga.get('rtol', float('nan')):g})", "",
+                  f"Denominator: the joint's fastest accurate forward solve ({ga['forward_solver']}, rtol "
+                  f"{ga['forward_rtol']:g}) with the smooth law, {ga['forward_ms']:.2f} ms. Errors against central "
+                  f"differences (relative step {GRAD_FD_STEP:g}) of the reference solve; accurate: within "
+                  f"{wp.GRADIENT_RTOL:g}. Settings tried in forward mode, in the order of their rollouts' times: "
+                  f"{tried}.{when}", "",
+                  "| method | wall time (ms) | ratio to forward | error (relative) | trace + compile (s) |", "|---|---|---|---|---|"]
+        for name, v in ga["adjoints"].items():
+            lines.append(f"| {name} | {v['ms']:.1f} | {v['ratio_to_forward']:.2f} | {v['error_rel']:.1e} | {v['compile_s']:.1f} |")
     lines += gr.markdown(r.get("tuner_gradient"), r.get("identify_jacobian"))
     lines += ["", "## Compile time in a fresh process (tracing plus XLA compilation, no run; s)", "",
               *([f"Measured {r['compile']['date']} (`python -m benchmarks --only compile`), not side by side "
@@ -663,6 +741,9 @@ def markdown(r) -> str:
                   f"- throughput_sim_s_per_s_accurate (joint): {s.get('throughput_sim_s_per_s_accurate', float('nan')):.0f}; "
                   f"throughput_sim_s_per_s_rigid: {s.get('throughput_sim_s_per_s_rigid', float('nan')):.0f}",
                   "- accuracy_deg: " + ", ".join(f"{k} {v:.1e}" for k, v in s["accuracy_deg"].items())]
+    if "grad_to_forward_ratio_accurate" in s:
+        lines += [f"- grad_to_forward_ratio_accurate (the six-parameter gradient at the joint's fastest accurate "
+                  f"setting): {s['grad_to_forward_ratio_accurate']:.2f}"]
     if "batch_grad_to_forward_ratio" in s:
         lines += [f"- batch_grad_to_forward_ratio: {s['batch_grad_to_forward_ratio']:.2f} ({s['batch_grad_method']}), "
                   f"batch_grad_peak_mib: {s['batch_grad_peak_mib']:.1f}"]
@@ -682,7 +763,7 @@ def main(argv=None):
     ap = argparse.ArgumentParser(prog="python -m benchmarks", description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="fewer repeats, batches up to N=256")
     ap.add_argument("--out", default=str(HERE), help="folder for results.json and RESULTS.md")
-    ap.add_argument("--only", choices=("identify", "batch-eval", "compile", "cores"),
+    ap.add_argument("--only", choices=("identify", "batch-eval", "compile", "cores", "work-precision"),
                     help="run only this section and merge it into the folder's existing results.json")
     args = ap.parse_args(argv)
     out = Path(args.out)
@@ -695,6 +776,14 @@ def main(argv=None):
         if args.only == "cores":
             r["cores"] = {**bc.bench_cores(1 if args.quick else 2), "machine": machine(),
                           "date": time.strftime("%Y-%m-%d")}
+        elif args.only == "work-precision":  # the work-precision table and what stands on its picks
+            repeats = 5 if args.quick else 15
+            r["work_precision"] = wp.measure(base_params(), m.save_times(DURATION, RATE), repeats, median_time,
+                                             scipy_repeats=1 if args.quick else 3)
+            r["batch_accurate"] = bench_batch_accurate(r["work_precision"], 256 if args.quick else 4096, 3)
+            r["gradient_accurate"] = bench_gradient_accurate(r["work_precision"], repeats)
+            r["work_precision_date"] = time.strftime("%Y-%m-%d")
+            r["summary"].update(summarise_accurate(r))
         elif args.only == "compile":
             r["compile"] = {**bench_compile(), "machine": machine(), "date": time.strftime("%Y-%m-%d")}
             r["summary"].update(summarise_compile(r))
@@ -724,6 +813,7 @@ def main(argv=None):
     r["work_precision"] = wp.measure(base_params(), m.save_times(DURATION, RATE), repeats, median_time,
                                      scipy_repeats=1 if args.quick else 3)
     r["batch_accurate"] = bench_batch_accurate(r["work_precision"], max(sizes), max(3, repeats // 3))
+    r["gradient_accurate"] = bench_gradient_accurate(r["work_precision"], repeats)
     print("gradient ...", flush=True)
     r["gradient"] = bench_gradient(repeats, steps=2 * r["rollout"]["default joint"]["steps"])
     print("tuner gradient ...", flush=True)

@@ -28,10 +28,13 @@ ACCURACY_DEG = 1e-3
 REFERENCE = m.SolverConfig("dopri8", rtol=1e-12, atol=1e-14, max_steps=400_000)
 """The reference solve: far tighter than any setting measured (its own error is below
 1e-9 deg, judged by its change from rtol 1e-11)."""
-RTOLS = (1e-3, 1e-4, 1e-5, 1e-6, 1e-7, 1e-8)
+GRADIENT_RTOL = 1e-3
+"""A gradient or Jacobian is accurate within this (relative, 2-norm) of central
+differences of the reference solve (docs/performance.md, "Accuracy")."""
+RTOLS = (3e-3, 1e-3, 3e-4, 1e-4, 1e-5, 1e-6, 1e-7, 1e-8)
 ATOL_RATIO = 1e-2
 """atol = rtol x this (the defaults' 1e-6 and 1e-8 keep the same ratio)."""
-SOLVERS = ("tsit5", "dopri5", "dopri8")
+SOLVERS = ("tsit5", "dopri5", "dopri8", "ros34pw2")
 SCIPY_METHODS = ("RK45", "DOP853", "LSODA")
 SCIPY_SLOW_S = 1.0
 """A SciPy setting whose first solve takes longer is timed once."""

@@ -169,6 +169,7 @@ step: 1e-10 / 1e-4 = 1e-6 of the derivative, far inside DERIVATIVE_RTOL."""
 
 
 def test_derivatives_match_central_differences_of_the_reference(layouts):
+    """Forward mode on the model (what identification and the tuner use)."""
     p = layouts["joint"]
     ts = m.save_times(10.0, 10.0)
     x0 = jnp.array([float(p.taglines.K), 5000.0])
@@ -176,10 +177,29 @@ def test_derivatives_match_central_differences_of_the_reference(layouts):
     step = 1e-4 * x0
     fd = np.array([(ref_loss(x0.at[i].add(step[i])) - ref_loss(x0.at[i].add(-step[i]))) / (2 * step[i]) for i in range(2)])
     fwd = jax.jacfwd(_loss(p, m.SolverConfig("ros34pw2", rtol=3e-4, atol=3e-6, adjoint="forward"), ts))(x0)
-    rev = jax.grad(_loss(p, m.SolverConfig("ros34pw2", rtol=3e-4, atol=3e-6), ts))(x0)
-    for g in (fwd, rev):
-        assert np.linalg.norm(np.asarray(g) - fd) < DERIVATIVE_RTOL * np.linalg.norm(fd), (g, fd)
-    np.testing.assert_allclose(fwd, rev, rtol=1e-6)  # one discrete solve, differentiated two ways
+    assert np.linalg.norm(np.asarray(fwd) - fd) < DERIVATIVE_RTOL * np.linalg.norm(fd), (fwd, fd)
+
+
+def test_reverse_mode_equals_forward_mode_and_the_exact_derivative():
+    """Reverse mode through the solver (diffrax's checkpointed adjoint over its steps,
+    W held fixed in both modes) on the forced oscillator, whose response's derivative
+    in the forcing amplitude is the response at unit amplitude: the two modes
+    differentiate one discrete solve, so they agree to round-off, and both match the
+    exact derivative within the solve's tolerance."""
+    ts = jnp.linspace(0.0, 10.0, 51)
+    _, exact = _oscillator(omega=3.0, zeta=0.05, force=1.0, freq=1.3)
+
+    def q(force, adjoint):
+        field = lambda t, y, a: jnp.stack([y[1], -9.0 * y[0] - 0.3 * y[1] + a * jnp.cos(1.3 * t)])  # noqa: E731
+        sol = diffrax.diffeqsolve(diffrax.ODETerm(field), Ros34PW2(positions=1), 0.0, 10.0, None, jnp.zeros(2),
+                                  args=force, saveat=diffrax.SaveAt(ts=ts), adjoint=adjoint,
+                                  stepsize_controller=diffrax.PIDController(rtol=1e-7, atol=1e-9), max_steps=10_000)
+        return sol.ys[:, 0]
+
+    rev = jax.jacrev(lambda f: q(f, diffrax.RecursiveCheckpointAdjoint()))(2.0)
+    fwd = jax.jacfwd(lambda f: q(f, diffrax.ForwardMode()))(2.0)
+    np.testing.assert_allclose(rev, fwd, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(fwd, exact(np.asarray(ts)), atol=1e-5 * np.max(np.abs(exact(np.asarray(ts)))))
 
 
 def test_a_batch_agrees_with_the_reference_lane_by_lane(layouts):
