@@ -719,9 +719,12 @@ def markdown(r) -> str:
     if "xla_flags" in r:
         lines += xf.markdown(r["xla_flags"])
     lines += bc.markdown(r.get("cores"))
+    wp_when = f", measured {r['work_precision_date']}" if "work_precision_date" in r else ""
+    main_when = f" on {r['date']}" if wp_when else ""
     lines += ["", "## Headline", "",
-              f"- rollout_ms: {s['rollout_ms']:.2f}" + (" (the joint's fastest accurate rollout; at rtol 1e-6: "
-                                                     f"{r['rollout']['default joint']['ms']:.2f})" if "rollout_setting" in s else ""),
+              f"- rollout_ms: {s['rollout_ms']:.2f}" + (
+                  f" (the joint's fastest accurate rollout{wp_when}; at rtol 1e-6{main_when}: "
+                  f"{r['rollout']['default joint']['ms']:.2f})" if "rollout_setting" in s else ""),
               f"- speedup_vs_scipy (both at rtol 1e-6, the `rollout` table's joint run): single {s['speedup_vs_scipy']['single']:.1f}x, batch {s['speedup_vs_scipy']['batch']:.0f}x "
               f"(float32: {s['speedup_vs_scipy']['batch_float32']:.0f}x)",
               "- throughput_sim_s_per_s: " + ", ".join(f"N={n}: {v:.0f}" for n, v in s["throughput_sim_s_per_s"].items()),
@@ -734,7 +737,7 @@ def markdown(r) -> str:
                  f"{s['compile_s_warm_cache']['forward']:.1f}, batch {s['compile_s_warm_cache']['batch']:.1f}, "
                  f"grad {s['compile_s_warm_cache']['grad']:.1f}" if "date" in r["compile"] else "")]
     if "accuracy_deg" in s:
-        lines += [f"- at the accuracy target ({wp.ACCURACY_DEG:g} deg): rollout_ms {s.get('rollout_ms', float('nan')):.2f} "
+        lines += [f"- at the accuracy target ({wp.ACCURACY_DEG:g} deg{wp_when}): rollout_ms {s.get('rollout_ms', float('nan')):.2f} "
                   f"({s.get('rollout_setting')}), rollout_ms_rigid {s.get('rollout_ms_rigid', float('nan')):.2f} "
                   f"({s.get('rollout_setting_rigid')}); against SciPy's fastest accurate: "
                   + ", ".join(f"{k} {v:.1f}x" for k, v in s.get("speedup_vs_scipy_accurate", {}).items()),
@@ -742,8 +745,9 @@ def markdown(r) -> str:
                   f"throughput_sim_s_per_s_rigid: {s.get('throughput_sim_s_per_s_rigid', float('nan')):.0f}",
                   "- accuracy_deg: " + ", ".join(f"{k} {v:.1e}" for k, v in s["accuracy_deg"].items())]
     if "grad_to_forward_ratio_accurate" in s:
-        lines += [f"- grad_to_forward_ratio_accurate (the six-parameter gradient at the joint's fastest accurate "
-                  f"setting): {s['grad_to_forward_ratio_accurate']:.2f}"]
+        lines += [f"- grad_to_forward_ratio_accurate (the six-parameter gradient at the fastest setting whose "
+                  f"gradient is accurate, against the fastest accurate forward solve{wp_when}): "
+                  f"{s['grad_to_forward_ratio_accurate']:.2f}"]
     if "batch_grad_to_forward_ratio" in s:
         lines += [f"- batch_grad_to_forward_ratio: {s['batch_grad_to_forward_ratio']:.2f} ({s['batch_grad_method']}), "
                   f"batch_grad_peak_mib: {s['batch_grad_peak_mib']:.1f}"]
