@@ -132,16 +132,16 @@ RUN_S = 20.0
 @pytest.fixture(scope="module")
 def layouts(prototype):
     """The state's layouts: the prototype's elastic joint of docs/performance.md
-    (8 entries), the rigid clamp (4) and the joint with the winches' lag (12)."""
-    elastic = _elastic(prototype)
+    (8 entries: 4 angles, their rates) and the rigid clamp with the winches' lag (8
+    entries: 2 angles, their rates and 4 tensions, so that the reduced system holds
+    rows that are not rates)."""
     return {
-        "joint": elastic,
-        "rigid": m.set_param(prototype, "rigid_clamp", 1),
-        "joint+winch": m.set_param(elastic, "winch_tau", 0.05),
+        "joint": _elastic(prototype),
+        "rigid+winch": m.set_param(m.set_param(prototype, "rigid_clamp", 1), "winch_tau", 0.05),
     }
 
 
-@pytest.mark.parametrize("layout", ["joint", "rigid", "joint+winch"])
+@pytest.mark.parametrize("layout", ["joint", "rigid+winch"])
 def test_model_runs_are_accurate(layouts, layout):
     p = layouts[layout]
     ts = m.save_times(RUN_S, 10.0)
