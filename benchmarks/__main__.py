@@ -373,22 +373,21 @@ def bench_gradient_accurate(work_precision, repeats):
     for row in rows:
         solver = wp.solver_of(row)
         g = jax.jit(jax.jacfwd(sway_loss(dataclasses.replace(solver, adjoint="forward"), throw=False)[0]))
-        err = float(np.linalg.norm(np.asarray(g(x0)) - fd) / np.linalg.norm(fd))
+        c = compile_time(g, x0)  # before the first call, which then reuses the compiled program
+        err = gr._rel(g(x0), fd)
         out["tried"].append({"solver": row["method"], "rtol": row["rtol"], "error_rel": err})
         if err <= wp.GRADIENT_RTOL:
-            chosen = solver
+            chosen = (solver, g, c)
             break
     if chosen is None:
         return out
-    out["solver"], out["rtol"] = chosen.solver, float(chosen.rtol)
-    for name, make in (("forward mode, jax.jacfwd with ForwardMode", lambda: jax.jacfwd(sway_loss(
-            dataclasses.replace(chosen, adjoint="forward"), throw=False)[0])),
-                       ("reverse, RecursiveCheckpointAdjoint", lambda: jax.grad(sway_loss(chosen, throw=False)[0]))):
-        g = jax.jit(make())
-        c = compile_time(g, x0)
+    solver, forward_mode, c_forward_mode = chosen
+    out["solver"], out["rtol"] = solver.solver, float(solver.rtol)
+    reverse_mode = jax.jit(jax.grad(sway_loss(solver, throw=False)[0]))
+    for name, g, c in (("forward mode, jax.jacfwd with ForwardMode", forward_mode, c_forward_mode),
+                       ("reverse, RecursiveCheckpointAdjoint", reverse_mode, compile_time(reverse_mode, x0))):
         t = median_time(lambda: g(x0), max(3, repeats // 3))
-        err = float(np.linalg.norm(np.asarray(g(x0)) - fd) / np.linalg.norm(fd))
-        out["adjoints"][name] = {"ms": 1e3 * t, "ratio_to_forward": t / t_fwd, "compile_s": c, "error_rel": err}
+        out["adjoints"][name] = {"ms": 1e3 * t, "ratio_to_forward": t / t_fwd, "compile_s": c, "error_rel": gr._rel(g(x0), fd)}
     return out
 
 

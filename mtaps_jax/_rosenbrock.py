@@ -178,7 +178,7 @@ class Ros34PW2(diffrax.AbstractAdaptiveSolver):
     - `positions`: m, the number of position coordinates at the state's start (4 for
       the model's angles, 2 with the rigid clamp).
     - `jacobian_every`: accepted steps between refreshes of W, the field's Jacobian
-      (1: every step, a Rosenbrock method without df/dt).
+      (1: every step, a Rosenbrock method proper).
     """
 
     positions: int = eqx.field(static=True)
@@ -231,7 +231,7 @@ class Ros34PW2(diffrax.AbstractAdaptiveSolver):
             k = w.solve(lu, h * (fi + w.mv(_weigh(gamma_ij, ks)) + (h * gamma_sum) * w.ft), hg)
             return jax.lax.dynamic_update_index_in_dim(ks, k, i, 0), fi
 
-        rows = tuple(jnp.asarray(x, dt) for x in _STAGE_ROWS[:4]) + (jnp.arange(1, _STAGES + 1),)
+        rows = (*(jnp.asarray(x, dt) for x in _STAGE_ROWS), jnp.arange(1, _STAGES + 1))
         ks, fs = jax.lax.scan(stage, ks, rows)
         f1 = fs[-1]
         b = jnp.asarray(_padded(_B), dt)

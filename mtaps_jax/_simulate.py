@@ -14,16 +14,18 @@ import numpy as np
 from jaxtyping import Array, Float
 
 from ._dynamics import evaluate, fixed, vector_field
-from ._rosenbrock import Ros34PW2
 from ._params import ParameterError, _is_concrete, check_params, range_violation
+from ._rosenbrock import Ros34PW2
 
 _SOLVERS = {
-    "tsit5": diffrax.Tsit5,
-    "dopri5": diffrax.Dopri5,
-    "dopri8": diffrax.Dopri8,
-    "kvaerno5": diffrax.Kvaerno5,
-    "ros34pw2": Ros34PW2,
+    "tsit5": lambda params: diffrax.Tsit5(),
+    "dopri5": lambda params: diffrax.Dopri5(),
+    "dopri8": lambda params: diffrax.Dopri8(),
+    "kvaerno5": lambda params: diffrax.Kvaerno5(),
+    # the Rosenbrock-W solver learns where the state's positions end (4 angles, 2 rigid)
+    "ros34pw2": lambda params: Ros34PW2(positions=2 if params.rigid_clamp else 4),
 }
+"""The diffrax solver of each `SolverConfig.solver`, built for the parameters."""
 _ADJOINTS = {
     "recursive": lambda n: diffrax.RecursiveCheckpointAdjoint(checkpoints=n),
     "direct": lambda n: diffrax.DirectAdjoint(),
@@ -39,8 +41,8 @@ class SolverConfig(eqx.Module):
     stiff joint) or ros34pw2 (linearly implicit, third order: `_rosenbrock.Ros34PW2`,
     for the elastic joint's stiff mode and high gains at loose tolerances, rtol 1e-4
     to 1e-3, where it takes a fraction of the explicit solvers' steps;
-    docs/performance.md, "A Rosenbrock-W solver"); `adjoint` is recursive (reverse mode, checkpointed), direct or forward
-    (for `jax.jacfwd`). `checkpoints` sets the recursive adjoint's number of
+    docs/performance.md, "A Rosenbrock-W solver"); `adjoint` is recursive (reverse
+    mode, checkpointed), direct or forward (for `jax.jacfwd`). `checkpoints` sets the recursive adjoint's number of
     checkpoints: None (diffrax's default, about log2(max_steps) with recomputation) or
     about the number of steps a run takes, which stores every step and recomputes
     none (benchmarks/RESULTS.md measures both).
@@ -207,14 +209,6 @@ def _check_times(params, ts):
             )
 
 
-def _solver(name: str, params):
-    """The diffrax solver `name`; the Rosenbrock-W solver learns where the state's
-    positions end (the angles: 4, or 2 with the rigid clamp)."""
-    if name == "ros34pw2":
-        return Ros34PW2(positions=2 if params.rigid_clamp else 4)
-    return _SOLVERS[name]()
-
-
 def _diffeqsolve(*args, **kwargs):
     """`diffrax.diffeqsolve` with the equinox run-time checks inside it (that the save
     times increase and lie in [t0, t1]) resolved to NaN rather than raised through a
@@ -318,7 +312,7 @@ def simulate(params, ts, y0=None, *, solver: SolverConfig = SolverConfig(), thro
         event = diffrax.Event(lambda t, z, args, **kw: jnp.max(jnp.abs(z[:n_angles])) > limit)
     sol = _diffeqsolve(
         term,
-        _solver(solver.solver, params),
+        _SOLVERS[solver.solver](params),
         ts[0],
         ts[-1],
         None,
