@@ -99,13 +99,17 @@ class BoxRao:
     conventions); `roll_period`, the roll natural period implied by Capytaine's
     hydrostatics, inertia and added mass (s); `gm`, Capytaine's transverse metacentric
     height (m); `potential_roll_damping`, the radiation roll damping at the roll natural
-    frequency as a fraction of critical (1); `panels`, the hull's panels; `solve_s`, the
-    wall time of mesh, hydrostatics and solve (s)."""
+    frequency as a fraction of critical (1); `roll_excitation` (nw,), the effective roll
+    excitation at the table's frequencies as a fraction of the wave slope's
+    hydrostatic moment (`effective_roll_excitation`; None when no heading has waves
+    across the ship); `panels`, the hull's panels; `solve_s`, the wall time of mesh,
+    hydrostatics and solve (s)."""
 
     table: RaoTable
     roll_period: float
     gm: float
     potential_roll_damping: float
+    roll_excitation: np.ndarray | None
     panels: int
     solve_s: float
 
@@ -149,6 +153,22 @@ def roll_inertia(M, A) -> np.ndarray:
     order surge, sway, heave, roll, pitch, yaw (about O1)."""
     T = M[None] + A
     return T[:, 3, 3] - T[:, 1, 3] * T[:, 3, 1] / T[:, 1, 1]
+
+
+def effective_roll_excitation(omega, M, A, force, stiffness: float, heading_deg: float) -> np.ndarray:
+    """The roll moment that drives roll with sway free, as a fraction of the wave
+    slope's hydrostatic moment C44 k |sin mu| (1; the effective wave slope coefficient
+    of ship-motion texts): |F4 - T42 / T22 F2| / (C44 k |sin mu|), T = M + A(w), with
+    `force` (nw, 6) the excitation (Froude-Krylov and diffraction, surge to yaw, about
+    O1) at `heading_deg` and `M`, `A`, `stiffness` as in `roll_inertia` and
+    `natural_period`. The closed form's `_rao.BoxHull` takes it as exp(-k T); the
+    sway-free roll equation (C44 - w^2 I(w) + i w B44) roll = F4 - T42 / T22 F2 makes
+    the two rolls' ratio this coefficient's ratio to exp(-k T) when their inertia,
+    stiffness and damping agree (docs/seas.md)."""
+    T = M[None] + A
+    effective = force[:, 3] - T[:, 3, 1] / T[:, 1, 1] * force[:, 1]
+    k = np.asarray(omega) ** 2 / G
+    return np.abs(effective) / (stiffness * k * abs(math.sin(math.radians(heading_deg))))
 
 
 def natural_period(omega, inertia, stiffness: float) -> float:
@@ -222,6 +242,12 @@ def box_rao(box: HydroBox, omega, headings_deg, *, progress: bool = False) -> Bo
         dissipation = xr.DataArray(added, dims=("omega", "influenced_dof", "radiating_dof"),
                                    coords={"omega": w, "influenced_dof": dofs, "radiating_dof": dofs})
         X = cpt.post_pro.rao(ds, dissipation=dissipation)
+        across = int(np.argmax(np.abs(np.sin(np.radians(h)))))  # the heading nearest beam seas
+        roll_excitation = None
+        if abs(math.sin(math.radians(h[across]))) > 1e-6:
+            F = ds["excitation_force"].sel(wave_direction=np.radians(h[across])).squeeze() \
+                .transpose("omega", "influenced_dof").sel(influenced_dof=order).values.reshape(w.size, 6)
+            roll_excitation = effective_roll_excitation(w, M, A, F, C44, float(h[across]))
     X = X.transpose(..., "omega", "wave_direction", "radiating_dof")  # singleton rho, g, depth first
     names = {"roll": "Roll", "pitch": "Pitch", "heave": "Heave"}
     values = np.stack([np.conj(X.sel(radiating_dof=names[d]).values.reshape(w.size, h.size)) for d in DOFS])
@@ -231,5 +257,5 @@ def box_rao(box: HydroBox, omega, headings_deg, *, progress: bool = False) -> Bo
     i_n = float(np.interp(wn, w, inertia))
     zeta_pot = b_pot / (2.0 * math.sqrt(C44 * i_n))
     table = RaoTable(w, h, values, source=f"capytaine box {L:g} x {B:g} x {T:g} m")
-    return BoxRao(table, Tn, float(body.transversal_metacentric_height), zeta_pot, mesh.nb_faces,
-                  time.perf_counter() - t0)
+    return BoxRao(table, Tn, float(body.transversal_metacentric_height), zeta_pot, roll_excitation,
+                  mesh.nb_faces, time.perf_counter() - t0)

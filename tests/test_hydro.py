@@ -46,7 +46,17 @@ ROLL_AGREE_TOL = 0.06
 damping for w <= 0.15 rad/s in beam seas (measured 0.018 at 0.1 and 0.040 at 0.15
 rad/s; 0.070 at 0.2). Nearer the resonance they part further: Capytaine's peak is 0.064
 rad/m against the closed form's 0.107, the wide box's roll excitation falling below the
-wave slope's moment as the wave shortens; not tested."""
+wave slope's moment as the wave shortens (`test_roll_differs_from_the_closed_form_by_its_excitation`)."""
+EXCITATION_MAX_OMEGA = 0.6
+"""rad/s: up to past the roll resonance (0.48), where the roll is 60 % of its peak."""
+EXCITATION_TOL = 0.01
+"""Relative difference of Capytaine's beam-sea roll from the closed form's with its
+exp(-k T) excitation replaced by Capytaine's effective roll excitation (measured at
+most 0.0031, at 0.6 rad/s; 0.0005 at the resonance; 0.11 at 0.9 rad/s, which the test
+leaves out: the coefficient's sway-free equation omits the radiation damping's sway
+coupling, whose share there was not measured): the same inertia,
+stiffness and damping, so that the excitation is the only difference; at the
+resonance the coefficient is 0.54 against exp(-k T) = 0.90 (docs/seas.md)."""
 ROLL_PEAK_TOL = 0.03
 """Relative distance of Capytaine's roll peak (beam seas) from its own roll natural
 frequency (measured 0.007): the 0.01 rad/s grid (2 %) and the peak's shift by the added
@@ -142,6 +152,22 @@ def test_roll_agrees_in_long_waves_and_peaks_at_its_own_natural_period(solved):
     assert 12.5 < result.roll_period < 13.5  # the default centre of gravity's purpose (GM_PER_BEAM)
 
 
+def test_roll_differs_from_the_closed_form_by_its_excitation(solved):
+    """The closed form's 1-dof roll with Capytaine's effective roll excitation (sway
+    free, Froude-Krylov and diffraction) in place of its exp(-k T) is Capytaine's roll:
+    the peaks' 0.064 against 0.107 rad/m is the excitation, not the damping or the
+    inertia."""
+    result, closed = solved
+    sel = OMEGA <= EXCITATION_MAX_OMEGA
+    kappa = np.exp(-OMEGA**2 / G * BOX[2])
+    H, C = _at(result, 90.0)[0], closed(OMEGA, 90.0)[0] * result.roll_excitation / kappa
+    rel = np.abs(np.abs(H[sel]) - np.abs(C[sel])) / np.abs(H[sel])
+    assert rel.max() < EXCITATION_TOL, rel.max()
+    peak = np.argmax(np.abs(H))
+    assert 0.5 < result.roll_excitation[peak] < 0.6  # measured 0.54 (docs/seas.md)
+    assert abs(result.roll_excitation[0] - 1.0) < ROLL_LONG_TOL  # long waves: the full slope
+
+
 def test_phases_follow_the_documented_convention(solved):
     """docs/seas.md: pitch leads the wave by 90 deg in following seas and lags it by 90
     deg in head seas; heave is in phase; roll has the closed form's phase (a lag of 90
@@ -175,7 +201,9 @@ def test_command_writes_the_table(tmp_path, capsys):
     argv = ["rao", "--box", "30,7,2.25", "--omega", "0.3,0.9,3", "--headings", "0,90", "--panel", "2.25",
             "--out", str(out)]
     assert main(argv) == 0
-    assert "roll natural period" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "roll natural period" in err
+    assert "effective roll excitation at the roll resonance" in err  # 0.68 rad/s is in the grid
     back = read_rao_csv(out)
     direct = box_rao(HydroBox(30.0, 7.0, 2.25, panel=2.25), [0.3, 0.6, 0.9], [0.0, 90.0])
     np.testing.assert_allclose(back.values, direct.table.values, rtol=1e-8, atol=1e-12)

@@ -69,7 +69,7 @@ def parse_headings(text: str) -> np.ndarray:
 def run(args) -> int:
     from .._hydro import HydroBox, _capytaine, box_rao, check_grid
     from .._io import atomic_write
-    from .._rao import rao_csv
+    from .._rao import G, rao_csv
 
     L, B, T = parse_box(args.box)
     omega = parse_omega(args.omega)
@@ -90,6 +90,13 @@ def run(args) -> int:
     status(args, f"wrote {args.out} in {result.solve_s:.1f} s: {result.panels} panels, KG {box.kg():.3f} m, "
            f"GM {result.gm:.3f} m, roll natural period {result.roll_period:.2f} s, radiation roll damping "
            f"{100 * result.potential_roll_damping:.2g} % + added {100 * box.roll_damping:g} % of critical")
+    if result.roll_excitation is not None:
+        wn = 2.0 * np.pi / result.roll_period
+        if result.table.omega[0] <= wn <= result.table.omega[-1]:
+            at = float(np.interp(wn, result.table.omega, result.roll_excitation))
+            status(args, f"effective roll excitation at the roll resonance: {at:.2f} of the wave slope's "
+                   f"hydrostatic moment (the closed form assumes exp(-k T) = "
+                   f"{np.exp(-wn**2 / G * T):.2f}; docs/seas.md)")
     return 0
 
 
