@@ -34,7 +34,7 @@ differences of the reference solve (docs/performance.md, "Accuracy")."""
 RTOLS = (3e-3, 1e-3, 3e-4, 1e-4, 1e-5, 1e-6, 1e-7, 1e-8)
 ATOL_RATIO = 1e-2
 """atol = rtol x this (the defaults' 1e-6 and 1e-8 keep the same ratio)."""
-SOLVERS = ("tsit5", "dopri5", "dopri8", "ros34pw2")
+SOLVERS = ("tsit5", "dopri5", "dopri8", "ros34pw2", "rodas5p")
 SCIPY_METHODS = ("RK45", "DOP853", "LSODA")
 SCIPY_SLOW_S = 1.0
 """A SciPy setting whose first solve takes longer is timed once."""

@@ -1,4 +1,5 @@
-"""A linearly implicit Rosenbrock-W solver for diffrax, for the model's stiff modes.
+"""Linearly implicit Rosenbrock solvers for diffrax, for the model's stiff modes: the
+third-order W-method `Ros34PW2` and the fifth-order Rosenbrock method `Rodas5P`.
 
 The elastic ASPD-SBP joint puts a lightly damped relative mode near 10 Hz into the
 prototype (docs/model.md), and high tension-law gains stiffen the closed loop; an
@@ -42,6 +43,14 @@ What makes it cheap here:
 - **Dense output** is the cubic Hermite interpolant through (y0, f0) and (y1, f1),
   third order like the method; f1 is the next step's first stage (first same as
   last), so a step costs four field evaluations.
+
+`Rodas5P` (Steinebach 2023) shares the structured W, its LU and the scanned stages,
+but is a Rosenbrock method proper: its order 5 needs the exact Jacobian, computed at
+every step (lagged by 2 to 8 steps, a 60 s run took 4 to 6 times the steps), at eight field
+evaluations a step. It pays where a third-order method needs many steps: the
+accuracy a batch of varied runs needs (rtol 3e-4 to 1e-4), and tighter. Held fixed
+within a step, its Jacobian makes the derivatives through it a method of lower order
+than its solution (docs/performance.md).
 """
 
 from __future__ import annotations
@@ -169,7 +178,30 @@ class _W(eqx.Module):
         return jnp.concatenate([r[:m] + hg * z[:m], z])
 
 
-class Ros34PW2(diffrax.AbstractAdaptiveSolver):
+class _Rosenbrock(diffrax.AbstractAdaptiveSolver):
+    """What the model's two Rosenbrock solvers share: the state's layout (`positions`),
+    the structured W and its derivatives-free Jacobian (module docstring)."""
+
+    positions: eqx.AbstractVar[int]
+    term_structure: ClassVar = diffrax.AbstractTerm
+
+    def _w(self, terms, t, y, args) -> _W:
+        t, y, args = jax.lax.stop_gradient((t, y, args))
+        m = self.positions
+        J = jax.jacfwd(lambda x: terms.vf(t, x, args)[m:])(y)
+        ft = jax.jvp(lambda s: terms.vf(s, y, args), (t,), (jnp.ones_like(t),))[1]
+        return _W(J[:, :m], J[:, m:], ft)
+
+    def _check_state(self, y0):
+        if y0.ndim != 1 or y0.shape[0] < 2 * self.positions:
+            raise ValueError(f"{type(self).__name__} needs a 1-D state of at least {2 * self.positions} entries, "
+                             f"got {y0.shape}")
+
+    def func(self, terms, t0, y0, args):
+        return terms.vf(t0, y0, args)
+
+
+class Ros34PW2(_Rosenbrock):
     """ROS34PW2, a third-order L-stable Rosenbrock-W method, for states (q, dq/dt, ...)
     whose first `positions` entries have the next `positions` entries as their time
     derivatives (module docstring). Use with `diffrax.PIDController`.
@@ -183,7 +215,6 @@ class Ros34PW2(diffrax.AbstractAdaptiveSolver):
 
     positions: int = eqx.field(static=True)
     jacobian_every: int = eqx.field(static=True, default=4)
-    term_structure: ClassVar = diffrax.AbstractTerm
     interpolation_cls: ClassVar = diffrax.ThirdOrderHermitePolynomialInterpolation
 
     def __check_init__(self):
@@ -193,20 +224,9 @@ class Ros34PW2(diffrax.AbstractAdaptiveSolver):
     def order(self, terms):
         return 3
 
-    def _w(self, terms, t, y, args) -> _W:
-        t, y, args = jax.lax.stop_gradient((t, y, args))
-        m = self.positions
-        J = jax.jacfwd(lambda x: terms.vf(t, x, args)[m:])(y)
-        ft = jax.jvp(lambda s: terms.vf(s, y, args), (t,), (jnp.ones_like(t),))[1]
-        return _W(J[:, :m], J[:, m:], ft)
-
     def init(self, terms, t0, t1, y0, args):
-        if y0.ndim != 1 or y0.shape[0] < 2 * self.positions:
-            raise ValueError(f"Ros34PW2 needs a 1-D state of at least {2 * self.positions} entries, got {y0.shape}")
+        self._check_state(y0)
         return terms.vf(t0, y0, args), self._w(terms, t0, y0, args), jnp.zeros((), jnp.int32)
-
-    def func(self, terms, t0, y0, args):
-        return terms.vf(t0, y0, args)
 
     def step(self, terms, t0, t1, y0, args, solver_state, made_jump):
         f0, w, accepted = solver_state
@@ -239,3 +259,120 @@ class Ros34PW2(diffrax.AbstractAdaptiveSolver):
         error = _weigh(b - jnp.asarray(_padded(_B_EMBEDDED), dt), ks)
         dense_info = dict(y0=y0, y1=y1, k0=h * f0, k1=h * f1)
         return y1, error, dense_info, (f1, w, accepted), diffrax.RESULTS.successful
+
+
+# Rodas5P (Steinebach 2023), in the transformed form of Hairer and Wanner's RODAS: the
+# stage increments u_i solve (I / (h gamma) - J) u_i = f(t0 + c_i h, y0 + sum_j a_ij u_j)
+# + sum_j (C_ij / h) u_j + h d_i df/dt; y1 = y0 + sum_j a_8j u_j + u_8 (stiffly
+# accurate: the last stage's argument plus u_8), the embedded solution that argument,
+# so that the error estimate is u_8. Coefficients as tabulated by OrdinaryDiffEq.jl
+# (`Rodas5PTableau`), rows over the stages, zero-padded.
+RODAS5P_GAMMA = 0.21193756319429014
+_RODAS_A = np.array([
+    [0, 0, 0, 0, 0, 0, 0, 0],
+    [3.0, 0, 0, 0, 0, 0, 0, 0],
+    [2.849394379747939, 0.45842242204463923, 0, 0, 0, 0, 0, 0],
+    [-6.954028509809101, 2.489845061869568, -10.358996098473584, 0, 0, 0, 0, 0],
+    [2.8029986275628964, 0.5072464736228206, -0.3988312541770524, -0.04721187230404641, 0, 0, 0, 0],
+    [-7.502846399306121, 2.561846144803919, -11.627539656261098, -0.18268767659942256, 0.030198172008377946, 0, 0, 0],
+    [-7.502846399306121, 2.561846144803919, -11.627539656261098, -0.18268767659942256, 0.030198172008377946, 1, 0, 0],
+    [-7.502846399306121, 2.561846144803919, -11.627539656261098, -0.18268767659942256, 0.030198172008377946, 1, 1, 0],
+])
+_RODAS_C = np.array([
+    [0, 0, 0, 0, 0, 0, 0, 0],
+    [-14.155112264123755, 0, 0, 0, 0, 0, 0, 0],
+    [-17.97296035885952, -2.859693295451294, 0, 0, 0, 0, 0, 0],
+    [147.12150275711716, -1.41221402718213, 71.68940251302358, 0, 0, 0, 0, 0],
+    [165.43517024871676, -0.4592823456491126, 42.90938336958603, -5.961986721573306, 0, 0, 0, 0],
+    [24.854864614690072, -3.0009227002832186, 47.4931110020768, 5.5814197821558125, -0.6610691825249471, 0, 0, 0],
+    [30.91273214028599, -3.1208243349937974, 77.79954646070892, 34.28646028294783, -19.097331116725623,
+     -28.087943162872662, 0, 0],
+    [37.80277123390563, -3.2571969029072276, 112.26918849496327, 66.9347231244047, -40.06618937091002,
+     -54.66780262877968, -9.48861652309627, 0],
+])
+_RODAS_TIMES = np.array([0, 0.6358126895828704, 0.4095798393397535, 0.9769306725060716, 0.4288403609558664, 1, 1, 1])
+_RODAS_D = np.array([0.21193756319429014, -0.42387512638858027, -0.3384627126235924, 1.8046452872882734,
+                     2.325825639765069, 0, 0, 0])
+_RODAS_H = np.array([
+    [25.948786856663858, -2.5579724845846235, 10.433815404888879, -2.3679251022685204, 0.524948541321073,
+     1.1241088310450404, 0.4272876194431874, -0.17202221070155493],
+    [-9.91568850695171, -0.9689944594115154, 3.0438037242978453, -24.495224566215796, 20.176138334709044,
+     15.98066361424651, -6.789040303419874, -6.710236069923372],
+    [11.419903575922262, 2.8879645146136994, 72.92137995996029, 80.12511834622643, -52.072871366152654,
+     -59.78993625266729, -0.15582684282751913, 4.883087185713722],
+])
+"""Dense output: y(s) = (1 - s) y0 + s (y1 + (1 - s) (K1 + s (K2 + s K3))), K = H u."""
+_RODAS_Y1 = _RODAS_A[-1] + np.eye(8)[-1]  # y1 = y0 + sum_j (a_8j + [j = 8]) u_j
+
+
+class _RodasInterpolation(diffrax.AbstractLocalInterpolation):
+    """Rodas5P's fourth-order dense output over one step, as a polynomial in the
+    step's fraction s: y0 + s (y1 - y0 + K1) + s^2 (K2 - K1) + s^3 (K3 - K2) - s^4 K3."""
+
+    t0: jax.Array
+    t1: jax.Array
+    coeffs: jax.Array  # (5, n), highest power first
+
+    def __init__(self, *, t0, t1, y0, y1, K):
+        self.t0, self.t1 = t0, t1
+        self.coeffs = jnp.stack([-K[2], K[2] - K[1], K[1] - K[0], y1 - y0 + K[0], y0])
+
+    def evaluate(self, t0, t1=None, left=True):
+        del left
+        if t1 is not None:
+            return self.evaluate(t1) - self.evaluate(t0)
+        s = jnp.where(self.t0 == self.t1, 0.0, (t0 - self.t0) / jnp.where(self.t0 == self.t1, 1.0, self.t1 - self.t0))
+        return jnp.polyval(self.coeffs, s)
+
+
+class Rodas5P(_Rosenbrock):
+    """Rodas5P (Steinebach 2023, "Construction of Rosenbrock-Wanner method Rodas5P and
+    numerical benchmarks within the Julia Differential Equations package", BIT
+    Numerical Mathematics 63), a fifth-order (embedded fourth-order) L-stable,
+    stiffly accurate Rosenbrock method with a fourth-order dense output, for states
+    (q, dq/dt, ...) as `Ros34PW2`'s. Eight stages, eight field evaluations and one
+    Jacobian (with df/dt) per step: a Rosenbrock method, not a W-method, so the
+    Jacobian is exact at every step's start (a lagged one would cost order). It takes
+    the steps of a fifth-order method at tight tolerances (rtol 1e-5 to 1e-8), where
+    `Ros34PW2`'s third order needs many more (docs/performance.md).
+
+    **Fields:** `positions` as `Ros34PW2`'s.
+    """
+
+    positions: int = eqx.field(static=True)
+    interpolation_cls: ClassVar = _RodasInterpolation
+
+    def __check_init__(self):
+        if self.positions < 1:
+            raise ValueError(f"positions must be >= 1, got {self.positions}")
+
+    def order(self, terms):
+        return 5
+
+    def init(self, terms, t0, t1, y0, args):
+        self._check_state(y0)
+        return None
+
+    def step(self, terms, t0, t1, y0, args, solver_state, made_jump):
+        del solver_state, made_jump
+        w = self._w(terms, t0, y0, args)  # fresh at every step: with it lagged (every 2 to 8
+        # accepted steps) the 60 s joint run took 880 to 2,300 steps against 225 to 400
+        h = t1 - t0
+        hg = h * RODAS5P_GAMMA
+        lu = w.factor(hg)
+        dt = y0.dtype
+        f0 = terms.vf(t0, y0, args)
+        # (I - h gamma J) u_i = h gamma (f_i + h d_i f_t) + gamma sum_j C_ij u_j
+        us = jnp.zeros((8, y0.shape[0]), dt).at[0].set(w.solve(lu, hg * (f0 + (h * _RODAS_D[0]) * w.ft), hg))
+
+        def stage(us, row):
+            a, c_ij, c, d, i = row
+            fi = terms.vf(t0 + c * h, y0 + _weigh(a, us), args)
+            u = w.solve(lu, hg * (fi + (h * d) * w.ft) + RODAS5P_GAMMA * _weigh(c_ij, us), hg)
+            return jax.lax.dynamic_update_index_in_dim(us, u, i, 0), None
+
+        rows = tuple(jnp.asarray(x[1:], dt) for x in (_RODAS_A, _RODAS_C, _RODAS_TIMES, _RODAS_D))
+        us, _ = jax.lax.scan(stage, us, (*rows, jnp.arange(1, 8)))
+        y1 = y0 + _weigh(jnp.asarray(_RODAS_Y1, dt), us)
+        K = jnp.sum(jnp.asarray(_RODAS_H, dt)[:, :, None] * us[None], axis=1)
+        return y1, us[-1], dict(y0=y0, y1=y1, K=K), None, diffrax.RESULTS.successful

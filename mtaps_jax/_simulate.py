@@ -15,7 +15,7 @@ from jaxtyping import Array, Float
 
 from ._dynamics import evaluate, fixed, vector_field
 from ._params import ParameterError, _is_concrete, check_params, range_violation
-from ._rosenbrock import Ros34PW2
+from ._rosenbrock import Rodas5P, Ros34PW2
 
 _SOLVERS = {
     "tsit5": lambda params: diffrax.Tsit5(),
@@ -24,6 +24,7 @@ _SOLVERS = {
     "kvaerno5": lambda params: diffrax.Kvaerno5(),
     # the Rosenbrock-W solver learns where the state's positions end (4 angles, 2 rigid)
     "ros34pw2": lambda params: Ros34PW2(positions=2 if params.rigid_clamp else 4),
+    "rodas5p": lambda params: Rodas5P(positions=2 if params.rigid_clamp else 4),
 }
 """The diffrax solver of each `SolverConfig.solver`, built for the parameters."""
 _ADJOINTS = {
@@ -41,7 +42,10 @@ class SolverConfig(eqx.Module):
     stiff joint) or ros34pw2 (linearly implicit, third order: `_rosenbrock.Ros34PW2`,
     for the elastic joint's stiff mode and high gains at loose tolerances, rtol 1e-4
     to 1e-3, where it takes a fraction of the explicit solvers' steps;
-    docs/performance.md, "A Rosenbrock-W solver"); `adjoint` is recursive (reverse
+    docs/performance.md, "A Rosenbrock-W solver") or rodas5p (a fifth-order
+    Rosenbrock method, `_rosenbrock.Rodas5P`, with a fresh Jacobian at every step: for
+    batches of runs with the elastic joint at rtol 3e-4 to 1e-6; its derivatives are
+    less accurate than its solution, docs/performance.md); `adjoint` is recursive (reverse
     mode, checkpointed), direct or forward (for `jax.jacfwd`). `checkpoints` sets the recursive adjoint's number of
     checkpoints: None (diffrax's default, about log2(max_steps) with recomputation) or
     about the number of steps a run takes, which stores every step and recomputes

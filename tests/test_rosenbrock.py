@@ -1,6 +1,7 @@
-"""The Rosenbrock-W solver (`mtaps_jax._rosenbrock.Ros34PW2`): its order on problems
-with known solutions, its stability on a stiff one, and on the model its accuracy,
-derivatives and batches against reference solves by other means."""
+"""The Rosenbrock solvers (`mtaps_jax._rosenbrock`: the W-method Ros34PW2 and Rodas5P):
+their order on problems with known solutions, their stability on a stiff one, and on
+the model their accuracy, derivatives and batches against reference solves by other
+means."""
 
 import math
 
@@ -11,7 +12,7 @@ import numpy as np
 import pytest
 
 import mtaps_jax as m
-from mtaps_jax._rosenbrock import Ros34PW2, _lu, _lu_solve
+from mtaps_jax._rosenbrock import Rodas5P, Ros34PW2, _lu, _lu_solve
 
 ACCURACY_DEG = 1e-3
 """docs/performance.md's accuracy: the four angles within 1e-3 deg of a reference solve."""
@@ -51,11 +52,11 @@ of 4 over 4 s), so that no interpolation enters; the largest of the four is the 
 since the error at one time can pass through zero as the step shrinks."""
 
 
-def _fixed_step_errors(field, y0, exact, steps, **solver):
+def _fixed_step_errors(field, y0, exact, steps, solver=Ros34PW2, times=CHECK_TIMES, **fields):
     errors = []
     for n in steps:
-        sol = diffrax.diffeqsolve(diffrax.ODETerm(field), Ros34PW2(positions=1, **solver), 0.0, 4.0, 4.0 / n, y0,
-                                  saveat=diffrax.SaveAt(ts=jnp.array(CHECK_TIMES)), max_steps=n + 1)
+        sol = diffrax.diffeqsolve(diffrax.ODETerm(field), solver(positions=1, **fields), 0.0, 4.0, 4.0 / n, y0,
+                                  saveat=diffrax.SaveAt(ts=jnp.array(times)), max_steps=n + 1)
         errors.append(float(jnp.max(jnp.abs(sol.ys[:, 0] - exact))))
     return np.array(errors)
 
@@ -68,6 +69,43 @@ def test_order_three_on_a_forced_oscillator():
     field, exact = _oscillator(omega=3.0, zeta=0.05, force=2.0, freq=1.3)
     errors = _fixed_step_errors(field, jnp.zeros(2), exact(np.array(CHECK_TIMES)), [40, 80, 160, 320, 640])
     assert np.all(_rates(errors) > 3 - ORDER_SLACK), (errors, _rates(errors))
+
+
+RODAS_ORDER_SLACK = 0.5
+"""Rodas5P's rates count as order 5 from 4.5 up: measured 4.73, 4.73 and 4.98 on the
+pendulum over 40 to 320 steps, nearing 5 as the step shrinks; 5.9 to 6.7 at the
+oscillator's step ends (a linear problem's global error can converge faster than the
+method's order) and 4.6 to 5.4 in its dense output (order 4: a local error of h^5)."""
+DENSE_TIMES = (0.3, 1.7, 2.9, 3.55)
+"""Save times inside steps for every step count used (none a multiple of 1/16 s), so
+that only the dense output gives them."""
+
+
+def test_rodas5p_order_five_at_step_ends_and_four_in_between():
+    """Rodas5P on the forced oscillator: fifth order where steps end, and its dense
+    output (order 4, `_rosenbrock._RodasInterpolation`) between them."""
+    field, exact = _oscillator(omega=3.0, zeta=0.05, force=2.0, freq=1.3)
+    steps = [16, 32, 64, 128]
+    ends = _fixed_step_errors(field, jnp.zeros(2), exact(np.array(CHECK_TIMES)), steps, solver=Rodas5P)
+    assert np.all(_rates(ends) > 5 - RODAS_ORDER_SLACK), (ends, _rates(ends))
+    inside = _fixed_step_errors(field, jnp.zeros(2), exact(np.array(DENSE_TIMES)), steps, solver=Rodas5P,
+                                times=DENSE_TIMES)
+    assert np.all(_rates(inside) > 4 - RODAS_ORDER_SLACK), (inside, _rates(inside))
+
+
+def test_rodas5p_order_five_on_a_pendulum():
+    """A nonlinear field, where the method's order conditions (not only the linear
+    ones) show: Rodas5P needs its exact Jacobian, computed at every step."""
+
+    def pendulum(t, y, args):
+        return jnp.stack([y[1], -9.81 * jnp.sin(y[0]) - 0.1 * y[1] + 0.5 * jnp.cos(2.0 * t)])
+
+    y0 = jnp.array([1.2, 0.0])
+    ref = diffrax.diffeqsolve(diffrax.ODETerm(pendulum), diffrax.Dopri8(), 0.0, 4.0, 1e-3, y0,
+                              saveat=diffrax.SaveAt(ts=jnp.array(CHECK_TIMES)),
+                              stepsize_controller=diffrax.PIDController(rtol=1e-13, atol=1e-14), max_steps=100_000)
+    errors = _fixed_step_errors(pendulum, y0, ref.ys[:, 0], [40, 80, 160, 320], solver=Rodas5P)
+    assert np.all(_rates(errors) > 5 - RODAS_ORDER_SLACK), (errors, _rates(errors))
 
 
 @pytest.mark.parametrize("every", [1, 1_000_000])
@@ -86,7 +124,8 @@ def test_order_three_with_a_fresh_or_a_stale_jacobian(every):
     assert np.all(_rates(errors) > 3 - ORDER_SLACK), (errors, _rates(errors))
 
 
-def test_stiff_mode_takes_the_slow_motions_steps():
+@pytest.mark.parametrize("solver", [Ros34PW2, Rodas5P])
+def test_stiff_mode_takes_the_slow_motions_steps(solver):
     """A 1,000 rad/s mode with 1 % damping under slow forcing, started on the forced
     response: an explicit solver's step is bound by the fast mode (h omega of a few),
     the Rosenbrock-W solver's by the slow response, which it follows within the
@@ -105,7 +144,7 @@ def test_stiff_mode_takes_the_slow_motions_steps():
                                    jnp.array([gain.real, -gain.imag * freq]), saveat=diffrax.SaveAt(ts=ts),
                                    stepsize_controller=diffrax.PIDController(rtol=1e-4, atol=1e-6), max_steps=200_000)
 
-    ros, tsit = solve(Ros34PW2(positions=1)), solve(diffrax.Tsit5())
+    ros, tsit = solve(solver(positions=1)), solve(diffrax.Tsit5())
     assert 10 * int(ros.stats["num_steps"]) < int(tsit.stats["num_steps"]), (ros.stats["num_steps"], tsit.stats["num_steps"])
     assert np.max(np.abs(np.asarray(ros.ys[:, 0]) - forced)) < 1e-3 * np.max(np.abs(forced))
 
@@ -126,6 +165,8 @@ def _elastic(p):
 
 LANES = m.SolverConfig("ros34pw2", rtol=3e-4, atol=3e-6)
 """A setting with a margin to the accuracy on runs other than the benchmark's."""
+SETTINGS = {"ros34pw2": LANES, "rodas5p": m.SolverConfig("rodas5p", rtol=3e-4, atol=3e-6)}
+"""Each solver at the setting a batch of varied runs needs (benchmarks/RESULTS.md)."""
 RUN_S = 20.0
 
 
@@ -134,24 +175,25 @@ def layouts(prototype):
     """The state's layouts: the prototype's elastic joint of docs/performance.md
     (8 entries: 4 angles, their rates) and the rigid clamp with the winches' lag (8
     entries: 2 angles, their rates and 4 tensions, so that the reduced system holds
-    rows that are not rates)."""
-    return {
-        "joint": _elastic(prototype),
-        "rigid+winch": m.set_param(m.set_param(prototype, "rigid_clamp", 1), "winch_tau", 0.05),
-    }
-
-
-@pytest.mark.parametrize("layout", ["joint", "rigid+winch"])
-def test_model_runs_are_accurate(layouts, layout):
-    p = layouts[layout]
+    rows that are not rates), each with its reference solve."""
     ts = m.save_times(RUN_S, 10.0)
-    ref = m.simulate(p, ts, solver=REFERENCE)
-    fast = m.simulate(p, ts, solver=LANES)
+    out = {}
+    for name, p in (("joint", _elastic(prototype)),
+                    ("rigid+winch", m.set_param(m.set_param(prototype, "rigid_clamp", 1), "winch_tau", 0.05))):
+        out[name] = (p, m.simulate(p, ts, solver=REFERENCE))
+    return out
+
+
+@pytest.mark.parametrize("solver", sorted(SETTINGS))
+@pytest.mark.parametrize("layout", ["joint", "rigid+winch"])
+def test_model_runs_are_accurate(layouts, layout, solver):
+    p, ref = layouts[layout]
+    fast = m.simulate(p, ref.t, solver=SETTINGS[solver])
     assert np.degrees(float(jnp.max(jnp.abs(fast.q - ref.q)))) < ACCURACY_DEG
     if layout == "joint":
-        # The joint's 10 Hz mode binds Tsit5's step; the W-method's follow the slow
-        # motion (benchmarks/RESULTS.md: about 1,700 against 430 steps in 60 s).
-        tsit = m.simulate(p, ts, solver=m.SolverConfig("tsit5", rtol=1e-4, atol=1e-6))
+        # The joint's 10 Hz mode binds Tsit5's step; the Rosenbrock solvers' follow the
+        # slow motion (benchmarks/RESULTS.md: about 1,700 against 300 to 430 in 60 s).
+        tsit = m.simulate(p, ref.t, solver=m.SolverConfig("tsit5", rtol=1e-4, atol=1e-6))
         assert 2 * int(fast.num_steps) < int(tsit.num_steps), (fast.num_steps, tsit.num_steps)
 
 
@@ -170,7 +212,7 @@ step: 1e-10 / 1e-4 = 1e-6 of the derivative, far inside DERIVATIVE_RTOL."""
 
 def test_derivatives_match_central_differences_of_the_reference(layouts):
     """Forward mode on the model (what identification and the tuner use)."""
-    p = layouts["joint"]
+    p = layouts["joint"][0]
     ts = m.save_times(10.0, 10.0)
     x0 = jnp.array([float(p.taglines.K), 5000.0])
     ref_loss = jax.jit(_loss(p, FD_REFERENCE, ts))
@@ -202,18 +244,20 @@ def test_reverse_mode_equals_forward_mode_and_the_exact_derivative():
     np.testing.assert_allclose(fwd, exact(np.asarray(ts)), atol=1e-5 * np.max(np.abs(exact(np.asarray(ts)))))
 
 
-def test_a_batch_agrees_with_the_reference_lane_by_lane(layouts):
-    """Lanes share the Jacobian's refreshes (`_rosenbrock`'s docstring), so a lane
-    need not equal its run alone to round-off: each is within the accuracy of its
-    own reference solve."""
-    p = layouts["joint"]
-    ts = m.save_times(RUN_S, 10.0)
+@pytest.mark.parametrize("solver", sorted(SETTINGS))
+def test_a_batch_agrees_with_the_reference_lane_by_lane(layouts, solver):
+    """Ros34PW2's lanes share the Jacobian's refreshes (`_rosenbrock`'s docstring), so
+    a lane need not equal its run alone to round-off: each is within the accuracy of
+    its own reference solve; so are Rodas5P's, whose Jacobian is every lane's own."""
+    p, ref = layouts["joint"]
     batch = jax.vmap(lambda k: m.set_param(p, "K", k))(jnp.array([0.5, 2.0]) * float(p.taglines.K))
-    run = jax.vmap(lambda q, s: m.simulate(q, ts, solver=s, throw=False).q, in_axes=(0, None))
-    fast, ref = run(batch, LANES), run(batch, REFERENCE)
-    assert np.degrees(float(jnp.max(jnp.abs(fast - ref)))) < ACCURACY_DEG
+    run = jax.vmap(lambda q, s: m.simulate(q, ref.t, solver=s, throw=False).q, in_axes=(0, None))
+    fast, reference = run(batch, SETTINGS[solver]), run(batch, REFERENCE)
+    assert np.degrees(float(jnp.max(jnp.abs(fast - reference)))) < ACCURACY_DEG
 
 
 def test_bad_solver_fields_are_refused():
     with pytest.raises(ValueError, match="positions and jacobian_every"):
         Ros34PW2(positions=0)
+    with pytest.raises(ValueError, match="positions"):
+        Rodas5P(positions=0)
