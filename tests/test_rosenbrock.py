@@ -244,15 +244,26 @@ def test_reverse_mode_equals_forward_mode_and_the_exact_derivative():
     np.testing.assert_allclose(fwd, exact(np.asarray(ts)), atol=1e-5 * np.max(np.abs(exact(np.asarray(ts)))))
 
 
+@pytest.fixture(scope="module")
+def lanes(layouts):
+    """Two lanes of the joint at half and twice the tension law's K, with their
+    reference solves."""
+    p, ref = layouts["joint"]
+    batch = jax.vmap(lambda k: m.set_param(p, "K", k))(jnp.array([0.5, 2.0]) * float(p.taglines.K))
+    return batch, _lanes(batch, ref.t, REFERENCE), ref.t
+
+
+def _lanes(batch, ts, solver):
+    return jax.vmap(lambda q: m.simulate(q, ts, solver=solver, throw=False).q)(batch)
+
+
 @pytest.mark.parametrize("solver", sorted(SETTINGS))
-def test_a_batch_agrees_with_the_reference_lane_by_lane(layouts, solver):
+def test_a_batch_agrees_with_the_reference_lane_by_lane(lanes, solver):
     """Ros34PW2's lanes share the Jacobian's refreshes (`_rosenbrock`'s docstring), so
     a lane need not equal its run alone to round-off: each is within the accuracy of
     its own reference solve; so are Rodas5P's, whose Jacobian is every lane's own."""
-    p, ref = layouts["joint"]
-    batch = jax.vmap(lambda k: m.set_param(p, "K", k))(jnp.array([0.5, 2.0]) * float(p.taglines.K))
-    run = jax.vmap(lambda q, s: m.simulate(q, ref.t, solver=s, throw=False).q, in_axes=(0, None))
-    fast, reference = run(batch, SETTINGS[solver]), run(batch, REFERENCE)
+    batch, reference, ts = lanes
+    fast = _lanes(batch, ts, SETTINGS[solver])
     assert np.degrees(float(jnp.max(jnp.abs(fast - reference)))) < ACCURACY_DEG
 
 
