@@ -93,18 +93,26 @@ def test_rodas5p_order_five_at_step_ends_and_four_in_between():
     assert np.all(_rates(inside) > 4 - RODAS_ORDER_SLACK), (inside, _rates(inside))
 
 
-def test_rodas5p_order_five_on_a_pendulum():
-    """A nonlinear field, where the method's order conditions (not only the linear
-    ones) show: Rodas5P needs its exact Jacobian, computed at every step."""
+def _pendulum(forcing):
+    """A damped pendulum, forced by `forcing` cos(2 t), from 1.2 rad at rest: its field,
+    initial state and a tight reference at CHECK_TIMES."""
 
-    def pendulum(t, y, args):
-        return jnp.stack([y[1], -9.81 * jnp.sin(y[0]) - 0.1 * y[1] + 0.5 * jnp.cos(2.0 * t)])
+    def field(t, y, args):
+        return jnp.stack([y[1], -9.81 * jnp.sin(y[0]) - 0.1 * y[1] + forcing * jnp.cos(2.0 * t)])
 
     y0 = jnp.array([1.2, 0.0])
-    ref = diffrax.diffeqsolve(diffrax.ODETerm(pendulum), diffrax.Dopri8(), 0.0, 4.0, 1e-3, y0,
+    ref = diffrax.diffeqsolve(diffrax.ODETerm(field), diffrax.Dopri8(), 0.0, 4.0, 1e-3, y0,
                               saveat=diffrax.SaveAt(ts=jnp.array(CHECK_TIMES)),
                               stepsize_controller=diffrax.PIDController(rtol=1e-13, atol=1e-14), max_steps=100_000)
-    errors = _fixed_step_errors(pendulum, y0, ref.ys[:, 0], [40, 80, 160, 320], solver=Rodas5P)
+    return field, y0, ref.ys[:, 0]
+
+
+def test_rodas5p_order_five_on_a_pendulum():
+    """A nonlinear, non-autonomous field, where the method's order conditions (not
+    only the linear ones) show: Rodas5P needs its exact Jacobian, computed at every
+    step."""
+    field, y0, ref = _pendulum(forcing=0.5)
+    errors = _fixed_step_errors(field, y0, ref, [40, 80, 160, 320], solver=Rodas5P)
     assert np.all(_rates(errors) > 5 - RODAS_ORDER_SLACK), (errors, _rates(errors))
 
 
@@ -112,15 +120,8 @@ def test_rodas5p_order_five_on_a_pendulum():
 def test_order_three_with_a_fresh_or_a_stale_jacobian(every):
     """A W-method's order holds for any W: the pendulum with W refreshed every step,
     and with W from the first step only."""
-
-    def pendulum(t, y, args):
-        return jnp.stack([y[1], -9.81 * jnp.sin(y[0]) - 0.1 * y[1]])
-
-    y0 = jnp.array([1.2, 0.0])
-    ref = diffrax.diffeqsolve(diffrax.ODETerm(pendulum), diffrax.Dopri8(), 0.0, 4.0, 1e-3, y0,
-                              saveat=diffrax.SaveAt(ts=jnp.array(CHECK_TIMES)),
-                              stepsize_controller=diffrax.PIDController(rtol=1e-13, atol=1e-14), max_steps=100_000)
-    errors = _fixed_step_errors(pendulum, y0, ref.ys[:, 0], [80, 160, 320, 640], jacobian_every=every)
+    field, y0, ref = _pendulum(forcing=0.0)
+    errors = _fixed_step_errors(field, y0, ref, [80, 160, 320, 640], jacobian_every=every)
     assert np.all(_rates(errors) > 3 - ORDER_SLACK), (errors, _rates(errors))
 
 
