@@ -37,20 +37,23 @@ What makes it cheap here:
   [0, I, 0] and the 8 x 8 (or 12 x 12) system reduces to one of the n - m rows below
   them, (I - h g J_zz - (h g)^2 [J_zq | 0]) z = r_z + h g J_zq r_q with
   q = r_q + h g z[:m] (m = `positions`): a 4 x 4 LU for the model with its joint.
-- **W carries no derivative**: it is computed from `stop_gradient` values, so forward
-  and reverse-mode derivatives through a solve differentiate the method's stages
-  with W held fixed, a W-method in its own right, and never the Jacobian itself.
-- **Dense output** is the cubic Hermite interpolant through (y0, f0) and (y1, f1),
-  third order like the method; f1 is the next step's first stage (first same as
-  last), so a step costs four field evaluations.
+- **Derivatives differentiate W too**: a derivative through a solve is the exact
+  derivative of the discrete solution, W's dependence on the state and the
+  parameters included (second derivatives of the field, paid only under autodiff;
+  the step's time carries none, as diffrax's controller gives it). With W held
+  fixed instead (`stop_gradient`), the tangents were a method of lower accuracy
+  than the solution: the benchmark's six-parameter gradient was 1.6e-2 off at rtol
+  1e-3 against 6.6e-4 with W differentiated, and Rodas5P's, whose order needs the
+  exact Jacobian, 2.1e-3 at 1e-4 against 4.0e-7 (docs/performance.md).
+- **Dense output** (Ros34PW2) is the cubic Hermite interpolant through (y0, f0) and
+  (y1, f1), third order like the method; f1 is the next step's first stage (first
+  same as last), so a step costs four field evaluations.
 
 `Rodas5P` (Steinebach 2023) shares the structured W, its LU and the scanned stages,
 but is a Rosenbrock method proper: its order 5 needs the exact Jacobian, computed at
 every step (lagged by 2 to 8 steps, a 60 s run took 4 to 6 times the steps), at eight field
 evaluations a step. It pays where a third-order method needs many steps: the
-accuracy a batch of varied runs needs (rtol 3e-4 to 1e-4), and tighter. Held fixed
-within a step, its Jacobian makes the derivatives through it a method of lower order
-than its solution (docs/performance.md).
+accuracy a batch of varied runs needs (rtol 3e-4 to 1e-4), and tighter.
 """
 
 from __future__ import annotations
@@ -186,7 +189,7 @@ class _Rosenbrock(diffrax.AbstractAdaptiveSolver):
     term_structure: ClassVar = diffrax.AbstractTerm
 
     def _w(self, terms, t, y, args) -> _W:
-        t, y, args = jax.lax.stop_gradient((t, y, args))
+        t = jax.lax.stop_gradient(t)  # y and args carry their derivatives (module docstring)
         m = self.positions
         J = jax.jacfwd(lambda x: terms.vf(t, x, args)[m:])(y)
         ft = jax.jvp(lambda s: terms.vf(s, y, args), (t,), (jnp.ones_like(t),))[1]
@@ -333,7 +336,7 @@ class Rodas5P(_Rosenbrock):
     (q, dq/dt, ...) as `Ros34PW2`'s. Eight stages, eight field evaluations and one
     Jacobian (with df/dt) per step: a Rosenbrock method, not a W-method, so the
     Jacobian is exact at every step's start (a lagged one would cost order). It takes
-    the steps of a fifth-order method at tight tolerances (rtol 1e-5 to 1e-8), where
+    the steps of a fifth-order method at rtol 3e-4 and tighter, where
     `Ros34PW2`'s third order needs many more (docs/performance.md).
 
     **Fields:** `positions` as `Ros34PW2`'s.
@@ -356,7 +359,7 @@ class Rodas5P(_Rosenbrock):
     def step(self, terms, t0, t1, y0, args, solver_state, made_jump):
         del solver_state, made_jump
         w = self._w(terms, t0, y0, args)  # fresh at every step: with it lagged (every 2 to 8
-        # accepted steps) the 60 s joint run took 880 to 2,300 steps against 225 to 400
+        # accepted steps) the 60 s joint run took 880 to 2,280 steps against 225 to 400
         h = t1 - t0
         hg = h * RODAS5P_GAMMA
         lu = w.factor(hg)

@@ -75,22 +75,24 @@ RODAS_ORDER_SLACK = 0.5
 """Rodas5P's rates count as order 5 from 4.5 up: measured 4.73, 4.73 and 4.98 on the
 pendulum over 40 to 320 steps, nearing 5 as the step shrinks; 5.9 to 6.7 at the
 oscillator's step ends (a linear problem's global error can converge faster than the
-method's order) and 4.6 to 5.4 in its dense output (order 4: a local error of h^5)."""
+method's order) and 4.6 to 5.4 between them (the dense output's local error, h^5)."""
 DENSE_TIMES = (0.3, 1.7, 2.9, 3.55)
-"""Save times inside steps for every step count used (none a multiple of 1/16 s), so
-that only the dense output gives them."""
+"""Save times inside steps for every step count used (none a multiple of 1/32 s, the
+finest step), so that only the dense output gives them."""
 
 
 def test_rodas5p_order_five_at_step_ends_and_four_in_between():
-    """Rodas5P on the forced oscillator: fifth order where steps end, and its dense
-    output (order 4, `_rosenbrock._RodasInterpolation`) between them."""
+    """Rodas5P on the forced oscillator: fifth order where steps end, and between them
+    too, where the error is the global error plus the dense output's local error
+    (order 4, `_rosenbrock._RodasInterpolation`: h^5); a third-order interpolant
+    (cubic Hermite) measured rates of 3.8 to 4.1 there."""
     field, exact = _oscillator(omega=3.0, zeta=0.05, force=2.0, freq=1.3)
     steps = [16, 32, 64, 128]
     ends = _fixed_step_errors(field, jnp.zeros(2), exact(np.array(CHECK_TIMES)), steps, solver=Rodas5P)
     assert np.all(_rates(ends) > 5 - RODAS_ORDER_SLACK), (ends, _rates(ends))
     inside = _fixed_step_errors(field, jnp.zeros(2), exact(np.array(DENSE_TIMES)), steps, solver=Rodas5P,
                                 times=DENSE_TIMES)
-    assert np.all(_rates(inside) > 4 - RODAS_ORDER_SLACK), (inside, _rates(inside))
+    assert np.all(_rates(inside) > 5 - RODAS_ORDER_SLACK), (inside, _rates(inside))
 
 
 def _pendulum(forcing):
@@ -193,7 +195,7 @@ def test_model_runs_are_accurate(layouts, layout, solver):
     assert np.degrees(float(jnp.max(jnp.abs(fast.q - ref.q)))) < ACCURACY_DEG
     if layout == "joint":
         # The joint's 10 Hz mode binds Tsit5's step; the Rosenbrock solvers' follow the
-        # slow motion (benchmarks/RESULTS.md: about 1,700 against 300 to 430 in 60 s).
+        # slow motion (benchmarks/RESULTS.md: about 1,700 against 314 to 543 at rtol 3e-4 in 60 s).
         tsit = m.simulate(p, ref.t, solver=m.SolverConfig("tsit5", rtol=1e-4, atol=1e-6))
         assert 2 * int(fast.num_steps) < int(tsit.num_steps), (fast.num_steps, tsit.num_steps)
 
@@ -211,30 +213,45 @@ FD_REFERENCE = m.SolverConfig("dopri8", rtol=1e-10, atol=1e-12, max_steps=400_00
 step: 1e-10 / 1e-4 = 1e-6 of the derivative, far inside DERIVATIVE_RTOL."""
 
 
-def test_derivatives_match_central_differences_of_the_reference(layouts):
-    """Forward mode on the model (what identification and the tuner use)."""
+GRADIENT_SETTINGS = {"ros34pw2": m.SolverConfig("ros34pw2", rtol=1e-3, atol=1e-5, adjoint="forward"),
+                     "rodas5p": m.SolverConfig("rodas5p", rtol=1e-3, atol=1e-5, adjoint="forward")}
+"""Each solver at rtol 1e-3, the loosest setting of the work-precision table whose
+six-parameter gradient is accurate with W differentiated (benchmarks/RESULTS.md)."""
+
+
+@pytest.fixture(scope="module")
+def central_differences(layouts):
     p = layouts["joint"][0]
     ts = m.save_times(10.0, 10.0)
     x0 = jnp.array([float(p.taglines.K), 5000.0])
     ref_loss = jax.jit(_loss(p, FD_REFERENCE, ts))
     step = 1e-4 * x0
     fd = np.array([(ref_loss(x0.at[i].add(step[i])) - ref_loss(x0.at[i].add(-step[i]))) / (2 * step[i]) for i in range(2)])
-    fwd = jax.jacfwd(_loss(p, m.SolverConfig("ros34pw2", rtol=3e-4, atol=3e-6, adjoint="forward"), ts))(x0)
+    return p, ts, x0, fd
+
+
+@pytest.mark.parametrize("solver", sorted(GRADIENT_SETTINGS))
+def test_derivatives_match_central_differences_of_the_reference(central_differences, solver):
+    """Forward mode on the model (what identification and the tuner use), in K and the
+    joint's stiffness, the parameter its stiff mode moves with."""
+    p, ts, x0, fd = central_differences
+    fwd = jax.jacfwd(_loss(p, GRADIENT_SETTINGS[solver], ts))(x0)
     assert np.linalg.norm(np.asarray(fwd) - fd) < DERIVATIVE_RTOL * np.linalg.norm(fd), (fwd, fd)
 
 
-def test_reverse_mode_equals_forward_mode_and_the_exact_derivative():
+@pytest.mark.parametrize("solver", [Ros34PW2, Rodas5P])
+def test_reverse_mode_equals_forward_mode_and_the_exact_derivative(solver):
     """Reverse mode through the solver (diffrax's checkpointed adjoint over its steps,
-    W held fixed in both modes) on the forced oscillator, whose response's derivative
-    in the forcing amplitude is the response at unit amplitude: the two modes
-    differentiate one discrete solve, so they agree to round-off, and both match the
-    exact derivative within the solve's tolerance."""
+    W differentiated in both modes) on the forced oscillator, whose response's
+    derivative in the forcing amplitude is the response at unit amplitude: the two
+    modes differentiate one discrete solve, so they agree to round-off, and both match
+    the exact derivative within the solve's tolerance."""
     ts = jnp.linspace(0.0, 10.0, 51)
     _, exact = _oscillator(omega=3.0, zeta=0.05, force=1.0, freq=1.3)
 
     def q(force, adjoint):
         field = lambda t, y, a: jnp.stack([y[1], -9.0 * y[0] - 0.3 * y[1] + a * jnp.cos(1.3 * t)])  # noqa: E731
-        sol = diffrax.diffeqsolve(diffrax.ODETerm(field), Ros34PW2(positions=1), 0.0, 10.0, None, jnp.zeros(2),
+        sol = diffrax.diffeqsolve(diffrax.ODETerm(field), solver(positions=1), 0.0, 10.0, None, jnp.zeros(2),
                                   args=force, saveat=diffrax.SaveAt(ts=ts), adjoint=adjoint,
                                   stepsize_controller=diffrax.PIDController(rtol=1e-7, atol=1e-9), max_steps=10_000)
         return sol.ys[:, 0]
