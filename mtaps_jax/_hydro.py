@@ -40,6 +40,11 @@ DEFAULT_ROLL_DAMPING = CRANE_SHIP.roll_damping
 10 % (bilge keels, viscous roll damping), which potential flow does not give (the
 crane ship's box: 0.004 % of critical at its 13 s roll period)."""
 
+BEAM_SEAS_DEG = 5.0
+"""`BoxRao.roll_excitation` is given at a heading within this of beam seas (deg) only:
+the closed form it is compared with drives roll by exp(-k T) alone in beam seas, and by
+the wave's length average as well at other headings."""
+
 LID_DEPTH = 0.01
 """The irregular-frequency lid's depth below the waterline, as a fraction of the
 draught (a lid on the waterline itself is singular)."""
@@ -101,15 +106,17 @@ class BoxRao:
     height (m); `potential_roll_damping`, the radiation roll damping at the roll natural
     frequency as a fraction of critical (1); `roll_excitation` (nw,), the effective roll
     excitation at the table's frequencies as a fraction of the wave slope's
-    hydrostatic moment (`effective_roll_excitation`; None when no heading has waves
-    across the ship); `panels`, the hull's panels; `solve_s`, the wall time of mesh,
-    hydrostatics and solve (s)."""
+    hydrostatic moment (`effective_roll_excitation`), in beam seas: at
+    `roll_excitation_heading`, the table's heading nearest +-90 deg, or None when none
+    lies within BEAM_SEAS_DEG of it; `panels`, the hull's panels; `solve_s`, the wall
+    time of mesh, hydrostatics and solve (s)."""
 
     table: RaoTable
     roll_period: float
     gm: float
     potential_roll_damping: float
     roll_excitation: np.ndarray | None
+    roll_excitation_heading: float | None
     panels: int
     solve_s: float
 
@@ -242,12 +249,13 @@ def box_rao(box: HydroBox, omega, headings_deg, *, progress: bool = False) -> Bo
         dissipation = xr.DataArray(added, dims=("omega", "influenced_dof", "radiating_dof"),
                                    coords={"omega": w, "influenced_dof": dofs, "radiating_dof": dofs})
         X = cpt.post_pro.rao(ds, dissipation=dissipation)
-        across = int(np.argmax(np.abs(np.sin(np.radians(h)))))  # the heading nearest beam seas
-        roll_excitation = None
-        if abs(math.sin(math.radians(h[across]))) > 1e-6:
+        across = int(np.argmin(np.abs(np.abs(h) - 90.0)))  # the heading nearest beam seas
+        roll_excitation, excitation_heading = None, None
+        if abs(abs(h[across]) - 90.0) <= BEAM_SEAS_DEG:
+            excitation_heading = float(h[across])
             F = ds["excitation_force"].sel(wave_direction=np.radians(h[across])).squeeze() \
                 .transpose("omega", "influenced_dof").sel(influenced_dof=order).values.reshape(w.size, 6)
-            roll_excitation = effective_roll_excitation(w, M, A, F, C44, float(h[across]))
+            roll_excitation = effective_roll_excitation(w, M, A, F, C44, excitation_heading)
     X = X.transpose(..., "omega", "wave_direction", "radiating_dof")  # singleton rho, g, depth first
     names = {"roll": "Roll", "pitch": "Pitch", "heave": "Heave"}
     values = np.stack([np.conj(X.sel(radiating_dof=names[d]).values.reshape(w.size, h.size)) for d in DOFS])
@@ -258,4 +266,4 @@ def box_rao(box: HydroBox, omega, headings_deg, *, progress: bool = False) -> Bo
     zeta_pot = b_pot / (2.0 * math.sqrt(C44 * i_n))
     table = RaoTable(w, h, values, source=f"capytaine box {L:g} x {B:g} x {T:g} m")
     return BoxRao(table, Tn, float(body.transversal_metacentric_height), zeta_pot, roll_excitation,
-                  mesh.nb_faces, time.perf_counter() - t0)
+                  excitation_heading, mesh.nb_faces, time.perf_counter() - t0)

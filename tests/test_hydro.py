@@ -49,6 +49,9 @@ rad/m against the closed form's 0.107, the wide box's roll excitation falling be
 wave slope's moment as the wave shortens (`test_roll_differs_from_the_closed_form_by_its_excitation`)."""
 EXCITATION_MAX_OMEGA = 0.6
 """rad/s: up to past the roll resonance (0.48), where the roll is 60 % of its peak."""
+EXCITATION_LONG_TOL = 0.05
+"""1 - the effective roll excitation at LONG (measured 0.022: exp(-k T) = 0.995 there,
+and the diffraction moment's share)."""
 EXCITATION_TOL = 0.01
 """Relative difference of Capytaine's beam-sea roll from the closed form's with its
 exp(-k T) excitation replaced by Capytaine's effective roll excitation (measured at
@@ -165,7 +168,14 @@ def test_roll_differs_from_the_closed_form_by_its_excitation(solved):
     assert rel.max() < EXCITATION_TOL, rel.max()
     peak = np.argmax(np.abs(H))
     assert 0.5 < result.roll_excitation[peak] < 0.6  # measured 0.54 (docs/seas.md)
-    assert abs(result.roll_excitation[0] - 1.0) < ROLL_LONG_TOL  # long waves: the full slope
+    assert abs(result.roll_excitation[0] - 1.0) < EXCITATION_LONG_TOL  # long waves: the full slope
+    assert abs(result.roll_excitation_heading) == 90.0
+
+
+def test_no_roll_excitation_without_a_beam_sea_heading():
+    pytest.importorskip("capytaine")
+    result = box_rao(HydroBox(30.0, 7.0, 2.25, panel=2.25), [0.3, 0.6, 0.9], [0.0, 45.0])
+    assert result.roll_excitation is None and result.roll_excitation_heading is None
 
 
 def test_phases_follow_the_documented_convention(solved):
@@ -203,7 +213,7 @@ def test_command_writes_the_table(tmp_path, capsys):
     assert main(argv) == 0
     err = capsys.readouterr().err
     assert "roll natural period" in err
-    assert "effective roll excitation at the roll resonance" in err  # 0.68 rad/s is in the grid
+    assert "effective roll excitation at the roll resonance, heading 90 deg" in err  # 0.68 rad/s is in the grid
     back = read_rao_csv(out)
     direct = box_rao(HydroBox(30.0, 7.0, 2.25, panel=2.25), [0.3, 0.6, 0.9], [0.0, 90.0])
     np.testing.assert_allclose(back.values, direct.table.values, rtol=1e-8, atol=1e-12)

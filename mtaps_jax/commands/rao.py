@@ -94,9 +94,9 @@ def run(args) -> int:
         wn = 2.0 * np.pi / result.roll_period
         if result.table.omega[0] <= wn <= result.table.omega[-1]:
             at = float(np.interp(wn, result.table.omega, result.roll_excitation))
-            status(args, f"effective roll excitation at the roll resonance: {at:.2f} of the wave slope's "
-                   f"hydrostatic moment (the closed form assumes exp(-k T) = "
-                   f"{np.exp(-wn**2 / G * T):.2f}; docs/seas.md)")
+            status(args, f"effective roll excitation at the roll resonance, heading "
+                   f"{result.roll_excitation_heading:g} deg: {at:.2f} of the wave slope's hydrostatic moment "
+                   f"(the closed form assumes exp(-k T) = {np.exp(-wn**2 / G * T):.2f}; docs/seas.md)")
     return 0
 
 
