@@ -183,7 +183,8 @@ class _W(eqx.Module):
 
 class _Rosenbrock(diffrax.AbstractAdaptiveSolver):
     """What the model's two Rosenbrock solvers share: the state's layout (`positions`),
-    the structured W and its derivatives-free Jacobian (module docstring)."""
+    the structured W and its Jacobian, which derivatives differentiate too (module
+    docstring)."""
 
     positions: eqx.AbstractVar[int]
     term_structure: ClassVar = diffrax.AbstractTerm

@@ -44,9 +44,9 @@ class SolverConfig(eqx.Module):
     to 1e-3, where it takes a fraction of the explicit solvers' steps;
     docs/performance.md, "A Rosenbrock-W solver") or rodas5p (a fifth-order
     Rosenbrock method, `_rosenbrock.Rodas5P`, with a fresh Jacobian at every step: for
-    batches of runs with the elastic joint at rtol 3e-4 to 1e-6; its derivatives are
-    less accurate than its solution, docs/performance.md); `adjoint` is recursive (reverse
-    mode, checkpointed), direct or forward (for `jax.jacfwd`). `checkpoints` sets the recursive adjoint's number of
+    batches of runs with the elastic joint at rtol 3e-4 to 1e-6; both Rosenbrock
+    solvers' derivatives differentiate their Jacobian, docs/performance.md); `adjoint`
+    is recursive (reverse mode, checkpointed), direct or forward (for `jax.jacfwd`). `checkpoints` sets the recursive adjoint's number of
     checkpoints: None (diffrax's default, about log2(max_steps) with recomputation) or
     about the number of steps a run takes, which stores every step and recomputes
     none (benchmarks/RESULTS.md measures both).

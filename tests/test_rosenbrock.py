@@ -81,7 +81,7 @@ DENSE_TIMES = (0.3, 1.7, 2.9, 3.55)
 finest step), so that only the dense output gives them."""
 
 
-def test_rodas5p_order_five_at_step_ends_and_four_in_between():
+def test_rodas5p_order_five_at_step_ends_and_between_them():
     """Rodas5P on the forced oscillator: fifth order where steps end, and between them
     too, where the error is the global error plus the dense output's local error
     (order 4, `_rosenbrock._RodasInterpolation`: h^5); a third-order interpolant
