@@ -286,6 +286,48 @@ def bench_batch_eval(sizes, repeats):
     return out
 
 
+BATCH_EVAL_SETTINGS = (m.SolverConfig(), m.SolverConfig(rtol=1e-5, atol=1e-7),
+                       m.SolverConfig("rodas5p", rtol=3e-4, atol=3e-6))
+"""batch-eval's default (Tsit5 at rtol 1e-6) and the two settings that the prototype's
+work against precision makes fastest on the rigid clamp's and the joint's batch."""
+FULL_SCALE_GRID = {"seas": ("ss3", "ss4", "ss3-irregular"), "controls": ("mtaps", "hmclm"),
+                   "K": (64000.0, 256000.0), "B": (38400.0, 153600.0)}
+"""A full-scale grid as `mtaps batch-eval --preset full-scale` builds it: the regular
+and irregular seas, both laws, default and high gains (the tuner's K and B), 27 runs."""
+
+
+def bench_batch_eval_settings(repeats, lanes=16):
+    """Whether the settings that are fastest on the prototype's batches stay accurate
+    on batch-eval's other batches: for the prototype's varied batch (N = 256, its first
+    `lanes` lanes checked; `BENCH_JOINT`) and the full-scale grid (120 s, every run
+    checked; the full-scale preset's own joint), each with the elastic joint and with
+    the rigid clamp, the worst angle difference on the
+    metrics' grid from the reference solve and `evaluate_batch`'s wall time."""
+    from mtaps_jax import _metrics, _presets
+
+    q = jax.jit(lambda b, ts, s: jax.vmap(lambda p: m.simulate(p, ts, solver=s, throw=False).q)(b))
+    out = []
+    for rigid in (False, True):
+        full = dataclasses.replace(_presets.preset("full-scale", sea="ss3"), rigid_clamp=rigid)  # its own joint
+        grid, _ = _batch.grid(full, seas=FULL_SCALE_GRID["seas"], controls=FULL_SCALE_GRID["controls"],
+                              preset="full-scale", duration=120.0, K=FULL_SCALE_GRID["K"], B=FULL_SCALE_GRID["B"])
+        for name, b, duration, n_check in (("prototype, varied", varied_batch(256, rigid=rigid), DURATION, lanes),
+                                            ("full-scale grid", grid, 120.0, None)):
+            rate, _ = _metrics.metric_rate(b)
+            ts = _metrics.metric_times(duration, rate)
+            check = b if n_check is None else jax.tree_util.tree_map(lambda x: x[:n_check], b)
+            ref = np.asarray(q(check, ts, wp.REFERENCE))
+            n = jax.tree_util.tree_leaves(b)[0].shape[0]
+            for s in BATCH_EVAL_SETTINGS:
+                err = wp.error_deg(q(check, ts, s), ref)
+                jax.block_until_ready(_batch.evaluate_batch(b, ts, jnp.zeros(8), solver=s))
+                t = median_time(lambda: _batch.evaluate_batch(b, ts, jnp.zeros(8), solver=s), repeats, warmup=0)
+                out.append({"case": name, "clamp": "rigid" if rigid else "joint", "runs": n, "duration_s": duration,
+                            "metric_rate_Hz": rate, "solver": s.solver, "rtol": float(s.rtol), "error_deg": err,
+                            "checked_runs": n if n_check is None else n_check, "s": t, "sim_s_per_s": n * duration / t})
+    return out
+
+
 def _float32_error(b64, b32):
     """Worst metric differences of the float32 batch (N=256) to the float64 one."""
     m64, m32 = b64["256"].pop("metrics"), b32["256"].pop("metrics")
@@ -535,8 +577,12 @@ def summarise_accurate(r):
 def summarise_batch_eval(be):
     """batch-eval's headline: its throughput on the metrics' grid, per batch size."""
     sizes = {n: v for n, v in be.items() if n.isdigit()}
-    return {"batch_eval_sim_s_per_s": {n: v["metric grid"]["sim_s_per_s"] for n, v in sizes.items()},
-            "batch_eval_metric_rate_Hz": {n: v["metric_rate_Hz"] for n, v in sizes.items()}}
+    out = {"batch_eval_sim_s_per_s": {n: v["metric grid"]["sim_s_per_s"] for n, v in sizes.items()},
+           "batch_eval_metric_rate_Hz": {n: v["metric_rate_Hz"] for n, v in sizes.items()}}
+    default = [v for v in be.get("settings", ()) if (v["solver"], v["rtol"]) == ("tsit5", 1e-6)]
+    if default:  # batch-eval's default setting, over every batch checked
+        out["batch_eval_default_error_deg"] = max(v["error_deg"] for v in default)
+    return out
 
 
 def _fmt(v) -> str:
@@ -668,6 +714,17 @@ def markdown(r) -> str:
             g, t = v["metric grid"], v["10 Hz"]
             lines.append(f"| {n} | {v['metric_rate_Hz']:.0f} | {g['chunk']} | {g['s']:.3f} | {g['sim_s_per_s']:.0f} | "
                          f"{g['first_call_s']:.1f} | {t['s']:.3f} | {t['sim_s_per_s']:.0f} | {v['slowdown']:.2f}x |")
+        if "settings" in be:
+            lines += ["", "The default setting against the settings that are fastest on the prototype's batches "
+                      "(work against precision), on the metrics' grid: the worst angle difference from the "
+                      "reference solve over the checked runs, and `evaluate_batch`'s wall time for all runs.", "",
+                      "| batch | clamp | runs (checked) | setting | error (deg) | accurate | wall time (s) | "
+                      "simulated s per wall s |", "|---|---|---|---|---|---|---|---|"]
+            for v in be["settings"]:
+                lines.append(f"| {v['case']}, {v['duration_s']:g} s at {v['metric_rate_Hz']:.0f} Hz | {v['clamp']} | "
+                             f"{v['runs']} ({v['checked_runs']}) | {v['solver']} {v['rtol']:g} | {v['error_deg']:.1e} | "
+                             f"{'yes' if v['error_deg'] <= wp.ACCURACY_DEG else 'no'} | {v['s']:.2f} | "
+                             f"{v['sim_s_per_s']:.0f} |")
     g = r["gradient"]
     lines += ["", f"## Gradient of a sway loss (mean q^2) with respect to {', '.join(GRAD_NAMES)}", "",
               f"Forward rollout with the smooth law: {g['forward_ms']:.2f} ms.", "",
@@ -792,7 +849,7 @@ def main(argv=None):
             r["summary"].update(summarise_compile(r))
         elif args.only == "batch-eval":
             r["batch_eval"] = {**bench_batch_eval((256,) if args.quick else (256, 4096), 3), "machine": machine(),
-                               "date": time.strftime("%Y-%m-%d")}
+                               "date": time.strftime("%Y-%m-%d"), "settings": bench_batch_eval_settings(1 if args.quick else 3)}
             r["summary"].update(summarise_batch_eval(r["batch_eval"]))
         else:
             r["identify"] = {**bi.bench_identify(args.quick), "machine": machine()}
@@ -830,7 +887,7 @@ def main(argv=None):
     r["cores"] = {**bc.bench_cores(1 if args.quick else 2), "machine": machine(), "date": r["date"]}
     print("batch-eval ...", flush=True)
     r["batch_eval"] = {**bench_batch_eval((256,) if args.quick else (256, 4096), max(3, repeats // 3)),
-                       "machine": machine(), "date": r["date"]}
+                       "machine": machine(), "date": r["date"], "settings": bench_batch_eval_settings(max(1, repeats // 5))}
     print("identify ...", flush=True)
     r["identify"] = {**bi.bench_identify(args.quick), "machine": machine()}
     r["summary"] = summarise(r)
