@@ -681,8 +681,8 @@ def markdown(r) -> str:
         lines += wp.markdown(r["work_precision"])
         if "work_precision_date" in r:
             lines += [f"The work against precision, the accurate batch and the accurate gradient were measured "
-                      f"{r['work_precision_date']} (`python -m benchmarks --only work-precision`), side by side "
-                      "with each other but not with the other sections.", ""]
+                      f"{r['work_precision_date']}{_on(r.get('work_precision_machine'))} (`python -m benchmarks "
+                      "--only work-precision`), side by side with each other but not with the other sections.", ""]
     lines += ["", "## Batch throughput (gains, sea phases and controls varying; metrics reduced in the compiled call)", "",
               "| N | wall time (s) | simulated s per wall s | trace + compile (s) |", "|---|---|---|---|"]
     for n, v in r["batch"].items():
@@ -843,6 +843,7 @@ def main(argv=None):
             r["batch_accurate"] = bench_batch_accurate(r["work_precision"], 256 if args.quick else 4096, 3)
             r["gradient_accurate"] = bench_gradient_accurate(r["work_precision"], repeats)
             r["work_precision_date"] = time.strftime("%Y-%m-%d")
+            r["work_precision_machine"] = machine()
             r["summary"].update(summarise_accurate(r))
         elif args.only == "compile":
             r["compile"] = {**bench_compile(), "machine": machine(), "date": time.strftime("%Y-%m-%d")}
@@ -892,6 +893,11 @@ def main(argv=None):
     r["identify"] = {**bi.bench_identify(args.quick), "machine": machine()}
     r["summary"] = summarise(r)
     _write(out, r)
+
+
+def _on(m: dict | None) -> str:
+    """' on <cpu>, <n> cores' for a section measured apart from the file's machine."""
+    return f" on {m['cpu']}, {m['cores']} cores" if m else ""
 
 
 def _write(out: Path, r: dict) -> None:

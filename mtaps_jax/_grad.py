@@ -6,8 +6,8 @@ parameters. Forward mode carries one tangent per parameter alongside a single pr
 solve (diffrax's `ForwardMode` adjoint, `SolverConfig(adjoint="forward")`), with no
 backward pass and no checkpoints. Measured on the tuner's workload (64 full-scale
 scenarios of 120 s, the gradient with respect to K, B, K_i and K_o;
-docs/performance.md, "Derivatives"), it cost 3.94x the batch's forward solve against
-5.79x for reverse mode, at 3.8x reverse mode's peak memory (32.9 against 8.7 MiB).
+docs/performance.md, "Derivatives"), it cost 4.21x the batch's forward solve against
+6.02x for reverse mode, at 3.0x reverse mode's peak memory (32.9 against 11.0 MiB).
 Reverse mode
 (`SolverConfig(adjoint="recursive")`, the default, with `jax.grad`) is the choice for
 many parameters.
