@@ -162,7 +162,7 @@ def evaluate_batch(
     screening grids where its accuracy suffices. The float64 default, Tsit5 at rtol
     1e-6, is the fastest setting measured accurate on both the prototype's and a
     full-scale grid's batches; the prototype's faster picks (Rodas5P at rtol 3e-4,
-    Tsit5 at 1e-5) are up to 5x off the accuracy at full scale (docs/performance.md,
+    Tsit5 at 1e-5) are up to 5.5x off the accuracy at full scale (docs/performance.md,
     "batch-eval's default").
 
     The batch runs in chunks of `chunk` runs (default `chunk_size`), each a call of

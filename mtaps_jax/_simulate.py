@@ -44,10 +44,11 @@ class SolverConfig(eqx.Module):
     to 1e-3, where it takes a fraction of the explicit solvers' steps;
     docs/performance.md, "A Rosenbrock-W solver") or rodas5p (a fifth-order
     Rosenbrock method, `_rosenbrock.Rodas5P`, with a fresh Jacobian at every step: the
-    fastest accurate solver for the prototype's batches with the elastic joint, at rtol
-    3e-4, though not for a full-scale grid (regular and irregular seas, default and high
-    gains), where it left 5e-3 deg at that rtol and 1.4e-3 deg at 1e-4;
-    docs/performance.md, "batch-eval's default"; both Rosenbrock solvers' derivatives
+    fastest solver for the prototype's batches with the elastic joint, at rtol 3e-4,
+    accurate on eight checked lanes saved at 10 Hz but 1.1e-3 deg off on sixteen at the
+    metrics' 199 Hz, and 5e-3 deg off on a full-scale grid (regular and irregular seas,
+    default and high gains; 1.4e-3 deg at rtol 1e-4); docs/performance.md, "batch-eval's
+    default"; check it on the batch's own lanes; both Rosenbrock solvers' derivatives
     differentiate their Jacobian, docs/performance.md); `adjoint`
     is recursive (reverse mode, checkpointed), direct or forward (for `jax.jacfwd`). `checkpoints` sets the recursive adjoint's number of
     checkpoints: None (diffrax's default, about log2(max_steps) with recomputation) or

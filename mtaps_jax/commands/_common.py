@@ -396,9 +396,9 @@ def add_solver_options(sp, *, rtol=1e-6, atol=1e-8, rtol_text=None, atol_text=No
 
     sp.add_argument("--solver", choices=sorted(_SOLVERS), default="tsit5",
                     help="ODE solver (default tsit5; ros34pw2 is linearly implicit, for the elastic joint or "
-                         "high gains at rtol 1e-4 to 1e-3; rodas5p, a fifth-order Rosenbrock method, for the "
-                         "prototype's batches with the elastic joint at rtol 3e-4 (full-scale batches need "
-                         "tighter); kvaerno5 is implicit, for a very "
+                         "high gains at rtol 1e-4 to 1e-3; rodas5p, a fifth-order Rosenbrock method, the fastest for the "
+                         "prototype's batches with the elastic joint at rtol 3e-4 (check its accuracy on the batch; "
+                         "full-scale batches need tighter); kvaerno5 is implicit, for a very "
                          "stiff joint)")
     sp.add_argument("--rtol", type=float, default=rtol,
                     help=f"solver's relative tolerance, 1 (default {rtol_text or format(rtol, 'g')})")
