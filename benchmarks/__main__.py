@@ -220,6 +220,23 @@ ACCURACY_LANES = 8
 """Lanes of the N = 256 batch whose angles are checked against the reference solve."""
 
 
+@jax.jit
+def _lane_q(b, ts, solver):
+    def one(p):
+        tr = m.simulate(p, ts, solver=solver, throw=False)
+        return tr.q, tr.status
+
+    return jax.vmap(one)(b)
+
+
+def lane_angles(b, ts, solver):
+    """The four angles (rad) of every run of the batch `b` on `ts`, as a NumPy array;
+    a failed run raises (`check_status`) instead of entering an error as NaN."""
+    q, status = _lane_q(b, ts, solver)
+    m.check_status(status, "lane")
+    return np.asarray(q)
+
+
 def bench_batch_accurate(work_precision, n, repeats):
     """The varied batch at each case's fastest setting that is accurate on its first
     `ACCURACY_LANES` lanes (varied gains, controls and phases) as well as on the single
@@ -227,20 +244,19 @@ def bench_batch_accurate(work_precision, n, repeats):
     first, each checked on those lanes against the reference until one passes."""
     ts = m.save_times(DURATION, RATE)
     y0 = jnp.zeros(8)
-    q = jax.jit(lambda b, s: jax.vmap(lambda p: m.simulate(p, ts, solver=s).q)(b))
     f = jax.jit(lambda b, s: jax.vmap(lambda p: _batch.run_metrics(p, ts, y0, s))(b))
     out = {}
     for case, v in work_precision.items():
         rigid = case == "rigid"
         lanes = jax.tree_util.tree_map(lambda x: x[:ACCURACY_LANES], varied_batch(256, rigid=rigid))
-        ref = np.asarray(q(lanes, wp.REFERENCE))
+        ref = lane_angles(lanes, ts, wp.REFERENCE)
         candidates = sorted((r for r in v["rows"] if r["side"] == "mtaps_jax" and r["error_deg"] <= wp.ACCURACY_DEG),
                             key=lambda r: r["ms"])
         tried, chosen = [], {}
         for row in candidates:  # each solver's fastest setting accurate on the lanes
             if row["method"] in chosen:
                 continue
-            err = wp.error_deg(q(lanes, wp.solver_of(row)), ref)
+            err = wp.error_deg(lane_angles(lanes, ts, wp.solver_of(row)), ref)
             tried.append({"solver": row["method"], "rtol": row["rtol"], "lanes_error_deg": err})
             if err <= wp.ACCURACY_DEG:
                 chosen[row["method"]] = (row, err)
@@ -305,7 +321,6 @@ def bench_batch_eval_settings(repeats, lanes=16):
     metrics' grid from the reference solve and `evaluate_batch`'s wall time."""
     from mtaps_jax import _metrics, _presets
 
-    q = jax.jit(lambda b, ts, s: jax.vmap(lambda p: m.simulate(p, ts, solver=s, throw=False).q)(b))
     out = []
     for rigid in (False, True):
         full = dataclasses.replace(_presets.preset("full-scale", sea="ss3"), rigid_clamp=rigid)  # its own joint
@@ -316,10 +331,10 @@ def bench_batch_eval_settings(repeats, lanes=16):
             rate, _ = _metrics.metric_rate(b)
             ts = _metrics.metric_times(duration, rate)
             check = b if n_check is None else jax.tree_util.tree_map(lambda x: x[:n_check], b)
-            ref = np.asarray(q(check, ts, wp.REFERENCE))
+            ref = lane_angles(check, ts, wp.REFERENCE)
             n = jax.tree_util.tree_leaves(b)[0].shape[0]
             for s in BATCH_EVAL_SETTINGS:
-                err = wp.error_deg(q(check, ts, s), ref)
+                err = wp.error_deg(lane_angles(check, ts, s), ref)
                 jax.block_until_ready(_batch.evaluate_batch(b, ts, jnp.zeros(8), solver=s))
                 t = median_time(lambda: _batch.evaluate_batch(b, ts, jnp.zeros(8), solver=s), repeats, warmup=0)
                 out.append({"case": name, "clamp": "rigid" if rigid else "joint", "runs": n, "duration_s": duration,
@@ -579,7 +594,8 @@ def summarise_batch_eval(be):
     sizes = {n: v for n, v in be.items() if n.isdigit()}
     out = {"batch_eval_sim_s_per_s": {n: v["metric grid"]["sim_s_per_s"] for n, v in sizes.items()},
            "batch_eval_metric_rate_Hz": {n: v["metric_rate_Hz"] for n, v in sizes.items()}}
-    default = [v for v in be.get("settings", ()) if (v["solver"], v["rtol"]) == ("tsit5", 1e-6)]
+    d = m.SolverConfig()
+    default = [v for v in be.get("settings", ()) if (v["solver"], v["rtol"]) == (d.solver, float(d.rtol))]
     if default:  # batch-eval's default setting, over every batch checked
         out["batch_eval_default_error_deg"] = max(v["error_deg"] for v in default)
     return out

@@ -49,9 +49,9 @@ class SolverConfig(eqx.Module):
     metrics' 199 Hz, and 5e-3 deg off on a full-scale grid (regular and irregular seas,
     default and high gains; 1.4e-3 deg at rtol 1e-4); docs/performance.md, "batch-eval's
     default"; check it on the batch's own lanes; both Rosenbrock solvers' derivatives
-    differentiate their Jacobian, docs/performance.md); `adjoint`
-    is recursive (reverse mode, checkpointed), direct or forward (for `jax.jacfwd`). `checkpoints` sets the recursive adjoint's number of
-    checkpoints: None (diffrax's default, about log2(max_steps) with recomputation) or
+    differentiate their Jacobian, docs/performance.md); `adjoint` is recursive (reverse
+    mode, checkpointed), direct or forward (for `jax.jacfwd`). `checkpoints` sets the
+    recursive adjoint's number of checkpoints: None (diffrax's default, about log2(max_steps) with recomputation) or
     about the number of steps a run takes, which stores every step and recomputes
     none (benchmarks/RESULTS.md measures both).
     """
