@@ -1,25 +1,43 @@
 """XLA settings for the simulator's programs on the CPU.
 
 The vector field is a few hundred scalar operations, so on the CPU its cost is the
-number and kind of kernels XLA emits, not arithmetic. XLA's newer CPU fusion emitters
-(on by default since jaxlib 0.5) compile its forward-mode derivative to kernels that
-cost several times those of the older elemental emitter: measured on this project's
-2-core machine (jaxlib 0.10.2, docs/performance.md, "XLA's CPU emitters"), the
-forward-mode Jacobian of a 60 s prototype run takes 7x less time with
-`--xla_cpu_use_fusion_emitters=false`, a full-scale batch 9x less, a reverse-mode
-gradient 1.3x less and the rigid clamp's rollout 1.9x less; the elastic joint's
-rollout and a prototype batch were within the run-to-run spread. The results agree
-to round-off (the exact law's kinks aside, where two compilations may take different
-valid step sequences). The flag only affects XLA's CPU backend; it is set in
-`os.environ`, so child processes inherit it.
+number and kind of kernels XLA emits and how its runtime dispatches them, not
+arithmetic. Two settings, each measured on this project's 2-core machine (jaxlib
+0.10.2, docs/performance.md, "XLA's CPU runtime and emitters"):
 
-`apply_cpu_flags` adds the flag to `XLA_FLAGS` when `mtaps_jax` is imported, before
-any computation, unless
+- `--xla_cpu_use_fusion_emitters=false`: XLA's newer CPU fusion emitters (on by
+  default since jaxlib 0.5) compile the field's forward-mode derivative to kernels
+  that cost several times those of the older elemental emitter: the forward-mode
+  Jacobian of a 60 s prototype run takes 7x less time without them, a full-scale
+  batch 9x less, a reverse-mode gradient 1.3x less and the rigid clamp's rollout
+  1.9x less.
+- `xla_cpu_small_while_loop_byte_threshold` (a backend option, `BACKEND_OPTIONS`):
+  XLA's CPU runtime executes a loop body as a sequence of thunks (one per fused
+  kernel), and where any buffer a body touches exceeds 512 bytes it dispatches them
+  through a dependency graph built per iteration, which costs microseconds per
+  solver step, several times the arithmetic of a step. A while loop whose bytes
+  accessed are below this threshold, and which holds no custom call, scatter, sort
+  or library dot, is instead compiled into one function (XLA's
+  `SmallWhileLoopHoistingPass`; the default threshold, 1,024 bytes, takes no solve
+  of this project's). Raised above any loop here, every diffrax solve compiles so:
+  a 60 s prototype rollout with the elastic joint runs about 6x faster, the reverse
+  gradient 4x, an identification fit 1.6x, and a tabulated (irregular or recorded)
+  sea no longer costs more than a regular one; batches and compile times are
+  unchanged.
+
+The results agree to round-off (the exact law's kinks aside, where two compilations
+may take different valid step sequences). The settings only affect XLA's CPU backend;
+they are set in `os.environ`, so child processes inherit them.
+
+`apply_cpu_flags` adds them to `XLA_FLAGS` when `mtaps_jax` is imported, before any
+computation (the backend option into an `--xla_backend_extra_options` already given,
+beside the options it sets), each unless
 
 - `XLA_FLAGS` already sets it (yours wins),
 - the environment sets `MTAPS_XLA_DEFAULTS=0`,
 - the installed jaxlib is outside `TESTED_JAXLIB` (an XLA that does not know a flag
-  aborts the process, so the flag is only given to versions it was measured on), or
+  aborts the process, so the settings are only given to versions they were measured
+  on), or
 - JAX's backends are already initialised (a computation ran before the import): XLA
   reads its flags once, so the setting would not take effect; nothing is changed.
 
@@ -40,10 +58,16 @@ import os
 
 CPU_FLAGS = ("--xla_cpu_use_fusion_emitters=false",)
 """Added to XLA_FLAGS (see the module's docstring)."""
+BACKEND_OPTIONS = (("xla_cpu_small_while_loop_byte_threshold", "1000000000"),)
+"""Added to XLA_FLAGS' `--xla_backend_extra_options` (see the module's docstring):
+1e9 bytes, above the bytes accessed of any loop of this project's programs."""
+EXTRA_OPTIONS_FLAG = "--xla_backend_extra_options"
+"""The flag that carries XLA's backend options, comma-separated `key=value` pairs."""
 OPT_OUT = "MTAPS_XLA_DEFAULTS"
 """Set to 0 to leave XLA_FLAGS as it is."""
 TESTED_JAXLIB = ((0, 10), (0, 11))
-"""jaxlib versions [from, to) that know `CPU_FLAGS` and were measured with them."""
+"""jaxlib versions [from, to) that know `CPU_FLAGS` and `BACKEND_OPTIONS` and were
+measured with them."""
 
 
 def _version(text: str) -> tuple[int, int]:
@@ -64,7 +88,8 @@ def _settable(environ) -> bool:
 
 
 def apply_cpu_flags(environ=os.environ) -> tuple[str, ...]:
-    """Add `CPU_FLAGS` to `environ["XLA_FLAGS"]` where safe; returns the flags added."""
+    """Add `CPU_FLAGS` and `BACKEND_OPTIONS` to `environ["XLA_FLAGS"]` where safe;
+    returns the flags and options added."""
     if not _settable(environ):
         return ()
     import jaxlib
@@ -103,6 +128,19 @@ def apply_cpu_devices(environ=os.environ, cores: int | None = None) -> tuple[str
 
 def merged_flags(present: str) -> tuple[str, tuple[str, ...]]:
     """`present` XLA_FLAGS with each of `CPU_FLAGS` that it does not set appended, and
-    those added."""
+    each of `BACKEND_OPTIONS` that it does not set added to its (last)
+    `--xla_backend_extra_options`, or to a new one; and those added."""
     added = tuple(f for f in CPU_FLAGS if f.split("=")[0] not in present)
-    return " ".join([present.strip(), *added]).strip(), added
+    tokens = [*present.split(), *added]
+    prefix = EXTRA_OPTIONS_FLAG + "="
+    at = max((i for i, t in enumerate(tokens) if t.startswith(prefix)), default=None)
+    given = [] if at is None else [o for o in tokens[at][len(prefix):].split(",") if o]
+    keys = {o.split("=")[0] for o in given}
+    options = tuple(f"{k}={v}" for k, v in BACKEND_OPTIONS if k not in keys)
+    if options:
+        value = prefix + ",".join([*given, *options])
+        if at is None:
+            tokens.append(value)
+        else:
+            tokens[at] = value
+    return " ".join(tokens), added + options

@@ -63,9 +63,14 @@ def test_jit_vmap_and_loop_agree(prototype, smooth, rigid):
     batched = jax.jit(jax.vmap(m.simulate, in_axes=(0, None, 0)))(_stack(runs), ts, y0s)
     for i, ref in enumerate(loop):
         one = jitted(runs[i], ts, y0s[i])
-        for other in (one, jax.tree_util.tree_map(lambda x: x[i], batched)):
+        for other, same_program in ((one, True), (jax.tree_util.tree_map(lambda x: x[i], batched), False)):
             same_steps = int(other.num_steps) == int(ref.num_steps)
-            assert same_steps or not smooth  # the smooth law never diverges in its steps
+            # One program gives one step sequence with the smooth law. The vmapped solve is
+            # another: its loop keeps XLA's thunk runtime (each lane saves at its own index,
+            # a scatter), while a single run's compiles into one function (`mtaps_jax._xla`),
+            # whose field differs by round-off (up to 3e-15 relative, measured), enough to
+            # flip a step's acceptance.
+            assert same_steps or not (smooth and same_program)
             for field, atol in (ROUND_OFF_ATOL if same_steps else _solver_atol(runs[i])).items():
                 np.testing.assert_allclose(getattr(other, field), getattr(ref, field), rtol=0, atol=atol)
 

@@ -1,4 +1,4 @@
-"""The CPU flag that `mtaps_jax` adds to XLA_FLAGS (`mtaps_jax._xla`)."""
+"""The CPU settings that `mtaps_jax` adds to XLA_FLAGS (`mtaps_jax._xla`)."""
 
 import os
 import subprocess
@@ -10,6 +10,9 @@ import pytest
 from mtaps_jax import _xla
 
 FLAG = _xla.CPU_FLAGS[0]
+OPTION = "=".join(_xla.BACKEND_OPTIONS[0])
+DEFAULTS = f"{FLAG} {_xla.EXTRA_OPTIONS_FLAG}={OPTION}"
+"""What the import adds to empty XLA_FLAGS."""
 pytestmark = pytest.mark.skipif(
     not _xla.TESTED_JAXLIB[0] <= _xla._version(jaxlib.__version__) < _xla.TESTED_JAXLIB[1],
     reason="the flag is only given to the jaxlib versions it was measured on",
@@ -17,16 +20,27 @@ pytestmark = pytest.mark.skipif(
 
 
 def test_added_to_empty_flags():
-    assert _xla.merged_flags("") == (" ".join(_xla.CPU_FLAGS), _xla.CPU_FLAGS)
+    assert _xla.merged_flags("") == (DEFAULTS, (FLAG, OPTION))
 
 
 def test_appended_to_other_flags():
     flags, _ = _xla.merged_flags("--xla_force_host_platform_device_count=4")
-    assert flags == f"--xla_force_host_platform_device_count=4 {FLAG}"
+    assert flags == f"--xla_force_host_platform_device_count=4 {DEFAULTS}"
 
 
 def test_a_users_setting_wins():
-    assert _xla.merged_flags("--xla_cpu_use_fusion_emitters=true") == ("--xla_cpu_use_fusion_emitters=true", ())
+    assert _xla.merged_flags("--xla_cpu_use_fusion_emitters=true") == (
+        f"--xla_cpu_use_fusion_emitters=true {_xla.EXTRA_OPTIONS_FLAG}={OPTION}", (OPTION,))
+    key = _xla.BACKEND_OPTIONS[0][0]
+    mine = f"{_xla.EXTRA_OPTIONS_FLAG}=a=1,{key}=0"
+    assert _xla.merged_flags(mine) == (f"{mine} {FLAG}", (FLAG,))
+
+
+def test_the_backend_option_joins_a_users_other_options():
+    # A second --xla_backend_extra_options would replace the first: the option joins it.
+    flags, added = _xla.merged_flags(f"{FLAG} {_xla.EXTRA_OPTIONS_FLAG}=a=1,b=2 --xla_dump_to=/tmp/x")
+    assert flags == f"{FLAG} {_xla.EXTRA_OPTIONS_FLAG}=a=1,b=2,{OPTION} --xla_dump_to=/tmp/x"
+    assert added == (OPTION,)
 
 
 def test_opt_out():
@@ -47,13 +61,13 @@ def _flags_after(code: str, **extra) -> str:
 
 
 def test_import_sets_the_flag_before_any_computation():
-    assert _flags_after("import os, mtaps_jax; print(os.environ.get('XLA_FLAGS', ''))") == FLAG
+    assert _flags_after("import os, mtaps_jax; print(os.environ.get('XLA_FLAGS', ''))") == DEFAULTS
 
 
 def test_import_keeps_a_users_flags():
     code = "import os, mtaps_jax; print(os.environ.get('XLA_FLAGS', ''))"
     assert _flags_after(code, XLA_FLAGS="--xla_force_host_platform_device_count=2") == (
-        f"--xla_force_host_platform_device_count=2 {FLAG}")
+        f"--xla_force_host_platform_device_count=2 {DEFAULTS}")
 
 
 def test_nothing_changes_after_a_computation():
@@ -91,3 +105,13 @@ def test_the_cli_applies_it_before_parsing(monkeypatch):
     monkeypatch.setattr(commands, "apply_cpu_devices", lambda: seen.append(True))
     assert commands.main(["params", "--no-such-option"]) == commands.EXIT_BAD_INPUT  # refused by the parser
     assert seen == [True]
+
+
+def test_the_backend_option_is_in_force():
+    # A loop moving 32 KiB an iteration, 32 times XLA's default threshold: compiled into
+    # one function (a call marked `xla_cpu_small_call`) only with the option given.
+    code = ("import jax, jax.numpy as jnp, mtaps_jax\n"
+            "f = lambda x: jax.lax.while_loop(lambda c: c[0] < 10, lambda c: (c[0] + 1, 1.01 * c[1]), (0, x))[1]\n"
+            "print('xla_cpu_small_call' in jax.jit(f).lower(jnp.ones(4096)).compile().as_text())")
+    assert _flags_after(code) == "True"
+    assert _flags_after(code, **{_xla.OPT_OUT: "0"}) == "False"
