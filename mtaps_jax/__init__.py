@@ -2,9 +2,10 @@
 with a multi-tagline anti-sway and positioning system (MTAPS) and human operators
 (HMCLM), after Sun et al.
 
-Float64 is enabled on import: identification and the physics checks need it. One
-flag for XLA's CPU backend is added to XLA_FLAGS before any computation (`_xla`; opt
-out with MTAPS_XLA_DEFAULTS=0).
+Float64 is enabled on import: identification and the physics checks need it. Two
+settings for XLA's CPU backend (the older fusion emitter, and each solve's loop
+compiled into one function) are added to XLA_FLAGS before any computation (`_xla`;
+opt out with MTAPS_XLA_DEFAULTS=0).
 """
 
 import jax as _jax
