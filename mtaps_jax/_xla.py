@@ -3,7 +3,8 @@
 The vector field is a few hundred scalar operations, so on the CPU its cost is the
 number and kind of kernels XLA emits and how its runtime dispatches them, not
 arithmetic. Two settings, each measured on this project's 2-core machine (jaxlib
-0.10.2, docs/performance.md, "XLA's CPU runtime and emitters"):
+0.10.2; docs/performance.md, "XLA's CPU runtime: one function per solve" and "XLA's
+CPU emitters"):
 
 - `--xla_cpu_use_fusion_emitters=false`: XLA's newer CPU fusion emitters (on by
   default since jaxlib 0.5) compile the field's forward-mode derivative to kernels
@@ -21,8 +22,8 @@ arithmetic. Two settings, each measured on this project's 2-core machine (jaxlib
   `SmallWhileLoopHoistingPass`; the default threshold, 1,024 bytes, takes no solve
   of this project's). Raised above any loop here, every diffrax solve compiles so:
   a 60 s prototype rollout with the elastic joint runs 6.9x faster, the reverse
-  gradient 4.5x, the forward-mode Jacobian 3.8x, an identification fit 5x once
-  compiled, and a tabulated (irregular or recorded) sea no longer costs more than a
+  gradient 4.5x, the forward-mode Jacobian 3.8x (side by side), an identification
+  fit 5x once compiled (against the full benchmark of the day before), and a tabulated (irregular or recorded) sea no longer costs more than a
   regular one; compile times are unchanged. The one function runs on one thread:
   a batch of thousands of runs vmapped on one XLA device no longer spreads its large
   kernels over the cores (on 2 cores, N = 4,096 ran at 0.6x to 0.7x and the tuner's
@@ -32,7 +33,10 @@ arithmetic. Two settings, each measured on this project's 2-core machine (jaxlib
   large batches on one device gives XLA a device per core (below) or opts out.
 
 The results agree to round-off (the exact law's kinks aside, where two compilations
-may take different valid step sequences). The settings only affect XLA's CPU backend;
+may take different valid step sequences). A single solve and the same solve in a
+vmapped `simulate` (whose loop keeps the thunk runtime) differ by that round-off,
+which can flip a step's acceptance: their step sequences may differ within the
+tolerance. The settings only affect XLA's CPU backend;
 they are set in `os.environ`, so child processes inherit them.
 
 `apply_cpu_flags` adds them to `XLA_FLAGS` when `mtaps_jax` is imported, before any
