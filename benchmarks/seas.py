@@ -5,8 +5,8 @@ fresh process:
 
 - one rollout on both cores (XLA's default thread pool),
 - one rollout pinned to one core (`os.sched_setaffinity` before JAX starts),
-- a vmapped batch of `--batch` rollouts (gains spread 0.5 to 2 times K) on both
-  cores, the way `batch-eval` and `tune` run.
+- a vmapped batch of `--batch` rollouts of `simulate` (gains spread 0.5 to 2 times
+  K) on both cores; `batch-eval` and `tune` vmap runs reduced to metrics instead.
 
     python -m benchmarks.seas [--duration 300] [--preset full-scale] [--batch 64]
 

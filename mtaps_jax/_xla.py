@@ -20,14 +20,16 @@ CPU emitters"):
   accessed are below this threshold, and which holds no custom call, scatter, sort
   or library dot, is instead compiled into one function (XLA's
   `SmallWhileLoopHoistingPass`; the default threshold, 1,024 bytes, takes no solve
-  of this project's). Raised above any loop here, every diffrax solve compiles so:
+  of this project's). Raised above any loop here, every single (unvmapped) solve and
+  every batch reduced to metrics in the loop compiles so:
   a 60 s prototype rollout with the elastic joint runs 6.9x faster, the reverse
   gradient 4.5x, the forward-mode Jacobian 3.8x (side by side), an identification
   fit 5x once compiled (against the full benchmark of the day before), and a tabulated (irregular or recorded) sea no longer costs more than a
-  regular one; compile times are unchanged. The one function runs on one thread:
+  regular one; the rollout's compile time is unchanged, the forward-mode Jacobian's
+  first call 1.24x longer. The one function runs on one thread:
   a batch of thousands of runs vmapped on one XLA device no longer spreads its large
-  kernels over the cores (on 2 cores, N = 4,096 ran at 0.6x to 0.7x and the tuner's
-  batch of 64 at 0.6x), while batches spread over one device per core, as the console
+  kernels over the cores (on 2 cores, N = 4,096 ran at 0.6x to 0.8x with the explicit
+  solvers, the Rosenbrock solvers' as fast, and the tuner's batch of 64 at 0.6x), while batches spread over one device per core, as the console
   scripts run them (`apply_cpu_devices`), ran as fast or faster (a tune's refinement
   step 1.03x, its verification 1.46x, `batch-eval` 1.17x). A library user running
   large batches on one device gives XLA a device per core (below) or opts out.
@@ -139,18 +141,19 @@ def apply_cpu_devices(environ=os.environ, cores: int | None = None) -> tuple[str
 def merged_flags(present: str) -> tuple[str, tuple[str, ...]]:
     """`present` XLA_FLAGS with each of `CPU_FLAGS` that it does not set appended, and
     each of `BACKEND_OPTIONS` that it does not set added to its (last)
-    `--xla_backend_extra_options`, or to a new one; and those added."""
+    `--xla_backend_extra_options`, or to a new one; and those added. XLA adds up
+    repeated `--xla_backend_extra_options`, so a key set in any of them is the
+    user's. Values are read unquoted (`--xla_backend_extra_options=k=v,k2=v2`)."""
     added = tuple(f for f in CPU_FLAGS if f.split("=")[0] not in present)
     tokens = [*present.split(), *added]
     prefix = EXTRA_OPTIONS_FLAG + "="
-    at = max((i for i, t in enumerate(tokens) if t.startswith(prefix)), default=None)
-    given = [] if at is None else [o for o in tokens[at][len(prefix):].split(",") if o]
-    keys = {o.split("=")[0] for o in given}
+    at = [i for i, t in enumerate(tokens) if t.startswith(prefix)]
+    keys = {o.split("=")[0] for i in at for o in tokens[i][len(prefix):].split(",") if o}
     options = tuple(f"{k}={v}" for k, v in BACKEND_OPTIONS if k not in keys)
     if options:
-        value = prefix + ",".join([*given, *options])
-        if at is None:
-            tokens.append(value)
+        if at:
+            last = tokens[at[-1]].rstrip(",")
+            tokens[at[-1]] = last + ("" if last == prefix else ",") + ",".join(options)
         else:
-            tokens[at] = value
+            tokens.append(prefix + ",".join(options))
     return " ".join(tokens), added + options

@@ -37,10 +37,16 @@ def test_a_users_setting_wins():
 
 
 def test_the_backend_option_joins_a_users_other_options():
-    # A second --xla_backend_extra_options would replace the first: the option joins it.
     flags, added = _xla.merged_flags(f"{FLAG} {_xla.EXTRA_OPTIONS_FLAG}=a=1,b=2 --xla_dump_to=/tmp/x")
     assert flags == f"{FLAG} {_xla.EXTRA_OPTIONS_FLAG}=a=1,b=2,{OPTION} --xla_dump_to=/tmp/x"
     assert added == (OPTION,)
+
+
+def test_a_users_option_in_any_of_repeated_backend_flags_wins():
+    # XLA adds repeated --xla_backend_extra_options up, later keys over earlier ones.
+    key = _xla.BACKEND_OPTIONS[0][0]
+    mine = f"{FLAG} {_xla.EXTRA_OPTIONS_FLAG}={key}=1024 {_xla.EXTRA_OPTIONS_FLAG}=a=1"
+    assert _xla.merged_flags(mine) == (mine, ())
 
 
 def test_opt_out():
