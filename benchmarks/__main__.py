@@ -36,7 +36,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import mtaps_jax as m
-from mtaps_jax import _batch, _io
+from mtaps_jax.analysis import batch as _batch, files as _io
 
 from . import cores as bc
 from . import gradients as gr
@@ -197,7 +197,7 @@ def varied_batch(n, seed=0, rigid=False):
 
 
 def bench_batch(sizes, repeats, dtype=jnp.float64):
-    """Batch throughput; float32 runs at `_batch.FLOAT32_SOLVER`'s tolerances and
+    """Batch throughput; float32 runs at `analysis.batch.FLOAT32_SOLVER`'s tolerances and
     reports its metrics' worst difference to float64 (from the float64 run of the same
     batch, when both are measured)."""
     ts = m.save_times(DURATION, RATE).astype(dtype)
@@ -278,10 +278,10 @@ def bench_batch_accurate(work_precision, n, repeats):
 
 
 def bench_batch_eval(sizes, repeats):
-    """`mtaps batch-eval`'s own path: `_batch.evaluate_batch` on the metrics' grid (its
+    """`mtaps batch-eval`'s own path: `analysis.batch.evaluate_batch` on the metrics' grid (its
     rate from the batch's fastest linear mode; chunked), beside the same batch saved
     at 10 Hz through the same function, measured in one process."""
-    from mtaps_jax import _metrics
+    from mtaps_jax.analysis import metrics as _metrics
 
     y0 = jnp.zeros(8)
     out = {}
@@ -319,7 +319,8 @@ def bench_batch_eval_settings(repeats, lanes=16):
     checked; the full-scale preset's own joint), each with the elastic joint and with
     the rigid clamp, the worst angle difference on the
     metrics' grid from the reference solve and `evaluate_batch`'s wall time."""
-    from mtaps_jax import _metrics, _presets
+    from mtaps_jax.analysis import metrics as _metrics
+    from mtaps_jax.model import presets as _presets
 
     out = []
     for rigid in (False, True):
@@ -721,7 +722,7 @@ def markdown(r) -> str:
     if "batch_eval" in r:
         be = r["batch_eval"]
         lines += ["", "## `mtaps batch-eval`'s path: metrics on their own grid", "",
-                  f"Measured on {be['date']}. `_batch.evaluate_batch` with the metrics' grid (20 samples a period of "
+                  f"Measured on {be['date']}. `analysis.batch.evaluate_batch` with the metrics' grid (20 samples a period of "
                   "the batch's fastest linear mode, the save-rate-independent metrics of docs/model.md, section 8; "
                   "run in chunks that bound memory), beside the same call on a 10 Hz grid, one process.", "",
                   "| N | metric rate (Hz) | chunk | wall time (s) | simulated s per wall s | first call (s) | "

@@ -9,7 +9,7 @@ members in both scenarios, 60 s runs, the 0.2 s winch) at its tuned gains (`GAIN
 refinement step (the smooth measures' forward-mode Jacobian over the 128 runs), the
 exact law's robust values of 8 candidate gain sets, and a verification (256 new
 members, both scenarios, 120 s on the metrics' grid). Then `batch-eval`'s path
-(`_batch.evaluate_batch`, sharded over the devices) on the speed benchmarks' varied
+(`analysis.batch.evaluate_batch`, sharded over the devices) on the speed benchmarks' varied
 batch of `BATCH_RUNS` 60 s prototype runs (gains, controls and sea phases varying) on
 the metrics' grid.
 
@@ -32,7 +32,7 @@ GAINS = {"K": 823851.0, "B": 1666608.0}
 on two devices has K and B within 0.1 % of them: docs/tuning.md)."""
 BATCH_RUNS = 1024
 """Runs of the `batch-eval` measurement, chunked as `batch-eval` chunks them
-(`_batch.chunk_size`)."""
+(`analysis.batch.chunk_size`)."""
 
 _SCRIPT = r"""
 import json, os, statistics, sys, time

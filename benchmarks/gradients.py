@@ -5,7 +5,7 @@
   the sea's phases and of L1, the cable damping and the payload mass within +-20 %)
   at K = 256,000 N/rad, B = 153,600 N s/rad, K_i = K_o = 0.5 s/rad, with respect to
   the log of K, B, K_i and K_o, by reverse mode (`jax.grad`, diffrax's checkpointed
-  adjoint) and by forward mode (`mtaps_jax._grad.value_and_jacfwd`, `ForwardMode`),
+  adjoint) and by forward mode (`mtaps_jax.model.grad.value_and_jacfwd`, `ForwardMode`),
   against the batch's forward solve; with peak memory (XLA's buffer assignment) and
   the gradient's error against central differences of the reference solve.
 - **The identification Jacobian**: the three synthetic records of
@@ -28,7 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import mtaps_jax as m
-from mtaps_jax._grad import value_and_jacfwd
+from mtaps_jax.model.grad import value_and_jacfwd
 
 from .work_precision import REFERENCE
 
@@ -142,7 +142,12 @@ def bench_tuner(median_time, quick: bool) -> dict:
 
 def bench_identify_jacobian(median_time, quick: bool) -> dict:
     """The identification residual's Jacobian against the residual, full records."""
-    from mtaps_jax._identify import FIT_SOLVER, _build_residual, _parse_free, experiment
+    from mtaps_jax.identification.identify import (
+        FIT_SOLVER,
+        _build_residual,
+        _parse_free,
+        experiment,
+    )
 
     from . import identify as bi
 

@@ -12,7 +12,7 @@ Both sides minimise the same cost, the sum of squared weighted residuals
 line tensions in the MTAPS record), with sigma from the sidecar's "noise", the
 record's smoothed platform motion (`Record.ship_motion`, a natural cubic spline) as
 the excitation, the smooth control law, and the same growing-horizon continuation
-(`mtaps_jax._identify.HORIZONS_S`, then the full records), each stage integrating
+(`mtaps_jax.identification.identify.HORIZONS_S`, then the full records), each stage integrating
 only up to its window, from the last stage's optimum, in the same coordinates (log
 of the positive parameters, degrees for the angles). Ours is Levenberg-Marquardt with
 forward-mode Jacobians through diffrax (Tsit5); SciPy's is `least_squares` with a
@@ -41,7 +41,7 @@ from scipy.integrate import solve_ivp
 from scipy.optimize import least_squares
 
 import mtaps_jax as mj
-from mtaps_jax._identify import FIT_SOLVER, HORIZONS_S, SWING, TENSIONS
+from mtaps_jax.identification.identify import FIT_SOLVER, HORIZONS_S, SWING, TENSIONS
 
 from . import numpy_model as nm
 
@@ -83,7 +83,7 @@ would amplify it to O(1e2) errors in the Jacobian; sqrt(rtol) balances that erro
 against the truncation error, as `finite_difference_gradient`'s default does."""
 STAGE_FTOL, FINAL_FTOL = 1e-3, 1e-7
 """Relative cost decrease that ends a stage before the last, and the last: ours
-(`mtaps_jax._estimate.least_squares`'s stage_ftol and ftol)."""
+(`mtaps_jax.identification.estimate.least_squares`'s stage_ftol and ftol)."""
 XTOL = 1e-8
 """Relative step that ends a stage (ours: the same test on the internal step)."""
 STAGE_MAX_NFEV = 15

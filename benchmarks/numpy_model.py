@@ -1,7 +1,7 @@
 """The SciPy baseline: the model of docs/model.md as a NumPy/Python function for
 `scipy.integrate.solve_ivp`.
 
-An independent implementation of the equations that `mtaps_jax._dynamics.evaluate`
+An independent implementation of the equations that `mtaps_jax.model.dynamics.evaluate`
 integrates, with the exact (switching) control law and the elastic ASPD-SBP joint:
 
 - frames and the crane frame's motion, docs/model.md section 1 (Eqs. 9 to 11);
@@ -258,7 +258,7 @@ def _spline_motion(s: Spline, t):
 
 
 def _softplus_ramp(x: float, width: float) -> float:
-    """width * log(1 + exp(x / width)), the smooth max(x, 0) (`mtaps_jax._control.ramp`),
+    """width * log(1 + exp(x / width)), the smooth max(x, 0) (`mtaps_jax.model.control.ramp`),
     in the overflow-free form max(z, 0) + log1p(exp(-|z|))."""
     z = x / width
     return width * (max(z, 0.0) + math.log1p(math.exp(-abs(z))))
@@ -343,7 +343,7 @@ def tensions(y, a: NumpyArgs) -> np.ndarray:
 def vector_field(t, y, a: NumpyArgs):
     """dy/dt for y = (theta1, psi1, theta2, psi2, their rates): docs/model.md section 4.
 
-    The same equations as `mtaps_jax._dynamics.evaluate` (with `a.rigid`, the rigid
+    The same equations as `mtaps_jax.model.dynamics.evaluate` (with `a.rigid`, the rigid
     clamp's projection onto the shared angles, for y with theta2 = theta1, psi2 = psi1;
     `rigid_vector_field` integrates its four states; and the control law `a.smooth` selects): Kane's equations of three "particles" (ASPD, the SBP's centre
     of mass, the SBP's rotation) in the crane frame's effective gravity (section 4,

@@ -33,7 +33,7 @@ REPEATS = 7
 
 def _cases(duration: float, preset: str):
     import mtaps_jax as m
-    from mtaps_jax import _seas
+    from mtaps_jax.sea import states as _seas
 
     regular = _seas.parse_sea("ss3", preset)
     return m, [

@@ -104,7 +104,7 @@ def plot_png(wp: dict) -> bytes:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from mtaps_jax._plot import _png
+    from mtaps_jax.viz.plots import _png
 
     fig, axes = plt.subplots(1, len(wp), figsize=(11, 4.5), sharey=True)
     for ax, (case, v) in zip(np.atleast_1d(axes), wp.items()):

@@ -26,8 +26,8 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
 
 import mtaps_jax as mj  # noqa: E402
-from mtaps_jax._io import atomic_write  # noqa: E402
-from mtaps_jax._records import SWING  # noqa: E402
+from mtaps_jax.analysis.files import atomic_write  # noqa: E402
+from mtaps_jax.sea.records import SWING  # noqa: E402
 
 SEED = 20261213
 RATE_HZ = 100.0

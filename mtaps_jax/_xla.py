@@ -58,7 +58,7 @@ parse their options, gives XLA's CPU backend one device per core the process may
 use (`--xla_force_host_platform_device_count`), under the same conditions but the
 jaxlib versions (the flag is old and stable). XLA runs a small vectorised program
 such as a batch of simulations on about one core; spread over the devices
-(`_batch.spread`, `evaluate_batch`), a tune's and a batch evaluation's members run
+(`analysis.batch.spread`, `evaluate_batch`), a tune's and a batch evaluation's members run
 on every core: a refinement step of the full-scale tune measured 1.9x faster on two
 (docs/performance.md, "Batches across the CPU's cores"). A library user asks for it
 with the same flag in XLA_FLAGS before JAX starts.

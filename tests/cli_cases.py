@@ -86,13 +86,13 @@ def run_case(case: dict, tmp: Path) -> Outcome:
     out, err = io.StringIO(), io.StringIO()
     patches = [] if case.get("run") else [
         mock.patch("mtaps_jax.commands.simulate._batch_simulate", _stop),
-        mock.patch("mtaps_jax._batch.evaluate_batch", _stop),
-        mock.patch("mtaps_jax._identify.least_squares", _stop),
-        mock.patch("mtaps_jax._table2.least_squares", _stop),
-        mock.patch("mtaps_jax._gain_table.tune_rows", _stop),
-        mock.patch("mtaps_jax._hydro.box_rao", _stop),
-        mock.patch("mtaps_jax._reproduce.reproduce", _stop),
-        mock.patch("mtaps_jax._animate.gif", _stop),
+        mock.patch("mtaps_jax.analysis.batch.evaluate_batch", _stop),
+        mock.patch("mtaps_jax.identification.identify.least_squares", _stop),
+        mock.patch("mtaps_jax.paper.table2.least_squares", _stop),
+        mock.patch("mtaps_jax.tuning.table.tune_rows", _stop),
+        mock.patch("mtaps_jax.sea.hydro.box_rao", _stop),
+        mock.patch("mtaps_jax.paper.reproduce.reproduce", _stop),
+        mock.patch("mtaps_jax.viz.animate.gif", _stop),
     ]
     would_run = False
     with contextlib.ExitStack() as stack:

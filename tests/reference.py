@@ -10,7 +10,7 @@ import jax
 import jax.numpy as jnp
 
 import mtaps_jax as m
-from mtaps_jax._kinematics import crane_to_ship, rotation_matrix
+from mtaps_jax.model.kinematics import crane_to_ship, rotation_matrix
 
 
 def _earth(params, t, p_crane):

@@ -12,11 +12,18 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from mtaps_jax import _io
-from mtaps_jax._control import SAFETY_PLAUSIBLE, TABLE1, safety, safety_warnings
-from mtaps_jax._params import PARAMETERS, ParameterError, check_params, plausibility_warnings, plausible_range, set_param
-from mtaps_jax._presets import CONTROLS, PRESETS, preset
-from mtaps_jax._records import check_metadata, read_record
+from mtaps_jax.analysis import files as _io
+from mtaps_jax.model.control import SAFETY_PLAUSIBLE, TABLE1, safety, safety_warnings
+from mtaps_jax.model.params import (
+    PARAMETERS,
+    check_params,
+    plausibility_warnings,
+    plausible_range,
+    set_param,
+)
+from mtaps_jax._errors import ParameterError
+from mtaps_jax.model.presets import CONTROLS, PRESETS, preset
+from mtaps_jax.sea.records import check_metadata, read_record
 from mtaps_jax.cli import main
 from mtaps_jax.commands import COMMANDS, build_parser
 from mtaps_jax.commands._common import check_conflicts, check_initial, parse_assignments, parse_initial_deg, parse_list

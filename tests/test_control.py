@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 import mtaps_jax as m
-from mtaps_jax._dynamics import fixed
+from mtaps_jax.model.dynamics import fixed
 
 BAND_TOL = 1e-12  # N, the clip is exact; allow round-off only
 

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import mtaps_jax as m
-from mtaps_jax._dynamics import evaluate, fixed
+from mtaps_jax.model.dynamics import evaluate, fixed
 
 from reference import accelerations
 
@@ -215,7 +215,7 @@ PIVOT_RTOL = 1e-12  # closed-form second derivative against forward-mode autodif
 def test_pivot_acceleration_is_the_second_derivative_of_ship_origin():
     """`FrameMotion.pivot_acc` (written by hand) is d^2/dt^2 of `ship_origin` beyond the
     heave, from nested `jax.jvp` through the sea's motion, rotated into crane axes."""
-    from mtaps_jax._kinematics import frame_motion, rotation_matrix, ship_origin
+    from mtaps_jax.model.kinematics import frame_motion, rotation_matrix, ship_origin
 
     p = m.set_param(m.set_param(m.preset("full-scale", "calm", "none"), "roll_axis_z", 1.3), "pitch_axis_z", -2.1)
     p = m.set_param(p, "theta2z", 35.0)
@@ -241,7 +241,7 @@ def test_ship_origin_is_the_gimbal():
     gimbal puts them: under roll alone the points on the roll axis move only with the
     heave, under pitch alone those on the pitch axis (the combined motion, the roll
     carrying the pitch axis, is checked by the earth-frame Lagrangian above)."""
-    from mtaps_jax._kinematics import crane_to_earth, crane_to_ship, ship_to_crane
+    from mtaps_jax.model.kinematics import crane_to_earth, crane_to_ship, ship_to_crane
 
     p = m.set_param(m.set_param(m.preset("prototype", "calm", "none"), "roll_axis_z", 0.4), "pitch_axis_z", -0.2)
     c = p.crane

@@ -15,8 +15,8 @@ import numpy as np
 import pytest
 
 import mtaps_jax as m
-from mtaps_jax._identify import FIT_SOLVER, _predict_jit, experiment, identify
-from mtaps_jax._quality import autocorrelation, ljung_box, ljung_box_lags
+from mtaps_jax.identification.identify import FIT_SOLVER, _predict_jit, experiment, identify
+from mtaps_jax.identification.quality import autocorrelation, ljung_box, ljung_box_lags
 
 DATA = Path(__file__).resolve().parent.parent / "data" / "synthetic"
 DURATION = 10.0
@@ -185,7 +185,7 @@ def test_the_sidecar_omission_is_warned_once_per_record(wrong_fit, records, tmp_
     assert "leave out roll_axis_z;" in fitted and "-0.49 m" in fitted
     assert "elastic joint" in joint and "leave out joint_stiffness;" in joint and "5000 N m/rad" in joint
     # a fit that frees them estimates them: no warning
-    from mtaps_jax._identify import omission_warnings
+    from mtaps_jax.identification.identify import omission_warnings
 
     assert omission_warnings(experiment(path).omissions, {"roll_axis_z", "joint_stiffness"}) == []
     # a whole table without the axes is the single rotation centre (axes at 0): no warning
@@ -219,7 +219,7 @@ def test_a_zero_initial_angle_is_identified(good_fit):
 
 def test_poorly_identified_on_the_natural_scale():
     """Log-scaled: relative to the value; linear: to max(|value|, scale)."""
-    from mtaps_jax._estimate import FreeParameter, uncertainty
+    from mtaps_jax.identification.estimate import FreeParameter, uncertainty
 
     free = [FreeParameter("pos", 2.0, "1"), FreeParameter("zero", 0.0, "deg", "linear", scale=1.0),
             FreeParameter("loose", 0.0, "deg", "linear", scale=1.0), FreeParameter("big", 10.0, "m", "linear", scale=0.1)]
@@ -253,7 +253,7 @@ def test_covariance_matches_the_standard_errors(good_fit):
 
 
 def test_covariance_nulls_an_unidentifiable_parameter():
-    from mtaps_jax._estimate import FreeParameter, uncertainty
+    from mtaps_jax.identification.estimate import FreeParameter, uncertainty
 
     free = [FreeParameter("a", 1.0, "1"), FreeParameter("b", 1.0, "1")]
     J = np.array([[1.0, 0.0], [0.0, 0.0], [2.0, 0.0]])
@@ -280,7 +280,7 @@ def test_validation_on_the_same_rig_and_on_another(good_fit):
 
 
 def test_fit_plot_with_validation_and_autocorrelation(good_fit):
-    from mtaps_jax._plot import fit_figure, fit_png
+    from mtaps_jax.viz.plots import fit_figure, fit_png
 
     fig = fit_figure(good_fit)
     assert len(fig.axes) == 3 * 3 * 4  # (fitted + 2 validation records) x 3 rows x 4 channels
@@ -300,7 +300,7 @@ def test_a_fit_whose_model_goes_slack_is_infeasible(good_fit):
     the fit says it is infeasible there."""
     import dataclasses
 
-    from mtaps_jax._identify import _fitted_validity
+    from mtaps_jax.identification.identify import _fitted_validity
 
     v = good_fit.result["validity"]["rig"]
     assert v["valid"] and v["min_cable_tension_ratio"] > 0.5

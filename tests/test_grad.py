@@ -1,4 +1,4 @@
-"""Forward-mode derivatives (`mtaps_jax._grad.value_and_jacfwd`): the tuner's kind of
+"""Forward-mode derivatives (`mtaps_jax.model.grad.value_and_jacfwd`): the tuner's kind of
 loss, a batch over seas and controls with respect to the log of the four gains, by
 forward mode equals reverse mode and central finite differences."""
 
@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import mtaps_jax as m
-from mtaps_jax._grad import value_and_jacfwd
+from mtaps_jax.model.grad import value_and_jacfwd
 
 GAINS = ("K", "B", "Ki", "Ko")
 MODES_RTOL = 1e-6  # forward and reverse differentiate the same discrete solve: round-off and

@@ -1,5 +1,5 @@
-"""`mtaps rao` and `_hydro.box_rao`: a box hull's RAOs from Capytaine against the
-closed-form `_rao.BoxHull` of the same box (docs/seas.md), the phase and heading
+"""`mtaps rao` and `sea.hydro.box_rao`: a box hull's RAOs from Capytaine against the
+closed-form `sea.rao.BoxHull` of the same box (docs/seas.md), the phase and heading
 conventions, the CSV table, and the errors before any solve. The BEM tests need the
 `[hydro]` extra; the missing-extra test runs without it."""
 
@@ -9,9 +9,9 @@ import sys
 import numpy as np
 import pytest
 
-from mtaps_jax._hydro import INSTALL, HydroBox, box_rao
-from mtaps_jax._params import ParameterError
-from mtaps_jax._rao import G, BoxHull, rao_csv, read_rao_csv
+from mtaps_jax.sea.hydro import INSTALL, HydroBox, box_rao
+from mtaps_jax._errors import ParameterError
+from mtaps_jax.sea.rao import G, BoxHull, rao_csv, read_rao_csv
 from mtaps_jax.cli import main
 
 BOX = (60.0, 14.0, 4.5)  # the crane ship's box, m

@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 
 import mtaps_jax as m
-from mtaps_jax._identify import _angles_earth, estimate_noise, experiment, identify
-from mtaps_jax._records import read_record
+from mtaps_jax.identification.identify import _angles_earth, estimate_noise, experiment, identify
+from mtaps_jax.sea.records import read_record
 
 import notebooks as nbrun
 
@@ -315,7 +315,7 @@ def test_synthetic_records_regenerate_exactly(tmp_path):
 def test_unbounded_interval_is_null_not_infinity():
     """A log-scaled parameter with a huge standard error has an interval beyond float
     range: its bound is null, so the result stays strict JSON."""
-    from mtaps_jax._estimate import FreeParameter, uncertainty
+    from mtaps_jax.identification.estimate import FreeParameter, uncertainty
 
     free = [FreeParameter("a", 1.0, "1"), FreeParameter("b", 1.0, "1")]
     J = np.array([[1.0, 0.0], [0.0, 1e-5], [1.0, 0.0]])  # b barely informed (SE ~1e5 in log)

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import mtaps_jax as m
-from mtaps_jax import _metrics
+from mtaps_jax.analysis import metrics as _metrics
 
 
 def test_amplitude_uses_the_last_third():

@@ -26,7 +26,7 @@ def test_the_clamp_is_switched_by_name(prototype):
             m.set_param(prototype, "rigid_clamp", bad)
     with pytest.raises(m.ParameterError, match="and rigid_clamp"):  # named beside the parameters
         m.set_param(prototype, "rigid", 0)
-    from mtaps_jax._io import changed_parameters
+    from mtaps_jax.analysis.files import changed_parameters
 
     assert changed_parameters(joint, prototype) == {"rigid_clamp": {"value": 0, "preset": 1, "unit": "1"}}
 

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import mtaps_jax as m
-from mtaps_jax._table2 import TABLE2_SIGMA_DEG, paper_table2, table2_amplitudes
+from mtaps_jax.paper.table2 import TABLE2_SIGMA_DEG, paper_table2, table2_amplitudes
 
 import notebooks as nbrun
 
@@ -87,7 +87,7 @@ def test_table2_profile_bounds_the_joint_from_below():
     ],
 )
 def test_lower_bound_interpolates_or_says_why(delta, bound, note):
-    from mtaps_jax._table2 import lower_bound
+    from mtaps_jax.paper.table2 import lower_bound
 
     got, why = lower_bound([1.0, 2.0, 4.0, 8.0], delta)
     if bound is None:

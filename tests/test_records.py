@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import mtaps_jax as m
-from mtaps_jax._records import read_record
+from mtaps_jax.sea.records import read_record
 from mtaps_jax.cli import main
 
 SHORT = ["--duration", "6", "--save-rate", "10"]

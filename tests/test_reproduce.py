@@ -12,8 +12,8 @@ import re
 import numpy as np
 import pytest
 
-from mtaps_jax import _reproduce
-from mtaps_jax._params import ParameterError
+from mtaps_jax.paper import reproduce as _reproduce
+from mtaps_jax._errors import ParameterError
 
 ISSUED_NUMBERS = (
     "band_mtaps", "band_hmclm", "reduction_mtaps", "reduction_hmclm", "improvement", "settling_hmclm",
@@ -109,7 +109,7 @@ def test_the_committed_report_agrees_with_itself():
     samples, inside the fit) are the bands its report runs show (exact law, the
     metrics' grid), its table has every number, its README is its JSON's, and its
     figures are there."""
-    from mtaps_jax import _report
+    from mtaps_jax.paper import report as _report
 
     doc = json.loads(_reproduce.COMMITTED_REPORT.read_text())
     assert doc["kind"] == "mtaps-jax reproduction" and not doc["settings"]["quick"]
@@ -135,7 +135,7 @@ def quick(tmp_path_factory):
 
 
 def test_quick_writes_every_file(quick):
-    from mtaps_jax import _report
+    from mtaps_jax.paper import report as _report
 
     code, out = quick
     assert code == 0
@@ -152,7 +152,7 @@ def test_quick_writes_every_file(quick):
         with Image.open(out / name) as im:
             im.verify()
             assert im.format == "PNG" and min(im.size) > 200
-    from mtaps_jax._animate import gif_frames
+    from mtaps_jax.viz.animate import gif_frames
 
     assert gif_frames((out / "lift.gif").read_bytes()) == QUICK_FRAMES == doc["animation"]["frames"]
 
@@ -171,7 +171,7 @@ def test_quick_report_has_a_row_per_number_with_the_data_value(quick):
 
 
 def test_animate_writes_the_frames_asked(tmp_path):
-    from mtaps_jax._animate import gif_frames
+    from mtaps_jax.viz.animate import gif_frames
     from mtaps_jax.cli import main
 
     run = tmp_path / "run.csv"
@@ -186,7 +186,7 @@ def test_animate_writes_the_frames_asked(tmp_path):
 def test_each_run_is_paired_with_its_references(monkeypatch):
     """`summaries` gives each run its own sea's uncontrolled run (for the reductions)
     and the same control from rest (for the initial sway's settling)."""
-    from mtaps_jax import _metrics
+    from mtaps_jax.analysis import metrics as _metrics
 
     seen = {}
 
@@ -212,7 +212,7 @@ def test_each_run_is_paired_with_its_references(monkeypatch):
 
 def test_the_variants_move_what_they_name():
     from mtaps_jax import PARAMETERS
-    from mtaps_jax._kinematics import crane_to_ship, hoist_outlet
+    from mtaps_jax.model.kinematics import crane_to_ship, hoist_outlet
 
     gains = {"K": 8e4, "B": 6e3, "Ki": 1.0, "Ko": 1.0}
     p = _reproduce.full_scale(gains, "ss3", "hmclm")

@@ -1,4 +1,4 @@
-"""The Rosenbrock solvers (`mtaps_jax._rosenbrock`: the W-method Ros34PW2 and Rodas5P):
+"""The Rosenbrock solvers (`mtaps_jax.model.rosenbrock`: the W-method Ros34PW2 and Rodas5P):
 their order on problems with known solutions, their stability on a stiff one, and on
 the model their accuracy, derivatives and batches against reference solves by other
 means."""
@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 import mtaps_jax as m
-from mtaps_jax._rosenbrock import Rodas5P, Ros34PW2, _lu, _lu_solve
+from mtaps_jax.model.rosenbrock import Rodas5P, Ros34PW2, _lu, _lu_solve
 
 ACCURACY_DEG = 1e-3
 """docs/performance.md's accuracy: the four angles within 1e-3 deg of a reference solve."""
@@ -84,7 +84,7 @@ finest step), so that only the dense output gives them."""
 def test_rodas5p_order_five_at_step_ends_and_between_them():
     """Rodas5P on the forced oscillator: fifth order where steps end, and between them
     too, where the error is the global error plus the dense output's local error
-    (order 4, `_rosenbrock._RodasInterpolation`: h^5); a third-order interpolant
+    (order 4, `model.rosenbrock._RodasInterpolation`: h^5); a third-order interpolant
     (cubic Hermite) measured rates of 3.8 to 4.1 there."""
     field, exact = _oscillator(omega=3.0, zeta=0.05, force=2.0, freq=1.3)
     steps = [16, 32, 64, 128]
@@ -277,7 +277,7 @@ def _lanes(batch, ts, solver):
 
 @pytest.mark.parametrize("solver", sorted(SETTINGS))
 def test_a_batch_agrees_with_the_reference_lane_by_lane(lanes, solver):
-    """Ros34PW2's lanes share the Jacobian's refreshes (`_rosenbrock`'s docstring), so
+    """Ros34PW2's lanes share the Jacobian's refreshes (`model.rosenbrock`'s docstring), so
     a lane need not equal its run alone to round-off: each is within the accuracy of
     its own reference solve; so are Rodas5P's, whose Jacobian is every lane's own."""
     batch, reference, ts = lanes

@@ -1,4 +1,4 @@
-"""Seas (mtaps_jax/_waves.py, _rao.py, _seas.py, _ship.TabulatedMotion): the spectrum
+"""Seas (mtaps_jax/sea/waves.py, rao.py, states.py, motion.TabulatedMotion): the spectrum
 and its realisation against independent integrals and formulas, the RAOs' table and
 closed-form limits, the tabulated layout against the exact motion, and a batch that
 mixes seas in one compilation. NumPy-level but for one short batch."""
@@ -10,8 +10,9 @@ import pytest
 from scipy.integrate import quad
 
 import mtaps_jax as m
-from mtaps_jax import _batch, _rao, _seas, _waves
-from mtaps_jax._params import ParameterError
+from mtaps_jax.analysis import batch as _batch
+from mtaps_jax.sea import rao as _rao, states as _seas, waves as _waves
+from mtaps_jax._errors import ParameterError
 
 G = 9.81
 SPECTRUM_RTOL = 1e-6
@@ -244,7 +245,7 @@ def test_record_must_cover_the_run(tmp_path):
 def test_irregular_metrics_on_known_signals():
     """RMS of a sinusoid is A / sqrt 2; its zero-upcrossing period is its period, so
     the most probable maximum over T_exp is sigma sqrt(2 ln(T_exp / T))."""
-    from mtaps_jax import _metrics
+    from mtaps_jax.analysis import metrics as _metrics
 
     t = np.linspace(0.0, 300.0, 30001)
     A, T = np.radians(3.0), 10.0

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import mtaps_jax as m
-from mtaps_jax._simulate import BAD_TIMES, FAILED, OK, OUT_OF_RANGE
+from mtaps_jax.model.simulate import BAD_TIMES, FAILED, OK, OUT_OF_RANGE
 
 # Batched arithmetic may round differently (fused, vectorised). While the runs take the
 # same steps they agree to round-off. The exact law's kinks (ramp and clip) make the
@@ -94,7 +94,7 @@ def test_mixed_batch_compiles_once(prototype):
 
 FIELD_TRACES = 1
 """Traces of the vector field's body in one traced solve, its derivatives' included
-(`Trajectory`'s per-sample evaluation of the forces is `_simulate`'s own call, not
+(`Trajectory`'s per-sample evaluation of the forces is `model.simulate`'s own call, not
 counted). The inlined field was traced three times, in every mode (measured): the
 first step size's guess, the first evaluation and the loop's step."""
 
@@ -103,7 +103,7 @@ first step size's guess, the first evaluation and the loop's step."""
 def test_a_solve_traces_the_vector_field_once(prototype, monkeypatch, mode):
     """The jitted field serves every call in the solve, and its JVP and transpose,
     from one trace (docs/performance.md, "Tracing: the vector field once")."""
-    from mtaps_jax import _dynamics
+    from mtaps_jax.model import dynamics as _dynamics
 
     calls = []
     body = _dynamics.evaluate
@@ -189,10 +189,10 @@ def test_the_commands_compiled_programs_hold_no_host_callback(prototype):
     """JAX's persistent compilation cache does not store a program with a host
     callback, so the programs the commands compile return their runs' status instead
     of raising from inside (`check_status` after the call); diffrax's own run-time
-    checks of the save times are resolved to NaN there (`_simulate._diffeqsolve`).
+    checks of the save times are resolved to NaN there (`model.simulate._diffeqsolve`).
     The traced `throw=True` path keeps its run-time check, a callback."""
-    from mtaps_jax import _batch
-    from mtaps_jax._identify import _validity_jit
+    from mtaps_jax.analysis import batch as _batch
+    from mtaps_jax.identification.identify import _validity_jit
     from mtaps_jax.commands.simulate import _batch_simulate
 
     ts = m.save_times(2.0)

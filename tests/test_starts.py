@@ -9,9 +9,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mtaps_jax import _starts as S
-from mtaps_jax._estimate import FreeParameter, least_squares
-from mtaps_jax._identify import _data_start, _parse_free, experiment
+from mtaps_jax.identification import starts as S
+from mtaps_jax.identification.estimate import FreeParameter, least_squares
+from mtaps_jax.identification.identify import _data_start, _parse_free, experiment
 
 DATA = Path(__file__).resolve().parent.parent / "data" / "synthetic"
 JOINT_TRUTH = {"L1": 1.23, "cable_damping": 0.12, "joint_stiffness": 800.0, "joint_damping": 0.3}
@@ -129,7 +129,7 @@ def test_records_of_two_structures_are_linearised_apart(joint_records, tmp_path)
     fp, tg = _parse_free(FREE, exps, None)
     _, _, values = _data_start(exps, fp, tg, {})
     assert values[0] == pytest.approx(JOINT_TRUTH["L1"], rel=3 * L1_TOLERANCE)  # the rigid model's pendulum
-    from mtaps_jax._identify import _mode_range
+    from mtaps_jax.identification.identify import _mode_range
 
     fast, slow = _mode_range(exps, [f.start for f in fp], fp, tg)
     assert 3.0 < fast < 6.0 and 0.3 < slow < 0.45

@@ -1,4 +1,4 @@
-"""Gain tuning (`_tuning`, `_gain_table`): on a small problem (4 members, a 10 s
+"""Gain tuning (`tuning.tuner`, `tuning.table`): on a small problem (4 members, a 10 s
 horizon, a few iterations), the returned gains meet every constraint on the exact law
 and improve on where the refinement started; the augmented Lagrangian drives an
 infeasible start to feasibility; the smooth measures' forward-mode Jacobian matches
@@ -12,8 +12,8 @@ import math
 import numpy as np
 import pytest
 
-from mtaps_jax import _gain_table as gt
-from mtaps_jax import _tuning as T
+from mtaps_jax.tuning import table as gt
+from mtaps_jax.tuning import tuner as T
 
 import notebooks as nbrun
 
@@ -476,7 +476,7 @@ def test_an_irregular_sea_s_members_draw_new_seeds():
     each tabulated over the runs; the phases x draws grid shares a realisation across
     a phase's draws, the verification draws others, and the tuner's robust values and
     the verification on them are finite."""
-    from mtaps_jax import _seas
+    from mtaps_jax.sea import states as _seas
 
     sea = "ss3-irregular"
     base = T.nominal(SMALL, sea, "mtaps")

@@ -1,4 +1,4 @@
-"""The tagline winches (`_control.winch`, `Params.winch_lag`): zero is the ideal winch
+"""The tagline winches (`model.control.winch`, `Params.winch_lag`): zero is the ideal winch
 exactly, a positive lag follows a step as a first-order system does, its rate limit
 ramps at the stated rate, and inside the model the applied tensions are the law's
 target passed through that filter."""
@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 import mtaps_jax as m
-from mtaps_jax._control import winch
+from mtaps_jax.model.control import winch
 
 STEP_RTOL = 1e-6  # of the step's size: the solve runs at rtol 1e-10 on a smooth exponential
 FILTER_TOL = 2e-3  # of the band's width: the filter rebuilt by the trapezoidal rule at 400 Hz

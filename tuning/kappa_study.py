@@ -21,10 +21,11 @@ import json
 import sys
 import time
 
-from mtaps_jax import _gain_table as gt
-from mtaps_jax import _metrics, tuning
-from mtaps_jax._io import atomic_write
-from mtaps_jax._presets import preset
+from mtaps_jax.tuning import table as gt
+from mtaps_jax.analysis import metrics as _metrics
+from mtaps_jax import tuning
+from mtaps_jax.analysis.files import atomic_write
+from mtaps_jax.model.presets import preset
 
 STUDY = tuning.Problem(
     preset="full-scale", phases=4, draws=2, verify_members=32,
@@ -106,7 +107,7 @@ def figure(rows) -> bytes:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from mtaps_jax._plot import _png
+    from mtaps_jax.viz.plots import _png
 
     x = list(range(len(rows)))
     fig, (a, b) = plt.subplots(1, 2, figsize=(9, 3.6))

@@ -17,7 +17,7 @@ import logging
 import os
 import sys
 
-from .._params import ParameterError
+from .._errors import ParameterError
 from .._xla import apply_cpu_devices
 from . import animate, batch_eval, identify, params, rao, reproduce, safety, sea, simulate, tune
 from ._common import EXIT_BAD_INPUT, EXIT_SOLVE_FAILED, EXIT_UNTRUSTED, EXIT_VIOLATED, failure_advice  # noqa: F401 (re-exported)

@@ -10,7 +10,7 @@ import os
 import sys
 from pathlib import Path
 
-from .._params import ParameterError
+from .._errors import ParameterError
 
 EXIT_BAD_INPUT = 2
 EXIT_SOLVE_FAILED = 3
@@ -199,10 +199,10 @@ def check_initial(initial: dict, rigid: bool) -> None:
 
 
 def plausibility(params, reference, values=()) -> list[str]:
-    """Warnings for the parameters outside their plausible range (`_params.
+    """Warnings for the parameters outside their plausible range (`model.params.
     plausible_range` for the command's preset), and for `values`, (name, value) pairs in
     edge units the run will set later (a batch's gains and masses)."""
-    from .._params import plausibility_warnings, set_param
+    from ..model.params import plausibility_warnings, set_param
 
     out = plausibility_warnings(params, reference)
     for name, v in values:
@@ -212,8 +212,8 @@ def plausibility(params, reference, values=()) -> list[str]:
 
 
 def build_params(args, *, sea=None, control=None):
-    from .._params import check_params, set_param
-    from .._presets import with_payload_mass
+    from ..model.params import check_params, set_param
+    from ..model.presets import with_payload_mass
 
     p = reference_params(args, sea=sea, control=control)
     for name in ("K", "B", "Ki", "Ko"):
@@ -221,7 +221,7 @@ def build_params(args, *, sea=None, control=None):
         if isinstance(v, float):  # batch-eval's comma-separated lists are applied by its grid
             p = set_param(p, name, v)
     if getattr(args, "paper_safe_force", False):
-        from .._control import PAPER_SAFE_FORCE
+        from ..model.control import PAPER_SAFE_FORCE
 
         p = set_param(p, "safe_force", PAPER_SAFE_FORCE)
     assignments = parse_assignments(args.set or [], "--set")
@@ -262,17 +262,17 @@ def _params_command():
 def reference_params(args, *, sea=None, control=None):
     """The preset as the command names it, before any option changes it: what
     `provenance` compares against."""
-    from .._presets import preset
+    from ..model.presets import preset
 
     return preset(args.preset, sea or getattr(args, "sea", "calm"), control or getattr(args, "control", "mtaps"),
                   duration=getattr(args, "duration", None))
 
 
 def command_seas(args, many: bool = False) -> list:
-    """The seas a command's options give, parsed (`_seas.parse_sea`) and checked before
+    """The seas a command's options give, parsed (`sea.states.parse_sea`) and checked before
     anything runs: `--sea` (a comma-separated list when `many`) and `--sea-record`.
     With a record, `--sea` is added only when typed (its default gives way)."""
-    from .._seas import parse_sea, record_sea
+    from ..sea.states import parse_sea, record_sea
 
     record = getattr(args, "sea_record", None)
     typed = any(a == "--sea" or a.startswith("--sea=") for a in getattr(args, "argv", ()))
@@ -285,9 +285,9 @@ def command_seas(args, many: bool = False) -> list:
 
 
 def irregular_default_duration(args, seas) -> None:
-    """Irregular seas run 20 min (`_seas.SEA_TABLE_DURATION_S`) unless `--duration` is
+    """Irregular seas run 20 min (`sea.states.SEA_TABLE_DURATION_S`) unless `--duration` is
     typed: their RMS and significant amplitudes need the length (docs/seas.md)."""
-    from .._seas import SEA_TABLE_DURATION_S, Irregular
+    from ..sea.states import SEA_TABLE_DURATION_S, Irregular
 
     typed = any(a == "--duration" or a.startswith("--duration=") for a in getattr(args, "argv", ()))
     if hasattr(args, "duration") and not typed and any(isinstance(s, Irregular) for s in seas):
@@ -297,11 +297,12 @@ def irregular_default_duration(args, seas) -> None:
 
 
 def add_model_options(sp, *, control: bool, many_seas: bool = False, sea: bool = True):
-    from .._presets import CONTROLS, PRESETS, SEAS
+    from ..model.presets import CONTROLS, PRESETS
+    from ..sea.states import SEAS
 
     sp.add_argument("--preset", default="prototype", help=f"one of {', '.join(PRESETS)} (default prototype)")
     if sea:
-        from .._seas import IRREGULAR, SPEC_HELP
+        from ..sea.states import IRREGULAR, SPEC_HELP
 
         which = "comma-separated seas, each" if many_seas else "the sea:"
         sp.add_argument("--sea", default="stewart-table2",
@@ -323,8 +324,8 @@ def add_model_options(sp, *, control: bool, many_seas: bool = False, sea: bool =
 def metric_grid(args, params):
     """The metrics' rate (Hz, from the model's fastest mode unless `--metric-rate`), its
     grid, the fastest mode (Hz) and notes."""
-    from .. import _metrics
-    from .._linear import fastest_mode_hz
+    from ..analysis import metrics as _metrics
+    from ..analysis.linear import fastest_mode_hz
 
     fastest = fastest_mode_hz(params)
     notes = []
@@ -372,7 +373,7 @@ def bent_start_warning(initial: dict, rigid: bool) -> list[str]:
 
 
 def add_validity_options(sp):
-    from .._metrics import MIN_METRIC_RATE_HZ, SAMPLES_PER_FASTEST_PERIOD, SLACK_FRACTION
+    from ..analysis.metrics import MIN_METRIC_RATE_HZ, SAMPLES_PER_FASTEST_PERIOD, SLACK_FRACTION
 
     sp.add_argument(
         "--metric-rate", type=float, metavar="HZ",
@@ -392,7 +393,7 @@ def add_validity_options(sp):
 def add_solver_options(sp, *, rtol=1e-6, atol=1e-8, rtol_text=None, atol_text=None, max_steps: bool = True):
     """--solver, --rtol, --atol (and --max-steps): the ODE solver's choice and limits;
     defaults `rtol`, `atol` (None: decided by the command, said by `*_text`)."""
-    from .._simulate import _SOLVERS
+    from ..model.simulate import _SOLVERS
 
     sp.add_argument("--solver", choices=sorted(_SOLVERS), default="tsit5",
                     help="ODE solver (default tsit5; ros34pw2 is linearly implicit, for the elastic joint or "
@@ -411,7 +412,7 @@ def add_solver_options(sp, *, rtol=1e-6, atol=1e-8, rtol_text=None, atol_text=No
 
 def solver_config(args, default):
     """The `SolverConfig` the options ask for, `default`'s tolerances where none is given."""
-    from .._simulate import SolverConfig
+    from ..model.simulate import SolverConfig
 
     for name in ("rtol", "atol"):
         v = getattr(args, name)
@@ -434,7 +435,7 @@ def failure_advice(args) -> str:
     """For a failed solve: the values that are extreme (outside their plausible range,
     or far from the preset's) and the command line's own remedies (the options not
     given yet: --solver, --rtol/--atol, --max-steps)."""
-    from .._params import PARAMETERS, plausibility_warnings
+    from ..model.params import PARAMETERS, plausibility_warnings
 
     causes = []
     try:

@@ -11,7 +11,7 @@ import os
 import tempfile
 from pathlib import Path
 
-from .._params import ParameterError
+from .._errors import ParameterError
 
 STDOUT = "-"
 IMAGE_SUFFIXES = (".png",)

@@ -1,5 +1,5 @@
 """`mtaps animate`: a GIF of one to three `mtaps simulate --csv` runs side by side
-(`_animate`)."""
+(`viz.animate`)."""
 
 from __future__ import annotations
 
@@ -10,9 +10,9 @@ from ._outputs import Output, check_outputs
 
 
 def run(args) -> int:
-    from .. import _animate
-    from .._io import atomic_write
-    from .._params import ParameterError
+    from ..viz import animate as _animate
+    from ..analysis.files import atomic_write
+    from .._errors import ParameterError
 
     if not 1 <= len(args.runs) <= 3:
         raise ParameterError(f"give 1 to 3 runs to draw side by side, got {len(args.runs)}")
@@ -34,7 +34,7 @@ def run(args) -> int:
 
 
 def add_parser(sub):
-    from .._animate import DEFAULT_FPS, DEFAULT_FRAMES
+    from ..viz.animate import DEFAULT_FPS, DEFAULT_FRAMES
     from ._common import add_quiet
 
     sp = sub.add_parser("animate", help="a GIF of simulate --csv runs: deck, boom, cable, taglines by tension, "

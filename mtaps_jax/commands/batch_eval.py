@@ -5,7 +5,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from .._params import PARAMETERS, ParameterError
+from ..model.params import PARAMETERS
+from .._errors import ParameterError
 from ._common import (
     add_model_options, add_quiet, command_seas, add_solver_options, add_validity_options, bent_start_warning, build_params,
     check_conflicts, check_initial, check_validity_options, dumps, early_warnings, enable_compilation_cache,
@@ -15,12 +16,12 @@ from ._common import (
 from ._outputs import Output, check_outputs, out_prefix
 
 def run(args) -> int:
-    from .. import _batch
-    from .._io import atomic_write, provenance
-    from .._presets import CONTROLS, initial_sway_deg
-    from .._simulate import SolverConfig
+    from ..analysis import batch as _batch
+    from ..analysis.files import atomic_write, provenance
+    from ..model.presets import CONTROLS, initial_sway_deg
+    from ..model.simulate import SolverConfig
 
-    from .._seas import ENSEMBLE_SEEDS, REALISATION_SCATTER, Irregular, ensemble
+    from ..sea.states import ENSEMBLE_SEEDS, REALISATION_SCATTER, Irregular, ensemble
 
     check_validity_options(args)
     seas = command_seas(args, many=True)

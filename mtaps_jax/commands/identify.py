@@ -7,7 +7,7 @@ import math
 import sys
 from pathlib import Path
 
-from .._params import ParameterError
+from .._errors import ParameterError
 from ._common import (
     add_quiet, add_strict, dumps, enable_compilation_cache, parse_assignments, parse_list, progress_bar, warn,
 )
@@ -29,7 +29,7 @@ def _quality_warnings(result) -> list[str]:
 
 
 def _print_chi2(result):
-    from .._quality import chi2_range
+    from ..identification.quality import chi2_range
 
     chi2, dof = result["residual_variance"], result["dof"]
     if chi2 is None:
@@ -100,7 +100,7 @@ def _check(args) -> None:
         raise ParameterError(f"--starts must be a whole number >= 1 (1: the start alone), got {args.starts}")
     if args.seed < 0:
         raise ParameterError(f"--seed must be a whole number >= 0, got {args.seed}")
-    from .._identify import SCATTER_SEED
+    from ..identification.identify import SCATTER_SEED
 
     if args.starts == 1 and args.seed != SCATTER_SEED:
         raise ParameterError("--seed draws the multi-start's scatter, and --starts 1 has none; give --starts N > 1 "
@@ -108,7 +108,7 @@ def _check(args) -> None:
     if args.table2:
         if args.records:
             raise ParameterError("--table2 fits the paper's Table 2; give no record files with it")
-        from .._identify import DEFAULT_STARTS, SCATTER_SEED
+        from ..identification.identify import DEFAULT_STARTS, SCATTER_SEED
 
         for option, given in (("--validate", args.validate), ("--plot", args.plot), ("--channels", args.channels),
                               ("--duration", args.duration is not None), ("--starts", args.starts != DEFAULT_STARTS),
@@ -132,7 +132,7 @@ def _check(args) -> None:
 
 
 def run(args) -> int:
-    from .._io import atomic_write
+    from ..analysis.files import atomic_write
 
     _check(args)
     start = _start_values(args.start)
@@ -142,13 +142,13 @@ def run(args) -> int:
     enable_compilation_cache()
     try:
         if args.table2:
-            from .._table2 import TABLE2_FREE, fit_table2
+            from ..paper.table2 import TABLE2_FREE, fit_table2
 
             result = fit_table2(free=",".join(free or TABLE2_FREE), clamp=args.clamp or "rigid", start=start,
                                 sigma_deg=args.sigma_deg, max_steps=args.max_iterations, progress=progress.stream)
             fit = None
         else:
-            from .._identify import HORIZONS_S, experiment, identify
+            from ..identification.identify import HORIZONS_S, experiment, identify
 
             exps = [experiment(r, channels=channels, duration=args.duration) for r in args.records]
             vexps = [experiment(r, channels=channels, duration=args.duration) for r in args.validate or ()]
@@ -159,7 +159,7 @@ def run(args) -> int:
             result = fit.result
     finally:
         progress.close()
-    from .._io import provenance
+    from ..analysis.files import provenance
 
     result["provenance"] = provenance(args.argv)
     if args.out == STDOUT:
@@ -167,11 +167,11 @@ def run(args) -> int:
     elif args.out:
         atomic_write(args.out, dumps(result) + "\n", force=args.force)
     if args.plot:
-        from .._plot import fit_png
+        from ..viz.plots import fit_png
 
         atomic_write(args.plot, fit_png(fit), force=args.force)
     if args.corr_plot:
-        from .._plot import correlation_png
+        from ..viz.plots import correlation_png
 
         atomic_write(args.corr_plot, correlation_png(result), force=args.force)
     quality = _quality_warnings(result)
@@ -229,7 +229,7 @@ def _add_table2_options(ip):
 
 
 def _add_optimiser_options(ip):
-    from .._identify import DEFAULT_STARTS, KEEP_STARTS, SCATTER_SEED
+    from ..identification.identify import DEFAULT_STARTS, KEEP_STARTS, SCATTER_SEED
 
     ip.add_argument("--max-iterations", "--max-steps", dest="max_iterations", type=int, default=50, metavar="N",
                     help="optimiser (Levenberg-Marquardt) iterations at most in the final stage, iterations "

@@ -7,7 +7,7 @@ from ._common import add_model_options, add_strict, build_params, dumps, plausib
 
 
 def run(args) -> int:
-    from .._params import PARAMETERS, hard_range_text, param_table, plausible_range
+    from ..model.params import PARAMETERS, hard_range_text, param_table, plausible_range
 
     params, reference = build_params(args), reference_params(args)
     table = param_table(params)

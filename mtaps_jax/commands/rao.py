@@ -10,12 +10,12 @@ from pathlib import Path
 
 import numpy as np
 
-from .._params import ParameterError
+from .._errors import ParameterError
 from ._common import add_quiet, parse_list, status
 from ._outputs import Output, check_outputs
 
 DEFAULT_BOX = "60,14,4.5"
-"""The crane ship's box (`_rao.CRANE_SHIP`), m."""
+"""The crane ship's box (`sea.rao.CRANE_SHIP`), m."""
 OPTION = {"length": "--box", "beam": "--box", "draught": "--box", "panel": "--panel", "roll_damping": "--roll-damping",
           "cog_height": "--cog"}
 """`HydroBox`'s fields and the options that set them."""
@@ -67,9 +67,9 @@ def parse_headings(text: str) -> np.ndarray:
 
 
 def run(args) -> int:
-    from .._hydro import HydroBox, _capytaine, box_rao, check_grid
-    from .._io import atomic_write
-    from .._rao import G, rao_csv
+    from ..sea.hydro import HydroBox, _capytaine, box_rao, check_grid
+    from ..analysis.files import atomic_write
+    from ..sea.rao import G, rao_csv
 
     L, B, T = parse_box(args.box)
     omega = parse_omega(args.omega)
@@ -101,7 +101,7 @@ def run(args) -> int:
 
 
 def add_parser(sub):
-    from .._hydro import DEFAULT_PANEL_M, DEFAULT_ROLL_DAMPING, GM_PER_BEAM
+    from ..sea.hydro import DEFAULT_PANEL_M, DEFAULT_ROLL_DAMPING, GM_PER_BEAM
 
     sp = sub.add_parser("rao", help="the roll, pitch and heave RAO table of a box hull from Capytaine "
                         "(the [hydro] extra), as a CSV that --sea 'jonswap:...;rao=FILE.csv' reads")

@@ -1,6 +1,6 @@
 """`mtaps reproduce`: the paper's figures and tables beside the simulator's, a Markdown
 report (`OUT/README.md`), `OUT/reproduction.json` and an animation of the lift
-(`_reproduce`, `_report`; docs/reproduction.md)."""
+(`paper.reproduce`, `paper.report`; docs/reproduction.md)."""
 
 from __future__ import annotations
 
@@ -9,13 +9,14 @@ import sys
 import time
 from pathlib import Path
 
-from .._params import ParameterError
+from .._errors import ParameterError
 from ._common import add_quiet, add_strict, enable_compilation_cache, status, warn
 from ._outputs import Output, check_outputs
 
 
 def run(args) -> int:
-    from .. import _animate, _report, _reproduce
+    from ..viz import animate as _animate
+    from ..paper import report as _report, reproduce as _reproduce
 
     out = Path(args.out)
     if out.exists() and not out.is_dir():
@@ -61,7 +62,7 @@ def run(args) -> int:
 
 
 def add_parser(sub):
-    from .._animate import DEFAULT_FRAMES
+    from ..viz.animate import DEFAULT_FRAMES
 
     sp = sub.add_parser("reproduce", help="the paper's figures and tables beside the simulator's, a report and an "
                         "animation of the lift")

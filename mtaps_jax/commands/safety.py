@@ -17,7 +17,7 @@ _SAFETY_OPTIONS = {
 
 
 def run(args) -> int:
-    from .._control import safety, safety_warnings
+    from ..model.control import safety, safety_warnings
 
     overrides = {k: v for k, v in vars(args).items() if k in _SAFETY_OPTIONS and v is not None}
     result = safety(**overrides)
@@ -30,7 +30,7 @@ def run(args) -> int:
 
 
 def add_parser(sub):
-    from .._control import SAFETY_PLAUSIBLE, TABLE1
+    from ..model.control import SAFETY_PLAUSIBLE, TABLE1
 
     sf = sub.add_parser("safety", help="operator force limits from Table 1 (Eqs. 29, 31, 32)")
     for name, (doc, unit) in _SAFETY_OPTIONS.items():

@@ -5,14 +5,14 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from .._params import ParameterError
+from .._errors import ParameterError
 from ._common import command_seas, dumps
 from ._outputs import Output, check_outputs
 
 
 def run(args) -> int:
-    from .._io import atomic_write
-    from .._seas import describe
+    from ..analysis.files import atomic_write
+    from ..sea.states import describe
 
     if not (args.duration > 0 and args.duration < float("inf")):
         raise ParameterError(f"--duration must be a positive number of s, got {args.duration:g}")
@@ -22,7 +22,7 @@ def run(args) -> int:
     d = describe(sea, args.duration)
     s = {"schema_version": 1, "preset": args.preset, **d["summary"]}
     if args.plot:
-        from .._plot import sea_png
+        from ..viz.plots import sea_png
 
         atomic_write(args.plot, sea_png(d), force=args.force)
     if args.json:
@@ -41,8 +41,9 @@ def run(args) -> int:
 
 def add_parser(sub):
     sp = sub.add_parser("sea", help="print or plot a sea: spectrum, RAOs, roll/pitch/heave series and their spectra")
-    from .._presets import PRESETS, SEAS
-    from .._seas import IRREGULAR, SPEC_HELP
+    from ..model.presets import PRESETS
+    from ..sea.states import SEAS
+    from ..sea.states import IRREGULAR, SPEC_HELP
 
     sp.add_argument("--preset", default="prototype", help=f"the scale: one of {', '.join(PRESETS)} (default prototype)")
     sp.add_argument("--sea", default="stewart-table2",

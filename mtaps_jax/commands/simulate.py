@@ -8,7 +8,8 @@ import json
 import sys
 from pathlib import Path
 
-from .._params import PARAMETERS, ParameterError
+from ..model.params import PARAMETERS
+from .._errors import ParameterError
 from ._common import (
     INITIAL_NAMES, add_model_options, add_quiet, command_seas, add_solver_options, add_validity_options, bent_start_warning,
     build_params, check_conflicts, check_initial, check_validity_options, dumps, early_warnings,
@@ -24,8 +25,8 @@ def _batch_simulate():
     sample), with the metrics computed in the same compiled call."""
     import jax
 
-    from .._metrics import run_metrics
-    from .._simulate import simulate
+    from ..analysis.metrics import run_metrics
+    from ..model.simulate import simulate
 
     def one(p, ts, save_idx, metric_idx, y0, solver, slack_fraction):
         traj = simulate(p, ts, y0, solver=solver, throw=False)  # the caller checks the status
@@ -144,10 +145,10 @@ def run(args) -> int:
     import jax.numpy as jnp
     import numpy as np
 
-    from .. import _metrics
-    from .._io import atomic_write, provenance, trajectory_metadata, write_trajectory
-    from .._presets import initial_sway_deg, with_control
-    from .._simulate import SolverConfig, check_status, merge_times, save_times
+    from ..analysis import metrics as _metrics
+    from ..analysis.files import atomic_write, provenance, trajectory_metadata, write_trajectory
+    from ..model.presets import initial_sway_deg, with_control
+    from ..model.simulate import SolverConfig, check_status, merge_times, save_times
 
     check_validity_options(args)
     check_conflicts(args, [args.control])
@@ -179,7 +180,7 @@ def run(args) -> int:
            + (", the same from rest" if swaying else "") + ")")
     batch = jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *runs)
     rate, metric_ts, fastest, notes = metric_grid(args, batch)
-    from .._seas import ENSEMBLE_SEEDS, REALISATION_SCATTER, Irregular
+    from ..sea.states import ENSEMBLE_SEEDS, REALISATION_SCATTER, Irregular
 
     if isinstance(sea, Irregular):
         notes = [*notes, f"{sea.label} is one realisation (seed {sea.seed}): at 20 min its RMS and significant "
@@ -219,7 +220,7 @@ def run(args) -> int:
         )
         write_trajectory(args.csv, traj, meta, force=args.force)
     if args.plot:
-        from .._plot import time_histories_png
+        from ..viz.plots import time_histories_png
 
         named = {args.control: traj} if none_traj is None else {"none": none_traj, args.control: traj}
         title = f"{args.preset}, sea {sea.label}"
@@ -270,7 +271,7 @@ def expand_from(argv, args, parse):
     del rest[i:i + (1 if "=" in rest[i] else 2)]
     rest.remove("simulate")
     args = parse(["simulate", *_without_overridden(tokens, parse(["simulate", *rest])), *rest])
-    from .._io import software as running
+    from ..analysis.files import software as running
 
     now = running()
     changed = [k for k in ("mtaps_jax", "jax", "diffrax", "git_commit") if software.get(k) != now.get(k)]

@@ -11,7 +11,7 @@ import time
 import tomllib
 from pathlib import Path
 
-from .._params import ParameterError
+from .._errors import ParameterError
 from ._common import (EXIT_VIOLATED, add_quiet, add_strict, dumps, enable_compilation_cache, parse_assignments,
                       parse_list, status, warn)
 from ._outputs import Output, check_outputs, out_prefix
@@ -43,7 +43,7 @@ def read_config(path: str) -> dict:
     unknown = set(doc) - TOP_KEYS - TABLES
     if unknown:
         raise ParameterError(f"--config {path}: unknown key(s) {sorted(unknown)}; known: {sorted(TOP_KEYS | TABLES)}")
-    from .._tuning import Limits, Search, Weights
+    from ..tuning.tuner import Limits, Search, Weights
 
     for table, cls in (("weights", Weights), ("limits", Limits), ("search", Search)):
         if table in doc:
@@ -62,7 +62,7 @@ def read_config(path: str) -> dict:
 def problem_from(doc: dict, args):
     """The `Problem` (and the seas, controls, masses and targets) from a configuration
     `doc` and the command line (which wins)."""
-    from .._tuning import Limits, Problem, Search, Weights
+    from ..tuning.tuner import Limits, Problem, Search, Weights
 
     def pick(key, option):
         v = getattr(args, option, None)
@@ -131,7 +131,7 @@ def read_fit(source, preset_name: str):
     """`--from-fit FILE`: an `mtaps identify` result's draws for `preset_name`."""
     import json
 
-    from .._tuning import fit_draws
+    from ..tuning.tuner import fit_draws
 
     if not isinstance(source, str):
         raise ParameterError(f"from_fit = {source!r} must be a file name")
@@ -143,10 +143,10 @@ def read_fit(source, preset_name: str):
 def check_problem(problem, seas, controls, masses):
     """Every input error before anything compiles: the seas and controls exist and
     parse, the safe force and the winch can hold the pretension."""
-    from .._gain_table import row_plan
-    from .._presets import preset
-    from .._seas import parse_sea
-    from .._tuning import nominal
+    from ..tuning.table import row_plan
+    from ..model.presets import preset
+    from ..sea.states import parse_sea
+    from ..tuning.tuner import nominal
 
     if not seas:
         raise ParameterError("--sea: give at least one sea")
@@ -174,8 +174,8 @@ def check_problem(problem, seas, controls, masses):
 
 
 def run(args) -> int:
-    from .. import _gain_table as gt
-    from .._io import atomic_write, provenance
+    from ..tuning import table as gt
+    from ..analysis.files import atomic_write, provenance
 
     doc = read_config(args.config) if args.config else {}
     problem, seas, controls, masses, targets = problem_from(doc, args)

@@ -1,4 +1,4 @@
-"""A tune's rows and its gain table: each row searched (`_tuning.Tuner`), verified and
+"""A tune's rows and its gain table: each row searched (`tuning.tuner.Tuner`), verified and
 recorded; the table as CSV, Markdown and JSON; a checkpoint after every step.
 
 Rows run in a fixed order, (m2, sea, then kind: mtaps, hmclm-operators, hmclm), since
@@ -20,11 +20,27 @@ from pathlib import Path
 import jax.numpy as jnp
 import numpy as np
 
-from . import _metrics
-from ._params import ParameterError, set_param
-from ._simulate import simulate
-from ._tuning import (CONSTRAINTS, GAIN_NAMES, ROW_KINDS, START_SEPARATION, TERMS, Problem, Tuner, joined, judge,
-                      line_swing, next_start, nominal, path, steady_start, verify)
+from ..analysis import metrics as _metrics
+from .._errors import ParameterError
+from ..model.params import set_param
+from ..model.simulate import simulate
+from .tuner import (
+    CONSTRAINTS,
+    GAIN_NAMES,
+    ROW_KINDS,
+    START_SEPARATION,
+    TERMS,
+    Problem,
+    Tuner,
+    joined,
+    judge,
+    line_swing,
+    next_start,
+    nominal,
+    path,
+    steady_start,
+    verify,
+)
 
 SCHEMA_VERSION = 1
 WINCH_SWEEP_S = (0.0, 0.1, 0.2, 0.3, 0.4, 0.5)
@@ -81,7 +97,7 @@ class Checkpoint:
     def save(self):
         if self.folder is None:
             return
-        from ._io import atomic_write
+        from ..analysis.files import atomic_write
 
         self.folder.mkdir(exist_ok=True)
         atomic_write(self.folder / "state.json", json.dumps(self.state) + "\n", force=True)
@@ -98,7 +114,7 @@ def nominal_figures(problem: Problem, sea: str, control: str, gains: dict, m2, t
     `problem.check_duration`, the row's winch rate): the positioning run from rest
     against the uncontrolled run (one for all lags: it has no winch to lag), and the
     transient from the initial sway against the run from rest."""
-    from ._presets import initial_sway_deg, with_control
+    from ..model.presets import initial_sway_deg, with_control
 
     base = nominal(problem, sea, control, gains, m2)
     rate, _ = _metrics.metric_rate(base)
@@ -211,7 +227,7 @@ def tune_rows(problem: Problem, seas, controls, masses=(), *, checkpoint: Checkp
     report = report or (lambda text: None)
     checkpoint = checkpoint or Checkpoint(None, "")
     runs = Runs()
-    from ._presets import preset as make_preset
+    from ..model.presets import preset as make_preset
 
     m2_default = float(make_preset(problem.preset).bodies.m2)
     plan = row_plan(seas, controls, [float(m) for m in masses] or [m2_default])
@@ -694,7 +710,7 @@ def pareto_png(records) -> bytes:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from ._plot import _png
+    from ..viz.plots import _png
 
     fig, axes = plt.subplots(1, 3, figsize=(12.0, 3.8))
     xs = (("line_swing_pct", "lines' tension swing (RMS about the mean), % of the band"),
@@ -733,7 +749,7 @@ def convergence_png(records) -> bytes:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from ._plot import _png
+    from ..viz.plots import _png
 
     n = max(1, len(records))
     fig, axes = plt.subplots(2, n, figsize=(3.2 * n, 5.0), squeeze=False, sharex="col")

@@ -15,7 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ._params import LINE_NAMES, ParameterError, param_table
+from ..model.params import LINE_NAMES, param_table
+from .._errors import ParameterError
 
 SCHEMA_VERSION = 1
 
@@ -115,7 +116,7 @@ def software() -> dict:
             return None
 
     out = {"mtaps_jax": version("mtaps-jax"), "jax": version("jax"), "diffrax": version("diffrax"), "git_commit": None}
-    root = Path(__file__).resolve().parent.parent
+    root = Path(__file__).resolve().parents[2]
     if (root / ".git").exists():
         try:
             head = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True, text=True, timeout=10)

@@ -13,9 +13,10 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from ._dynamics import evaluate, fixed, vector_field
-from ._params import ParameterError, _is_concrete, check_params, range_violation
-from ._rosenbrock import Rodas5P, Ros34PW2
+from .dynamics import evaluate, fixed, vector_field
+from .._errors import ParameterError
+from .params import _is_concrete, check_params, range_violation
+from .rosenbrock import Rodas5P, Ros34PW2
 
 _SOLVERS = {
     "tsit5": lambda params: diffrax.Tsit5(),
@@ -39,11 +40,11 @@ class SolverConfig(eqx.Module):
     recompiles); the tolerances are traced.
 
     `solver` is one of tsit5 (default), dopri5, dopri8, kvaerno5 (implicit, for a very
-    stiff joint) or ros34pw2 (linearly implicit, third order: `_rosenbrock.Ros34PW2`,
+    stiff joint) or ros34pw2 (linearly implicit, third order: `model.rosenbrock.Ros34PW2`,
     for the elastic joint's stiff mode and high gains at loose tolerances, rtol 1e-4
     to 1e-3, where it takes a fraction of the explicit solvers' steps;
     docs/performance.md, "A Rosenbrock-W solver") or rodas5p (a fifth-order
-    Rosenbrock method, `_rosenbrock.Rodas5P`, with a fresh Jacobian at every step: the
+    Rosenbrock method, `model.rosenbrock.Rodas5P`, with a fresh Jacobian at every step: the
     fastest solver for the prototype's batches with the elastic joint, at rtol 3e-4,
     accurate on eight checked lanes saved at 10 Hz but 1.1e-3 deg off on sixteen at the
     metrics' 199 Hz, and 5e-3 deg off on a full-scale grid (regular and irregular seas,

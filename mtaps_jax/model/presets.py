@@ -12,18 +12,12 @@ import math
 import equinox as eqx
 import jax.numpy as jnp
 
-from ._control import safety
-from ._kinematics import crane_to_ship, hoist_outlet
-from ._params import (
-    Bodies,
-    CraneGeometry,
-    Operators,
-    ParameterError,
-    Params,
-    Taglines,
-    as_params,
-)
-from ._ship import sinusoids
+from .control import safety
+from .kinematics import crane_to_ship, hoist_outlet
+from .params import Bodies, CraneGeometry, Operators, Params, Taglines, as_params
+from .._errors import ParameterError
+from ..sea.states import SEAS
+from ..sea.motion import sinusoids
 
 G = 9.81  # m/s^2, standard gravity for the simulations (Table 1's safety figures use 9.8)
 PRETENSION_FRACTION = 0.25  # F_s = 0.25 m2 g for every line
@@ -104,9 +98,9 @@ def preset(name: str = "prototype", sea="stewart-table2", control: str = "mtaps"
            duration: float | None = None) -> Params:
     """Parameters of a named crane preset under a sea and a named control.
 
-    `sea`: a named sea, a spec (`sine:...`, `jonswap:...`, `pm:...`; `_seas.SPEC_HELP`)
-    or a `_seas` sea, at the preset's scale; a sea other than a regular one is
-    tabulated over [0, `duration`] s (default `_seas.SEA_TABLE_DURATION_S`)."""
+    `sea`: a named sea, a spec (`sine:...`, `jonswap:...`, `pm:...`; `sea.states.SPEC_HELP`)
+    or a `sea.states` sea, at the preset's scale; a sea other than a regular one is
+    tabulated over [0, `duration`] s (default `sea.states.SEA_TABLE_DURATION_S`)."""
     crane_v, bodies_v, gains, ops = _preset_values(name)
     crane = CraneGeometry(**{k: jnp.asarray(v, dtype=float) for k, v in crane_v.items()})
     m2 = bodies_v["m2"]
@@ -138,26 +132,11 @@ def preset(name: str = "prototype", sea="stewart-table2", control: str = "mtaps"
 PRESETS = ("full-scale", "prototype")
 
 
-def _deg(a, T):
-    return (math.radians(a), T, 0.0)
-
-
-SEAS = {
-    "calm": dict(),
-    "ss3": dict(roll=[_deg(4.6, 13.0)], pitch=[_deg(1.2, 8.0)]),
-    "ss4": dict(roll=[_deg(6.8, 13.0)], pitch=[_deg(1.8, 7.0)]),
-    # Stewart platform programmes: theta_1x = 4 sin(pi t / 3), theta_1y = 3 sin(pi t / 5) (deg)
-    "stewart-fig11": dict(roll=[_deg(4.0, 6.0)], pitch=[_deg(3.0, 10.0)]),
-    # Table 2: theta_1x = 6 sin(pi t / 5), theta_1y = 4 sin(pi t / 6) (deg)
-    "stewart-table2": dict(roll=[_deg(6.0, 10.0)], pitch=[_deg(4.0, 12.0)]),
-}
-
-
 def sea_state(sea, preset: str = "prototype", duration: float | None = None):
     """The ship motion of a sea: a named sea of the paper (calm, ss3, ss4,
     stewart-fig11, stewart-table2) or `ss3-irregular`, `ss4-irregular`, a spec or a
-    `_seas` sea, at the preset's scale (`_seas.motion`)."""
-    from ._seas import motion, parse_sea
+    `sea.states` sea, at the preset's scale (`sea.states.motion`)."""
+    from ..sea.states import motion, parse_sea
 
     if isinstance(sea, str) and sea in SEAS:
         return sinusoids(**SEAS[sea])
@@ -195,7 +174,7 @@ def with_payload_mass(params: Params, m2) -> Params:
     `--set delta=...`) is applied after it and wins. `set_param(params, "m2", m2)` alone
     changes the mass and keeps the band (docs/presets.md).
     """
-    from ._params import set_param
+    from .params import set_param
 
     ratio = jnp.asarray(m2) / params.bodies.m2
     p = set_param(params, "m2", m2)

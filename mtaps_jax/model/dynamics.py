@@ -38,9 +38,9 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from . import _vec as vec
-from ._control import line_force, operator_components, tagline_targets, winch
-from ._kinematics import direction, frame_motion, hoist_outlet, ship_to_crane, tagline_outlets
+from . import vec as vec
+from .control import line_force, operator_components, tagline_targets, winch
+from .kinematics import direction, frame_motion, hoist_outlet, ship_to_crane, tagline_outlets
 
 
 class Fixed(NamedTuple):
@@ -92,9 +92,9 @@ def evaluate(t, y, params, fx: Fixed) -> Evaluation:
 
     `y` is (q, q_dot), 8 entries, with an ideal winch; or (q, q_dot, T), 12 entries,
     with the lines' applied tensions T as the winches' state (`Params.winch_lag`,
-    `_control.winch`).
+    `model.control.winch`).
 
-    Works on scalar components throughout (`_vec`), so that the whole right-hand side
+    Works on scalar components throughout (`model.vec`), so that the whole right-hand side
     is elementwise arithmetic that XLA fuses; the arrays of `Evaluation` are
     assembled at the end.
     """

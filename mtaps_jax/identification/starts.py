@@ -9,7 +9,7 @@ records themselves say much of what the start needs, and three estimates read it
   regressed out, keeps its significant peaks: the rig's own modes, excited by the
   release or by the start of the programme.
 - **Parameters from frequencies** (`spectral_start`): the free parameters that move
-  the modes of the model linearised at rest (`_linear`; the cable length and the
+  the modes of the model linearised at rest (`analysis.linear`; the cable length and the
   joint's stiffness for an uncontrolled rig, the tension law's K under the MTAPS) are
   searched on a log grid, then a finer one, for the model whose damped frequencies
   match the peaks best (a robust, capped distance in log frequency).
@@ -243,7 +243,7 @@ of it, so that one compilation (about 2 s) serves every grid."""
 
 @jax.jit
 def _state_matrices(params):
-    from ._linear import _jacobian
+    from ..analysis.linear import _jacobian
 
     return jax.lax.map(_jacobian, params)
 
@@ -308,7 +308,7 @@ def match_cost(peaks: list[list[Peak]], model_hz: list[np.ndarray]) -> float:
 
 
 def _with(params, names, values):
-    from ._params import set_param
+    from ..model.params import set_param
 
     for nm, v in zip(names, values):
         params = set_param(params, nm, v, edge_units=False)

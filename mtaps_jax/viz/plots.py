@@ -76,7 +76,7 @@ def fit_figure(fit):
     ones. Returns a matplotlib Figure."""
     import matplotlib.pyplot as plt
 
-    from ._quality import ACF_BAND_Z, autocorrelation, ljung_box
+    from ..identification.quality import ACF_BAND_Z, autocorrelation, ljung_box
 
     rows = [(e, fit.fitted[e.name], "") for e in fit.experiments]
     rows += [(e, fit.predicted[e.name], "validation ") for e in fit.validation]
@@ -161,7 +161,7 @@ def correlation_png(result: dict) -> bytes:
 
 
 def sea_png(description: dict) -> bytes:
-    """PNG bytes of a sea (`_seas.describe`): the wave spectrum and the RAOs (an
+    """PNG bytes of a sea (`sea.states.describe`): the wave spectrum and the RAOs (an
     irregular sea), the roll, pitch and heave series and their periodograms."""
     import matplotlib
 
@@ -207,7 +207,7 @@ def sea_png(description: dict) -> bytes:
 def areas_png(runs: dict, title: str = "") -> bytes:
     """PNG bytes of the paths in the crane frame's x2-y2 plane (m; the crane frame turns
     with the ship) of the ASPD (P1) and the SBP's lower tip over the last third of each
-    named run, with the convex hull's area (`_metrics.projected_area`, the paper's
+    named run, with the convex hull's area (`analysis.metrics.projected_area`, the paper's
     projected area of Figs. 5 and 7) in the legend. `runs` maps a label to a
     `Trajectory`."""
     import matplotlib
@@ -215,7 +215,7 @@ def areas_png(runs: dict, title: str = "") -> bytes:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from ._metrics import _window, hull_area
+    from ..analysis.metrics import _window, hull_area
 
     fig, axes = plt.subplots(1, 2, figsize=(11, 5))
     for k, (body, name) in enumerate((("aspd", "ASPD (P1)"), ("tip", "SBP's lower tip"))):

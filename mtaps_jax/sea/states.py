@@ -2,14 +2,14 @@
 command-line specs and made into the ship motion a run takes.
 
 - `Regular`: sums of sinusoids per axis (the paper's named seas, `sine:` specs);
-- `Irregular`: a JONSWAP spectrum (`_waves`) through the ship's RAOs (`_rao`), as a
+- `Irregular`: a JONSWAP spectrum (`sea.waves`) through the ship's RAOs (`sea.rao`), as a
   sum of seeded harmonics (`jonswap:` and `pm:` specs, `ss3-irregular`,
   `ss4-irregular`);
 - `Recorded`: a measured roll, pitch (and heave) record (`--sea-record`).
 
 A regular sea alone runs as a `ShipMotion`, exact and cheap for a few components.
 Every sea also tabulates (`tabulate`) on a uniform grid as a `TabulatedMotion` (values
-and exact accelerations at the knots, `_ship.tabulated`): the one layout, with one
+and exact accelerations at the knots, `sea.motion.tabulated`): the one layout, with one
 array shape per grid, in which a batch mixes regular, irregular and recorded seas,
 seeds, heights and headings without recompiling (`motions`). docs/seas.md states the
 conventions.
@@ -23,21 +23,21 @@ import re
 
 import numpy as np
 
-from ._params import ParameterError
-from ._rao import CRANE_SHIP, BoxHull, RaoTable, read_rao_csv
-from ._ship import SampledMotion, ShipMotion, TabulatedMotion, sinusoids, tabulated
-from ._waves import HARMONICS, Jonswap, realise
+from .._errors import ParameterError
+from .rao import CRANE_SHIP, BoxHull, RaoTable, read_rao_csv
+from .motion import SampledMotion, ShipMotion, TabulatedMotion, sinusoids, tabulated
+from .waves import HARMONICS, Jonswap, realise
 
 SEA_TABLE_DURATION_S = 1200.0
 """Span of a tabulated sea when the run's is not given (`preset`, `sea_state`): the
 irregular presets' run length, 20 min."""
 MAX_KNOT_STEP_S = 0.1
 """Knot spacing of a tabulated sea at most: the spacing of a record's smoothed
-excitation (`_records.EXCITATION_KNOT_SPACING_S`)."""
+excitation (`sea.records.EXCITATION_KNOT_SPACING_S`)."""
 KNOTS_PER_SHORTEST_PERIOD = 16
 """Knots per period of the fastest harmonic at least: the quintic interpolant's error
 is then below (2 pi / 16)^6 / 46080 = 8e-8 of that harmonic's amplitude
-(`_ship.TabulatedMotion`), and far below for the energetic ones. The spacing is
+(`sea.motion.TabulatedMotion`), and far below for the energetic ones. The spacing is
 `MAX_KNOT_STEP_S` halved as often as that needs, so that seas of nearby periods share
 one grid (one array shape: one compiled batch)."""
 FROUDE_SCALE = {"full-scale": 1.0, "prototype": 4.0}
@@ -52,6 +52,22 @@ heading that brings the significant roll and pitch amplitudes closest to the pap
 ss3 and ss4 amplitudes on the crane ship (`CRANE_SHIP`); docs/seas.md says how close.
 The prototype takes them Froude-scaled to 1:4 (Hs / 4, Tp / 2)."""
 AXIS_UNITS = {"roll": "deg", "pitch": "deg", "heave": "m"}
+
+
+def _deg(a, T):
+    return (math.radians(a), T, 0.0)
+
+
+SEAS = {
+    "calm": dict(),
+    "ss3": dict(roll=[_deg(4.6, 13.0)], pitch=[_deg(1.2, 8.0)]),
+    "ss4": dict(roll=[_deg(6.8, 13.0)], pitch=[_deg(1.8, 7.0)]),
+    # Stewart platform programmes: theta_1x = 4 sin(pi t / 3), theta_1y = 3 sin(pi t / 5) (deg)
+    "stewart-fig11": dict(roll=[_deg(4.0, 6.0)], pitch=[_deg(3.0, 10.0)]),
+    # Table 2: theta_1x = 6 sin(pi t / 5), theta_1y = 4 sin(pi t / 6) (deg)
+    "stewart-table2": dict(roll=[_deg(6.0, 10.0)], pitch=[_deg(4.0, 12.0)]),
+}
+"""The paper's named regular seas: per axis, components (amplitude rad, period s, phase rad)."""
 
 
 def hull(preset: str) -> BoxHull:
@@ -88,9 +104,9 @@ class Regular:
 
 @dataclasses.dataclass(frozen=True)
 class Irregular:
-    """A wave spectrum seen by the ship: `spectrum` (`_waves.Jonswap`), the wave
+    """A wave spectrum seen by the ship: `spectrum` (`sea.waves.Jonswap`), the wave
     `heading` (deg, docs/seas.md), `seed` of the phases and frequencies, `harmonics`
-    and `rao` (`_rao.BoxHull` or `_rao.RaoTable`)."""
+    and `rao` (`sea.rao.BoxHull` or `sea.rao.RaoTable`)."""
 
     label: str
     spectrum: Jonswap
@@ -110,7 +126,7 @@ class Irregular:
 
 @dataclasses.dataclass(frozen=True)
 class Recorded:
-    """A measured record of the ship's motion (`_records.Record.ship_motion`)."""
+    """A measured record of the ship's motion (`sea.records.Record.ship_motion`)."""
 
     label: str
     motion: SampledMotion
@@ -257,7 +273,7 @@ def parse_spectral(text: str, preset: str) -> Irregular:
         raise ParameterError(f"sea {text!r}: {str(err).removeprefix('sea: ')}") from None
     rao = read_rao_csv(values["rao"]) if "rao" in values else hull(preset)
     n = int(values.get("harmonics", HARMONICS))
-    from ._waves import MIN_HARMONICS
+    from .waves import MIN_HARMONICS
 
     if n < MIN_HARMONICS:
         raise ParameterError(f"sea {text!r}: harmonics={n} must be at least {MIN_HARMONICS}")
@@ -276,8 +292,6 @@ def irregular_preset(name: str, preset: str, seed: int = 0) -> Irregular:
 
 def parse_sea(text, preset: str = "prototype"):
     """A sea from its spec (`SPEC_HELP`) at the preset's scale; a `Sea` passes through."""
-    from ._presets import SEAS
-
     if isinstance(text, (Regular, Irregular, Recorded)):
         return text
     spec = str(text).strip()
@@ -347,7 +361,7 @@ def ensemble(sea, n: int) -> list:
 def record_sea(path) -> Recorded:
     """A `Recorded` sea from a record CSV (docs/data.md); a motion-only record (time,
     roll, pitch and optionally heave, no swing angle) is valid here."""
-    from ._records import read_record
+    from .records import read_record
 
     return Recorded(str(path), read_record(path, motion_only=True).ship_motion())
 

@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ._params import ParameterError
+from .._errors import ParameterError
 
 G = 9.81  # m/s^2
 DOFS = ("roll", "pitch", "heave")

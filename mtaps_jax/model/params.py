@@ -11,21 +11,17 @@ from __future__ import annotations
 import dataclasses
 import math
 
-
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from ._ship import ShipMotion
+from .._errors import ParameterError
+from ..sea.motion import ShipMotion
 
 LINE_NAMES = ("F", "N", "S", "K")
 """Tagline order used in every (4,) array: front arm F, right arm N, left arm S, boom K."""
-
-
-class ParameterError(ValueError):
-    """A parameter, preset or option has a value outside its accepted range."""
 
 
 class CraneGeometry(eqx.Module):
@@ -36,7 +32,7 @@ class CraneGeometry(eqx.Module):
     foot) unless stated otherwise. The ship rolls about an axis through
     [0, 0, roll_axis_z] and pitches about one through [0, 0, pitch_axis_z] (ship
     frame, from its reference point O1); both zero is the paper's single rotation
-    centre O1 (`_kinematics.ship_origin`).
+    centre O1 (`model.kinematics.ship_origin`).
     """
 
     L_OD: Float[Array, ""]  # m, O2 to hoist-cable outlet D (Eq. 3)
@@ -135,7 +131,7 @@ class Params(eqx.Module):
     bodies: Bodies
     taglines: Taglines
     operators: Operators
-    sea: ShipMotion  # or a SampledMotion or TabulatedMotion: anything with motion(t) (_ship.py)
+    sea: ShipMotion  # or a SampledMotion or TabulatedMotion: anything with motion(t) (sea/motion.py)
     g: Float[Array, ""]  # m/s^2, gravitational acceleration
     sharpness: Float[Array, ""]  # N, width of the smooth switches (used when smooth=True)
     smooth: bool = eqx.field(static=True, default=False)
@@ -432,8 +428,8 @@ def line_sides_at_rest(params: Params):
     """Each line's direction cosine on its axis with the ASPD at rest (angles zero):
     positive when the line is on the side from which it resists the sway (F ahead of
     P1 along x2, K behind it, N on the -y2 side, S on the +y2 side). Shape (..., 4)."""
-    from ._control import resisting_cosines
-    from ._kinematics import rest_line_directions
+    from .control import resisting_cosines
+    from .kinematics import rest_line_directions
 
     return resisting_cosines(rest_line_directions(params.crane, params.bodies.L1))
 

@@ -9,7 +9,7 @@ on the host (NumPy).
 saving would otherwise report a fraction of a 10 s sway's amplitude. The metrics
 are computed on their own grid (`metric_times`) at `metric_rate`, at least
 `SAMPLES_PER_FASTEST_PERIOD` samples per period of the linearised model's fastest
-mode (`_linear`), and between the samples they read the solution as a cubic
+mode (`analysis.linear`), and between the samples they read the solution as a cubic
 Hermite curve through the saved angles and rates (amplitudes, extreme angles) or as
 a straight line (shares of time and crossing times), so that they agree with a
 1 kHz sampling within `METRIC_ACCURACY_DEG` and 0.5 % (tests/test_validity.py).
@@ -69,7 +69,7 @@ small-sway analysis stays far below."""
 def metric_rate(params, *, fastest_hz: float | None = None) -> tuple[float, str | None]:
     """Hz, the metrics' sampling rate for `params` (one set or a stacked batch), and a
     note when the cap `MAX_METRIC_RATE_HZ` binds (else None)."""
-    from ._linear import fastest_mode_hz
+    from .linear import fastest_mode_hz
 
     f = fastest_mode_hz(params) if fastest_hz is None else fastest_hz
     rate = max(MIN_METRIC_RATE_HZ, math.ceil(SAMPLES_PER_FASTEST_PERIOD * f))
@@ -83,7 +83,7 @@ def metric_rate(params, *, fastest_hz: float | None = None) -> tuple[float, str 
 
 def metric_times(duration: float, rate: float):
     """The metrics' grid: uniform over [0, duration] at `rate` Hz, both ends included."""
-    from ._simulate import save_times
+    from ..model.simulate import save_times
 
     return save_times(duration, rate)
 
@@ -280,8 +280,8 @@ def static_cable_tension(params):
     taut pull under HMCLM. The slack criterion's reference. Rest is the equilibrium
     without control; the lines' net pull shifts the controlled one by a fraction of
     a degree, which changes this tension by well under 0.1 %."""
-    from ._dynamics import evaluate, fixed
-    from ._ship import sinusoids
+    from ..model.dynamics import evaluate, fixed
+    from ..sea.motion import sinusoids
 
     calm = dataclasses.replace(params, sea=sinusoids())
     y = jnp.zeros(8, dtype=params.bodies.m1.dtype)
@@ -291,10 +291,10 @@ def static_cable_tension(params):
 def line_cosines(params, aspd):
     """Each tagline's direction cosine on the axis it resists, at every sample, (n, 4):
     positive while the outlet is on its side of the ASPD (F ahead of P1 along x2, K
-    behind, N on the -y2 side, S on the +y2 side; `_params.line_sides_at_rest` at
+    behind, N on the -y2 side, S on the +y2 side; `model.params.line_sides_at_rest` at
     rest). A line at or below zero has been carried past its outlet."""
-    from ._control import resisting_cosines
-    from ._kinematics import tagline_outlets
+    from ..model.control import resisting_cosines
+    from ..model.kinematics import tagline_outlets
 
     r = tagline_outlets(params.crane)[:, :, None] - aspd.T[None]  # (4, 3, n)
     return resisting_cosines(r / jnp.sqrt((r * r).sum(1, keepdims=True)))
@@ -525,6 +525,6 @@ def irregular_summary(m, none=None) -> dict:
 
 def params_none(params):
     """`params` with control none: the reference run of a reduction."""
-    from ._presets import with_control
+    from ..model.presets import with_control
 
     return with_control(params, "none")

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ._params import ParameterError
+from .._errors import ParameterError
 
 ANGLE_UNITS = {"deg": math.pi / 180.0, "rad": 1.0}
 RATE_UNITS = {"deg/s": math.pi / 180.0, "rad/s": 1.0}
@@ -63,7 +63,7 @@ class Record:
         the natural spline through that smooth curve at its knots. `None`, or a record
         sampled at `knot_spacing` or slower, interpolates the samples themselves.
         """
-        from ._ship import sampled
+        from .motion import sampled
 
         t = self.time
         axes = [self["roll"], self["pitch"], self.channels.get("heave", np.zeros_like(t))]

@@ -1,6 +1,6 @@
 """RAOs of a box-shaped hull from a boundary-element solve (Capytaine, the `[hydro]`
 extra): the roll, pitch and heave RAO table of a free-floating rigid box at zero
-speed in deep water, in the conventions of docs/seas.md, as a `_rao.RaoTable`.
+speed in deep water, in the conventions of docs/seas.md, as a `sea.rao.RaoTable`.
 
 Capytaine is imported inside `box_rao` only; without it, a `ParameterError` names the
 install (`pip install -e ".[hydro]"`).
@@ -16,8 +16,8 @@ import time
 
 import numpy as np
 
-from ._params import ParameterError
-from ._rao import CRANE_SHIP, DOFS, G, RaoTable
+from .._errors import ParameterError
+from .rao import CRANE_SHIP, DOFS, G, RaoTable
 
 RHO = 1025.0  # kg/m^3, sea water
 INSTALL = 'pip install -e ".[hydro]"'
@@ -27,7 +27,7 @@ GM_PER_BEAM = 0.0585
 default height is the box's exact KM less GM_PER_BEAM x beam): with it the crane
 ship's box (60 x 14 x 4.5 m, exact GM 0.82 m) rolls at 13.0 s in Capytaine's own
 hydrostatics and inertia at the default panel size (docs/seas.md), the roll period
-`_rao.CRANE_SHIP` assumes. A fraction of the beam keeps a Froude-scaled box's period
+`sea.rao.CRANE_SHIP` assumes. A fraction of the beam keeps a Froude-scaled box's period
 scaled too."""
 
 DEFAULT_PANEL_M = 2.0
@@ -168,7 +168,7 @@ def effective_roll_excitation(omega, M, A, force, stiffness: float, heading_deg:
     of ship-motion texts): |F4 - T42 / T22 F2| / (C44 k |sin mu|), T = M + A(w), with
     `force` (nw, 6) the excitation (Froude-Krylov and diffraction, surge to yaw, about
     O1) at `heading_deg` and `M`, `A`, `stiffness` as in `roll_inertia` and
-    `natural_period`. The closed form's `_rao.BoxHull` takes it as exp(-k T); the
+    `natural_period`. The closed form's `sea.rao.BoxHull` takes it as exp(-k T); the
     sway-free roll equation (C44 - w^2 I(w) + i w B44) roll = F4 - T42 / T22 F2 makes
     the two rolls' ratio this coefficient's ratio to exp(-k T) when their inertia,
     stiffness and damping agree (docs/seas.md)."""

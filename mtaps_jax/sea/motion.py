@@ -10,7 +10,7 @@ derivatives:
   the second derivative (which drives the pendulum) exists and is continuous;
 - `TabulatedMotion`: any sea on uniform knots with its exact accelerations
   (`tabulated`), the one layout in which regular, irregular and recorded seas batch
-  together (mtaps_jax/_seas.py).
+  together (mtaps_jax/sea/states.py).
 """
 
 from __future__ import annotations
@@ -53,7 +53,7 @@ class ShipMotion(eqx.Module):
         return jnp.stack(x), jnp.stack(xd), jnp.stack(xdd)
 
     def check(self):
-        from ._params import ParameterError
+        from .._errors import ParameterError
 
         if np.any(np.asarray(self.period) <= 0):
             raise ParameterError(
@@ -116,7 +116,7 @@ class SampledMotion(eqx.Module):
         return self.times[..., 0], self.times[..., -1]
 
     def check(self):
-        from ._params import ParameterError
+        from .._errors import ParameterError
 
         if np.any(np.diff(np.asarray(self.times)) <= 0):
             raise ParameterError("sampled ship motion: times must be strictly increasing")
@@ -124,7 +124,7 @@ class SampledMotion(eqx.Module):
 
 def sampled(times, roll, pitch, heave=None) -> SampledMotion:
     """Natural cubic spline through a record (times in s, roll and pitch in rad, heave in m)."""
-    from ._params import ParameterError
+    from .._errors import ParameterError
 
     t = np.asarray(times, dtype=float)
     if t.ndim != 1 or t.size < 4:
@@ -178,7 +178,7 @@ class TabulatedMotion(eqx.Module):
     derivative jumps by O(h), made the solver take twice the steps at 0.1 s knots).
     Its error is about (w h)^6 / 1e4 of a harmonic's amplitude (w rad/s, h s).
 
-    The layout every sea takes in a batch (mtaps_jax/_seas.py): its arrays' shapes
+    The layout every sea takes in a batch (mtaps_jax/sea/states.py): its arrays' shapes
     depend on the grid alone, not on the sea. Outside the knots the motion is held
     at its end values (zero rates); `simulate` refuses runs that leave them.
     """
@@ -220,7 +220,7 @@ class TabulatedMotion(eqx.Module):
         return self.start, self.start + self.step * (self.table.shape[0] - 1)
 
     def check(self):
-        from ._params import ParameterError
+        from .._errors import ParameterError
 
         if np.any(np.asarray(self.step) <= 0):
             raise ParameterError("tabulated ship motion: the knots' spacing must be positive")
@@ -234,7 +234,7 @@ def tabulated(times, values, rates, accelerations) -> TabulatedMotion:
     (rad) and heave (m); `rates` (3, n) and `accelerations` (3, n) their first and
     second derivatives (rad/s, m/s; rad/s^2, m/s^2).
     """
-    from ._params import ParameterError
+    from .._errors import ParameterError
 
     t = np.asarray(times, dtype=float)
     arrays = [np.asarray(v, dtype=float) for v in (values, rates, accelerations)]

@@ -17,7 +17,8 @@ import tempfile
 
 import numpy as np
 
-from ._params import ParameterError, Params
+from .._errors import ParameterError
+from ..model.params import Params
 
 MAX_FRAMES = 300
 """Frames at most in one animation."""
@@ -51,8 +52,8 @@ def scene_of_trajectory(params: Params, traj, label: str) -> Scene:
 def scene_of_record(path) -> Scene:
     """A `mtaps simulate --csv` output (and its sidecar) as a `Scene`; a file that is
     not one is an error naming what is missing."""
-    from ._identify import _metadata_params
-    from ._records import read_record
+    from ..identification.identify import _metadata_params
+    from ..sea.records import read_record
 
     rec = read_record(path)
     need = ["roll", "pitch", "heave", *[f"{b}_{a}" for b in ("aspd", "tip") for a in "xyz"],
@@ -77,7 +78,7 @@ def _to_earth(params: Params, ship, points):
     import jax
     import jax.numpy as jnp
 
-    from ._kinematics import crane_to_ship, rotation_matrix, ship_origin
+    from ..model.kinematics import crane_to_ship, rotation_matrix, ship_origin
 
     crane = params.crane
 
@@ -93,7 +94,7 @@ def _crane_points(params: Params):
     roots and outlets, D, and the deck's corners."""
     import jax.numpy as jnp
 
-    from ._kinematics import hoist_outlet, ship_to_crane, tagline_outlets
+    from ..model.kinematics import hoist_outlet, ship_to_crane, tagline_outlets
 
     c = params.crane
     luff = float(c.luff)

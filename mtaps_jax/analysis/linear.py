@@ -2,7 +2,7 @@
 damping ratios.
 
 The time scales that sampling and fitting must resolve come from here: the metrics'
-internal sampling rate (`_metrics.metric_rate`) and the fastest mode a fit window must
+internal sampling rate (`analysis.metrics.metric_rate`) and the fastest mode a fit window must
 span. The linearisation is taken at rest (all angles and rates zero, no ship motion)
 with the parameters' own control, so the tension law's K and B and the operators'
 gains enter as the stiffness and damping they add about rest; the exact law is
@@ -22,9 +22,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._dynamics import fixed, vector_field
-from ._params import ParameterError, Params
-from ._ship import sinusoids
+from ..model.dynamics import fixed, vector_field
+from .._errors import ParameterError
+from ..model.params import Params
+from ..sea.motion import sinusoids
 
 
 @dataclasses.dataclass(frozen=True)
@@ -53,7 +54,7 @@ def _field_at_rest(p):
     p = dataclasses.replace(p, sea=sinusoids())
     fx = fixed(p)
     if p.rigid_clamp:
-        from ._simulate import _rigid_field
+        from ..model.simulate import _rigid_field
 
         return (lambda z: _rigid_field(0.0, z, (p, fx))), jnp.zeros(4, dtype=p.bodies.m1.dtype)
     return (lambda y: vector_field(0.0, y, (p, fx))), jnp.zeros(8, dtype=p.bodies.m1.dtype)

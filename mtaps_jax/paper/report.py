@@ -1,7 +1,7 @@
 """The reproduction's report (`mtaps reproduce --out DIR`): its figures (matplotlib,
 one per paper figure), `README.md` (the comparison, the calibration, Tables 1 and 2,
 the paper's inconsistencies, the sensitivity) and `reproduction.json`, built in
-memory from `_reproduce.reproduce` and then written, each file atomically."""
+memory from `paper.reproduce.reproduce` and then written, each file atomically."""
 
 from __future__ import annotations
 
@@ -11,9 +11,9 @@ from pathlib import Path
 
 import numpy as np
 
-from . import _metrics
-from ._reproduce import LABEL as LABELS
-from ._reproduce import SENSITIVE, SWAY_DEG, paper_numbers
+from ..analysis import metrics as _metrics
+from .reproduce import LABEL as LABELS
+from .reproduce import SENSITIVE, SWAY_DEG, paper_numbers
 
 FIGURES = {
     "fig04-ss3-positioning.png": ("Fig. 4", 4),
@@ -40,7 +40,7 @@ def _figure_bytes(result: dict, art: dict) -> dict[str, tuple[bytes, int]]:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from . import _plot
+    from ..viz import plots as _plot
 
     numbers = paper_numbers()
     full, proto, s = art["full"], art["prototype"], art["summaries"]
@@ -211,7 +211,7 @@ def _verdict(v, paper: float, unit: str) -> str:
 
 def _roll_ratio() -> float:
     """ss4's roll amplitude over ss3's (the presets' seas)."""
-    from ._presets import sea_state
+    from ..model.presets import sea_state
 
     amp = [float(np.max(np.abs(np.asarray(sea_state(sea, "full-scale").amplitude)[0]))) for sea in ("ss3", "ss4")]
     return amp[1] / amp[0]
@@ -301,7 +301,7 @@ def _captions(result: dict) -> dict:
 
 
 def _table1(result: dict) -> list[str]:
-    from ._control import safety
+    from ..model.control import safety
 
     sf = safety()
     n = paper_numbers()["safe_force"]
@@ -391,9 +391,9 @@ def write(out_dir, result: dict, art: dict, *, force: bool, frames: int, progres
     """Build every output in memory, then write each atomically into `out_dir`;
     `started` (`time.perf_counter()` when the reproduction began) makes the report's
     wall time the whole command's."""
-    from . import _animate
-    from ._io import atomic_write
-    from ._reproduce import full_scale
+    from ..viz import animate as _animate
+    from ..analysis.files import atomic_write
+    from .reproduce import full_scale
 
     out_dir = Path(out_dir)
     figures = _figure_bytes(result, art)

@@ -22,13 +22,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._estimate import least_squares, uncertainty
-from ._identify import model_parameter
-from ._metrics import amplitude_deg
-from ._params import ParameterError, Params, check_params, set_param
-from ._simulate import SolverConfig, save_times, simulate
+from ..identification.estimate import least_squares, uncertainty
+from ..identification.identify import model_parameter
+from ..analysis.metrics import amplitude_deg
+from .._errors import ParameterError
+from ..model.params import Params, check_params, set_param
+from ..model.simulate import SolverConfig, save_times, simulate
 
-TABLE2_CSV = Path(__file__).resolve().parent.parent / "data" / "paper_table2_amplitudes.csv"
+TABLE2_CSV = Path(__file__).resolve().parents[2] / "data" / "paper_table2_amplitudes.csv"
 TABLE2_SIGMA_DEG = 0.1
 """Stated uncertainty of each published amplitude, deg: a steady-state peak read from
 an IMU record with ~0.05 deg noise over a beating two-tone response, of which the
@@ -81,7 +82,7 @@ def table2_amplitudes(params: Params, *, duration=TABLE2_DURATION_S, rate=TABLE2
                       solver: SolverConfig = TABLE2_SOLVER):
     """(2, 4) amplitudes (deg) of `params` without (row 0) and with the MTAPS (row 1)
     under Table 2's platform programme; NaN where a solve fails. Traceable."""
-    from ._presets import with_control, with_sea
+    from ..model.presets import with_control, with_sea
 
     p = with_sea(params, "stewart-table2")
     runs = jax.tree_util.tree_map(lambda a, b: jnp.stack([a, b]), with_control(p, "none"), with_control(p, "mtaps"))
@@ -231,7 +232,7 @@ def fit_table2(
     `stiffness_profile` from the fit.
     Returns JSON-ready data: estimates with standard errors (from the stated sigma),
     the Jacobian's singular values, the fitted against the published amplitudes."""
-    from ._presets import preset
+    from ..model.presets import preset
 
     t0 = time.perf_counter()
     if clamp not in TABLE2_CLAMPS:

@@ -37,13 +37,20 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import _metrics
-from ._batch import chunked_map, spread
-from ._grad import value_and_jacfwd
-from ._params import PARAMETERS, ParameterError, Params, check_params, set_param
-from ._presets import PAPER_INITIAL_SWAY, initial_sway_deg, preset, with_control, with_payload_mass
-from ._ship import ShipMotion
-from ._simulate import SolverConfig, check_status, simulate
+from ..analysis import metrics as _metrics
+from ..analysis.batch import chunked_map, spread
+from ..model.grad import value_and_jacfwd
+from ..model.params import PARAMETERS, Params, check_params, set_param
+from .._errors import ParameterError
+from ..model.presets import (
+    PAPER_INITIAL_SWAY,
+    initial_sway_deg,
+    preset,
+    with_control,
+    with_payload_mass,
+)
+from ..sea.motion import ShipMotion
+from ..model.simulate import SolverConfig, check_status, simulate
 
 GAIN_NAMES = ("K", "B", "Ki", "Ko")
 ROW_KINDS = {
@@ -211,7 +218,7 @@ class Problem:
     search: Search = Search()
 
     def __post_init__(self):
-        from ._presets import PRESETS
+        from ..model.presets import PRESETS
 
         if self.preset not in PRESETS:
             raise ParameterError(f"preset: unknown preset {self.preset!r}; choose from {sorted(PRESETS)}")
@@ -235,7 +242,7 @@ class Problem:
         risk_alpha(self.risk)
         if self.fit is not None and not isinstance(self.fit, FitDraws):
             raise ParameterError("fit must be a FitDraws (fit_draws of an identification result)")
-        from ._params import CLAMP_FLAG
+        from ..model.params import CLAMP_FLAG
 
         for name, v in self.overrides:
             if name in NOT_OVERRIDDEN:
@@ -297,7 +304,7 @@ class Problem:
     # --- the preset's scale (Froude, docs/tuning.md, "Winch") ---
     @property
     def time_scale(self) -> float:
-        from ._seas import FROUDE_SCALE
+        from ..sea.states import FROUDE_SCALE
 
         return 1.0 / math.sqrt(FROUDE_SCALE[self.preset])
 
@@ -390,13 +397,13 @@ REGULAR_SEA = ("the robust batch offsets a regular sea's phases or draws an irre
 def members(base: Params, problem: Problem, n: int, stream: int, sea=None, duration: float | None = None) -> Params:
     """`n` members of the robust batch around `base` as one stacked `Params`: for a
     regular sea, phase offsets of each of its components (uniform); for an irregular
-    `sea` (its spec or `_seas.Irregular`), new seeds of its phases and frequencies,
-    each realisation tabulated over [0, `duration`] s on one grid (`_seas.motions`);
+    `sea` (its spec or `sea.states.Irregular`), new seeds of its phases and frequencies,
+    each realisation tabulated over [0, `duration`] s on one grid (`sea.states.motions`);
     and a Latin hypercube over the spread (uniform within +-spread, relative).
     `stream` 0 gives the tuning batch (its `phases x draws` grid when `n` is that), 1
     the verification batch: the same seed never gives the verification the
     optimiser's members."""
-    from ._seas import Irregular, motions, parse_sea
+    from ..sea.states import Irregular, motions, parse_sea
 
     spec = parse_sea(sea, problem.preset) if sea is not None else None
     irregular = isinstance(spec, Irregular)
@@ -444,7 +451,7 @@ def members(base: Params, problem: Problem, n: int, stream: int, sea=None, durat
 def scenarios(batch: Params, problem: Problem):
     """Each member's two initial states, (n, 2, 8): from rest (positioning, [:, 0])
     and with the initial sway (transient, [:, 1]). A member's two runs share its row
-    of the batch, so that sharding the members over devices (`_batch.spread`) gives
+    of the batch, so that sharding the members over devices (`analysis.batch.spread`) gives
     each device both scenarios of its members."""
     n = jnp.shape(batch.bodies.m1)[0]
     a = problem.initial_sway_deg
@@ -543,7 +550,7 @@ def term_weights(w: Weights) -> tuple[float, float, float, float]:
 
 
 def smooth_settling_time(ts, q, q_rest, band_deg=_metrics.TRANSIENT_BAND_DEG):
-    """A smooth surrogate of `_metrics.transient_settling_time` (s): with s(t) in (0, 1)
+    """A smooth surrogate of `analysis.metrics.transient_settling_time` (s): with s(t) in (0, 1)
     a smooth step of whether theta2 or psi2 is outside `band_deg` of the run from
     rest, the time integral of 1 - prod_{t' >= t} (1 - s(t')), which is the last exit
     time exactly when s is 0 or 1. Its tangent moves with the last peaks near the

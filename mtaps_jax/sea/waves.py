@@ -19,7 +19,7 @@ import math
 
 import numpy as np
 
-from ._params import ParameterError
+from .._errors import ParameterError
 
 G = 9.81  # m/s^2, as the presets
 SIGMA_BELOW, SIGMA_ABOVE = 0.07, 0.09

@@ -12,10 +12,11 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from . import _metrics
-from ._params import ParameterError, Params, check_params, set_param
-from ._presets import CONTROLS, sea_state, with_control, with_payload_mass  # noqa: F401 (re-exported)
-from ._simulate import SolverConfig, as_dtype, check_status, simulate
+from . import metrics as _metrics
+from .._errors import ParameterError
+from ..model.params import Params, check_params, set_param
+from ..model.presets import CONTROLS, sea_state, with_control, with_payload_mass  # noqa: F401 (re-exported)
+from ..model.simulate import SolverConfig, as_dtype, check_status, simulate
 
 GAINS = ("K", "B", "Ki", "Ko")
 
@@ -24,8 +25,8 @@ def grid(base: Params, *, seas=("stewart-table2",), controls=("mtaps",), masses=
          duration: float | None = None, **gains):
     """The cartesian product of sea states, controls, payload masses and gains.
 
-    `seas`: specs or `_seas` seas at `preset`'s scale (`_seas.parse_sea`), made into
-    ship motions of one layout (`_seas.motions`, tabulated over [0, `duration`] s
+    `seas`: specs or `sea.states` seas at `preset`'s scale (`sea.states.parse_sea`), made into
+    ship motions of one layout (`sea.states.motions`, tabulated over [0, `duration`] s
     when they are not all regular seas of as many components), so that one compiled
     call runs them all. A run's `sea` label is its spec.
 
@@ -44,7 +45,7 @@ def grid(base: Params, *, seas=("stewart-table2",), controls=("mtaps",), masses=
             raise ParameterError(f"unknown control {c!r}; choose from {sorted(CONTROLS)}")
     gain_names = [g for g in GAINS if g in gains]
     combos = list(itertools.product(*[list(gains[g]) for g in gain_names]))
-    from ._seas import motions, parse_sea
+    from ..sea.states import motions, parse_sea
 
     parsed = [parse_sea(s, preset) for s in seas]
     runs, rows = [], []
@@ -68,8 +69,8 @@ def grid(base: Params, *, seas=("stewart-table2",), controls=("mtaps",), masses=
 
 def run_metrics(params: Params, ts, y0, solver: SolverConfig, slack_fraction=_metrics.SLACK_FRACTION):
     """Metrics of one run, computed inside the compiled function (no trajectory is
-    returned): `_metrics.run_metrics` on a solve saved at `ts`, which should be the
-    metrics' grid (`_metrics.metric_times` at `_metrics.metric_rate`) for the metrics
+    returned): `analysis.metrics.run_metrics` on a solve saved at `ts`, which should be the
+    metrics' grid (`analysis.metrics.metric_times` at `analysis.metrics.metric_rate`) for the metrics
     to be independent of how often anyone saves. A failed run's metrics are NaN and
     its `status` says why (`check_status` raises for it on the host)."""
     traj = simulate(params, ts, y0, solver=solver, throw=False)
@@ -155,7 +156,7 @@ def evaluate_batch(
     dtype=jnp.float64, slack_fraction=_metrics.SLACK_FRACTION, chunk: int | None = None, progress=None,
 ):
     """Run every element of a stacked `Params` batch and return its metrics
-    (`_metrics.run_metrics`; `ts` should be the metrics' grid).
+    (`analysis.metrics.run_metrics`; `ts` should be the metrics' grid).
 
     `dtype=jnp.float32` casts the batch, times and state to float32 and, unless
     `solver` is given, uses `FLOAT32_SOLVER`: about twice the throughput, for
@@ -214,7 +215,7 @@ def evaluate_batch(
 def table(rows, metrics) -> list[dict]:
     """One flat record per run: its labels, then every metric (angles in deg), and
     `reduction_pct_*` against the `none` run of the same sea and mass."""
-    from ._metrics import ANGLES
+    from .metrics import ANGLES
 
     records = []
     ref, ref_rms = {}, {}
@@ -264,7 +265,7 @@ VALIDITY_KEYS = ("static_cable_tension_N", "min_cable_tension_N", "min_cable_ten
 
 
 def _validity_columns(v) -> dict:
-    """A run's validity (`_metrics.validity`) as flat columns, with `invalid` naming
+    """A run's validity (`analysis.metrics.validity`) as flat columns, with `invalid` naming
     the limits it crosses ('' when valid)."""
     past = _metrics.lines_past_outlet(v)
     psi = float(np.max(v["max_abs_psi_deg"]))
@@ -294,7 +295,7 @@ standard error over the seeds, %): `batch-eval` warns above it."""
 
 def ensembles(records, of: dict, confidence: float = 0.95) -> list[dict]:
     """The seed ensembles of a batch's records (`table`): the runs whose sea `of` maps
-    to one label (an irregular sea's realisations, `_seas.ensemble`), grouped with
+    to one label (an irregular sea's realisations, `sea.states.ensemble`), grouped with
     their mass, control and gains. Per group: `sea` (the ensemble's label), `seeds`
     (how many), every `ENSEMBLE_PREFIXES` column's mean under its own name and the
     half-width of its `confidence` interval (Student's t over the seeds) as

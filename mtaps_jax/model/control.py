@@ -16,7 +16,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from . import _vec as vec
+from . import vec as vec
 
 # Lines (F, N, S, K) act on axes (theta, psi, psi, theta); each pulls toward +axis (+1)
 # or -axis (-1), where the theta axis is +x2 and the psi axis is -y2 (Eq. 2).
@@ -172,7 +172,7 @@ def static_tagline_force(params):
     """N, the net pull (crane frame, (3,)) of the four lines at their minimum tension
     on the ASPD at rest (all angles zero), which shifts its equilibrium unless
     `feedforward = 1` cancels it."""
-    from ._kinematics import rest_line_directions
+    from .kinematics import rest_line_directions
 
     dirs = rest_line_directions(params.crane, params.bodies.L1)
     return params.taglines.band[0] @ dirs
@@ -289,11 +289,11 @@ def safety(**overrides) -> dict:
     """
     unknown = set(overrides) - set(TABLE1)
     if unknown:
-        from ._params import ParameterError
+        from .._errors import ParameterError
 
         raise ParameterError(f"unknown safety input(s) {sorted(unknown)}; known: {sorted(TABLE1)}")
     v = {**TABLE1, **overrides}
-    from ._params import ParameterError
+    from .._errors import ParameterError
 
     for key, value in v.items():
         if not math.isfinite(value):

@@ -10,7 +10,7 @@ records unless named `NAME@RECORD` (docs/identification.md).
 The residual of channel c at sample k is (model + bias - measured) / sigma_c: angles
 in rad and tensions in N mix through their noise. Experiments of equal length and
 structure are simulated as one vmapped batch. The fit's quality (reduced chi-square,
-RMS per channel, whiteness) is checked by `_quality.assess`; records left out of the
+RMS per channel, whiteness) is checked by `identification.quality.assess`; records left out of the
 fit can be predicted with the estimates (`validate`).
 """
 
@@ -28,13 +28,20 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._estimate import FreeParameter, least_squares, uncertainty
-from ._quality import MAX_RMS_SIGMA, assess, channel_fit
-from ._params import WINCH_NAMES, LINE_NAMES, PARAMETERS, ParameterError, Params, check_params, set_param
-from ._records import SWING, UNITS, Record, read_record
-from ._simulate import SolverConfig, check_status, simulate
-from ._starts import SENSITIVITY as _SENSITIVITY
-from ._starts import excitation_frequencies, initial_samples, initial_state, merge_peaks, spectral_peaks
+from .estimate import FreeParameter, least_squares, uncertainty
+from .quality import MAX_RMS_SIGMA, assess, channel_fit
+from ..model.params import WINCH_NAMES, LINE_NAMES, PARAMETERS, Params, check_params, set_param
+from .._errors import ParameterError
+from ..sea.records import SWING, UNITS, Record, read_record
+from ..model.simulate import SolverConfig, check_status, simulate
+from .starts import SENSITIVITY as _SENSITIVITY
+from .starts import (
+    excitation_frequencies,
+    initial_samples,
+    initial_state,
+    merge_peaks,
+    spectral_peaks,
+)
 
 SCHEMA_VERSION = 3
 """2: `residual_variance` is the reduced chi-square cost / dof for every fit (in 1 it
@@ -124,7 +131,7 @@ class Experiment:
     frames: tuple[str, ...]  # per channel: "crane" or "earth"
     warnings: tuple[str, ...] = ()  # about the record's metadata, once per record
     omissions: dict = dataclasses.field(default_factory=dict)  # what the warnings come from
-    peaks: tuple = ()  # `_starts.Peak`s of the swing channels, strongest first
+    peaks: tuple = ()  # `identification.starts.Peak`s of the swing channels, strongest first
     initial: dict = dataclasses.field(default_factory=dict)
     """How y0 was set: `source` per angle (metadata, rate columns, first samples) and,
     for the first samples, the estimate's standard errors (rad, rad/s)."""
@@ -151,7 +158,7 @@ def estimate_noise(y: np.ndarray) -> float:
 def _metadata_params(record: Record) -> tuple[Params, list[str]]:
     """The record's model parameters, and what its metadata leaves out of the preset's
     fitted or assumed values (`omission_warnings`)."""
-    from ._presets import PRESETS, preset, with_control, with_sea
+    from ..model.presets import PRESETS, preset, with_control, with_sea
 
     meta, path = record.metadata, record.path
     name = meta.get("preset")
@@ -324,7 +331,7 @@ def experiment(
 
 def _record_peaks(rec: Record):
     """The free-response peaks of a record's swing angles and of the joint's bend
-    (theta2 - theta1, psi2 - psi1) (`_starts.spectral_peaks`), with the platform's own
+    (theta2 - theta1, psi2 - psi1) (`identification.starts.spectral_peaks`), with the platform's own
     frequencies excluded, one per mode (`merge_peaks`), strongest first."""
     platform = np.stack([rec[c] for c in ("roll", "pitch", "heave") if c in rec.channels], axis=1)
     excitation = excitation_frequencies(rec.time, platform)
@@ -428,7 +435,7 @@ def _angles_earth(params: Params, t, q):
     """Crane-frame swing angles (n, 4) to the earth frame (as an IMU measuring
     absolute tilt reports them): each body's direction rotated by the slew and the
     ship's attitude, then read back as Eq. 2's angles."""
-    from ._kinematics import _rz, direction, rotation_matrix
+    from ..model.kinematics import _rz, direction, rotation_matrix
 
     def one(ti, qi):
         x, _, _ = params.sea.motion(ti)
@@ -542,7 +549,7 @@ def _residual_blocks(experiments, groups, r) -> dict[str, np.ndarray]:
 
 
 def _fit_quality(experiments, errors):
-    """`_quality.channel_fit` per record: RMS residual (edge units), sigma and its
+    """`identification.quality.channel_fit` per record: RMS residual (edge units), sigma and its
     source, RMS / sigma and the normalised fit."""
     return {e.name: channel_fit(e, errors[e.name]) for e in experiments}
 
@@ -585,7 +592,7 @@ def _fitted_run(e: Experiment, values, free, targets) -> tuple[Params, np.ndarra
 
 @functools.cache
 def _validity_jit():
-    from ._metrics import validity
+    from ..analysis.metrics import validity
 
     def one(p, ts, y0, solver):
         traj = simulate(p, ts, y0, solver=solver, throw=False)  # the caller checks the status
@@ -595,10 +602,10 @@ def _validity_jit():
 
 
 def _fitted_validity(experiments, values, free, targets, solver) -> tuple[dict, list[str]]:
-    """The model's limits of validity (`_metrics.validity`) over each fitted record at
+    """The model's limits of validity (`analysis.metrics.validity`) over each fitted record at
     the estimates, on the metrics' grid: a fit whose model goes slack, swings past
     60 deg or carries a line past its outlet is infeasible, and says so."""
-    from ._metrics import metric_rate, metric_times, validity_warnings
+    from ..analysis.metrics import metric_rate, metric_times, validity_warnings
 
     report, warnings = {}, []
     for e in experiments:
@@ -648,9 +655,9 @@ def _validate(experiments, values, free, targets, solver):
 
 def _bounds(f: FreeParameter, target: _Target, params: Params) -> tuple[float, float]:
     """Edge-unit bounds within which starts are drawn: the parameter's plausible range
-    (`_params.plausible_range`, scaled by the record's own nominal values, `params`)
+    (`model.params.plausible_range`, scaled by the record's own nominal values, `params`)
     for a model parameter, else `DEFAULT_SPAN` about its start."""
-    from . import _params
+    from ..model import params as _params
 
     if target.kind == "param":
         try:
@@ -679,11 +686,11 @@ def _at_record_value(f: FreeParameter, target: _Target, params: Params) -> FreeP
 
 def _data_start(exps, fparams, targets, explicit):
     """The start the records suggest: the shared positive parameters that move the
-    model's modes, from the spectral peaks (`_starts.spectral_start`), and each
+    model's modes, from the spectral peaks (`identification.starts.spectral_start`), and each
     record's initial state (already in its y0). Returns (report, start, data): edge-unit
     values for every free parameter, `start` with the explicitly started ones held at
     their given values in the search, `data` with every searchable one searched."""
-    from ._starts import spectral_start
+    from .starts import spectral_start
 
     given = np.array([f.start for f in fparams], dtype=float)
     idx = [j for j, (f, t) in enumerate(zip(fparams, targets))
@@ -734,7 +741,7 @@ def _mode_range(exps, values, fparams, targets) -> tuple[float, float]:
     """Hz, the fastest and slowest oscillating modes of the records at the start: the
     linearised model's (each record's parameters with the start's values) and the
     records' spectral peaks."""
-    from ._starts import mode_range
+    from .starts import mode_range
 
     fast, slow = mode_range([_apply_shared(e, values, fparams, targets)[0] for e in exps])
     slow = slow if slow > 0 else math.inf
@@ -761,7 +768,7 @@ def _start_points(exps, fparams, targets, data_values, n, seed):
     """(n, k) edge-unit starting points and their kinds: the start, the data's start
     and the given one where they differ, then a seeded scatter about the first two
     within each parameter's bounds (`SCATTER_LOG`, `SCATTER_SCALES`)."""
-    from ._starts import scatter
+    from .starts import scatter
 
     first = np.array([f.start for f in fparams], dtype=float)
     pts, kinds = [first], ["start"]
@@ -832,7 +839,7 @@ def profile_likelihood(residual, fparams, stage, u_opt, cost_opt, s2, name, se_i
     parameters are fitted again from the neighbouring point's optimum, on the full
     records. The rise of the cost over the optimum, divided by the residual variance
     `s2`, is a chi-square with one degree of freedom; the 95 % interval is where it
-    stays below 3.84 (`_table2.PROFILE_DELTA_95`), interpolated in its square root
+    stays below 3.84 (`paper.table2.PROFILE_DELTA_95`), interpolated in its square root
     (linear in the parameter where the profile is quadratic). A side that never
     crosses is unbounded (null), as is a side whose refits fail. `se_internal`: the
     parameter's Gauss-Newton standard error in its internal coordinate (None where it
@@ -977,7 +984,7 @@ def identify(
       (`profile_likelihood`): intervals for a parameter whose Gauss-Newton interval
       is asymmetric or unbounded; the result's `profile[name]`.
     - `start_from_data`: start the parameters that set the model's frequencies
-      from the records' spectra (`_starts.spectral_start`); an explicit `start`
+      from the records' spectra (`identification.starts.spectral_start`); an explicit `start`
       overrides it for the parameters it names. The result's `start_from_data`
       reports the peaks, the mapping and each record's initial state.
     - `validate`: records (paths, `Record`s or `Experiment`s, prepared with

@@ -5,7 +5,7 @@ how much each reproduced number moves with the values it does not give.
 
 **Calibration** (the paper publishes no full-scale gains), in two steps that each
 leave one unknown, by Levenberg-Marquardt on forward-mode Jacobians through the
-solve (`_estimate.least_squares`, as `fit_table2`):
+solve (`identification.estimate.least_squares`, as `fit_table2`):
 
 1. MTAPS: K, with B tied to it at the preset's ratio B / K = 0.075 s, to the +-1.2 deg
    band of Figs. 4 and 6 in both seas (two residuals). "Stabilises at +-x deg" is
@@ -43,10 +43,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import _metrics
-from ._params import ParameterError, Params, check_params, set_param
+from ..analysis import metrics as _metrics
+from .._errors import ParameterError
+from ..model.params import Params, check_params, set_param
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 NUMBERS_CSV = ROOT / "data" / "paper_numbers.csv"
 TABLE2_FIT = ROOT / "data" / "identified" / "prototype-table2.json"
 """The committed Table 2 identification (`mtaps identify --table2 --out ...`), which
@@ -67,7 +68,7 @@ BAND_SIGMA_DEG = 0.1
 one decimal. The calibration's standard errors scale with it."""
 CAL_RATE_HZ = 20.0
 """Save rate of the calibration's runs: the full scale's fastest content under the
-MTAPS (the 0.4 Hz cable mode) 50 samples a period, as `_table2.TABLE2_RATE_HZ`."""
+MTAPS (the 0.4 Hz cable mode) 50 samples a period, as `paper.table2.TABLE2_RATE_HZ`."""
 B_PER_K_S = 0.075
 """s, B / K of the full-scale preset (4,800 / 64,000), kept by the calibration."""
 CAL_FTOL = 1e-4
@@ -180,7 +181,7 @@ def half_range_deg(summary: dict) -> float:
 
 
 def steady_deg(traj) -> dict:
-    """The largest |angle| (Hermite reading, `_metrics.max_abs_deg`) and the mean of
+    """The largest |angle| (Hermite reading, `analysis.metrics.max_abs_deg`) and the mean of
     each angle over the last third of a run, deg."""
     t, q, qd = (np.asarray(getattr(traj, k)) for k in ("t", "q", "qd"))
     w = slice(_metrics._window(t.shape[0]), None)
@@ -195,7 +196,7 @@ def steady_deg(traj) -> dict:
 
 def full_scale(gains: dict, sea: str = "ss3", control: str = "none") -> Params:
     """The full-scale preset under `sea` and `control` with `gains` (K, B, Ki, Ko)."""
-    from ._presets import preset
+    from ..model.presets import preset
 
     p = preset("full-scale", sea, control)
     for name, v in gains.items():
@@ -205,7 +206,7 @@ def full_scale(gains: dict, sea: str = "ss3", control: str = "none") -> Params:
 
 def prototype_from_fit(fit: dict, sea: str, control: str) -> Params:
     """The prototype preset with the Table 2 fit's values (`fitted_values`) and clamp."""
-    from ._presets import preset
+    from ..model.presets import preset
 
     p = preset("prototype", sea, control)
     for name, v in fit["fitted_values"].items():
@@ -221,15 +222,15 @@ def read_table2_fit(path=TABLE2_FIT) -> dict:
 
 
 def with_reach(p: Params, reach: float) -> Params:
-    """`p` with the operators' hands `reach` m from the SBP's tip at rest (`_presets.hands`)."""
-    from ._presets import hands
+    """`p` with the operators' hands `reach` m from the SBP's tip at rest (`model.presets.hands`)."""
+    from ..model.presets import hands
 
     hand_in, hand_out = hands(p.crane, p.bodies, reach)
     return eqx.tree_at(lambda q: (q.operators.hand_in, q.operators.hand_out), p, (hand_in, hand_out))
 
 
 def _reach(name: str) -> float:
-    from ._presets import _preset_values
+    from ..model.presets import _preset_values
 
     return float(_preset_values(name)[3]["reach"])
 
@@ -310,7 +311,7 @@ fit's K, and Table 2's with the committed prototype table's tuned MTAPS gains
 
 
 def _sway_y0():
-    from ._presets import initial_sway_deg
+    from ..model.presets import initial_sway_deg
 
     return initial_sway_deg(theta1=SWAY_DEG, theta2=SWAY_DEG)
 
@@ -318,7 +319,7 @@ def _sway_y0():
 def scenario_params(gains, base=None) -> list[tuple[Params, np.ndarray]]:
     """(params, y0) of each of `SCENARIOS` at `gains` (K, B, Ki, Ko; or a function of
     (sea, control) giving them); `base(p)`, if given, moves a value first (a `Variant`)."""
-    from ._presets import with_control
+    from ..model.presets import with_control
 
     out = []
     y_sway = np.asarray(_sway_y0())
@@ -334,7 +335,7 @@ def scenario_params(gains, base=None) -> list[tuple[Params, np.ndarray]]:
 @functools.cache
 def _program():
     """Every run of a batch, saved on the metrics' grid, with its metrics."""
-    from ._simulate import simulate
+    from ..model.simulate import simulate
 
     def one(p, y0, ts, solver):
         traj = simulate(p, ts, y0, solver=solver, throw=False)
@@ -347,8 +348,8 @@ def run_batch(runs: list[tuple[Params, np.ndarray]], duration: float):
     """Solve `runs` (params, y0) in one compiled call over the CPU's devices, on the
     metrics' grid for `duration` s. Returns (trajectories, metrics), NumPy, one entry
     per run; a failed solve raises `SolveError`."""
-    from ._batch import spread
-    from ._simulate import SolverConfig, check_status
+    from ..analysis.batch import spread
+    from ..model.simulate import SolverConfig, check_status
 
     n = len(runs)
     devices = len(jax.devices())
@@ -365,7 +366,7 @@ def run_batch(runs: list[tuple[Params, np.ndarray]], duration: float):
 
 
 def summaries(runs, trajs, metrics) -> dict:
-    """`_metrics.summary` of each of `SCENARIOS` (the first len(SCENARIOS) runs), keyed
+    """`analysis.metrics.summary` of each of `SCENARIOS` (the first len(SCENARIOS) runs), keyed
     (sea, control, sway), with reductions against the sea's uncontrolled run and the
     initial sway's settling against the same control from rest."""
     index = {key: i for i, key in enumerate(SCENARIOS)}
@@ -417,7 +418,7 @@ def full_scale_numbers(s: dict) -> dict:
 def _band_residual(names, tie, duration):
     """The weighted band residuals of both seas for free gains `names` (values in edge
     units); `tie` maps a gain to (a free gain, factor) that it follows."""
-    from ._simulate import SolverConfig, save_times, simulate
+    from ..model.simulate import SolverConfig, save_times, simulate
 
     solver = SolverConfig(adjoint="forward", max_steps=40_000)
     ts = save_times(duration, CAL_RATE_HZ)
@@ -436,7 +437,7 @@ def _band_residual(names, tie, duration):
 
 
 def _leaf(p, name):
-    from ._params import PARAMETERS
+    from ..model.params import PARAMETERS
 
     return PARAMETERS[name].get(p)
 
@@ -445,9 +446,9 @@ def _fit_band(base_gains: dict, control: str, free: str, tie: dict, target: floa
               bounds=None, progress=None) -> dict:
     """One calibration step: the gain `free` (and those `tie`d to it) so that the
     band under `control` is `target` deg in both seas."""
-    from ._estimate import least_squares, uncertainty
-    from ._identify import model_parameter
-    from ._presets import with_control
+    from ..identification.estimate import least_squares, uncertainty
+    from ..identification.identify import model_parameter
+    from ..model.presets import with_control
 
     runs = [dataclasses.replace(with_control(full_scale(base_gains, sea, "none"), control), smooth=True)
             for sea in SEAS]
@@ -476,7 +477,7 @@ def kb_check(gains: dict, duration: float) -> dict:
     """The MTAPS band's Jacobian in (log K, log B) at `gains`, both seas: its singular
     values, and the ratio of B's effect to K's in each sea (1 when they move the band
     alike, so that the band fixes one combination of them)."""
-    from ._presets import with_control
+    from ..model.presets import with_control
 
     runs = [dataclasses.replace(with_control(full_scale(gains, sea, "none"), "mtaps"), smooth=True) for sea in SEAS]
     batch = jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *runs)
@@ -490,7 +491,7 @@ def kb_check(gains: dict, duration: float) -> dict:
 
 def calibrate(duration: float, progress=None) -> dict:
     """The two calibration steps (module docstring), from the preset's gains."""
-    from ._presets import preset
+    from ..model.presets import preset
 
     p = preset("full-scale", "ss3", "hmclm")
     gains = {"K": float(p.taglines.K), "B": float(p.taglines.B), "Ki": float(p.operators.Ki),
@@ -574,7 +575,7 @@ def prototype_tuned_gains(path=TUNED_TABLES["prototype"]) -> dict:
 def prototype_runs(fit: dict, tuned: dict):
     """(params, y0) of each of `PROTOTYPE_RUNS`, from rest, with the Table 2 fit's
     values (and the `tuned` gains for the tuned runs)."""
-    from ._presets import with_control
+    from ..model.presets import with_control
 
     out = []
     for sea, c in PROTOTYPE_RUNS:
@@ -682,7 +683,7 @@ def reproduce(settings: Settings = FULL, *, progress=sys.stderr) -> tuple[dict, 
     """Run the reproduction. Returns (result, artefacts): `result` JSON-ready (the
     calibration, every run's summary, the numbers, the sensitivity), `artefacts` the
     trajectories the figures draw."""
-    from ._control import safety
+    from ..model.control import safety
 
     t0 = time.perf_counter()
     numbers = paper_numbers()
@@ -806,13 +807,13 @@ def comparison(numbers: dict, sim: dict, tuned: dict | None = None) -> list[dict
 def inconsistencies(numbers: dict) -> list[dict]:
     """The paper's own inconsistencies, with the arithmetic, computed from data/ and
     the package where they are numbers."""
-    from ._control import safety
-    from ._table2 import paper_table2
+    from ..model.control import safety
+    from .table2 import paper_table2
 
     t2 = paper_table2()
     red = 100.0 * (1.0 - t2["mtaps"] / t2["none"])
     printed = [numbers[f"table2_reduction_{a}"].value for a in _metrics.ANGLES]
-    from ._presets import sea_state
+    from ..model.presets import sea_state
 
     sf = safety()
     a, b = numbers["reduction_mtaps"].value, numbers["reduction_hmclm"].value

@@ -1,0 +1,6 @@
+"""What a run means: the model linearised at rest (`linear`), the performance and
+validity metrics (`metrics`), batches of runs reduced to metrics (`batch`), and the
+trajectory files (`files`).
+
+Imports only from `model` and `sea` below it.
+"""
