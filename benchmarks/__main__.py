@@ -36,7 +36,8 @@ import jax.numpy as jnp
 import numpy as np
 
 import mtaps_jax as m
-from mtaps_jax.analysis import batch as _batch, files as _io
+from mtaps_jax.analysis import batch as _batch
+from mtaps_jax.analysis import files as _io
 
 from . import cores as bc
 from . import gradients as gr

@@ -90,7 +90,7 @@ def run_case(case: dict, tmp: Path) -> Outcome:
         mock.patch("mtaps_jax.identification.identify.least_squares", _stop),
         mock.patch("mtaps_jax.paper.table2.least_squares", _stop),
         mock.patch("mtaps_jax.tuning.table.tune_rows", _stop),
-        mock.patch("mtaps_jax.sea.hydro.box_rao", _stop),
+        mock.patch("mtaps_jax.commands.rao.box_rao", _stop),
         mock.patch("mtaps_jax.paper.reproduce.reproduce", _stop),
         mock.patch("mtaps_jax.viz.animate.gif", _stop),
     ]

@@ -10,7 +10,6 @@ import numpy as np
 import pytest
 
 import mtaps_jax as m
-
 from benchmarks import numpy_model as nm
 
 VECTOR_FIELD_RTOL = 1e-10  # the same closed form in float64 twice; only operation order differs

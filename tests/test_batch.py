@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 
 import mtaps_jax as m
-from mtaps_jax.analysis import batch as _batch, metrics as _metrics
+from mtaps_jax.analysis import batch as _batch
+from mtaps_jax.analysis import metrics as _metrics
 from mtaps_jax.cli import main
 
 SHARDED_RTOL = 1e-12  # the required bound, relative to max(1, |value|): the same per-element

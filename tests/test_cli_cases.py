@@ -3,7 +3,6 @@ a one-line error naming the field, a warning naming the value, or a valid run; n
 traceback, never a silent acceptance."""
 
 import pytest
-
 from cli_cases import load_cases, run_case, verdict
 
 CASES = load_cases()

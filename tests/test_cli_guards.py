@@ -12,7 +12,18 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from mtaps_jax._errors import ParameterError
 from mtaps_jax.analysis import files as _io
+from mtaps_jax.cli import main
+from mtaps_jax.commands import COMMANDS, build_parser
+from mtaps_jax.commands._common import (
+    check_conflicts,
+    check_initial,
+    parse_assignments,
+    parse_initial_deg,
+    parse_list,
+)
+from mtaps_jax.commands._outputs import Output, check_outputs, out_prefix, sidecar
 from mtaps_jax.model.control import SAFETY_PLAUSIBLE, TABLE1, safety, safety_warnings
 from mtaps_jax.model.params import (
     PARAMETERS,
@@ -21,13 +32,8 @@ from mtaps_jax.model.params import (
     plausible_range,
     set_param,
 )
-from mtaps_jax._errors import ParameterError
 from mtaps_jax.model.presets import CONTROLS, PRESETS, preset
 from mtaps_jax.sea.records import check_metadata, read_record
-from mtaps_jax.cli import main
-from mtaps_jax.commands import COMMANDS, build_parser
-from mtaps_jax.commands._common import check_conflicts, check_initial, parse_assignments, parse_initial_deg, parse_list
-from mtaps_jax.commands._outputs import Output, check_outputs, out_prefix, sidecar
 
 EXAMPLES = int(os.environ.get("MTAPS_HYPOTHESIS_EXAMPLES", "30"))
 """Examples per property: 30 keeps the file near a second in CI; raise it to search."""

@@ -7,11 +7,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from reference import accelerations
 
 import mtaps_jax as m
 from mtaps_jax.model.dynamics import evaluate, fixed
-
-from reference import accelerations
 
 REFERENCE_RTOL = 1e-9  # two exact formulations in float64; only round-off separates them
 ENERGY_DRIFT = 1e-6  # the required bound on relative energy drift over 20 s

@@ -9,10 +9,10 @@ import sys
 import numpy as np
 import pytest
 
-from mtaps_jax.sea.hydro import INSTALL, HydroBox, box_rao
 from mtaps_jax._errors import ParameterError
-from mtaps_jax.sea.rao import G, BoxHull, rao_csv, read_rao_csv
 from mtaps_jax.cli import main
+from mtaps_jax.sea.hydro import INSTALL, HydroBox, box_rao
+from mtaps_jax.sea.rao import BoxHull, G, rao_csv, read_rao_csv
 
 BOX = (60.0, 14.0, 4.5)  # the crane ship's box, m
 LONG, SHORT = 0.1, 1.6

@@ -8,14 +8,13 @@ from pathlib import Path
 
 import jax
 import jax.numpy as jnp
+import notebooks as nbrun
 import numpy as np
 import pytest
 
 import mtaps_jax as m
 from mtaps_jax.identification.identify import _angles_earth, estimate_noise, experiment, identify
 from mtaps_jax.sea.records import read_record
-
-import notebooks as nbrun
 
 DATA = Path(__file__).resolve().parent.parent / "data" / "synthetic"
 TRUTH = json.loads((DATA / "proto_swing.csv.json").read_text())["truth"]

@@ -3,9 +3,8 @@ settings for their runs, which the test file of each notebook's concept makes
 (tests/notebooks.py)."""
 
 import nbformat
-import pytest
-
 import notebooks as nbrun
+import pytest
 
 
 @pytest.mark.parametrize("name", sorted(nbrun.NOTEBOOKS))

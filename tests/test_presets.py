@@ -5,13 +5,12 @@ import json
 import math
 from pathlib import Path
 
+import notebooks as nbrun
 import numpy as np
 import pytest
 
 import mtaps_jax as m
 from mtaps_jax.paper.table2 import TABLE2_SIGMA_DEG, paper_table2, table2_amplitudes
-
-import notebooks as nbrun
 
 TABLE2_MATCH_DEG = TABLE2_SIGMA_DEG  # each published amplitude's stated uncertainty
 PRESET_ROUNDING_SE = 0.05  # the preset rounds each fitted value to 2 or 3 digits

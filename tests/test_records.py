@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 import mtaps_jax as m
-from mtaps_jax.sea.records import read_record
 from mtaps_jax.cli import main
+from mtaps_jax.sea.records import read_record
 
 SHORT = ["--duration", "6", "--save-rate", "10"]
 

@@ -12,8 +12,8 @@ import re
 import numpy as np
 import pytest
 
-from mtaps_jax.paper import reproduce as _reproduce
 from mtaps_jax._errors import ParameterError
+from mtaps_jax.paper import reproduce as _reproduce
 
 ISSUED_NUMBERS = (
     "band_mtaps", "band_hmclm", "reduction_mtaps", "reduction_hmclm", "improvement", "settling_hmclm",
@@ -171,8 +171,8 @@ def test_quick_report_has_a_row_per_number_with_the_data_value(quick):
 
 
 def test_animate_writes_the_frames_asked(tmp_path):
-    from mtaps_jax.viz.animate import gif_frames
     from mtaps_jax.cli import main
+    from mtaps_jax.viz.animate import gif_frames
 
     run = tmp_path / "run.csv"
     assert main(["simulate", "--preset", "prototype", "--control", "hmclm", "--duration", "3", "--save-rate", "20",

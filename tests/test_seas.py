@@ -10,9 +10,11 @@ import pytest
 from scipy.integrate import quad
 
 import mtaps_jax as m
-from mtaps_jax.analysis import batch as _batch
-from mtaps_jax.sea import rao as _rao, states as _seas, waves as _waves
 from mtaps_jax._errors import ParameterError
+from mtaps_jax.analysis import batch as _batch
+from mtaps_jax.sea import rao as _rao
+from mtaps_jax.sea import states as _seas
+from mtaps_jax.sea import waves as _waves
 
 G = 9.81
 SPECTRUM_RTOL = 1e-6

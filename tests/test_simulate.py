@@ -192,8 +192,8 @@ def test_the_commands_compiled_programs_hold_no_host_callback(prototype):
     checks of the save times are resolved to NaN there (`model.simulate._diffeqsolve`).
     The traced `throw=True` path keeps its run-time check, a callback."""
     from mtaps_jax.analysis import batch as _batch
-    from mtaps_jax.identification.identify import _validity_jit
     from mtaps_jax.commands.simulate import _batch_simulate
+    from mtaps_jax.identification.identify import _validity_jit
 
     ts = m.save_times(2.0)
     batch = _stack([prototype, prototype])

@@ -9,13 +9,12 @@ import dataclasses
 import json
 import math
 
+import notebooks as nbrun
 import numpy as np
 import pytest
 
 from mtaps_jax.tuning import table as gt
 from mtaps_jax.tuning import tuner as T
-
-import notebooks as nbrun
 
 JACOBIAN_RTOL = 1e-3
 """Forward-mode Jacobian against central differences, both through solves at

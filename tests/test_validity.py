@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 
 import mtaps_jax as m
-from mtaps_jax.analysis import batch as _batch, metrics as _metrics
+from mtaps_jax.analysis import batch as _batch
+from mtaps_jax.analysis import metrics as _metrics
 from mtaps_jax.cli import EXIT_UNTRUSTED, main
 
 REFERENCE_RATE_HZ = 1000.0

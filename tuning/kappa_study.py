@@ -21,11 +21,11 @@ import json
 import sys
 import time
 
-from mtaps_jax.tuning import table as gt
-from mtaps_jax.analysis import metrics as _metrics
 from mtaps_jax import tuning
+from mtaps_jax.analysis import metrics as _metrics
 from mtaps_jax.analysis.files import atomic_write
 from mtaps_jax.model.presets import preset
+from mtaps_jax.tuning import table as gt
 
 STUDY = tuning.Problem(
     preset="full-scale", phases=4, draws=2, verify_members=32,

@@ -11,12 +11,15 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
+from scipy import stats
 
-from . import metrics as _metrics
 from .._errors import ParameterError
 from ..model.params import Params, check_params, set_param
 from ..model.presets import CONTROLS, sea_state, with_control, with_payload_mass  # noqa: F401 (re-exported)
 from ..model.simulate import SolverConfig, as_dtype, check_status, simulate
+from ..sea.states import motions, parse_sea
+from . import metrics as _metrics
+from .metrics import ANGLES
 
 GAINS = ("K", "B", "Ki", "Ko")
 
@@ -45,8 +48,6 @@ def grid(base: Params, *, seas=("stewart-table2",), controls=("mtaps",), masses=
             raise ParameterError(f"unknown control {c!r}; choose from {sorted(CONTROLS)}")
     gain_names = [g for g in GAINS if g in gains]
     combos = list(itertools.product(*[list(gains[g]) for g in gain_names]))
-    from ..sea.states import motions, parse_sea
-
     parsed = [parse_sea(s, preset) for s in seas]
     runs, rows = [], []
     for sea, motion in zip((s.label for s in parsed), motions(parsed, duration)):
@@ -215,8 +216,6 @@ def evaluate_batch(
 def table(rows, metrics) -> list[dict]:
     """One flat record per run: its labels, then every metric (angles in deg), and
     `reduction_pct_*` against the `none` run of the same sea and mass."""
-    from .metrics import ANGLES
-
     records = []
     ref, ref_rms = {}, {}
     for i, row in enumerate(rows):
@@ -301,8 +300,6 @@ def ensembles(records, of: dict, confidence: float = 0.95) -> list[dict]:
     half-width of its `confidence` interval (Student's t over the seeds) as
     `<column>_ci95` (for 0.95), and `scatter_pct`, the largest standard error of a
     significant amplitude as a share of its mean (%). Groups of one run are left out."""
-    from scipy import stats
-
     groups = {}
     for r in records:
         if r["sea"] not in of:

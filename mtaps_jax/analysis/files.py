@@ -11,12 +11,13 @@ import os
 import shlex
 import subprocess
 import tempfile
+from importlib import metadata
 from pathlib import Path
 
 import numpy as np
 
-from ..model.params import LINE_NAMES, param_table
 from .._errors import ParameterError
+from ..model.params import LINE_NAMES, param_table
 
 SCHEMA_VERSION = 1
 
@@ -107,8 +108,6 @@ def sea_description(sea) -> dict:
 def software() -> dict:
     """The package's version, the git commit when it runs from a checkout (with
     `dirty` when tracked files differ from it), and the versions of JAX and diffrax."""
-    from importlib import metadata
-
     def version(name):
         try:
             return metadata.version(name)

@@ -22,9 +22,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..model.dynamics import fixed, vector_field
 from .._errors import ParameterError
+from ..model.dynamics import fixed, vector_field
 from ..model.params import Params
+from ..model.simulate import _rigid_field
 from ..sea.motion import sinusoids
 
 
@@ -54,8 +55,6 @@ def _field_at_rest(p):
     p = dataclasses.replace(p, sea=sinusoids())
     fx = fixed(p)
     if p.rigid_clamp:
-        from ..model.simulate import _rigid_field
-
         return (lambda z: _rigid_field(0.0, z, (p, fx))), jnp.zeros(4, dtype=p.bodies.m1.dtype)
     return (lambda y: vector_field(0.0, y, (p, fx))), jnp.zeros(8, dtype=p.bodies.m1.dtype)
 

@@ -29,6 +29,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ..model.control import resisting_cosines
+from ..model.dynamics import evaluate, fixed
+from ..model.kinematics import tagline_outlets
+from ..model.presets import with_control
+from ..model.simulate import save_times
+from ..sea.motion import sinusoids
+from .linear import fastest_mode_hz
+
 ANGLES = ("theta1", "psi1", "theta2", "psi2")
 SETTLING_BAND_DEG = 0.25
 """Settling widens the steady-state envelope by this much (deg) on each side."""
@@ -69,8 +77,6 @@ small-sway analysis stays far below."""
 def metric_rate(params, *, fastest_hz: float | None = None) -> tuple[float, str | None]:
     """Hz, the metrics' sampling rate for `params` (one set or a stacked batch), and a
     note when the cap `MAX_METRIC_RATE_HZ` binds (else None)."""
-    from .linear import fastest_mode_hz
-
     f = fastest_mode_hz(params) if fastest_hz is None else fastest_hz
     rate = max(MIN_METRIC_RATE_HZ, math.ceil(SAMPLES_PER_FASTEST_PERIOD * f))
     if rate > MAX_METRIC_RATE_HZ:
@@ -83,8 +89,6 @@ def metric_rate(params, *, fastest_hz: float | None = None) -> tuple[float, str 
 
 def metric_times(duration: float, rate: float):
     """The metrics' grid: uniform over [0, duration] at `rate` Hz, both ends included."""
-    from ..model.simulate import save_times
-
     return save_times(duration, rate)
 
 
@@ -280,9 +284,6 @@ def static_cable_tension(params):
     taut pull under HMCLM. The slack criterion's reference. Rest is the equilibrium
     without control; the lines' net pull shifts the controlled one by a fraction of
     a degree, which changes this tension by well under 0.1 %."""
-    from ..model.dynamics import evaluate, fixed
-    from ..sea.motion import sinusoids
-
     calm = dataclasses.replace(params, sea=sinusoids())
     y = jnp.zeros(8, dtype=params.bodies.m1.dtype)
     return evaluate(jnp.zeros((), y.dtype), y, calm, fixed(calm)).cable_tension
@@ -293,9 +294,6 @@ def line_cosines(params, aspd):
     positive while the outlet is on its side of the ASPD (F ahead of P1 along x2, K
     behind, N on the -y2 side, S on the +y2 side; `model.params.line_sides_at_rest` at
     rest). A line at or below zero has been carried past its outlet."""
-    from ..model.control import resisting_cosines
-    from ..model.kinematics import tagline_outlets
-
     r = tagline_outlets(params.crane)[:, :, None] - aspd.T[None]  # (4, 3, n)
     return resisting_cosines(r / jnp.sqrt((r * r).sum(1, keepdims=True)))
 
@@ -525,6 +523,4 @@ def irregular_summary(m, none=None) -> dict:
 
 def params_none(params):
     """`params` with control none: the reference run of a reduction."""
-    from ..model.presets import with_control
-
     return with_control(params, "none")

@@ -20,7 +20,13 @@ import sys
 from .._errors import ParameterError
 from .._xla import apply_cpu_devices
 from . import animate, batch_eval, identify, params, rao, reproduce, safety, sea, simulate, tune
-from ._common import EXIT_BAD_INPUT, EXIT_SOLVE_FAILED, EXIT_UNTRUSTED, EXIT_VIOLATED, failure_advice  # noqa: F401 (re-exported)
+from ._common import (  # noqa: F401 (re-exported)
+    EXIT_BAD_INPUT,
+    EXIT_SOLVE_FAILED,
+    EXIT_UNTRUSTED,
+    EXIT_VIOLATED,
+    failure_advice,
+)
 
 COMMANDS = (simulate, batch_eval, params, identify, tune, safety, sea, rao, reproduce, animate)
 """Each command's module: `add_parser(subparsers)` declares its options, `run(args)`

@@ -10,7 +10,25 @@ import os
 import sys
 from pathlib import Path
 
+import jax
+
 from .._errors import ParameterError
+from ..analysis import metrics as _metrics
+from ..analysis.linear import fastest_mode_hz
+from ..analysis.metrics import MIN_METRIC_RATE_HZ, SAMPLES_PER_FASTEST_PERIOD, SLACK_FRACTION
+from ..model.control import PAPER_SAFE_FORCE
+from ..model.params import PARAMETERS, check_params, plausibility_warnings, set_param
+from ..model.presets import CONTROLS, PRESETS, preset, with_payload_mass
+from ..model.simulate import _SOLVERS, SolverConfig
+from ..sea.states import (
+    IRREGULAR,
+    SEA_TABLE_DURATION_S,
+    SEAS,
+    SPEC_HELP,
+    Irregular,
+    parse_sea,
+    record_sea,
+)
 
 EXIT_BAD_INPUT = 2
 EXIT_SOLVE_FAILED = 3
@@ -86,8 +104,6 @@ def dumps(obj) -> str:
 
 
 def enable_compilation_cache():
-    import jax
-
     cache = os.environ.get("MTAPS_JAX_CACHE", str(Path.home() / ".cache" / "mtaps-jax" / "jax"))
     if cache and cache != "off":
         jax.config.update("jax_compilation_cache_dir", cache)
@@ -202,8 +218,6 @@ def plausibility(params, reference, values=()) -> list[str]:
     """Warnings for the parameters outside their plausible range (`model.params.
     plausible_range` for the command's preset), and for `values`, (name, value) pairs in
     edge units the run will set later (a batch's gains and masses)."""
-    from ..model.params import plausibility_warnings, set_param
-
     out = plausibility_warnings(params, reference)
     for name, v in values:
         out += [w for w in plausibility_warnings(set_param(reference, name, v), reference, names=[name])
@@ -212,17 +226,12 @@ def plausibility(params, reference, values=()) -> list[str]:
 
 
 def build_params(args, *, sea=None, control=None):
-    from ..model.params import check_params, set_param
-    from ..model.presets import with_payload_mass
-
     p = reference_params(args, sea=sea, control=control)
     for name in ("K", "B", "Ki", "Ko"):
         v = getattr(args, name, None)
         if isinstance(v, float):  # batch-eval's comma-separated lists are applied by its grid
             p = set_param(p, name, v)
     if getattr(args, "paper_safe_force", False):
-        from ..model.control import PAPER_SAFE_FORCE
-
         p = set_param(p, "safe_force", PAPER_SAFE_FORCE)
     assignments = parse_assignments(args.set or [], "--set")
     # A payload mass is the lift's payload: the band (and the smooth law's width) scale
@@ -242,7 +251,7 @@ def build_params(args, *, sea=None, control=None):
             raise ParameterError("--clamp and --set rigid_clamp both set the clamp; give one")
         p = dataclasses.replace(p, rigid_clamp=clamp == "rigid")
     unused = [name for name, _ in assignments if name in JOINT_NAMES]
-    if p.rigid_clamp and unused and getattr(args, "func", None) is not _params_command():
+    if p.rigid_clamp and unused and getattr(args, "command", None) != "params":
         raise ParameterError(
             f"--set {unused[0]}: the joint's values act only with the elastic joint, and the clamp is rigid (the "
             "presets' default); add --clamp joint (simulate) or --set rigid_clamp=0, or drop it")
@@ -253,17 +262,9 @@ JOINT_NAMES = ("joint_stiffness", "joint_damping")
 """Parameters of the elastic joint, which the rigid clamp does not use."""
 
 
-def _params_command():
-    from .params import run
-
-    return run
-
-
 def reference_params(args, *, sea=None, control=None):
     """The preset as the command names it, before any option changes it: what
     `provenance` compares against."""
-    from ..model.presets import preset
-
     return preset(args.preset, sea or getattr(args, "sea", "calm"), control or getattr(args, "control", "mtaps"),
                   duration=getattr(args, "duration", None))
 
@@ -272,8 +273,6 @@ def command_seas(args, many: bool = False) -> list:
     """The seas a command's options give, parsed (`sea.states.parse_sea`) and checked before
     anything runs: `--sea` (a comma-separated list when `many`) and `--sea-record`.
     With a record, `--sea` is added only when typed (its default gives way)."""
-    from ..sea.states import parse_sea, record_sea
-
     record = getattr(args, "sea_record", None)
     typed = any(a == "--sea" or a.startswith("--sea=") for a in getattr(args, "argv", ()))
     if record and typed and not many:
@@ -287,8 +286,6 @@ def command_seas(args, many: bool = False) -> list:
 def irregular_default_duration(args, seas) -> None:
     """Irregular seas run 20 min (`sea.states.SEA_TABLE_DURATION_S`) unless `--duration` is
     typed: their RMS and significant amplitudes need the length (docs/seas.md)."""
-    from ..sea.states import SEA_TABLE_DURATION_S, Irregular
-
     typed = any(a == "--duration" or a.startswith("--duration=") for a in getattr(args, "argv", ()))
     if hasattr(args, "duration") and not typed and any(isinstance(s, Irregular) for s in seas):
         if args.duration < SEA_TABLE_DURATION_S:
@@ -297,13 +294,8 @@ def irregular_default_duration(args, seas) -> None:
 
 
 def add_model_options(sp, *, control: bool, many_seas: bool = False, sea: bool = True):
-    from ..model.presets import CONTROLS, PRESETS
-    from ..sea.states import SEAS
-
     sp.add_argument("--preset", default="prototype", help=f"one of {', '.join(PRESETS)} (default prototype)")
     if sea:
-        from ..sea.states import IRREGULAR, SPEC_HELP
-
         which = "comma-separated seas, each" if many_seas else "the sea:"
         sp.add_argument("--sea", default="stewart-table2",
                         help=f"{which} one of {', '.join([*SEAS, *IRREGULAR])}, or {SPEC_HELP}; at the preset's "
@@ -324,9 +316,6 @@ def add_model_options(sp, *, control: bool, many_seas: bool = False, sea: bool =
 def metric_grid(args, params):
     """The metrics' rate (Hz, from the model's fastest mode unless `--metric-rate`), its
     grid, the fastest mode (Hz) and notes."""
-    from ..analysis import metrics as _metrics
-    from ..analysis.linear import fastest_mode_hz
-
     fastest = fastest_mode_hz(params)
     notes = []
     if args.metric_rate is not None:
@@ -373,8 +362,6 @@ def bent_start_warning(initial: dict, rigid: bool) -> list[str]:
 
 
 def add_validity_options(sp):
-    from ..analysis.metrics import MIN_METRIC_RATE_HZ, SAMPLES_PER_FASTEST_PERIOD, SLACK_FRACTION
-
     sp.add_argument(
         "--metric-rate", type=float, metavar="HZ",
         help=f"sampling of the metrics, Hz (default: {SAMPLES_PER_FASTEST_PERIOD} samples a period of the model's "
@@ -393,8 +380,6 @@ def add_validity_options(sp):
 def add_solver_options(sp, *, rtol=1e-6, atol=1e-8, rtol_text=None, atol_text=None, max_steps: bool = True):
     """--solver, --rtol, --atol (and --max-steps): the ODE solver's choice and limits;
     defaults `rtol`, `atol` (None: decided by the command, said by `*_text`)."""
-    from ..model.simulate import _SOLVERS
-
     sp.add_argument("--solver", choices=sorted(_SOLVERS), default="tsit5",
                     help="ODE solver (default tsit5; ros34pw2 is linearly implicit, for the elastic joint or "
                          "high gains at rtol 1e-4 to 1e-3; rodas5p, a fifth-order Rosenbrock method, the fastest for the "
@@ -412,8 +397,6 @@ def add_solver_options(sp, *, rtol=1e-6, atol=1e-8, rtol_text=None, atol_text=No
 
 def solver_config(args, default):
     """The `SolverConfig` the options ask for, `default`'s tolerances where none is given."""
-    from ..model.simulate import SolverConfig
-
     for name in ("rtol", "atol"):
         v = getattr(args, name)
         if v is not None and not (math.isfinite(v) and 0 < v < 1):
@@ -435,8 +418,6 @@ def failure_advice(args) -> str:
     """For a failed solve: the values that are extreme (outside their plausible range,
     or far from the preset's) and the command line's own remedies (the options not
     given yet: --solver, --rtol/--atol, --max-steps)."""
-    from ..model.params import PARAMETERS, plausibility_warnings
-
     causes = []
     try:
         params, reference = args.run_params

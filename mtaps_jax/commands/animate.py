@@ -5,15 +5,15 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from ._common import status
+from .._errors import ParameterError
+from ..analysis.files import atomic_write
+from ..viz import animate as _animate
+from ..viz.animate import DEFAULT_FPS, DEFAULT_FRAMES
+from ._common import add_quiet, status
 from ._outputs import Output, check_outputs
 
 
 def run(args) -> int:
-    from ..viz import animate as _animate
-    from ..analysis.files import atomic_write
-    from .._errors import ParameterError
-
     if not 1 <= len(args.runs) <= 3:
         raise ParameterError(f"give 1 to 3 runs to draw side by side, got {len(args.runs)}")
     if not Path(args.out).name.lower().endswith(".gif"):
@@ -34,9 +34,6 @@ def run(args) -> int:
 
 
 def add_parser(sub):
-    from ..viz.animate import DEFAULT_FPS, DEFAULT_FRAMES
-    from ._common import add_quiet
-
     sp = sub.add_parser("animate", help="a GIF of simulate --csv runs: deck, boom, cable, taglines by tension, "
                         "operators, ASPD and SBP")
     sp.add_argument("runs", nargs="+", metavar="RUN.csv", help="1 to 3 `mtaps simulate --csv` outputs (with sidecars)")

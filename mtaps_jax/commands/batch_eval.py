@@ -3,25 +3,47 @@ as a CSV table and a JSON document."""
 
 from __future__ import annotations
 
+import csv
+import io
 from pathlib import Path
 
-from ..model.params import PARAMETERS
+import jax.numpy as jnp
+
 from .._errors import ParameterError
+from ..analysis import batch as _batch
+from ..analysis.files import atomic_write, provenance
+from ..model.params import PARAMETERS
+from ..model.presets import CONTROLS, initial_sway_deg
+from ..model.simulate import SolverConfig
+from ..sea.states import ENSEMBLE_SEEDS, REALISATION_SCATTER, Irregular, ensemble
 from ._common import (
-    add_model_options, add_quiet, command_seas, add_solver_options, add_validity_options, bent_start_warning, build_params,
-    check_conflicts, check_initial, check_validity_options, dumps, early_warnings, enable_compilation_cache,
-    metric_grid, parse_initial_deg, parse_list, plausibility, progress_bar, reference_params, solver_config, status,
+    add_model_options,
+    add_quiet,
+    add_solver_options,
+    add_validity_options,
+    bent_start_warning,
+    build_params,
+    check_conflicts,
+    check_initial,
+    check_validity_options,
+    command_seas,
+    dumps,
+    early_warnings,
+    enable_compilation_cache,
+    metric_grid,
+    parse_initial_deg,
+    parse_list,
+    plausibility,
+    progress_bar,
+    reference_params,
+    solver_config,
+    status,
     warn,
 )
 from ._outputs import Output, check_outputs, out_prefix
 
-def run(args) -> int:
-    from ..analysis import batch as _batch
-    from ..analysis.files import atomic_write, provenance
-    from ..model.presets import CONTROLS, initial_sway_deg
-    from ..model.simulate import SolverConfig
 
-    from ..sea.states import ENSEMBLE_SEEDS, REALISATION_SCATTER, Irregular, ensemble
+def run(args) -> int:
 
     check_validity_options(args)
     seas = command_seas(args, many=True)
@@ -61,8 +83,6 @@ def run(args) -> int:
         return stop
     args.run_params = (batch, reference)
     enable_compilation_cache()
-    import jax.numpy as jnp
-
     dtype = jnp.float32 if args.float32 else jnp.float64
     rate, ts, fastest, notes = metric_grid(args, batch)
     status(args, f"compiling and solving {len(rows)} runs of {args.duration:g} s")
@@ -129,9 +149,6 @@ MAX_SEEDS = 1000
 
 
 def _records_csv(records) -> str:
-    import csv
-    import io
-
     keys = list(dict.fromkeys(k for r in records for k in r))
     buf = io.StringIO()
     w = csv.DictWriter(buf, fieldnames=keys)

@@ -8,8 +8,27 @@ import sys
 from pathlib import Path
 
 from .._errors import ParameterError
+from ..analysis.files import atomic_write, provenance
+from ..identification.identify import (
+    DEFAULT_STARTS,
+    HORIZONS_S,
+    KEEP_STARTS,
+    SCATTER_SEED,
+    experiment,
+    identify,
+)
+from ..identification.quality import chi2_range
+from ..paper.table2 import TABLE2_FREE, fit_table2
+from ..viz.plots import correlation_png, fit_png
 from ._common import (
-    add_quiet, add_strict, dumps, enable_compilation_cache, parse_assignments, parse_list, progress_bar, warn,
+    add_quiet,
+    add_strict,
+    dumps,
+    enable_compilation_cache,
+    parse_assignments,
+    parse_list,
+    progress_bar,
+    warn,
 )
 from ._outputs import STDOUT, Output, check_outputs
 
@@ -29,8 +48,6 @@ def _quality_warnings(result) -> list[str]:
 
 
 def _print_chi2(result):
-    from ..identification.quality import chi2_range
-
     chi2, dof = result["residual_variance"], result["dof"]
     if chi2 is None:
         print(f"reduced chi-square: n/a ({dof} degrees of freedom)")
@@ -100,16 +117,12 @@ def _check(args) -> None:
         raise ParameterError(f"--starts must be a whole number >= 1 (1: the start alone), got {args.starts}")
     if args.seed < 0:
         raise ParameterError(f"--seed must be a whole number >= 0, got {args.seed}")
-    from ..identification.identify import SCATTER_SEED
-
     if args.starts == 1 and args.seed != SCATTER_SEED:
         raise ParameterError("--seed draws the multi-start's scatter, and --starts 1 has none; give --starts N > 1 "
                              "or drop --seed")
     if args.table2:
         if args.records:
             raise ParameterError("--table2 fits the paper's Table 2; give no record files with it")
-        from ..identification.identify import DEFAULT_STARTS, SCATTER_SEED
-
         for option, given in (("--validate", args.validate), ("--plot", args.plot), ("--channels", args.channels),
                               ("--duration", args.duration is not None), ("--starts", args.starts != DEFAULT_STARTS),
                               ("--seed", args.seed != SCATTER_SEED), ("--no-data-start", args.no_data_start),
@@ -132,8 +145,6 @@ def _check(args) -> None:
 
 
 def run(args) -> int:
-    from ..analysis.files import atomic_write
-
     _check(args)
     start = _start_values(args.start)
     free = parse_list(args.free, "--free", str, "parameter names")
@@ -142,14 +153,10 @@ def run(args) -> int:
     enable_compilation_cache()
     try:
         if args.table2:
-            from ..paper.table2 import TABLE2_FREE, fit_table2
-
             result = fit_table2(free=",".join(free or TABLE2_FREE), clamp=args.clamp or "rigid", start=start,
                                 sigma_deg=args.sigma_deg, max_steps=args.max_iterations, progress=progress.stream)
             fit = None
         else:
-            from ..identification.identify import HORIZONS_S, experiment, identify
-
             exps = [experiment(r, channels=channels, duration=args.duration) for r in args.records]
             vexps = [experiment(r, channels=channels, duration=args.duration) for r in args.validate or ()]
             fit = identify(exps, free, start=start, max_steps=args.max_iterations, validate=vexps,
@@ -159,20 +166,14 @@ def run(args) -> int:
             result = fit.result
     finally:
         progress.close()
-    from ..analysis.files import provenance
-
     result["provenance"] = provenance(args.argv)
     if args.out == STDOUT:
         print(dumps(result))
     elif args.out:
         atomic_write(args.out, dumps(result) + "\n", force=args.force)
     if args.plot:
-        from ..viz.plots import fit_png
-
         atomic_write(args.plot, fit_png(fit), force=args.force)
     if args.corr_plot:
-        from ..viz.plots import correlation_png
-
         atomic_write(args.corr_plot, correlation_png(result), force=args.force)
     quality = _quality_warnings(result)
     if args.json and args.out != STDOUT:
@@ -229,8 +230,6 @@ def _add_table2_options(ip):
 
 
 def _add_optimiser_options(ip):
-    from ..identification.identify import DEFAULT_STARTS, KEEP_STARTS, SCATTER_SEED
-
     ip.add_argument("--max-iterations", "--max-steps", dest="max_iterations", type=int, default=50, metavar="N",
                     help="optimiser (Levenberg-Marquardt) iterations at most in the final stage, iterations "
                     "(default 50; --max-steps is the former spelling)")

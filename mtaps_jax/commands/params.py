@@ -3,12 +3,19 @@ plausible range."""
 
 from __future__ import annotations
 
-from ._common import add_model_options, add_strict, build_params, dumps, plausibility, reference_params, warn
+from ..model.params import PARAMETERS, hard_range_text, param_table, plausible_range
+from ._common import (
+    add_model_options,
+    add_strict,
+    build_params,
+    dumps,
+    plausibility,
+    reference_params,
+    warn,
+)
 
 
 def run(args) -> int:
-    from ..model.params import PARAMETERS, hard_range_text, param_table, plausible_range
-
     params, reference = build_params(args), reference_params(args)
     table = param_table(params)
     for name, row in table.items():

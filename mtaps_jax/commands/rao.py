@@ -11,6 +11,17 @@ from pathlib import Path
 import numpy as np
 
 from .._errors import ParameterError
+from ..analysis.files import atomic_write
+from ..sea.hydro import (
+    DEFAULT_PANEL_M,
+    DEFAULT_ROLL_DAMPING,
+    GM_PER_BEAM,
+    HydroBox,
+    _capytaine,
+    box_rao,
+    check_grid,
+)
+from ..sea.rao import G, rao_csv
 from ._common import add_quiet, parse_list, status
 from ._outputs import Output, check_outputs
 
@@ -67,10 +78,6 @@ def parse_headings(text: str) -> np.ndarray:
 
 
 def run(args) -> int:
-    from ..sea.hydro import HydroBox, _capytaine, box_rao, check_grid
-    from ..analysis.files import atomic_write
-    from ..sea.rao import G, rao_csv
-
     L, B, T = parse_box(args.box)
     omega = parse_omega(args.omega)
     headings = parse_headings(args.headings)
@@ -101,8 +108,6 @@ def run(args) -> int:
 
 
 def add_parser(sub):
-    from ..sea.hydro import DEFAULT_PANEL_M, DEFAULT_ROLL_DAMPING, GM_PER_BEAM
-
     sp = sub.add_parser("rao", help="the roll, pitch and heave RAO table of a box hull from Capytaine "
                         "(the [hydro] extra), as a CSV that --sea 'jonswap:...;rao=FILE.csv' reads")
     sp.add_argument("--box", default=DEFAULT_BOX, metavar="LENGTH,BEAM,DRAUGHT",

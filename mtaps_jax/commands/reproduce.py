@@ -10,14 +10,15 @@ import time
 from pathlib import Path
 
 from .._errors import ParameterError
+from ..paper import report as _report
+from ..paper import reproduce as _reproduce
+from ..viz import animate as _animate
+from ..viz.animate import DEFAULT_FRAMES
 from ._common import add_quiet, add_strict, enable_compilation_cache, status, warn
 from ._outputs import Output, check_outputs
 
 
 def run(args) -> int:
-    from ..viz import animate as _animate
-    from ..paper import report as _report, reproduce as _reproduce
-
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise ParameterError(f"--out {out}: is a file; give a folder (it is created if missing)")
@@ -62,8 +63,6 @@ def run(args) -> int:
 
 
 def add_parser(sub):
-    from ..viz.animate import DEFAULT_FRAMES
-
     sp = sub.add_parser("reproduce", help="the paper's figures and tables beside the simulator's, a report and an "
                         "animation of the lift")
     sp.add_argument("--out", default="report", help="folder of the report (default report; created if missing)")

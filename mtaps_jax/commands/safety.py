@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from ..model.control import SAFETY_PLAUSIBLE, TABLE1, safety, safety_warnings
 from ._common import add_strict, dumps, warn
 
 _SAFETY_OPTIONS = {
@@ -17,8 +18,6 @@ _SAFETY_OPTIONS = {
 
 
 def run(args) -> int:
-    from ..model.control import safety, safety_warnings
-
     overrides = {k: v for k, v in vars(args).items() if k in _SAFETY_OPTIONS and v is not None}
     result = safety(**overrides)
     if args.json:
@@ -30,8 +29,6 @@ def run(args) -> int:
 
 
 def add_parser(sub):
-    from ..model.control import SAFETY_PLAUSIBLE, TABLE1
-
     sf = sub.add_parser("safety", help="operator force limits from Table 1 (Eqs. 29, 31, 32)")
     for name, (doc, unit) in _SAFETY_OPTIONS.items():
         lo, hi = SAFETY_PLAUSIBLE[name]

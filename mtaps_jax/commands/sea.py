@@ -6,14 +6,15 @@ from __future__ import annotations
 from pathlib import Path
 
 from .._errors import ParameterError
+from ..analysis.files import atomic_write
+from ..model.presets import PRESETS
+from ..sea.states import IRREGULAR, SEAS, SPEC_HELP, describe
+from ..viz.plots import sea_png
 from ._common import command_seas, dumps
 from ._outputs import Output, check_outputs
 
 
 def run(args) -> int:
-    from ..analysis.files import atomic_write
-    from ..sea.states import describe
-
     if not (args.duration > 0 and args.duration < float("inf")):
         raise ParameterError(f"--duration must be a positive number of s, got {args.duration:g}")
     sea = command_seas(args)[0]
@@ -22,8 +23,6 @@ def run(args) -> int:
     d = describe(sea, args.duration)
     s = {"schema_version": 1, "preset": args.preset, **d["summary"]}
     if args.plot:
-        from ..viz.plots import sea_png
-
         atomic_write(args.plot, sea_png(d), force=args.force)
     if args.json:
         print(dumps(s))
@@ -41,10 +40,6 @@ def run(args) -> int:
 
 def add_parser(sub):
     sp = sub.add_parser("sea", help="print or plot a sea: spectrum, RAOs, roll/pitch/heave series and their spectra")
-    from ..model.presets import PRESETS
-    from ..sea.states import SEAS
-    from ..sea.states import IRREGULAR, SPEC_HELP
-
     sp.add_argument("--preset", default="prototype", help=f"the scale: one of {', '.join(PRESETS)} (default prototype)")
     sp.add_argument("--sea", default="stewart-table2",
                     help=f"one of {', '.join([*SEAS, *IRREGULAR])}, or {SPEC_HELP} (default stewart-table2)")

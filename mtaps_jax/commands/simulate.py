@@ -8,25 +8,51 @@ import json
 import sys
 from pathlib import Path
 
-from ..model.params import PARAMETERS
+import jax
+import jax.numpy as jnp
+import numpy as np
+
 from .._errors import ParameterError
+from ..analysis import metrics as _metrics
+from ..analysis.files import atomic_write, provenance, trajectory_metadata, write_trajectory
+from ..analysis.files import software as running
+from ..analysis.metrics import run_metrics
+from ..model.params import PARAMETERS
+from ..model.presets import initial_sway_deg, with_control
+from ..model.simulate import SolverConfig, check_status, merge_times, save_times, simulate
+from ..sea.states import ENSEMBLE_SEEDS, REALISATION_SCATTER, Irregular
+from ..viz.plots import time_histories_png
 from ._common import (
-    INITIAL_NAMES, add_model_options, add_quiet, command_seas, add_solver_options, add_validity_options, bent_start_warning,
-    build_params, check_conflicts, check_initial, check_validity_options, dumps, early_warnings,
-    enable_compilation_cache, metric_grid, parse_initial_deg, plausibility, reference_params, solver_config, status,
+    INITIAL_NAMES,
+    add_model_options,
+    add_quiet,
+    add_solver_options,
+    add_validity_options,
+    bent_start_warning,
+    build_params,
+    check_conflicts,
+    check_initial,
+    check_validity_options,
+    command_seas,
+    dumps,
+    early_warnings,
+    enable_compilation_cache,
+    metric_grid,
+    parse_initial_deg,
+    plausibility,
+    reference_params,
+    solver_config,
+    status,
     warn,
 )
 from ._outputs import Output, check_outputs, sidecar
+
 
 @functools.cache
 def _batch_simulate():
     """`simulate` over a batch of parameters on the merged grid of the user's save
     times and the metrics' (`merge_times`: one solve, one evaluation of the model per
     sample), with the metrics computed in the same compiled call."""
-    import jax
-
-    from ..analysis.metrics import run_metrics
-    from ..model.simulate import simulate
 
     def one(p, ts, save_idx, metric_idx, y0, solver, slack_fraction):
         traj = simulate(p, ts, y0, solver=solver, throw=False)  # the caller checks the status
@@ -141,14 +167,6 @@ def _without_overridden(tokens, beside) -> list[str]:
 
 
 def run(args) -> int:
-    import jax
-    import jax.numpy as jnp
-    import numpy as np
-
-    from ..analysis import metrics as _metrics
-    from ..analysis.files import atomic_write, provenance, trajectory_metadata, write_trajectory
-    from ..model.presets import initial_sway_deg, with_control
-    from ..model.simulate import SolverConfig, check_status, merge_times, save_times
 
     check_validity_options(args)
     check_conflicts(args, [args.control])
@@ -180,8 +198,6 @@ def run(args) -> int:
            + (", the same from rest" if swaying else "") + ")")
     batch = jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *runs)
     rate, metric_ts, fastest, notes = metric_grid(args, batch)
-    from ..sea.states import ENSEMBLE_SEEDS, REALISATION_SCATTER, Irregular
-
     if isinstance(sea, Irregular):
         notes = [*notes, f"{sea.label} is one realisation (seed {sea.seed}): at 20 min its RMS and significant "
                  f"amplitudes scatter by {REALISATION_SCATTER} between seeds; `mtaps batch-eval` averages "
@@ -220,8 +236,6 @@ def run(args) -> int:
         )
         write_trajectory(args.csv, traj, meta, force=args.force)
     if args.plot:
-        from ..viz.plots import time_histories_png
-
         named = {args.control: traj} if none_traj is None else {"none": none_traj, args.control: traj}
         title = f"{args.preset}, sea {sea.label}"
         atomic_write(args.plot, time_histories_png(named, title), force=args.force)
@@ -271,8 +285,6 @@ def expand_from(argv, args, parse):
     del rest[i:i + (1 if "=" in rest[i] else 2)]
     rest.remove("simulate")
     args = parse(["simulate", *_without_overridden(tokens, parse(["simulate", *rest])), *rest])
-    from ..analysis.files import software as running
-
     now = running()
     changed = [k for k in ("mtaps_jax", "jax", "diffrax", "git_commit") if software.get(k) != now.get(k)]
     if changed and software:

@@ -5,6 +5,7 @@ never saw, and write the gain table (docs/tuning.md)."""
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import sys
 import time
@@ -12,8 +13,23 @@ import tomllib
 from pathlib import Path
 
 from .._errors import ParameterError
-from ._common import (EXIT_VIOLATED, add_quiet, add_strict, dumps, enable_compilation_cache, parse_assignments,
-                      parse_list, status, warn)
+from ..analysis.files import atomic_write, provenance
+from ..model.presets import preset
+from ..sea.states import parse_sea
+from ..tuning import table as gt
+from ..tuning.table import row_plan
+from ..tuning.tuner import Limits, Problem, Search, Weights, fit_draws, nominal
+from ._common import (
+    EXIT_VIOLATED,
+    add_quiet,
+    add_strict,
+    dumps,
+    enable_compilation_cache,
+    parse_assignments,
+    parse_list,
+    status,
+    warn,
+)
 from ._outputs import Output, check_outputs, out_prefix
 
 TOP_KEYS = {"preset", "seas", "controls", "masses", "duration", "verify_duration", "rate", "initial_sway_deg",
@@ -43,8 +59,6 @@ def read_config(path: str) -> dict:
     unknown = set(doc) - TOP_KEYS - TABLES
     if unknown:
         raise ParameterError(f"--config {path}: unknown key(s) {sorted(unknown)}; known: {sorted(TOP_KEYS | TABLES)}")
-    from ..tuning.tuner import Limits, Search, Weights
-
     for table, cls in (("weights", Weights), ("limits", Limits), ("search", Search)):
         if table in doc:
             if not isinstance(doc[table], dict):
@@ -62,8 +76,6 @@ def read_config(path: str) -> dict:
 def problem_from(doc: dict, args):
     """The `Problem` (and the seas, controls, masses and targets) from a configuration
     `doc` and the command line (which wins)."""
-    from ..tuning.tuner import Limits, Problem, Search, Weights
-
     def pick(key, option):
         v = getattr(args, option, None)
         return v if v is not None else doc.get(key)
@@ -129,9 +141,6 @@ def problem_from(doc: dict, args):
 
 def read_fit(source, preset_name: str):
     """`--from-fit FILE`: an `mtaps identify` result's draws for `preset_name`."""
-    import json
-
-    from ..tuning.tuner import fit_draws
 
     if not isinstance(source, str):
         raise ParameterError(f"from_fit = {source!r} must be a file name")
@@ -143,11 +152,6 @@ def read_fit(source, preset_name: str):
 def check_problem(problem, seas, controls, masses):
     """Every input error before anything compiles: the seas and controls exist and
     parse, the safe force and the winch can hold the pretension."""
-    from ..tuning.table import row_plan
-    from ..model.presets import preset
-    from ..sea.states import parse_sea
-    from ..tuning.tuner import nominal
-
     if not seas:
         raise ParameterError("--sea: give at least one sea")
     row_plan(seas, controls, masses or [1.0])
@@ -174,9 +178,6 @@ def check_problem(problem, seas, controls, masses):
 
 
 def run(args) -> int:
-    from ..tuning import table as gt
-    from ..analysis.files import atomic_write, provenance
-
     doc = read_config(args.config) if args.config else {}
     problem, seas, controls, masses, targets = problem_from(doc, args)
     check_problem(problem, seas, controls, masses)
@@ -301,9 +302,3 @@ def add_parser(sub):
     tp.set_defaults(func=run)
     return tp
 
-
-def main(argv=None) -> int:
-    """The `tune` console script: `mtaps tune` under its own name."""
-    from . import main as mtaps_main
-
-    return mtaps_main(["tune", *(sys.argv[1:] if argv is None else argv)])

@@ -34,6 +34,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
+from scipy import stats
 
 RCOND = 1e-6
 """Singular values of the weighted Jacobian below RCOND times the largest mark
@@ -440,8 +441,6 @@ def uncertainty(J, r, u_opt, free: list[FreeParameter], *, fixed_sigma: bool = F
     at the optimum `u_opt` (see the module docstring). `fixed_sigma` uses the stated
     standard deviations as they are (s^2 = 1), for problems without residual degrees
     of freedom (Table 2's eight amplitudes)."""
-    from scipy import stats
-
     u = np.asarray(u_opt)
     m, n = J.shape
     cost = float(r @ r)

@@ -27,20 +27,28 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+from scipy import stats
 
+from .._errors import ParameterError
+from ..analysis.metrics import metric_rate, metric_times, validity, validity_warnings
+from ..model import params as _params
+from ..model.kinematics import _rz, direction, rotation_matrix
+from ..model.params import LINE_NAMES, PARAMETERS, WINCH_NAMES, Params, check_params, set_param
+from ..model.presets import PRESETS, preset, with_control, with_sea
+from ..model.simulate import SolverConfig, check_status, simulate
+from ..sea.records import SWING, UNITS, Record, read_record
 from .estimate import FreeParameter, least_squares, uncertainty
 from .quality import MAX_RMS_SIGMA, assess, channel_fit
-from ..model.params import WINCH_NAMES, LINE_NAMES, PARAMETERS, Params, check_params, set_param
-from .._errors import ParameterError
-from ..sea.records import SWING, UNITS, Record, read_record
-from ..model.simulate import SolverConfig, check_status, simulate
 from .starts import SENSITIVITY as _SENSITIVITY
 from .starts import (
     excitation_frequencies,
     initial_samples,
     initial_state,
     merge_peaks,
+    mode_range,
+    scatter,
     spectral_peaks,
+    spectral_start,
 )
 
 SCHEMA_VERSION = 3
@@ -158,8 +166,6 @@ def estimate_noise(y: np.ndarray) -> float:
 def _metadata_params(record: Record) -> tuple[Params, list[str]]:
     """The record's model parameters, and what its metadata leaves out of the preset's
     fitted or assumed values (`omission_warnings`)."""
-    from ..model.presets import PRESETS, preset, with_control, with_sea
-
     meta, path = record.metadata, record.path
     name = meta.get("preset")
     if name not in PRESETS:
@@ -435,8 +441,6 @@ def _angles_earth(params: Params, t, q):
     """Crane-frame swing angles (n, 4) to the earth frame (as an IMU measuring
     absolute tilt reports them): each body's direction rotated by the slew and the
     ship's attitude, then read back as Eq. 2's angles."""
-    from ..model.kinematics import _rz, direction, rotation_matrix
-
     def one(ti, qi):
         x, _, _ = params.sea.motion(ti)
         R = rotation_matrix(x[0], x[1], jnp.zeros_like(x[0]))
@@ -592,8 +596,6 @@ def _fitted_run(e: Experiment, values, free, targets) -> tuple[Params, np.ndarra
 
 @functools.cache
 def _validity_jit():
-    from ..analysis.metrics import validity
-
     def one(p, ts, y0, solver):
         traj = simulate(p, ts, y0, solver=solver, throw=False)  # the caller checks the status
         return {**validity(p, traj), "status": traj.status}
@@ -605,8 +607,6 @@ def _fitted_validity(experiments, values, free, targets, solver) -> tuple[dict, 
     """The model's limits of validity (`analysis.metrics.validity`) over each fitted record at
     the estimates, on the metrics' grid: a fit whose model goes slack, swings past
     60 deg or carries a line past its outlet is infeasible, and says so."""
-    from ..analysis.metrics import metric_rate, metric_times, validity_warnings
-
     report, warnings = {}, []
     for e in experiments:
         params, y0 = _fitted_run(e, values, free, targets)
@@ -657,8 +657,6 @@ def _bounds(f: FreeParameter, target: _Target, params: Params) -> tuple[float, f
     """Edge-unit bounds within which starts are drawn: the parameter's plausible range
     (`model.params.plausible_range`, scaled by the record's own nominal values, `params`)
     for a model parameter, else `DEFAULT_SPAN` about its start."""
-    from ..model import params as _params
-
     if target.kind == "param":
         try:
             lo, hi = _params.plausible_range(target.key, params)  # edge units
@@ -690,8 +688,6 @@ def _data_start(exps, fparams, targets, explicit):
     record's initial state (already in its y0). Returns (report, start, data): edge-unit
     values for every free parameter, `start` with the explicitly started ones held at
     their given values in the search, `data` with every searchable one searched."""
-    from .starts import spectral_start
-
     given = np.array([f.start for f in fparams], dtype=float)
     idx = [j for j, (f, t) in enumerate(zip(fparams, targets))
            if t.kind == "param" and t.record is None and f.transform == "log"]
@@ -741,8 +737,6 @@ def _mode_range(exps, values, fparams, targets) -> tuple[float, float]:
     """Hz, the fastest and slowest oscillating modes of the records at the start: the
     linearised model's (each record's parameters with the start's values) and the
     records' spectral peaks."""
-    from .starts import mode_range
-
     fast, slow = mode_range([_apply_shared(e, values, fparams, targets)[0] for e in exps])
     slow = slow if slow > 0 else math.inf
     for e in exps:
@@ -768,8 +762,6 @@ def _start_points(exps, fparams, targets, data_values, n, seed):
     """(n, k) edge-unit starting points and their kinds: the start, the data's start
     and the given one where they differ, then a seeded scatter about the first two
     within each parameter's bounds (`SCATTER_LOG`, `SCATTER_SCALES`)."""
-    from .starts import scatter
-
     first = np.array([f.start for f in fparams], dtype=float)
     pts, kinds = [first], ["start"]
     candidates = []
@@ -844,8 +836,6 @@ def profile_likelihood(residual, fparams, stage, u_opt, cost_opt, s2, name, se_i
     crosses is unbounded (null), as is a side whose refits fail. `se_internal`: the
     parameter's Gauss-Newton standard error in its internal coordinate (None where it
     has none), the ladder's unit."""
-    from scipy import stats
-
     names = [f.name for f in fparams]
     if name not in names or len(fparams) < 2:
         raise ParameterError(f"profile {name!r}: give a free parameter of a fit with two or more")

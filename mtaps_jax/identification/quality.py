@@ -27,6 +27,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from scipy import stats
 
 MAX_REDUCED_CHI2 = 2.0
 """Above this the model does not fit the stated noise: a stated noise level is rarely
@@ -85,8 +86,6 @@ def ljung_box(x, lags: int | None = None) -> tuple[np.ndarray, np.ndarray]:
     defaults to `ljung_box_lags(n)`. No degrees of freedom are taken off for fitted
     parameters: they are not autoregressive coefficients of the residual, and with
     n >> p their effect on the r_k is O(p / n)."""
-    from scipy import stats
-
     x = np.asarray(x, dtype=float)
     n = x.shape[-1]
     h = ljung_box_lags(n) if lags is None else int(lags)
@@ -100,8 +99,6 @@ def ljung_box(x, lags: int | None = None) -> tuple[np.ndarray, np.ndarray]:
 def chi2_range(dof: int, level: float = CHI2_LEVEL) -> tuple[float, float] | None:
     """Central `level` interval of chi2(dof) / dof: the reduced chi-square of a correct
     model with correctly stated white noise (None without degrees of freedom)."""
-    from scipy import stats
-
     if dof <= 0:
         return None
     tail = (1 - level) / 2

@@ -29,6 +29,9 @@ import math
 import jax
 import numpy as np
 
+from ..analysis.linear import _jacobian
+from ..model.params import set_param
+
 PAD = 8
 """Zero padding of the periodograms (x the record's length): bins an eighth of the
 record's resolution, so that the three-point interpolation of a peak is exact to far
@@ -243,8 +246,6 @@ of it, so that one compilation (about 2 s) serves every grid."""
 
 @jax.jit
 def _state_matrices(params):
-    from ..analysis.linear import _jacobian
-
     return jax.lax.map(_jacobian, params)
 
 
@@ -308,8 +309,6 @@ def match_cost(peaks: list[list[Peak]], model_hz: list[np.ndarray]) -> float:
 
 
 def _with(params, names, values):
-    from ..model.params import set_param
-
     for nm, v in zip(names, values):
         params = set_param(params, nm, v, edge_units=False)
     return params

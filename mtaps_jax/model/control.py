@@ -16,7 +16,9 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+from .._errors import ParameterError
 from . import vec as vec
+from .kinematics import rest_line_directions
 
 # Lines (F, N, S, K) act on axes (theta, psi, psi, theta); each pulls toward +axis (+1)
 # or -axis (-1), where the theta axis is +x2 and the psi axis is -y2 (Eq. 2).
@@ -172,8 +174,6 @@ def static_tagline_force(params):
     """N, the net pull (crane frame, (3,)) of the four lines at their minimum tension
     on the ASPD at rest (all angles zero), which shifts its equilibrium unless
     `feedforward = 1` cancels it."""
-    from .kinematics import rest_line_directions
-
     dirs = rest_line_directions(params.crane, params.bodies.L1)
     return params.taglines.band[0] @ dirs
 
@@ -289,12 +289,8 @@ def safety(**overrides) -> dict:
     """
     unknown = set(overrides) - set(TABLE1)
     if unknown:
-        from .._errors import ParameterError
-
         raise ParameterError(f"unknown safety input(s) {sorted(unknown)}; known: {sorted(TABLE1)}")
     v = {**TABLE1, **overrides}
-    from .._errors import ParameterError
-
     for key, value in v.items():
         if not math.isfinite(value):
             raise ParameterError(f"safety input {key} = {value} must be finite")

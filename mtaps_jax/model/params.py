@@ -19,6 +19,8 @@ from jaxtyping import Array, Float
 
 from .._errors import ParameterError
 from ..sea.motion import ShipMotion
+from .control import resisting_cosines
+from .kinematics import rest_line_directions
 
 LINE_NAMES = ("F", "N", "S", "K")
 """Tagline order used in every (4,) array: front arm F, right arm N, left arm S, boom K."""
@@ -428,9 +430,6 @@ def line_sides_at_rest(params: Params):
     """Each line's direction cosine on its axis with the ASPD at rest (angles zero):
     positive when the line is on the side from which it resists the sway (F ahead of
     P1 along x2, K behind it, N on the -y2 side, S on the +y2 side). Shape (..., 4)."""
-    from .control import resisting_cosines
-    from .kinematics import rest_line_directions
-
     return resisting_cosines(rest_line_directions(params.crane, params.bodies.L1))
 
 

@@ -12,12 +12,12 @@ import math
 import equinox as eqx
 import jax.numpy as jnp
 
+from .._errors import ParameterError
+from ..sea.motion import sinusoids
+from ..sea.states import SEAS, motion, parse_sea
 from .control import safety
 from .kinematics import crane_to_ship, hoist_outlet
-from .params import Bodies, CraneGeometry, Operators, Params, Taglines, as_params
-from .._errors import ParameterError
-from ..sea.states import SEAS
-from ..sea.motion import sinusoids
+from .params import Bodies, CraneGeometry, Operators, Params, Taglines, as_params, set_param
 
 G = 9.81  # m/s^2, standard gravity for the simulations (Table 1's safety figures use 9.8)
 PRETENSION_FRACTION = 0.25  # F_s = 0.25 m2 g for every line
@@ -136,8 +136,6 @@ def sea_state(sea, preset: str = "prototype", duration: float | None = None):
     """The ship motion of a sea: a named sea of the paper (calm, ss3, ss4,
     stewart-fig11, stewart-table2) or `ss3-irregular`, `ss4-irregular`, a spec or a
     `sea.states` sea, at the preset's scale (`sea.states.motion`)."""
-    from ..sea.states import motion, parse_sea
-
     if isinstance(sea, str) and sea in SEAS:
         return sinusoids(**SEAS[sea])
     return motion(parse_sea(sea, preset), duration)
@@ -174,8 +172,6 @@ def with_payload_mass(params: Params, m2) -> Params:
     `--set delta=...`) is applied after it and wins. `set_param(params, "m2", m2)` alone
     changes the mass and keeps the band (docs/presets.md).
     """
-    from .params import set_param
-
     ratio = jnp.asarray(m2) / params.bodies.m2
     p = set_param(params, "m2", m2)
     p = eqx.tree_at(lambda q: q.taglines.pretension, p, p.taglines.pretension * ratio[..., None])

@@ -13,8 +13,8 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from .dynamics import evaluate, fixed, vector_field
 from .._errors import ParameterError
+from .dynamics import evaluate, fixed, vector_field
 from .params import _is_concrete, check_params, range_violation
 from .rosenbrock import Rodas5P, Ros34PW2
 

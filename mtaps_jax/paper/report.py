@@ -12,8 +12,13 @@ from pathlib import Path
 import numpy as np
 
 from ..analysis import metrics as _metrics
+from ..analysis.files import atomic_write
+from ..model.control import safety
+from ..model.presets import sea_state
+from ..viz import animate as _animate
+from ..viz import plots as _plot
 from .reproduce import LABEL as LABELS
-from .reproduce import SENSITIVE, SWAY_DEG, paper_numbers
+from .reproduce import SENSITIVE, SWAY_DEG, full_scale, paper_numbers
 
 FIGURES = {
     "fig04-ss3-positioning.png": ("Fig. 4", 4),
@@ -39,8 +44,6 @@ def _figure_bytes(result: dict, art: dict) -> dict[str, tuple[bytes, int]]:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-
-    from ..viz import plots as _plot
 
     numbers = paper_numbers()
     full, proto, s = art["full"], art["prototype"], art["summaries"]
@@ -211,8 +214,6 @@ def _verdict(v, paper: float, unit: str) -> str:
 
 def _roll_ratio() -> float:
     """ss4's roll amplitude over ss3's (the presets' seas)."""
-    from ..model.presets import sea_state
-
     amp = [float(np.max(np.abs(np.asarray(sea_state(sea, "full-scale").amplitude)[0]))) for sea in ("ss3", "ss4")]
     return amp[1] / amp[0]
 
@@ -301,8 +302,6 @@ def _captions(result: dict) -> dict:
 
 
 def _table1(result: dict) -> list[str]:
-    from ..model.control import safety
-
     sf = safety()
     n = paper_numbers()["safe_force"]
     return ["## Table 1: the operator's limits", "",
@@ -391,10 +390,6 @@ def write(out_dir, result: dict, art: dict, *, force: bool, frames: int, progres
     """Build every output in memory, then write each atomically into `out_dir`;
     `started` (`time.perf_counter()` when the reproduction began) makes the report's
     wall time the whole command's."""
-    from ..viz import animate as _animate
-    from ..analysis.files import atomic_write
-    from .reproduce import full_scale
-
     out_dir = Path(out_dir)
     figures = _figure_bytes(result, art)
     result["figures"] = {name: {"paper": FIGURES[name][0], "axes": axes} for name, (_, axes) in figures.items()}

@@ -43,9 +43,16 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..analysis import metrics as _metrics
 from .._errors import ParameterError
-from ..model.params import Params, check_params, set_param
+from ..analysis import metrics as _metrics
+from ..analysis.batch import spread
+from ..identification.estimate import least_squares, uncertainty
+from ..identification.identify import model_parameter
+from ..model.control import safety
+from ..model.params import PARAMETERS, Params, check_params, set_param
+from ..model.presets import _preset_values, hands, initial_sway_deg, preset, sea_state, with_control
+from ..model.simulate import SolverConfig, check_status, save_times, simulate
+from .table2 import paper_table2
 
 ROOT = Path(__file__).resolve().parents[2]
 NUMBERS_CSV = ROOT / "data" / "paper_numbers.csv"
@@ -196,8 +203,6 @@ def steady_deg(traj) -> dict:
 
 def full_scale(gains: dict, sea: str = "ss3", control: str = "none") -> Params:
     """The full-scale preset under `sea` and `control` with `gains` (K, B, Ki, Ko)."""
-    from ..model.presets import preset
-
     p = preset("full-scale", sea, control)
     for name, v in gains.items():
         p = set_param(p, name, float(v))
@@ -206,8 +211,6 @@ def full_scale(gains: dict, sea: str = "ss3", control: str = "none") -> Params:
 
 def prototype_from_fit(fit: dict, sea: str, control: str) -> Params:
     """The prototype preset with the Table 2 fit's values (`fitted_values`) and clamp."""
-    from ..model.presets import preset
-
     p = preset("prototype", sea, control)
     for name, v in fit["fitted_values"].items():
         p = set_param(p, name, float(v))
@@ -223,15 +226,11 @@ def read_table2_fit(path=TABLE2_FIT) -> dict:
 
 def with_reach(p: Params, reach: float) -> Params:
     """`p` with the operators' hands `reach` m from the SBP's tip at rest (`model.presets.hands`)."""
-    from ..model.presets import hands
-
     hand_in, hand_out = hands(p.crane, p.bodies, reach)
     return eqx.tree_at(lambda q: (q.operators.hand_in, q.operators.hand_out), p, (hand_in, hand_out))
 
 
 def _reach(name: str) -> float:
-    from ..model.presets import _preset_values
-
     return float(_preset_values(name)[3]["reach"])
 
 
@@ -311,16 +310,12 @@ fit's K, and Table 2's with the committed prototype table's tuned MTAPS gains
 
 
 def _sway_y0():
-    from ..model.presets import initial_sway_deg
-
     return initial_sway_deg(theta1=SWAY_DEG, theta2=SWAY_DEG)
 
 
 def scenario_params(gains, base=None) -> list[tuple[Params, np.ndarray]]:
     """(params, y0) of each of `SCENARIOS` at `gains` (K, B, Ki, Ko; or a function of
     (sea, control) giving them); `base(p)`, if given, moves a value first (a `Variant`)."""
-    from ..model.presets import with_control
-
     out = []
     y_sway = np.asarray(_sway_y0())
     for sea, control, sway in SCENARIOS:
@@ -335,8 +330,6 @@ def scenario_params(gains, base=None) -> list[tuple[Params, np.ndarray]]:
 @functools.cache
 def _program():
     """Every run of a batch, saved on the metrics' grid, with its metrics."""
-    from ..model.simulate import simulate
-
     def one(p, y0, ts, solver):
         traj = simulate(p, ts, y0, solver=solver, throw=False)
         return traj, _metrics.run_metrics(p, traj, y0)
@@ -348,9 +341,6 @@ def run_batch(runs: list[tuple[Params, np.ndarray]], duration: float):
     """Solve `runs` (params, y0) in one compiled call over the CPU's devices, on the
     metrics' grid for `duration` s. Returns (trajectories, metrics), NumPy, one entry
     per run; a failed solve raises `SolveError`."""
-    from ..analysis.batch import spread
-    from ..model.simulate import SolverConfig, check_status
-
     n = len(runs)
     devices = len(jax.devices())
     padded = runs + [runs[-1]] * (-n % devices)
@@ -418,8 +408,6 @@ def full_scale_numbers(s: dict) -> dict:
 def _band_residual(names, tie, duration):
     """The weighted band residuals of both seas for free gains `names` (values in edge
     units); `tie` maps a gain to (a free gain, factor) that it follows."""
-    from ..model.simulate import SolverConfig, save_times, simulate
-
     solver = SolverConfig(adjoint="forward", max_steps=40_000)
     ts = save_times(duration, CAL_RATE_HZ)
 
@@ -437,8 +425,6 @@ def _band_residual(names, tie, duration):
 
 
 def _leaf(p, name):
-    from ..model.params import PARAMETERS
-
     return PARAMETERS[name].get(p)
 
 
@@ -446,10 +432,6 @@ def _fit_band(base_gains: dict, control: str, free: str, tie: dict, target: floa
               bounds=None, progress=None) -> dict:
     """One calibration step: the gain `free` (and those `tie`d to it) so that the
     band under `control` is `target` deg in both seas."""
-    from ..identification.estimate import least_squares, uncertainty
-    from ..identification.identify import model_parameter
-    from ..model.presets import with_control
-
     runs = [dataclasses.replace(with_control(full_scale(base_gains, sea, "none"), control), smooth=True)
             for sea in SEAS]
     batch = jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *runs)
@@ -477,8 +459,6 @@ def kb_check(gains: dict, duration: float) -> dict:
     """The MTAPS band's Jacobian in (log K, log B) at `gains`, both seas: its singular
     values, and the ratio of B's effect to K's in each sea (1 when they move the band
     alike, so that the band fixes one combination of them)."""
-    from ..model.presets import with_control
-
     runs = [dataclasses.replace(with_control(full_scale(gains, sea, "none"), "mtaps"), smooth=True) for sea in SEAS]
     batch = jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *runs)
     res = _band_residual(("K", "B"), {}, float(duration))
@@ -491,8 +471,6 @@ def kb_check(gains: dict, duration: float) -> dict:
 
 def calibrate(duration: float, progress=None) -> dict:
     """The two calibration steps (module docstring), from the preset's gains."""
-    from ..model.presets import preset
-
     p = preset("full-scale", "ss3", "hmclm")
     gains = {"K": float(p.taglines.K), "B": float(p.taglines.B), "Ki": float(p.operators.Ki),
              "Ko": float(p.operators.Ko)}
@@ -575,8 +553,6 @@ def prototype_tuned_gains(path=TUNED_TABLES["prototype"]) -> dict:
 def prototype_runs(fit: dict, tuned: dict):
     """(params, y0) of each of `PROTOTYPE_RUNS`, from rest, with the Table 2 fit's
     values (and the `tuned` gains for the tuned runs)."""
-    from ..model.presets import with_control
-
     out = []
     for sea, c in PROTOTYPE_RUNS:
         p = with_control(prototype_from_fit(fit, sea, "none"), "mtaps" if c == "tuned" else c)
@@ -683,8 +659,6 @@ def reproduce(settings: Settings = FULL, *, progress=sys.stderr) -> tuple[dict, 
     """Run the reproduction. Returns (result, artefacts): `result` JSON-ready (the
     calibration, every run's summary, the numbers, the sensitivity), `artefacts` the
     trajectories the figures draw."""
-    from ..model.control import safety
-
     t0 = time.perf_counter()
     numbers = paper_numbers()
     fit = read_table2_fit()
@@ -807,14 +781,9 @@ def comparison(numbers: dict, sim: dict, tuned: dict | None = None) -> list[dict
 def inconsistencies(numbers: dict) -> list[dict]:
     """The paper's own inconsistencies, with the arithmetic, computed from data/ and
     the package where they are numbers."""
-    from ..model.control import safety
-    from .table2 import paper_table2
-
     t2 = paper_table2()
     red = 100.0 * (1.0 - t2["mtaps"] / t2["none"])
     printed = [numbers[f"table2_reduction_{a}"].value for a in _metrics.ANGLES]
-    from ..model.presets import sea_state
-
     sf = safety()
     a, b = numbers["reduction_mtaps"].value, numbers["reduction_hmclm"].value
     a_band, h_band = numbers["band_mtaps"].value, numbers["band_hmclm"].value

@@ -22,11 +22,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .._errors import ParameterError
+from ..analysis.metrics import amplitude_deg
 from ..identification.estimate import least_squares, uncertainty
 from ..identification.identify import model_parameter
-from ..analysis.metrics import amplitude_deg
-from .._errors import ParameterError
 from ..model.params import Params, check_params, set_param
+from ..model.presets import preset, with_control, with_sea
 from ..model.simulate import SolverConfig, save_times, simulate
 
 TABLE2_CSV = Path(__file__).resolve().parents[2] / "data" / "paper_table2_amplitudes.csv"
@@ -82,8 +83,6 @@ def table2_amplitudes(params: Params, *, duration=TABLE2_DURATION_S, rate=TABLE2
                       solver: SolverConfig = TABLE2_SOLVER):
     """(2, 4) amplitudes (deg) of `params` without (row 0) and with the MTAPS (row 1)
     under Table 2's platform programme; NaN where a solve fails. Traceable."""
-    from ..model.presets import with_control, with_sea
-
     p = with_sea(params, "stewart-table2")
     runs = jax.tree_util.tree_map(lambda a, b: jnp.stack([a, b]), with_control(p, "none"), with_control(p, "mtaps"))
     ts = save_times(duration, rate)
@@ -232,8 +231,6 @@ def fit_table2(
     `stiffness_profile` from the fit.
     Returns JSON-ready data: estimates with standard errors (from the stated sigma),
     the Jacobian's singular values, the fitted against the published amplitudes."""
-    from ..model.presets import preset
-
     t0 = time.perf_counter()
     if clamp not in TABLE2_CLAMPS:
         raise ParameterError(f"unknown clamp {clamp!r}; choose from {', '.join(TABLE2_CLAMPS)}")

@@ -21,6 +21,8 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
+from .._errors import ParameterError
+
 AXES = ("roll", "pitch", "heave")
 
 
@@ -53,8 +55,6 @@ class ShipMotion(eqx.Module):
         return jnp.stack(x), jnp.stack(xd), jnp.stack(xdd)
 
     def check(self):
-        from .._errors import ParameterError
-
         if np.any(np.asarray(self.period) <= 0):
             raise ParameterError(
                 f"sea periods must be positive, got {np.asarray(self.period).tolist()} s"
@@ -116,16 +116,12 @@ class SampledMotion(eqx.Module):
         return self.times[..., 0], self.times[..., -1]
 
     def check(self):
-        from .._errors import ParameterError
-
         if np.any(np.diff(np.asarray(self.times)) <= 0):
             raise ParameterError("sampled ship motion: times must be strictly increasing")
 
 
 def sampled(times, roll, pitch, heave=None) -> SampledMotion:
     """Natural cubic spline through a record (times in s, roll and pitch in rad, heave in m)."""
-    from .._errors import ParameterError
-
     t = np.asarray(times, dtype=float)
     if t.ndim != 1 or t.size < 4:
         raise ParameterError("sampled ship motion needs at least 4 samples in a 1-D time array")
@@ -220,8 +216,6 @@ class TabulatedMotion(eqx.Module):
         return self.start, self.start + self.step * (self.table.shape[0] - 1)
 
     def check(self):
-        from .._errors import ParameterError
-
         if np.any(np.asarray(self.step) <= 0):
             raise ParameterError("tabulated ship motion: the knots' spacing must be positive")
 
@@ -234,8 +228,6 @@ def tabulated(times, values, rates, accelerations) -> TabulatedMotion:
     (rad) and heave (m); `rates` (3, n) and `accelerations` (3, n) their first and
     second derivatives (rad/s, m/s; rad/s^2, m/s^2).
     """
-    from .._errors import ParameterError
-
     t = np.asarray(times, dtype=float)
     arrays = [np.asarray(v, dtype=float) for v in (values, rates, accelerations)]
     if t.ndim != 1 or t.size < 4 or np.any(np.diff(t) <= 0):

@@ -15,8 +15,10 @@ import re
 from pathlib import Path
 
 import numpy as np
+from scipy.interpolate import make_lsq_spline
 
 from .._errors import ParameterError
+from .motion import sampled
 
 ANGLE_UNITS = {"deg": math.pi / 180.0, "rad": 1.0}
 RATE_UNITS = {"deg/s": math.pi / 180.0, "rad/s": 1.0}
@@ -63,14 +65,10 @@ class Record:
         the natural spline through that smooth curve at its knots. `None`, or a record
         sampled at `knot_spacing` or slower, interpolates the samples themselves.
         """
-        from .motion import sampled
-
         t = self.time
         axes = [self["roll"], self["pitch"], self.channels.get("heave", np.zeros_like(t))]
         dt = float(np.median(np.diff(t)))
         if knot_spacing is not None and knot_spacing > 2 * dt and t[-1] - t[0] > 4 * knot_spacing:
-            from scipy.interpolate import make_lsq_spline
-
             n = max(int(round((t[-1] - t[0]) / knot_spacing)), 4)
             knots = np.linspace(t[0], t[-1], n + 1)
             full = np.r_[[t[0]] * 3, knots, [t[-1]] * 3]

@@ -21,12 +21,14 @@ import dataclasses
 import math
 import re
 
+import jax
 import numpy as np
 
 from .._errors import ParameterError
-from .rao import CRANE_SHIP, BoxHull, RaoTable, read_rao_csv
 from .motion import SampledMotion, ShipMotion, TabulatedMotion, sinusoids, tabulated
-from .waves import HARMONICS, Jonswap, realise
+from .rao import CRANE_SHIP, BoxHull, RaoTable, read_rao_csv
+from .records import read_record
+from .waves import HARMONICS, MIN_HARMONICS, Jonswap, realise
 
 SEA_TABLE_DURATION_S = 1200.0
 """Span of a tabulated sea when the run's is not given (`preset`, `sea_state`): the
@@ -138,8 +140,6 @@ def evaluate(sea, t):
     `t` (n,) s: three (3, n) arrays, from the sea's harmonics (or its record's spline)."""
     t = np.asarray(t, dtype=float)
     if isinstance(sea, Recorded):
-        import jax
-
         return tuple(np.asarray(v).T for v in jax.vmap(sea.motion.motion)(t))
     omega, coef = sea.response()
     out = np.zeros((3, 3, t.size))
@@ -273,8 +273,6 @@ def parse_spectral(text: str, preset: str) -> Irregular:
         raise ParameterError(f"sea {text!r}: {str(err).removeprefix('sea: ')}") from None
     rao = read_rao_csv(values["rao"]) if "rao" in values else hull(preset)
     n = int(values.get("harmonics", HARMONICS))
-    from .waves import MIN_HARMONICS
-
     if n < MIN_HARMONICS:
         raise ParameterError(f"sea {text!r}: harmonics={n} must be at least {MIN_HARMONICS}")
     sea = Irregular(text, spectrum, values["heading"], int(values.get("seed", 0)), n, rao)
@@ -361,8 +359,6 @@ def ensemble(sea, n: int) -> list:
 def record_sea(path) -> Recorded:
     """A `Recorded` sea from a record CSV (docs/data.md); a motion-only record (time,
     roll, pitch and optionally heave, no swing angle) is valid here."""
-    from .records import read_record
-
     return Recorded(str(path), read_record(path, motion_only=True).ship_motion())
 
 

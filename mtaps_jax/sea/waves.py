@@ -18,6 +18,7 @@ import functools
 import math
 
 import numpy as np
+from scipy.integrate import quad
 
 from .._errors import ParameterError
 
@@ -72,8 +73,6 @@ class Jonswap:
 
     @functools.cached_property
     def _scale(self) -> float:
-        from scipy.integrate import quad
-
         wp = self.peak_frequency
         # The Pierson-Moskowitz shape integrates to 1 / (5 w_p^4) in closed form; the
         # peak enhancement's share is integrated numerically over its few peak widths.

@@ -11,7 +11,9 @@ one gives (the same seed, the same arithmetic).
 
 from __future__ import annotations
 
+import csv
 import hashlib
+import io
 import json
 import math
 import time
@@ -20,10 +22,14 @@ from pathlib import Path
 import jax.numpy as jnp
 import numpy as np
 
-from ..analysis import metrics as _metrics
 from .._errors import ParameterError
+from ..analysis import metrics as _metrics
+from ..analysis.files import atomic_write
 from ..model.params import set_param
+from ..model.presets import initial_sway_deg, with_control
+from ..model.presets import preset as make_preset
 from ..model.simulate import simulate
+from ..viz.plots import _png
 from .tuner import (
     CONSTRAINTS,
     GAIN_NAMES,
@@ -97,8 +103,6 @@ class Checkpoint:
     def save(self):
         if self.folder is None:
             return
-        from ..analysis.files import atomic_write
-
         self.folder.mkdir(exist_ok=True)
         atomic_write(self.folder / "state.json", json.dumps(self.state) + "\n", force=True)
 
@@ -114,8 +118,6 @@ def nominal_figures(problem: Problem, sea: str, control: str, gains: dict, m2, t
     `problem.check_duration`, the row's winch rate): the positioning run from rest
     against the uncontrolled run (one for all lags: it has no winch to lag), and the
     transient from the initial sway against the run from rest."""
-    from ..model.presets import initial_sway_deg, with_control
-
     base = nominal(problem, sea, control, gains, m2)
     rate, _ = _metrics.metric_rate(base)
     ts = _metrics.metric_times(problem.check_duration, rate)
@@ -227,8 +229,6 @@ def tune_rows(problem: Problem, seas, controls, masses=(), *, checkpoint: Checkp
     report = report or (lambda text: None)
     checkpoint = checkpoint or Checkpoint(None, "")
     runs = Runs()
-    from ..model.presets import preset as make_preset
-
     m2_default = float(make_preset(problem.preset).bodies.m2)
     plan = row_plan(seas, controls, [float(m) for m in masses] or [m2_default])
     done = {(r["m2"], r["sea"], r["kind"]): r for r in checkpoint.state["rows"]}
@@ -618,9 +618,6 @@ TABLE_COLUMNS = (
 
 
 def table_csv(records) -> str:
-    import csv
-    import io
-
     buf = io.StringIO()
     w = csv.DictWriter(buf, fieldnames=TABLE_COLUMNS, extrasaction="ignore")
     w.writeheader()
@@ -688,9 +685,6 @@ PARETO_COLUMNS = ("sea", "kind", "m2", "term", "weight", "K", "B", "Ki", "Ko", "
 
 def pareto_csv(records) -> str:
     """Every row's Pareto points, one line each (`pareto_points`)."""
-    import csv
-    import io
-
     buf = io.StringIO()
     w = csv.DictWriter(buf, fieldnames=PARETO_COLUMNS, extrasaction="ignore")
     w.writeheader()
@@ -709,8 +703,6 @@ def pareto_png(records) -> bytes:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-
-    from ..viz.plots import _png
 
     fig, axes = plt.subplots(1, 3, figsize=(12.0, 3.8))
     xs = (("line_swing_pct", "lines' tension swing (RMS about the mean), % of the band"),
@@ -748,8 +740,6 @@ def convergence_png(records) -> bytes:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-
-    from ..viz.plots import _png
 
     n = max(1, len(records))
     fig, axes = plt.subplots(2, n, figsize=(3.2 * n, 5.0), squeeze=False, sharex="col")

@@ -36,21 +36,24 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+import optax
 
+from .._errors import ParameterError
 from ..analysis import metrics as _metrics
 from ..analysis.batch import chunked_map, spread
 from ..model.grad import value_and_jacfwd
-from ..model.params import PARAMETERS, Params, check_params, set_param
-from .._errors import ParameterError
+from ..model.params import CLAMP_FLAG, PARAMETERS, Params, check_params, set_param
 from ..model.presets import (
     PAPER_INITIAL_SWAY,
+    PRESETS,
     initial_sway_deg,
     preset,
     with_control,
     with_payload_mass,
 )
-from ..sea.motion import ShipMotion
 from ..model.simulate import SolverConfig, check_status, simulate
+from ..sea.motion import ShipMotion
+from ..sea.states import FROUDE_SCALE, Irregular, motions, parse_sea
 
 GAIN_NAMES = ("K", "B", "Ki", "Ko")
 ROW_KINDS = {
@@ -218,8 +221,6 @@ class Problem:
     search: Search = Search()
 
     def __post_init__(self):
-        from ..model.presets import PRESETS
-
         if self.preset not in PRESETS:
             raise ParameterError(f"preset: unknown preset {self.preset!r}; choose from {sorted(PRESETS)}")
         for name in ("duration", "verify_duration", "rate", "winch_tau"):
@@ -242,8 +243,6 @@ class Problem:
         risk_alpha(self.risk)
         if self.fit is not None and not isinstance(self.fit, FitDraws):
             raise ParameterError("fit must be a FitDraws (fit_draws of an identification result)")
-        from ..model.params import CLAMP_FLAG
-
         for name, v in self.overrides:
             if name in NOT_OVERRIDDEN:
                 raise ParameterError(f"set {name}: {NOT_OVERRIDDEN[name]}")
@@ -304,8 +303,6 @@ class Problem:
     # --- the preset's scale (Froude, docs/tuning.md, "Winch") ---
     @property
     def time_scale(self) -> float:
-        from ..sea.states import FROUDE_SCALE
-
         return 1.0 / math.sqrt(FROUDE_SCALE[self.preset])
 
     @property
@@ -403,8 +400,6 @@ def members(base: Params, problem: Problem, n: int, stream: int, sea=None, durat
     `stream` 0 gives the tuning batch (its `phases x draws` grid when `n` is that), 1
     the verification batch: the same seed never gives the verification the
     optimiser's members."""
-    from ..sea.states import Irregular, motions, parse_sea
-
     spec = parse_sea(sea, problem.preset) if sea is not None else None
     irregular = isinstance(spec, Irregular)
     if not (irregular or isinstance(base.sea, ShipMotion)):
@@ -827,8 +822,6 @@ class Tuner:
         """Adam (optax), in log-gain space, its step decaying from the search's learning
         rate to `LR_FLOOR` of it over `iterations` (cosine): large steps cross the
         log-gain span, small ones settle on an active constraint."""
-        import optax
-
         lr = self.problem.search.learning_rate
         return optax.adam(optax.cosine_decay_schedule(lr, max(1, iterations), alpha=LR_FLOOR))
 
@@ -868,8 +861,6 @@ class Tuner:
         `explored` paths (earlier starts' `path`s on the same problem, `joins`);
         returns the final state, with its history and its best iterate feasible on
         the smooth measures."""
-        import optax
-
         s = self.problem.search
         iterations = s.iterations if iterations is None else iterations
         opt = self.optimizer(iterations)

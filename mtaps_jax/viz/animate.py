@@ -15,10 +15,22 @@ import math
 import os
 import tempfile
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 
 from .._errors import ParameterError
+from ..identification.identify import _metadata_params
+from ..model.kinematics import (
+    crane_to_ship,
+    hoist_outlet,
+    rotation_matrix,
+    ship_origin,
+    ship_to_crane,
+    tagline_outlets,
+)
 from ..model.params import Params
+from ..sea.records import read_record
 
 MAX_FRAMES = 300
 """Frames at most in one animation."""
@@ -52,9 +64,6 @@ def scene_of_trajectory(params: Params, traj, label: str) -> Scene:
 def scene_of_record(path) -> Scene:
     """A `mtaps simulate --csv` output (and its sidecar) as a `Scene`; a file that is
     not one is an error naming what is missing."""
-    from ..identification.identify import _metadata_params
-    from ..sea.records import read_record
-
     rec = read_record(path)
     need = ["roll", "pitch", "heave", *[f"{b}_{a}" for b in ("aspd", "tip") for a in "xyz"],
             *[f"tension_{n}" for n in "FNSK"], "operator_in", "operator_out"]
@@ -75,10 +84,6 @@ def scene_of_record(path) -> Scene:
 def _to_earth(params: Params, ship, points):
     """Crane-frame `points` (n, k, 3) at the ship's motion `ship` (n, 3), in the earth
     frame (Eq. 11), m."""
-    import jax
-    import jax.numpy as jnp
-
-    from ..model.kinematics import crane_to_ship, rotation_matrix, ship_origin
 
     crane = params.crane
 
@@ -92,9 +97,6 @@ def _to_earth(params: Params, ship, points):
 def _crane_points(params: Params):
     """The boom's fixed points in the crane frame (m): O2, the boom's end, the arms'
     roots and outlets, D, and the deck's corners."""
-    import jax.numpy as jnp
-
-    from ..model.kinematics import hoist_outlet, ship_to_crane, tagline_outlets
 
     c = params.crane
     luff = float(c.luff)

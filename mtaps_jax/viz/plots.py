@@ -7,6 +7,9 @@ import io
 
 import numpy as np
 
+from ..analysis.metrics import _window, hull_area
+from ..identification.quality import ACF_BAND_Z, autocorrelation, ljung_box
+
 LABELS = (r"$\theta_1$ (ASPD, in-plane)", r"$\psi_1$ (ASPD, out-of-plane)",
           r"$\theta_2$ (SBP, in-plane)", r"$\psi_2$ (SBP, out-of-plane)")
 
@@ -75,8 +78,6 @@ def fit_figure(fit):
     `resid` draws it; validation records (predicted, not fitted) follow the fitted
     ones. Returns a matplotlib Figure."""
     import matplotlib.pyplot as plt
-
-    from ..identification.quality import ACF_BAND_Z, autocorrelation, ljung_box
 
     rows = [(e, fit.fitted[e.name], "") for e in fit.experiments]
     rows += [(e, fit.predicted[e.name], "validation ") for e in fit.validation]
@@ -214,8 +215,6 @@ def areas_png(runs: dict, title: str = "") -> bytes:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-
-    from ..analysis.metrics import _window, hull_area
 
     fig, axes = plt.subplots(1, 2, figsize=(11, 5))
     for k, (body, name) in enumerate((("aspd", "ASPD (P1)"), ("tip", "SBP's lower tip"))):
