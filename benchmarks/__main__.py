@@ -466,7 +466,7 @@ _COMPILE_SCRIPT = textwrap.dedent(
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     import mtaps_jax as m
     from benchmarks.__main__ import base_params, varied_batch, sway_loss, DURATION, RATE
-    from mtaps_jax import _batch
+    from mtaps_jax.analysis import batch as _batch
     out = {}
     ts = m.save_times(DURATION, RATE)
     p = base_params()

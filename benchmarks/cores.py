@@ -38,7 +38,7 @@ _SCRIPT = r"""
 import json, os, statistics, sys, time
 import numpy as np
 import jax
-from mtaps_jax import _tuning as T
+from mtaps_jax.tuning import tuner as T
 
 def timed(fn, repeats):
     fn()
@@ -63,7 +63,8 @@ out["verification, 256 members"] = timed(lambda: T.verify(problem, "ss3", "mtaps
 
 import jax.numpy as jnp
 from benchmarks.__main__ import DURATION, varied_batch
-from mtaps_jax import _batch, _metrics
+from mtaps_jax.analysis import batch as _batch
+from mtaps_jax.analysis import metrics as _metrics
 runs = int(sys.argv[2])
 b = varied_batch(runs)
 ts = _metrics.metric_times(DURATION, _metrics.metric_rate(b)[0])

@@ -22,7 +22,7 @@ import dataclasses, json, sys, time
 sys.path.insert(0, sys.argv[1])
 import jax, jax.numpy as jnp
 import mtaps_jax as m
-from mtaps_jax import _batch
+from mtaps_jax.analysis import batch as _batch
 from benchmarks.__main__ import base_params, median_time, sway_loss, varied_batch, DURATION, RATE
 from benchmarks import gradients as gr
 out = {}

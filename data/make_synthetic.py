@@ -20,6 +20,7 @@ import json
 import sys
 from pathlib import Path
 
+import jax
 import numpy as np
 
 HERE = Path(__file__).resolve().parent
@@ -28,6 +29,9 @@ sys.path.insert(0, str(HERE.parent))
 import mtaps_jax as mj  # noqa: E402
 from mtaps_jax.analysis.files import atomic_write  # noqa: E402
 from mtaps_jax.sea.records import SWING  # noqa: E402
+
+jax.config.update("jax_enable_x64", True)
+mj.configure_cpu(devices=False)
 
 SEED = 20261213
 RATE_HZ = 100.0

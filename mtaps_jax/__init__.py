@@ -2,20 +2,22 @@
 with a multi-tagline anti-sway and positioning system (MTAPS) and human operators
 (HMCLM), after Sun et al.
 
-Float64 is enabled on import: identification and the physics checks need it. Two
-settings for XLA's CPU backend (the older fusion emitter, and each solve's loop
-compiled into one function) are added to XLA_FLAGS before any computation (`_xla`;
-opt out with MTAPS_XLA_DEFAULTS=0).
+Importing it changes no setting of JAX, XLA or any other library. A program using it
+switches on float64 and, for the console scripts' speed on the CPU, asks for their
+XLA settings, before its first computation:
+
+    import jax
+    jax.config.update("jax_enable_x64", True)
+    import mtaps_jax
+    mtaps_jax.configure_cpu()
+
+(`_xla`: what each setting does and what a program without them loses.)
 """
 
-import jax as _jax
-
-from ._xla import apply_cpu_flags as _apply_cpu_flags
-
-_jax.config.update("jax_enable_x64", True)
-_apply_cpu_flags()
-
+from ._errors import ConfigurationError as ConfigurationError
 from ._errors import ParameterError as ParameterError
+from ._xla import COMPILER_OPTIONS as COMPILER_OPTIONS
+from ._xla import configure_cpu as configure_cpu
 from .identification.identify import Experiment as Experiment
 from .identification.identify import Fit as Fit
 from .identification.identify import experiment as experiment

@@ -1,5 +1,26 @@
-"""The package's errors."""
+"""The package's errors, and the check that JAX runs in float64."""
+
+import jax
 
 
 class ParameterError(ValueError):
     """A parameter, preset or option has a value outside its accepted range."""
+
+
+class ConfigurationError(RuntimeError):
+    """JAX is set up in a way the package cannot work with (float64 switched off)."""
+
+
+X64_LINE = 'jax.config.update("jax_enable_x64", True)'
+"""The one line a program adds, before it makes any array, to run the package."""
+
+
+def require_x64(what: str) -> None:
+    """Raise `ConfigurationError` unless JAX's float64 is on: the presets' parameters,
+    the solver's default state and identification are float64 (a float32 run casts
+    them, `as_dtype`). The package itself never switches it on."""
+    if not jax.config.jax_enable_x64:
+        raise ConfigurationError(
+            f"mtaps_jax.{what} needs JAX's float64, which is off: add `{X64_LINE}` at the top of your "
+            "program, before it makes any array (the mtaps and tune commands and the tests do this)"
+        )

@@ -39,34 +39,49 @@ may take different valid step sequences). A single solve and the same solve in a
 vmapped `simulate` (whose loop keeps the thunk runtime) differ by that round-off,
 which can flip a step's acceptance: their step sequences may differ within the
 tolerance. The settings only affect XLA's CPU backend;
-they are set in `os.environ`, so child processes inherit them.
+Importing `mtaps_jax` sets none of them. Where they go:
 
-`apply_cpu_flags` adds them to `XLA_FLAGS` when `mtaps_jax` is imported, before any
-computation (the backend option into an `--xla_backend_extra_options` already given,
-beside the options it sets), each unless
+- The emitter setting can be given per program: the package's own compiled programs
+  carry it (`jit`, with `COMPILER_OPTIONS`), and a user's own `jax.jit` around a
+  package function takes it with `jax.jit(f, compiler_options=mtaps_jax.COMPILER_OPTIONS)`
+  (a function jitted inside another is compiled with the outer one's options).
+- The loop threshold (a backend option) and one CPU device per core
+  (`--xla_force_host_platform_device_count`) can only be set in `XLA_FLAGS` before
+  JAX starts its backend. The console scripts (`mtaps`, `tune`) set both, and the
+  emitter flag, first thing in `main`; a library user asks for the same with one call,
+  `mtaps_jax.configure_cpu()`, before the first computation. Without it, a single
+  60 s prototype rollout with the elastic joint runs about 3x slower
+  (docs/performance.md, "XLA's CPU runtime: one function per solve").
+
+`configure_cpu` adds each setting to `os.environ["XLA_FLAGS"]` (the backend option
+into an `--xla_backend_extra_options` already given, beside the options it sets), so
+child processes inherit them, unless
 
 - `XLA_FLAGS` already sets it (yours wins),
 - the environment sets `MTAPS_XLA_DEFAULTS=0`,
-- the installed jaxlib is outside `TESTED_JAXLIB` (an XLA that does not know a flag
-  aborts the process, so the settings are only given to versions they were measured
-  on), or
-- JAX's backends are already initialised (a computation ran before the import): XLA
-  reads its flags once, so the setting would not take effect; nothing is changed.
+- the installed jaxlib is outside `TESTED_JAXLIB` for the emitter flag and the loop
+  option (an XLA that does not know a flag aborts the process, so these are only given
+  to versions they were measured on; the device count is old and stable), or
+- JAX's backends are already initialised (a computation ran first): XLA reads its
+  flags once, so nothing is changed, and `configure_cpu` warns.
 
-`apply_cpu_devices`, which the console scripts (`mtaps`, `tune`) call before they
-parse their options, gives XLA's CPU backend one device per core the process may
-use (`--xla_force_host_platform_device_count`), under the same conditions but the
-jaxlib versions (the flag is old and stable). XLA runs a small vectorised program
-such as a batch of simulations on about one core; spread over the devices
-(`analysis.batch.spread`, `evaluate_batch`), a tune's and a batch evaluation's members run
-on every core: a refinement step of the full-scale tune measured 1.9x faster on two
-(docs/performance.md, "Batches across the CPU's cores"). A library user asks for it
-with the same flag in XLA_FLAGS before JAX starts.
+XLA runs a small vectorised program such as a batch of simulations on about one core;
+spread over one device per core (`analysis.batch.spread`, `evaluate_batch`), a tune's
+and a batch evaluation's members run on every core: a refinement step of the
+full-scale tune measured 1.9x faster on two (docs/performance.md, "Batches across the
+CPU's cores").
 """
 
 from __future__ import annotations
 
+import functools
 import os
+import warnings
+
+import jax
+import jaxlib
+from jax._src import core as jax_core  # trace_state_clean: whether any trace is active
+from jax._src import xla_bridge  # JAX's own record of whether XLA has started
 
 CPU_FLAGS = ("--xla_cpu_use_fusion_emitters=false",)
 """Added to XLA_FLAGS (see the module's docstring)."""
@@ -87,14 +102,41 @@ def _version(text: str) -> tuple[int, int]:
     return major, minor
 
 
+def _tested() -> bool:
+    """Whether the installed jaxlib is one the settings were measured on."""
+    lo, hi = TESTED_JAXLIB
+    return lo <= _version(jaxlib.__version__) < hi
+
+
+COMPILER_OPTIONS = {"xla_cpu_use_fusion_emitters": False} if _tested() else {}
+"""The per-program form of `CPU_FLAGS` (the older fusion emitter), for
+`jax.jit(..., compiler_options=COMPILER_OPTIONS)`: the package's own programs carry
+it (`jit`); empty for a jaxlib outside `TESTED_JAXLIB`."""
+
+
+def jit(fun=None, **kwargs):
+    """`jax.jit` with `COMPILER_OPTIONS`: how the package compiles the programs it runs
+    itself. JAX takes compiler options on the outermost jit only (a nested one with
+    them is an error), so called under another transformation (a user's `jax.jit`,
+    `vmap`), the function is jitted without them and the outer program's options
+    apply. Usable as a decorator, also with keyword arguments."""
+    if fun is None:
+        return lambda f: jit(f, **kwargs)
+    options = {**COMPILER_OPTIONS, **kwargs.pop("compiler_options", {})}
+    top, nested = jax.jit(fun, compiler_options=options, **kwargs), jax.jit(fun, **kwargs)
+
+    @functools.wraps(fun)
+    def call(*args, **kw):
+        return (top if jax_core.trace_state_clean() else nested)(*args, **kw)
+
+    call.lower = top.lower
+    return call
+
+
 def _settable(environ) -> bool:
     """Whether XLA_FLAGS may still be changed: not opted out (`OPT_OUT`), and JAX's
     backends not yet initialised (XLA reads its flags once)."""
     if environ.get(OPT_OUT, "1").strip() == "0":
-        return False
-    try:
-        from jax._src import xla_bridge
-    except ImportError:  # pragma: no cover (jax is a dependency)
         return False
     return not xla_bridge.backends_are_initialized()
 
@@ -102,12 +144,7 @@ def _settable(environ) -> bool:
 def apply_cpu_flags(environ=os.environ) -> tuple[str, ...]:
     """Add `CPU_FLAGS` and `BACKEND_OPTIONS` to `environ["XLA_FLAGS"]` where safe;
     returns the flags and options added."""
-    if not _settable(environ):
-        return ()
-    import jaxlib
-
-    lo, hi = TESTED_JAXLIB
-    if not lo <= _version(jaxlib.__version__) < hi:
+    if not _settable(environ) or not _tested():
         return ()
     flags, added = merged_flags(environ.get("XLA_FLAGS", ""))
     if added:
@@ -157,3 +194,21 @@ def merged_flags(present: str) -> tuple[str, tuple[str, ...]]:
         else:
             tokens.append(prefix + ",".join(options))
     return " ".join(tokens), added + options
+
+
+def configure_cpu(environ=os.environ, *, devices: bool = True) -> tuple[str, ...]:
+    """Give XLA's CPU backend the settings the console scripts run with: the older
+    fusion emitter, each solve's loop compiled into one function, and (with `devices`)
+    one CPU device per core the process may use. Call it before the first computation
+    (after `import mtaps_jax` is fine); returns the flags and options it added.
+
+    Without it the package's programs still carry the emitter setting
+    (`COMPILER_OPTIONS`), but a single rollout runs about 3x slower, and a batch runs
+    on one device. After the first computation it changes nothing and warns (XLA has
+    read its flags). See the module's docstring for the conditions."""
+    if environ.get(OPT_OUT, "1").strip() != "0" and not _settable(environ):
+        warnings.warn("mtaps_jax.configure_cpu() came after JAX's first computation, when XLA has read its "
+                      "flags; nothing was changed. Call it at the start of the program.", stacklevel=2)
+        return ()
+    added = apply_cpu_flags(environ)
+    return added + (apply_cpu_devices(environ) if devices else ())

@@ -1,5 +1,6 @@
-"""Shared fixtures: float64, a persistent compilation cache, and jitted functions
-shared across the session (compile time dominates a JAX test suite)."""
+"""Shared fixtures: float64 and the console scripts' XLA settings (the package sets
+neither on import), a persistent compilation cache, and jitted functions shared across
+the session (compile time dominates a JAX test suite)."""
 
 import os
 from pathlib import Path
@@ -16,6 +17,8 @@ os.environ.setdefault("MTAPS_JAX_CACHE", _cache)
 import pytest  # noqa: E402
 
 import mtaps_jax as m  # noqa: E402
+
+m.configure_cpu(devices=False)  # XLA settings before any computation; one device, as the tests assume
 
 FILE_SECONDS = {
     "test_tuning.py": 778, "test_identify.py": 608, "test_presets.py": 176, "test_validity.py": 166,

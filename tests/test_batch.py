@@ -63,8 +63,9 @@ def test_sharded_equals_single_device(tmp_path):
         import json, sys
         import numpy as np
         import jax
+        jax.config.update("jax_enable_x64", True)
         import mtaps_jax as m
-        from mtaps_jax import _batch
+        from mtaps_jax.analysis import batch as _batch
         assert len(jax.devices()) == 4, jax.devices()
         p = m.preset("prototype", "ss3", "mtaps")
         batch, rows = _batch.grid(p, seas=("ss3", "ss4"), controls=("mtaps", "hmclm"), K=(1000.0, 2000.0, 3000.0))

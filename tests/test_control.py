@@ -113,7 +113,7 @@ def test_smooth_law_converges_to_exact():
             np.max(np.abs(np.asarray(sm.operator) - np.asarray(exact.operator))),
         )
         # The ramp's largest error is s log 2 over the direction cosine.
-        assert err <= s * math.log(2) / m._control.MIN_DIRECTION_COSINE
+        assert err <= s * math.log(2) / m.model.control.MIN_DIRECTION_COSINE
         errors.append(err)
     assert errors[-1] < 0.05  # N, against tensions of hundreds of N
     assert all(a > SMOOTH_DECADE * b for a, b in zip(errors, errors[1:]))

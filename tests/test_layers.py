@@ -27,10 +27,9 @@ LAYERS = (
 )
 """Bottom to top. A layer is a subpackage of mtaps_jax (or a top-level module); the
 package's own `__init__` re-exports the public names and so sits at the top."""
-LAZY_ALLOWED = ("matplotlib", "tqdm", "capytaine", "xarray", "PIL", "jax", "jaxlib")
+LAZY_ALLOWED = ("matplotlib", "tqdm", "capytaine", "xarray", "PIL")
 """External packages a function may import inside itself: the plotting and progress
-libraries and the `[hydro]` extra, which most runs never use; and, in `_xla` alone,
-JAX itself (its settings are read before JAX starts)."""
+libraries and the `[hydro]` extra, which most runs never use."""
 
 
 def _rank(layer):
@@ -77,8 +76,7 @@ def import_graph(root: Path) -> tuple[dict, list]:
                 continue
             for t in targets:
                 ours = t == top or t.startswith(top + ".")
-                if node.col_offset > 0 and (ours or (t.split(".")[0] not in LAZY_ALLOWED)
-                                            or (t.split(".")[0] in ("jax", "jaxlib") and name != f"{top}._xla")):
+                if node.col_offset > 0 and (ours or t.split(".")[0] not in LAZY_ALLOWED):
                     lazy.append((name, node.lineno, t))
                 if ours and t != name:
                     edges.setdefault(name, set()).add((t, node.lineno))

@@ -722,6 +722,7 @@ def test_a_tune_spread_over_two_cpu_devices_computes_what_one_device_does():
         import json, sys
         import numpy as np
         import jax
+        jax.config.update("jax_enable_x64", True)
         sys.path.insert(0, sys.argv[1])
         from test_tuning import SMALL, _tuner_outputs
         assert jax.device_count() == 2, jax.devices()

@@ -97,7 +97,7 @@ def test_the_model_applies_the_targets_first_order_filter(full_scale, rigid):
     y0 = m.initial_state(theta1=math.radians(5), theta2=math.radians(5))
     run = m.simulate(p, ts, y0)
     ideal = m.set_param(p, "winch_tau", 0.0)
-    fx = m._dynamics.fixed(ideal)
+    fx = m.model.dynamics.fixed(ideal)
     target = np.asarray(jax.vmap(lambda t, y: m.evaluate(t, y, ideal, fx).tension)(run.t, run.y))
     T = np.asarray(run.tension)
     rebuilt = np.empty_like(T)

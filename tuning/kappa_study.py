@@ -21,11 +21,17 @@ import json
 import sys
 import time
 
+import jax
+
+import mtaps_jax
 from mtaps_jax import tuning
 from mtaps_jax.analysis import metrics as _metrics
 from mtaps_jax.analysis.files import atomic_write
 from mtaps_jax.model.presets import preset
 from mtaps_jax.tuning import table as gt
+
+jax.config.update("jax_enable_x64", True)
+mtaps_jax.configure_cpu(devices=False)
 
 STUDY = tuning.Problem(
     preset="full-scale", phases=4, draws=2, verify_members=32,

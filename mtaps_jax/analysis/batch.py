@@ -14,6 +14,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from scipy import stats
 
 from .._errors import ParameterError
+from .._xla import jit
 from ..model.params import Params, check_params, set_param
 from ..model.presets import CONTROLS, sea_state, with_control, with_payload_mass  # noqa: F401 (re-exported)
 from ..model.simulate import SolverConfig, as_dtype, check_status, simulate
@@ -78,7 +79,7 @@ def run_metrics(params: Params, ts, y0, solver: SolverConfig, slack_fraction=_me
     return _metrics.run_metrics(params, traj, y0, slack_fraction=slack_fraction)
 
 
-@jax.jit
+@jit
 def _batched(batch, ts, y0, solver, slack_fraction):
     """vmapped over the batch, and over `y0` too when it has one state per run."""
     axis = 0 if y0.ndim == 2 else None

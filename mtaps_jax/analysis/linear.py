@@ -23,6 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._errors import ParameterError
+from .._xla import jit
 from ..model.dynamics import fixed, vector_field
 from ..model.params import Params
 from ..model.simulate import _rigid_field
@@ -64,8 +65,8 @@ def _jacobian(p):
     return jax.jacfwd(f)(z0)
 
 
-_jacobian_jit = jax.jit(_jacobian)
-_jacobians_jit = jax.jit(lambda batch: jax.lax.map(_jacobian, batch))
+_jacobian_jit = jit(_jacobian)
+_jacobians_jit = jit(lambda batch: jax.lax.map(_jacobian, batch))
 """Compiled Jacobians, one set or a batch looped inside the compiled call: about 2 s
 to compile (once per process and batch size, or never with the persistent cache),
 then well under a millisecond a set. Op-by-op a set takes about 3 s on a first call;

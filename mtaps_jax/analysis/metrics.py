@@ -29,6 +29,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .._xla import jit
 from ..model.control import resisting_cosines
 from ..model.dynamics import evaluate, fixed
 from ..model.kinematics import tagline_outlets
@@ -429,7 +430,7 @@ def _none_if_nan(x):
 AMPLITUDE_DEFINITION = "half of max - min over the last third of the run"
 
 
-_run_metrics_jit = jax.jit(run_metrics)
+_run_metrics_jit = jit(run_metrics)
 
 
 def summary(params, traj, none_traj=None, y0=None, *, slack_fraction=SLACK_FRACTION, metrics=None,

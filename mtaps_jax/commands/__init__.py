@@ -13,12 +13,15 @@ whose verified gains violate a constraint exits with status 5.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import logging
 import os
 import sys
 
+import jax
+
 from .._errors import ParameterError
-from .._xla import apply_cpu_devices
+from .._xla import apply_cpu_devices, apply_cpu_flags
 from . import animate, batch_eval, identify, params, rao, reproduce, safety, sea, simulate, tune
 from ._common import (  # noqa: F401 (re-exported)
     EXIT_BAD_INPUT,
@@ -66,9 +69,42 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
+@contextlib.contextmanager
+def error_checks_as_nan():
+    """equinox's error checks in their NaN mode for the command's duration, its earlier
+    mode restored after. diffrax checks its save times with an equinox check, which in
+    equinox's default mode is a host callback, and a program holding one is never
+    stored by JAX's persistent compilation cache: with it resolved to NaN, a command
+    run twice compiles once. The commands lose no check: their save times are checked
+    on the host and inside `simulate` (`BAD_TIMES`), every run's status is checked,
+    and the package's own checks name their mode. The library never sets the mode; a
+    program of a user's own may set `EQX_ON_ERROR=nan` in its environment for the same
+    effect."""
+    errors = sys.modules.get("equinox._errors")
+    before = getattr(errors, "EQX_ON_ERROR", None)
+    if before is None:  # another equinox: its checks stay as they are
+        yield
+        return
+    errors.EQX_ON_ERROR = "nan"
+    try:
+        yield
+    finally:
+        errors.EQX_ON_ERROR = before
+
+
+def configure_process() -> None:
+    """What the console scripts set before any computation: float64, and XLA's CPU
+    settings (`_xla`: the older emitter, each solve's loop compiled into one
+    function, one CPU device per core, so that a batch spreads over the cores); each
+    left as it is where the user set it or JAX has already started."""
+    jax.config.update("jax_enable_x64", True)
+    apply_cpu_flags()
+    apply_cpu_devices()
+
+
 def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    apply_cpu_devices()  # before any computation: a batch spreads over the cores
+    configure_process()
     # A solver failure raised at run time through a JAX callback (a traced
     # `simulate(throw=True)`; the commands' own programs check the runs' status on
     # the host instead) also logs its traceback; the command reports it in one line.
@@ -79,7 +115,8 @@ def main(argv=None) -> int:
         if getattr(args, "from_file", None):
             args = simulate.expand_from(argv, args, parse)
         args.argv = argv
-        return args.func(args)
+        with error_checks_as_nan():
+            return args.func(args)
     except ParameterError as err:
         print(f"mtaps: error: {err}", file=sys.stderr)
         return EXIT_BAD_INPUT

@@ -13,6 +13,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._errors import ParameterError
+from .._xla import jit
 from ..analysis import metrics as _metrics
 from ..analysis.files import atomic_write, provenance, trajectory_metadata, write_trajectory
 from ..analysis.files import software as running
@@ -59,7 +60,7 @@ def _batch_simulate():
         fine = traj.at(metric_idx)
         return traj.at(save_idx), fine, run_metrics(p, fine, y0, slack_fraction=slack_fraction)
 
-    return jax.jit(jax.vmap(one, in_axes=(0, None, None, None, 0, None, None)))
+    return jit(jax.vmap(one, in_axes=(0, None, None, None, 0, None, None)))
 
 
 

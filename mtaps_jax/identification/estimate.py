@@ -36,6 +36,8 @@ import jax.numpy as jnp
 import numpy as np
 from scipy import stats
 
+from .._xla import jit
+
 RCOND = 1e-6
 """Singular values of the weighted Jacobian below RCOND times the largest mark
 directions the data cannot inform: 1e-6 leaves a standard error a million times the
@@ -155,9 +157,9 @@ def _compiled(fn, n_lanes, cache_key):
     if compiled is None:
         jac = jax.jacfwd(lambda v, args: (fn(v, args),) * 2, has_aux=True)
         if vmapped:
-            compiled = (jax.jit(jax.vmap(fn, in_axes=(0, None))), jax.jit(jax.vmap(jac, in_axes=(0, None))), True)
+            compiled = (jit(jax.vmap(fn, in_axes=(0, None))), jit(jax.vmap(jac, in_axes=(0, None))), True)
         else:
-            compiled = (jax.jit(fn), jax.jit(jac), False)
+            compiled = (jit(fn), jit(jac), False)
         if key is not None:
             _COMPILED[key] = compiled
     return compiled

@@ -29,7 +29,8 @@ import jax.numpy as jnp
 import numpy as np
 from scipy import stats
 
-from .._errors import ParameterError
+from .._errors import ParameterError, require_x64
+from .._xla import jit
 from ..analysis.metrics import metric_rate, metric_times, validity, validity_warnings
 from ..model import params as _params
 from ..model.kinematics import _rz, direction, rotation_matrix
@@ -561,7 +562,7 @@ def _fit_quality(experiments, errors):
 @functools.cache
 def _predict_jit(channels, frames):
     """`predict` jitted per channel layout (the parameters, times and solver traced)."""
-    return jax.jit(lambda p, ts, y0, solver: predict(p, ts, y0, channels, frames, solver))
+    return jit(lambda p, ts, y0, solver: predict(p, ts, y0, channels, frames, solver))
 
 
 def _apply_shared(e: Experiment, values, free, targets) -> tuple[Params, np.ndarray]:
@@ -600,7 +601,7 @@ def _validity_jit():
         traj = simulate(p, ts, y0, solver=solver, throw=False)  # the caller checks the status
         return {**validity(p, traj), "status": traj.status}
 
-    return jax.jit(one)
+    return jit(one)
 
 
 def _fitted_validity(experiments, values, free, targets, solver) -> tuple[dict, list[str]]:
@@ -988,6 +989,7 @@ def identify(
     Jacobian's singular values, warnings, fit quality per record and channel with
     its checks (`quality`), the validation records' fit and the optimiser's history.
     """
+    require_x64("identify")
     t0 = time.perf_counter()
     if isinstance(free, str):
         free = [s.strip() for s in free.split(",") if s.strip()]

@@ -29,6 +29,7 @@ import math
 import jax
 import numpy as np
 
+from .._xla import jit
 from ..analysis.linear import _jacobian
 from ..model.params import set_param
 
@@ -244,7 +245,7 @@ CHUNK = 128
 of it, so that one compilation (about 2 s) serves every grid."""
 
 
-@jax.jit
+@jit
 def _state_matrices(params):
     return jax.lax.map(_jacobian, params)
 

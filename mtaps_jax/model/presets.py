@@ -12,7 +12,7 @@ import math
 import equinox as eqx
 import jax.numpy as jnp
 
-from .._errors import ParameterError
+from .._errors import ParameterError, require_x64
 from ..sea.motion import sinusoids
 from ..sea.states import SEAS, motion, parse_sea
 from .control import safety
@@ -101,6 +101,7 @@ def preset(name: str = "prototype", sea="stewart-table2", control: str = "mtaps"
     `sea`: a named sea, a spec (`sine:...`, `jonswap:...`, `pm:...`; `sea.states.SPEC_HELP`)
     or a `sea.states` sea, at the preset's scale; a sea other than a regular one is
     tabulated over [0, `duration`] s (default `sea.states.SEA_TABLE_DURATION_S`)."""
+    require_x64("preset")
     crane_v, bodies_v, gains, ops = _preset_values(name)
     crane = CraneGeometry(**{k: jnp.asarray(v, dtype=float) for k, v in crane_v.items()})
     m2 = bodies_v["m2"]

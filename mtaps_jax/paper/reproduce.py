@@ -44,6 +44,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._errors import ParameterError
+from .._xla import jit
 from ..analysis import metrics as _metrics
 from ..analysis.batch import spread
 from ..identification.estimate import least_squares, uncertainty
@@ -334,7 +335,7 @@ def _program():
         traj = simulate(p, ts, y0, solver=solver, throw=False)
         return traj, _metrics.run_metrics(p, traj, y0)
 
-    return jax.jit(jax.vmap(one, in_axes=(0, 0, None, None)))
+    return jit(jax.vmap(one, in_axes=(0, 0, None, None)))
 
 
 def run_batch(runs: list[tuple[Params, np.ndarray]], duration: float):
@@ -463,7 +464,7 @@ def kb_check(gains: dict, duration: float) -> dict:
     batch = jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *runs)
     res = _band_residual(("K", "B"), {}, float(duration))
     args = (batch, jnp.zeros(len(SEAS)), jnp.asarray(BAND_SIGMA_DEG))
-    J = np.asarray(jax.jit(jax.jacfwd(lambda u: res(jnp.exp(u), args)))(jnp.log(jnp.array([gains["K"], gains["B"]]))))
+    J = np.asarray(jit(jax.jacfwd(lambda u: res(jnp.exp(u), args)))(jnp.log(jnp.array([gains["K"], gains["B"]]))))
     s = np.linalg.svd(J, compute_uv=False)
     return {"jacobian_per_efold": J.tolist(), "singular_values": s.tolist(),
             "b_over_k_effect": dict(zip(SEAS, map(float, J[:, 1] / J[:, 0])))}

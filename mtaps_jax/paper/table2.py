@@ -23,6 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._errors import ParameterError
+from .._xla import jit
 from ..analysis.metrics import amplitude_deg
 from ..identification.estimate import least_squares, uncertainty
 from ..identification.identify import model_parameter
@@ -264,7 +265,7 @@ def fit_table2(
 
     if progress is not None:
         print(f"table2: {len(fparams)} free parameters, 8 amplitudes, sigma {sigma_deg:g} deg", file=progress)
-    amp0 = np.asarray(jax.jit(lambda p: table2_amplitudes(p, duration=duration))(
+    amp0 = np.asarray(jit(lambda p: table2_amplitudes(p, duration=duration))(
         _with_values(base, names, [f.start for f in fparams])))
     if not np.all(np.isfinite(amp0)):
         raise ParameterError("the model fails to solve at the starting parameters")

@@ -39,6 +39,7 @@ import numpy as np
 import optax
 
 from .._errors import ParameterError
+from .._xla import jit
 from ..analysis import metrics as _metrics
 from ..analysis.batch import chunked_map, spread
 from ..model.grad import value_and_jacfwd
@@ -721,7 +722,7 @@ SCREEN_CHUNK = 8
 """Gain sets of the screen vmapped at once (times the screen's runs each)."""
 
 
-@functools.partial(jax.jit, static_argnames=("names", "problem"))
+@functools.partial(jit, static_argnames=("names", "problem"))
 def _value_and_jacobian(x, batch, y0, ts, solver, ref, margin, terms, names, problem):
     """The smooth law's values (`measures`) and their Jacobian in x, forward mode."""
     smooth = dataclasses.replace(batch, smooth=True)
@@ -729,14 +730,14 @@ def _value_and_jacobian(x, batch, y0, ts, solver, ref, margin, terms, names, pro
     return value_and_jacfwd(loss, x, has_aux=True)
 
 
-@functools.partial(jax.jit, static_argnames=("names", "problem"))
+@functools.partial(jit, static_argnames=("names", "problem"))
 def _exact_values(xs, batch, y0, ts, solver, ref, margin, terms, names, problem):
     """The exact law's values (`measures`) at each row of xs (m, d)."""
     f = lambda x: measures(with_gains(batch, names, x), y0, ts, solver, ref, problem, margin, terms)[0]  # noqa: E731
     return jax.lax.map(f, xs, batch_size=SCREEN_CHUNK)
 
 
-_reference_jit = jax.jit(reference)
+_reference_jit = jit(reference)
 
 
 def _reference(batch: Params, ts, solver: SolverConfig) -> Reference:
@@ -747,7 +748,7 @@ def _reference(batch: Params, ts, solver: SolverConfig) -> Reference:
     return ref
 
 
-_exact_metrics = jax.jit(exact_metrics, static_argnames=("problem",))
+_exact_metrics = jit(exact_metrics, static_argnames=("problem",))
 
 
 class Tuner:
