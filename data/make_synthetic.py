@@ -30,9 +30,6 @@ import mtaps_jax as mj  # noqa: E402
 from mtaps_jax.analysis.files import atomic_write  # noqa: E402
 from mtaps_jax.sea.records import SWING  # noqa: E402
 
-jax.config.update("jax_enable_x64", True)
-mj.configure_cpu(devices=False)
-
 SEED = 20261213
 RATE_HZ = 100.0
 ANGLE_NOISE_DEG = 0.05
@@ -179,4 +176,6 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
+    jax.config.update("jax_enable_x64", True)
+    mj.configure_cpu(devices=False)
     raise SystemExit(main())

@@ -30,9 +30,6 @@ from mtaps_jax.analysis.files import atomic_write
 from mtaps_jax.model.presets import preset
 from mtaps_jax.tuning import table as gt
 
-jax.config.update("jax_enable_x64", True)
-mtaps_jax.configure_cpu(devices=False)
-
 STUDY = tuning.Problem(
     preset="full-scale", phases=4, draws=2, verify_members=32,
     search=tuning.Search(screen=32, screen_members=4, starts=1, iterations=15),
@@ -134,4 +131,6 @@ def figure(rows) -> bytes:
 
 
 if __name__ == "__main__":
+    jax.config.update("jax_enable_x64", True)
+    mtaps_jax.configure_cpu(devices=False)
     sys.exit(main())
