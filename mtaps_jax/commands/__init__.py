@@ -13,7 +13,6 @@ whose verified gains violate a constraint exits with status 5.
 from __future__ import annotations
 
 import argparse
-import contextlib
 import logging
 import os
 import sys
@@ -69,29 +68,6 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
-@contextlib.contextmanager
-def error_checks_as_nan():
-    """equinox's error checks in their NaN mode for the command's duration, its earlier
-    mode restored after. diffrax checks its save times with an equinox check, which in
-    equinox's default mode is a host callback, and a program holding one is never
-    stored by JAX's persistent compilation cache: with it resolved to NaN, a command
-    run twice compiles once. The commands lose no check: their save times are checked
-    on the host and inside `simulate` (`BAD_TIMES`), every run's status is checked,
-    and the package's own checks name their mode. The library never sets the mode; a
-    program of a user's own may set `EQX_ON_ERROR=nan` in its environment for the same
-    effect."""
-    errors = sys.modules.get("equinox._errors")
-    before = getattr(errors, "EQX_ON_ERROR", None)
-    if before is None:  # another equinox: its checks stay as they are
-        yield
-        return
-    errors.EQX_ON_ERROR = "nan"
-    try:
-        yield
-    finally:
-        errors.EQX_ON_ERROR = before
-
-
 def configure_process() -> None:
     """What the console scripts set before any computation: float64, and XLA's CPU
     settings (`_xla`: the older emitter, each solve's loop compiled into one
@@ -115,8 +91,7 @@ def main(argv=None) -> int:
         if getattr(args, "from_file", None):
             args = simulate.expand_from(argv, args, parse)
         args.argv = argv
-        with error_checks_as_nan():
-            return args.func(args)
+        return args.func(args)
     except ParameterError as err:
         print(f"mtaps: error: {err}", file=sys.stderr)
         return EXIT_BAD_INPUT
