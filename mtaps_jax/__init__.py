@@ -15,7 +15,10 @@ XLA settings, before its first computation:
 """
 
 from ._errors import ConfigurationError as ConfigurationError
+from ._errors import FitError as FitError
 from ._errors import ParameterError as ParameterError
+from ._errors import SolveError as SolveError
+from ._errors import TuneError as TuneError
 from ._xla import COMPILER_OPTIONS as COMPILER_OPTIONS
 from ._xla import configure_cpu as configure_cpu
 from .identification.identify import Experiment as Experiment
@@ -53,7 +56,6 @@ from .model.presets import sea_state as sea_state
 from .model.presets import with_control as with_control
 from .model.presets import with_payload_mass as with_payload_mass
 from .model.presets import with_sea as with_sea
-from .model.simulate import SolveError as SolveError
 from .model.simulate import SolverConfig as SolverConfig
 from .model.simulate import Trajectory as Trajectory
 from .model.simulate import as_dtype as as_dtype

@@ -1,10 +1,30 @@
-"""The package's errors, and the check that JAX runs in float64."""
+"""The package's errors, and the check that JAX runs in float64.
+
+Bad input is a `ParameterError` (a `ValueError`: exit status 2 at the command line),
+raised before anything compiles; a failure at run time is a `SolveError` or one of
+its kinds (`FitError`, `TuneError`: exit status 3); a JAX set up without float64 is a
+`ConfigurationError`."""
 
 import jax
 
 
 class ParameterError(ValueError):
     """A parameter, preset or option has a value outside its accepted range."""
+
+
+class SolveError(RuntimeError):
+    """A run that failed: its parameters were out of range, the solver stopped before
+    the end time, or the solution diverged (`Trajectory.status`). The command line
+    reports it, and each failure below, in one line with exit status 3."""
+
+
+class FitError(SolveError):
+    """An identification the model cannot carry out: it fails to solve at every
+    start, at the fitted parameters, or on a validation record."""
+
+
+class TuneError(SolveError):
+    """A tune whose objective or gradient is not finite: a run of its batch diverged."""
 
 
 class ConfigurationError(RuntimeError):

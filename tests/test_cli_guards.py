@@ -12,7 +12,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from mtaps_jax._errors import ParameterError
+from mtaps_jax._errors import FitError, ParameterError, SolveError, TuneError
 from mtaps_jax.analysis import files as _io
 from mtaps_jax.cli import main
 from mtaps_jax.commands import COMMANDS, build_parser
@@ -269,3 +269,36 @@ def test_safety_raises_only_parameter_error(values):
         safety_warnings(**values)
     except ParameterError:
         pass
+
+
+# --- errors by type: bad input 2, a failure at run time 3, anything else a traceback ---
+
+
+@pytest.mark.parametrize("failure", [SolveError, FitError, TuneError])
+def test_a_failure_at_run_time_exits_3_in_one_line(capsys, monkeypatch, failure):
+    from mtaps_jax.commands import safety as safety_command
+
+    def fails(args):
+        raise failure("mtaps_jax: the model fails to solve at the starting point\nsecond line")
+
+    monkeypatch.setattr(safety_command, "run", fails)
+    assert main(["safety"]) == 3
+    err = capsys.readouterr().err
+    assert err.startswith("mtaps: error: mtaps_jax: the model fails to solve at the starting point")
+    assert "second line" not in err and "Traceback" not in err
+
+
+def test_an_unexpected_exception_keeps_its_traceback(monkeypatch):
+    from mtaps_jax.commands import safety as safety_command
+
+    def bug(args):
+        raise ZeroDivisionError("a bug, not a failed solve: mtaps_jax: in its text")
+
+    monkeypatch.setattr(safety_command, "run", bug)
+    with pytest.raises(ZeroDivisionError):  # not sorted by its message's text
+        main(["safety"])
+
+
+def test_run_time_failures_are_solve_errors_not_bad_input():
+    assert issubclass(FitError, SolveError) and issubclass(TuneError, SolveError)
+    assert not issubclass(SolveError, ParameterError) and not issubclass(ParameterError, SolveError)

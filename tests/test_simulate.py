@@ -181,34 +181,53 @@ def test_a_failed_run_s_status_names_why_and_check_status_raises_for_it(prototyp
         m.check_status(runs)
     backwards = jax.jit(lambda p, t: m.simulate(p, t, throw=False).status)(prototype, ts[::-1])
     assert int(backwards) == BAD_TIMES  # a traced grid is checked in the program
+    # diffrax's own check of its save times is never met: a decreasing grid is solved
+    # on its sorted times, one with a repeated time on its own (diffrax takes it).
+    repeated = jax.jit(lambda p, t: m.simulate(p, t, throw=False))(prototype, ts.at[3].set(ts[2]))
+    assert int(repeated.status) == BAD_TIMES and np.all(np.isfinite(np.asarray(repeated.q)))
     with pytest.raises(Exception, match="save times ts must be strictly increasing"):
         jax.block_until_ready(jax.jit(lambda p, t: m.simulate(p, t).q)(prototype, ts[::-1]))
 
 
-def test_the_commands_compiled_programs_hold_no_host_callback(prototype):
-    """JAX's persistent compilation cache does not store a program with a host
-    callback, so the programs the commands compile return their runs' status instead
-    of raising from inside (`check_status` after the call); diffrax's own run-time
-    checks of the save times are resolved to NaN there (`model.simulate._diffeqsolve`).
-    The traced `throw=True` path keeps its run-time check, a callback."""
-    from mtaps_jax.analysis import batch as _batch
-    from mtaps_jax.commands.simulate import _batch_simulate
-    from mtaps_jax.identification.identify import _validity_jit
-
-    ts = m.save_times(2.0)
-    batch = _stack([prototype, prototype])
-    y0 = jnp.zeros(8)
-    solver = m.SolverConfig()
-    merged, (save_idx, metric_idx) = m.merge_times(ts, ts)
+_NO_CALLBACK_SCRIPT = """
+import jax, jax.numpy as jnp
+jax.config.update("jax_enable_x64", True)
+import mtaps_jax as m
+from mtaps_jax.analysis import batch as _batch
+from mtaps_jax.commands import error_checks_as_nan
+from mtaps_jax.commands.simulate import _batch_simulate
+from mtaps_jax.identification.identify import _validity_jit
+p = m.preset("prototype", "stewart-table2", "mtaps")
+ts = m.save_times(2.0)
+batch = jax.tree_util.tree_map(lambda a, b: jnp.stack([a, b]), p, p)
+y0, solver = jnp.zeros(8), m.SolverConfig()
+merged, (save_idx, metric_idx) = m.merge_times(ts, ts)
+with error_checks_as_nan():
     programs = {
         "batch-eval": jax.make_jaxpr(_batch._batched)(batch, ts, y0, solver, 0.1),
         "simulate": jax.make_jaxpr(_batch_simulate())(batch, merged, save_idx, metric_idx, jnp.zeros((2, 8)), solver, 0.1),
-        "identify's validity": jax.make_jaxpr(_validity_jit())(prototype, ts, y0, solver),
-        "gradient": jax.make_jaxpr(jax.grad(lambda p: m.simulate(p, ts, throw=False).q.sum()))(prototype),
+        "identify's validity": jax.make_jaxpr(_validity_jit())(p, ts, y0, solver),
+        "gradient": jax.make_jaxpr(jax.grad(lambda p: m.simulate(p, ts, throw=False).q.sum()))(p),
     }
-    for name, jaxpr in programs.items():
-        assert "callback" not in str(jaxpr), name
-    assert "callback" in str(jax.make_jaxpr(lambda p: m.simulate(p, ts).q)(prototype))
+    print("with a callback:", [name for name, jaxpr in programs.items() if "callback" in str(jaxpr)])
+    print("throw path:", "callback" in str(jax.make_jaxpr(lambda p: m.simulate(p, ts).q)(p)))
+"""
+
+
+def test_the_commands_compiled_programs_hold_no_host_callback():
+    """JAX's persistent compilation cache does not store a program with a host
+    callback, so the programs the commands compile return their runs' status instead
+    of raising from inside (`check_status` after the call), and diffrax's own run-time
+    checks of the save times are resolved to NaN while a command runs
+    (`commands.error_checks_as_nan`). The traced `throw=True` path keeps its run-time
+    check, a callback. In a fresh process: equinox's traces of its checks do not hold
+    the mode they were traced in."""
+    import subprocess
+    import sys
+
+    r = subprocess.run([sys.executable, "-c", _NO_CALLBACK_SCRIPT], capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert r.stdout.strip().splitlines()[-2:] == ["with a callback: []", "throw path: True"], r.stdout
 
 
 def test_bad_arguments_fail_before_compiling(prototype):

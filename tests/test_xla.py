@@ -110,10 +110,30 @@ def test_the_console_scripts_set_what_they_need():
     code = _SETTINGS + (
         "from mtaps_jax import commands\n"
         "commands.configure_process()\n"
-        "print(jax.config.jax_enable_x64, E.EQX_ON_ERROR, jax.device_count(), settings()[0])")
-    x64, mode, devices, flags = _flags_after(code).split(" ", 3)
-    assert (x64, mode) == ("True", "raise")
+        "x64 = jax.config.jax_enable_x64\n"
+        "with commands.error_checks_as_nan(): during = E.EQX_ON_ERROR\n"
+        "print(x64, during, E.EQX_ON_ERROR, jax.device_count(), settings()[0])")
+    x64, during, after, devices, flags = _flags_after(code).split(" ", 4)
+    assert (x64, during, after) == ("True", "nan", "raise")
     assert flags.startswith(DEFAULTS) and int(devices) == _xla.cpu_cores()
+
+
+def test_a_users_diffeqsolve_still_raises_after_a_simulate():
+    # The package never sets equinox's mode, so a user's own program on a grid of the
+    # same length still gets diffrax's check of its save times.
+    code = _SETTINGS + (
+        "jax.config.update('jax_enable_x64', True)\n"
+        "import diffrax, jax.numpy as jnp, mtaps_jax as m\n"
+        "p = m.preset('prototype', 'calm', 'none')\n"
+        "ts = jnp.linspace(0.0, 1.0, 11)\n"
+        "jax.block_until_ready(jax.jit(lambda p, ts: m.simulate(p, ts, throw=False).q)(p, ts))\n"
+        "mode = E.EQX_ON_ERROR\n"
+        "def solve(ts): return diffrax.diffeqsolve(diffrax.ODETerm(lambda t, y, a: -y), diffrax.Tsit5(), 0.0, 1.0, 0.1, 1.0,\n"
+        "    saveat=diffrax.SaveAt(ts=ts)).ys\n"
+        "try:\n"
+        "    jax.block_until_ready(jax.jit(solve)(ts[::-1])); print(mode, 'returned')\n"
+        "except Exception as err: print(mode, 'raised', 'saveat.ts must be increasing' in str(err))")
+    assert _flags_after(code) == "raise raised True"
 
 
 def test_the_package_programs_carry_the_emitter_option():

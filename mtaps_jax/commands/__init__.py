@@ -3,8 +3,10 @@ reproduce, animate.
 
 One module per command behind one entry point (`main`), sharing `_common`.
 
-Errors in the input exit with status 2 and a one-line message naming what is wrong
-(no traceback); a failed solve exits with status 3; a result that completed but is
+Errors in the input (`ParameterError`) exit with status 2 and a one-line message
+naming what is wrong (no traceback); a failure at run time (`SolveError`: a failed
+solve, a fit or a tune that cannot be carried out) exits with status 3; any other
+exception is a bug and keeps its traceback; a result that completed but is
 not to be trusted (outside the model's validity, or a fit that does not fit) is
 reported with warnings on stderr, and exits with status 4 under `--strict`; a tune
 whose verified gains violate a constraint exits with status 5.
@@ -13,13 +15,14 @@ whose verified gains violate a constraint exits with status 5.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import logging
 import os
 import sys
 
 import jax
 
-from .._errors import ParameterError
+from .._errors import ParameterError, SolveError
 from .._xla import apply_cpu_devices, apply_cpu_flags
 from . import animate, batch_eval, identify, params, rao, reproduce, safety, sea, simulate, tune
 from ._common import (  # noqa: F401 (re-exported)
@@ -68,6 +71,29 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
+@contextlib.contextmanager
+def error_checks_as_nan():
+    """equinox's error checks in their NaN mode for the command's duration, its earlier
+    mode restored after. diffrax checks its save times with an equinox check, which in
+    equinox's default mode is a host callback, and a program holding one is never
+    stored by JAX's persistent compilation cache: with it resolved to NaN, a command
+    run twice compiles once. The commands lose no check: their save times are checked
+    on the host and inside `simulate` (`BAD_TIMES`), every run's status is checked,
+    and the package's own checks name their mode. The library never sets the mode; a
+    program of a user's own may set `EQX_ON_ERROR=nan` in its environment for the same
+    effect."""
+    errors = sys.modules.get("equinox._errors")
+    before = getattr(errors, "EQX_ON_ERROR", None)
+    if before is None:  # another equinox: its checks stay as they are
+        yield
+        return
+    errors.EQX_ON_ERROR = "nan"
+    try:
+        yield
+    finally:
+        errors.EQX_ON_ERROR = before
+
+
 def configure_process() -> None:
     """What the console scripts set before any computation: float64, and XLA's CPU
     settings (`_xla`: the older emitter, each solve's loop compiled into one
@@ -91,7 +117,8 @@ def main(argv=None) -> int:
         if getattr(args, "from_file", None):
             args = simulate.expand_from(argv, args, parse)
         args.argv = argv
-        return args.func(args)
+        with error_checks_as_nan():
+            return args.func(args)
     except ParameterError as err:
         print(f"mtaps: error: {err}", file=sys.stderr)
         return EXIT_BAD_INPUT
@@ -101,11 +128,7 @@ def main(argv=None) -> int:
     except BrokenPipeError:
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # no second error at exit
         return EXIT_BROKEN_PIPE
-    except Exception as err:  # the solver's own error, raised at run time
-        text = str(err)
-        if "mtaps_jax:" not in text:
-            raise
-        line = text[text.index("mtaps_jax:"):].splitlines()[0]
-        line = line.split(" Raise SolverConfig")[0]  # the library's remedies, in the command line's words below
+    except SolveError as err:  # a failure at run time (a run, a fit, a tune): its first line
+        line = str(err).splitlines()[0].split(" Raise SolverConfig")[0]  # the library's remedies, in the command line's words below
         print(f"mtaps: error: {line}{failure_advice(args)}", file=sys.stderr)
         return EXIT_SOLVE_FAILED

@@ -29,7 +29,7 @@ import jax.numpy as jnp
 import numpy as np
 from scipy import stats
 
-from .._errors import ParameterError, require_x64
+from .._errors import FitError, ParameterError, require_x64
 from .._xla import jit
 from ..analysis.metrics import metric_rate, metric_times, validity, validity_warnings
 from ..model import params as _params
@@ -636,7 +636,7 @@ def _validate(experiments, values, free, targets, solver):
         pred = np.asarray(_predict_jit(e.channels, e.frames)(params, jnp.asarray(e.ts), jnp.asarray(e.y0), solver))
         pred = pred + bias
         if not np.all(np.isfinite(pred)):
-            raise ParameterError(f"validation record {e.name}: the model fails to solve with the fitted parameters")
+            raise FitError(f"validation record {e.name}: the model fails to solve with the fitted parameters")
         predicted[e.name] = pred
         report[e.name] = channel_fit(e, pred - e.data)
     for e in experiments:
@@ -1051,12 +1051,12 @@ def identify(
             starts=start_points, shared_stages=shared, keep=KEEP_STARTS, bounds=search_bounds,
         )
     except FloatingPointError as err:
-        raise ParameterError(f"{err} (every one of the {len(start_points)} starts failed)") from None
+        raise FitError(f"{err} (every one of the {len(start_points)} starts failed)") from None
     for entry, kind in zip(table, start_kinds):
         entry["kind"] = kind
     report = uncertainty(J, r, u_opt, fparams)
     if not np.all(np.isfinite(r)):
-        raise ParameterError(
+        raise FitError(
             "the model fails to solve at the fitted parameters; fix the parameters that diverged "
             "or start closer (see the optimiser's history)"
         )

@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import math
-import sys
-import threading
 
 import diffrax
 import equinox as eqx
@@ -13,7 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from .._errors import ParameterError, require_x64
+from .._errors import ParameterError, SolveError, require_x64
 from .dynamics import evaluate, fixed, vector_field
 from .params import _is_concrete, check_params, range_violation
 from .rosenbrock import Rodas5P, Ros34PW2
@@ -176,11 +174,6 @@ OK, NONFINITE, FAILED, OUT_OF_RANGE, BAD_TIMES = 0, 1, 2, 3, 4
 STATUS_MESSAGES = {NONFINITE: _NONFINITE, FAILED: _FAILED, OUT_OF_RANGE: _OUT_OF_RANGE, BAD_TIMES: _BAD_TIMES}
 
 
-class SolveError(RuntimeError):
-    """A run that failed: its parameters were out of range, the solver stopped before
-    the end time, or the solution diverged (`Trajectory.status`)."""
-
-
 def check_status(status, what: str = "run") -> None:
     """Raise `SolveError` when any entry of a concrete `status` (one run's, or a
     batch's) is not `OK`, with the message of the largest code and how many of the
@@ -218,33 +211,6 @@ def _check_times(params, ts):
             )
 
 
-def _diffeqsolve(*args, **kwargs):
-    """`diffrax.diffeqsolve` with the equinox run-time checks inside it (that the save
-    times increase and lie in [t0, t1]) resolved to NaN rather than raised through a
-    host callback, while equinox's mode is its default, "raise": `simulate` checked
-    concrete save times on the host before, and checks a traced grid in the program
-    (`BAD_TIMES`). A program without host
-    callbacks is one that JAX's persistent compilation cache can store. equinox reads
-    its mode (`EQX_ON_ERROR`) when a check is traced; where that module attribute is
-    missing (another equinox), the checks stay as they are. A lock keeps two threads
-    from tracing under each other's mode. equinox's trace cache of a check does not
-    hold the mode, so in a process that also calls `diffrax.diffeqsolve` directly on
-    a grid of the same length, one mode's trace of the save-time check can serve the
-    other's call (a direct call then gets NaN for a bad grid, or this one a callback)."""
-    errors = sys.modules.get("equinox._errors")
-    with _MODE_LOCK:
-        if getattr(errors, "EQX_ON_ERROR", None) != "raise":
-            return diffrax.diffeqsolve(*args, **kwargs)
-        errors.EQX_ON_ERROR = "nan"
-        try:
-            return diffrax.diffeqsolve(*args, **kwargs)
-        finally:
-            errors.EQX_ON_ERROR = "raise"
-
-
-_MODE_LOCK = threading.RLock()
-
-
 def _rigid_field(t, z, args):
     """The rigid clamp's vector field on its own state (theta, psi, their rates, and
     the winches' tensions when it carries them)."""
@@ -277,8 +243,13 @@ def simulate(params, ts, y0=None, *, solver: SolverConfig = SolverConfig(), thro
       solve returns NaN states and its reason in `Trajectory.status`, for an
       optimiser that rejects such a trial point (identification, tuning) and for
       compiled programs that return the status and call `check_status` after the
-      call: a program without host callbacks can be stored by JAX's persistent
-      compilation cache (docs/performance.md, "The compilation cache").
+      call. diffrax checks its save times with an equinox error check, a host
+      callback in equinox's default mode, which keeps a program from JAX's persistent
+      compilation cache; `simulate` checks the times itself (`BAD_TIMES`), so a
+      program that resolves equinox's checks to NaN (`EQX_ON_ERROR=nan` in its
+      environment before equinox is imported; the console scripts while a command
+      runs, `commands.error_checks_as_nan`) loses no check and gets programs the
+      cache can store (docs/performance.md, "The compilation cache").
     """
     require_x64("simulate")
     check_params(params)
@@ -320,15 +291,21 @@ def simulate(params, ts, y0=None, *, solver: SolverConfig = SolverConfig(), thro
         n_angles = 2 if params.rigid_clamp else 4
         limit = math.radians(solver.stop_deg)
         event = diffrax.Event(lambda t, z, args, **kw: jnp.max(jnp.abs(z[:n_angles])) > limit)
-    sol = _diffeqsolve(
+    grid = ts
+    if isinstance(ts, jax.core.Tracer):  # concrete times were checked on the host
+        bad_times = jnp.any(ts[1:] <= ts[:-1])
+        # A decreasing grid is solved on its sorted times and reported as BAD_TIMES, so
+        # that diffrax's own check of its save times (a host callback) never fires.
+        grid = jnp.where(jnp.any(ts[1:] < ts[:-1]), jnp.sort(ts), ts)
+    sol = diffrax.diffeqsolve(
         term,
         _SOLVERS[solver.solver](params),
-        ts[0],
-        ts[-1],
+        grid[0],
+        grid[-1],
         None,
         z0,
         args=(params, fx),
-        saveat=diffrax.SaveAt(ts=ts),
+        saveat=diffrax.SaveAt(ts=grid),
         stepsize_controller=diffrax.PIDController(rtol=solver.rtol, atol=solver.atol),
         max_steps=solver.max_steps,
         adjoint=_ADJOINTS[solver.adjoint](solver.checkpoints),
@@ -339,8 +316,8 @@ def simulate(params, ts, y0=None, *, solver: SolverConfig = SolverConfig(), thro
     if event is not None:  # stopped: the samples after the stop are inf (diffrax's fill)
         ok = ok | (sol.result == diffrax.RESULTS.event_occurred)
     status = jnp.where(bad, OUT_OF_RANGE, jnp.where(~ok, FAILED, jnp.where(jnp.all(jnp.isfinite(sol.ys)), OK, NONFINITE)))
-    if isinstance(ts, jax.core.Tracer):  # concrete times were checked on the host
-        status = jnp.where(jnp.any(ts[1:] <= ts[:-1]), BAD_TIMES, status)
+    if isinstance(ts, jax.core.Tracer):
+        status = jnp.where(bad_times, BAD_TIMES, status)
     ys = jnp.where(ok, sol.ys, jnp.nan)
     if throw and isinstance(status, jax.core.Tracer):  # under a transformation: raise at run time
         messages = [STATUS_MESSAGES.get(code, "") for code in range(max(STATUS_MESSAGES) + 1)]  # indexed by code

@@ -38,7 +38,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from .._errors import ParameterError
+from .._errors import ParameterError, TuneError
 from .._xla import jit
 from ..analysis import metrics as _metrics
 from ..analysis.batch import chunked_map, spread
@@ -874,7 +874,7 @@ class Tuner:
                and not joined(state, explored)):
             values, parts, jac = self.value_and_jacobian(state.x)
             if not (np.all(np.isfinite(values)) and np.all(np.isfinite(jac))):
-                raise ParameterError(
+                raise TuneError(
                     f"tune: a non-finite objective or gradient at gains {self.gains_of(state.x)}; the solve "
                     "diverged (narrow search.span, or check the winch and the preset)")
             if state.scale is None:
