@@ -38,7 +38,8 @@ The results agree to round-off (the exact law's kinks aside, where two compilati
 may take different valid step sequences). A single solve and the same solve in a
 vmapped `simulate` (whose loop keeps the thunk runtime) differ by that round-off,
 which can flip a step's acceptance: their step sequences may differ within the
-tolerance. The settings only affect XLA's CPU backend;
+tolerance. The settings only affect XLA's CPU backend.
+
 Importing `mtaps_jax` sets none of them. Where they go:
 
 - The emitter setting can be given per program: the package's own compiled programs

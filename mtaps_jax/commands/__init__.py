@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import logging
 import os
 import sys
 
@@ -107,10 +106,6 @@ def configure_process() -> None:
 def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     configure_process()
-    # A solver failure raised at run time through a JAX callback (a traced
-    # `simulate(throw=True)`; the commands' own programs check the runs' status on
-    # the host instead) also logs its traceback; the command reports it in one line.
-    logging.getLogger("jax._src.callback").setLevel(logging.CRITICAL)
     args = None
     try:
         args = parse(argv)
