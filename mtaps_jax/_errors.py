@@ -5,6 +5,8 @@ raised before anything compiles; a failure at run time is a `SolveError` or one 
 its kinds (`FitError`, `TuneError`: exit status 3); a JAX set up without float64 is a
 `ConfigurationError`."""
 
+from typing import Any, cast
+
 import jax
 
 
@@ -39,7 +41,7 @@ def require_x64(what: str) -> None:
     """Raise `ConfigurationError` unless JAX's float64 is on: the presets' parameters,
     the solver's default state and identification are float64 (a float32 run casts
     them, `as_dtype`). The package itself never switches it on."""
-    if not jax.config.jax_enable_x64:
+    if not cast(Any, jax.config).jax_enable_x64:  # an option JAX's Config sets at run time
         raise ConfigurationError(
             f"mtaps_jax.{what} needs JAX's float64, which is off: add `{X64_LINE}` at the top of your "
             "program, before it makes any array (the mtaps and tune commands and the tests do this)"

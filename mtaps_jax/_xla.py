@@ -77,11 +77,16 @@ from __future__ import annotations
 import functools
 import os
 import warnings
+from collections.abc import Callable
+from typing import Any, ParamSpec, TypeVar, cast, overload
 
 import jax
-import jaxlib
+import jaxlib.version
 from jax._src import core as jax_core  # trace_state_clean: whether any trace is active
 from jax._src import xla_bridge  # JAX's own record of whether XLA has started
+
+_P = ParamSpec("_P")
+_R = TypeVar("_R")
 
 CPU_FLAGS = ("--xla_cpu_use_fusion_emitters=false",)
 """Added to XLA_FLAGS (see the module's docstring)."""
@@ -105,7 +110,7 @@ def _version(text: str) -> tuple[int, int]:
 def _tested() -> bool:
     """Whether the installed jaxlib is one the settings were measured on."""
     lo, hi = TESTED_JAXLIB
-    return lo <= _version(jaxlib.__version__) < hi
+    return lo <= _version(jaxlib.version.__version__) < hi
 
 
 COMPILER_OPTIONS = {"xla_cpu_use_fusion_emitters": False} if _tested() else {}
@@ -114,7 +119,11 @@ COMPILER_OPTIONS = {"xla_cpu_use_fusion_emitters": False} if _tested() else {}
 it (`jit`); empty for a jaxlib outside `TESTED_JAXLIB`."""
 
 
-def jit(fun=None, **kwargs):
+@overload
+def jit(fun: None = None, **kwargs: Any) -> Callable[[Callable[_P, _R]], Callable[_P, _R]]: ...
+@overload
+def jit(fun: Callable[_P, _R], **kwargs: Any) -> Callable[_P, _R]: ...
+def jit(fun: Callable | None = None, **kwargs: Any) -> Any:
     """`jax.jit` with `COMPILER_OPTIONS`: how the package compiles the programs it runs
     itself. JAX takes compiler options on the outermost jit only (a nested one with
     them is an error), so called under another transformation (a user's `jax.jit`,
@@ -129,7 +138,7 @@ def jit(fun=None, **kwargs):
     def call(*args, **kw):
         return (top if jax_core.trace_state_clean() else nested)(*args, **kw)
 
-    call.lower = top.lower
+    cast(Any, call).lower = top.lower  # jax.jit's ahead-of-time lowering, for inspection
     return call
 
 
