@@ -10,15 +10,17 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from typing import Any, cast
 
 import equinox as eqx
 import jax
+import jax.core
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array, Float
+from jaxtyping import Array, ArrayLike, Float
 
 from .._errors import ParameterError
-from ..sea.motion import ShipMotion
+from ..sea.motion import SampledMotion, ShipMotion, TabulatedMotion
 from .control import resisting_cosines
 from .kinematics import rest_line_directions
 
@@ -133,7 +135,7 @@ class Params(eqx.Module):
     bodies: Bodies
     taglines: Taglines
     operators: Operators
-    sea: ShipMotion  # or a SampledMotion or TabulatedMotion: anything with motion(t) (sea/motion.py)
+    sea: ShipMotion | SampledMotion | TabulatedMotion  # or anything with motion(t), sea/motion.py
     g: Float[Array, ""]  # m/s^2, gravitational acceleration
     sharpness: Float[Array, ""]  # N, width of the smooth switches (used when smooth=True)
     smooth: bool = eqx.field(static=True, default=False)
@@ -182,7 +184,7 @@ class ParamSpec:
         return math.radians(value) if self.is_angle else value
 
 
-def _getpath(tree, path: str):
+def _getpath(tree, path: str) -> Any:
     for attr in path.split("."):
         tree = getattr(tree, attr)
     return tree
@@ -359,7 +361,7 @@ def _set_clamp(params: Params, value) -> Params:
     return dataclasses.replace(params, rigid_clamp=bool(value))
 
 
-def set_param(params: Params, name: str, value: float, *, edge_units: bool = True) -> Params:
+def set_param(params: Params, name: str, value: ArrayLike, *, edge_units: bool = True) -> Params:
     """Return `params` with parameter `name` set to `value`.
 
     `value` is in the edge units of `PARAMETERS[name]` (degrees for angles) unless
@@ -523,7 +525,7 @@ def range_violation(params: Params):
     bad = jnp.zeros((), dtype=bool)
     for leaf in jax.tree_util.tree_leaves(params):
         bad = bad | ~jnp.all(jnp.isfinite(leaf))
-    sea = params.sea
+    sea = cast(Any, params.sea)  # told apart by its fields, as any motion(t) object may be
     if hasattr(sea, "period"):
         bad = bad | jnp.any(sea.period <= 0)
     elif hasattr(sea, "step"):

@@ -11,6 +11,7 @@ import math
 
 import equinox as eqx
 import jax.numpy as jnp
+from jaxtyping import Array
 
 from .._errors import ParameterError, require_x64
 from ..sea.motion import sinusoids
@@ -103,7 +104,8 @@ def preset(name: str = "prototype", sea="stewart-table2", control: str = "mtaps"
     tabulated over [0, `duration`] s (default `sea.states.SEA_TABLE_DURATION_S`)."""
     require_x64("preset")
     crane_v, bodies_v, gains, ops = _preset_values(name)
-    crane = CraneGeometry(**{k: jnp.asarray(v, dtype=float) for k, v in crane_v.items()})
+    crane = CraneGeometry(**_arrays(crane_v))
+    bodies = Bodies(**_arrays(bodies_v))
     m2 = bodies_v["m2"]
     fs = PRETENSION_FRACTION * m2 * G
     dl = THRESHOLD_FRACTION * m2 * G
@@ -111,7 +113,7 @@ def preset(name: str = "prototype", sea="stewart-table2", control: str = "mtaps"
         enabled=1.0, K=gains["K"], B=gains["B"], pretension=[fs] * 4, threshold=[dl] * 4,
         feedforward=0.0, winch_tau=0.0, winch_rate=0.0,  # (assumed) an ideal winch, docs/presets.md
     )
-    hand_in, hand_out = hands(crane, Bodies(**bodies_v), ops["reach"])
+    hand_in, hand_out = hands(crane, bodies, ops["reach"])
     operators = dict(
         enabled=0.0, Ki=ops["Ki"], Ko=ops["Ko"], taut_in=ops["taut"], taut_out=ops["taut"],
         safe_force=safety()["safe_force_N"], hand_in=hand_in, hand_out=hand_out,
@@ -119,9 +121,9 @@ def preset(name: str = "prototype", sea="stewart-table2", control: str = "mtaps"
     )
     p = as_params(
         crane=crane,
-        bodies=Bodies(**bodies_v),
-        taglines=Taglines(**taglines),
-        operators=Operators(**operators),
+        bodies=bodies,
+        taglines=Taglines(**_arrays(taglines)),
+        operators=Operators(**_arrays(operators)),
         sea=sea_state(sea, name, duration),
         g=G,
         sharpness=0.01 * m2 * G,
@@ -131,6 +133,11 @@ def preset(name: str = "prototype", sea="stewart-table2", control: str = "mtaps"
 
 
 PRESETS = ("full-scale", "prototype")
+
+
+def _arrays(values: dict) -> dict[str, Array]:
+    """Each value as a float64 array, as `as_params` converts every leaf."""
+    return {k: jnp.asarray(v, dtype=float) for k, v in values.items()}
 
 
 def sea_state(sea, preset: str = "prototype", duration: float | None = None):

@@ -58,7 +58,7 @@ accuracy a batch of varied runs needs (rtol 3e-4 to 1e-4), and tighter.
 
 from __future__ import annotations
 
-from typing import ClassVar
+from typing import Any, ClassVar
 
 import diffrax
 import equinox as eqx
@@ -138,7 +138,7 @@ def _lu_solve(factors, b):
     for i in range(n):  # forward substitution, unit lower triangle
         for j in range(i):
             b[i] = b[i] - a[i][j] * b[j]
-    x = [None] * n
+    x: list[Any] = [None] * n  # filled from the last row up
     for i in reversed(range(n)):
         s = b[i]
         for j in range(i + 1, n):

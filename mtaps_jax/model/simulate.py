@@ -7,6 +7,7 @@ import math
 import diffrax
 import equinox as eqx
 import jax
+import jax.core
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
@@ -312,6 +313,7 @@ def simulate(params, ts, y0=None, *, solver: SolverConfig = SolverConfig(), thro
         event=event,
         throw=False,
     )
+    assert sol.ys is not None  # saved at SaveAt(ts=grid)
     ok = sol.result == diffrax.RESULTS.successful
     if event is not None:  # stopped: the samples after the stop are inf (diffrax's fill)
         ok = ok | (sol.result == diffrax.RESULTS.event_occurred)
