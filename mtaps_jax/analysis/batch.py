@@ -5,6 +5,7 @@ available devices along the batch axis."""
 from __future__ import annotations
 
 import itertools
+from typing import cast
 
 import equinox as eqx
 import jax
@@ -104,7 +105,7 @@ def spread(tree, mesh: Mesh | None = None):
     size = mesh.devices.size
     leaves = jax.tree_util.tree_leaves(tree)
     sizes = {jnp.shape(x)[0] if jnp.ndim(x) else None for x in leaves}
-    if size == 1 or len(sizes) != 1 or None in sizes or next(iter(sizes)) % size:
+    if size == 1 or len(sizes) != 1 or None in sizes or cast(int, next(iter(sizes))) % size:
         return tree
     return jax.device_put(tree, NamedSharding(mesh, PartitionSpec("batch")))
 

@@ -13,6 +13,7 @@ import subprocess
 import tempfile
 from importlib import metadata
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -92,7 +93,7 @@ def sea_description(sea) -> dict:
     heave amplitude in m)."""
     if not hasattr(sea, "amplitude"):
         return {"kind": type(sea).__name__}
-    out = {"kind": "sinusoids"}
+    out: dict[str, Any] = {"kind": "sinusoids"}
     amp, per, pha = (np.asarray(x) for x in (sea.amplitude, sea.period, sea.phase))
     for i, axis in enumerate(("roll", "pitch", "heave")):
         scale = 1.0 if axis == "heave" else 180.0 / math.pi

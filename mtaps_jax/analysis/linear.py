@@ -46,7 +46,7 @@ class Modes:
         """Hz, the largest natural frequency of an oscillating mode (a complex pair):
         what a sampling must resolve. A real eigenvalue is a decay, not an oscillation,
         and a large damping would otherwise ask for samples that follow nothing."""
-        osc = np.abs(self.eigenvalues.imag) > 0
+        osc = np.abs(np.imag(self.eigenvalues)) > 0
         return float(self.frequency_hz[osc].max()) if np.any(osc) else 0.0
 
 
@@ -106,7 +106,9 @@ def fastest_mode_hz(params: Params) -> float:
     """Hz, the fastest natural frequency of one parameter set, or the largest over a
     stacked 1-D batch (each distinct element linearised on its own)."""
     if not np.shape(params.bodies.m1):
-        return modes(params).fastest_hz
+        one = modes(params)
+        assert isinstance(one, Modes)  # an unbatched set: one state matrix
+        return one.fastest_hz
     params = dataclasses.replace(params, sea=None)  # the sea moves no mode
     leaves = jax.tree_util.tree_leaves(params)
     n = np.shape(params.bodies.m1)[0]

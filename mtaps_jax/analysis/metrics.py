@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -139,6 +140,7 @@ def amplitude_deg(q, qd=None, t=None):
     if qd is None:
         w = q[start:]
         return jnp.degrees(w.max(0) - w.min(0)) / 2.0
+    assert t is not None  # given with the rates
     hi, lo = _hermite_extrema(t[start:], q[start:], qd[start:])
     return jnp.degrees(hi.max(0) - lo.min(0)) / 2.0
 
@@ -452,7 +454,7 @@ def summary(params, traj, none_traj=None, y0=None, *, slack_fraction=SLACK_FRACT
     lo, hi = params.taglines.band
     safe = float(params.operators.safe_force)
     amp = m["amplitude_deg"]
-    out = {"amplitude_deg": dict(zip(ANGLES, map(float, amp)))}
+    out: dict[str, Any] = {"amplitude_deg": dict(zip(ANGLES, map(float, amp)))}
     if none_traj is not None:
         mn = jax.tree_util.tree_map(np.asarray, none_metrics)
         red, mean = reduction_pct(amp, mn["amplitude_deg"])

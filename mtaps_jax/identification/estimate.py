@@ -176,7 +176,7 @@ class _Lanes:
         self.coarse = coarse
         self.bounds = bounds  # ((n,), (n,)) internal coordinates, or None
 
-    def residuals(self, U, args, which):
+    def residuals(self, U, args, which) -> np.ndarray:
         """(S, m) residuals at the points U (S, n), computed for the starts `which`
         (bool (S,)); the others' rows are NaN unless the batch computed them anyway."""
         if self.vmapped:
@@ -189,9 +189,10 @@ class _Lanes:
             if r is None:
                 r = np.full((U.shape[0], x.size), np.nan)
             r[s] = x
+        assert r is not None  # `which` selects at least one start
         return r
 
-    def jacobians(self, U, args, which):
+    def jacobians(self, U, args, which) -> tuple[np.ndarray, np.ndarray]:
         """((S, m, n) Jacobians, (S, m) residuals) at U for the starts `which`."""
         if self.vmapped:
             J, r = self.jac(jnp.asarray(U), args)
@@ -201,9 +202,10 @@ class _Lanes:
         J = r = None
         for s, (Js, rs) in zip(idx, out):
             Js, rs = np.asarray(Js), np.asarray(rs)
-            if J is None:
+            if J is None or r is None:  # both None, or both made
                 J, r = np.full((U.shape[0],) + Js.shape, np.nan), np.full((U.shape[0], rs.size), np.nan)
             J[s], r[s] = Js, rs
+        assert J is not None and r is not None  # `which` selects at least one start
         return J, r
 
     def linearise(self, args):
@@ -377,6 +379,7 @@ def least_squares(
     lanes = None
 
     def log(stage, s, step, cost, lam):
+        assert lanes is not None  # made before the first stage logs
         entry = {"stage": stage, "step": step, "cost": float(cost), "lambda": float(lam),
                  "values": [float(f.from_internal(ui)) for f, ui in zip(free, lanes.u[s])],
                  "elapsed_s": round(time.perf_counter() - t0, 3)}
@@ -404,6 +407,7 @@ def least_squares(
     converged = steps = cost = J = r = None
     for k, args in enumerate(stages):
         if k == shared_stages and k > 0 and lanes.u.shape[0] > 1:
+            assert cost is not None  # from the stages before
             order = _distinct_best(lanes.u, cost, keep)
             for s, c in zip(lane_ids, cost):
                 table[int(s)]["shared_cost"] = float(c) if np.isfinite(c) else None
@@ -416,6 +420,8 @@ def least_squares(
             raise FloatingPointError(
                 "the model fails to solve at the starting point; start closer to plausible values"
             )
+    assert converged is not None and steps is not None and cost is not None  # stages is not empty
+    assert J is not None and r is not None
     for s, c in zip(lane_ids, cost):
         table[int(s)]["final_cost"] = float(c) if np.isfinite(c) else None
         if shared_stages == 0:

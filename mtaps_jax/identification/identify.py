@@ -164,7 +164,7 @@ def estimate_noise(y: np.ndarray) -> float:
     return float(1.4826 * mad / math.sqrt(20.0))
 
 
-def _metadata_params(record: Record) -> tuple[Params, list[str]]:
+def _metadata_params(record: Record) -> tuple[Params, dict]:
     """The record's model parameters, and what its metadata leaves out of the preset's
     fitted or assumed values (`omission_warnings`)."""
     meta, path = record.metadata, record.path
@@ -1093,7 +1093,7 @@ def identify(
     record_warnings = [w for e in exps for w in omission_warnings(e.omissions, shared_free)] + [
         w for e in vexps for w in omission_warnings(e.omissions)]
     report["warnings"] = record_warnings + report["warnings"] + quality["warnings"] + vwarnings
-    presets = sorted({e.omissions.get("preset") for e in exps} - {None})
+    presets = sorted({p for e in exps if (p := e.omissions.get("preset")) is not None})
     result = {
         "schema_version": SCHEMA_VERSION,
         "kind": "mtaps-jax identification",

@@ -288,7 +288,7 @@ def mode_range(params_list) -> tuple[float, float]:
     """Hz, the fastest and the slowest natural frequency |lambda| / 2 pi of an
     oscillating mode over the parameter sets (0, 0 if none oscillates)."""
     lam = _eigenvalues(params_list).ravel()
-    w = np.abs(lam[np.isfinite(lam) & (np.abs(lam.imag) > 1e-9)]) / (2 * math.pi)
+    w = np.abs(lam[np.isfinite(lam) & (np.abs(np.imag(lam)) > 1e-9)]) / (2 * math.pi)
     return (float(w.max()), float(w.min())) if w.size else (0.0, 0.0)
 
 

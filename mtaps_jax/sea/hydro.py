@@ -136,7 +136,7 @@ def check_grid(omega, headings_deg) -> tuple[np.ndarray, np.ndarray]:
 
 def _capytaine():
     try:
-        import capytaine
+        import capytaine.post_pro  # binds capytaine; post_pro has the RAO
     except ImportError:
         raise ParameterError(f"Capytaine is not installed; install the hydrodynamics extra with {INSTALL}") from None
     return capytaine

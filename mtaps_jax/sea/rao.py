@@ -206,6 +206,7 @@ def read_rao_csv(path) -> RaoTable:
                                  f"{headings[0]:g} deg; give every heading the same frequencies")
         for a, d in enumerate(DOFS):
             values[a, :, j] = col[f"{d}_amp"][sel] * np.exp(1j * np.radians(col[f"{d}_phase"][sel]))
+    assert freqs is not None  # the table has a row, so a heading
     if freqs.size < 2:
         raise ParameterError(f"{path}: omega: an RAO table needs at least 2 frequencies")
     return RaoTable(freqs, headings, values, source=str(path))

@@ -13,6 +13,7 @@ import json
 import math
 import re
 from pathlib import Path
+from typing import NoReturn
 
 import numpy as np
 from scipy.interpolate import make_lsq_spline
@@ -83,7 +84,7 @@ class Record:
         return sampled(t, *axes)
 
 
-def _fail(path, where, what):
+def _fail(path, where, what) -> NoReturn:
     raise ParameterError(f"{path}: {where}: {what}")
 
 
