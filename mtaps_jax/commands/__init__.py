@@ -19,6 +19,7 @@ import contextlib
 import logging
 import os
 import sys
+from typing import Any, cast
 
 import jax
 
@@ -64,6 +65,7 @@ def parse(argv) -> argparse.Namespace:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    assert __doc__ is not None  # its first line describes the program
     ap = _Parser(prog="mtaps", description=__doc__.splitlines()[0])
     sub = ap.add_subparsers(dest="command", required=True)
     for command in COMMANDS:
@@ -82,7 +84,7 @@ def error_checks_as_nan():
     and the package's own checks name their mode. The library never sets the mode; a
     program of a user's own may set `EQX_ON_ERROR=nan` in its environment for the same
     effect."""
-    errors = sys.modules.get("equinox._errors")
+    errors = cast(Any, sys.modules.get("equinox._errors"))  # its mode is a module attribute
     before = getattr(errors, "EQX_ON_ERROR", None)
     if before is None:  # another equinox: its checks stay as they are
         yield

@@ -8,7 +8,9 @@ import json
 import math
 import os
 import sys
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any, overload
 
 import jax
 
@@ -82,7 +84,7 @@ def status(args, text: str) -> None:
         print(f"mtaps: {text}", file=sys.stderr, flush=True)
 
 
-def progress_bar(args, total: int, desc: str, unit: str = "run"):
+def progress_bar(args, total: int | None, desc: str, unit: str = "run"):
     """A progress bar on stderr (tqdm), silent under `--quiet` or when stderr is no
     terminal... unless forced by `MTAPS_PROGRESS=1`; close it when done."""
     from tqdm import tqdm
@@ -132,7 +134,14 @@ def parse_assignments(text_items, what: str) -> list[tuple[str, float]]:
     return out
 
 
-def parse_list(text: str | None, option: str, convert=float, what: str = "numbers") -> list:
+@overload
+def parse_list(text: str, option: str, convert: Callable[[str], Any] = ...,
+               what: str = ...) -> list: ...
+@overload
+def parse_list(text: None, option: str, convert: Callable[[str], Any] = ...,
+               what: str = ...) -> None: ...
+def parse_list(text: str | None, option: str, convert: Callable[[str], Any] = float,
+               what: str = "numbers") -> list | None:
     """A comma-separated list (`--K 1e3,2e3`, `--sea ss3,ss4`): no empty entry, no entry
     twice, at least one; numbers finite. None: the option was not given."""
     if text is None:
@@ -377,7 +386,8 @@ def add_validity_options(sp):
 
 
 
-def add_solver_options(sp, *, rtol=1e-6, atol=1e-8, rtol_text=None, atol_text=None, max_steps: bool = True):
+def add_solver_options(sp, *, rtol: float | None = 1e-6, atol: float | None = 1e-8, rtol_text=None,
+                       atol_text=None, max_steps: bool = True):
     """--solver, --rtol, --atol (and --max-steps): the ODE solver's choice and limits;
     defaults `rtol`, `atol` (None: decided by the command, said by `*_text`)."""
     sp.add_argument("--solver", choices=sorted(_SOLVERS), default="tsit5",

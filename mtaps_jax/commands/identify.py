@@ -53,6 +53,7 @@ def _print_chi2(result):
         print(f"reduced chi-square: n/a ({dof} degrees of freedom)")
         return
     expected = chi2_range(dof)
+    assert expected is not None  # a residual variance has degrees of freedom
     print(f"reduced chi-square {chi2:.4g} on {dof} degrees of freedom (a correct model with correctly stated "
           f"noise: 99 % within [{expected[0]:.3g}, {expected[1]:.3g}])")
 
@@ -289,6 +290,7 @@ class FitProgress:
                 self.bar, self.stream = bar, self
 
     def write(self, text):
+        assert self.bar is not None  # the stream is this object only with a bar
         line = text.strip()
         if not line:
             return

@@ -7,6 +7,7 @@ from __future__ import annotations
 import math
 import sys
 from pathlib import Path
+from typing import cast
 
 import numpy as np
 
@@ -46,7 +47,7 @@ def parse_box(text: str) -> tuple[float, float, float]:
     for name, v in zip(("length", "beam", "draught"), values):
         if not (math.isfinite(v) and v > 0):
             raise ParameterError(f"--box {text!r}: the {name} must be a positive number of m, got {v:g}")
-    return values
+    return cast(tuple[float, float, float], values)  # three parts, checked above
 
 
 def parse_omega(text: str) -> np.ndarray:

@@ -106,6 +106,7 @@ def rerun_argv(path) -> tuple[list[str], dict]:
             f"--from: {path} holds no simulate run to repeat (no provenance.rerun block); give the JSON summary "
             "of `mtaps simulate --json` or the sidecar FILE.csv.json of `mtaps simulate --csv`"
         )
+    assert isinstance(prov, dict)  # rerun is its block
     unknown = set(rerun) - set(RERUN_KEYS) - {"command"}
     if unknown:
         raise ParameterError(f"--from: {path} has unknown rerun option(s) {sorted(unknown)}")

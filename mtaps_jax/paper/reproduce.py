@@ -36,7 +36,9 @@ import json
 import math
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import equinox as eqx
 import jax
@@ -135,7 +137,7 @@ def paper_numbers(path=NUMBERS_CSV) -> dict[str, Number]:
         where = f"{path}:{lineno}"
         if len(row) != len(expected):
             raise ParameterError(f"{where}: {len(row)} fields, expected {len(expected)}")
-        rec = dict(zip(expected, row))
+        rec: dict[str, Any] = dict(zip(expected, row))
         try:
             rec["value"] = float(rec["value"])
         except ValueError:
@@ -314,7 +316,8 @@ def _sway_y0():
     return initial_sway_deg(theta1=SWAY_DEG, theta2=SWAY_DEG)
 
 
-def scenario_params(gains, base=None) -> list[tuple[Params, np.ndarray]]:
+def scenario_params(gains: dict | Callable[[str, str], dict],
+                    base=None) -> list[tuple[Params, np.ndarray]]:
     """(params, y0) of each of `SCENARIOS` at `gains` (K, B, Ki, Ko; or a function of
     (sea, control) giving them); `base(p)`, if given, moves a value first (a `Variant`)."""
     out = []

@@ -164,7 +164,8 @@ def stiffness_profile(base: Params, fparams, values, *, stiffness=PROFILE_STIFFN
     key = ("table2-profile", tuple((f.name, f.transform, f.scale) for f in fparams), float(duration), names)
     n = k_all.size
     costs, amps = np.full(n, np.nan), np.full((n, 2, 4), np.nan)
-    refit, converged = {nm: [None] * n for nm in names}, [False] * n
+    refit: dict[str, list[float | None]] = {nm: [None] * n for nm in names}
+    converged = [False] * n
     start = [dataclasses.replace(f, start=float(v)) for f, v in zip(fparams, values)]
     for i in reversed(range(n)):
         args = (target, jnp.asarray(sigma_deg), set_param(joint, "joint_stiffness", float(k_all[i])))

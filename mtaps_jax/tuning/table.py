@@ -89,6 +89,7 @@ class Checkpoint:
         self.state = {"digest": digest, "rows": [], "current": None}
 
     def load(self) -> bool:
+        assert self.folder is not None  # a tune that resumes has a folder
         path = self.folder / "state.json"
         if not path.exists():
             return False

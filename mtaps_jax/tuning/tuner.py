@@ -418,6 +418,7 @@ def members(base: Params, problem: Problem, n: int, stream: int, sea=None, durat
     if irregular:
         phase = rng.integers(0, 2**31 - 1, k)
     else:
+        assert isinstance(base.sea, ShipMotion)  # a regular sea: refused above otherwise
         phase = rng.uniform(0, 2 * np.pi, (k,) + base.sea.phase.shape)
     draw = latin_hypercube(rng, m, len(names))
     fitted = fit.draw(rng, m) if fit is not None else np.zeros((m, 0))
@@ -427,6 +428,7 @@ def members(base: Params, problem: Problem, n: int, stream: int, sea=None, durat
         fitted = np.tile(fitted, (problem.phases, 1))
     factor = 1.0 + half * (2.0 * draw - 1.0)
     if irregular:
+        assert isinstance(spec, Irregular)
         tables = motions([dataclasses.replace(spec, seed=int(s)) for s in phase], duration)
         seas = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *tables)
         is_sea = lambda x: x is base.sea  # noqa: E731  (not broadcast: replaced by the members' own)
@@ -434,6 +436,7 @@ def members(base: Params, problem: Problem, n: int, stream: int, sea=None, durat
                                        base, is_leaf=is_sea)
         batch = eqx.tree_at(lambda p: p.sea, batch, seas)
     else:
+        assert isinstance(base.sea, ShipMotion)
         batch = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (n,) + jnp.shape(x)), base)
         batch = eqx.tree_at(lambda p: p.sea.phase, batch, jnp.asarray(base.sea.phase)[None] + jnp.asarray(phase))
     for k, name in enumerate(names):

@@ -14,6 +14,7 @@ import io
 import math
 import os
 import tempfile
+from typing import Any, cast
 
 import jax
 import jax.numpy as jnp
@@ -174,7 +175,7 @@ def figure_frames(scenes, frames: int = DEFAULT_FRAMES, dpi: int = 72, until: fl
         ax.set_zlabel("z (m)", fontsize=7)
         ax.tick_params(labelsize=6)
         ax.set_title(sc.label, fontsize=9)
-        lines = {name: ax.plot([], [], [], **style)[0] for name, style in (
+        lines = {name: ax.plot([], [], [], **cast(dict[str, Any], style))[0] for name, style in (
             ("deck", dict(color="0.55", lw=1.0)), ("boom", dict(color="0.2", lw=2.5)),
             ("arms", dict(color="0.35", lw=1.5)), ("cable", dict(color="k", lw=1.0)),
             ("sbp", dict(color="tab:brown", lw=4.0)), ("op_in", dict(color="tab:green", lw=1.0)),
@@ -188,7 +189,7 @@ def figure_frames(scenes, frames: int = DEFAULT_FRAMES, dpi: int = 72, until: fl
                            lines=lines, tags=tags, aspd=aspd_dot, params=sc.params))
     norm = colors.Normalize(0.0, 1.0)
     fig.subplots_adjust(left=0.0, right=0.9, bottom=0.04, top=0.93, wspace=0.0)
-    bar = fig.colorbar(cm.ScalarMappable(norm=norm, cmap=cmap), cax=fig.add_axes([0.92, 0.2, 0.012, 0.6]))
+    bar = fig.colorbar(cm.ScalarMappable(norm=norm, cmap=cmap), cax=fig.add_axes((0.92, 0.2, 0.012, 0.6)))
     bar.set_label("tagline tension in its band (0: F_s - delta, 1: F_s + delta)", fontsize=7)
     bar.ax.tick_params(labelsize=6)
     stamp = fig.text(0.01, 0.02, "", fontsize=8)
