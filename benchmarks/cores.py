@@ -38,7 +38,7 @@ _SCRIPT = r"""
 import json, os, statistics, sys, time
 import numpy as np
 import jax
-from mtaps_jax.tuning import tuner as T
+from mtaps_jax import tuning as T
 
 def timed(fn, repeats):
     fn()

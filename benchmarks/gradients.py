@@ -142,12 +142,8 @@ def bench_tuner(median_time, quick: bool) -> dict:
 
 def bench_identify_jacobian(median_time, quick: bool) -> dict:
     """The identification residual's Jacobian against the residual, full records."""
-    from mtaps_jax.identification.identify import (
-        FIT_SOLVER,
-        _build_residual,
-        _parse_free,
-        experiment,
-    )
+    from mtaps_jax.identification.experiments import experiment
+    from mtaps_jax.identification.problem import FIT_SOLVER, _build_residual, _parse_free
 
     from . import identify as bi
 

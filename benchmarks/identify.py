@@ -41,7 +41,9 @@ from scipy.integrate import solve_ivp
 from scipy.optimize import least_squares
 
 import mtaps_jax as mj
-from mtaps_jax.identification.identify import FIT_SOLVER, HORIZONS_S, SWING, TENSIONS
+from mtaps_jax.identification.experiments import SWING, TENSIONS
+from mtaps_jax.identification.identify import HORIZONS_S
+from mtaps_jax.identification.problem import FIT_SOLVER
 
 from . import numpy_model as nm
 

@@ -33,7 +33,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from mtaps_jax.analysis.files import atomic_write  # noqa: E402
-from mtaps_jax.identification.identify import HORIZONS_S, identify  # noqa: E402
+from mtaps_jax.identification.identify import HORIZONS_S, identify
 
 RECORDS = [ROOT / "data" / "synthetic" / f"{n}.csv" for n in ("proto_joint_swing", "proto_joint_table2")]
 PHYSICAL = {"L1": 1.23, "cable_damping": 0.12, "joint_stiffness": 800.0, "joint_damping": 0.3}

@@ -21,9 +21,9 @@ from ._errors import SolveError as SolveError
 from ._errors import TuneError as TuneError
 from ._xla import COMPILER_OPTIONS as COMPILER_OPTIONS
 from ._xla import configure_cpu as configure_cpu
-from .identification.identify import Experiment as Experiment
+from .identification.experiments import Experiment as Experiment
+from .identification.experiments import experiment as experiment
 from .identification.identify import Fit as Fit
-from .identification.identify import experiment as experiment
 from .identification.identify import identify as identify
 from .identification.quality import ljung_box as ljung_box
 from .model.control import PAPER_SAFE_FORCE as PAPER_SAFE_FORCE

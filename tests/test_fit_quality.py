@@ -15,7 +15,9 @@ import numpy as np
 import pytest
 
 import mtaps_jax as m
-from mtaps_jax.identification.identify import FIT_SOLVER, _predict_jit, experiment, identify
+from mtaps_jax.identification.experiments import experiment
+from mtaps_jax.identification.identify import identify
+from mtaps_jax.identification.problem import FIT_SOLVER, _predict_jit
 from mtaps_jax.identification.quality import autocorrelation, ljung_box, ljung_box_lags
 
 DATA = Path(__file__).resolve().parent.parent / "data" / "synthetic"
@@ -185,7 +187,7 @@ def test_the_sidecar_omission_is_warned_once_per_record(wrong_fit, records, tmp_
     assert "leave out roll_axis_z;" in fitted and "-0.49 m" in fitted
     assert "elastic joint" in joint and "leave out joint_stiffness;" in joint and "5000 N m/rad" in joint
     # a fit that frees them estimates them: no warning
-    from mtaps_jax.identification.identify import omission_warnings
+    from mtaps_jax.identification.experiments import omission_warnings
 
     assert omission_warnings(experiment(path).omissions, {"roll_axis_z", "joint_stiffness"}) == []
     # a whole table without the axes is the single rotation centre (axes at 0): no warning
@@ -300,7 +302,7 @@ def test_a_fit_whose_model_goes_slack_is_infeasible(good_fit):
     the fit says it is infeasible there."""
     import dataclasses
 
-    from mtaps_jax.identification.identify import _fitted_validity
+    from mtaps_jax.identification.assessment import _fitted_validity
 
     v = good_fit.result["validity"]["rig"]
     assert v["valid"] and v["min_cable_tension_ratio"] > 0.5

@@ -13,7 +13,9 @@ import numpy as np
 import pytest
 
 import mtaps_jax as m
-from mtaps_jax.identification.identify import _angles_earth, estimate_noise, experiment, identify
+from mtaps_jax.identification.experiments import estimate_noise, experiment
+from mtaps_jax.identification.identify import identify
+from mtaps_jax.identification.problem import _angles_earth
 from mtaps_jax.sea.records import read_record
 
 DATA = Path(__file__).resolve().parent.parent / "data" / "synthetic"

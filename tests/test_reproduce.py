@@ -13,7 +13,9 @@ import numpy as np
 import pytest
 
 from mtaps_jax._errors import ParameterError
+from mtaps_jax.paper import inputs as _inputs
 from mtaps_jax.paper import reproduce as _reproduce
+from mtaps_jax.paper import scenarios as _scenarios
 
 ISSUED_NUMBERS = (
     "band_mtaps", "band_hmclm", "reduction_mtaps", "reduction_hmclm", "improvement", "settling_hmclm",
@@ -50,9 +52,9 @@ moves the HMCLM's by 0.02 to 0.03 deg."""
 
 
 def test_every_issued_number_is_in_data_once():
-    numbers = _reproduce.paper_numbers()
+    numbers = _inputs.paper_numbers()
     assert set(ISSUED_NUMBERS) <= set(numbers)
-    assert all(n.kind in _reproduce.KINDS for n in numbers.values())
+    assert all(n.kind in _inputs.KINDS for n in numbers.values())
     # the bands are what the gains are calibrated to; Table 2 what the prototype is fitted to
     assert numbers["band_mtaps"].kind == numbers["band_hmclm"].kind == "calibrated"
     assert {n.kind for k, n in numbers.items() if k.startswith("table2_")} == {"fitted"}
@@ -75,14 +77,14 @@ def test_a_bad_numbers_file_names_its_line(tmp_path, row, match):
     path = tmp_path / "numbers.csv"
     path.write_text("# comment\nid,value,unit,kind,source,quote\n" + row + "\n")
     with pytest.raises(ParameterError, match=rf"numbers.csv:3: .*{match}"):
-        _reproduce.paper_numbers(path)
+        _inputs.paper_numbers(path)
 
 
 def test_the_comparison_takes_the_paper_values_from_data(tmp_path):
-    text = _reproduce.NUMBERS_CSV.read_text().replace("band_mtaps,1.2,", "band_mtaps,1.7,")
+    text = _inputs.NUMBERS_CSV.read_text().replace("band_mtaps,1.2,", "band_mtaps,1.7,")
     path = tmp_path / "numbers.csv"
     path.write_text(text)
-    numbers = _reproduce.paper_numbers(path)
+    numbers = _inputs.paper_numbers(path)
     sim = {"band_mtaps": {"ss3": 1.0, "ss4": 1.5}}
     row = next(r for r in _reproduce.comparison(numbers, sim) if r["id"] == "band_mtaps")
     assert row["paper"] == 1.7
@@ -92,7 +94,7 @@ def test_the_comparison_takes_the_paper_values_from_data(tmp_path):
 def test_the_inconsistencies_arithmetic():
     """Independent arithmetic: Table 2's reductions from its amplitudes, the points
     between the two reductions, Table 1's limits."""
-    items = {x["what"]: x["arithmetic"] for x in _reproduce.inconsistencies(_reproduce.paper_numbers())}
+    items = {x["what"]: x["arithmetic"] for x in _reproduce.inconsistencies(_inputs.paper_numbers())}
     red = items["Table 2's reductions against its amplitudes"]
     assert "88.37, 90.81, 90.13, 90.72" in red  # 100 (1 - 0.45/3.87) = 88.37, ...
     assert "92.5 - 81.2 = 11.3 percentage points" in items["'about 10 %' improvement"]
@@ -111,14 +113,14 @@ def test_the_committed_report_agrees_with_itself():
     figures are there."""
     from mtaps_jax.paper import report as _report
 
-    doc = json.loads(_reproduce.COMMITTED_REPORT.read_text())
+    doc = json.loads(_inputs.COMMITTED_REPORT.read_text())
     assert doc["kind"] == "mtaps-jax reproduction" and not doc["settings"]["quick"]
     for control in ("mtaps", "hmclm"):
         cal = doc["calibration"][control]["band_deg"]
-        for sea in _reproduce.SEAS:
+        for sea in _inputs.SEAS:
             assert doc["simulated"][f"band_{control}"][sea] == pytest.approx(cal[sea], abs=BAND_AGREEMENT_DEG[control])
     assert {r["id"] for r in doc["comparison"]} >= set(ISSUED_NUMBERS)
-    folder = _reproduce.COMMITTED_REPORT.parent
+    folder = _inputs.COMMITTED_REPORT.parent
     for name in [*EXPECTED_AXES, "lift.gif", "README.md"]:
         assert (folder / name).is_file(), name
     assert doc["figures"] == {k: {"paper": PAPER_FIGURES[k], "axes": v} for k, v in EXPECTED_AXES.items()}
@@ -161,7 +163,7 @@ def test_quick_report_has_a_row_per_number_with_the_data_value(quick):
     _, out = quick
     text = (out / "README.md").read_text()
     rows = {m.group(1): m.group(2) for m in re.finditer(r"^\| (\w+) \| [^|]+ \| \w+ \| ([^|]+) \|", text, re.M)}
-    numbers = _reproduce.paper_numbers()
+    numbers = _inputs.paper_numbers()
     for key, n in numbers.items():
         assert key in rows, key
         assert rows[key].strip() == f"{n.value:g} {n.unit}", key
@@ -195,11 +197,11 @@ def test_each_run_is_paired_with_its_references(monkeypatch):
         return {}
 
     monkeypatch.setattr(_metrics, "summary", fake)
-    monkeypatch.setattr(_reproduce, "steady_deg", lambda traj: None)
-    n = len(_reproduce.SCENARIOS)
+    monkeypatch.setattr(_scenarios, "steady_deg", lambda traj: None)
+    n = len(_scenarios.SCENARIOS)
     runs = [(None, None)] * n
-    _reproduce.summaries(runs, list(range(n)), [f"m{i}" for i in range(n)])
-    at = {key: i for i, key in enumerate(_reproduce.SCENARIOS)}
+    _scenarios.summaries(runs, list(range(n)), [f"m{i}" for i in range(n)])
+    at = {key: i for i, key in enumerate(_scenarios.SCENARIOS)}
     for (sea, control, sway), i in at.items():
         none, rest, metrics, none_metrics = seen[i]
         assert metrics == f"m{i}"
@@ -215,8 +217,8 @@ def test_the_variants_move_what_they_name():
     from mtaps_jax.model.kinematics import crane_to_ship, hoist_outlet
 
     gains = {"K": 8e4, "B": 6e3, "Ki": 1.0, "Ko": 1.0}
-    p = _reproduce.full_scale(gains, "ss3", "hmclm")
-    by = {v.name: v for v in _reproduce.VARIANTS}
+    p = _inputs.full_scale(gains, "ss3", "hmclm")
+    by = {v.name: v for v in _scenarios.VARIANTS}
     # the luffing angle moves the boom and, with it, the hands: still `reach` from the tip at rest
     q = by["theta2y"].apply(p, 70.0)
     assert float(PARAMETERS["theta2y"].to_edge(PARAMETERS["theta2y"].get(q))) == pytest.approx(70.0)
@@ -237,7 +239,7 @@ def test_the_variants_move_what_they_name():
 def test_the_committed_report_s_tables_are_well_formed():
     """Every row of every Markdown table in report/README.md has its header's cells (a
     bare pipe inside a cell, such as |angle|, would split it)."""
-    lines = (_reproduce.COMMITTED_REPORT.parent / "README.md").read_text().splitlines()
+    lines = (_inputs.COMMITTED_REPORT.parent / "README.md").read_text().splitlines()
     header, tables = None, 0
     for line in lines:
         if not line.startswith("|"):

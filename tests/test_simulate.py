@@ -196,7 +196,7 @@ import mtaps_jax as m
 from mtaps_jax.analysis import batch as _batch
 from mtaps_jax.commands import error_checks_as_nan
 from mtaps_jax.commands.simulate import _batch_simulate
-from mtaps_jax.identification.identify import _validity_jit
+from mtaps_jax.identification.assessment import _validity_jit
 p = m.preset("prototype", "stewart-table2", "mtaps")
 ts = m.save_times(2.0)
 batch = jax.tree_util.tree_map(lambda a, b: jnp.stack([a, b]), p, p)

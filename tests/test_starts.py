@@ -11,7 +11,9 @@ import pytest
 
 from mtaps_jax.identification import starts as S
 from mtaps_jax.identification.estimate import FreeParameter, least_squares
-from mtaps_jax.identification.identify import _data_start, _parse_free, experiment
+from mtaps_jax.identification.experiments import experiment
+from mtaps_jax.identification.identify import _data_start
+from mtaps_jax.identification.problem import _parse_free
 
 DATA = Path(__file__).resolve().parent.parent / "data" / "synthetic"
 JOINT_TRUTH = {"L1": 1.23, "cable_damping": 0.12, "joint_stiffness": 800.0, "joint_damping": 0.3}

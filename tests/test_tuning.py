@@ -1,4 +1,4 @@
-"""Gain tuning (`tuning.tuner`, `tuning.table`): on a small problem (4 members, a 10 s
+"""Gain tuning (`tuning.problem`, `.measures`, `.search`, `.table`): on a small problem (4 members, a 10 s
 horizon, a few iterations), the returned gains meet every constraint on the exact law
 and improve on where the refinement started; the augmented Lagrangian drives an
 infeasible start to feasibility; the smooth measures' forward-mode Jacobian matches
@@ -13,8 +13,11 @@ import notebooks as nbrun
 import numpy as np
 import pytest
 
+from mtaps_jax.tuning import files as gf
+from mtaps_jax.tuning import measures as TM
+from mtaps_jax.tuning import problem as TP
+from mtaps_jax.tuning import search as TS
 from mtaps_jax.tuning import table as gt
-from mtaps_jax.tuning import tuner as T
 
 JACOBIAN_RTOL = 1e-3
 """Forward-mode Jacobian against central differences, both through solves at
@@ -31,9 +34,9 @@ TANGENT_RTOL = 1e-2
 the accuracy of the gradient Adam follows."""
 FD_STEP = 1e-4
 
-SMALL = T.Problem(
+SMALL = TP.Problem(
     preset="full-scale", duration=10.0, verify_duration=10.0, phases=2, draws=2, verify_members=4,
-    search=T.Search(screen=8, screen_members=2, starts=1, iterations=4, rounds=2),
+    search=TP.Search(screen=8, screen_members=2, starts=1, iterations=4, rounds=2),
 )
 
 
@@ -50,7 +53,7 @@ def test_the_returned_gains_meet_every_constraint_and_improve_on_the_start(rows)
     (hist,) = r["history"]
     assert min(h["objective"] for h in hist[1:]) < hist[0]["objective"]
     # the tuned gains beat the preset's gains, which the real winch destabilises
-    tuner = T.Tuner(SMALL, "ss3", "mtaps", {})
+    tuner = TS.Tuner(SMALL, "ss3", "mtaps", {})
     start, tuned = tuner.robust(np.stack([np.zeros(2), tuner.x_of(r)]))
     assert tuned[0] < start[0]
     for key in ("K", "B", "reduction_mean_pct", "worst_reduction_mean_pct"):
@@ -68,7 +71,7 @@ def test_an_infeasible_start_is_driven_to_feasibility():
         SMALL, limits=dataclasses.replace(SMALL.limits, headroom=0.4),
         search=dataclasses.replace(SMALL.search, iterations=24, rounds=4, learning_rate=0.3))
     # the default rho (100, on the objective over its start's value): feasible from iteration 17 of 24
-    tuner = T.Tuner(problem, "ss3", "mtaps", {})
+    tuner = TS.Tuner(problem, "ss3", "mtaps", {})
     x0 = tuner.x_of({"K": 1.2e5, "B": 1.2e5})
     v0 = tuner.robust(x0)[0]
     assert v0[1] > 0, "the start must be infeasible for this test to mean anything"
@@ -80,7 +83,7 @@ def test_an_infeasible_start_is_driven_to_feasibility():
 
 
 def test_the_forward_mode_jacobian_matches_central_differences():
-    tuner = T.Tuner(SMALL, "ss3", "mtaps", {})
+    tuner = TS.Tuner(SMALL, "ss3", "mtaps", {})
     x = tuner.x_of({"K": 1.2e5, "B": 6e4})
     coarse = tuner.value_and_jacobian(x)[2]
     tuner.fwd = dataclasses.replace(tuner.fwd, rtol=JACOBIAN_SOLVE_RTOL, atol=1e-2 * JACOBIAN_SOLVE_RTOL)
@@ -96,10 +99,10 @@ def test_the_forward_mode_jacobian_matches_central_differences():
 
 
 def test_members_are_seeded_and_the_verification_members_are_new():
-    base = T.nominal(SMALL, "ss3", "mtaps")
-    a = T.members(base, SMALL, 4, 0)
-    b = T.members(base, SMALL, 4, 0)
-    v = T.members(base, SMALL, 4, 1)
+    base = TP.nominal(SMALL, "ss3", "mtaps")
+    a = TP.members(base, SMALL, 4, 0)
+    b = TP.members(base, SMALL, 4, 0)
+    v = TP.members(base, SMALL, 4, 1)
     assert np.array_equal(np.asarray(a.sea.phase), np.asarray(b.sea.phase))
     assert np.array_equal(np.asarray(a.bodies.m2), np.asarray(b.bodies.m2))
     assert not np.any(np.isclose(np.asarray(a.bodies.m2)[:, None], np.asarray(v.bodies.m2)[None]))
@@ -134,7 +137,7 @@ def test_an_interrupted_tune_resumes_to_the_same_rows(rows, tmp_path):
     assert state["current"]["starts"]
     for key in ("K", "B", "reduction_mean_pct", "worst_reduction_mean_pct", "worst_headroom_N", "history"):
         assert again[0][key] == rows[0][key], key
-    with pytest.raises(T.ParameterError, match="another configuration"):
+    with pytest.raises(TP.ParameterError, match="another configuration"):
         gt.Checkpoint(tmp_path, "other").load()
 
 
@@ -156,16 +159,16 @@ def test_the_table_files_are_written_from_the_rows(rows):
 
     from mtaps_jax.commands._common import dumps
 
-    csv = gt.table_csv(rows)
+    csv = gf.table_csv(rows)
     assert csv.splitlines()[0].split(",")[:10] == ["preset", "control", "kind", "sea", "m2", "sbp_length",
                                                    "K", "B", "Ki", "Ko"]
     assert len(csv.splitlines()) == 2
     doc = {"preset": "full-scale", "winch_tau_s": 0.2, "winch_rate_N_per_s": 4709.0, "members": 4,
            "verify_members": 4, "verify_duration_s": 10.0, "risk": "mean", "seed": 0}
-    md = gt.table_markdown(rows, doc)
+    md = gf.table_markdown(rows, doc)
     assert "| ss3 | mtaps | mtaps |" in md and "tau 0.5 s" in md
     assert json.loads(dumps({"rows": rows}))["rows"][0]["K"] == rows[0]["K"]
-    assert gt.convergence_png(rows)[:8] == b"\x89PNG\r\n\x1a\n"
+    assert gf.convergence_png(rows)[:8] == b"\x89PNG\r\n\x1a\n"
 
 
 @pytest.mark.parametrize("name, preset", [("full-scale", "full-scale"), ("prototype", "prototype"),
@@ -193,22 +196,22 @@ def test_a_diverged_run_stops_and_counts_as_violating():
 
     import mtaps_jax as m
 
-    base = T.nominal(SMALL, "ss3", "mtaps")
+    base = TP.nominal(SMALL, "ss3", "mtaps")
     ts = jnp.linspace(0.0, 60.0, 601)
-    stop = m.SolverConfig(stop_deg=T.STOP_DEG)
+    stop = m.SolverConfig(stop_deg=TM.STOP_DEG)
     stopped = m.simulate(base, ts, solver=stop, throw=False)
     free = m.simulate(base, ts, throw=False)
     q = np.asarray(stopped.q)
     assert np.all(np.isfinite(q[0])) and not np.all(np.isfinite(q[-1]))
-    assert np.nanmax(np.abs(np.degrees(np.asarray(free.q)))) > T.STOP_DEG  # it does diverge
+    assert np.nanmax(np.abs(np.degrees(np.asarray(free.q)))) > TM.STOP_DEG  # it does diverge
     assert int(stopped.num_steps) < int(free.num_steps)
     with pytest.raises(Exception, match="non-finite"):
         m.simulate(base, ts, solver=stop).q.block_until_ready()
-    batch = T.members(base, SMALL, 1, 0)
-    y0 = T.scenarios(batch, SMALL)
-    ref = T.reference(batch, ts, m.SolverConfig())
-    values, parts = T.measures(batch, y0, ts, stop, ref, SMALL)
-    assert bool(parts["diverged"][0]) and float(values[0]) == T.DIVERGED_COST
+    batch = TP.members(base, SMALL, 1, 0)
+    y0 = TP.scenarios(batch, SMALL)
+    ref = TM.reference(batch, ts, m.SolverConfig())
+    values, parts = TM.measures(batch, y0, ts, stop, ref, SMALL)
+    assert bool(parts["diverged"][0]) and float(values[0]) == TM.DIVERGED_COST
     assert np.all(np.isfinite(np.asarray(values))) and float(values[1]) > 0
 
 
@@ -260,18 +263,18 @@ def test_from_fit_draws_the_identifications_estimates_and_covariance(fit_file):
 
     doc = json.loads(fit_file.read_text())
     assert doc["preset"] == "prototype"
-    with pytest.raises(T.ParameterError, match="the fit is of the prototype preset"):
-        T.fit_draws(doc, "full-scale", str(fit_file))
+    with pytest.raises(TP.ParameterError, match="the fit is of the prototype preset"):
+        TP.fit_draws(doc, "full-scale", str(fit_file))
     from mtaps_jax.commands import parse, tune
 
     args = parse(["tune", "--preset", "prototype", "--sea", "stewart-table2", "--from-fit", str(fit_file),
                   "--verify-members", str(FIT_DRAWS), "--out", "unused"])
     problem = tune.problem_from({}, args)[0]
     assert problem.fit.names == ("L1", "cable_damping")
-    base = T.nominal(problem, "stewart-table2", "mtaps")
+    base = TP.nominal(problem, "stewart-table2", "mtaps")
     est = {n: doc["estimates"][n]["value"] for n in problem.fit.names}
     assert float(base.bodies.L1) == pytest.approx(est["L1"], rel=1e-12)
-    batch = T.members(base, problem, FIT_DRAWS, 1)
+    batch = TP.members(base, problem, FIT_DRAWS, 1)
     logs = np.log(np.stack([np.asarray(batch.bodies.L1), np.asarray(batch.bodies.cable_damping)], 1))
     cov = np.array(doc["covariance"]["internal"])
     se = np.sqrt(np.diag(cov))
@@ -291,18 +294,18 @@ def test_the_pareto_sweep_trades_sway_for_effort(rows):
     table's Pareto files are written from them."""
     problem = dataclasses.replace(SMALL, pareto=(0.0, 100.0),
                                   search=dataclasses.replace(SMALL.search, iterations=6))
-    tuner = T.Tuner(problem, "ss3", "mtaps", {})
+    tuner = TS.Tuner(problem, "ss3", "mtaps", {})
     x = tuner.x_of(rows[0])
     points = gt.pareto_points(problem, tuner, x, {}, gt.Checkpoint(None, ""), lambda text: None, 0.0)
     assert [p["weight"] for p in points] == [0.0, 100.0] and {p["term"] for p in points} == {"effort"}
     low, high = points
     assert high["line_swing_pct"] < low["line_swing_pct"]
-    assert np.allclose(tuner.terms, T.term_weights(problem.weights))  # the row's weights are restored
+    assert np.allclose(tuner.terms, TM.term_weights(problem.weights))  # the row's weights are restored
     for p in points:
-        assert all(p[k] is None or np.isfinite(p[k]) for k in gt.PARETO_FIGURES)
+        assert all(p[k] is None or np.isfinite(p[k]) for k in gf.PARETO_FIGURES)
     table = [{**rows[0], "pareto": points}]
-    assert len(gt.pareto_csv(table).splitlines()) == 3
-    assert gt.pareto_png(table)[:8] == b"\x89PNG\r\n\x1a\n"
+    assert len(gf.pareto_csv(table).splitlines()) == 3
+    assert gf.pareto_png(table)[:8] == b"\x89PNG\r\n\x1a\n"
 
 
 def test_set_reaches_every_member_and_the_kappa_study_sets_the_joint():
@@ -318,19 +321,19 @@ def test_set_reaches_every_member_and_the_kappa_study_sets_the_joint():
     study = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(study)
     problem = dataclasses.replace(SMALL, overrides=study.kappa_overrides(30.0, SMALL))
-    base = T.nominal(problem, "ss3", "mtaps")
+    base = TP.nominal(problem, "ss3", "mtaps")
     b = base.bodies
     assert not base.rigid_clamp
     assert float(b.joint_stiffness) / (float(b.m2) * study.G * float(b.L2)) == pytest.approx(30.0, rel=1e-12)
-    batch = T.members(base, problem, 4, 0)
+    batch = TP.members(base, problem, 4, 0)
     assert not batch.rigid_clamp and np.all(np.abs(np.asarray(batch.bodies.joint_stiffness) / float(b.joint_stiffness)
                                                    - 1) <= 0.2)
-    assert T.nominal(dataclasses.replace(SMALL, overrides=study.kappa_overrides(None, SMALL)), "ss3",
+    assert TP.nominal(dataclasses.replace(SMALL, overrides=study.kappa_overrides(None, SMALL)), "ss3",
                      "mtaps").rigid_clamp
     args = parse(["tune", "--set", "L1=2.5", "--set", "rigid_clamp=0", "--out", "unused"])
     p = tune.problem_from({"set": {"L1": 3.0}}, args)[0]  # the command line wins over the file
     assert dict(p.overrides) == {"L1": 2.5, "rigid_clamp": 0.0}
-    assert float(T.nominal(p, "ss3", "mtaps").bodies.L1) == 2.5
+    assert float(TP.nominal(p, "ss3", "mtaps").bodies.L1) == 2.5
 
 
 def test_a_verification_over_a_constraint_backs_off(monkeypatch):
@@ -352,12 +355,12 @@ def test_a_verification_over_a_constraint_backs_off(monkeypatch):
 
     monkeypatch.setattr(gt, "verify", verify)
     (r,) = gt.tune_rows(SMALL, ["ss3"], ["mtaps"])
-    tuner = T.Tuner(SMALL, "ss3", "mtaps", {})
+    tuner = TS.Tuner(SMALL, "ss3", "mtaps", {})
     width = float(np.max(np.asarray(tuner.base.taglines.band[1] - tuner.base.taglines.band[0])))
     first = r["verifications"][0]
     assert first["violations"]["band"] == 4 and first["margins"]["band"] == 0
     e, g = 50.0 / width, first["robust_constraints"]["band"]
-    want = max(1.5 * e, 1.5 * (e - g)) + T.SMOOTH_MAX_WIDTH
+    want = max(1.5 * e, 1.5 * (e - g)) + TM.SMOOTH_MAX_WIDTH
     assert r["backoff_margins"]["band"] == pytest.approx(want, rel=1e-12)
     assert r["backoff_margins"]["operator"] == 0 and r["backoff_margins"]["slack"] == 0
     assert len(r["verifications"]) == len(calls)
@@ -381,13 +384,13 @@ def test_the_line_swing_is_the_rms_about_the_mean_as_a_share_of_the_band():
     amp = np.array([300.0, 150.0, 0.0, 600.0])
     tension = 1200.0 + amp * np.sin(2 * np.pi * t)[:, None]
     width = 2000.0
-    swing = T.line_swing(jnp.asarray(tension)[None], jnp.full((1, 4), width), 1.0)[0]
+    swing = TM.line_swing(jnp.asarray(tension)[None], jnp.full((1, 4), width), 1.0)[0]
     want = np.sqrt(np.mean((amp / np.sqrt(2) / width) ** 2))
     assert float(swing) == pytest.approx(want, rel=SWING_RTOL)
     # a line held still swings by the floor only, with a finite tangent
     still = jnp.full((1, 50, 4), 800.0)
-    assert float(T.line_swing(still, jnp.full((1, 4), width), 1.0)[0]) == pytest.approx(np.sqrt(T.SWING_FLOOR))
-    g = jax.grad(lambda s: T.line_swing(still * s, jnp.full((1, 4), width), 1.0)[0])(1.0)
+    assert float(TM.line_swing(still, jnp.full((1, 4), width), 1.0)[0]) == pytest.approx(np.sqrt(TM.SWING_FLOOR))
+    g = jax.grad(lambda s: TM.line_swing(still * s, jnp.full((1, 4), width), 1.0)[0])(1.0)
     assert np.isfinite(float(g))
 
 
@@ -395,7 +398,7 @@ def test_the_back_off_s_scaled_down_gains_command_less():
     """The back-off's fallback candidates (`BACKOFF_SHRINK`) rest on a weaker law
     commanding less: on an ss4 robust batch at gains whose band measure is positive,
     each scaled-down set's band measure is below the last."""
-    tuner = T.Tuner(SMALL, "ss4", "mtaps", {})
+    tuner = TS.Tuner(SMALL, "ss4", "mtaps", {})
     x = tuner.x_of({"K": 4e5, "B": 4e5})
     xs = np.stack([x] + [x + np.log(f) for f in gt.BACKOFF_SHRINK])
     band = tuner.robust(xs)[:, 1]
@@ -409,14 +412,14 @@ def test_a_start_stalls_only_when_its_feasible_steps_stop_improving():
     stop when the recent feasible steps do not improve on the best before them by
     `PATIENCE_RTOL`."""
     step = lambda f, ok: {"objective": f, "feasible": ok}  # noqa: E731
-    flat = [step(2.0, True)] + [step(2.0 * (1 - T.PATIENCE_RTOL / 2), True)] * 3
-    assert not T.stalled(flat[:3], 3)
-    assert T.stalled(flat, 3)
-    assert not T.stalled([step(2.0, True)] + [step(1.0, False)] * 3, 3)
-    assert not T.stalled([step(2.0, True)] + [step(1.0, False), step(1.9, True), step(1.0, False)], 3)
-    assert T.stalled([step(2.0, True)] + [step(1.0, False), step(2.1, True), step(1.0, False)], 3)
-    assert not T.stalled(flat, 0)  # patience 0: never
-    assert not T.stalled([step(1.0, False)] * 2 + [step(2.0, True)] * 3, 3)  # nothing feasible before the window
+    flat = [step(2.0, True)] + [step(2.0 * (1 - TS.PATIENCE_RTOL / 2), True)] * 3
+    assert not TS.stalled(flat[:3], 3)
+    assert TS.stalled(flat, 3)
+    assert not TS.stalled([step(2.0, True)] + [step(1.0, False)] * 3, 3)
+    assert not TS.stalled([step(2.0, True)] + [step(1.0, False), step(1.9, True), step(1.0, False)], 3)
+    assert TS.stalled([step(2.0, True)] + [step(1.0, False), step(2.1, True), step(1.0, False)], 3)
+    assert not TS.stalled(flat, 0)  # patience 0: never
+    assert not TS.stalled([step(1.0, False)] * 2 + [step(2.0, True)] * 3, 3)  # nothing feasible before the window
 
 
 def test_starts_keep_apart_from_earlier_starts_paths():
@@ -424,24 +427,24 @@ def test_starts_keep_apart_from_earlier_starts_paths():
     points); `next_start` takes the forced starts first, then the best-ranked
     screened set `START_SEPARATION` from every path, and None when none is."""
     line = np.array([[0.0, 0.0], [2.0, 0.0]])
-    assert T.distance_to_path([1.0, 0.3], line) == pytest.approx(0.3)  # beside the segment, far from its ends
-    assert T.distance_to_path([3.0, 0.0], line) == pytest.approx(1.0)  # past its end
-    assert T.distance_to_path([1.0, 1.0], line[:1]) == pytest.approx(math.sqrt(2))  # one point
+    assert TS.distance_to_path([1.0, 0.3], line) == pytest.approx(0.3)  # beside the segment, far from its ends
+    assert TS.distance_to_path([3.0, 0.0], line) == pytest.approx(1.0)  # past its end
+    assert TS.distance_to_path([1.0, 1.0], line[:1]) == pytest.approx(math.sqrt(2))  # one point
     xs = np.array([[0.0, 0.0], [1.0, 0.1], [0.2, 0.2], [1.0, 2.0], [3.0, 3.0]])
     order = [2, 0, 1, 3, 4]
-    assert T.next_start(xs, order, []) == 2
-    assert T.next_start(xs, order, [], forced=[4]) == 4
-    near = T.START_SEPARATION / 2
-    assert T.next_start(xs, order, [np.array([[0.2, 0.2], [1.0, 0.1 + near]])]) == 3  # 0 and 1 lie near that path
-    assert T.next_start(xs, order, [np.array([[0.0, 0.0], [3.0, 3.0]]), xs[[1, 3]]]) is None
-    assert T.joins([1.0, 0.05], [line]) and not T.joins([1.0, 0.5], [line])
+    assert TS.next_start(xs, order, []) == 2
+    assert TS.next_start(xs, order, [], forced=[4]) == 4
+    near = TS.START_SEPARATION / 2
+    assert TS.next_start(xs, order, [np.array([[0.2, 0.2], [1.0, 0.1 + near]])]) == 3  # 0 and 1 lie near that path
+    assert TS.next_start(xs, order, [np.array([[0.0, 0.0], [3.0, 3.0]]), xs[[1, 3]]]) is None
+    assert TS.joins([1.0, 0.05], [line]) and not TS.joins([1.0, 0.5], [line])
 
 
 def test_the_keep_step_judges_the_tail_only_where_it_was_over_a_constraint():
     """`_candidates`: the last iterate, the tail iterates the smooth measures found
     infeasible, and the best feasible one."""
     hist = [{"x": [float(i), 0.0], "feasible": ok} for i, ok in enumerate([True, True, False, True])]
-    state = T.RefineState(x=np.array([9.0, 0.0]), opt=None, lam=np.zeros(3), rho=1.0, it=4, history=hist,
+    state = TS.RefineState(x=np.array([9.0, 0.0]), opt=None, lam=np.zeros(3), rho=1.0, it=4, history=hist,
                           best={"x": [1.0, 0.0], "objective": 1.0, "iteration": 1})
     got = [c.tolist() for c in gt._candidates(state)]
     assert got == [[9.0, 0.0], [2.0, 0.0], [1.0, 0.0]]
@@ -452,15 +455,15 @@ def test_a_start_stops_where_it_joins_an_earlier_path():
     """A refinement whose first step lands on an explored path (a zig-zag covering
     the square around its start, every point within half its 0.1 spacing, under
     `MERGE_RADIUS`) stops there: one step, where it takes them all alone."""
-    tuner = T.Tuner(SMALL, "ss3", "mtaps", {})
+    tuner = TS.Tuner(SMALL, "ss3", "mtaps", {})
     x0 = tuner.x_of({"K": 1.2e5, "B": 1.2e5})
     rows = [np.stack([np.linspace(-1, 1, 21)[:: 1 if j % 2 == 0 else -1], np.full(21, -1 + 0.1 * j)], 1)
             for j in range(21)]
     cover = x0 + np.concatenate(rows)
-    assert T.MERGE_RADIUS > 0.05
+    assert TS.MERGE_RADIUS > 0.05
     assert tuner.refine(x0, explored=[cover]).it == 1
     alone = tuner.refine(x0, iterations=3)
-    assert alone.it == 3 and not T.joins(alone.x, [x0[None]], 1e-9)
+    assert alone.it == 3 and not TS.joins(alone.x, [x0[None]], 1e-9)
 
 
 IRREGULAR_RMS_RTOL = 0.5
@@ -478,10 +481,10 @@ def test_an_irregular_sea_s_members_draw_new_seeds():
     from mtaps_jax.sea import states as _seas
 
     sea = "ss3-irregular"
-    base = T.nominal(SMALL, sea, "mtaps")
-    a = T.members(base, SMALL, 4, 0, sea, SMALL.run_duration)
-    b = T.members(base, SMALL, 4, 0, sea, SMALL.run_duration)
-    v = T.members(base, SMALL, 4, 1, sea, SMALL.run_duration)
+    base = TP.nominal(SMALL, sea, "mtaps")
+    a = TP.members(base, SMALL, 4, 0, sea, SMALL.run_duration)
+    b = TP.members(base, SMALL, 4, 0, sea, SMALL.run_duration)
+    v = TP.members(base, SMALL, 4, 1, sea, SMALL.run_duration)
     ta, tv = np.asarray(a.sea.table), np.asarray(v.sea.table)
     assert ta.shape[0] == 4 and np.array_equal(ta, np.asarray(b.sea.table))
     assert np.array_equal(ta[0], ta[1]) and np.array_equal(ta[2], ta[3])  # draws of one realisation
@@ -495,10 +498,10 @@ def test_an_irregular_sea_s_members_draw_new_seeds():
         assert abs(rms(x) / rms(roll) - 1) < IRREGULAR_RMS_RTOL
     m2 = np.asarray(a.bodies.m2) / float(base.bodies.m2)
     assert np.all(np.abs(m2 - 1) <= 0.2) and np.ptp(m2) > 0.05
-    tuner = T.Tuner(SMALL, sea, "mtaps", {})
+    tuner = TS.Tuner(SMALL, sea, "mtaps", {})
     values = tuner.robust(np.stack([tuner.x_of({"K": 1.2e5, "B": 1.2e5}), tuner.x_of({"K": 2.4e5, "B": 2.4e5})]))
     assert np.all(np.isfinite(values))
-    real, _ = T.verify(SMALL, sea, "mtaps", {"K": 1.2e5, "B": 1.2e5}, ideal=False)
+    real, _ = TM.verify(SMALL, sea, "mtaps", {"K": 1.2e5, "B": 1.2e5}, ideal=False)
     assert np.all(np.isfinite(real["reduction_mean_pct"])) and real["reduction_mean_pct"].shape == (4,)
 
 
@@ -507,14 +510,14 @@ def test_the_pareto_sweep_sets_the_named_term_s_weight():
     a point whose robust objective is that of the row's weights with settle's at 0."""
     problem = dataclasses.replace(SMALL, pareto=(0.0,), pareto_term="settle",
                                   search=dataclasses.replace(SMALL.search, iterations=2))
-    tuner = T.Tuner(problem, "ss3", "mtaps", {})
+    tuner = TS.Tuner(problem, "ss3", "mtaps", {})
     (point,) = gt.pareto_points(problem, tuner, tuner.x_of({"K": 1.2e5, "B": 1.2e5}), {}, gt.Checkpoint(None, ""),
                                 lambda text: None, 0.0)
     assert point["term"] == "settle" and point["weight"] == 0.0
     w = problem.weights
     tuner.terms = np.array([w.sway, 0.0, w.area, w.effort])
     assert tuner.robust(tuner.x_of(point))[0, 0] == pytest.approx(point["robust_objective"], rel=1e-12)
-    tuner.terms = np.asarray(T.term_weights(w))
+    tuner.terms = np.asarray(TM.term_weights(w))
     assert tuner.robust(tuner.x_of(point))[0, 0] != pytest.approx(point["robust_objective"], rel=1e-6)
 
 
@@ -556,19 +559,19 @@ def test_the_back_off_margin_makes_the_verified_gains_fail_the_tightened_batch()
     """`Tuner.backoff`: however far inside the robust batch the verified gains were,
     the tightened band puts them outside it, by at least the verification's excess."""
     fake = type("T", (), {})()
-    fake.base = T.nominal(SMALL, "ss3", "mtaps")
+    fake.base = TP.nominal(SMALL, "ss3", "mtaps")
     fake.margin = np.zeros(3)
     width = float(np.max(np.asarray(fake.base.taglines.band[1] - fake.base.taglines.band[0])))
     m = {"diverged": np.zeros(3, bool), "tension_margin_N": np.array([100.0, -0.02 * width, 50.0]),
          "operator_margin_N": np.array([10.0, 20.0, 30.0]), "slack_margin": np.array([0.5, 0.4, 0.6])}
     inside = np.array([1.0, -0.3, -0.5, -0.6])  # the robust band measure 0.3 of the band's width inside
-    assert T.Tuner.backoff(fake, m, inside)
-    assert fake.margin[0] == pytest.approx(1.5 * (0.02 + 0.3) + T.SMOOTH_MAX_WIDTH)
+    assert TS.Tuner.backoff(fake, m, inside)
+    assert fake.margin[0] == pytest.approx(1.5 * (0.02 + 0.3) + TM.SMOOTH_MAX_WIDTH)
     assert fake.margin[1] == 0 and fake.margin[2] == 0
     assert inside[1] + fake.margin[0] > 0.02  # x now fails the tightened batch by more than its excess
     fake.margin = np.zeros(3)
-    assert T.Tuner.backoff(fake, m)  # without the robust values: 1.5 e + w
-    assert fake.margin[0] == pytest.approx(1.5 * 0.02 + T.SMOOTH_MAX_WIDTH)
+    assert TS.Tuner.backoff(fake, m)  # without the robust values: 1.5 e + w
+    assert fake.margin[0] == pytest.approx(1.5 * 0.02 + TM.SMOOTH_MAX_WIDTH)
 
 
 @pytest.mark.parametrize("control, gains", [("mtaps", {"K": 3.3e5, "B": 7.7e4}),
@@ -580,12 +583,12 @@ def test_the_verification_reference_depends_on_neither_gains_nor_control(control
     figure."""
     import jax
 
-    base = T.nominal(SMALL, "ss3", control, gains)
-    rate, _ = T._metrics.metric_rate(base)
-    ts = T._metrics.metric_times(SMALL.check_duration, rate)
-    drawn = T._reference(T.members(base, SMALL, SMALL.verify_members, 1, "ss3", SMALL.check_duration), ts,
-                         T.SolverConfig())
-    shared = T.verification_reference(SMALL, "ss3", None, rate)
+    base = TP.nominal(SMALL, "ss3", control, gains)
+    rate, _ = TP._metrics.metric_rate(base)
+    ts = TP._metrics.metric_times(SMALL.check_duration, rate)
+    drawn = TM._reference(TP.members(base, SMALL, SMALL.verify_members, 1, "ss3", SMALL.check_duration), ts,
+                         TM.SolverConfig())
+    shared = TM.verification_reference(SMALL, "ss3", None, rate)
     for a, b in zip(jax.tree_util.tree_leaves(drawn), jax.tree_util.tree_leaves(shared)):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
 
@@ -626,7 +629,7 @@ def test_an_operators_row_over_a_constraint_falls_back_to_zero_gains(rows, monke
     tuned = r["tuned_gains"]
     assert tuned == r["verifications"][0]["gains"] and tuned["Ki"] > 0 and tuned["Ko"] > 0
     assert r["worst_headroom_N"] > 0 and np.isfinite(r["robust_objective"])
-    assert "fallback: operators at zero gains" in gt.table_markdown([mt, r], {
+    assert "fallback: operators at zero gains" in gf.table_markdown([mt, r], {
         "preset": "full-scale", "winch_tau_s": 0.2, "winch_rate_N_per_s": 1.0, "members": 4, "verify_members": 4,
         "verify_duration_s": 10.0, "risk": "mean", "seed": 0})
 
@@ -637,7 +640,7 @@ def test_the_fallback_detaches_the_operators_when_their_taut_lines_break_a_const
     is the one the tune's `Runs` holds for that row, not computed again; when that is
     over too, there is no fallback."""
     (mt,) = rows
-    tuner = T.Tuner(SMALL, "ss3", "hmclm-operators", {"K": mt["K"], "B": mt["B"]})
+    tuner = TS.Tuner(SMALL, "ss3", "hmclm-operators", {"K": mt["K"], "B": mt["B"]})
     forced = _forced(gt.verify, lambda control, gains: control == "hmclm")
     calls = []
 
@@ -652,9 +655,9 @@ def test_the_fallback_detaches_the_operators_when_their_taut_lines_break_a_const
     control, gains, m, values, note = gt.operators_off(SMALL, tuner, "ss3", mt, None, lambda text: None, trail, runs)
     assert control == "mtaps" and gains == {"K": mt["K"], "B": mt["B"]} and "detached" in note
     assert m is mtaps_rows and calls == ["mtaps", "hmclm"]  # the zero-gain option verified, the detached reused
-    assert not any(T.judge(m).values()) and [t["violations"]["band"] for t in trail] == [SMALL.verify_members, 0]
+    assert not any(TM.judge(m).values()) and [t["violations"]["band"] for t in trail] == [SMALL.verify_members, 0]
     assert values[0] == mt["robust_objective"]
-    monkeypatch.setattr(gt, "verify", _forced(T.verify, lambda control, gains: True))
+    monkeypatch.setattr(gt, "verify", _forced(TM.verify, lambda control, gains: True))
     assert gt.operators_off(SMALL, tuner, "ss3", mt, None, lambda text: None, []) is None
 
 
@@ -680,13 +683,13 @@ def test_the_compiled_measures_see_only_the_fields_they_read():
                     dataclasses.replace(SMALL, weights=dataclasses.replace(SMALL.weights, area=1.0))):
         assert changed.traced != SMALL.traced
     problem = dataclasses.replace(other, risk="cvar:0.5", limits=dataclasses.replace(other.limits, headroom=0.2))
-    batch = T.members(T.nominal(problem, "ss3", "mtaps"), problem, 1, 0)
-    y0 = T.scenarios(batch, problem)
+    batch = TP.members(TP.nominal(problem, "ss3", "mtaps"), problem, 1, 0)
+    y0 = TP.scenarios(batch, problem)
     ts = jnp.linspace(0.0, 2.0, 21)
-    ref = jax.eval_shape(lambda b: T.reference(b, ts, m.SolverConfig()), batch)
+    ref = jax.eval_shape(lambda b: TM.reference(b, ts, m.SolverConfig()), batch)
 
     def program(pr):
-        return str(jax.make_jaxpr(lambda b, y, r: T.measures(b, y, ts, m.SolverConfig(), r, pr))(batch, y0, ref))
+        return str(jax.make_jaxpr(lambda b, y, r: TM.measures(b, y, ts, m.SolverConfig(), r, pr))(batch, y0, ref))
 
     assert program(problem) == program(problem.traced)
     assert program(problem) != program(SMALL.traced)  # the risk and headroom do reach it
@@ -754,10 +757,10 @@ def test_a_tune_spread_over_two_cpu_devices_computes_what_one_device_does():
 
 def _tuner_outputs():
     """What the search and the verification compute on SMALL at fixed gains."""
-    tuner = T.Tuner(SMALL, "ss3", "mtaps", {})
+    tuner = TS.Tuner(SMALL, "ss3", "mtaps", {})
     x = tuner.x_of({"K": 256000.0, "B": 153600.0})
     values, parts, jac = tuner.value_and_jacobian(x)
-    real, _ = T.verify(SMALL, "ss3", "mtaps", tuner.gains_of(x), ideal=False)
+    real, _ = TM.verify(SMALL, "ss3", "mtaps", tuner.gains_of(x), ideal=False)
     keys = ("reduction_pct", "tension_margin_N", "min_cable_ratio")  # continuous in the run (a settling time or a
     # share of time moves by whole samples of the metrics' grid)
     return {"values": values, "jacobian": jac, "cost": parts["cost"],

@@ -28,6 +28,7 @@ from mtaps_jax import tuning
 from mtaps_jax.analysis import metrics as _metrics
 from mtaps_jax.analysis.files import atomic_write
 from mtaps_jax.model.presets import preset
+from mtaps_jax.tuning import files as gf
 from mtaps_jax.tuning import table as gt
 
 STUDY = tuning.Problem(
@@ -88,7 +89,7 @@ def table_csv(rows) -> str:
 
 
 def table_md(rows) -> str:
-    f = gt._f
+    f = gf._f
     out = ["| kappa | joint N m/rad | K N/rad | B N s/rad | reduction % (theta1, psi1, theta2, psi2) | mean nominal / "
            "worst | settling s nominal / worst | headroom N worst | ideal winch mean % | status | wall s |",
            "|---|---|---|---|---|---|---|---|---|---|---|"]

@@ -9,12 +9,12 @@ from pathlib import Path
 
 from .._errors import ParameterError
 from ..analysis.files import atomic_write, provenance
+from ..identification.experiments import experiment
 from ..identification.identify import (
     DEFAULT_STARTS,
     HORIZONS_S,
     KEEP_STARTS,
     SCATTER_SEED,
-    experiment,
     identify,
 )
 from ..identification.quality import chi2_range

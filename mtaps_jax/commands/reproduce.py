@@ -10,6 +10,8 @@ import time
 from pathlib import Path
 
 from .._errors import ParameterError
+from ..paper import calibration as _calibration
+from ..paper import inputs as _inputs
 from ..paper import report as _report
 from ..paper import reproduce as _reproduce
 from ..viz import animate as _animate
@@ -24,13 +26,13 @@ def run(args) -> int:
         raise ParameterError(f"--out {out}: is a file; give a folder (it is created if missing)")
     if not (isinstance(args.frames, int) and 2 <= args.frames <= _animate.MAX_FRAMES):
         raise ParameterError(f"--frames must be a whole number from 2 to {_animate.MAX_FRAMES}, got {args.frames}")
-    settings = _reproduce.QUICK if args.quick else _reproduce.FULL
+    settings = _inputs.QUICK if args.quick else _inputs.FULL
     if args.calibration:
         if not args.quick:
             raise ParameterError("--calibration FILE is for --quick (a full run calibrates); drop one of them")
         settings = dataclasses.replace(settings, calibration_from=Path(args.calibration))
     if args.duration is not None:
-        shortest = _reproduce.QUICK_MIN_DURATION_S if args.quick else _reproduce.MIN_DURATION_S
+        shortest = _inputs.QUICK_MIN_DURATION_S if args.quick else _inputs.MIN_DURATION_S
         if not (args.duration >= shortest and args.duration < float("inf")):
             raise ParameterError(
                 f"--duration must be at least {shortest:g} s" + (" with --quick" if args.quick else
@@ -38,12 +40,12 @@ def run(args) -> int:
                 + f", got {args.duration:g}")
         settings = dataclasses.replace(settings, duration_s=float(args.duration))
     # every input is read and checked before anything compiles or the folder is made
-    _reproduce.paper_numbers()
-    _reproduce.read_table2_fit()
-    _reproduce.tuned_rows()
-    _reproduce.prototype_tuned_gains()
+    _inputs.paper_numbers()
+    _inputs.read_table2_fit()
+    _inputs.tuned_rows()
+    _inputs.prototype_tuned_gains()
     if not settings.calibrate:
-        _reproduce.read_calibration(settings.calibration_from)
+        _calibration.read_calibration(settings.calibration_from)
     parent = out.resolve().parent
     if not parent.is_dir():
         raise ParameterError(f"--out {out}: folder {parent} does not exist; create it first")

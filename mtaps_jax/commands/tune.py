@@ -16,9 +16,10 @@ from .._errors import ParameterError
 from ..analysis.files import atomic_write, provenance
 from ..model.presets import preset
 from ..sea.states import parse_sea
+from ..tuning import files as gf
 from ..tuning import table as gt
+from ..tuning.problem import Limits, Problem, Search, Weights, fit_draws, nominal
 from ..tuning.table import row_plan
-from ..tuning.tuner import Limits, Problem, Search, Weights, fit_draws, nominal
 from ._common import (
     EXIT_VIOLATED,
     add_quiet,
@@ -233,13 +234,13 @@ def run(args) -> int:
     warnings += [f"{r['sea']} {r['kind']}: misses its targets ({r['targets_missed']})" for r in missed]
     table["warnings"] = warnings
     if prefix:
-        atomic_write(f"{prefix}.csv", gt.table_csv(records), force=True)
-        atomic_write(f"{prefix}.md", gt.table_markdown(records, table), force=True)
+        atomic_write(f"{prefix}.csv", gf.table_csv(records), force=True)
+        atomic_write(f"{prefix}.md", gf.table_markdown(records, table), force=True)
         atomic_write(f"{prefix}.json", dumps(table) + "\n", force=True)
-        atomic_write(f"{prefix}-convergence.png", gt.convergence_png(records), force=True)
+        atomic_write(f"{prefix}-convergence.png", gf.convergence_png(records), force=True)
         if problem.pareto:
-            atomic_write(f"{prefix}-pareto.csv", gt.pareto_csv(records), force=True)
-            atomic_write(f"{prefix}-pareto.png", gt.pareto_png(records), force=True)
+            atomic_write(f"{prefix}-pareto.csv", gf.pareto_csv(records), force=True)
+            atomic_write(f"{prefix}-pareto.png", gf.pareto_png(records), force=True)
         status(args, f"wrote {', '.join(files)} in {wall:.0f} s")
     if args.json:
         print(dumps(table))

@@ -17,8 +17,9 @@ from ..model.control import safety
 from ..model.presets import sea_state
 from ..viz import animate as _animate
 from ..viz import plots as _plot
-from .reproduce import LABEL as LABELS
-from .reproduce import SENSITIVE, SWAY_DEG, full_scale, paper_numbers
+from .inputs import LABEL as LABELS
+from .inputs import SWAY_DEG, full_scale, paper_numbers
+from .sensitivity import SENSITIVE
 
 FIGURES = {
     "fig04-ss3-positioning.png": ("Fig. 4", 4),

@@ -26,7 +26,7 @@ from .._errors import ParameterError
 from .._xla import jit
 from ..analysis.metrics import amplitude_deg
 from ..identification.estimate import least_squares, uncertainty
-from ..identification.identify import model_parameter
+from ..identification.problem import model_parameter
 from ..model.params import Params, check_params, set_param
 from ..model.presets import preset, with_control, with_sea
 from ..model.simulate import SolverConfig, save_times, simulate

@@ -9,19 +9,19 @@ notebook `tuning/01_tune_full_scale.ipynb` uses them; `tune_rows` runs them for 
 row as the `tune` command does.
 """
 
+from .files import table_markdown as table_markdown
+from .measures import judge as judge
+from .measures import verify as verify
+from .problem import FitDraws as FitDraws
+from .problem import Limits as Limits
+from .problem import Problem as Problem
+from .problem import Search as Search
+from .problem import Weights as Weights
+from .problem import fit_draws as fit_draws
+from .problem import nominal as nominal
+from .search import Tuner as Tuner
 from .table import Checkpoint as Checkpoint
 from .table import nominal_figures as nominal_figures
 from .table import pareto_points as pareto_points
-from .table import table_markdown as table_markdown
 from .table import tune_rows as tune_rows
 from .table import worst as worst
-from .tuner import FitDraws as FitDraws
-from .tuner import Limits as Limits
-from .tuner import Problem as Problem
-from .tuner import Search as Search
-from .tuner import Tuner as Tuner
-from .tuner import Weights as Weights
-from .tuner import fit_draws as fit_draws
-from .tuner import judge as judge
-from .tuner import nominal as nominal
-from .tuner import verify as verify

@@ -21,7 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._errors import ParameterError
-from ..identification.identify import _metadata_params
+from ..identification.experiments import _metadata_params
 from ..model.kinematics import (
     crane_to_ship,
     hoist_outlet,

@@ -1,0 +1,374 @@
+"""What a gain set is worth on a batch: the uncontrolled and from-rest references
+(`reference`), the smooth measures the search differentiates (`measures`: the
+objective's terms and the constraints, each a log-sum-exp of width
+`SMOOTH_MAX_WIDTH` over members and time), the exact law's metrics and their
+judgement (`exact_metrics`, `judge`), their compiled forms, and the verification
+on members the optimiser never saw (`verify`). docs/tuning.md, "Objective" and
+"Constraints"."""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .._xla import jit
+from ..analysis import metrics as _metrics
+from ..analysis.batch import chunked_map
+from ..model.grad import value_and_jacfwd
+from ..model.params import PARAMETERS, Params, set_param
+from ..model.presets import (
+    with_control,
+)
+from ..model.simulate import SolverConfig, check_status, simulate
+from .problem import TERMS, Problem, Weights, members, nominal, risk_alpha, scenarios
+
+SMOOTH_MAX_WIDTH = 2e-3
+"""Width of the constraints' log-sum-exp (in their normalised units: shares of a band's
+width, of the safe force, of the static cable tension). It lies above the true maximum
+by at most this times log(samples), and by far less where few samples are near it:
+conservative."""
+
+
+def _both(batch: Params, y0, ts, solver: SolverConfig):
+    """Each member's two runs (`scenarios`) in one vmap over 2n lanes, a member's two
+    side by side (a nested vmap would make the scenarios' axis of 2 the arrays' minor
+    one, which XLA's CPU code vectorises over): a `Trajectory` of (n, 2, ...)."""
+    n = y0.shape[0]
+    twice = jax.tree_util.tree_map(lambda x: jnp.repeat(x, 2, axis=0), batch)
+    traj = jax.vmap(lambda p, y: simulate(p, ts, y, solver=solver, throw=False))(twice, y0.reshape(2 * n, -1))
+    return jax.tree_util.tree_map(lambda x: x.reshape((n, 2) + x.shape[1:]), traj)
+
+
+# --- the measures ---
+
+
+class Reference(eqx.Module):
+    """The uncontrolled runs of a batch's members, from rest, over the last third."""
+
+    mean_square: jax.Array  # (n, 4) rad^2
+    amplitude_deg: jax.Array  # (n, 4)
+    ellipse: jax.Array  # (n,) m^2, sqrt det of the tip's horizontal path covariance
+    status: jax.Array  # (n,) int, each run's `Trajectory.status` (`_reference` raises unless OK)
+
+
+def steady_start(n: int) -> int:
+    """Index from which a positioning run's constraints are judged: its last two
+    thirds. A sea switched on at t0 with a random phase tilts the crane at once, a
+    start-up transient of the simulation, not of the lift (docs/tuning.md)."""
+    return _metrics._window(n) // 2
+
+
+def _ellipse(xy):
+    """sqrt det of the covariance of a (m, 2) path: the path ellipse's area over pi."""
+    c = xy - xy.mean(0)
+    sxx, syy, sxy = (c[:, 0] ** 2).mean(), (c[:, 1] ** 2).mean(), (c[:, 0] * c[:, 1]).mean()
+    return jnp.sqrt(jnp.maximum(sxx * syy - sxy * sxy, 0.0) + 1e-30)
+
+
+def _smax(x):
+    return SMOOTH_MAX_WIDTH * jax.nn.logsumexp(jnp.ravel(x) / SMOOTH_MAX_WIDTH)
+
+
+def reference(batch: Params, ts, solver: SolverConfig) -> Reference:
+    """The uncontrolled reference of every member (`Reference`), exact law."""
+    def one(p):
+        tr = simulate(with_control(p, "none"), ts, jnp.zeros(8, ts.dtype), solver=solver, throw=False)
+        w = _metrics._window(ts.shape[0])
+        return Reference((tr.q[w:] ** 2).mean(0), _metrics.amplitude_deg(tr.q, tr.qd, tr.t),
+                         _ellipse(tr.tip[w:, :2]), tr.status)
+
+    return chunked_map(one, batch, CHUNK)
+
+
+CHUNK = 32
+"""Runs vmapped at once inside `jax.lax.map` (memory: a run's saved samples times this)."""
+
+
+def with_gains(batch: Params, names, x) -> Params:
+    """`batch` with its gains `names` multiplied by exp(x): the decision variables are
+    the logarithms of the gains over the preset's (which the batch holds)."""
+    for k, g in enumerate(names):
+        leaf = PARAMETERS[g].get(batch)
+        batch = eqx.tree_at(lambda p: PARAMETERS[g].get(p), batch, leaf * jnp.exp(x[k]))
+    return batch
+
+
+SWAY_NORM = (1.0 - 0.96) ** 2
+"""The sway and area terms' unit: the mean square ratio (and the path ellipse's, which
+scales as an amplitude squared) at a 96 % amplitude reduction, the full-scale ss3
+target. Each objective term is about 1 at its target, so that the weights trade
+targets, not units (docs/tuning.md, "Objective")."""
+SETTLE_NORM_S = 2.0
+"""s, full scale (Froude-scaled for the prototype): the settle term's unit, the
+settling target."""
+SETTLE_LOG_WIDTH = 0.1
+"""Width of the smooth settling time's step, in log of the distance over the band
+(10 %): a sample at a tenth of the band counts 1e-10 of a sample, so a settled run
+accrues no time, and one near the band's edge moves its count smoothly."""
+SETTLE_MAX_WIDTH = 0.05
+"""Width, in log distance, of the smooth maximum over theta2 and psi2 (within 3.5 %
+of the larger)."""
+
+
+def term_weights(w: Weights) -> tuple[float, float, float, float]:
+    """The objective's term weights in `measures`' order (`TERMS`)."""
+    return tuple(getattr(w, t) for t in TERMS)
+
+
+def smooth_settling_time(ts, q, q_rest, band_deg=_metrics.TRANSIENT_BAND_DEG):
+    """A smooth surrogate of `analysis.metrics.transient_settling_time` (s): with s(t) in (0, 1)
+    a smooth step of whether theta2 or psi2 is outside `band_deg` of the run from
+    rest, the time integral of 1 - prod_{t' >= t} (1 - s(t')), which is the last exit
+    time exactly when s is 0 or 1. Its tangent moves with the last peaks near the
+    band's edge."""
+    d = q[:, 2:] - q_rest[:, 2:]
+    logd = 0.5 * jnp.log(d * d + 1e-30)
+    logdev = SETTLE_MAX_WIDTH * jax.nn.logsumexp(logd / SETTLE_MAX_WIDTH, axis=-1)
+    x = (logdev - math.log(math.radians(band_deg))) / SETTLE_LOG_WIDTH
+    x = jnp.where(jnp.isfinite(x), x, 1e3)
+    inside_after = jnp.exp(-jnp.cumsum(jax.nn.softplus(x)[::-1])[::-1])
+    dt = jnp.diff(ts, prepend=ts[0])
+    return ((1.0 - inside_after) * dt).sum()
+
+
+def line_swing(tension, width, enabled):
+    """The lines' tension swing per member: the RMS over lines and samples of each
+    line's applied tension about its own mean, as a share of the band's width (at most
+    0.5, a square wave between the band's ends; a sinusoid across the whole band gives
+    0.35). Tensions (n, m, 4) N, each line's band
+    width (n, 4) N, enabled (n, 1, 1) or a scalar. K and B move it (the mean tension is Eq. 25's pretension's,
+    which they do not): the effort term the sway trades against."""
+    dev = (tension - tension.mean(1, keepdims=True)) / width[:, None, :]
+    return jnp.sqrt((enabled * dev**2).mean((1, 2)) + SWING_FLOOR)
+
+
+SWING_FLOOR = 1e-12
+"""Added under the swing's square root, so that its tangent stays finite where the
+lines do not move (disabled lines, a run at rest); 1e-6 of the band, far below any
+controlled run's swing."""
+
+
+def measures(batch: Params, y0, ts, solver: SolverConfig, ref: Reference, problem: Problem, margin=None,
+             terms=None):
+    """The objective and the constraints of a batch's members in their two scenarios
+    (`y0` of `scenarios`), traced;
+    `margin` (3,) is added to the constraints (the back-off of `Tuner.margin`), and
+    `terms` (4,), traced, replaces the weights of sway, settle, area and effort
+    (`Tuner.terms`, which the Pareto sweep varies without recompiling).
+
+    **Returns:** `(values, parts)`: values = [objective, band, operator, slack] (the
+    constraints met at <= 0) and parts, the per-member terms and diagnostics.
+    """
+    w = problem.weights
+    lim = problem.limits
+    traj = _both(batch, y0, ts, solver)
+    n = y0.shape[0]
+    pos = jax.tree_util.tree_map(lambda x: x[:, 0], traj)
+    tra = jax.tree_util.tree_map(lambda x: x[:, 1], traj)
+    p = batch
+    start = _metrics._window(ts.shape[0])
+    angles = jnp.asarray(w.angles) / sum(w.angles)
+    sway = ((pos.q[:, start:] ** 2).mean(1) / ref.mean_square) @ angles / SWAY_NORM
+    settle_s = jax.vmap(lambda a, b: smooth_settling_time(ts, a, b))(tra.q, pos.q)
+    settle = settle_s / (SETTLE_NORM_S * problem.time_scale)
+    area = jax.vmap(lambda xy: _ellipse(xy))(pos.tip[:, start:, :2]) / ref.ellipse / SWAY_NORM
+    lo, hi = p.taglines.band
+    width = hi - lo
+    on = p.taglines.enabled[:, None, None]
+    ops_on = p.operators.enabled[:, None, None]
+    safe = p.operators.safe_force[:, None, None]
+    swing = line_swing(pos.tension[:, start:], width, on)
+    pull = (ops_on * pos.operator / safe).mean((1, 2))
+    effort = swing + pull
+    tw = term_weights(w) if terms is None else terms
+    cost = tw[0] * sway + tw[1] * settle + tw[2] * area + tw[3] * effort
+    diverged = ~(jnp.all(jnp.isfinite(pos.q), axis=(1, 2)) & jnp.all(jnp.isfinite(tra.q), axis=(1, 2)))
+    cost = jnp.where(diverged | ~jnp.isfinite(cost), DIVERGED_COST, cost)
+    alpha = risk_alpha(problem.risk)
+    if alpha is None:
+        objective = cost.mean()
+    else:
+        k = max(1, int(math.ceil((1 - alpha) * n)))
+        objective = jax.lax.top_k(cost, k)[0].mean()
+    steady = slice(steady_start(ts.shape[0]), None)
+    cmd = pos.tension_cmd[:, steady]
+    band = jnp.where(on > 0, (cmd - (hi - lim.headroom * width)[:, None]) / width[:, None], -1.0)
+    operator = jnp.where(ops_on > 0, (pos.operator_cmd[:, steady] - safe) / safe, -1.0)
+    static = jax.vmap(_metrics.static_cable_tension)(batch)[:, None, None]
+    slack = (lim.slack_fraction * static - traj.cable_tension) / static
+    clean = lambda e: jnp.where(jnp.isfinite(e), e, DIVERGED_EXCESS)  # noqa: E731
+    values = jnp.stack([objective, _smax(clean(band)), _smax(clean(operator)), _smax(clean(slack))])
+    if margin is not None:
+        values = values.at[1:].add(margin)
+    parts = {"cost": cost, "sway": sway, "settle": settle, "settle_s": settle_s, "area": area, "effort": effort,
+             "diverged": diverged}
+    return values, parts
+
+
+CONSTRAINTS = ("band", "operator", "slack")
+STOP_DEG = _metrics.MAX_PSI_DEG
+"""deg: a tuning or verification run whose angle leaves +-this has diverged (beyond the
+model's validity); it stops there (`SolverConfig.stop_deg`), so that it costs no more
+steps than its batch's stable runs."""
+DIVERGED_COST = 1e3
+"""A diverged member's cost: above any stable member's (0 to about 3), finite, so that
+the mean and the screen's ranking stay defined; its tangent is zero."""
+DIVERGED_EXCESS = 1.0
+"""A diverged member's constraint excess at each non-finite sample: a whole band, safe
+force or static tension over, so that it counts as violated."""
+
+
+# --- the exact-law verification ---
+
+
+def exact_metrics(batch: Params, y0, ts, solver: SolverConfig, ref: Reference, problem: Problem) -> dict:
+    """Per member, on the exact law: amplitudes and reductions (deg, %), the transient's
+    settling (s, inf when not within the run), the tip's path ellipse against the
+    uncontrolled one, peak commanded and applied tensions and their headroom to the
+    band less its headroom (N), the operators' peak command and margin (N), the
+    cable's minimum over both scenarios against its static tension, and the shares
+    of time the transient's commands spend outside the band or above the safe force."""
+    lim = problem.limits
+
+    def one(p, y):
+        yp, yt = y
+        pos = simulate(p, ts, yp, solver=solver, throw=False)
+        tra = simulate(p, ts, yt, solver=solver, throw=False)
+        start = _metrics._window(ts.shape[0])
+        amp = _metrics.amplitude_deg(pos.q, pos.qd, pos.t)
+        settle = _metrics.transient_settling_time(ts, tra.q, pos.q)
+        lo, hi = p.taglines.band
+        width = hi - lo
+        upper = hi - lim.headroom * width
+        on = p.taglines.enabled > 0
+        ops_on = p.operators.enabled > 0
+        safe = p.operators.safe_force
+        steady = steady_start(ts.shape[0])
+        peak_cmd = pos.tension_cmd[steady:].max(0)
+        op_cmd = pos.operator_cmd[steady:].max(0)
+        static = _metrics.static_cable_tension(p)
+        sat_t, sat_o = _metrics.saturation_pct(tra, p)
+        return {
+            "amplitude_deg": amp,
+            "mean_square": (pos.q[start:] ** 2).mean(0),
+            "transient_settling_s": jnp.where(jnp.isnan(settle), jnp.inf, settle),
+            "ellipse": _ellipse(pos.tip[start:, :2]),
+            "peak_tension_cmd_N": peak_cmd,
+            "peak_tension_N": pos.tension.max(0),
+            "tension_margin_N": jnp.where(on, upper - peak_cmd, jnp.inf),
+            "peak_operator_cmd_N": op_cmd,
+            "operator_margin_N": jnp.where(ops_on, safe - op_cmd, jnp.inf),
+            "min_cable_ratio": jnp.minimum(pos.cable_tension.min(), tra.cable_tension.min()) / static,
+            "transient_band_pct": sat_t,
+            "transient_operator_pct": sat_o,
+            "saturation_tension_pct": _metrics.saturation_pct(pos, p)[0],
+            "diverged": ~(jnp.all(jnp.isfinite(pos.q)) & jnp.all(jnp.isfinite(tra.q))),
+        }
+
+    out = chunked_map(lambda a: one(*a), (batch, y0), CHUNK)
+    out["reduction_pct"] = 100.0 * (1.0 - out["amplitude_deg"] / ref.amplitude_deg)
+    out["reduction_mean_pct"] = out["reduction_pct"].mean(-1)
+    out["area_ratio"] = out["ellipse"] / ref.ellipse
+    out["slack_margin"] = out["min_cable_ratio"] - lim.slack_fraction
+    return out
+
+
+def judge(m: dict) -> dict:
+    """Which constraints the exact metrics `m` (host arrays, per member) violate, and
+    in how many members: {constraint: count}."""
+    ok = ~m["diverged"]
+    return {
+        "diverged": int(np.count_nonzero(m["diverged"])),
+        "band": int(np.count_nonzero(ok & (np.min(m["tension_margin_N"], axis=-1) < 0))),
+        "operator": int(np.count_nonzero(ok & (np.min(m["operator_margin_N"], axis=-1) < 0))),
+        "slack": int(np.count_nonzero(ok & (m["slack_margin"] < 0))),
+    }
+
+
+# --- the search ---
+
+
+SCREEN_CHUNK = 8
+"""Gain sets of the screen vmapped at once (times the screen's runs each)."""
+
+
+@functools.partial(jit, static_argnames=("names", "problem"))
+def _value_and_jacobian(x, batch, y0, ts, solver, ref, margin, terms, names, problem):
+    """The smooth law's values (`measures`) and their Jacobian in x, forward mode."""
+    smooth = dataclasses.replace(batch, smooth=True)
+    loss = lambda x: measures(with_gains(smooth, names, x), y0, ts, solver, ref, problem, margin, terms)  # noqa: E731
+    return value_and_jacfwd(loss, x, has_aux=True)
+
+
+@functools.partial(jit, static_argnames=("names", "problem"))
+def _exact_values(xs, batch, y0, ts, solver, ref, margin, terms, names, problem):
+    """The exact law's values (`measures`) at each row of xs (m, d)."""
+    f = lambda x: measures(with_gains(batch, names, x), y0, ts, solver, ref, problem, margin, terms)[0]  # noqa: E731
+    return jax.lax.map(f, xs, batch_size=SCREEN_CHUNK)
+
+
+_reference_jit = jit(reference)
+
+
+def _reference(batch: Params, ts, solver: SolverConfig) -> Reference:
+    """`reference`, compiled, with a failed uncontrolled run raised on the host
+    (`check_status`): the tuner's measures are ratios to these runs."""
+    ref = _reference_jit(batch, ts, solver)
+    check_status(ref.status, "uncontrolled reference run")
+    return ref
+
+
+_exact_metrics = jit(exact_metrics, static_argnames=("problem",))
+
+
+def verify(problem: Problem, sea: str, control: str, gains: dict, m2: float | None = None, *, real: bool = True,
+           ideal: bool = True):
+    """The exact law on `problem.verify_members` members the optimiser never saw
+    (stream 1), over `problem.check_duration` on the metrics' grid: per-member metrics
+    (`exact_metrics`) with the tuning winch (`real`) and beside them with the ideal
+    winch (`ideal`), both against one uncontrolled reference (which has no winch to
+    lag, nor gains: `verification_reference`).
+
+    The members stay on one device, unlike the search's (`Tuner`): a verification's
+    runs save 12,000 and more samples each, large enough for XLA to split its kernels
+    over the CPU's cores on one device, and sharded over one device per core it took
+    39 to 44 s against 22 to 28 s (fresh processes alternated three times, 2026-12-21,
+    the full-scale ss3 MTAPS row; docs/performance.md, "Batches across the CPU's
+    cores").
+
+    **Returns:** `(real, ideal)`, two dicts of host arrays (None where not asked)."""
+    base = nominal(problem, sea, control, gains, m2)
+    rate, _ = _metrics.metric_rate(base)
+    ts = _metrics.metric_times(problem.check_duration, rate)
+    solver = SolverConfig(stop_deg=STOP_DEG)
+    ref = verification_reference(problem, sea, m2, rate)
+    out = []
+    for p, asked in ((base, real), (set_param(set_param(base, "winch_rate", 0.0), "winch_tau", 0.0), ideal)):
+        if not asked:
+            out.append(None)
+            continue
+        batch = members(p, problem, problem.verify_members, 1, sea, problem.check_duration)
+        y0 = scenarios(batch, problem)
+        out.append(jax.tree_util.tree_map(np.asarray, _exact_metrics(batch, y0, ts, solver, ref, problem=problem.traced)))
+    return tuple(out)
+
+
+@functools.lru_cache(maxsize=8)
+def verification_reference(problem: Problem, sea: str, m2: float | None, rate: float) -> Reference:
+    """The uncontrolled runs of the verification members (`verify`) on the metrics'
+    grid at `rate` Hz, computed once per (problem, sea, m2, rate): the members' draws
+    do not depend on the gains or the control, and the uncontrolled law ignores both
+    (the presets' MTAPS and HMCLM variants differ in nothing else), so the
+    verifications of a sea's rows (each back-off's, the ideal winch's, the MTAPS and
+    HMCLM rows') share one (tests/test_tuning.py holds it equal, bit for bit, to one
+    drawn around other gains and another control)."""
+    base = nominal(problem, sea, "none", None, m2)
+    ts = _metrics.metric_times(problem.check_duration, rate)
+    batch = members(base, problem, problem.verify_members, 1, sea, problem.check_duration)
+    return _reference(batch, ts, SolverConfig())  # on one device, as `verify`
