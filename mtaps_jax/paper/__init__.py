@@ -1,5 +1,7 @@
-"""The paper: its Table 2 as an identification problem (`table2`), its results beside
-the simulator's (`reproduce`) and the reproduction's report (`report`).
+"""The paper: its Table 2 as an identification problem (`table2`), and its results
+beside the simulator's (`reproduce`), from its inputs (`inputs`), scenarios
+(`scenarios`), the full-scale calibration (`calibration`) and the sensitivity
+(`sensitivity`), written as the reproduction's report (`report`).
 
 The top of the library's layers: imports from any layer below it.
 """
