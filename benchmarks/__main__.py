@@ -799,12 +799,14 @@ def markdown(r) -> str:
               f"- rollout_ms: {s['rollout_ms']:.2f}" + (
                   f" (the joint's fastest accurate rollout{wp_when}; at rtol 1e-6{main_when}: "
                   f"{r['rollout']['default joint']['ms']:.2f})" if "rollout_setting" in s else ""),
-              f"- speedup_vs_scipy (both at rtol 1e-6, the `rollout` table's joint run): single {s['speedup_vs_scipy']['single']:.1f}x, batch {s['speedup_vs_scipy']['batch']:.0f}x "
+              f"- speedup_vs_scipy (both at rtol 1e-6, the `rollout` table's joint run): "
+              f"single {s['speedup_vs_scipy']['single']:.1f}x, batch {s['speedup_vs_scipy']['batch']:.0f}x "
               f"(float32: {s['speedup_vs_scipy']['batch_float32']:.0f}x)",
               "- throughput_sim_s_per_s: " + ", ".join(f"N={n}: {v:.0f}" for n, v in s["throughput_sim_s_per_s"].items()),
               "- throughput_sim_s_per_s_float32: " + ", ".join(f"N={n}: {v:.0f}" for n, v in s["throughput_sim_s_per_s_float32"].items()),
               f"- grad_to_forward_ratio: {s['grad_to_forward_ratio']:.1f}",
-              f"- compile_s: forward {s['compile_s']['forward']:.1f}, batch {s['compile_s']['batch']:.1f}, grad {s['compile_s']['grad']:.1f}"
+              f"- compile_s: forward {s['compile_s']['forward']:.1f}, batch {s['compile_s']['batch']:.1f}, "
+              f"grad {s['compile_s']['grad']:.1f}"
               + (f", identify {s['compile_s']['identify']:.1f} (the identification Jacobian, in this process)"
                  if "identify" in s["compile_s"] else "")
               + (f"; measured {r['compile']['date']}, warm persistent cache: forward "

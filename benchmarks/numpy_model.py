@@ -345,7 +345,8 @@ def vector_field(t, y, a: NumpyArgs):
 
     The same equations as `mtaps_jax.model.dynamics.evaluate` (with `a.rigid`, the rigid
     clamp's projection onto the shared angles, for y with theta2 = theta1, psi2 = psi1;
-    `rigid_vector_field` integrates its four states; and the control law `a.smooth` selects): Kane's equations of three "particles" (ASPD, the SBP's centre
+    `rigid_vector_field` integrates its four states; and the control law `a.smooth`
+    selects): Kane's equations of three "particles" (ASPD, the SBP's centre
     of mass, the SBP's rotation) in the crane frame's effective gravity (section 4,
     "Kane's equations in the moving frame"), the tagline and operator forces of
     section 5, the joint and cable damping, and the mass matrix solved by its Schur

@@ -21,18 +21,19 @@ CPU emitters"):
   or library dot, is instead compiled into one function (XLA's
   `SmallWhileLoopHoistingPass`; the default threshold, 1,024 bytes, takes no solve
   of this project's). Raised above any loop here, every single (unvmapped) solve and
-  every batch reduced to metrics in the loop compiles so:
-  a 60 s prototype rollout with the elastic joint runs 6.9x faster, the reverse
-  gradient 4.5x, the forward-mode Jacobian 3.8x (side by side), an identification
-  fit 5x once compiled (against the full benchmark of the day before), and a tabulated (irregular or recorded) sea no longer costs more than a
-  regular one; the rollout's compile time is unchanged, the forward-mode Jacobian's
-  first call 1.24x longer. The one function runs on one thread:
-  a batch of thousands of runs vmapped on one XLA device no longer spreads its large
-  kernels over the cores (on 2 cores, N = 4,096 ran at 0.6x to 0.8x with the explicit
-  solvers, the Rosenbrock solvers' as fast, and the tuner's batch of 64 at 0.6x), while batches spread over one device per core, as the console
-  scripts run them (`apply_cpu_devices`), ran as fast or faster (a tune's refinement
-  step 1.03x, its verification 1.46x, `batch-eval` 1.17x). A library user running
-  large batches on one device gives XLA a device per core (below) or opts out.
+  every batch reduced to metrics in the loop compiles so: a 60 s prototype rollout
+  with the elastic joint runs 6.9x faster, the reverse gradient 4.5x, the
+  forward-mode Jacobian 3.8x (side by side), an identification fit 5x once compiled
+  (against the full benchmark of the day before), and a tabulated (irregular or
+  recorded) sea no longer costs more than a regular one; the rollout's compile time
+  is unchanged, the forward-mode Jacobian's first call 1.24x longer. The one
+  function runs on one thread: a batch of thousands of runs vmapped on one XLA
+  device no longer spreads its large kernels over the cores (on 2 cores, N = 4,096
+  ran at 0.6x to 0.8x with the explicit solvers, the Rosenbrock solvers' as fast, and
+  the tuner's batch of 64 at 0.6x), while batches spread over one device per core,
+  as the console scripts run them (`configure_cpu`), ran as fast or faster (a tune's
+  refinement step 1.03x, its verification 1.46x, `batch-eval` 1.17x). A library user
+  running large batches on one device gives XLA a device per core (below) or opts out.
 
 The results agree to round-off (the exact law's kinks aside, where two compilations
 may take different valid step sequences). A single solve and the same solve in a

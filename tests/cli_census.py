@@ -34,7 +34,8 @@ def main(argv) -> int:
         print(f"  {key:14s} {counts.get(key, 0)}")
     for case, outcome, v in bad:
         print(f"{v}: {' '.join(case['argv'])}: expected {case['expect']} {case.get('match', '')!r}, got "
-              f"{outcome.kind} (exit {outcome.code}): {outcome.stderr.strip()[-300:] if '--verbose' in argv else outcome.stderr.strip()[:200]}")
+              f"{outcome.kind} (exit {outcome.code}): "
+              f"{outcome.stderr.strip()[-300:] if '--verbose' in argv else outcome.stderr.strip()[:200]}")
     return 1 if counts.get("traceback") or counts.get("silent") or counts.get("mismatch") else 0
 
 

@@ -74,7 +74,8 @@ def test_sharded_equals_single_device(tmp_path):
         single = _batch.evaluate_batch(batch, ts, mesh=_batch.batch_mesh(jax.devices()[:1]))
         def gap(a, b):  # booleans must match; so must NaN (never settles) and inf (lines detached)
             a, b = np.asarray(a, float), np.asarray(b, float)
-            if not np.array_equal(np.isfinite(a), np.isfinite(b)) or not np.array_equal(a[~np.isfinite(a)], b[~np.isfinite(b)], equal_nan=True):
+            if not np.array_equal(np.isfinite(a), np.isfinite(b)) or not np.array_equal(
+                    a[~np.isfinite(a)], b[~np.isfinite(b)], equal_nan=True):
                 return float("inf")
             f = np.isfinite(a)
             return float(np.max(np.abs(a - b)[f] / np.maximum(1.0, np.abs(b[f])), initial=0.0))

@@ -27,7 +27,7 @@ import numpy as np
 from .._errors import FitError, ParameterError, require_x64
 from ..model.simulate import SolverConfig
 from .assessment import _fit_quality, _fitted_validity, _validate, profile_likelihood
-from .estimate import least_squares, uncertainty
+from .estimate import FreeParameter, least_squares, uncertainty
 from .experiments import Experiment, experiment, omission_warnings
 from .problem import (
     FIT_SOLVER,
@@ -230,6 +230,11 @@ class Fit:
         return self.result[key]
 
 
+def _nearer_bound(f: FreeParameter, u, lo: float, hi: float) -> float:
+    """The bound of [lo, hi] (edge units) that the internal coordinate `u` stopped at."""
+    return lo if abs(u - f.to_internal(lo)) < BOUND_TOLERANCE else hi
+
+
 def identify(
     records,
     free,
@@ -372,7 +377,8 @@ def identify(
     if at_bound:
         report["warnings"].append(
             "stopped at the bound of the plausible range: " + ", ".join(
-                f"{f.name} {float(f.from_internal(f.to_internal(lo if abs(u_opt[fparams.index(f)] - f.to_internal(lo)) < BOUND_TOLERANCE else hi))):.4g} "
+                f"{f.name} "
+                f"{float(f.from_internal(f.to_internal(_nearer_bound(f, u_opt[fparams.index(f)], lo, hi)))):.4g} "
                 f"{f.unit} (range [{lo:.4g}, {hi:.4g}])" for f, lo, hi in at_bound)
             + "; the records may want a value outside it: check the value's unit and the fixed parameters, "
             "or give a --start inside the range")

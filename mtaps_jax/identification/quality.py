@@ -53,7 +53,8 @@ ACF_BAND_Z = 1.96
 """Half-width, in 1/sqrt(n), of the 95 % band of a white series' autocorrelation
 (the plot's band, as MATLAB's `resid` draws it)."""
 CAUSES = ("likely causes: a local minimum (try more starts, --starts, or a start closer to the truth, "
-          "with --start; the result's `starts` shows whether the starts agreed) or a model error (check the fixed parameters: the sidecar's `parameters`, "
+          "with --start; the result's `starts` shows whether the starts agreed) or a model error "
+          "(check the fixed parameters: the sidecar's `parameters`, "
           "the clamp, the control law, the noise stated in `noise`)")
 """The advice every fit-quality warning ends with."""
 
