@@ -374,3 +374,12 @@ def test_synthetic_records_notebook(tmp_path, monkeypatch):
     assert k["status"] == "unidentifiable" and k["se"] is None and k["ci95"] is None
     assert any("cannot identify K" in w for w in out["k_warnings"])
     assert out["k_length"]["status"] == "identified" and out["k_rank"] == 1
+
+
+def test_a_fit_at_a_bound_names_that_bound():
+    from mtaps_jax.identification.identify import _nearer_bound
+    from mtaps_jax.identification.problem import model_parameter
+
+    f = model_parameter("L1", 1.2, m.preset("prototype"))
+    assert _nearer_bound(f, f.to_internal(0.5), 0.5, 3.0) == 0.5
+    assert _nearer_bound(f, f.to_internal(3.0), 0.5, 3.0) == 3.0
