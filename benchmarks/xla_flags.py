@@ -1,5 +1,5 @@
 """XLA's CPU runtime and emitters: the same measurements in fresh processes with the
-settings `mtaps_jax` adds (`mtaps_jax._xla.CPU_FLAGS` and `BACKEND_OPTIONS`), without
+settings `mtaps_jax.configure_cpu` adds (`mtaps_jax._xla.CPU_FLAGS` and `BACKEND_OPTIONS`), without
 the backend option, and without either, alternated so that the machine's load falls
 on every setting alike; medians over the alternations.
 
@@ -85,7 +85,7 @@ def bench_xla_flags(alternations: int = 2) -> dict:
 def markdown(x: dict) -> list[str]:
     names = list(x.get("settings", {"with": "", "without": ""}))  # results before the loop option: two settings
     base, others = names[0], names[1:]
-    lines = ["", "## XLA's CPU runtime and emitters: the settings `mtaps_jax` adds, and without them", "",
+    lines = ["", "## XLA's CPU runtime and emitters: the settings `configure_cpu` adds, and without them", "",
              f"Fresh processes, alternated {x['alternations']} times; medians. Elastic joint, default tolerances.", ""]
     lines += [f"- {name}: `XLA_FLAGS={flags}`" for name, flags in x.get("settings", {}).items()] + [""]
     lines += ["| quantity | " + " | ".join(names) + " | " + " | ".join(f"{n} / {base}" for n in others) + " |",

@@ -192,3 +192,16 @@ def test_importing_the_package_does_not_set_the_backend_option():
             "f = lambda x: jax.lax.while_loop(lambda c: c[0] < 10, lambda c: (c[0] + 1, 1.01 * c[1]), (0, x))[1]\n"
             "print('xla_cpu_small_call' in jax.jit(f).lower(jnp.ones(4096)).compile().as_text())")
     assert _flags_after(code) == "False"
+
+
+def test_a_package_program_runs_inside_a_users_jit():
+    # JAX takes compiler options on the outermost jit only: under a user's jit (and
+    # vmap) the package's jitted functions fall back to a plain jit.
+    import jax
+    import jax.numpy as jnp
+
+    f = _xla.jit(lambda x: jnp.sin(x) * 2.0)
+    x = jnp.linspace(0.0, 1.0, 3)
+    assert jnp.allclose(jax.jit(f)(x), f(x))
+    assert jnp.allclose(jax.jit(jax.vmap(f))(x), f(x))
+    assert jnp.allclose(jax.grad(lambda y: f(y).sum())(x), 2.0 * jnp.cos(x))
