@@ -52,7 +52,7 @@ Importing `mtaps_jax` sets none of them. Where they go:
   JAX starts its backend. The console scripts (`mtaps`, `tune`) set both, and the
   emitter flag, first thing in `main`; a library user asks for the same with one call,
   `mtaps_jax.configure_cpu()`, before the first computation. Without it, a single
-  60 s prototype rollout with the elastic joint runs about 3x slower
+  60 s prototype rollout runs 3x (elastic joint) to 11x (rigid clamp) slower
   (docs/performance.md, "XLA's CPU runtime: one function per solve").
 
 `configure_cpu` adds each setting to `os.environ["XLA_FLAGS"]` (the backend option
@@ -214,7 +214,7 @@ def configure_cpu(environ=os.environ, *, devices: bool = True) -> tuple[str, ...
     (after `import mtaps_jax` is fine); returns the flags and options it added.
 
     Without it the package's programs still carry the emitter setting
-    (`COMPILER_OPTIONS`), but a single rollout runs about 3x slower, and a batch runs
+    (`COMPILER_OPTIONS`), but a single rollout runs 3x to 11x slower, and a batch runs
     on one device. After the first computation it changes nothing and warns (XLA has
     read its flags). See the module's docstring for the conditions."""
     if environ.get(OPT_OUT, "1").strip() != "0" and not _settable(environ):
