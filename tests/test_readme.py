@@ -16,6 +16,7 @@ from pathlib import Path
 from unittest import mock
 
 import pytest
+from cli_cases import WouldRun, _stop
 
 ROOT = Path(__file__).resolve().parent.parent
 README = (ROOT / "README.md").read_text()
@@ -46,14 +47,6 @@ def _command_lines() -> list[str]:
 
 
 COMMANDS = _command_lines()
-
-
-class _Stopped(Exception):
-    pass
-
-
-def _stop(*args, **kwargs):
-    raise _Stopped
 
 
 def test_the_readme_has_its_examples():
@@ -88,7 +81,7 @@ def test_a_command_line_runs_as_written(command, tmp_path, monkeypatch):
         stack.enter_context(contextlib.redirect_stdout(io.StringIO()))
         try:
             code = entry(args)
-        except _Stopped:
+        except WouldRun:
             code = "reached its solve"
     assert code == ("reached its solve" if stops else 0), err.getvalue()[-3000:]
     if not stops:  # every file the command names was written
