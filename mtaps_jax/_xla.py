@@ -207,7 +207,7 @@ def merged_flags(present: str) -> tuple[str, tuple[str, ...]]:
     return " ".join(tokens), added + options
 
 
-def configure_cpu(environ=os.environ, *, devices: bool = True) -> tuple[str, ...]:
+def configure_cpu(environ=os.environ, *, devices: bool = True, warn: bool = True) -> tuple[str, ...]:
     """Give XLA's CPU backend the settings the console scripts run with: the older
     fusion emitter, each solve's loop compiled into one function, and (with `devices`)
     one CPU device per core the process may use. Call it before the first computation
@@ -216,8 +216,9 @@ def configure_cpu(environ=os.environ, *, devices: bool = True) -> tuple[str, ...
     Without it the package's programs still carry the emitter setting
     (`COMPILER_OPTIONS`), but a single rollout runs 3x to 11x slower, and a batch runs
     on one device. After the first computation it changes nothing and warns (XLA has
-    read its flags). See the module's docstring for the conditions."""
-    if environ.get(OPT_OUT, "1").strip() != "0" and not _settable(environ):
+    read its flags; `warn=False` for a caller that may come late on purpose, such as
+    the commands called in-process). See the module's docstring for the conditions."""
+    if warn and environ.get(OPT_OUT, "1").strip() != "0" and not _settable(environ):
         warnings.warn("mtaps_jax.configure_cpu() came after JAX's first computation, when XLA has read its "
                       "flags; nothing was changed. Call it at the start of the program.", stacklevel=2)
         return ()

@@ -171,7 +171,7 @@ def test_the_cli_applies_it_before_parsing(monkeypatch):
     from mtaps_jax import commands
 
     seen = []
-    monkeypatch.setattr(commands, "apply_cpu_devices", lambda: seen.append(True))
+    monkeypatch.setattr(commands, "configure_cpu", lambda **kw: seen.append(True))
     assert commands.main(["params", "--no-such-option"]) == commands.EXIT_BAD_INPUT  # refused by the parser
     assert seen == [True]
 

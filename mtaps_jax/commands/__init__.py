@@ -23,7 +23,7 @@ from typing import Any, cast
 import jax
 
 from .._errors import ParameterError, SolveError
-from .._xla import apply_cpu_devices, apply_cpu_flags
+from .._xla import configure_cpu
 from . import animate, batch_eval, identify, params, rao, reproduce, safety, sea, simulate, tune
 from ._common import (  # noqa: F401 (re-exported)
     EXIT_BAD_INPUT,
@@ -101,8 +101,7 @@ def configure_process() -> None:
     function, one CPU device per core, so that a batch spreads over the cores); each
     left as it is where the user set it or JAX has already started."""
     jax.config.update("jax_enable_x64", True)
-    apply_cpu_flags()
-    apply_cpu_devices()
+    configure_cpu(warn=False)
 
 
 def main(argv=None) -> int:
