@@ -63,4 +63,4 @@ nav:
       - The paper: api/paper.md
   - Results:
       - Benchmarks: repo/benchmarks/RESULTS.md
-      - The reproduction's report: repo/report/README.md
+      - The reproduction's report: repo/mtaps_jax/resources/report/README.md

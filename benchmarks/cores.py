@@ -4,7 +4,7 @@ and the machine's cores (`mtaps_jax._xla.apply_cpu_devices`, which the console s
 set), alternated so that the machine's load falls on both alike; medians over the
 alternations.
 
-The full-scale ss3 MTAPS row of the default tune (`tuning/full-scale.toml`: 64
+The full-scale ss3 MTAPS row of the default tune (`mtaps_jax/resources/tuning/full-scale.toml`: 64
 members in both scenarios, 60 s runs, the 0.2 s winch) at its tuned gains (`GAINS`): a
 refinement step (the smooth measures' forward-mode Jacobian over the 128 runs), the
 exact law's robust values of 8 candidate gain sets, and a verification (256 new

@@ -16,7 +16,8 @@ from mkdocs.structure.files import File
 
 ROOT = Path(__file__).resolve().parent.parent
 EXTRA = ("identification/*.ipynb", "tuning/*.ipynb", "benchmarks/RESULTS.md", "benchmarks/work_precision.png",
-         "report/README.md", "report/*.png", "report/*.gif", "data/paper_numbers.csv")
+         "mtaps_jax/resources/report/README.md", "mtaps_jax/resources/report/*.png", "mtaps_jax/resources/report/*.gif",
+         "mtaps_jax/resources/paper/paper_numbers.csv")
 """Files outside docs/ that the site carries, as repository globs."""
 _STAGE: tempfile.TemporaryDirectory | None = None
 _LINK = re.compile(r"(\]\()([^)\s#]+)([#)\s])")

@@ -19,6 +19,7 @@ from ._errors import FitError as FitError
 from ._errors import ParameterError as ParameterError
 from ._errors import SolveError as SolveError
 from ._errors import TuneError as TuneError
+from ._resources import resource as resource
 from ._xla import COMPILER_OPTIONS as COMPILER_OPTIONS
 from ._xla import configure_cpu as configure_cpu
 from .identification.experiments import Experiment as Experiment

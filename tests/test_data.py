@@ -1,19 +1,17 @@
-"""The paper's published tables, as shipped in data/, are consistent with themselves
-and with the package's constants."""
-
-from pathlib import Path
+"""The paper's published tables, as the package ships them (its resources' paper/),
+are consistent with themselves and with the package's constants."""
 
 import numpy as np
 import pytest
 
 import mtaps_jax as m
+from mtaps_jax._resources import resource
 
-DATA = Path(__file__).resolve().parent.parent / "data"
 TABLE_ROUNDING_PCT = 1.0  # whole percent, rounded or truncated: psi2's 90.72 % is printed as 90
 
 
 def _read(name):
-    lines = [ln for ln in (DATA / name).read_text().splitlines() if not ln.startswith("#")]
+    lines = [ln for ln in resource("paper", name).read_text().splitlines() if not ln.startswith("#")]
     header = lines[0].split(",")
     return header, [ln.split(",") for ln in lines[1:]]
 

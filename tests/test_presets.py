@@ -3,7 +3,6 @@ fitted defaults come from (docs/presets.md, docs/identification.md)."""
 
 import json
 import math
-from pathlib import Path
 
 import notebooks as nbrun
 import numpy as np
@@ -29,8 +28,8 @@ def test_prototype_reproduces_table2():
     np.testing.assert_array_less(np.abs(amp - target), TABLE2_MATCH_DEG)
 
 
-COMMITTED_FIT = Path(__file__).resolve().parent.parent / "data" / "identified" / "prototype-table2.json"
-"""`mtaps identify --table2 --out data/identified/prototype-table2.json`: the default
+COMMITTED_FIT = m.resource("identified", "prototype-table2.json")
+"""`mtaps identify --table2 --out mtaps_jax/resources/identified/prototype-table2.json`: the default
 fit with its stiffness profile, which `mtaps reproduce` reads."""
 COMMITTED_FIT_SE = 1e-3
 """The committed fit and a fresh one agree to this share of a standard error: the same

@@ -66,7 +66,7 @@ def test_the_library_example_runs_as_written(tmp_path):
 def test_a_command_line_runs_as_written(command, tmp_path, monkeypatch):
     from mtaps_jax.cli import main, tune
 
-    for folder in ("data", "tuning"):
+    for folder in ("data",):  # the records the examples name; the rest ships in the package
         (tmp_path / folder).symlink_to(ROOT / folder)
     monkeypatch.chdir(tmp_path)
     argv = shlex.split(command)

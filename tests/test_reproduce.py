@@ -12,6 +12,7 @@ import re
 import numpy as np
 import pytest
 
+import mtaps_jax as m
 from mtaps_jax._errors import ParameterError
 from mtaps_jax.paper import inputs as _inputs
 from mtaps_jax.paper import reproduce as _reproduce
@@ -59,7 +60,7 @@ def test_every_issued_number_is_in_data_once():
     assert numbers["band_mtaps"].kind == numbers["band_hmclm"].kind == "calibrated"
     assert {n.kind for k, n in numbers.items() if k.startswith("table2_")} == {"fitted"}
     assert numbers["reduction_mtaps"].kind == "prediction"
-    # one source for Table 2: the same amplitudes as data/paper_table2_amplitudes.csv
+    # one source for Table 2: the same amplitudes as mtaps_jax/resources/paper/paper_table2_amplitudes.csv
     from mtaps_jax import paper_table2
 
     t2 = paper_table2()
@@ -107,7 +108,7 @@ def test_the_inconsistencies_arithmetic():
 
 
 def test_the_committed_report_agrees_with_itself():
-    """report/ is a full run: the bands its calibration reached (smooth law, 20 Hz
+    """The packaged report/ is a full run: the bands its calibration reached (smooth law, 20 Hz
     samples, inside the fit) are the bands its report runs show (exact law, the
     metrics' grid), its table has every number, its README is its JSON's, and its
     figures are there."""
@@ -120,7 +121,7 @@ def test_the_committed_report_agrees_with_itself():
         for sea in _inputs.SEAS:
             assert doc["simulated"][f"band_{control}"][sea] == pytest.approx(cal[sea], abs=BAND_AGREEMENT_DEG[control])
     assert {r["id"] for r in doc["comparison"]} >= set(ISSUED_NUMBERS)
-    folder = _inputs.COMMITTED_REPORT.parent
+    folder = m.resource("report")
     for name in [*EXPECTED_AXES, "lift.gif", "README.md"]:
         assert (folder / name).is_file(), name
     assert doc["figures"] == {k: {"paper": PAPER_FIGURES[k], "axes": v} for k, v in EXPECTED_AXES.items()}
@@ -237,9 +238,9 @@ def test_the_variants_move_what_they_name():
 
 
 def test_the_committed_report_s_tables_are_well_formed():
-    """Every row of every Markdown table in report/README.md has its header's cells (a
+    """Every row of every Markdown table in mtaps_jax/resources/report/README.md has its header's cells (a
     bare pipe inside a cell, such as |angle|, would split it)."""
-    lines = (_inputs.COMMITTED_REPORT.parent / "README.md").read_text().splitlines()
+    lines = m.resource("report", "README.md").read_text().splitlines()
     header, tables = None, 0
     for line in lines:
         if not line.startswith("|"):

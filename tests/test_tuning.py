@@ -175,12 +175,9 @@ def test_the_table_files_are_written_from_the_rows(rows):
                                           ("full-scale-irregular", "full-scale"),
                                           ("prototype-irregular", "prototype")])
 def test_the_committed_configurations_are_valid(name, preset):
-    from pathlib import Path
-
     from mtaps_jax.commands import parse, tune
 
-    path = Path(__file__).resolve().parent.parent / "tuning" / f"{name}.toml"
-    args = parse(["tune", "--config", str(path), "--out", "unused"])
+    args = parse(["tune", "--config", name, "--out", "unused"])  # packaged: named, not a path
     problem, seas, controls, masses, targets = tune.problem_from(tune.read_config(args.config), args)
     tune.check_problem(problem, seas, controls, masses)
     assert problem.preset == preset and problem.phases * problem.draws == 64 and problem.verify_members == 256
@@ -785,7 +782,7 @@ def test_tuning_notebook(tmp_path, monkeypatch):
     assert [p["weight"] for p in out["points"]] == [0.0, 0.25, 1.0, 4.0]
     assert all(math.isfinite(p["reduction_mean_pct"]) and math.isfinite(p["line_swing_pct"]) for p in out["points"])
     assert math.isfinite(out["row"]["reduction_mean_pct"])
-    assert out["committed"]  # the notebook runs in tuning/, beside the committed table
+    assert out["committed"]  # the packaged table, read from any folder
     text = nbrun.text(nb)
     for heading in ("screened", "iterations in", "violations per constraint", "Pareto points", "mtaps (this run)"):
         assert heading in text, heading

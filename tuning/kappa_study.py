@@ -35,7 +35,7 @@ STUDY = tuning.Problem(
     preset="full-scale", phases=4, draws=2, verify_members=32,
     search=tuning.Search(screen=32, screen_members=4, starts=1, iterations=15),
 )
-"""The study's settings (the gain tables' are `tuning/full-scale.toml`'s)."""
+"""The study's settings (the gain tables' are `mtaps_jax/resources/tuning/full-scale.toml`'s)."""
 G = 9.81
 
 

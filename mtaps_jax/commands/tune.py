@@ -13,6 +13,7 @@ import tomllib
 from pathlib import Path
 
 from .._errors import ParameterError
+from .._resources import readable, tune_config, tune_configs
 from ..analysis.files import atomic_write, provenance
 from ..model.presets import preset
 from ..sea.states import parse_sea
@@ -41,11 +42,12 @@ TARGET_KEYS = {"nominal_reduction_pct", "worst_reduction_pct", "settling_s"}
 OUT_SUFFIXES = (".csv", ".md", ".json")
 
 
-def _read(what: str, path: str, parse, error, bad: str):
-    """The file `path` parsed by `parse`; a missing or unreadable file, or a parse
-    `error`, is an error naming `what` (`bad` formats the parse error as {err})."""
+def _read(what: str, path, parse, error, bad: str):
+    """The file `path` (a path or a packaged resource) parsed by `parse`; a missing or
+    unreadable file, or a parse `error`, is an error naming `what` (`bad` formats the
+    parse error as {err})."""
     try:
-        return parse(Path(path).read_text())
+        return parse(readable(path).read_text())
     except FileNotFoundError:
         raise ParameterError(f"{what}: no such file") from None
     except (OSError, UnicodeDecodeError) as err:
@@ -55,8 +57,10 @@ def _read(what: str, path: str, parse, error, bad: str):
 
 
 def read_config(path: str) -> dict:
-    """A tune's TOML configuration as a dict, every key checked (docs/tuning.md)."""
-    doc = _read(f"--config {path}", path, tomllib.loads, tomllib.TOMLDecodeError, "not valid TOML ({err})")
+    """A tune's TOML configuration as a dict, every key checked (docs/tuning.md):
+    `path` is a TOML file or the name of a packaged one (`full-scale`, `prototype`,
+    `full-scale-irregular`, `prototype-irregular`; `_resources.tune_configs`)."""
+    doc = _read(f"--config {path}", tune_config(path), tomllib.loads, tomllib.TOMLDecodeError, "not valid TOML ({err})")
     unknown = set(doc) - TOP_KEYS - TABLES
     if unknown:
         raise ParameterError(f"--config {path}: unknown key(s) {sorted(unknown)}; known: {sorted(TOP_KEYS | TABLES)}")
@@ -254,8 +258,9 @@ def run(args) -> int:
 
 def add_parser(sub):
     tp = sub.add_parser("tune", help="tune the gains under the constraints, robustly, and write gain tables")
-    tp.add_argument("--config", metavar="FILE.toml", help="a tune's configuration, docs/tuning.md (default: none; "
-                    "the options below win over it)")
+    tp.add_argument("--config", metavar="NAME|FILE.toml",
+                    help="a tune's configuration, docs/tuning.md: a packaged one by name ("
+                    + ", ".join(tune_configs()) + ") or a TOML file (default: none; the options below win over it)")
     tp.add_argument("--preset", help="full-scale or prototype (default full-scale)")
     tp.add_argument("--sea", help="comma-separated seas, regular or irregular (default ss3,ss4)")
     tp.add_argument("--control", help="comma-separated controls from mtaps, hmclm (default mtaps,hmclm)")

@@ -1,5 +1,5 @@
 """What the reproduction reads and starts from: every number the paper reports
-(`paper_numbers`, data/paper_numbers.csv), the run settings (`Settings`: `FULL`,
+(`paper_numbers`, the packaged paper/paper_numbers.csv), the run settings (`Settings`: `FULL`,
 `QUICK`), the committed Table 2 fit and gain tables, the presets as the paper's
 scenarios take them (the full-scale crane, the prototype from its fit, the
 operators' reach), and the steady-state measures every number is read with."""
@@ -10,6 +10,7 @@ import csv
 import dataclasses
 import io
 import json
+from importlib.resources.abc import Traversable
 from pathlib import Path
 from typing import Any
 
@@ -18,19 +19,19 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._errors import ParameterError
+from .._resources import label, readable, resource
 from ..analysis import metrics as _metrics
 from ..model.params import Params, set_param
 from ..model.presets import _preset_values, hands, preset
 
-ROOT = Path(__file__).resolve().parents[2]
-NUMBERS_CSV = ROOT / "data" / "paper_numbers.csv"
-TABLE2_FIT = ROOT / "data" / "identified" / "prototype-table2.json"
+NUMBERS_CSV = resource("paper", "paper_numbers.csv")
+TABLE2_FIT = resource("identified", "prototype-table2.json")
 """The committed Table 2 identification (`mtaps identify --table2 --out ...`), which
 the prototype's runs take their fitted values from."""
-COMMITTED_REPORT = ROOT / "report" / "reproduction.json"
+COMMITTED_REPORT = resource("report", "reproduction.json")
 """The committed full run, whose calibration `--quick` reads instead of recomputing."""
-TUNED_TABLES = {"full-scale": ROOT / "tuning" / "gains-full-scale.json",
-                "prototype": ROOT / "tuning" / "gains-prototype.json"}
+TUNED_TABLES = {"full-scale": resource("tuning", "gains-full-scale.json"),
+                "prototype": resource("tuning", "gains-prototype.json")}
 KINDS = ("calibrated", "fitted", "prediction")
 SEAS = ("ss3", "ss4")
 PROTOTYPE_SEAS = ("stewart-fig11", "stewart-table2")
@@ -56,7 +57,7 @@ PAPER_SAFE_FORCE_N = 280.0
 
 @dataclasses.dataclass(frozen=True)
 class Number:
-    """One number the paper reports (a row of data/paper_numbers.csv)."""
+    """One number the paper reports (a row of the packaged paper/paper_numbers.csv)."""
 
     id: str
     value: float
@@ -70,13 +71,13 @@ REQUIRED = ("band_mtaps", "band_hmclm", "reduction_mtaps", "reduction_hmclm", "i
             "settling_mtaps", "fig11_range",
             *[f"table2_{c}_{a}" for c in ("none", "mtaps", "reduction") for a in _metrics.ANGLES],
             "table2_reduction_mean", "table2_reduction_aspd", "table2_reduction_sbp", "safe_force")
-"""The ids the reproduction reads from data/paper_numbers.csv."""
+"""The ids the reproduction reads from paper/paper_numbers.csv."""
 
 
 def _read_json(path, what: str, writer: str) -> dict:
     """A JSON file as a dict; missing or malformed is an error naming it and the
     command that writes it."""
-    path = Path(path)
+    path = readable(path)
     if not path.is_file():
         raise ParameterError(f"{path} is missing; {writer} writes {what}")
     try:
@@ -91,7 +92,7 @@ def _read_json(path, what: str, writer: str) -> dict:
 def paper_numbers(path=NUMBERS_CSV) -> dict[str, Number]:
     """The paper's reported numbers by id, from `path`; a malformed row, or a missing
     `REQUIRED` id, is an error naming the file (and the line) and what is wrong."""
-    path = Path(path)
+    path = readable(path)
     lines = [(i + 1, line) for i, line in enumerate(path.read_text().splitlines()) if line and not line.startswith("#")]
     rows = list(csv.reader(io.StringIO("\n".join(line for _, line in lines))))
     header, out = rows[0], {}
@@ -132,7 +133,7 @@ class Settings:
 
     duration_s: float = 120.0
     calibrate: bool = True
-    calibration_from: Path = COMMITTED_REPORT
+    calibration_from: Path | Traversable = COMMITTED_REPORT
     static_variants: bool = True
     sway_plot_s: float = 30.0
 
@@ -211,8 +212,7 @@ def tuned_rows(path=TUNED_TABLES["full-scale"]) -> dict:
     the gains, and the table's own nominal figures (its runs: from the 10 deg sway,
     verified with the 0.2 s winch), which the report does not compare; it runs the
     gains in its own scenarios instead."""
-    path = Path(path)
-    doc = _read_json(path, "it", "`mtaps tune --config tuning/full-scale.toml`")
+    doc = _read_json(path, "it", "`tune --config full-scale`")
     out = {}
     for r in doc.get("rows", []):
         if r.get("kind") not in ("mtaps", "hmclm") or r.get("sea") not in SEAS:
@@ -227,7 +227,7 @@ def tuned_rows(path=TUNED_TABLES["full-scale"]) -> dict:
     if missing:
         raise ParameterError(f"{path} has no row for {', '.join(missing)}; the reproduction runs each sea's tuned "
                              "MTAPS and HMCLM gains")
-    return {"source": str(path.relative_to(ROOT)) if path.is_relative_to(ROOT) else str(path),
+    return {"source": label(path),
             "winch_tau_s": doc.get("winch_tau_s"), "rows": out}
 
 
@@ -238,7 +238,7 @@ def prototype_tuned_gains(path=TUNED_TABLES["prototype"]) -> dict:
     """The committed prototype table's MTAPS gains (K, B), tuned under Table 2's
     programme (`PROTOTYPE_TUNED_SEA`) on the plain preset with its Froude-scaled
     winch; the report runs them with ideal winches."""
-    doc = _read_json(path, "it", "`mtaps tune --config tuning/prototype.toml`")
+    doc = _read_json(path, "it", "`tune --config prototype`")
     row = next((r for r in doc.get("rows", []) if r.get("kind") == "mtaps" and r.get("sea") == PROTOTYPE_TUNED_SEA),
                None)
     if row is None:

@@ -130,8 +130,9 @@ def markdown(result: dict) -> str:
         "",
         "The paper publishes no time series and no full-scale gains. So the full-scale gains are calibrated to the "
         "two sway bands it reports, and everything else is predicted at them; the prototype's parameters are those "
-        "fitted to its Table 2 (`data/identified/prototype-table2.json`). Every number the paper reports is read from "
-        "`data/paper_numbers.csv`. The gains of the committed gain table (`tuning/gains-full-scale.json`) are shown "
+        f"fitted to its Table 2 (`{result['table2_fit']['source']}`). Every number the paper reports is read from "
+        "`mtaps_jax/resources/paper/paper_numbers.csv`. The gains of the committed gain table "
+        f"(`{result['tuned']['source']}`) are shown "
         "beside them as what the simulator can do beyond the paper.",
         "",
         f"Every run: the full-scale (or prototype) preset, the rigid clamp, ideal winches, the exact law, "
@@ -173,8 +174,9 @@ def markdown(result: dict) -> str:
               "Kind: *calibrated* (the gains are set to meet it), *fitted* (the prototype's parameters are fitted to it), "
               "*prediction* (nothing is fitted to it). Simulated: at the calibrated gains (full scale) or the Table 2 "
               "fit (prototype). Tuned: the committed gain tables' gains run in the same scenarios (ideal winches, as "
-              "the paper's): at full scale each sea's MTAPS and joint HMCLM rows of `tuning/gains-full-scale.json`, "
-              "on the prototype the MTAPS row of `tuning/gains-prototype.json` (it tunes no operators there).", "",
+              "the paper's): at full scale each sea's MTAPS and joint HMCLM rows of "
+              f"`{result['tuned']['source']}`, on the prototype the MTAPS row of "
+              f"`{result['tuned']['prototype_source']}` (it tunes no operators there).", "",
               "| number | source | kind | paper | simulated | tuned | simulated - paper | note |",
               "|---|---|---|---|---|---|---|---|"]
     for row in result["comparison"]:

@@ -1,5 +1,5 @@
 """The paper's results beside the simulator's (`mtaps reproduce`): every number the
-paper reports (data/paper_numbers.csv), the scenarios of its Figs. 4 to 9, 11 and 12
+paper reports (the packaged paper/paper_numbers.csv), the scenarios of its Figs. 4 to 9, 11 and 12
 and Tables 1 and 2, a calibration of the full-scale gains it does not publish, and
 how much each reproduced number moves with the values it does not give.
 
@@ -33,6 +33,7 @@ import time
 
 import numpy as np
 
+from .._resources import label
 from ..analysis import metrics as _metrics
 from ..model.control import safety
 from ..model.presets import sea_state
@@ -40,7 +41,6 @@ from .calibration import calibrate, read_calibration
 from .inputs import (
     FULL,
     PAPER_SAFE_FORCE_N,
-    ROOT,
     SEAS,
     TABLE2_FIT,
     TUNED_TABLES,
@@ -83,7 +83,7 @@ def reproduce(settings: Settings = FULL, *, progress=sys.stderr) -> tuple[dict, 
         cal = calibrate(settings.duration_s, progress=progress)
     else:
         cal = read_calibration(settings.calibration_from)
-        cal = {**cal, "read_from": str(settings.calibration_from)}
+        cal = {**cal, "read_from": label(settings.calibration_from)}
     gains = cal["gains"]
     if progress is not None:
         print(f"reproduce: {2 * len(SCENARIOS)} full-scale (calibrated and tuned gains), {len(PROTOTYPE_RUNS)} "
@@ -116,9 +116,9 @@ def reproduce(settings: Settings = FULL, *, progress=sys.stderr) -> tuple[dict, 
         "settings": {"duration_s": settings.duration_s, "quick": not settings.calibrate,
                      "static_variants": settings.static_variants, "sway_plot_s": settings.sway_plot_s},
         "calibration": cal,
-        "table2_fit": {"source": str(TABLE2_FIT.relative_to(ROOT)), "fitted_values": fit["fitted_values"],
+        "table2_fit": {"source": label(TABLE2_FIT), "fitted_values": fit["fitted_values"],
                        "cost": fit.get("cost"), "clamp": fit.get("clamp")},
-        "tuned": {"source": tuned["source"], "prototype_source": str(TUNED_TABLES["prototype"].relative_to(ROOT)),
+        "tuned": {"source": tuned["source"], "prototype_source": label(TUNED_TABLES["prototype"]),
                   "table_winch_tau_s": tuned["winch_tau_s"],
                   "rows": {f"{sea}/{c}": r for (sea, c), r in tuned["rows"].items()},
                   "prototype_gains": prototype_tuned_gains()},
@@ -166,7 +166,7 @@ NOTES = {
 def _note(key: str) -> str:
     if key == "table2_none_theta1":
         return ("fitted: K and the roll and pitch axes' heights to Table 2's eight amplitudes "
-                "(data/identified/prototype-table2.json)")
+                "(mtaps_jax/resources/identified/prototype-table2.json)")
     if key.startswith(("table2_none_theta2", "table2_mtaps_theta2")):
         return "fitted; the rigid clamp gives theta2 = theta1, where the paper's differ"
     if key.startswith(("table2_none_", "table2_mtaps_")):
@@ -195,7 +195,7 @@ def comparison(numbers: dict, sim: dict, tuned: dict | None = None) -> list[dict
 
 
 def inconsistencies(numbers: dict) -> list[dict]:
-    """The paper's own inconsistencies, with the arithmetic, computed from data/ and
+    """The paper's own inconsistencies, with the arithmetic, computed from the packaged paper/ tables and
     the package where they are numbers."""
     t2 = paper_table2()
     red = 100.0 * (1.0 - t2["mtaps"] / t2["none"])

@@ -70,7 +70,7 @@ JOINT_DAMPING = {17.4: 2.56e3, 81.5: 1.66e3}
 preset's and the similarity's."""
 WINCH_TAU_S = 0.2
 WINCH_RATE_N_PER_S = 4709.0
-"""The tuned tables' winch (tuning/full-scale.toml): a 0.2 s lag, the rate limited to
+"""The tuned tables' winch (the packaged tuning/full-scale.toml): a 0.2 s lag, the rate limited to
 4,709 N/s."""
 VARIANTS = (
     Variant("m1", "ASPD mass m1", "kg", 300.0, (150.0, 600.0),

@@ -16,13 +16,13 @@ import dataclasses
 import math
 import sys
 import time
-from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from .._errors import ParameterError
+from .._resources import label, readable, resource
 from .._xla import jit
 from ..analysis.metrics import amplitude_deg
 from ..identification.estimate import least_squares, uncertainty
@@ -31,7 +31,7 @@ from ..model.params import Params, check_params, set_param
 from ..model.presets import preset, with_control, with_sea
 from ..model.simulate import SolverConfig, save_times, simulate
 
-TABLE2_CSV = Path(__file__).resolve().parents[2] / "data" / "paper_table2_amplitudes.csv"
+TABLE2_CSV = resource("paper", "paper_table2_amplitudes.csv")
 TABLE2_SIGMA_DEG = 0.1
 """Stated uncertainty of each published amplitude, deg: a steady-state peak read from
 an IMU record with ~0.05 deg noise over a beating two-tone response, of which the
@@ -69,8 +69,8 @@ PROFILE_DELTA_95 = 3.84
 
 def paper_table2(path=TABLE2_CSV) -> dict[str, np.ndarray]:
     """The published amplitudes (deg) as {"none": (4,), "mtaps": (4,)} in the order
-    theta1, psi1, theta2, psi2 (data/paper_table2_amplitudes.csv)."""
-    rows = [line.split(",") for line in Path(path).read_text().splitlines() if line and not line.startswith("#")]
+    theta1, psi1, theta2, psi2 (the packaged paper/paper_table2_amplitudes.csv)."""
+    rows = [line.split(",") for line in readable(path).read_text().splitlines() if line and not line.startswith("#")]
     header, body = rows[0], {r[0].strip(): r for r in rows[1:]}
     col = {h.split("[")[0].strip(): i for i, h in enumerate(header)}
     angles = ("theta1", "psi1", "theta2", "psi2")
@@ -301,7 +301,7 @@ def fit_table2(
     return {
         "schema_version": 2,  # as identify's: residual_variance is cost / dof
         "kind": "mtaps-jax table2 fit",
-        "source": "Sun et al., Table 2 (data/paper_table2_amplitudes.csv)",
+        "source": f"Sun et al., Table 2 ({label(TABLE2_CSV)})",
         "sigma_deg": sigma_deg,
         "duration_s": duration,
         "clamp": clamp,
