@@ -444,8 +444,8 @@ def test_the_keep_step_judges_the_tail_only_where_it_was_over_a_constraint():
     """`_candidates`: the last iterate, the tail iterates the smooth measures found
     infeasible, and the best feasible one."""
     hist = [{"x": [float(i), 0.0], "feasible": ok} for i, ok in enumerate([True, True, False, True])]
-    state = TS.RefineState(x=np.array([9.0, 0.0]), opt=None, lam=np.zeros(3), rho=1.0, it=4, history=hist,
-                          best={"x": [1.0, 0.0], "objective": 1.0, "iteration": 1})
+    state = TS.RefineState(x=np.array([9.0, 0.0]), opt=None, lam=np.zeros(3), rho=1.0, margin=np.zeros(3), it=4,
+                          history=tuple(hist), best={"x": [1.0, 0.0], "objective": 1.0, "iteration": 1})
     got = [c.tolist() for c in gt._candidates(state)]
     assert got == [[9.0, 0.0], [2.0, 0.0], [1.0, 0.0]]
     assert gt.KEEP_TAIL == 3  # the tail the history above spans
@@ -464,6 +464,100 @@ def test_a_start_stops_where_it_joins_an_earlier_path():
     assert tuner.refine(x0, explored=[cover]).it == 1
     alone = tuner.refine(x0, iterations=3)
     assert alone.it == 3 and not TS.joins(alone.x, [x0[None]], 1e-9)
+
+
+QUADRATIC_TARGET = np.array([1.0, 2.0])
+"""The unconstrained minimum of `_quadratic`'s objective."""
+QUADRATIC_ATOL = 1e-3
+"""The refinement's last and best iterates against the quadratic's constrained
+optimum after 200 steps: measured 1e-4 (Adam's last steps, 1e-3 long, circle it)."""
+MULTIPLIER_ATOL = 0.05
+"""Its multiplier against the exact one (0.4 in the objective's start-scaled units):
+measured 0.02, the multipliers' last update 20 steps before the end."""
+
+
+def _quadratic(x, margin):
+    """`Tuner.value_and_jacobian`'s stand-in: f = |x - (1, 2)|^2 under the one
+    constraint x1 + x2 - 1 + margin <= 0, by hand, the one member never diverged."""
+    f = float(np.sum((x - QUADRATIC_TARGET) ** 2))
+    values = np.array([f, x[0] + x[1] - 1.0 + margin[0]])
+    return values, {"cost": np.array([f]), "diverged": np.array([False])}, np.stack([2 * (x - QUADRATIC_TARGET),
+                                                                                      np.ones(2)])
+
+
+def _quadratic_refinement(iterations=200, every=20):
+    import optax
+
+    return TS.Refinement(optax.adam(optax.cosine_decay_schedule(0.1, iterations, alpha=0.01)), iterations, every,
+                         penalty=10.0, growth=2.0)
+
+
+def _run(refinement, state, steps=None):
+    while not refinement.done(state) and (steps is None or steps > 0):
+        state = refinement.step(state, *_quadratic(state.x, state.margin))
+        steps = None if steps is None else steps - 1
+    return state
+
+
+@pytest.mark.parametrize("margin, optimum", [(0.0, [0.0, 1.0]), (0.5, [-0.25, 0.75])])
+def test_the_refinement_finds_a_quadratic_s_constrained_optimum(margin, optimum):
+    """`Refinement.init` and `step` on |x - (1, 2)|^2 subject to x1 + x2 <= 1 - margin,
+    values and Jacobian by hand: the optimum is the target's projection on the line,
+    (0, 1) or (-0.25, 0.75), where the multiplier of the objective over its start's
+    value (5) is 2 (1 - x1) / 5 (grad f / 5 + lam grad g = 0); the best feasible
+    iterate is there too."""
+    r = _quadratic_refinement()
+    state = _run(r, r.init(np.zeros(2), np.array([margin])))
+    assert state.it == r.iterations and len(state.history) == r.iterations and state.scale == 5.0
+    np.testing.assert_allclose(state.x, optimum, atol=QUADRATIC_ATOL)
+    np.testing.assert_allclose(state.best["x"], optimum, atol=QUADRATIC_ATOL)
+    assert state.best["objective"] == pytest.approx(np.sum((np.array(optimum) - QUADRATIC_TARGET) ** 2),
+                                                    abs=QUADRATIC_ATOL)
+    assert state.lam[0] == pytest.approx(2 * (1 - optimum[0]) / 5.0, abs=MULTIPLIER_ATOL)
+    assert state.rho > r.penalty  # the iterates approach the edge from outside: rho grew
+
+
+def test_a_refinement_step_leaves_its_state_as_it_was():
+    """`Refinement.step` returns a new state: every state of a run from an infeasible
+    start (the multipliers and rho updated at each step, the best feasible iterate
+    found on the way) keeps the leaves it had when it was made, and none can be
+    assigned to."""
+    import copy
+
+    import jax
+
+    r = _quadratic_refinement(iterations=20, every=1)
+    states = [r.init(np.zeros(2), np.array([1.5]))]
+    leaves = [copy.deepcopy(jax.tree_util.tree_leaves(states[0]))]
+    while not r.done(states[-1]):
+        states.append(r.step(states[-1], *_quadratic(states[-1].x, states[-1].margin)))
+        leaves.append(copy.deepcopy(jax.tree_util.tree_leaves(states[-1])))
+    last = states[-1]
+    assert not last.history[0]["feasible"] and last.best is not None and last.rho > r.penalty
+    for k, (state, kept) in enumerate(zip(states, leaves)):
+        now = jax.tree_util.tree_leaves(state)
+        assert state.it == k and len(state.history) == k and len(now) == len(kept)
+        for a, b in zip(now, kept):
+            assert np.asarray(a).dtype == np.asarray(b).dtype and np.array_equal(a, b)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        states[1].x = np.zeros(2)  # type: ignore[misc]
+
+
+def test_a_refinement_state_round_trips_through_its_json():
+    """`RefineState.to_json` and `from_json`: through JSON text, every leaf comes back
+    with its value and dtype (the optimiser's state, the multipliers, the margins,
+    the history and the best iterate), and the steps from it are those from the
+    state that was saved."""
+    import jax
+
+    r = _quadratic_refinement(iterations=20, every=3)
+    saved = _run(r, r.init(np.zeros(2), np.array([0.5])), steps=7)
+    back = TS.RefineState.from_json(json.loads(json.dumps(saved.to_json())), r.optimizer)
+    assert jax.tree_util.tree_structure(back) == jax.tree_util.tree_structure(saved)
+    for a, b in zip(jax.tree_util.tree_leaves(back), jax.tree_util.tree_leaves(saved)):
+        assert np.asarray(a).dtype == np.asarray(b).dtype and np.array_equal(a, b)
+    assert back.to_json() == saved.to_json()
+    assert _run(r, back).to_json() == _run(r, saved).to_json()
 
 
 IRREGULAR_RMS_RTOL = 0.5
@@ -528,7 +622,7 @@ class _Robust:
     def __init__(self, edge):
         self.edge, self.calls = edge, 0
 
-    def robust(self, xs):
+    def robust(self, xs, margin=None):
         self.calls += 1
         xs = np.atleast_2d(xs)
         return np.stack([-xs.sum(1), xs.sum(1) - self.edge, -np.ones(len(xs)), -np.ones(len(xs))], axis=1)
@@ -557,21 +651,24 @@ def test_a_kept_scaled_down_set_is_refined_between_its_factor_and_the_next():
 
 def test_the_back_off_margin_makes_the_verified_gains_fail_the_tightened_batch():
     """`Tuner.backoff`: however far inside the robust batch the verified gains were,
-    the tightened band puts them outside it, by at least the verification's excess."""
+    the tightened band puts them outside it, by at least the verification's excess;
+    the margins it starts from are left as they were."""
     fake = type("T", (), {})()
     fake.base = TP.nominal(SMALL, "ss3", "mtaps")
-    fake.margin = np.zeros(3)
+    zero = TS.no_margin()
     width = float(np.max(np.asarray(fake.base.taglines.band[1] - fake.base.taglines.band[0])))
     m = {"diverged": np.zeros(3, bool), "tension_margin_N": np.array([100.0, -0.02 * width, 50.0]),
          "operator_margin_N": np.array([10.0, 20.0, 30.0]), "slack_margin": np.array([0.5, 0.4, 0.6])}
     inside = np.array([1.0, -0.3, -0.5, -0.6])  # the robust band measure 0.3 of the band's width inside
-    assert TS.Tuner.backoff(fake, m, inside)
-    assert fake.margin[0] == pytest.approx(1.5 * (0.02 + 0.3) + TM.SMOOTH_MAX_WIDTH)
-    assert fake.margin[1] == 0 and fake.margin[2] == 0
-    assert inside[1] + fake.margin[0] > 0.02  # x now fails the tightened batch by more than its excess
-    fake.margin = np.zeros(3)
-    assert TS.Tuner.backoff(fake, m)  # without the robust values: 1.5 e + w
-    assert fake.margin[0] == pytest.approx(1.5 * 0.02 + TM.SMOOTH_MAX_WIDTH)
+    margin, over = TS.Tuner.backoff(fake, zero, m, inside)
+    assert over
+    assert margin[0] == pytest.approx(1.5 * (0.02 + 0.3) + TM.SMOOTH_MAX_WIDTH)
+    assert margin[1] == 0 and margin[2] == 0
+    assert inside[1] + margin[0] > 0.02  # x now fails the tightened batch by more than its excess
+    margin, over = TS.Tuner.backoff(fake, zero, m)  # without the robust values: 1.5 e + w
+    assert over
+    assert margin[0] == pytest.approx(1.5 * 0.02 + TM.SMOOTH_MAX_WIDTH)
+    assert np.array_equal(zero, np.zeros(3))
 
 
 @pytest.mark.parametrize("control, gains", [("mtaps", {"K": 3.3e5, "B": 7.7e4}),

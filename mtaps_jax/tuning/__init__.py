@@ -5,8 +5,9 @@
     rows = tuning.tune_rows(problem, ["ss3"], ["mtaps", "hmclm"])
 
 `Tuner` exposes the search's steps one by one (screen, refine, robust values), as the
-notebook `tuning/01_tune_full_scale.ipynb` uses them; `tune_rows` runs them for every
-row as the `tune` command does.
+notebook `tuning/01_tune_full_scale.ipynb` uses them; its refinement is a `Refinement`
+(optax's form: `init` and `step` on an immutable `RefineState`, the solve between
+them); `tune_rows` runs them for every row as the `tune` command does.
 """
 
 from .files import table_markdown as table_markdown
@@ -19,6 +20,8 @@ from .problem import Search as Search
 from .problem import Weights as Weights
 from .problem import fit_draws as fit_draws
 from .problem import nominal as nominal
+from .search import Refinement as Refinement
+from .search import RefineState as RefineState
 from .search import Tuner as Tuner
 from .table import Checkpoint as Checkpoint
 from .table import nominal_figures as nominal_figures

@@ -158,7 +158,7 @@ def measures(batch: Params, y0, ts, solver: SolverConfig, ref: Reference, proble
              terms=None):
     """The objective and the constraints of a batch's members in their two scenarios
     (`y0` of `scenarios`), traced;
-    `margin` (3,) is added to the constraints (the back-off of `Tuner.margin`), and
+    `margin` (3,) is added to the constraints (a back-off's, `Tuner.backoff`), and
     `terms` (4,), traced, replaces the weights of sway, settle, area and effort
     (`Tuner.terms`, which the Pareto sweep varies without recompiling).
 

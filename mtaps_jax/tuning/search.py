@@ -1,14 +1,16 @@
 """Gain tuning's search: a Latin-hypercube screen of gain sets on the exact law, the
 best few refined by Adam (optax) on the augmented Lagrangian through forward-mode
 derivatives, the best feasible kept, and the back-off after a verification over a
-constraint (`Tuner`); the refinement's state (`RefineState`) and its stopping and
-merging rules. docs/tuning.md, "Search"."""
+constraint (`Tuner`); the refinement in optax's form (`Refinement`: `init` and `step`,
+pure, on an immutable `RefineState`, which is also its checkpoint) and its stopping
+and merging rules. docs/tuning.md, "Search"."""
 
 from __future__ import annotations
 
 import dataclasses
 import math
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -65,10 +67,6 @@ class Tuner:
         self.terms = np.asarray(term_weights(problem.weights), float)
         """The objective's weights of sway, settle, area and effort (traced: the Pareto
         sweep sets the effort's without recompiling)."""
-        self.margin = np.zeros(len(CONSTRAINTS))
-        """Added to each constraint's measure (normalised units) in the refinement and
-        the robust values: 0, raised by `backoff` where verification found members
-        over a constraint the robust batch met."""
 
     def x_of(self, gains: dict) -> np.ndarray:
         return np.log(np.array([gains[g] / self.preset_gains[g] for g in self.names]))
@@ -76,35 +74,41 @@ class Tuner:
     def gains_of(self, x) -> dict:
         return {**self.fixed, **{g: float(self.preset_gains[g] * math.exp(float(v))) for g, v in zip(self.names, x)}}
 
-    def screen(self, extra_starts=()):
+    def screen(self, extra_starts=(), margin=None):
         """The Latin-hypercube screen on the exact law over the first
         `screen_members` members, with the preset's gains and `extra_starts` (x
-        vectors) first: (xs (m, d), values (m, 4), scores (m,))."""
+        vectors) first, the constraints with `margin` added (`no_margin` if None):
+        (xs (m, d), values (m, 4), scores (m,))."""
         p = self.problem
         lo, hi = (math.log(v) for v in p.search.span)
         rng = np.random.default_rng([p.seed, 2, len(self.names)])
         xs = lo + (hi - lo) * latin_hypercube(rng, p.search.screen, len(self.names))
         xs = np.concatenate([np.zeros((1, len(self.names))), *[np.asarray(e)[None] for e in extra_starts], xs])
         values = np.asarray(_exact_values(jnp.asarray(xs), self.screen_batch, self.screen_y0, self.ts, self.solver,
-                                          self.screen_ref, jnp.asarray(self.margin), jnp.asarray(self.terms), self.names,
-                                          p.traced))
+                                          self.screen_ref, jnp.asarray(_margin(margin)), jnp.asarray(self.terms),
+                                          self.names, p.traced))
         return xs, values, score(values)
 
-    def robust(self, xs):
-        """The exact law's values on the whole robust batch at each row of xs, padded
-        to a multiple of `SCREEN_CHUNK` rows (the batch `_exact_values` maps over): the
+    def robust(self, xs, margin=None):
+        """The exact law's values on the whole robust batch at each row of xs, the
+        constraints with `margin` (3,) added (`no_margin` if None), padded to a
+        multiple of `SCREEN_CHUNK` rows (the batch `_exact_values` maps over): the
         search's candidate lists of 1 to 8 rows share one compiled call, 9 to 16
         another, and a list shorter than 8 costs as much as 8."""
         xs = np.atleast_2d(np.asarray(xs, float))
         m = xs.shape[0]
         padded = np.concatenate([xs, np.repeat(xs[-1:], -m % SCREEN_CHUNK, axis=0)])
         return np.asarray(_exact_values(jnp.asarray(padded), self.batch, self.y0, self.ts, self.solver, self.ref,
-                                        jnp.asarray(self.margin), jnp.asarray(self.terms), self.names,
+                                        jnp.asarray(_margin(margin)), jnp.asarray(self.terms), self.names,
                                         self.problem.traced))[:m]
 
-    def value_and_jacobian(self, x):
+    def value_and_jacobian(self, x, margin=None):
+        """The smooth measures on the robust batch at x (d,), the constraints with
+        `margin` (3,) added (`no_margin` if None), and their forward-mode Jacobian:
+        (values (4,), parts (the members' `cost` and `diverged`), jacobian (4, d)),
+        host arrays, the arguments of `Refinement.step`. The refinement's solve."""
         (values, parts), jac = _value_and_jacobian(jnp.asarray(x), self.batch, self.y0, self.ts, self.fwd, self.ref,
-                                                   jnp.asarray(self.margin), jnp.asarray(self.terms), self.names,
+                                                   jnp.asarray(_margin(margin)), jnp.asarray(self.terms), self.names,
                                                    self.problem.traced)
         return np.asarray(values), jax.tree_util.tree_map(np.asarray, parts), np.asarray(jac)
 
@@ -115,18 +119,29 @@ class Tuner:
         lr = self.problem.search.learning_rate
         return optax.adam(optax.cosine_decay_schedule(lr, max(1, iterations), alpha=LR_FLOOR))
 
+    def refinement(self, iterations: int | None = None, explored=()) -> "Refinement":
+        """The search's refinement (`Refinement`) for `iterations` steps (default the
+        search's), stopping where it joins one of the `explored` paths."""
+        s = self.problem.search
+        iterations = s.iterations if iterations is None else iterations
+        return Refinement(self.optimizer(iterations), iterations, max(1, iterations // s.rounds), float(s.penalty),
+                          s.penalty_growth, s.patience, tuple(explored))
+
     def resume(self, doc: dict) -> "RefineState":
         """A refinement state saved by `RefineState.to_json`."""
-        return RefineState.from_json(doc, self.optimizer(1).init(jnp.zeros(len(self.names))))
+        return RefineState.from_json(doc, self.optimizer(1))
 
-    def backoff(self, m: dict, values=None) -> bool:
-        """Tighten each constraint that the exact verification metrics `m`
-        (`exact_metrics`, host arrays) found over, by 1.5 times its worst excess e (in
-        the measures' normalised units) plus one smooth-maximum width w: `margin` rises
-        to the larger of margin + 1.5 e + w and, when the verified gains' robust
-        values `values` (4,) are given, 1.5 (e - g) + w with g their constraint's
-        robust measure less the margin, so that the verified gains themselves fail
-        the tightened batch however far inside it they were; True when any was over."""
+    def backoff(self, margin, m: dict, values=None) -> tuple[np.ndarray, bool]:
+        """The constraints' margins (3,) after the exact verification metrics `m`
+        (`exact_metrics`, host arrays), from `margin`: each constraint found over is
+        tightened by 1.5 times its worst excess e (in the measures' normalised
+        units) plus one smooth-maximum width w, its margin rising to the larger of
+        margin + 1.5 e + w and, when the verified gains' robust values `values` (4,)
+        are given, 1.5 (e - g) + w with g their constraint's robust measure less the
+        margin, so that the verified gains themselves fail the tightened batch
+        however far inside it they were. Returns (the new margins, whether any was
+        over); `margin` is left as it was."""
+        margin = np.asarray(margin, float)
         ok = ~np.asarray(m["diverged"])
         width = float(np.max(np.asarray(self.base.taglines.band[1] - self.base.taglines.band[0])))
         safe = float(self.base.operators.safe_force)
@@ -136,60 +151,41 @@ class Tuner:
             -np.min(m["slack_margin"][ok], initial=np.inf),
         ])
         over = np.isfinite(excess) & (excess > 0)
-        tightened = self.margin + 1.5 * excess + SMOOTH_MAX_WIDTH
+        tightened = margin + 1.5 * excess + SMOOTH_MAX_WIDTH
         if values is not None:
-            g = np.asarray(values, float)[1:] - self.margin
+            g = np.asarray(values, float)[1:] - margin
             tightened = np.maximum(tightened, np.where(np.isfinite(g), 1.5 * (excess - g) + SMOOTH_MAX_WIDTH, 0.0))
-        self.margin = np.where(over, tightened, self.margin)
-        return bool(np.any(over))
+        return np.where(over, tightened, margin), bool(np.any(over))
 
-    def refine(self, x0, state=None, on_step=None, iterations=None, explored=()):
-        """Adam (optax) on the augmented Lagrangian from `x0`, or from a saved `state`
-        (`RefineState`, resumed where it stopped), for `iterations` (default the
-        search's), until `search.patience` steps improve its best feasible objective
-        by less than `PATIENCE_RTOL`, or until its iterate joins one of the
-        `explored` paths (earlier starts' `path`s on the same problem, `joins`);
-        returns the final state, with its history and its best iterate feasible on
-        the smooth measures."""
-        s = self.problem.search
-        iterations = s.iterations if iterations is None else iterations
-        opt = self.optimizer(iterations)
-        if state is None:
-            x0 = np.asarray(x0, float)
-            state = RefineState(x=x0, opt=opt.init(jnp.asarray(x0)), lam=np.zeros(len(CONSTRAINTS)),
-                                rho=float(s.penalty), it=0, history=[], best=None, scale=None)
-        every = max(1, iterations // s.rounds)
-        while (state.it < iterations and not stalled(state.history, s.patience)
-               and not joined(state, explored)):
-            values, parts, jac = self.value_and_jacobian(state.x)
+    def refine(self, x0, state=None, on_step=None, iterations=None, explored=(), margin=None):
+        """The host loop of the `refinement(iterations, explored)`: from `x0` with the
+        constraints' `margin` (`no_margin` if None), or from a saved `state`
+        (`RefineState`, resumed where it stopped, its own margin kept), each step's
+        smooth measures solved (`value_and_jacobian`) and handed to
+        `Refinement.step`, `on_step(state)` called after each, until
+        `Refinement.done`; returns the final state, with its history and its best
+        iterate feasible on the smooth measures."""
+        r = self.refinement(iterations, explored)
+        state = r.init(x0, margin) if state is None else state
+        while not r.done(state):
+            values, parts, jac = self.value_and_jacobian(state.x, state.margin)
             if not (np.all(np.isfinite(values)) and np.all(np.isfinite(jac))):
                 raise TuneError(
                     f"tune: a non-finite objective or gradient at gains {self.gains_of(state.x)}; the solve "
                     "diverged (narrow search.span, or check the winch and the preset)")
-            if state.scale is None:
-                state.scale = objective_scale(values[0], parts)
-            lam, rho = state.lam, state.rho
-            mult = np.maximum(0.0, lam + rho * values[1:])
-            grad = jac[0] / state.scale + mult @ jac[1:]
-            feasible = bool(np.all(values[1:] <= FEASIBLE_TOL))
-            state.history.append({
-                "iteration": state.it, "x": state.x.tolist(), "objective": float(values[0]),
-                "violation": float(np.maximum(values[1:], 0).max()),
-                "lagrangian": float(values[0] / state.scale + ((mult**2 - lam**2) / (2 * rho)).sum()),
-                "constraints": values[1:].tolist(), "feasible": feasible,
-            })
-            if feasible and (state.best is None or values[0] < state.best["objective"]):
-                state.best = {"x": state.x.tolist(), "objective": float(values[0]), "iteration": state.it}
-            updates, state.opt = opt.update(jnp.asarray(grad), state.opt, jnp.asarray(state.x))
-            state.x = np.asarray(optax.apply_updates(jnp.asarray(state.x), updates))
-            state.it += 1
-            if state.it % every == 0:
-                state.lam = mult
-                if np.any(values[1:] > FEASIBLE_TOL):
-                    state.rho = rho * s.penalty_growth
+            state = r.step(state, values, parts, jac)
             if on_step is not None:
                 on_step(state)
         return state
+
+
+def no_margin() -> np.ndarray:
+    """The constraints' margins before any back-off: zeros (3,)."""
+    return np.zeros(len(CONSTRAINTS))
+
+
+def _margin(margin) -> np.ndarray:
+    return no_margin() if margin is None else np.asarray(margin, float)
 
 
 def objective_scale(objective, parts) -> float:
@@ -207,7 +203,7 @@ PATIENCE_RTOL = 1e-3
 `search.patience` steps, or the start stops: Adam's last steps then only wander."""
 
 
-def stalled(history: list, patience: int) -> bool:
+def stalled(history, patience: int) -> bool:
     """Whether the last `patience` steps of `history` were feasible at times and none
     of them improved its best feasible objective by `PATIENCE_RTOL` (never with no
     feasible step before them, nor while the recent steps are all infeasible: a
@@ -264,7 +260,7 @@ def joins(x, explored, radius: float = MERGE_RADIUS) -> bool:
 
 def joined(state, explored) -> bool:
     """Whether a refinement (`RefineState`) that has taken a step stands on one of the
-    `explored` paths: where `Tuner.refine` stops it."""
+    `explored` paths: where `Refinement.done` stops it."""
     return bool(state.history) and joins(state.x, explored)
 
 
@@ -293,32 +289,133 @@ def score(values) -> np.ndarray:
     return np.where(np.isfinite(s), s, np.inf)
 
 
-@dataclasses.dataclass
-class RefineState:
+class RefineState(eqx.Module):
+    """A refinement after `it` steps: a pytree, never modified (`Refinement.step`
+    returns the next one), and its own checkpoint (`to_json`, `from_json`)."""
+
     x: np.ndarray
-    opt: object
+    """The iterate, log-gain (d,): the point the next step evaluates."""
+    opt: optax.OptState
+    """Adam's state (optax)."""
     lam: np.ndarray
+    """The augmented Lagrangian's multipliers, one per constraint."""
     rho: float
-    it: int
-    history: list
-    best: dict | None
+    """Its penalty."""
+    margin: np.ndarray
+    """Added to each constraint's measure (normalised units) in the values the steps
+    take (`Tuner.value_and_jacobian`): `no_margin`, or a back-off's (`Tuner.backoff`)."""
+    it: int = 0
+    """Steps taken."""
+    history: tuple = ()
+    """One record per step (a dict: iteration, x, objective, violation, lagrangian,
+    constraints, feasible), in order: the stopping rules' input and the convergence
+    plot's."""
+    best: dict | None = None
+    """The best iterate feasible on the smooth measures (x, objective, iteration), or None."""
     scale: float | None = None
     """The objective's unit in the augmented Lagrangian: its value at the start (at
-    least 1), so that the penalty rho weighs a constraint's excess against the
-    objective's relative change wherever the targets are out of reach (an ss4
-    objective of 25 against ss3's 2 at the same rho left the band's penalty 10 times
-    weaker there, and the iterates oscillated about it)."""
+    least 1, `objective_scale`; None before the first step), so that the penalty rho
+    weighs a constraint's excess against the objective's relative change wherever
+    the targets are out of reach (an ss4 objective of 25 against ss3's 2 at the same
+    rho left the band's penalty 10 times weaker there, and the iterates oscillated
+    about it)."""
 
     def to_json(self) -> dict:
+        """The state as a JSON-ready dict (the optimiser's state as its leaves), which
+        `from_json` reads back exactly."""
         leaves = [np.asarray(v).tolist() for v in jax.tree_util.tree_leaves(self.opt)]
-        return {"x": self.x.tolist(), "opt": leaves, "lam": self.lam.tolist(), "rho": self.rho, "it": self.it,
-                "history": self.history, "best": self.best, "scale": self.scale}
+        return {"x": np.asarray(self.x).tolist(), "opt": leaves, "lam": np.asarray(self.lam).tolist(),
+                "rho": self.rho, "it": self.it, "history": list(self.history), "best": self.best,
+                "scale": self.scale, "margin": np.asarray(self.margin).tolist()}
 
     @classmethod
-    def from_json(cls, doc: dict, template) -> "RefineState":
+    def from_json(cls, doc: dict, optimizer: optax.GradientTransformation) -> "RefineState":
+        """The state `to_json` wrote, the optimiser's state rebuilt on the structure
+        and dtypes of `optimizer`'s (any number of iterations: the schedule's length
+        is not in its state)."""
+        template = optimizer.init(jnp.zeros(len(doc["x"])))
         treedef = jax.tree_util.tree_structure(template)
         like = jax.tree_util.tree_leaves(template)
         leaves = [jnp.asarray(v, dtype=jnp.asarray(t).dtype) for v, t in zip(doc["opt"], like)]
-        return cls(np.asarray(doc["x"], float), jax.tree_util.tree_unflatten(treedef, leaves),
-                   np.asarray(doc["lam"], float), float(doc["rho"]), int(doc["it"]), list(doc["history"]), doc["best"],
-                   doc["scale"])
+        return cls(x=np.asarray(doc["x"], float), opt=jax.tree_util.tree_unflatten(treedef, leaves),
+                   lam=np.asarray(doc["lam"], float), rho=float(doc["rho"]), margin=np.asarray(doc["margin"], float),
+                   it=int(doc["it"]), history=tuple(doc["history"]), best=doc["best"], scale=doc["scale"])
+
+
+@dataclasses.dataclass(frozen=True)
+class Refinement:
+    """Adam (optax) on the augmented Lagrangian of the smooth measures, in optax's
+    form: `init(x0, margin)` makes a `RefineState`, `step(state, values, parts,
+    jacobian)` returns the next from the values and Jacobian at `state.x` (the
+    solve, `Tuner.value_and_jacobian`, stays outside), `done(state)` is the
+    stopping rule. Neither modifies a state; the host loop reads
+
+        state = r.init(x0, margin)
+        while not r.done(state):
+            state = r.step(state, *tuner.value_and_jacobian(state.x, state.margin))
+
+    (`Tuner.refine`). The values are the objective then one measure per constraint
+    (met at or below `FEASIBLE_TOL`); the Lagrangian is f / scale + sum((max(0, lam +
+    rho g)^2 - lam^2) / (2 rho)), its multipliers updated every `every` steps (lam <-
+    max(0, lam + rho g)) and rho multiplied by `growth` while a constraint is over.
+    `Tuner.refinement` builds the search's."""
+
+    optimizer: optax.GradientTransformation
+    """Adam with its step's schedule (`Tuner.optimizer`)."""
+    iterations: int
+    """Steps at most."""
+    every: int
+    """Steps between the multipliers' updates (the iterations over `search.rounds`)."""
+    penalty: float
+    """The penalty rho at the start (`search.penalty`)."""
+    growth: float
+    """rho's factor at each update that finds a constraint over (`search.penalty_growth`)."""
+    patience: int = 0
+    """Steps without a `PATIENCE_RTOL` gain in the best feasible objective that stop
+    it (`stalled`; 0 never)."""
+    explored: tuple = ()
+    """Earlier starts' paths (`path`): it stops where it joins one (`joined`)."""
+
+    def init(self, x0, margin=None) -> RefineState:
+        """The state at `x0` (d,) before any step, with the constraints' `margin`
+        (`no_margin` if None; one multiplier per margin)."""
+        x0 = np.asarray(x0, float)
+        margin = _margin(margin)
+        return RefineState(x=x0, opt=self.optimizer.init(jnp.asarray(x0)), lam=np.zeros(len(margin)),
+                           rho=self.penalty, margin=margin)
+
+    def step(self, state: RefineState, values, parts, jacobian) -> RefineState:
+        """The state after one step from `state`, given the smooth measures `values`
+        (1 + c,) at `state.x`, their `parts` (the members' `cost` and `diverged`,
+        for the first step's `objective_scale`) and `jacobian` (1 + c, d); `state`
+        is left as it was."""
+        values, jac = np.asarray(values), np.asarray(jacobian)
+        scale = objective_scale(values[0], parts) if state.scale is None else state.scale
+        lam, rho = state.lam, state.rho
+        mult = np.maximum(0.0, lam + rho * values[1:])
+        grad = jac[0] / scale + mult @ jac[1:]
+        feasible = bool(np.all(values[1:] <= FEASIBLE_TOL))
+        record = {
+            "iteration": state.it, "x": state.x.tolist(), "objective": float(values[0]),
+            "violation": float(np.maximum(values[1:], 0).max()),
+            "lagrangian": float(values[0] / scale + ((mult**2 - lam**2) / (2 * rho)).sum()),
+            "constraints": values[1:].tolist(), "feasible": feasible,
+        }
+        best = state.best
+        if feasible and (best is None or values[0] < best["objective"]):
+            best = {"x": state.x.tolist(), "objective": float(values[0]), "iteration": state.it}
+        updates, opt = self.optimizer.update(jnp.asarray(grad), state.opt, jnp.asarray(state.x))
+        x = np.asarray(optax.apply_updates(jnp.asarray(state.x), updates))
+        it = state.it + 1
+        if it % self.every == 0:
+            lam = mult
+            if np.any(values[1:] > FEASIBLE_TOL):
+                rho = rho * self.growth
+        return dataclasses.replace(state, x=x, opt=opt, lam=lam, rho=rho, it=it, history=(*state.history, record),
+                                   best=best, scale=scale)
+
+    def done(self, state: RefineState) -> bool:
+        """Whether the refinement stops at `state`: `iterations` steps taken, stalled
+        for `patience` steps (`stalled`), or joined an `explored` path (`joined`)."""
+        return (state.it >= self.iterations or stalled(state.history, self.patience)
+                or joined(state, self.explored))

@@ -29,7 +29,7 @@ from ..model.simulate import simulate
 from .files import PARETO_FIGURES, _f, gains_text, missed_targets
 from .measures import CONSTRAINTS, judge, line_swing, steady_start, verify
 from .problem import GAIN_NAMES, ROW_KINDS, TERMS, Problem, nominal
-from .search import START_SEPARATION, Tuner, joined, next_start, path
+from .search import START_SEPARATION, Tuner, joined, next_start, no_margin, path
 
 SCHEMA_VERSION = 1
 WINCH_SWEEP_S = (0.0, 0.1, 0.2, 0.3, 0.4, 0.5)
@@ -50,11 +50,11 @@ def row_plan(seas, controls, masses):
     return [(m2, sea, kind) for m2 in masses for sea in seas for kind in kinds]
 
 
-SEARCH_VERSION = 3
+SEARCH_VERSION = 4
 """Bumped when the objective's terms or the search's state change meaning (2: the
 lines' tension swing as the effort, the scaled augmented Lagrangian; 3: the starts
 kept apart and merged, `next_start`, whose saved states another version's picks
-would misplace), so that
+would misplace; 4: a refinement's saved state holds its constraints' margins), so that
 `--resume` refuses a checkpoint whose values another version computed."""
 
 
@@ -296,13 +296,14 @@ def _tune_row(problem, key, done, checkpoint, report, t_start, targets, runs: Ru
     cands = _distinct([xs[screen["order"][0]]] + [c for st in states for c in _candidates(st)])
     stages["verify_s"] = 0.0
     backoff = cur.setdefault("backoff", [])
+    margin = no_margin()  # the constraints' margins, raised by each back-off (`Tuner.backoff`)
     trail = []  # each verification: the gains, what they violated, the margins and robust measures they met
     for attempt in range(problem.search.backoff + 1):
         t2 = time.perf_counter()
-        values = tuner.robust(np.stack(cands))
+        values = tuner.robust(np.stack(cands), margin)
         pick = best_candidate(values)
         if attempt > 0 and pick >= len(cands) - len(BACKOFF_SHRINK) and _feasible(values)[pick]:
-            cands, values, pick = _finer_scale(tuner, cands[0], cands, values, pick)
+            cands, values, pick = _finer_scale(tuner, cands[0], cands, values, pick, margin)
         if attempt > 0 and pick == 0:  # the tightened search found nothing better than the verified gains
             break
         x = cands[pick]
@@ -310,16 +311,20 @@ def _tune_row(problem, key, done, checkpoint, report, t_start, targets, runs: Ru
         report(f"verifying {gains_text(gains)} on {problem.verify_members} new members")
         m = runs.verify(problem, sea, control, gains, m2, real=True)
         stages["verify_s"] += time.perf_counter() - t2
-        trail.append({"gains": gains, "violations": judge(m), "margins": dict(zip(CONSTRAINTS, map(float, tuner.margin))),
+        trail.append({"gains": gains, "violations": judge(m), "margins": dict(zip(CONSTRAINTS, map(float, margin))),
                       "robust_constraints": dict(zip(CONSTRAINTS, map(float, values[pick, 1:])))})
-        if attempt == problem.search.backoff or not tuner.backoff(m, values[pick]):
+        if attempt == problem.search.backoff:
             break
+        tightened, over = tuner.backoff(margin, m, values[pick])
+        if not over:
+            break
+        margin = tightened
         # Back off: the constraints tightened by what verification found over them,
         # refined again from the verified gains; the tightened problem's candidates
         # are the verified gains first, the refinement's iterates and the verified
         # gains scaled down (BACKOFF_SHRINK).
         report(f"verification over a constraint; back-off {attempt + 1}/{problem.search.backoff}, margins "
-               f"{', '.join(f'{c} {v:.3g}' for c, v in zip(CONSTRAINTS, tuner.margin))}")
+               f"{', '.join(f'{c} {v:.3g}' for c, v in zip(CONSTRAINTS, margin))}")
         t1 = time.perf_counter()
         saved = backoff[attempt] if attempt < len(backoff) else None
         state = tuner.resume(saved) if saved else None
@@ -330,7 +335,7 @@ def _tune_row(problem, key, done, checkpoint, report, t_start, targets, runs: Ru
             report(f"back-off {attempt + 1} iteration {st.it} objective {h['objective']:.5g} "
                    f"violation {h['violation']:.3g} ({time.perf_counter() - t_start:.0f} s elapsed)")
 
-        st = tuner.refine(x, state, on_backoff, iterations=max(1, problem.search.iterations // 2))
+        st = tuner.refine(x, state, on_backoff, iterations=max(1, problem.search.iterations // 2), margin=margin)
         states.append(st)
         cands = _distinct([x, *_candidates(st)]) + [x + math.log(f) for f in BACKOFF_SHRINK]
         stages["refine_s"] += time.perf_counter() - t1
@@ -338,7 +343,7 @@ def _tune_row(problem, key, done, checkpoint, report, t_start, targets, runs: Ru
     fallback, tuned = None, gains
     if kind != "mtaps" and any(judge(m).values()) and mt and not any(mt["violations"].values()):
         t2 = time.perf_counter()
-        kept = operators_off(problem, tuner, sea, mt, m2, report, trail, runs)
+        kept = operators_off(problem, tuner, sea, mt, m2, report, trail, runs, margin)
         stages["verify_s"] += time.perf_counter() - t2
         if kept:
             control, gains, m, robust_values, fallback = kept
@@ -349,7 +354,7 @@ def _tune_row(problem, key, done, checkpoint, report, t_start, targets, runs: Ru
     pareto = []
     if problem.pareto:
         t4 = time.perf_counter()
-        pareto = pareto_points(problem, tuner, x, cur, checkpoint, report, t_start)
+        pareto = pareto_points(problem, tuner, x, cur, checkpoint, report, t_start, margin)
         stages["pareto_s"] = time.perf_counter() - t4
     t3 = time.perf_counter()
     # The row's own lag and the ideal winch, then the sweep's other lags: each run once.
@@ -380,13 +385,13 @@ def _tune_row(problem, key, done, checkpoint, report, t_start, targets, runs: Ru
         "violated": ",".join(f"{c} in {n} of {problem.verify_members}" for c, n in violations.items() if n),
         "targets_missed": missed_targets(sea, nom, w, targets),
         "robust_objective": float(values[pick, 0]),
-        "backoff_margins": dict(zip(CONSTRAINTS, map(float, tuner.margin))),
+        "backoff_margins": dict(zip(CONSTRAINTS, map(float, margin))),
         "verifications": trail,
         "robust_constraints": dict(zip(CONSTRAINTS, map(float, values[pick, 1:]))),
         "screen_best": tuner.gains_of(xs[screen["order"][0]]),
         "winch_sweep": sweep,
         "pareto": pareto,
-        "history": [st.history for st in states],
+        "history": [list(st.history) for st in states],
         "starts": starts,
         "stages_s": stages,
     }
@@ -400,7 +405,7 @@ def _tune_row(problem, key, done, checkpoint, report, t_start, targets, runs: Ru
 
 
 def operators_off(problem: Problem, tuner: Tuner, sea: str, mt: dict, m2: float, report, trail: list,
-                  runs: Runs | None = None):
+                  runs: Runs | None = None, margin=None):
     """The fallback of an HMCLM row whose every kept gain set stays over a constraint
     on verification, when its sea's MTAPS row met every one: the MTAPS row's K and B
     with the operators' gains at zero (they hold their lines at the taut tension of
@@ -413,7 +418,9 @@ def operators_off(problem: Problem, tuner: Tuner, sea: str, mt: dict, m2: float,
     row's record keeps the search's own last verified gains as `tuned_gains`, from
     which the joint row starts as it does from an operators' row that met them.
     `runs` (a new `Runs` if None) holds the tune's verifications: the detached
-    option's is its MTAPS row's, computed once."""
+    option's is its MTAPS row's, computed once. `margin` is the row's back-off
+    (`no_margin` if None), in the robust values and recorded in `trail`."""
+    margin = no_margin() if margin is None else margin
     runs = runs or Runs()
     options = (
         ("hmclm", {"K": mt["K"], "B": mt["B"], "Ki": 0.0, "Ko": 0.0},
@@ -426,13 +433,13 @@ def operators_off(problem: Problem, tuner: Tuner, sea: str, mt: dict, m2: float,
         m = runs.verify(problem, sea, control, gains, m2, real=True)
         violations = judge(m)
         entry = {"gains": gains, "violations": violations, "fallback": note,
-                 "margins": dict(zip(CONSTRAINTS, map(float, tuner.margin)))}
+                 "margins": dict(zip(CONSTRAINTS, map(float, margin)))}
         trail.append(entry)
         if any(violations.values()):
             continue
         if control == "hmclm":  # the robust batch's values, only for the option kept
             with np.errstate(divide="ignore"):  # log(0) = -inf: exp(-inf) = 0 exactly in `with_gains`
-                values = tuner.robust(tuner.x_of(gains))[0]
+                values = tuner.robust(tuner.x_of(gains), margin)[0]
         else:
             values = np.array([mt["robust_objective"], *(mt["robust_constraints"][c] for c in CONSTRAINTS)])
         entry["robust_constraints"] = dict(zip(CONSTRAINTS, map(float, values[1:])))
@@ -455,15 +462,16 @@ SCALE_STEPS = 7
 """Factors tried between a kept `BACKOFF_SHRINK` factor and the one above it (`_finer_scale`)."""
 
 
-def _finer_scale(tuner: Tuner, x, cands: list, values, pick: int):
+def _finer_scale(tuner: Tuner, x, cands: list, values, pick: int, margin=None):
     """When a back-off keeps a scaled-down set (the last `BACKOFF_SHRINK` candidates),
     the `SCALE_STEPS` factors between it and the next larger one (geometric, one
-    robust call), so that the kept set gives up no more reduction than the tightened
-    constraint needs; returns the extended candidates, their values and the pick."""
+    robust call with the back-off's `margin`), so that the kept set gives up no more
+    reduction than the tightened constraint needs; returns the extended candidates,
+    their values and the pick."""
     k = pick - (len(cands) - len(BACKOFF_SHRINK))
     above = 1.0 if k == 0 else BACKOFF_SHRINK[k - 1]
     extra = [x + math.log(f) for f in np.geomspace(above, BACKOFF_SHRINK[k], SCALE_STEPS + 2)[1:-1]]
-    values = np.concatenate([values, tuner.robust(np.stack(extra))])
+    values = np.concatenate([values, tuner.robust(np.stack(extra), margin)])
     return cands + extra, values, best_candidate(values)
 
 
@@ -522,10 +530,12 @@ def _save(state, slots: list, k: int, checkpoint: Checkpoint):
     checkpoint.save()
 
 
-def pareto_points(problem: Problem, tuner: Tuner, x, cur: dict, checkpoint: Checkpoint, report, t_start) -> list:
+def pareto_points(problem: Problem, tuner: Tuner, x, cur: dict, checkpoint: Checkpoint, report, t_start,
+                  margin=None) -> list:
     """The trade-off: for each weight of `problem.pareto` on `problem.pareto_term`
     (default the effort), the row refined again from its gains `x` with that weight
-    (the other weights the row's; half the iterations), its best
+    (the other weights the row's; half the iterations; the constraints with the
+    row's back-off `margin`, `no_margin` if None), its best
     robust candidate, and that candidate's nominal figures at the row's winch lag:
     mean reduction, settling, the lines' tension swing and peak tension, the
     operators' peak and mean pull."""
@@ -542,9 +552,9 @@ def pareto_points(problem: Problem, tuner: Tuner, x, cur: dict, checkpoint: Chec
             report(f"pareto {term} weight {problem.pareto[j]:g} iteration {st.it} objective "
                    f"{st.history[-1]['objective']:.5g} ({time.perf_counter() - t_start:.0f} s elapsed)")
 
-        st = tuner.refine(x, state, on_step, iterations=max(1, problem.search.iterations // 2))
+        st = tuner.refine(x, state, on_step, iterations=max(1, problem.search.iterations // 2), margin=margin)
         cands = _distinct([x, *_candidates(st)])
-        values = tuner.robust(np.stack(cands))
+        values = tuner.robust(np.stack(cands), margin)
         pick = best_candidate(values)
         feasible = _feasible(values)
         gains = tuner.gains_of(cands[pick])
