@@ -146,41 +146,40 @@ def wrong_fit(records):
 
 
 def test_residual_variance_is_the_reduced_chi_square(good_fit):
-    r = good_fit.result
     e = good_fit.experiments[0]
     w = (good_fit.fitted[e.name] - e.data) / e.sigma
-    assert r["residual_variance"] == pytest.approx(np.sum(w**2) / (w.size - len(FREE)), rel=1e-9)
-    assert r["dof"] == w.size - len(FREE)
+    assert good_fit.reduced_chi2 == pytest.approx(np.sum(w**2) / (w.size - len(FREE)), rel=1e-9)
+    assert good_fit.dof == w.size - len(FREE) and good_fit.residuals == w.size
+    assert good_fit.result["residual_variance"] == good_fit.reduced_chi2  # the JSON report's name
 
 
 def test_a_correct_fit_passes_every_check(good_fit):
-    r = good_fit.result
-    q = r["quality"]
+    q = good_fit.quality
     lo, hi = q["reduced_chi2_range99"]
-    assert lo < r["residual_variance"] < hi and q["chi2_consistent"]
+    assert good_fit.reduced_chi2 is not None and lo < good_fit.reduced_chi2 < hi and q["chi2_consistent"]
     assert q["passed"] and q["warnings"] == [] and q["notes"] == []
-    assert r["warnings"] == r["validation"]["warnings"]  # only the other rig's (below)
+    assert list(good_fit.warnings) == good_fit.validation_fit["warnings"]  # only the other rig's (below)
     for ch in q["channels"]["rig"].values():
         assert ch["ljung_box"]["white"] and ch["rms_sigma"] < 1.2
-    assert abs(r["estimates"]["L1"]["value"] - TRUE_L1) < 3 * r["estimates"]["L1"]["se"]
+    est = good_fit.estimates["L1"]
+    assert est.se is not None and abs(est.value - TRUE_L1) < 3 * est.se
 
 
 def test_a_wrong_fixed_parameter_fails_the_checks(wrong_fit):
-    r = wrong_fit.result
-    q = r["quality"]
-    assert r["residual_variance"] > 2.0 and not q["passed"]
+    q = wrong_fit.quality
+    assert wrong_fit.reduced_chi2 is not None and wrong_fit.reduced_chi2 > 2.0 and not q["passed"]
     assert not any(ch["ljung_box"]["white"] for ch in q["channels"]["rig"].values())
     kinds = [w for w in q["warnings"]]
     assert any("reduced chi-square" in w for w in kinds)
     assert any("not white" in w for w in kinds)
     assert any("RMS residual above 1.5 sigma" in w for w in kinds)
     assert all("local minimum" in w and "fixed parameters" in w for w in kinds)
-    assert all(w in r["warnings"] for w in kinds)
+    assert all(w in wrong_fit.warnings for w in kinds)
 
 
 def test_the_sidecar_omission_is_warned_once_per_record(wrong_fit, records, tmp_path):
     # the uncontrolled record leaves out K, which no line applies there: nothing to warn about
-    assert not [w for w in wrong_fit.result["warnings"] if "leave out" in w]
+    assert not [w for w in wrong_fit.warnings if "leave out" in w]
     # a fitted value and an assumed joint value left out: one warning each
     path = _write_record(tmp_path, "proto_none_table2", "partial", drop=("joint_stiffness", "roll_axis_z"))
     fitted, joint = experiment(path).warnings
@@ -214,9 +213,9 @@ def test_strict_exits_4_on_a_fit_that_does_not_fit(records, wrong_fit, capsys):
 
 
 def test_a_zero_initial_angle_is_identified(good_fit):
-    e = good_fit.result["estimates"]["theta1_0@rig"]
-    assert abs(e["value"]) < 3 * e["se"] < 0.1  # truth 0 deg, well determined
-    assert e["status"] == "identified"
+    e = good_fit.estimates["theta1_0@rig"]
+    assert e.se is not None and abs(e.value) < 3 * e.se < 0.1  # truth 0 deg, well determined
+    assert e.status == "identified"
 
 
 def test_poorly_identified_on_the_natural_scale():
@@ -267,15 +266,15 @@ def test_covariance_nulls_an_unidentifiable_parameter():
 
 
 def test_validation_on_the_same_rig_and_on_another(good_fit):
-    v = good_fit.result["validation"]
+    v = good_fit.validation_fit
     same, other = v["records"]["same_rig"], v["records"]["longer_cable"]
     assert set(same) == {"theta1", "psi1", "theta2", "psi2"}
     assert all(q["rms_sigma"] < 1.5 for q in same.values()), same
     assert all(q["fit_pct"] > 90 for q in same.values())
     assert any(q["rms_sigma"] > 1.5 for q in other.values()), other
     (w,) = v["warnings"]
-    assert "longer_cable" in w and "same_rig" not in w and w in good_fit.result["warnings"]
-    assert not good_fit.result["quality"]["warnings"]  # the fit itself is fine
+    assert "longer_cable" in w and "same_rig" not in w and w in good_fit.warnings
+    assert not good_fit.quality["warnings"]  # the fit itself is fine
     # the prediction: shared values applied, the fitted record's initial angle not
     pred = good_fit.predicted["same_rig"]
     assert pred.shape == good_fit.validation[0].data.shape and pred[0, 0] == 0.0
@@ -304,7 +303,7 @@ def test_a_fit_whose_model_goes_slack_is_infeasible(good_fit):
 
     from mtaps_jax.identification.assessment import _fitted_validity
 
-    v = good_fit.result["validity"]["rig"]
+    v = good_fit.validity["rig"]
     assert v["valid"] and v["min_cable_tension_ratio"] > 0.5
     e = experiment("data/synthetic/proto_swing.csv", duration=5.0)
     y0 = np.array(e.y0)
@@ -323,10 +322,11 @@ at -1 and +1 standard error), which the Gauss-Newton interval cannot."""
 
 
 def test_profile_interval_of_a_well_determined_parameter(good_fit):
-    prof = good_fit["profile"]["cable_damping"]
+    assert good_fit.profile is not None and good_fit.estimates["cable_damping"].ci95 is not None
+    prof = good_fit.profile["cable_damping"]
     lo, hi = prof["ci95"]
-    glo, ghi = good_fit["estimates"]["cable_damping"]["ci95"]
-    value = good_fit["estimates"]["cable_damping"]["value"]
+    glo, ghi = good_fit.estimates["cable_damping"].ci95
+    value = good_fit.estimates["cable_damping"].value
     assert lo is not None and hi is not None and lo < value < hi
     assert math.log(hi / lo) == pytest.approx(math.log(ghi / glo), rel=PROFILE_AGREEMENT)
     d = [x for x in prof["delta_chi2"] if x is not None]

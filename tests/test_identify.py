@@ -32,19 +32,19 @@ MAX_SE = 3.0
 
 
 def _check_recovery(fit, suffix=""):
-    est = fit.result["estimates"]
     for k, rel in RELATIVE.items():
-        e = est[k]
-        assert e["status"] == "identified", (k, e)
-        assert abs(e["value"] - TRUTH[k]) <= rel * TRUTH[k], (k, e["value"], TRUTH[k])
-        assert abs(e["value"] - TRUTH[k]) <= MAX_SE * e["se"], (k, e["value"], e["se"], TRUTH[k])
-        lo, hi = e["ci95"]
-        assert lo < e["value"] < hi
-    # the stated 0.05 deg noise is right, so the residual variance is ~1
-    assert 0.9 < fit.result["residual_variance"] < 1.1
-    assert fit.result["optimizer"]["converged"]
+        e = fit.estimates[k]
+        assert e.status == "identified", (k, e)
+        assert abs(e.value - TRUTH[k]) <= rel * TRUTH[k], (k, e.value, TRUTH[k])
+        assert e.se is not None and abs(e.value - TRUTH[k]) <= MAX_SE * e.se, (k, e.value, e.se, TRUTH[k])
+        assert e.ci95 is not None
+        lo, hi = e.ci95
+        assert lo is not None and hi is not None and lo < e.value < hi
+    # the stated 0.05 deg noise is right, so the reduced chi-square is ~1
+    assert fit.reduced_chi2 is not None and 0.9 < fit.reduced_chi2 < 1.1
+    assert fit.convergence.converged
     # every fixed parameter is the truth: the residuals are the records' white noise
-    q = fit.result["quality"]
+    q = fit.quality
     assert q["passed"] and q["chi2_consistent"], q["warnings"]
 
 
@@ -60,13 +60,13 @@ def test_recovers_the_truth_from_three_records(unbiased_fit):
     _check_recovery(unbiased_fit)
     swing = json.loads((DATA / "proto_swing.csv.json").read_text())["description"]
     assert "theta1 8 deg" in swing
-    assert abs(unbiased_fit.result["estimates"]["theta1_0@proto_swing"]["value"] - 8.0) < 0.05
+    assert abs(unbiased_fit.estimates["theta1_0@proto_swing"].value - 8.0) < 0.05
 
 
 def test_fixed_parameters_stay_fixed(unbiased_fit):
     """The fitted curves are the model with the estimates and the records' fixed
     values: re-simulating so reproduces them, and the fixed values are the metadata's."""
-    est = {k: v["value"] for k, v in unbiased_fit.result["estimates"].items()}
+    est = {k: v.value for k, v in unbiased_fit.estimates.items()}
     e = next(x for x in unbiased_fit.experiments if x.name == "proto_mtaps_table2")
     meta = read_record(DATA / "proto_mtaps_table2.csv").metadata["parameters"]
     assert float(e.params.bodies.joint_damping) == meta["joint_damping"]["value"]
@@ -86,18 +86,24 @@ def test_recovers_the_truth_and_biases_from_biased_records():
     _check_recovery(fit)
     truth = json.loads((DATA / "proto_swing_bias.csv.json").read_text())["bias_deg"]
     for b in biases:
-        e = fit.result["estimates"][b]
-        assert abs(e["value"] - truth[b[5:]]) <= MAX_SE * e["se"], (b, e, truth)
+        e = fit.estimates[b]
+        assert e.se is not None and abs(e.value - truth[b[5:]]) <= MAX_SE * e.se, (b, e, truth)
 
 
 def test_gain_in_an_uncontrolled_record_is_unidentifiable():
     fit = identify([DATA / "proto_none_table2.csv"], ["L1", "K"], start={"L1": 1.25}, duration=10.0,
                    horizons=(), progress=None)
-    k = fit.result["estimates"]["K"]
-    assert k["status"] == "unidentifiable" and k["se"] is None and k["ci95"] is None
-    assert any("K" in w and "cannot identify" in w for w in fit.result["warnings"])
-    assert fit.result["estimates"]["L1"]["status"] == "identified"
-    assert fit.result["jacobian"]["rank"] == 1
+    k = fit.estimates["K"]
+    assert k.status == "unidentifiable" and k.se is None and k.ci95 is None
+    assert any("K" in w and "cannot identify" in w for w in fit.warnings)
+    assert fit.estimates["L1"].status == "identified"
+    assert fit.jacobian["rank"] == 1
+    # the JSON report is made from the attributes: strict JSON, the same values, `fit[key]` its entries
+    doc = json.loads(json.dumps(fit.result, allow_nan=False))
+    assert doc["free"] == fit.free == ["L1", "K"] and doc["residual_variance"] == fit.reduced_chi2
+    assert doc["estimates"]["L1"]["value"] == fit.estimates["L1"].value and doc["estimates"]["K"]["se"] is None
+    assert doc["correlation"]["matrix"][0][1] is None and np.isnan(fit.correlation[0, 1])  # K unidentifiable
+    assert doc["optimizer"]["converged"] == fit.convergence.converged and fit["warnings"] == list(fit.warnings)
 
 
 NOISE_REL_TOL = 0.05
@@ -341,7 +347,7 @@ def test_a_second_fit_compiles_nothing_new(unbiased_fit, caplog):
     compiled = [r.getMessage().splitlines()[0] for r in caplog.records if "Compiling" in r.getMessage()]
     assert not compiled, compiled  # (jax_log_compiles logs "Compiling <name> ..." at WARNING)
     # the same minimum: within a unit of chi-square (~96,000 weighted residuals)
-    assert fit.result["cost"] == pytest.approx(unbiased_fit.result["cost"], abs=1.0)
+    assert fit.cost == pytest.approx(unbiased_fit.cost, abs=1.0)
 
 
 def test_synthetic_records_notebook(tmp_path, monkeypatch):

@@ -213,20 +213,182 @@ def _starts_summary(table, fparams, best_cost):
 
 
 @dataclasses.dataclass(frozen=True)
-class Fit:
-    """An identification: `result` is the JSON-ready report (docs/identification.md);
-    `experiments` the fitted records; `fitted[name]` the model (with biases) on each
-    record's samples, (n, c) in SI units, for plots; `validation` and
-    `predicted[name]` the same for the records predicted, not fitted."""
+class Estimate:
+    """One free parameter's fitted value and its uncertainty, in its edge unit
+    (`identification.estimate.uncertainty`)."""
 
-    result: dict
+    value: float
+    """The estimate, `unit`."""
+    unit: str
+    """The edge unit (as `mtaps params` gives it; deg for angles)."""
+    start: float
+    """Where the fit started, `unit`."""
+    se: float | None
+    """Standard error, `unit` (the delta method through the internal coordinate); None
+    where unidentifiable (or not finite)."""
+    ci95: tuple[float | None, float | None] | None
+    """The 95 % interval, `unit` (t quantile on the residual degrees of freedom, in the
+    internal coordinate); None where unidentifiable, an end None where unbounded."""
+    transform: str
+    """The internal coordinate: "log" (positive parameters) or "linear"."""
+    status: str
+    """"identified", "poorly identified" or "unidentifiable"."""
+
+    @classmethod
+    def from_json(cls, doc: dict) -> "Estimate":
+        ci = doc["ci95"]
+        return cls(doc["value"], doc["unit"], doc["start"], doc["se"], None if ci is None else (ci[0], ci[1]),
+                   doc["transform"], doc["status"])
+
+    def to_json(self) -> dict:
+        return {"value": self.value, "unit": self.unit, "start": self.start, "se": self.se,
+                "ci95": None if self.ci95 is None else list(self.ci95), "transform": self.transform,
+                "status": self.status}
+
+
+@dataclasses.dataclass(frozen=True)
+class Convergence:
+    """The optimiser's run (the result's `optimizer` block)."""
+
+    converged: bool
+    """Whether Levenberg-Marquardt met its stopping test within `max_steps`."""
+    steps: int
+    """Steps taken in the final stage."""
+    max_steps: int
+    horizons_s: tuple[float, ...]
+    """The continuation's windows, s from each record's start."""
+    horizons_from: str
+    """"model" (`model_horizons`) or "given"."""
+    fastest_mode_hz: float
+    slowest_mode_hz: float
+    """Hz, the modes at the start that set the windows (`_mode_range`)."""
+    shared_stages: int
+    """Windows the multi-start's starts shared (0 with one start)."""
+    start_cost: float | None
+    """The cost |r|^2 at the start of the winning start's history."""
+    history: tuple[dict, ...]
+    """The winning start's steps (cost, values, damping ...), JSON-ready."""
+    method: str = "Levenberg-Marquardt (Marquardt scaling, Nielsen damping), jacfwd through diffrax"
+
+    def to_json(self) -> dict:
+        return {"method": self.method, "converged": self.converged, "steps": self.steps, "max_steps": self.max_steps,
+                "horizons_s": list(self.horizons_s), "horizons_from": self.horizons_from,
+                "fastest_mode_hz": self.fastest_mode_hz, "slowest_mode_hz": self.slowest_mode_hz,
+                "shared_stages": self.shared_stages, "start_cost": self.start_cost, "history": list(self.history)}
+
+
+@dataclasses.dataclass(frozen=True)
+class Fit:
+    """An identification (`identify`), its quantities as attributes; `result` (and
+    `fit[key]`, the same) is the JSON report made from them (docs/identification.md),
+    as `mtaps identify --out` writes it. `experiments` are the fitted records,
+    `fitted[name]` the model (with biases) on each record's samples, (n, c) in SI
+    units, for plots; `validation` and `predicted[name]` the same for the records
+    predicted, not fitted."""
+
     experiments: tuple[Experiment, ...]
     fitted: dict
+    estimates: dict[str, Estimate]
+    """The free parameters' values, standard errors and intervals, by free name, in
+    the order fitted."""
+    correlation: np.ndarray
+    """The estimates' correlation matrix (n, n), in `estimates`' order; NaN in the
+    rows and columns of unidentifiable parameters."""
+    reduced_chi2: float | None
+    """|r|^2 / dof, the residuals in their stated (or estimated) sigma: 1 when the
+    model fits to the noise (`quality.reduced_chi2_range99` its 99 % range); None
+    without degrees of freedom. The report's `residual_variance`."""
+    cost: float
+    """|r|^2 at the estimates."""
+    residuals: int
+    """Residuals fitted (samples x channels over the records)."""
+    dof: int
+    """Residual degrees of freedom: `residuals` less the free parameters."""
+    warnings: tuple[str, ...]
+    """Every warning: the records', the estimates', the fit quality's and the validation's."""
+    channel_fit: dict[str, dict]
+    """Per fitted record, per channel: RMS residual (edge units), sigma and its
+    source, RMS / sigma and the normalised fit % (`quality.channel_fit`); the
+    report's `fit`."""
+    quality: dict
+    """The fit-quality checks against the noise (`quality.assess`: the chi-square's
+    range and verdict, each channel's RMS in sigma and whiteness, `passed`,
+    `warnings`, `notes`), JSON-ready."""
+    convergence: Convergence
+    """The optimiser's run; the report's `optimizer`."""
+    records: tuple[dict, ...]
+    """Each fitted record's name, samples, duration_s, channels and frames."""
+    preset: str | None
+    """The preset the records name (None when they name different ones)."""
+    jacobian: dict
+    """The weighted Jacobian's spectrum at the estimates (internal coordinates), its
+    rank and the directions the data do not inform, JSON-ready."""
+    covariance: dict
+    """The covariance in internal and edge coordinates, JSON-ready
+    (docs/identification.md, "Covariance")."""
+    sigma: str
+    """Whether the covariance is scaled by the residual variance."""
+    t_quantile: float
+    """The quantile of the 95 % intervals."""
+    validity: dict
+    """Per fitted record, the model's limits of validity at the estimates."""
+    validation_fit: dict
+    """The validation records' channel fits and warnings (the report's `validation`)."""
+    start_from_data: dict | None
+    """The start the records' spectra gave (peaks, mapping, initial states), or None."""
+    profile: dict | None
+    """Profile-likelihood intervals by free name, or None."""
+    starts: dict
+    """The multi-start's table (`_starts_summary`)."""
+    solver: dict
+    """The solver's name and tolerances."""
+    elapsed_s: float
+    """Wall-clock seconds of the fit."""
     validation: tuple[Experiment, ...] = ()
     predicted: dict = dataclasses.field(default_factory=dict)
     """The validation records and the model's prediction of each, (n, c) SI."""
 
+    @property
+    def free(self) -> list[str]:
+        """The free parameters' names, in order."""
+        return list(self.estimates)
+
+    @property
+    def result(self) -> dict:
+        """The JSON report (docs/identification.md; `SCHEMA_VERSION`), made afresh from
+        the attributes at each call."""
+        corr = [[None if not np.isfinite(c) else round(float(c), 6) for c in row] for row in self.correlation]
+        return {
+            "schema_version": SCHEMA_VERSION,
+            "kind": "mtaps-jax identification",
+            "preset": self.preset,
+            "records": [dict(r) for r in self.records],
+            "free": self.free,
+            "estimates": {name: e.to_json() for name, e in self.estimates.items()},
+            "correlation": {"names": self.free, "matrix": corr},
+            "jacobian": self.jacobian,
+            "covariance": self.covariance,
+            "residual_variance": self.reduced_chi2,
+            "sigma": self.sigma,
+            "cost": self.cost,
+            "residuals": self.residuals,
+            "dof": self.dof,
+            "t_quantile": self.t_quantile,
+            "warnings": list(self.warnings),
+            "fit": self.channel_fit,
+            "quality": self.quality,
+            "validity": self.validity,
+            "validation": self.validation_fit,
+            "start_from_data": self.start_from_data,
+            "profile": self.profile,
+            "starts": self.starts,
+            "optimizer": self.convergence.to_json(),
+            "solver": self.solver,
+            "elapsed_s": self.elapsed_s,
+        }
+
     def __getitem__(self, key):
+        """The JSON report's entry `key` (`result[key]`)."""
         return self.result[key]
 
 
@@ -292,10 +454,12 @@ def identify(
       record's initial state is its own, as for any experiment).
     - `progress`: a stream for one line per step (None: silent).
 
-    **Returns:** a `Fit`, whose `result` is JSON-ready data (docs/identification.md):
-    estimates, standard errors, 95 % intervals, correlation, covariance, the
-    Jacobian's singular values, warnings, fit quality per record and channel with
-    its checks (`quality`), the validation records' fit and the optimiser's history.
+    **Returns:** a `Fit`: estimates with standard errors and 95 % intervals
+    (`Estimate`), correlation, covariance, the Jacobian's singular values, warnings,
+    the fit per record and channel with its checks against the noise
+    (`reduced_chi2`, `channel_fit`, `quality`), the validation records' fit and the
+    optimiser's run (`convergence`); its `result` is the JSON report made from them
+    (docs/identification.md).
     """
     require_x64("identify")
     t0 = time.perf_counter()
@@ -403,39 +567,39 @@ def identify(
         w for e in vexps for w in omission_warnings(e.omissions)]
     report["warnings"] = record_warnings + report["warnings"] + quality["warnings"] + vwarnings
     presets = sorted({p for e in exps if (p := e.omissions.get("preset")) is not None})
-    result = {
-        "schema_version": SCHEMA_VERSION,
-        "kind": "mtaps-jax identification",
-        "preset": presets[0] if len(presets) == 1 else None,
-        "records": [
-            {"name": e.name, "samples": int(e.ts.shape[0]), "duration_s": float(e.ts[-1] - e.ts[0]),
-             "channels": list(e.channels), "frames": list(e.frames)}
-            for e in exps
-        ],
-        "free": [f.name for f in fparams],
-        **report,
-        "fit": _fit_quality(exps, errors),
-        "quality": quality,
-        "validity": validity,
-        "validation": {"records": vreport, "warnings": vwarnings},
-        "start_from_data": data_report or None,
-        "profile": profiles or None,
-        "starts": _starts_summary(table, fparams, report["cost"]),
-        "optimizer": {
-            "method": "Levenberg-Marquardt (Marquardt scaling, Nielsen damping), jacfwd through diffrax",
-            "converged": converged,
-            "steps": steps,
-            "max_steps": max_steps,
-            "horizons_s": [round(float(h), 4) for h in windows],
-            "horizons_from": "model" if horizons is None else "given",
-            "fastest_mode_hz": round(fastest, 4),
-            "slowest_mode_hz": round(slowest, 4),
-            "shared_stages": shared if len(start_points) > 1 else 0,
-            "start_cost": cost0,
-            "history": history,
-        },
-        "solver": {"name": solver.solver, "rtol": float(solver.rtol), "atol": float(solver.atol)},
-        "elapsed_s": round(time.perf_counter() - t0, 2),
-    }
-    fitted = {e.name: e.data + errors[e.name] for e in exps}
-    return Fit(result, tuple(exps), fitted, tuple(vexps), predicted)
+    corr = np.array([[np.nan if c is None else c for c in row] for row in report["correlation"]["matrix"]], float)
+    return Fit(
+        experiments=tuple(exps),
+        fitted={e.name: e.data + errors[e.name] for e in exps},
+        estimates={f.name: Estimate.from_json(report["estimates"][f.name]) for f in fparams},
+        correlation=corr.reshape(len(fparams), len(fparams)),
+        reduced_chi2=report["residual_variance"],
+        cost=report["cost"],
+        residuals=report["residuals"],
+        dof=report["dof"],
+        warnings=tuple(report["warnings"]),
+        channel_fit=_fit_quality(exps, errors),
+        quality=quality,
+        convergence=Convergence(
+            converged=converged, steps=steps, max_steps=max_steps,
+            horizons_s=tuple(round(float(h), 4) for h in windows),
+            horizons_from="model" if horizons is None else "given",
+            fastest_mode_hz=round(fastest, 4), slowest_mode_hz=round(slowest, 4),
+            shared_stages=shared if len(start_points) > 1 else 0, start_cost=cost0, history=tuple(history)),
+        records=tuple({"name": e.name, "samples": int(e.ts.shape[0]), "duration_s": float(e.ts[-1] - e.ts[0]),
+                       "channels": list(e.channels), "frames": list(e.frames)} for e in exps),
+        preset=presets[0] if len(presets) == 1 else None,
+        jacobian=report["jacobian"],
+        covariance=report["covariance"],
+        sigma=report["sigma"],
+        t_quantile=report["t_quantile"],
+        validity=validity,
+        validation_fit={"records": vreport, "warnings": vwarnings},
+        start_from_data=data_report or None,
+        profile=profiles or None,
+        starts=_starts_summary(table, fparams, report["cost"]),
+        solver={"name": solver.solver, "rtol": float(solver.rtol), "atol": float(solver.atol)},
+        elapsed_s=round(time.perf_counter() - t0, 2),
+        validation=tuple(vexps),
+        predicted=predicted,
+    )
