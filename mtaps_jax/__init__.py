@@ -22,6 +22,7 @@ from ._errors import TuneError as TuneError
 from ._resources import resource as resource
 from ._xla import COMPILER_OPTIONS as COMPILER_OPTIONS
 from ._xla import configure_cpu as configure_cpu
+from .analysis.batch import evaluate_batch as evaluate_batch
 from .identification.experiments import Experiment as Experiment
 from .identification.experiments import experiment as experiment
 from .identification.identify import Fit as Fit

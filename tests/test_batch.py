@@ -16,6 +16,9 @@ from mtaps_jax.cli import main
 
 SHARDED_RTOL = 1e-12  # the required bound, relative to max(1, |value|): the same per-element
 # program on each device, vectorised over another number of lanes (measured 7e-14 of a 41 N peak)
+ENGINE_RTOL = 1e-4  # relative to max(1, |value|): the engines compile the same solve apart, and a
+# rounding-level difference moves an accept/reject decision of the adaptive steps, so they agree to
+# the solver's tolerance, not to rounding (rtol 1e-6: measured 1.2e-5 of a 41 N peak tension)
 
 
 def test_grid_labels_and_metrics_match_single_runs(prototype):
@@ -57,7 +60,9 @@ def test_batch_eval_command(capsys, tmp_path):
 
 @pytest.mark.slow
 def test_sharded_equals_single_device(tmp_path):
-    """Four forced CPU devices (in a subprocess: the flag must precede JAX's start)."""
+    """Four forced CPU devices (in a subprocess: the flag must precede JAX's start):
+    the default engine there (independent solves, `lax.map` in a `shard_map`, the 14
+    runs padded to 16) against one device, and against the vmapped engine."""
     script = textwrap.dedent(
         """
         import json, sys
@@ -79,8 +84,10 @@ def test_sharded_equals_single_device(tmp_path):
                 return float("inf")
             f = np.isfinite(a)
             return float(np.max(np.abs(a - b)[f] / np.maximum(1.0, np.abs(b[f])), initial=0.0))
+        vmapped = _batch.evaluate_batch(batch, ts, engine="vmap")
         worst = max(gap(sharded[k], single[k]) for k in sharded)
-        print(json.dumps({"n": len(rows), "worst": worst}))
+        engines = max(gap(sharded[k], vmapped[k]) for k in sharded)
+        print(json.dumps({"n": len(rows), "worst": worst, "engines": engines}))
         """
     )
     env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4")
@@ -89,6 +96,7 @@ def test_sharded_equals_single_device(tmp_path):
     res = json.loads(r.stdout.strip().splitlines()[-1])
     assert res["n"] == 2 * (1 + 2 * 3)  # 14 runs: padded to 16 over 4 devices
     assert res["worst"] <= SHARDED_RTOL
+    assert res["engines"] <= ENGINE_RTOL
 
 
 def test_chunked_map_is_vmap_in_the_members_order():

@@ -1,9 +1,11 @@
 """Batch evaluation: a grid of runs (gains x sea states x payload masses x controls)
-simulated and reduced to metrics in one jit-compiled, vmapped call, sharded over all
-available devices along the batch axis."""
+simulated and reduced to metrics in one jit-compiled call on the batch engine
+(`analysis.engine`: independent solves on the CPU, a vmapped solve on accelerators),
+over all available devices along the batch axis."""
 
 from __future__ import annotations
 
+import functools
 import itertools
 from typing import cast
 
@@ -21,6 +23,7 @@ from ..model.presets import CONTROLS, sea_state, with_control, with_payload_mass
 from ..model.simulate import SolverConfig, as_dtype, check_status, simulate
 from ..sea.states import motions, parse_sea
 from . import metrics as _metrics
+from .engine import batch_apply, batch_mesh, check_engine
 from .metrics import ANGLES
 
 GAINS = ("K", "B", "Ki", "Ko")
@@ -80,16 +83,14 @@ def run_metrics(params: Params, ts, y0, solver: SolverConfig, slack_fraction=_me
     return _metrics.run_metrics(params, traj, y0, slack_fraction=slack_fraction)
 
 
-@jit
-def _batched(batch, ts, y0, solver, slack_fraction):
-    """vmapped over the batch, and over `y0` too when it has one state per run."""
-    axis = 0 if y0.ndim == 2 else None
-    return jax.vmap(lambda p, y: run_metrics(p, ts, y, solver, slack_fraction), in_axes=(0, axis))(batch, y0)
-
-
-def batch_mesh(devices=None) -> Mesh:
-    """A one-axis mesh named `batch` over `devices` (default: all of them)."""
-    return Mesh(np.asarray(devices if devices is not None else jax.devices()), ("batch",))
+@functools.partial(jit, static_argnames=("engine", "mesh"))
+def _batched(batch, ts, y0, solver, slack_fraction, engine, mesh):
+    """`run_metrics` of every run on the batch engine, over `y0` too when it has one
+    state per run."""
+    if y0.ndim == 2:
+        return batch_apply(lambda a: run_metrics(a[0], ts, a[1], solver, slack_fraction), (batch, y0),
+                           engine=engine, mesh=mesh)
+    return batch_apply(lambda p: run_metrics(p, ts, y0, solver, slack_fraction), batch, engine=engine, mesh=mesh)
 
 
 def spread(tree, mesh: Mesh | None = None):
@@ -135,20 +136,28 @@ FLOAT32_SOLVER = SolverConfig(rtol=1e-4, atol=1e-6)
 the controller for steps it cannot verify; docs/performance.md measures the metrics'
 error against float64 at rtol 1e-6."""
 CHUNK_BYTES = 512 * 2**20
-"""Bytes of saved trajectories a chunk of the batch may hold at once: the metrics' grid
-has thousands of samples a run, so 4,096 runs at once would need gigabytes. Chunks of
-one size run one after another through one compiled, vmapped and sharded call (a
+"""Bytes of saved trajectories a chunk of a vmapped batch may hold at once: the
+metrics' grid has thousands of samples a run, so 4,096 runs at once would need
+gigabytes. Chunks of one size run one after another through one compiled call (a
 `lax.map` over the chunks inside the call compiled in twice the time)."""
 TRAJECTORY_FLOATS = 40
 """Floats a trajectory holds per sample (state, tensions, forces, positions), with
 room for the metrics' temporaries: the estimate behind `CHUNK_BYTES`."""
+MAP_CHUNK_RUNS = 256
+"""Runs per device in a chunk of independent solves (`engine="map"`), which hold one
+run's trajectory at a time per device: chunks only pace the progress reports (about
+half a second of a device's work each on the prototype), at one compiled call."""
 
 
-def chunk_size(n: int, n_times: int, itemsize: int, devices: int) -> int:
-    """Runs per chunk: the batch split into as few chunks as `CHUNK_BYTES` allows, of
-    equal size (so that padding wastes little), each a multiple of the devices."""
-    per_run = n_times * TRAJECTORY_FLOATS * itemsize
-    fit = max(devices, (max(1, CHUNK_BYTES // per_run) // devices) * devices)
+def chunk_size(n: int, n_times: int, itemsize: int, devices: int, engine: str = "vmap") -> int:
+    """Runs per chunk: the batch split into as few chunks as `CHUNK_BYTES` (vmapped)
+    or `MAP_CHUNK_RUNS` a device (independent solves) allows, of equal size (so that
+    padding wastes little), each a multiple of the devices."""
+    if engine == "map":
+        fit = devices * MAP_CHUNK_RUNS
+    else:
+        per_run = n_times * TRAJECTORY_FLOATS * itemsize
+        fit = max(devices, (max(1, CHUNK_BYTES // per_run) // devices) * devices)
     chunks = -(-n // fit)
     even = -(-n // chunks)
     return int(-(-even // devices) * devices)
@@ -157,9 +166,22 @@ def chunk_size(n: int, n_times: int, itemsize: int, devices: int) -> int:
 def evaluate_batch(
     batch: Params, ts, y0=None, *, solver: SolverConfig | None = None, mesh: Mesh | None = None,
     dtype=jnp.float64, slack_fraction=_metrics.SLACK_FRACTION, chunk: int | None = None, progress=None,
+    engine: str | None = None,
 ):
     """Run every element of a stacked `Params` batch and return its metrics
-    (`analysis.metrics.run_metrics`; `ts` should be the metrics' grid).
+    (`analysis.metrics.run_metrics`; `ts` should be the metrics' grid,
+    `analysis.metrics.metric_times`): the package's jit-compiled batch evaluation,
+    which `mtaps batch-eval` runs.
+
+    `batch`: `Params` whose leaves have one leading run axis (`grid`, or
+    `jax.vmap`/`jnp.stack` of presets); `y0`: (8,) or (runs, 8), rad and rad/s
+    (default: at rest). Returns a dict of NumPy arrays, one row per run:
+    `analysis.metrics.run_metrics`'s keys and `status`.
+
+    `engine`: `"map"` runs the runs as independent solves (a `lax.map` on each
+    device), `"vmap"` as one vectorised solve; None (default) takes the backend's
+    choice, `"map"` on the CPU, `"vmap"` on a GPU or TPU (`analysis.engine`). Both give
+    the same metrics within the solver's tolerance.
 
     `dtype=jnp.float32` casts the batch, times and state to float32 and, unless
     `solver` is given, uses `FLOAT32_SOLVER`: about twice the throughput, for
@@ -170,19 +192,21 @@ def evaluate_batch(
     "batch-eval's default").
 
     The batch runs in chunks of `chunk` runs (default `chunk_size`), each a call of
-    one compiled, vmapped function, dispatched one after another before any result
-    is gathered; the last is padded (with copies of the first run, dropped from the
-    result). Each chunk is sharded along the batch axis, so the same call spreads
-    over several CPU, GPU or TPU devices without code changes. `progress(runs)`, if
-    given, is called with the number of runs done as each chunk's result arrives.
-    A failed run raises `SolveError` once every chunk is gathered (`check_status`).
+    one compiled function, dispatched one after another before any result is
+    gathered; the last is padded (with copies of the first run, dropped from the
+    result). Each chunk is split along the batch axis over `mesh`'s devices (default:
+    all), so the same call spreads over several CPU, GPU or TPU devices without code
+    changes. `progress(runs)`, if given, is called with the number of runs done as
+    each chunk's result arrives. A failed run raises `SolveError` once every chunk is
+    gathered (`check_status`).
     """
+    engine = check_engine(engine)
     mesh = mesh or batch_mesh()
     n = jax.tree_util.tree_leaves(batch)[0].shape[0]
     size = mesh.devices.size
     ts = jnp.asarray(ts, dtype=dtype)
     if chunk is None:
-        chunk = chunk_size(n, ts.shape[0], jnp.dtype(dtype).itemsize, size)
+        chunk = chunk_size(n, ts.shape[0], jnp.dtype(dtype).itemsize, size, engine)
     if chunk % size:
         raise ParameterError(f"chunk = {chunk} must be a multiple of the {size} devices")
     y0 = jnp.zeros(8, dtype) if y0 is None else jnp.asarray(y0, dtype=dtype)
@@ -202,8 +226,8 @@ def evaluate_batch(
     parts = []
     for k in range(chunks):
         part = jax.tree_util.tree_map(lambda x: x[k * chunk:(k + 1) * chunk], batch)
-        y = y0[k * chunk:(k + 1) * chunk] if y0.ndim == 2 else y0
-        parts.append(_batched(jax.device_put(part, sharding), ts, y, solver, slack))
+        y = jax.device_put(y0[k * chunk:(k + 1) * chunk], sharding) if y0.ndim == 2 else y0
+        parts.append(_batched(jax.device_put(part, sharding), ts, y, solver, slack, engine, mesh))
     gathered = []
     for k, out in enumerate(parts):  # gathered once all are dispatched
         gathered.append(jax.tree_util.tree_map(np.asarray, out))

@@ -11,6 +11,7 @@ import jax.numpy as jnp
 
 from .._errors import ParameterError
 from ..analysis import batch as _batch
+from ..analysis.engine import ENGINES, check_engine
 from ..analysis.files import atomic_write, provenance
 from ..model.params import PARAMETERS
 from ..model.presets import CONTROLS, initial_sway_deg
@@ -85,10 +86,12 @@ def run(args) -> int:
     enable_compilation_cache()
     dtype = jnp.float32 if args.float32 else jnp.float64
     rate, ts, fastest, notes = metric_grid(args, batch)
+    engine = check_engine(args.engine)
     status(args, f"compiling and solving {len(rows)} runs of {args.duration:g} s")
     bar = progress_bar(args, len(rows), "batch")
     try:
         metrics = _batch.evaluate_batch(batch, ts, y0, solver=solver, dtype=dtype, slack_fraction=args.slack_fraction,
+                                        engine=engine,
                                         progress=lambda done: bar.update(done - bar.n))
     finally:
         bar.close()
@@ -123,6 +126,7 @@ def run(args) -> int:
         "slack_fraction": args.slack_fraction,
         "devices": len(__import__("jax").devices()),
         "dtype": "float32" if args.float32 else "float64",
+        "engine": engine,
         "rtol": float(solver.rtol),
         "atol": float(solver.atol),
         "warnings": early + warnings,
@@ -177,6 +181,10 @@ def add_parser(sub):
                        atol_text="1e-8; 1e-6 with --float32", max_steps=False)
     bp.add_argument("--float32", action="store_true",
                     help="float32 state, about twice the throughput, docs/performance.md (default: float64)")
+    bp.add_argument("--engine", choices=ENGINES,
+                    help="how the runs are solved: map, independent solves, or vmap, one vectorised solve; the same "
+                    "metrics within the solver's tolerance, docs/performance.md (default: map on the CPU, vmap on a "
+                    "GPU or TPU)")
     add_validity_options(bp)
     bp.add_argument("--out", metavar="PREFIX",
                     help="write PREFIX.csv and PREFIX.json (and PREFIX-ensemble.csv with an irregular sea); a .csv or "

@@ -1,0 +1,136 @@
+"""The batch engine (`mtaps_jax.analysis.engine`): independent solves (`"map"`, a
+`lax.map` on each device inside a `shard_map`) against one vectorised solve
+(`"vmap"`), side by side in one process per device count, on the benchmarks' varied
+prototype batch (`varied_batch`: gains, sea phases and controls varying across the
+batch), rigid clamp and elastic joint, 60 s runs, float64, Tsit5 at rtol 1e-6 (the
+default `SolverConfig`):
+
+- solve: the batch's trajectories at 10 Hz (`simulate` on the engine), simulated
+  seconds per wall second;
+- evaluate_batch: the package's batch evaluation, the metrics on their own grid
+  (199 Hz with the joint, 40 Hz rigid), as `mtaps batch-eval` runs it;
+- accuracy: the worst angle error, deg, of 64 lanes spread across the batch against
+  the same lanes solved at rtol 1e-10.
+
+    python -m benchmarks.engine [--solve-runs 1024] [--eval-runs 256] [--repeats 3] [--out benchmarks/engine.json]
+
+Medians of `--repeats` calls after one warm-up call (compilation excluded); each
+device count runs in a fresh process (`--xla_force_host_platform_device_count`, set
+before JAX starts). Prints a Markdown table; docs/performance.md quotes it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import os
+import platform
+import subprocess
+import sys
+from pathlib import Path
+
+from mtaps_jax.analysis.files import atomic_write
+
+HERE = Path(__file__).resolve().parent
+DURATION = 60.0
+SAVE_HZ = 10.0
+LANES = 64
+"""Lanes of the accuracy check, spread evenly across the batch."""
+REFERENCE = {"rtol": 1e-10, "atol": 1e-12}
+ENGINES = ("map", "vmap")
+CLAMPS = ("rigid", "joint")
+
+
+def _child(args) -> dict:
+    import dataclasses
+
+    import jax
+    import numpy as np
+
+    import mtaps_jax as m
+    from mtaps_jax.analysis import batch as _batch
+    from mtaps_jax.analysis import metrics as _metrics
+    from mtaps_jax.analysis.engine import batch_apply
+
+    from .__main__ import median_time, varied_batch
+
+    out = {"devices": len(jax.devices()), "results": {}}
+    ts = m.save_times(DURATION, SAVE_HZ)
+    solver = m.SolverConfig()
+    for clamp in CLAMPS:
+        rigid = clamp == "rigid"
+        batch = varied_batch(args.solve_runs, seed=0, rigid=rigid)
+        lanes = np.unique(np.linspace(0, args.solve_runs - 1, LANES).round().astype(int))
+        sub = jax.tree_util.tree_map(lambda x: x[lanes], batch)
+        tight = dataclasses.replace(solver, **REFERENCE)
+        ref = jax.jit(lambda b: jax.lax.map(lambda p: m.simulate(p, ts, solver=tight).q, b))(sub)
+        small = jax.tree_util.tree_map(lambda x: x[:args.eval_runs], batch)
+        rate = _metrics.metric_rate(small)[0]
+        mts = _metrics.metric_times(DURATION, rate)
+        res = {"metric_rate_Hz": rate}
+        for engine in ENGINES:
+            solve = jax.jit(lambda b, e=engine: batch_apply(lambda p: m.simulate(p, ts, solver=solver, throw=False).q, b,
+                                                            engine=e))
+            t = median_time(lambda: solve(batch), args.repeats, warmup=1)
+            q = np.asarray(solve(batch))[lanes]
+            err = float(np.degrees(np.max(np.abs(q - np.asarray(ref)))))
+            te = median_time(lambda e=engine: _batch.evaluate_batch(small, mts, engine=e)["status"], args.repeats,
+                             warmup=1)
+            res[engine] = {
+                "solve_s": t, "solve_sim_s_per_s": args.solve_runs * DURATION / t,
+                "evaluate_batch_s": te, "evaluate_batch_sim_s_per_s": args.eval_runs * DURATION / te,
+                "worst_error_deg": err,
+            }
+        res["map_speedup"] = {k: res["vmap"][f"{k}_s"] / res["map"][f"{k}_s"] for k in ("solve", "evaluate_batch")}
+        out["results"][clamp] = res
+    return out
+
+
+def _run(devices: int, args) -> dict:
+    env = dict(os.environ)
+    env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") + f" --xla_force_host_platform_device_count={devices}").strip()
+    cmd = [sys.executable, "-m", "benchmarks.engine", "--child", "--solve-runs", str(args.solve_runs),
+           "--eval-runs", str(args.eval_runs), "--repeats", str(args.repeats)]
+    r = subprocess.run(cmd, cwd=HERE.parent, env=env, capture_output=True, text=True)
+    if r.returncode != 0:
+        raise SystemExit(f"engine benchmark ({devices} devices) failed:\n{r.stderr[-3000:]}")
+    return json.loads(r.stdout.strip().splitlines()[-1])
+
+
+def markdown(doc: dict) -> str:
+    lines = [f"Batch engine, {doc['solve_runs']} runs solved, {doc['eval_runs']} evaluated (60 s each, sim s per "
+             f"wall s; {doc['machine']}, {doc['date']}):", "",
+             "| devices | clamp | engine | solve | evaluate_batch | worst error, deg (64 lanes) |",
+             "|---|---|---|---|---|---|"]
+    for d in doc["runs"]:
+        for clamp, res in d["results"].items():
+            for e in ENGINES:
+                r = res[e]
+                lines.append(f"| {d['devices']} | {clamp} | {e} | {r['solve_sim_s_per_s']:,.0f} | "
+                             f"{r['evaluate_batch_sim_s_per_s']:,.0f} | {r['worst_error_deg']:.1e} |")
+    return "\n".join(lines)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--solve-runs", type=int, default=1024)
+    ap.add_argument("--eval-runs", type=int, default=256)
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--devices", default="1,2", help="comma-separated device counts, one process each")
+    ap.add_argument("--out", default=str(HERE / "engine.json"))
+    ap.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
+    args = ap.parse_args(argv)
+    if args.child:
+        print(json.dumps(_child(args)))
+        return
+    runs = [_run(int(d), args) for d in args.devices.split(",")]
+    doc = {"date": datetime.date.today().isoformat(), "machine": f"{platform.machine()}, {os.cpu_count()} cores",
+           "solve_runs": args.solve_runs, "eval_runs": args.eval_runs, "repeats": args.repeats,
+           "duration_s": DURATION, "save_hz": SAVE_HZ, "reference": REFERENCE, "runs": runs}
+    atomic_write(Path(args.out), json.dumps(doc, indent=1) + "\n")
+    print(markdown(doc))
+
+
+if __name__ == "__main__":
+    main()
