@@ -38,6 +38,7 @@ import numpy as np
 import mtaps_jax as m
 from mtaps_jax.analysis import batch as _batch
 from mtaps_jax.analysis import files as _io
+from mtaps_jax.analysis.engine import check_engine
 
 from . import cores as bc
 from . import gradients as gr
@@ -297,7 +298,8 @@ def bench_batch_eval(sizes, repeats):
             reps = repeats if n <= 256 else 1
             t = median_time(lambda: _batch.evaluate_batch(b, ts, y0), reps, warmup=0 if n > 256 else 1)
             row[label] = {"s": t, "sim_s_per_s": n * DURATION / t, "first_call_s": first,
-                          "chunk": _batch.chunk_size(n, len(ts), 8, len(jax.devices()))}
+                          "chunk": _batch.chunk_size(n, len(ts), 8, len(jax.devices()), check_engine(None)),
+                          "engine": check_engine(None)}
         row["slowdown"] = row["metric grid"]["s"] / row["10 Hz"]["s"]
         out[str(n)] = row
     return out

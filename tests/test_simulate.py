@@ -204,7 +204,7 @@ y0, solver = jnp.zeros(8), m.SolverConfig()
 merged, (save_idx, metric_idx) = m.merge_times(ts, ts)
 with error_checks_as_nan():
     programs = {
-        "batch-eval": jax.make_jaxpr(_batch._batched)(batch, ts, y0, solver, 0.1),
+        "batch-eval": jax.make_jaxpr(lambda *a: _batch._batched(*a, "map", _batch.batch_mesh()))(batch, ts, y0, solver, 0.1),
         "simulate": jax.make_jaxpr(_batch_simulate())(batch, merged, save_idx, metric_idx, jnp.zeros((2, 8)), solver, 0.1),
         "identify's validity": jax.make_jaxpr(_validity_jit())(p, ts, y0, solver),
         "gradient": jax.make_jaxpr(jax.grad(lambda p: m.simulate(p, ts, throw=False).q.sum()))(p),
