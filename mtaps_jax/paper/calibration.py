@@ -17,6 +17,7 @@ import numpy as np
 from .._errors import ParameterError
 from .._xla import jit
 from ..analysis import metrics as _metrics
+from ..analysis.engine import batch_apply
 from ..identification.estimate import least_squares, uncertainty
 from ..identification.problem import model_parameter
 from ..model.params import PARAMETERS
@@ -51,7 +52,7 @@ def _band_residual(names, tie, duration):
         given.update({name: given[of] * factor for name, (of, factor) in tie.items()})
         for name, v in given.items():
             batch = eqx.tree_at(lambda p: _leaf(p, name), batch, jnp.broadcast_to(v, _leaf(batch, name).shape))
-        q = jax.vmap(lambda p: simulate(p, ts, solver=solver, throw=False).q)(batch)
+        q = batch_apply(lambda p: simulate(p, ts, solver=solver, throw=False).q, batch)
         steady = q[:, _metrics._window(ts.shape[0]):]
         return (jnp.degrees(jnp.abs(steady).max(axis=(1, 2))) - target) / sigma
 

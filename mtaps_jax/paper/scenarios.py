@@ -16,6 +16,7 @@ import numpy as np
 from .._xla import jit
 from ..analysis import metrics as _metrics
 from ..analysis.batch import spread
+from ..analysis.engine import batch_apply
 from ..model.params import Params, check_params, set_param
 from ..model.presets import initial_sway_deg, with_control
 from ..model.simulate import SolverConfig, check_status, simulate
@@ -131,17 +132,18 @@ def scenario_params(gains: dict | Callable[[str, str], dict],
 
 @functools.cache
 def _program():
-    """Every run of a batch, saved on the metrics' grid, with its metrics."""
+    """Every run of a batch, saved on the metrics' grid, with its metrics, on the
+    batch engine (`analysis.engine`, the backend's default)."""
     def one(p, y0, ts, solver):
         traj = simulate(p, ts, y0, solver=solver, throw=False)
         return traj, _metrics.run_metrics(p, traj, y0)
 
-    return jit(jax.vmap(one, in_axes=(0, 0, None, None)))
+    return jit(lambda batch, y0, ts, solver: batch_apply(lambda a: one(a[0], a[1], ts, solver), (batch, y0)))
 
 
 def run_batch(runs: list[tuple[Params, np.ndarray]], duration: float):
-    """Solve `runs` (params, y0) in one compiled call over the CPU's devices, on the
-    metrics' grid for `duration` s. Returns (trajectories, metrics), NumPy, one entry
+    """Solve `runs` (params, y0) in one compiled call over the devices (the batch
+    engine), on the metrics' grid for `duration` s. Returns (trajectories, metrics), NumPy, one entry
     per run; a failed solve raises `SolveError`."""
     n = len(runs)
     devices = len(jax.devices())

@@ -24,6 +24,7 @@ import numpy as np
 from .._errors import ParameterError
 from .._resources import label, readable, resource
 from .._xla import jit
+from ..analysis.engine import batch_apply
 from ..analysis.metrics import amplitude_deg
 from ..identification.estimate import least_squares, uncertainty
 from ..identification.problem import model_parameter
@@ -87,7 +88,7 @@ def table2_amplitudes(params: Params, *, duration=TABLE2_DURATION_S, rate=TABLE2
     p = with_sea(params, "stewart-table2")
     runs = jax.tree_util.tree_map(lambda a, b: jnp.stack([a, b]), with_control(p, "none"), with_control(p, "mtaps"))
     ts = save_times(duration, rate)
-    q = jax.vmap(lambda pp: simulate(pp, ts, solver=solver, throw=False).q)(runs)
+    q = batch_apply(lambda pp: simulate(pp, ts, solver=solver, throw=False).q, runs)
     return jax.vmap(amplitude_deg)(q)
 
 
