@@ -70,7 +70,7 @@ def add_parser(sub):
     sp.add_argument("--out", default="report", help="folder of the report (default report; created if missing)")
     sp.add_argument("--quick", action="store_true",
                     help="CI settings: 30 s runs, the committed calibration (the packaged report/reproduction.json), no elastic-"
-                         "joint or winch variants; writes every file (default: the full run, about 2 min)")
+                         "joint or winch variants; writes every file (default: the full run, about 1 min)")
     sp.add_argument("--calibration", metavar="FILE", help="with --quick: the reproduction.json whose calibration "
                     "to use (default: the committed, packaged report/reproduction.json)")
     sp.add_argument("--duration", type=float, help="length of every run, s, at least 60 (20 with --quick) "
