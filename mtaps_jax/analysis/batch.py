@@ -13,6 +13,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.experimental import multihost_utils
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from scipy import stats
 
@@ -109,6 +110,29 @@ def spread(tree, mesh: Mesh | None = None):
     if size == 1 or len(sizes) != 1 or None in sizes or cast(int, next(iter(sizes))) % size:
         return tree
     return jax.device_put(tree, NamedSharding(mesh, PartitionSpec("batch")))
+
+
+def place(tree, sharding):
+    """`tree`'s arrays as arrays laid out by `sharding`, from the whole batch that the
+    calling process holds: each of its devices takes its slice. Under
+    `jax.distributed.initialize()` every process builds the same batch and calls
+    this alike, and the result spans every host's devices (`jax.device_put` in one
+    process)."""
+    def one(x):
+        if jax.process_count() == 1:
+            return jax.device_put(x, sharding)
+        host = np.asarray(x)
+        return jax.make_array_from_callback(host.shape, sharding, lambda index: host[index])
+
+    return jax.tree_util.tree_map(one, tree)
+
+
+def to_host(x) -> np.ndarray:
+    """A result as a NumPy array on every process: its shards gathered from every
+    host when it spans several (`multihost_utils.process_allgather`)."""
+    if getattr(x, "is_fully_addressable", True):
+        return np.asarray(x)
+    return np.asarray(multihost_utils.process_allgather(x, tiled=True))
 
 
 def chunked_map(f, xs, chunk: int):
@@ -226,11 +250,11 @@ def evaluate_batch(
     parts = []
     for k in range(chunks):
         part = jax.tree_util.tree_map(lambda x: x[k * chunk:(k + 1) * chunk], batch)
-        y = jax.device_put(y0[k * chunk:(k + 1) * chunk], sharding) if y0.ndim == 2 else y0
-        parts.append(_batched(jax.device_put(part, sharding), ts, y, solver, slack, engine, mesh))
+        y = place(y0[k * chunk:(k + 1) * chunk], sharding) if y0.ndim == 2 else y0
+        parts.append(_batched(place(part, sharding), ts, y, solver, slack, engine, mesh))
     gathered = []
     for k, out in enumerate(parts):  # gathered once all are dispatched
-        gathered.append(jax.tree_util.tree_map(np.asarray, out))
+        gathered.append(jax.tree_util.tree_map(to_host, out))
         if progress is not None:
             progress(min((k + 1) * chunk, n))
     parts = gathered
