@@ -13,6 +13,10 @@ default `SolverConfig`):
   the same lanes solved at rtol 1e-10.
 
     python -m benchmarks.engine [--solve-runs 1024] [--eval-runs 256] [--repeats 3] [--out benchmarks/engine.json]
+    python -m benchmarks.engine --tuner --devices 2   # the tuner's calls on each engine
+
+`--tuner`: the default tune's full-scale ss3 MTAPS row (128 runs of 60 s) on each
+engine: a refinement step, the robust values of 8 gain sets, a verification.
 
 Medians of `--repeats` calls after one warm-up call (compilation excluded); each
 device count runs in a fresh process (`--xla_force_host_platform_device_count`, set
@@ -87,11 +91,61 @@ def _child(args) -> dict:
     return out
 
 
+TUNER_GAINS = {"K": 823851.0, "B": 1666608.0}
+"""The full-scale ss3 MTAPS row's tuned gains (benchmarks/cores.py's)."""
+
+
+def _tuner_child(args) -> dict:
+    """The default tune's full-scale ss3 MTAPS row (64 members, both scenarios: 128
+    runs of 60 s) on each engine: a refinement step (values and forward-mode Jacobian
+    in K and B), the exact robust values of 8 gain sets and a verification (256
+    members, 120 s); first calls (compilation included) and medians after."""
+    import dataclasses
+    import statistics
+    import time
+
+    import jax
+    import numpy as np
+
+    from mtaps_jax import tuning as T
+
+    def timed(fn, repeats):
+        t0 = time.perf_counter()
+        first = fn()
+        first_s = time.perf_counter() - t0
+        walls = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            fn()
+            walls.append(time.perf_counter() - t0)
+        return {"first_s": first_s, "wall_s": statistics.median(walls) if walls else None}, first
+
+    out = {"devices": len(jax.devices())}
+    values = {}
+    for engine in ENGINES:
+        base = T.Problem()
+        problem = dataclasses.replace(base, search=dataclasses.replace(base.search, engine=engine))
+        tuner = T.Tuner(problem, "ss3", "mtaps", {})
+        x = tuner.x_of(TUNER_GAINS)
+        xs = np.stack([x + 0.05 * k for k in range(8)])
+        res = {}
+        res["refinement step"], (v, _, jac) = timed(lambda: tuner.value_and_jacobian(x), args.repeats)
+        res["robust values, 8 sets"], robust = timed(lambda: tuner.robust(xs), max(1, args.repeats - 1))
+        res["verification, 256 members"], _ = timed(
+            lambda p=problem: T.verify(p, "ss3", "mtaps", TUNER_GAINS, ideal=False), 0)
+        values[engine] = (np.asarray(v), np.asarray(jac), np.asarray(robust))
+        out[engine] = res
+    a, b = values["map"], values["vmap"]
+    out["agreement"] = {name: float(np.max(np.abs(x - y) / np.maximum(1.0, np.abs(y))))
+                        for name, x, y in zip(("values", "jacobian", "robust"), a, b)}
+    return out
+
+
 def _run(devices: int, args) -> dict:
     env = dict(os.environ)
     env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") + f" --xla_force_host_platform_device_count={devices}").strip()
     cmd = [sys.executable, "-m", "benchmarks.engine", "--child", "--solve-runs", str(args.solve_runs),
-           "--eval-runs", str(args.eval_runs), "--repeats", str(args.repeats)]
+           "--eval-runs", str(args.eval_runs), "--repeats", str(args.repeats)] + (["--tuner"] if args.tuner else [])
     r = subprocess.run(cmd, cwd=HERE.parent, env=env, capture_output=True, text=True)
     if r.returncode != 0:
         raise SystemExit(f"engine benchmark ({devices} devices) failed:\n{r.stderr[-3000:]}")
@@ -119,16 +173,26 @@ def main(argv=None):
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--devices", default="1,2", help="comma-separated device counts, one process each")
     ap.add_argument("--out", default=str(HERE / "engine.json"))
+    ap.add_argument("--tuner", action="store_true",
+                    help="the tuner's calls on each engine instead (merged into --out's `tuner`)")
     ap.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.child:
-        print(json.dumps(_child(args)))
+        print(json.dumps(_tuner_child(args) if args.tuner else _child(args)))
+        return
+    if args.tuner:
+        out = Path(args.out)
+        doc = json.loads(out.read_text()) if out.is_file() else {}
+        doc["tuner"] = {"date": datetime.date.today().isoformat(), "repeats": args.repeats,
+                        "runs": [_run(int(d), args) for d in args.devices.split(",")]}
+        atomic_write(out, json.dumps(doc, indent=1) + "\n", force=True)
+        print(json.dumps(doc["tuner"], indent=1))
         return
     runs = [_run(int(d), args) for d in args.devices.split(",")]
     doc = {"date": datetime.date.today().isoformat(), "machine": f"{platform.machine()}, {os.cpu_count()} cores",
            "solve_runs": args.solve_runs, "eval_runs": args.eval_runs, "repeats": args.repeats,
            "duration_s": DURATION, "save_hz": SAVE_HZ, "reference": REFERENCE, "runs": runs}
-    atomic_write(Path(args.out), json.dumps(doc, indent=1) + "\n")
+    atomic_write(Path(args.out), json.dumps(doc, indent=1) + "\n", force=True)
     print(markdown(doc))
 
 

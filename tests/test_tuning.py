@@ -849,16 +849,40 @@ def test_a_tune_spread_over_two_cpu_devices_computes_what_one_device_does():
         assert gap <= (SHARDED_RTOL if k in ("values", "jacobian", "cost") else SHARDED_EXACT_RTOL), (k, gap)
 
 
-def _tuner_outputs():
-    """What the search and the verification compute on SMALL at fixed gains."""
-    tuner = TS.Tuner(SMALL, "ss3", "mtaps", {})
+def _tuner_outputs(engine: str = "vmap"):
+    """What the search and the verification compute on SMALL at fixed gains, on the
+    batch `engine`."""
+    problem = dataclasses.replace(SMALL, search=dataclasses.replace(SMALL.search, engine=engine))
+    tuner = TS.Tuner(problem, "ss3", "mtaps", {})
     x = tuner.x_of({"K": 256000.0, "B": 153600.0})
     values, parts, jac = tuner.value_and_jacobian(x)
-    real, _ = TM.verify(SMALL, "ss3", "mtaps", tuner.gains_of(x), ideal=False)
+    real, _ = TM.verify(problem, "ss3", "mtaps", tuner.gains_of(x), ideal=False)
     keys = ("reduction_pct", "tension_margin_N", "min_cable_ratio")  # continuous in the run (a settling time or a
     # share of time moves by whole samples of the metrics' grid)
     return {"values": values, "jacobian": jac, "cost": parts["cost"],
             **{f"verify_{k}": real[k] for k in keys}}, tuner
+
+
+ENGINE_RTOL = 1e-4
+"""The tuner's values, Jacobian and verification on the two batch engines, relative to
+max(1, |value|): the same solves compiled apart, whose adaptive steps may part at a
+rounding-level difference (tests/test_batch.py's `ENGINE_RTOL`)."""
+
+
+def test_the_tuner_s_engines_agree():
+    """`search.engine = "map"` (independent solves) computes what the vmapped tuner
+    does, to the solver's tolerance: the refinement's values and Jacobian, the
+    members' costs and the verification's metrics."""
+    by = {e: _tuner_outputs(e)[0] for e in ("map", "vmap")}
+    assert set(by["map"]) == set(by["vmap"])
+    for k, v in by["vmap"].items():
+        a, b = np.asarray(by["map"][k], float), np.asarray(v, float)
+        assert a.shape == b.shape and np.array_equal(np.isfinite(a), np.isfinite(b)), k
+        f = np.isfinite(b)
+        gap = float(np.max(np.abs(a[f] - b[f]) / np.maximum(1.0, np.abs(b[f])), initial=0.0))
+        assert gap <= ENGINE_RTOL, (k, gap)
+    with pytest.raises(TP.ParameterError, match=r"search.engine = .pmap.; choose from map, vmap"):
+        TP.Problem(search=TP.Search(engine="pmap"))
 
 
 def test_tuning_notebook(tmp_path, monkeypatch):

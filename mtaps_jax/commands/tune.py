@@ -14,6 +14,7 @@ from pathlib import Path
 
 from .._errors import ParameterError
 from .._resources import readable, tune_config, tune_configs
+from ..analysis.engine import ENGINES
 from ..analysis.files import atomic_write, provenance
 from ..model.presets import preset
 from ..sea.states import parse_sea
@@ -107,7 +108,7 @@ def problem_from(doc: dict, args):
         if len(search["span"]) != 2:
             raise ParameterError(f"search.span = {search['span']} must be two factors [lo, hi]")
         search["span"] = tuple(search["span"])
-    for key in ("screen", "screen_members", "starts", "iterations"):
+    for key in ("screen", "screen_members", "starts", "iterations", "engine"):
         if getattr(args, key, None) is not None:
             search[key] = getattr(args, key)
     limits = dict(doc.get("limits", {}))
@@ -298,6 +299,9 @@ def add_parser(sub):
                     help="robust members each screened set runs (default 4)")
     tp.add_argument("--starts", type=int, help="screened sets refined, at most (default 2)")
     tp.add_argument("--iterations", type=int, help="Adam iterations per start (default 30)")
+    tp.add_argument("--engine", choices=ENGINES,
+                    help="the batch engine of the tune's solves: vmap, as the committed tables were made, or map, "
+                    "independent solves, faster on the CPU (docs/tuning.md; default vmap, or [search] engine)")
     tp.add_argument("--out", metavar="PREFIX", help="write PREFIX.csv, .md, .json, -convergence.png and the "
                     "checkpoint folder PREFIX.checkpoint (default: none; then --json)")
     tp.add_argument("--resume", action="store_true", help="finish an interrupted tune from its checkpoint (default: start anew)")

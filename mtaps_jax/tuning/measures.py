@@ -11,6 +11,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
+from typing import Any
 
 import equinox as eqx
 import jax
@@ -20,6 +21,7 @@ import numpy as np
 from .._xla import jit
 from ..analysis import metrics as _metrics
 from ..analysis.batch import chunked_map
+from ..analysis.engine import batch_apply
 from ..model.grad import value_and_jacfwd
 from ..model.params import PARAMETERS, Params, set_param
 from ..model.presets import (
@@ -35,14 +37,22 @@ by at most this times log(samples), and by far less where few samples are near i
 conservative."""
 
 
-def _both(batch: Params, y0, ts, solver: SolverConfig):
-    """Each member's two runs (`scenarios`) in one vmap over 2n lanes, a member's two
-    side by side (a nested vmap would make the scenarios' axis of 2 the arrays' minor
-    one, which XLA's CPU code vectorises over): a `Trajectory` of (n, 2, ...)."""
+def _both(batch: Params, y0, ts, solver: SolverConfig, engine: str = "vmap"):
+    """Each member's two runs (`scenarios`) over 2n lanes on the batch `engine`, a
+    member's two side by side (a nested vmap would make the scenarios' axis of 2 the
+    arrays' minor one, which XLA's CPU code vectorises over): a `Trajectory` of
+    (n, 2, ...)."""
     n = y0.shape[0]
     twice = jax.tree_util.tree_map(lambda x: jnp.repeat(x, 2, axis=0), batch)
-    traj = jax.vmap(lambda p, y: simulate(p, ts, y, solver=solver, throw=False))(twice, y0.reshape(2 * n, -1))
+    traj = batch_apply(lambda a: simulate(a[0], ts, a[1], solver=solver, throw=False), (twice, y0.reshape(2 * n, -1)),
+                       engine=engine)
     return jax.tree_util.tree_map(lambda x: x.reshape((n, 2) + x.shape[1:]), traj)
+
+
+def _members_map(f, xs, engine: str) -> Any:
+    """`f` over the members of `xs` with one member's saved runs in memory at a time
+    (`engine="map"`), or `CHUNK` vmapped members at a time (`chunked_map`)."""
+    return chunked_map(f, xs, CHUNK) if engine == "vmap" else batch_apply(f, xs, engine=engine)
 
 
 # --- the measures ---
@@ -75,15 +85,16 @@ def _smax(x):
     return SMOOTH_MAX_WIDTH * jax.nn.logsumexp(jnp.ravel(x) / SMOOTH_MAX_WIDTH)
 
 
-def reference(batch: Params, ts, solver: SolverConfig) -> Reference:
-    """The uncontrolled reference of every member (`Reference`), exact law."""
+def reference(batch: Params, ts, solver: SolverConfig, engine: str = "vmap") -> Reference:
+    """The uncontrolled reference of every member (`Reference`), exact law, on the
+    batch `engine`."""
     def one(p):
         tr = simulate(with_control(p, "none"), ts, jnp.zeros(8, ts.dtype), solver=solver, throw=False)
         w = _metrics._window(ts.shape[0])
         return Reference((tr.q[w:] ** 2).mean(0), _metrics.amplitude_deg(tr.q, tr.qd, tr.t),
                          _ellipse(tr.tip[w:, :2]), tr.status)
 
-    return chunked_map(one, batch, CHUNK)
+    return _members_map(one, batch, engine)
 
 
 CHUNK = 32
@@ -167,7 +178,7 @@ def measures(batch: Params, y0, ts, solver: SolverConfig, ref: Reference, proble
     """
     w = problem.weights
     lim = problem.limits
-    traj = _both(batch, y0, ts, solver)
+    traj = _both(batch, y0, ts, solver, problem.search.engine)
     n = y0.shape[0]
     pos = jax.tree_util.tree_map(lambda x: x[:, 0], traj)
     tra = jax.tree_util.tree_map(lambda x: x[:, 1], traj)
@@ -271,7 +282,7 @@ def exact_metrics(batch: Params, y0, ts, solver: SolverConfig, ref: Reference, p
             "diverged": ~(jnp.all(jnp.isfinite(pos.q)) & jnp.all(jnp.isfinite(tra.q))),
         }
 
-    out = chunked_map(lambda a: one(*a), (batch, y0), CHUNK)
+    out = _members_map(lambda a: one(*a), (batch, y0), problem.search.engine)
     out["reduction_pct"] = 100.0 * (1.0 - out["amplitude_deg"] / ref.amplitude_deg)
     out["reduction_mean_pct"] = out["reduction_pct"].mean(-1)
     out["area_ratio"] = out["ellipse"] / ref.ellipse
@@ -313,13 +324,13 @@ def _exact_values(xs, batch, y0, ts, solver, ref, margin, terms, names, problem)
     return jax.lax.map(f, xs, batch_size=SCREEN_CHUNK)
 
 
-_reference_jit = jit(reference)
+_reference_jit = jit(reference, static_argnames=("engine",))
 
 
-def _reference(batch: Params, ts, solver: SolverConfig) -> Reference:
+def _reference(batch: Params, ts, solver: SolverConfig, engine: str = "vmap") -> Reference:
     """`reference`, compiled, with a failed uncontrolled run raised on the host
     (`check_status`): the tuner's measures are ratios to these runs."""
-    ref = _reference_jit(batch, ts, solver)
+    ref = _reference_jit(batch, ts, solver, engine=engine)
     check_status(ref.status, "uncontrolled reference run")
     return ref
 
@@ -371,4 +382,4 @@ def verification_reference(problem: Problem, sea: str, m2: float | None, rate: f
     base = nominal(problem, sea, "none", None, m2)
     ts = _metrics.metric_times(problem.check_duration, rate)
     batch = members(base, problem, problem.verify_members, 1, sea, problem.check_duration)
-    return _reference(batch, ts, SolverConfig())  # on one device, as `verify`
+    return _reference(batch, ts, SolverConfig(), problem.search.engine)  # on one device, as `verify`

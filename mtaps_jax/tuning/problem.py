@@ -17,6 +17,7 @@ import numpy as np
 
 from .._errors import ParameterError
 from ..analysis import metrics as _metrics
+from ..analysis.engine import ENGINES
 from ..model.params import CLAMP_FLAG, PARAMETERS, Params, check_params, set_param
 from ..model.presets import (
     PAPER_INITIAL_SWAY,
@@ -73,6 +74,8 @@ class Search:
     penalty_growth: float = 4.0  # rho's growth at each round while a constraint is violated
     patience: int = 6  # a start stops once its best feasible objective improved < 0.1 % in this many steps; 0: never
     backoff: int = 2  # re-refinements with the constraints tightened by what verification found over them
+    engine: str = "vmap"  # the batch engine of the tune's solves (analysis.engine): vmap, as the committed tables
+    # were made, or map, independent solves (faster on the CPU: docs/tuning.md, "The batch engine")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -197,6 +200,8 @@ class Problem:
             if not (_integer(name, getattr(self, name)) and getattr(self, name) >= 1):
                 raise ParameterError(f"{name} = {getattr(self, name)!r} must be an integer >= 1")
         _integer("seed", self.seed)
+        if self.search.engine not in ENGINES:
+            raise ParameterError(f"search.engine = {self.search.engine!r}; choose from {', '.join(ENGINES)}")
         for name, s in self.spread:
             if name not in PARAMETERS:
                 raise ParameterError(f"spread: unknown parameter {name!r}; known: {', '.join(PARAMETERS)}")

@@ -59,7 +59,7 @@ class Tuner:
         self.fwd = SolverConfig(rtol=TUNE_RTOL, atol=TUNE_ATOL, adjoint="forward", stop_deg=STOP_DEG)
         n = problem.phases * problem.draws
         self.batch = spread(members(self.base, problem, n, 0, sea, problem.run_duration))
-        self.ref = _reference(self.batch, self.ts, SolverConfig(rtol=TUNE_RTOL, atol=TUNE_ATOL))
+        self.ref = _reference(self.batch, self.ts, SolverConfig(rtol=TUNE_RTOL, atol=TUNE_ATOL), problem.search.engine)
         self.y0 = spread(scenarios(self.batch, problem))
         s = problem.search.screen_members
         first = lambda tree: spread(jax.tree_util.tree_map(lambda x: x[:s], tree))  # noqa: E731
