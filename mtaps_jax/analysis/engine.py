@@ -6,15 +6,15 @@ Why two. An adaptive solve under `vmap` runs every lane to the slowest lane's nu
 of steps, with every lane's work at every step, and XLA compiles the batched loop
 body as one wide function. On the CPU, where XLA compiles one solve's loop into one
 tight function (the console scripts' loop settings, `_xla.configure_cpu`),
-independent solves are faster: 2.5x on the benchmark's varied prototype batch
-(docs/performance.md, "The batch engine"). On a GPU, lanes are what the hardware
-runs in parallel and `vmap` is the way to fill it. Every batched path of the
-package (`evaluate_batch` and batch-eval, the tuner, the reproduction) takes its
-engine from here, so one override (`engine=`) switches them all."""
+independent solves are faster where the lanes differ: 8.1x (rigid) and 5.0x (joint)
+on the benchmarks' varied prototype batch over two devices (docs/performance.md,
+"The batch engine"). On a GPU, lanes are what the hardware runs in parallel and
+`vmap` is the way to fill it. `evaluate_batch` (and batch-eval) and the paper's runs
+take the backend's default from here; the tuner takes its engine from
+`search.engine` (default `vmap`: its members take about as many steps each, and the
+two measured alike there, docs/tuning.md)."""
 
 from __future__ import annotations
-
-from typing import Literal
 
 import jax
 import jax.numpy as jnp
@@ -23,7 +23,6 @@ from jax.sharding import Mesh, PartitionSpec
 
 from .._errors import ParameterError
 
-Engine = Literal["map", "vmap"]
 ENGINES: tuple[str, ...] = ("map", "vmap")
 VMAP_BACKENDS = ("gpu", "cuda", "rocm", "tpu")
 """Backends on which `vmap` is the default: accelerators, whose throughput comes from
