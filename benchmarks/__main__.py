@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import functools
 import json
 import os
 import platform
@@ -38,7 +39,7 @@ import numpy as np
 import mtaps_jax as m
 from mtaps_jax.analysis import batch as _batch
 from mtaps_jax.analysis import files as _io
-from mtaps_jax.analysis.engine import check_engine
+from mtaps_jax.analysis.engine import batch_apply, check_engine
 
 from . import cores as bc
 from . import gradients as gr
@@ -222,19 +223,21 @@ ACCURACY_LANES = 8
 """Lanes of the N = 256 batch whose angles are checked against the reference solve."""
 
 
-@jax.jit
-def _lane_q(b, ts, solver):
+@functools.partial(jax.jit, static_argnames=("engine",))
+def _lane_q(b, ts, solver, engine="vmap"):
     def one(p):
         tr = m.simulate(p, ts, solver=solver, throw=False)
         return tr.q, tr.status
 
-    return jax.vmap(one)(b)
+    return batch_apply(one, b, engine=engine)
 
 
-def lane_angles(b, ts, solver):
-    """The four angles (rad) of every run of the batch `b` on `ts`, as a NumPy array;
-    a failed run raises (`check_status`) instead of entering an error as NaN."""
-    q, status = _lane_q(b, ts, solver)
+def lane_angles(b, ts, solver, engine="vmap"):
+    """The four angles (rad) of every run of the batch `b` on `ts`, as a NumPy array,
+    solved on the batch `engine` (a vmapped solve steps every lane at once, so its
+    lanes' errors differ from independent solves'); a failed run raises
+    (`check_status`) instead of entering an error as NaN."""
+    q, status = _lane_q(b, ts, solver, engine=engine)
     m.check_status(status, "lane")
     return np.asarray(q)
 
@@ -305,23 +308,25 @@ def bench_batch_eval(sizes, repeats):
     return out
 
 
-BATCH_EVAL_SETTINGS = (m.SolverConfig(), m.SolverConfig(rtol=1e-5, atol=1e-7),
+BATCH_EVAL_SETTINGS = (m.SolverConfig(), m.SolverConfig(rtol=3e-6, atol=3e-8), m.SolverConfig(rtol=1e-5, atol=1e-7),
+                       m.SolverConfig("dopri5", rtol=3e-6, atol=3e-8),
                        m.SolverConfig("rodas5p", rtol=3e-4, atol=3e-6))
-"""batch-eval's default (Tsit5 at rtol 1e-6) and the two settings that the prototype's
-work against precision makes fastest on the rigid clamp's and the joint's batch."""
+"""batch-eval's default (Tsit5 at rtol 1e-6), Tsit5 and Dopri5 a little looser, and the
+setting that the prototype's work against precision makes fastest on the joint's
+batch (Rodas5P at rtol 3e-4)."""
 FULL_SCALE_GRID = {"seas": ("ss3", "ss4", "ss3-irregular"), "controls": ("mtaps", "hmclm"),
                    "K": (64000.0, 256000.0), "B": (38400.0, 153600.0)}
 """A full-scale grid as `mtaps batch-eval --preset full-scale` builds it: the regular
 and irregular seas, both laws, default and high gains (the tuner's K and B), 27 runs."""
 
 
-def bench_batch_eval_settings(repeats, lanes=16):
-    """Whether the settings that are fastest on the prototype's batches stay accurate
-    on batch-eval's other batches: for the prototype's varied batch (N = 256, its first
-    `lanes` lanes checked; `BENCH_JOINT`) and the full-scale grid (120 s, every run
-    checked; the full-scale preset's own joint), each with the elastic joint and with
-    the rigid clamp, the worst angle difference on the
-    metrics' grid from the reference solve and `evaluate_batch`'s wall time."""
+def bench_batch_eval_settings(repeats, lanes=64, settings=BATCH_EVAL_SETTINGS):
+    """Which settings are accurate on batch-eval's batches: for the prototype's varied
+    batch (N = 256, `lanes` lanes spread evenly over it checked; `BENCH_JOINT`) and the
+    full-scale grid (120 s, every run checked; the full-scale preset's own joint), each
+    with the elastic joint and with the rigid clamp, the worst angle difference on the
+    metrics' grid from the reference solve, both solved on batch-eval's engine (each
+    lane its own steps with independent solves), and `evaluate_batch`'s wall time."""
     from mtaps_jax.analysis import metrics as _metrics
     from mtaps_jax.model import presets as _presets
 
@@ -334,16 +339,18 @@ def bench_batch_eval_settings(repeats, lanes=16):
                                             ("full-scale grid", grid, 120.0, None)):
             rate, _ = _metrics.metric_rate(b)
             ts = _metrics.metric_times(duration, rate)
-            check = b if n_check is None else jax.tree_util.tree_map(lambda x: x[:n_check], b)
-            ref = lane_angles(check, ts, wp.REFERENCE)
             n = jax.tree_util.tree_leaves(b)[0].shape[0]
-            for s in BATCH_EVAL_SETTINGS:
-                err = wp.error_deg(lane_angles(check, ts, s), ref)
+            check = b if n_check is None else jax.tree_util.tree_map(lambda x: x[::n // n_check][:n_check], b)
+            engine = check_engine(None)
+            ref = lane_angles(check, ts, wp.REFERENCE, engine)
+            for s in settings:
+                err = wp.error_deg(lane_angles(check, ts, s, engine), ref)
                 jax.block_until_ready(_batch.evaluate_batch(b, ts, jnp.zeros(8), solver=s))
                 t = median_time(lambda: _batch.evaluate_batch(b, ts, jnp.zeros(8), solver=s), repeats, warmup=0)
                 out.append({"case": name, "clamp": "rigid" if rigid else "joint", "runs": n, "duration_s": duration,
                             "metric_rate_Hz": rate, "solver": s.solver, "rtol": float(s.rtol), "error_deg": err,
-                            "checked_runs": n if n_check is None else n_check, "s": t, "sim_s_per_s": n * duration / t})
+                            "checked_runs": n if n_check is None else n_check, "engine": engine, "s": t,
+                            "sim_s_per_s": n * duration / t})
     return out
 
 

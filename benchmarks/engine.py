@@ -8,12 +8,15 @@ default `SolverConfig`):
 - solve: the batch's trajectories at 10 Hz (`simulate` on the engine), simulated
   seconds per wall second;
 - evaluate_batch: the package's batch evaluation, the metrics on their own grid
-  (199 Hz with the joint, 40 Hz rigid), as `mtaps batch-eval` runs it;
+  (199 Hz with the joint, 40 Hz rigid), as `mtaps batch-eval` runs it, at the same
+  rtol 1e-6 (batch-eval's own default, rtol 3e-6, is measured in `python -m
+  benchmarks --only batch-eval`);
 - accuracy: the worst angle error, deg, of 64 lanes spread across the batch against
   the same lanes solved at rtol 1e-10.
 
     python -m benchmarks.engine [--solve-runs 1024] [--eval-runs 256] [--repeats 3] [--out benchmarks/engine.json]
     python -m benchmarks.engine --tuner --devices 2   # the tuner's calls on each engine
+    python -m benchmarks.engine --breakdown --devices 2 --eval-runs 128   # where evaluate_batch's time goes
 
 `--tuner`: the default tune's full-scale ss3 MTAPS row (128 runs of 60 s) on each
 engine: a refinement step, the robust values of 8 gain sets, a verification.
@@ -79,14 +82,54 @@ def _child(args) -> dict:
             t = median_time(lambda: solve(batch), args.repeats, warmup=1)
             q = np.asarray(solve(batch))[lanes]
             err = float(np.degrees(np.max(np.abs(q - np.asarray(ref)))))
-            te = median_time(lambda e=engine: _batch.evaluate_batch(small, mts, engine=e)["status"], args.repeats,
-                             warmup=1)
+            te = median_time(lambda e=engine: _batch.evaluate_batch(small, mts, solver=solver, engine=e)["status"],
+                             args.repeats, warmup=1)
             res[engine] = {
                 "solve_s": t, "solve_sim_s_per_s": args.solve_runs * DURATION / t,
                 "evaluate_batch_s": te, "evaluate_batch_sim_s_per_s": args.eval_runs * DURATION / te,
                 "worst_error_deg": err,
             }
         res["map_speedup"] = {k: res["vmap"][f"{k}_s"] / res["map"][f"{k}_s"] for k in ("solve", "evaluate_batch")}
+        out["results"][clamp] = res
+    return out
+
+
+def _breakdown_child(args) -> dict:
+    """Where `evaluate_batch`'s time goes on independent solves (`"map"`), side by side
+    in one process: `--eval-runs` runs of the varied batch, the metrics' grid, rtol
+    1e-6: the solve alone (saved at its two ends), the solve saved on the grid (the
+    angles only: the forces' evaluation is dead code), and the whole `run_metrics`
+    with the samples' forces evaluated vectorised or in a loop (`simulate`'s
+    `sample_loop`)."""
+    import jax
+    import jax.numpy as jnp
+
+    import mtaps_jax as m
+    from mtaps_jax.analysis import batch as _batch
+    from mtaps_jax.analysis import metrics as _metrics
+    from mtaps_jax.analysis.engine import batch_apply
+
+    from .__main__ import median_time, varied_batch
+
+    solver = m.SolverConfig()
+    out = {"devices": len(jax.devices()), "results": {}}
+    for clamp in CLAMPS:
+        batch = varied_batch(args.eval_runs, seed=0, rigid=clamp == "rigid")
+        rate = _metrics.metric_rate(batch)[0]
+        ts = _metrics.metric_times(DURATION, rate)
+        ends = ts[jnp.array([0, -1])]
+        y0 = jnp.zeros(8)
+        calls = {
+            "solve": lambda p: m.simulate(p, ends, solver=solver, throw=False).q,
+            "solve on the grid": lambda p: m.simulate(p, ts, solver=solver, throw=False).q,
+            "metrics, vectorised": lambda p: _batch.run_metrics(p, ts, y0, solver, sample_loop=False),
+            "metrics, loop": lambda p: _batch.run_metrics(p, ts, y0, solver, sample_loop=True),
+        }
+        res = {"metric_rate_Hz": rate, "samples": int(ts.shape[0])}
+        for name, f in calls.items():
+            g = jax.jit(lambda b, f=f: batch_apply(f, b, engine="map"))
+            t = median_time(lambda: g(batch), args.repeats, warmup=1)
+            res[name] = {"s": t, "sim_s_per_s": args.eval_runs * DURATION / t}
         out["results"][clamp] = res
     return out
 
@@ -145,7 +188,8 @@ def _run(devices: int, args) -> dict:
     env = dict(os.environ)
     env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") + f" --xla_force_host_platform_device_count={devices}").strip()
     cmd = [sys.executable, "-m", "benchmarks.engine", "--child", "--solve-runs", str(args.solve_runs),
-           "--eval-runs", str(args.eval_runs), "--repeats", str(args.repeats)] + (["--tuner"] if args.tuner else [])
+           "--eval-runs", str(args.eval_runs), "--repeats", str(args.repeats)] + (["--tuner"] if args.tuner else []) \
+        + (["--breakdown"] if args.breakdown else [])
     r = subprocess.run(cmd, cwd=HERE.parent, env=env, capture_output=True, text=True)
     if r.returncode != 0:
         raise SystemExit(f"engine benchmark ({devices} devices) failed:\n{r.stderr[-3000:]}")
@@ -175,24 +219,28 @@ def main(argv=None):
     ap.add_argument("--out", default=str(HERE / "engine.json"))
     ap.add_argument("--tuner", action="store_true",
                     help="the tuner's calls on each engine instead (merged into --out's `tuner`)")
+    ap.add_argument("--breakdown", action="store_true",
+                    help="where evaluate_batch's time goes instead (merged into --out's `breakdown`)")
     ap.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.child:
-        print(json.dumps(_tuner_child(args) if args.tuner else _child(args)))
+        child = _tuner_child if args.tuner else _breakdown_child if args.breakdown else _child
+        print(json.dumps(child(args)))
         return
-    if args.tuner:
-        out = Path(args.out)
-        doc = json.loads(out.read_text()) if out.is_file() else {}
-        doc["tuner"] = {"date": datetime.date.today().isoformat(), "repeats": args.repeats,
-                        "runs": [_run(int(d), args) for d in args.devices.split(",")]}
+    out = Path(args.out)
+    doc = json.loads(out.read_text()) if out.is_file() else {}
+    part = "tuner" if args.tuner else "breakdown" if args.breakdown else None
+    if part is not None:  # merged beside the other parts
+        doc[part] = {"date": datetime.date.today().isoformat(), "repeats": args.repeats, "eval_runs": args.eval_runs,
+                     "runs": [_run(int(d), args) for d in args.devices.split(",")]}
         atomic_write(out, json.dumps(doc, indent=1) + "\n", force=True)
-        print(json.dumps(doc["tuner"], indent=1))
+        print(json.dumps(doc[part], indent=1))
         return
     runs = [_run(int(d), args) for d in args.devices.split(",")]
-    doc = {"date": datetime.date.today().isoformat(), "machine": f"{platform.machine()}, {os.cpu_count()} cores",
-           "solve_runs": args.solve_runs, "eval_runs": args.eval_runs, "repeats": args.repeats,
-           "duration_s": DURATION, "save_hz": SAVE_HZ, "reference": REFERENCE, "runs": runs}
-    atomic_write(Path(args.out), json.dumps(doc, indent=1) + "\n", force=True)
+    doc.update({"date": datetime.date.today().isoformat(), "machine": f"{platform.machine()}, {os.cpu_count()} cores",
+                "solve_runs": args.solve_runs, "eval_runs": args.eval_runs, "repeats": args.repeats,
+                "duration_s": DURATION, "save_hz": SAVE_HZ, "reference": REFERENCE, "runs": runs})
+    atomic_write(out, json.dumps(doc, indent=1) + "\n", force=True)
     print(markdown(doc))
 
 

@@ -19,6 +19,10 @@ import pytest  # noqa: E402
 import mtaps_jax as m  # noqa: E402
 
 m.configure_cpu(devices=False)  # XLA settings before any computation; one device, as the tests assume
+# The backend starts now, on those settings: a command called in-process later (which sets
+# one device per core in XLA_FLAGS) would otherwise give a worker whose first test it is
+# two devices, and tests that assume one would fail by the order the files ran in.
+jax.devices()
 
 FILE_SECONDS = {
     "test_tuning.py": 778, "test_identify.py": 608, "test_presets.py": 176, "test_validity.py": 166,

@@ -75,6 +75,28 @@ def test_jit_vmap_and_loop_agree(prototype, smooth, rigid):
                 np.testing.assert_allclose(getattr(other, field), getattr(ref, field), rtol=0, atol=atol)
 
 
+SAMPLE_LOOP_RTOL = 1e-12
+"""`simulate`'s `sample_loop` changes only how the samples' forces and positions are
+evaluated (in a loop, or vectorised), not the solve: the same arithmetic, equal to
+rounding (measured 3e-14 N on tensions of 10^2 N)."""
+
+
+@pytest.mark.parametrize("clamp", ["joint", "rigid", "winch"])
+def test_the_sample_loop_gives_the_vectorised_trajectory(prototype, clamp):
+    p = m.with_control(prototype, "hmclm")
+    p = dataclasses.replace(p, rigid_clamp=clamp == "rigid", winch_lag=clamp == "winch")
+    y0 = m.initial_sway_deg(theta1=3.0, psi1=-2.0) if clamp == "rigid" else m.initial_sway_deg(theta1=3.0, psi2=-2.0)
+    ts = m.save_times(10.0, 50.0)
+    run = jax.jit(m.simulate, static_argnames=("sample_loop",))
+    a, b = run(p, ts, y0, sample_loop=True), run(p, ts, y0, sample_loop=False)
+    assert int(a.num_steps) == int(b.num_steps)
+    for field in ("q", "qd", "tension_cmd", "tension", "operator_cmd", "operator", "aspd", "tip", "ship",
+                  "cable_tension"):
+        x, y = np.asarray(getattr(a, field)), np.asarray(getattr(b, field))
+        scale = max(1.0, float(np.max(np.abs(y))))
+        np.testing.assert_allclose(x, y, rtol=0, atol=SAMPLE_LOOP_RTOL * scale, err_msg=field)
+
+
 def test_mixed_batch_compiles_once(prototype):
     ts = m.save_times(5.0, 10.0)
     traces = []

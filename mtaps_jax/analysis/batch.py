@@ -74,13 +74,15 @@ def grid(base: Params, *, seas=("stewart-table2",), controls=("mtaps",), masses=
     return batch, rows
 
 
-def run_metrics(params: Params, ts, y0, solver: SolverConfig, slack_fraction=_metrics.SLACK_FRACTION):
+def run_metrics(params: Params, ts, y0, solver: SolverConfig, slack_fraction=_metrics.SLACK_FRACTION,
+                sample_loop: bool = False):
     """Metrics of one run, computed inside the compiled function (no trajectory is
     returned): `analysis.metrics.run_metrics` on a solve saved at `ts`, which should be the
     metrics' grid (`analysis.metrics.metric_times` at `analysis.metrics.metric_rate`) for the metrics
     to be independent of how often anyone saves. A failed run's metrics are NaN and
-    its `status` says why (`check_status` raises for it on the host)."""
-    traj = simulate(params, ts, y0, solver=solver, throw=False)
+    its `status` says why (`check_status` raises for it on the host). `sample_loop`:
+    `simulate`'s, true for independent solves (the batch engine's `"map"`)."""
+    traj = simulate(params, ts, y0, solver=solver, throw=False, sample_loop=sample_loop)
     return _metrics.run_metrics(params, traj, y0, slack_fraction=slack_fraction)
 
 
@@ -88,10 +90,12 @@ def run_metrics(params: Params, ts, y0, solver: SolverConfig, slack_fraction=_me
 def _batched(batch, ts, y0, solver, slack_fraction, engine, mesh):
     """`run_metrics` of every run on the batch engine, over `y0` too when it has one
     state per run."""
+    loop = engine == "map"  # independent solves evaluate their samples in a loop (`simulate`)
     if y0.ndim == 2:
-        return batch_apply(lambda a: run_metrics(a[0], ts, a[1], solver, slack_fraction), (batch, y0),
+        return batch_apply(lambda a: run_metrics(a[0], ts, a[1], solver, slack_fraction, loop), (batch, y0),
                            engine=engine, mesh=mesh)
-    return batch_apply(lambda p: run_metrics(p, ts, y0, solver, slack_fraction), batch, engine=engine, mesh=mesh)
+    return batch_apply(lambda p: run_metrics(p, ts, y0, solver, slack_fraction, loop), batch, engine=engine,
+                       mesh=mesh)
 
 
 def spread(tree, mesh: Mesh | None = None):
@@ -159,6 +163,13 @@ FLOAT32_SOLVER = SolverConfig(rtol=1e-4, atol=1e-6)
 """Tolerances for float32 batches: float32 resolves about 1e-7, so rtol 1e-6 would ask
 the controller for steps it cannot verify; docs/performance.md measures the metrics'
 error against float64 at rtol 1e-6."""
+BATCH_SOLVER = SolverConfig(rtol=3e-6, atol=3e-8)
+"""`evaluate_batch`'s and `mtaps batch-eval`'s float64 default: Tsit5 at rtol 3e-6, the
+fastest setting measured accurate (within `analysis.metrics.METRIC_ACCURACY_DEG` of the
+reference on the metrics' grid, with a 4x margin) on the prototype's varied batch and
+a full-scale grid, with the joint and the rigid clamp, as independent solves (each run
+its own steps); rtol 1e-5 is 1.04e-3 deg off on the full-scale grid with the rigid
+clamp (docs/performance.md, "batch-eval's default")."""
 CHUNK_BYTES = 512 * 2**20
 """Bytes of saved trajectories a chunk of a vmapped batch may hold at once: the
 metrics' grid has thousands of samples a run, so 4,096 runs at once would need
@@ -207,13 +218,10 @@ def evaluate_batch(
     choice, `"map"` on the CPU, `"vmap"` on a GPU or TPU (`analysis.engine`). Both give
     the same metrics within the solver's tolerance.
 
-    `dtype=jnp.float32` casts the batch, times and state to float32 and, unless
-    `solver` is given, uses `FLOAT32_SOLVER`: about twice the throughput, for
-    screening grids where its accuracy suffices. The float64 default, Tsit5 at rtol
-    1e-6, is the fastest setting measured accurate on both the prototype's and a
-    full-scale grid's batches; the prototype's faster picks (Rodas5P at rtol 3e-4,
-    Tsit5 at 1e-5) are up to 5.5x off the accuracy at full scale (docs/performance.md,
-    "batch-eval's default").
+    `solver`: default `BATCH_SOLVER` (Tsit5 at rtol 3e-6, the fastest setting measured
+    accurate on the prototype's and a full-scale grid's batches). `dtype=jnp.float32`
+    casts the batch, times and state to float32 and, unless `solver` is given, uses
+    `FLOAT32_SOLVER`: for screening grids where its accuracy suffices.
 
     The batch runs in chunks of `chunk` runs (default `chunk_size`), each a call of
     one compiled function, dispatched one after another before any result is
@@ -243,7 +251,7 @@ def evaluate_batch(
         if y0.ndim == 2:
             y0 = jnp.concatenate([y0, jnp.repeat(y0[:1], pad, axis=0)])
     if solver is None:
-        solver = FLOAT32_SOLVER if dtype == jnp.float32 else SolverConfig()
+        solver = FLOAT32_SOLVER if dtype == jnp.float32 else BATCH_SOLVER
     sharding = NamedSharding(mesh, PartitionSpec("batch"))
     batch = as_dtype(batch, dtype)
     slack = jnp.asarray(slack_fraction, dtype)

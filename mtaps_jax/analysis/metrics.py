@@ -115,11 +115,12 @@ def _hermite_extrema(t, q, qd):
     disc = b * b - 4.0 * a * c
     # the double where keeps gradients finite where disc <= 0 (sqrt's derivative at 0 is inf)
     sq = jnp.where(disc > 0, jnp.sqrt(jnp.where(disc > 0, disc, 1.0)), 0.0)
-    # the numerically stable pair of roots; a linear p' (a = 0) has the one root -c / b
+    # the numerically stable pair of roots; a linear p' (a = 0) has the one root -c / b,
+    # which is the pair's second (qq = -b there)
     qq = -0.5 * (b + jnp.where(b >= 0, sq, -sq))
     safe = lambda x: jnp.where(x == 0, 1.0, x)  # noqa: E731
-    roots = [qq / safe(a), c / safe(qq), -c / safe(b)]
-    valid = [(disc >= 0) & (a != 0) & (qq != 0), (disc >= 0) & (qq != 0), (a == 0) & (b != 0)]
+    roots = [qq / safe(a), c / safe(qq)]
+    valid = [(disc >= 0) & (a != 0) & (qq != 0), (disc >= 0) & (qq != 0)]
     hi, lo = jnp.maximum(q0, q1), jnp.minimum(q0, q1)
     for s, ok in zip(roots, valid):
         inside = ok & (s > 0) & (s < 1)

@@ -15,7 +15,6 @@ from ..analysis.engine import ENGINES, check_engine
 from ..analysis.files import atomic_write, provenance
 from ..model.params import PARAMETERS
 from ..model.presets import CONTROLS, initial_sway_deg
-from ..model.simulate import SolverConfig
 from ..sea.states import ENSEMBLE_SEEDS, REALISATION_SCATTER, Irregular, ensemble
 from ._common import (
     add_model_options,
@@ -74,7 +73,7 @@ def run(args) -> int:
     prefix = out_prefix(args.out, "--out", (".csv", ".json")) if args.out else None
     outputs = [f"{prefix}.csv", f"{prefix}.json"] + ([f"{prefix}-ensemble.csv"] if of else []) if prefix else []
     check_outputs([Output("--out", Path(o)) for o in outputs], force=args.force)
-    solver = solver_config(args, _batch.FLOAT32_SOLVER if args.float32 else SolverConfig())
+    solver = solver_config(args, _batch.FLOAT32_SOLVER if args.float32 else _batch.BATCH_SOLVER)
     batch, rows = _batch.grid(base, seas=runs, controls=controls, masses=masses, preset=args.preset,
                               duration=args.duration, **gains)
     swept = [(g, v) for g, values in gains.items() for v in values] + [("m2", m) for m in masses]
@@ -177,8 +176,8 @@ def add_parser(sub):
                     help="realisations of each irregular sea, seeds SEED to SEED + N - 1, averaged with 95 %% "
                     "intervals into PREFIX-ensemble.csv and the JSON's ensembles (default 16, docs/seas.md)")
     bp.add_argument("--initial-deg", help="theta1=..,psi1=..,theta2=..,psi2=.., deg (default: all 0, at rest)")
-    add_solver_options(bp, rtol=None, atol=None, rtol_text="1e-6; 1e-4 with --float32",
-                       atol_text="1e-8; 1e-6 with --float32", max_steps=False)
+    add_solver_options(bp, rtol=None, atol=None, rtol_text="3e-6; 1e-4 with --float32",
+                       atol_text="3e-8; 1e-6 with --float32", max_steps=False)
     bp.add_argument("--float32", action="store_true",
                     help="float32 state, about twice the throughput, docs/performance.md (default: float64)")
     bp.add_argument("--engine", choices=ENGINES,

@@ -220,7 +220,8 @@ def _rigid_field(t, z, args):
     return jnp.concatenate([jnp.stack([dy[0], dy[1], dy[4], dy[5]]), dy[8:]])
 
 
-def simulate(params, ts, y0=None, *, solver: SolverConfig = SolverConfig(), throw: bool = True) -> Trajectory:
+def simulate(params, ts, y0=None, *, solver: SolverConfig = SolverConfig(), throw: bool = True,
+             sample_loop: bool = False) -> Trajectory:
     """Simulate the system from `y0` (default: at rest) and sample it at times `ts`.
 
     Pure and traceable: works under `jax.jit`, `jax.vmap` (over parameters, gains,
@@ -251,6 +252,14 @@ def simulate(params, ts, y0=None, *, solver: SolverConfig = SolverConfig(), thro
       environment before equinox is imported; the console scripts while a command
       runs, `commands.error_checks_as_nan`) loses no check and gets programs the
       cache can store (docs/performance.md, "The compilation cache").
+    - `sample_loop`: compute the forces, positions and the ship's motion at the
+      samples one after another (a `lax.map` over the samples) instead of vectorised
+      over them (default). The same numbers (to rounding); on the CPU, inside an
+      independent solve (the batch engine's `"map"`), the loop is 1.6x faster on the
+      metrics' 199 Hz grid, since XLA's vectorised form of the thousand-operation
+      evaluation streams each of its intermediate arrays through memory
+      (docs/performance.md, "The metrics at the solve's speed"). Vectorised suits
+      vmapped batches and GPUs.
     """
     require_x64("simulate")
     check_params(params)
@@ -326,7 +335,7 @@ def simulate(params, ts, y0=None, *, solver: SolverConfig = SolverConfig(), thro
         ys = eqx.branched_error_if(ys, status != OK, status, messages, on_error="raise")
     elif throw:
         check_status(status)
-    return _trajectory(params, fx, ts, ys, sol.stats["num_steps"], status)
+    return _trajectory(params, fx, ts, ys, sol.stats["num_steps"], status, sample_loop)
 
 
 def merge_times(*grids):
@@ -355,11 +364,15 @@ def _as_times(ts):
     return ts
 
 
-def _trajectory(params, fx, ts, ys, num_steps, status) -> Trajectory:
-    """The trajectory pytree from the solver's states on one grid."""
+def _trajectory(params, fx, ts, ys, num_steps, status, sample_loop: bool = False) -> Trajectory:
+    """The trajectory pytree from the solver's states on one grid (`simulate`'s
+    `sample_loop`: the samples evaluated in a loop, or vectorised)."""
     if params.rigid_clamp:
         ys = jnp.concatenate([ys[:, :2], ys[:, :2], ys[:, 2:4], ys[:, 2:4], ys[:, 4:]], axis=1)
-    ev = jax.vmap(lambda t, y: evaluate(t, y, params, fx))(ts, ys)
+    if sample_loop:
+        ev = jax.lax.map(lambda a: evaluate(a[0], a[1], params, fx), (ts, ys))
+    else:
+        ev = jax.vmap(lambda t, y: evaluate(t, y, params, fx))(ts, ys)
     return Trajectory(
         t=ts,
         q=ys[:, :4],

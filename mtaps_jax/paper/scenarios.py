@@ -16,7 +16,7 @@ import numpy as np
 from .._xla import jit
 from ..analysis import metrics as _metrics
 from ..analysis.batch import spread
-from ..analysis.engine import batch_apply
+from ..analysis.engine import batch_apply, default_engine
 from ..model.params import Params, check_params, set_param
 from ..model.presets import initial_sway_deg, with_control
 from ..model.simulate import SolverConfig, check_status, simulate
@@ -133,9 +133,12 @@ def scenario_params(gains: dict | Callable[[str, str], dict],
 @functools.cache
 def _program():
     """Every run of a batch, saved on the metrics' grid, with its metrics, on the
-    batch engine (`analysis.engine`, the backend's default)."""
+    batch engine (`analysis.engine`, the backend's default; independent solves
+    evaluate their samples in a loop, `simulate`'s `sample_loop`)."""
+    loop = default_engine() == "map"
+
     def one(p, y0, ts, solver):
-        traj = simulate(p, ts, y0, solver=solver, throw=False)
+        traj = simulate(p, ts, y0, solver=solver, throw=False, sample_loop=loop)
         return traj, _metrics.run_metrics(p, traj, y0)
 
     return jit(lambda batch, y0, ts, solver: batch_apply(lambda a: one(a[0], a[1], ts, solver), (batch, y0)))

@@ -44,8 +44,9 @@ def _both(batch: Params, y0, ts, solver: SolverConfig, engine: str = "vmap"):
     (n, 2, ...)."""
     n = y0.shape[0]
     twice = jax.tree_util.tree_map(lambda x: jnp.repeat(x, 2, axis=0), batch)
-    traj = batch_apply(lambda a: simulate(a[0], ts, a[1], solver=solver, throw=False), (twice, y0.reshape(2 * n, -1)),
-                       engine=engine)
+    loop = engine == "map"  # independent solves evaluate their samples in a loop (`simulate`)
+    traj = batch_apply(lambda a: simulate(a[0], ts, a[1], solver=solver, throw=False, sample_loop=loop),
+                       (twice, y0.reshape(2 * n, -1)), engine=engine)
     return jax.tree_util.tree_map(lambda x: x.reshape((n, 2) + x.shape[1:]), traj)
 
 
@@ -89,7 +90,8 @@ def reference(batch: Params, ts, solver: SolverConfig, engine: str = "vmap") -> 
     """The uncontrolled reference of every member (`Reference`), exact law, on the
     batch `engine`."""
     def one(p):
-        tr = simulate(with_control(p, "none"), ts, jnp.zeros(8, ts.dtype), solver=solver, throw=False)
+        tr = simulate(with_control(p, "none"), ts, jnp.zeros(8, ts.dtype), solver=solver, throw=False,
+                      sample_loop=engine == "map")
         w = _metrics._window(ts.shape[0])
         return Reference((tr.q[w:] ** 2).mean(0), _metrics.amplitude_deg(tr.q, tr.qd, tr.t),
                          _ellipse(tr.tip[w:, :2]), tr.status)
@@ -246,11 +248,12 @@ def exact_metrics(batch: Params, y0, ts, solver: SolverConfig, ref: Reference, p
     cable's minimum over both scenarios against its static tension, and the shares
     of time the transient's commands spend outside the band or above the safe force."""
     lim = problem.limits
+    loop = problem.search.engine == "map"
 
     def one(p, y):
         yp, yt = y
-        pos = simulate(p, ts, yp, solver=solver, throw=False)
-        tra = simulate(p, ts, yt, solver=solver, throw=False)
+        pos = simulate(p, ts, yp, solver=solver, throw=False, sample_loop=loop)
+        tra = simulate(p, ts, yt, solver=solver, throw=False, sample_loop=loop)
         start = _metrics._window(ts.shape[0])
         amp = _metrics.amplitude_deg(pos.q, pos.qd, pos.t)
         settle = _metrics.transient_settling_time(ts, tra.q, pos.q)
