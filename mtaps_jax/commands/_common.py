@@ -3,6 +3,7 @@ options (preset, sea, control, `--set`), initial angles, the metrics' grid, JSON
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import json
 import math
@@ -15,6 +16,7 @@ from typing import Any, overload
 import jax
 
 from .._errors import ParameterError
+from .._schema import number
 from ..analysis import metrics as _metrics
 from ..analysis.linear import fastest_mode_hz
 from ..analysis.metrics import MIN_METRIC_RATE_HZ, SAMPLES_PER_FASTEST_PERIOD, SLACK_FRACTION
@@ -112,6 +114,16 @@ def enable_compilation_cache():
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 
 
+def real(text: str) -> float:
+    """argparse's type for a number option: `float`, less the spellings it reads that a
+    user does not mean (`1_9` is 19, `_schema.number`); `inf` and `nan` pass, for the
+    option's own check to name."""
+    try:
+        return number(text, finite=False)
+    except ParameterError as err:
+        raise argparse.ArgumentTypeError(str(err)) from None
+
+
 def parse_assignments(text_items, what: str) -> list[tuple[str, float]]:
     """`NAME=VALUE` entries, comma-separated and over repeated options, as (name, float)
     pairs; a name given twice is an error (which value would win is no one's guess)."""
@@ -122,9 +134,9 @@ def parse_assignments(text_items, what: str) -> list[tuple[str, float]]:
             if not eq or not name.strip():
                 raise ParameterError(f"malformed {what} {part!r}; expected NAME=VALUE")
             try:
-                v = float(value)
-            except ValueError:
-                raise ParameterError(f"malformed {what} {part!r}: {value!r} is not a number") from None
+                v = number(value, finite=False)
+            except ParameterError as err:
+                raise ParameterError(f"malformed {what} {part!r}: {err}") from None
             if not math.isfinite(v):
                 raise ParameterError(f"{what} {name.strip()} = {value} is not finite; give a finite number")
             if name.strip() in seen:
@@ -140,7 +152,7 @@ def parse_list(text: str, option: str, convert: Callable[[str], Any] = ...,
 @overload
 def parse_list(text: None, option: str, convert: Callable[[str], Any] = ...,
                what: str = ...) -> None: ...
-def parse_list(text: str | None, option: str, convert: Callable[[str], Any] = float,
+def parse_list(text: str | None, option: str, convert: Callable[[str], Any] = real,
                what: str = "numbers") -> list | None:
     """A comma-separated list (`--K 1e3,2e3`, `--sea ss3,ss4`): no empty entry, no entry
     twice, at least one; numbers finite. None: the option was not given."""
@@ -149,14 +161,14 @@ def parse_list(text: str | None, option: str, convert: Callable[[str], Any] = fl
     parts = [s.strip() for s in text.split(",")]
     if not text.strip() or any(not s for s in parts):
         raise ParameterError(f"{option} {text!r}: an empty entry; give comma-separated {what}, e.g. {option} "
-                             + ("1e3,2e3" if convert is float else "ss3,ss4"))
+                             + ("1e3,2e3" if convert is real else "ss3,ss4"))
     values = []
     for s in parts:
         try:
             v = convert(s)
-        except ValueError:
+        except (ValueError, argparse.ArgumentTypeError):
             raise ParameterError(f"{option}: expected comma-separated {what}, got {text!r}") from None
-        if convert is float and not math.isfinite(v):
+        if convert is real and not math.isfinite(v):
             raise ParameterError(f"{option}: expected finite comma-separated numbers, got {text!r}")
         if v in values:
             raise ParameterError(f"{option} {text!r}: {s} appears twice; give each entry once")
@@ -372,12 +384,12 @@ def bent_start_warning(initial: dict, rigid: bool) -> list[str]:
 
 def add_validity_options(sp):
     sp.add_argument(
-        "--metric-rate", type=float, metavar="HZ",
+        "--metric-rate", type=real, metavar="HZ",
         help=f"sampling of the metrics, Hz (default: {SAMPLES_PER_FASTEST_PERIOD} samples a period of the model's "
         f"fastest mode, at least {MIN_METRIC_RATE_HZ:g}); independent of the save rate",
     )
     sp.add_argument(
-        "--slack-fraction", type=float, default=SLACK_FRACTION, metavar="F",
+        "--slack-fraction", type=real, default=SLACK_FRACTION, metavar="F",
         help=f"the hoist cable is slack below this fraction of its static tension (default {SLACK_FRACTION:g}, "
         "DNV-RP-H103)",
     )
@@ -396,9 +408,9 @@ def add_solver_options(sp, *, rtol: float | None = 1e-6, atol: float | None = 1e
                          "prototype's batches with the elastic joint at rtol 3e-4 (check its accuracy on the batch; "
                          "full-scale batches need tighter); kvaerno5 is implicit, for a very "
                          "stiff joint)")
-    sp.add_argument("--rtol", type=float, default=rtol,
+    sp.add_argument("--rtol", type=real, default=rtol,
                     help=f"solver's relative tolerance, 1 (default {rtol_text or format(rtol, 'g')})")
-    sp.add_argument("--atol", type=float, default=atol,
+    sp.add_argument("--atol", type=real, default=atol,
                     help=f"solver's absolute tolerance, rad and rad/s (default {atol_text or format(atol, 'g')})")
     if max_steps:
         sp.add_argument("--max-steps", type=int, default=100_000,

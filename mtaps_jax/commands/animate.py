@@ -9,7 +9,7 @@ from .._errors import ParameterError
 from ..analysis.files import atomic_write
 from ..viz import animate as _animate
 from ..viz.animate import DEFAULT_FPS, DEFAULT_FRAMES
-from ._common import add_quiet, status
+from ._common import add_quiet, real, status
 from ._outputs import Output, check_outputs
 
 
@@ -41,7 +41,7 @@ def add_parser(sub):
     sp.add_argument("--frames", type=int, default=DEFAULT_FRAMES,
                     help=f"frames, uniform over the shortest run, at most 300 (default {DEFAULT_FRAMES})")
     sp.add_argument("--fps", type=int, default=DEFAULT_FPS, help=f"frames per second (default {DEFAULT_FPS})")
-    sp.add_argument("--until", type=float, help="draw the runs up to this time, s (default: the shortest run's end)")
+    sp.add_argument("--until", type=real, help="draw the runs up to this time, s (default: the shortest run's end)")
     sp.add_argument("--force", action="store_true", help="overwrite an existing GIF (default: keep it)")
     add_quiet(sp)
     sp.set_defaults(func=run)

@@ -35,6 +35,7 @@ from ._common import (
     parse_list,
     plausibility,
     progress_bar,
+    real,
     reference_params,
     solver_config,
     status,
@@ -171,7 +172,7 @@ def add_parser(sub):
     for g in ("K", "B", "Ki", "Ko"):
         bp.add_argument(f"--{g}", help=f"comma-separated values of {g}, {PARAMETERS[g].unit} (default: the preset's)")
     bp.add_argument("--m2", help="comma-separated SBP masses, kg; the tension band scales with m2 (default: the preset's)")
-    bp.add_argument("--duration", type=float, default=60.0, help="simulated time of each run, s (default 60; 1200 when a sea is irregular)")
+    bp.add_argument("--duration", type=real, default=60.0, help="simulated time of each run, s (default 60; 1200 when a sea is irregular)")
     bp.add_argument("--seeds", type=int, metavar="N",
                     help="realisations of each irregular sea, seeds SEED to SEED + N - 1, averaged with 95 %% "
                     "intervals into PREFIX-ensemble.csv and the JSON's ensembles (default 16, docs/seas.md)")

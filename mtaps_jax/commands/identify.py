@@ -28,6 +28,7 @@ from ._common import (
     parse_assignments,
     parse_list,
     progress_bar,
+    real,
     warn,
 )
 from ._outputs import STDOUT, Output, check_outputs
@@ -215,7 +216,7 @@ def _add_record_options(ip):
                     help="starting values, in the units of `mtaps params` (deg for angles); repeatable "
                     "(default: the record's values)")
     ip.add_argument("--channels", help="comma-separated channels to fit (default: every swing angle and tension present)")
-    ip.add_argument("--duration", type=float, help="fit only each record's first DURATION s (default: all of it)")
+    ip.add_argument("--duration", type=real, help="fit only each record's first DURATION s (default: all of it)")
     ip.add_argument("--validate", action="append", metavar="RECORD",
                     help="a record left out of the fit, predicted with the fitted shared parameters and "
                     "reported per channel; repeatable (default: none)")
@@ -224,7 +225,7 @@ def _add_record_options(ip):
 def _add_table2_options(ip):
     ip.add_argument("--table2", action="store_true",
                     help="fit the paper's Table 2 amplitudes instead of records (default: fit records)")
-    ip.add_argument("--sigma-deg", type=float, default=TABLE2_SIGMA_DEG,
+    ip.add_argument("--sigma-deg", type=real, default=TABLE2_SIGMA_DEG,
                     help=f"Table 2: stated uncertainty of each amplitude, deg (default {TABLE2_SIGMA_DEG:g})")
     ip.add_argument("--clamp", choices=("rigid", "joint"),
                     help="Table 2: the ASPD-SBP clamp, rigid (Assumption 2) or the elastic joint (default rigid)")

@@ -23,7 +23,7 @@ from ..sea.hydro import (
     check_grid,
 )
 from ..sea.rao import G, rao_csv
-from ._common import add_quiet, parse_list, status
+from ._common import add_quiet, parse_list, real, status
 from ._outputs import Output, check_outputs
 
 DEFAULT_BOX = "60,14,4.5"
@@ -119,13 +119,13 @@ def add_parser(sub):
     sp.add_argument("--headings", default=",".join(str(h) for h in range(-180, 181, 15)),
                     help="wave headings, deg in [-180, 180], comma-separated (docs/seas.md: 0 following, 90 "
                     "towards +y1, 180 head seas; default -180 to 180 in steps of 15)")
-    sp.add_argument("--cog", type=float, default=None, metavar="KG",
+    sp.add_argument("--cog", type=real, default=None, metavar="KG",
                     help=f"centre of gravity's height above the keel, m (default: the box's KM less "
                     f"{GM_PER_BEAM:g} x beam, which rolls the crane ship's box at 13 s)")
-    sp.add_argument("--roll-damping", type=float, default=DEFAULT_ROLL_DAMPING,
+    sp.add_argument("--roll-damping", type=real, default=DEFAULT_ROLL_DAMPING,
                     help="added linear roll damping, fraction of critical, on top of the potential flow's "
                     f"(default {DEFAULT_ROLL_DAMPING:g})")
-    sp.add_argument("--panel", type=float, default=DEFAULT_PANEL_M,
+    sp.add_argument("--panel", type=real, default=DEFAULT_PANEL_M,
                     help=f"the mesh's largest panel side, m (default {DEFAULT_PANEL_M:g})")
     sp.add_argument("--force", action="store_true", help="overwrite an existing --out (default: keep it)")
     add_quiet(sp)

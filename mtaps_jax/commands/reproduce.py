@@ -16,7 +16,7 @@ from ..paper import report as _report
 from ..paper import reproduce as _reproduce
 from ..viz import animate as _animate
 from ..viz.animate import DEFAULT_FRAMES
-from ._common import add_quiet, add_strict, enable_compilation_cache, status, warn
+from ._common import add_quiet, add_strict, enable_compilation_cache, real, status, warn
 from ._outputs import Output, check_outputs
 
 
@@ -73,7 +73,7 @@ def add_parser(sub):
                          "joint or winch variants; writes every file (default: the full run, about 1 min)")
     sp.add_argument("--calibration", metavar="FILE", help="with --quick: the reproduction.json whose calibration "
                     "to use (default: the committed, packaged report/reproduction.json)")
-    sp.add_argument("--duration", type=float, help="length of every run, s, at least 60 (20 with --quick) "
+    sp.add_argument("--duration", type=real, help="length of every run, s, at least 60 (20 with --quick) "
                     "(default 120; 30 with --quick)")
     sp.add_argument("--frames", type=int, default=DEFAULT_FRAMES,
                     help=f"frames of the animation, at most 300 (default {DEFAULT_FRAMES})")

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from ..model.control import SAFETY_PLAUSIBLE, TABLE1, safety, safety_warnings
-from ._common import add_strict, dumps, warn
+from ._common import add_strict, dumps, real, warn
 
 _SAFETY_OPTIONS = {
     "mass": ("operator's body mass m_h", "kg"),
@@ -32,7 +32,7 @@ def add_parser(sub):
     sf = sub.add_parser("safety", help="operator force limits from Table 1 (Eqs. 29, 31, 32)")
     for name, (doc, unit) in _SAFETY_OPTIONS.items():
         lo, hi = SAFETY_PLAUSIBLE[name]
-        sf.add_argument(f"--{name.replace('_', '-')}", dest=name, type=float,
+        sf.add_argument(f"--{name.replace('_', '-')}", dest=name, type=real,
                         help=f"{doc}, {unit} (default {TABLE1[name]:g}, Table 1; plausible {lo:g} to {hi:g})")
     sf.add_argument("--json", action="store_true", help="print one JSON object (default: a table)")
     add_strict(sf)

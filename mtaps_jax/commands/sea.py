@@ -10,7 +10,7 @@ from ..analysis.files import atomic_write
 from ..model.presets import PRESETS
 from ..sea.states import IRREGULAR, SEAS, SPEC_HELP, describe
 from ..viz.plots import sea_png
-from ._common import command_seas, dumps
+from ._common import command_seas, dumps, real
 from ._outputs import Output, check_outputs
 
 
@@ -45,7 +45,7 @@ def add_parser(sub):
                     help=f"one of {', '.join([*SEAS, *IRREGULAR])}, or {SPEC_HELP} (default stewart-table2)")
     sp.add_argument("--sea-record", metavar="FILE.csv", help="a record of the ship's motion (docs/data.md) "
                     "(default: none)")
-    sp.add_argument("--duration", type=float, default=600.0, help="length of the series, s (default 600; 1200 for an irregular sea)")
+    sp.add_argument("--duration", type=real, default=600.0, help="length of the series, s (default 600; 1200 for an irregular sea)")
     sp.add_argument("--plot", help="write the spectrum, RAOs, series and their spectra, a .png image (default: none)")
     sp.add_argument("--json", action="store_true", help="print one JSON object (default: a text summary)")
     sp.add_argument("--force", action="store_true", help="overwrite an existing plot (default: keep it)")

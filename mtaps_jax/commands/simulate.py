@@ -41,6 +41,7 @@ from ._common import (
     metric_grid,
     parse_initial_deg,
     plausibility,
+    real,
     reference_params,
     solver_config,
     status,
@@ -251,10 +252,10 @@ def run(args) -> int:
 def add_parser(sub):
     sp = sub.add_parser("simulate", help="simulate a preset under a sea state and control")
     add_model_options(sp, control=True)
-    sp.add_argument("--duration", type=float, default=120.0, help="simulated time, s (default 120; 1200 for an irregular sea)")
-    sp.add_argument("--save-rate", type=float, default=20.0, help="saved samples per second, Hz (default 20)")
+    sp.add_argument("--duration", type=real, default=120.0, help="simulated time, s (default 120; 1200 for an irregular sea)")
+    sp.add_argument("--save-rate", type=real, default=20.0, help="saved samples per second, Hz (default 20)")
     for g in ("K", "B", "Ki", "Ko"):
-        sp.add_argument(f"--{g}", type=float, help=f"gain {g}, {PARAMETERS[g].unit} (default: the preset's)")
+        sp.add_argument(f"--{g}", type=real, help=f"gain {g}, {PARAMETERS[g].unit} (default: the preset's)")
     sp.add_argument("--initial-deg", help="theta1=..,psi1=..,theta2=..,psi2=.., deg (default: all 0, at rest)")
     sp.add_argument("--clamp", choices=("rigid", "joint"),
                     help="the ASPD-SBP coupling: rigid (Assumption 2) or the elastic joint with the preset's "

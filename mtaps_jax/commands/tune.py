@@ -14,6 +14,7 @@ from pathlib import Path
 
 from .._errors import ParameterError
 from .._resources import readable, tune_config, tune_configs
+from .._schema import Table, check_table, dataclass_table
 from ..analysis.engine import ENGINES
 from ..analysis.files import atomic_write, provenance
 from ..model.presets import preset
@@ -30,16 +31,26 @@ from ._common import (
     enable_compilation_cache,
     parse_assignments,
     parse_list,
+    real,
     status,
     warn,
 )
 from ._outputs import Output, check_outputs, out_prefix
 
-TOP_KEYS = {"preset", "seas", "controls", "masses", "duration", "verify_duration", "rate", "initial_sway_deg",
-            "winch_tau", "winch_rate", "phases", "draws", "verify_members", "risk", "seed", "from_fit",
-            "pareto", "pareto_term"}
-TABLES = {"spread", "weights", "limits", "search", "targets", "set"}
-TARGET_KEYS = {"nominal_reduction_pct", "worst_reduction_pct", "settling_s"}
+CONFIG = Table({
+    "preset": str, "seas": list[str], "controls": list[str], "masses": list[float], "duration": float,
+    "verify_duration": float, "rate": float, "initial_sway_deg": float, "winch_tau": float, "winch_rate": float,
+    "phases": int, "draws": int, "verify_members": int, "risk": str, "seed": int, "from_fit": str,
+    "pareto": list[float], "pareto_term": str,
+    "spread": dict[str, float], "weights": dataclass_table(Weights), "limits": dataclass_table(Limits),
+    "search": dataclass_table(Search),
+    "targets": Table({"nominal_reduction_pct": dict[str, float], "worst_reduction_pct": float, "settling_s": float}),
+    "set": dict[str, float],
+})
+"""A tune configuration's schema (docs/tuning.md, "Configuration"): every key, its
+type and shape; the tables [weights], [limits] and [search] take their fields' types
+from `Weights`, `Limits` and `Search`. Values are range-checked where they are used
+(`Problem`, `check_targets`)."""
 OUT_SUFFIXES = (".csv", ".md", ".json")
 
 
@@ -61,22 +72,32 @@ def read_config(path: str) -> dict:
     """A tune's TOML configuration as a dict, every key checked (docs/tuning.md):
     `path` is a TOML file or the name of a packaged one (`full-scale`, `prototype`,
     `full-scale-irregular`, `prototype-irregular`; `_resources.tune_configs`)."""
-    doc = _read(f"--config {path}", tune_config(path), tomllib.loads, tomllib.TOMLDecodeError, "not valid TOML ({err})")
-    unknown = set(doc) - TOP_KEYS - TABLES
-    if unknown:
-        raise ParameterError(f"--config {path}: unknown key(s) {sorted(unknown)}; known: {sorted(TOP_KEYS | TABLES)}")
-    for table, cls in (("weights", Weights), ("limits", Limits), ("search", Search)):
-        if table in doc:
-            if not isinstance(doc[table], dict):
-                raise ParameterError(f"--config {path}: [{table}] must be a table")
-            known = {f.name for f in dataclasses.fields(cls)}
-            bad = set(doc[table]) - known
-            if bad:
-                raise ParameterError(f"--config {path}: unknown key(s) {sorted(bad)} in [{table}]; known: {sorted(known)}")
-    bad = set(doc.get("targets", {})) - TARGET_KEYS
-    if bad:
-        raise ParameterError(f"--config {path}: unknown key(s) {sorted(bad)} in [targets]; known: {sorted(TARGET_KEYS)}")
+    doc = _read(f"--config {path}", tune_config(path), lambda text: tomllib.loads(text.removeprefix("\ufeff")),
+                tomllib.TOMLDecodeError, "not valid TOML ({err})")
+    check_table(doc, CONFIG, f"--config {path}:")
     return doc
+
+
+TARGET_RANGES = {"nominal_reduction_pct": (0.0, 100.0), "worst_reduction_pct": (0.0, 100.0)}
+"""%, the reductions a target may ask for: above 0 and at most 100 (all of the sway)."""
+
+
+def check_targets(targets: dict, seas: list[str]) -> None:
+    """The [targets] a table is judged against: reductions in (0, 100] %, the settling
+    time > 0 s, and the per-sea ones naming seas this tune tunes."""
+    for key, (lo, hi) in TARGET_RANGES.items():
+        value = targets.get(key)
+        for sea, v in (value.items() if isinstance(value, dict) else [(None, value)]):
+            if v is None:
+                continue
+            name = f"targets.{key}" + (f".{sea}" if sea is not None else "")
+            if not lo < v <= hi:
+                raise ParameterError(f"{name} = {v:g} must lie in ({lo:g}, {hi:g}] %")
+            if sea is not None and sea not in seas:
+                raise ParameterError(f"{name}: {sea!r} is not one of this tune's seas ({', '.join(seas)})")
+    settle = targets.get("settling_s")
+    if settle is not None and not settle > 0:
+        raise ParameterError(f"targets.settling_s = {settle:g} must be > 0 s")
 
 
 def problem_from(doc: dict, args):
@@ -116,13 +137,16 @@ def problem_from(doc: dict, args):
         limits["safe_force"] = args.safe_force
     if args.headroom is not None:
         limits["headroom"] = args.headroom
-    pareto = parse_list(args.pareto, "--pareto") if getattr(args, "pareto", None) else doc.get("pareto")
+    pareto = parse_list(args.pareto, "--pareto") if getattr(args, "pareto", None) is not None else doc.get("pareto")
     if pareto is not None:
         if not isinstance(pareto, list):
             raise ParameterError(f"pareto = {pareto!r} must be a list of weights")
         top["pareto"] = tuple(pareto)
-    term = args.pareto_term if getattr(args, "pareto_term", None) else doc.get("pareto_term")
+    term = args.pareto_term if getattr(args, "pareto_term", None) is not None else doc.get("pareto_term")
     if term is not None:
+        if pareto is None:
+            raise ParameterError(f"pareto_term = {term!r} names the term a Pareto sweep varies, and no sweep is asked: "
+                                 "give its weights with --pareto W1,W2,... (or pareto = [...]), or drop it")
         top["pareto_term"] = term
     overrides = dict(doc.get("set", {}))
     if not isinstance(doc.get("set", {}), dict):
@@ -142,7 +166,13 @@ def problem_from(doc: dict, args):
     for m in masses:
         if not (isinstance(m, (int, float)) and math.isfinite(m) and m > 0):
             raise ParameterError(f"masses: {m!r} must be a positive mass in kg")
-    return problem, list(seas), list(controls), [float(m) for m in masses], dict(doc.get("targets", {}))
+    for name, values in (("masses", masses), ("seas", seas), ("controls", controls)):
+        twice = sorted({v for v in values if list(values).count(v) > 1}, key=str)
+        if twice:
+            raise ParameterError(f"{name}: {', '.join(map(str, twice))} given twice; give each once")
+    targets = dict(doc.get("targets", {}))
+    check_targets(targets, list(seas))
+    return problem, list(seas), list(controls), [float(m) for m in masses], targets
 
 
 def read_fit(source, preset_name: str):
@@ -282,14 +312,14 @@ def add_parser(sub):
                     "(default effort)")
     tp.add_argument("--risk", help="mean or cvar:ALPHA over the robust members (default mean)")
     tp.add_argument("--seed", type=int, help="seed of the members and the screen (default 0)")
-    tp.add_argument("--winch-tau", dest="winch_tau", type=float,
+    tp.add_argument("--winch-tau", dest="winch_tau", type=real,
                     help="winch lag, s (default 0.2 full scale, Froude-scaled)")
-    tp.add_argument("--winch-rate", dest="winch_rate", type=float,
+    tp.add_argument("--winch-rate", dest="winch_rate", type=real,
                     help="winch tension rate limit, N/s, 0 unlimited (default: the band's width in 2.5 lags)")
-    tp.add_argument("--safe-force", dest="safe_force", type=float, help="operator's safe force, N (default 239)")
-    tp.add_argument("--headroom", type=float, help="share of the band kept free below its top (default 0.05)")
-    tp.add_argument("--duration", type=float, help="s of each tuning run (default 60 full scale, Froude-scaled)")
-    tp.add_argument("--verify-duration", dest="verify_duration", type=float,
+    tp.add_argument("--safe-force", dest="safe_force", type=real, help="operator's safe force, N (default 239)")
+    tp.add_argument("--headroom", type=real, help="share of the band kept free below its top (default 0.05)")
+    tp.add_argument("--duration", type=real, help="s of each tuning run (default 60 full scale, Froude-scaled)")
+    tp.add_argument("--verify-duration", dest="verify_duration", type=real,
                     help="s of each verification run (default twice --duration)")
     tp.add_argument("--phases", type=int, help="sea phase offsets of the robust batch (default 16)")
     tp.add_argument("--draws", type=int, help="parameter draws of the robust batch (default 4)")

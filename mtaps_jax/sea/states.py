@@ -25,6 +25,7 @@ import jax
 import numpy as np
 
 from .._errors import ParameterError
+from .._schema import number
 from .motion import SampledMotion, ShipMotion, TabulatedMotion, sinusoids, tabulated
 from .rao import CRANE_SHIP, BoxHull, RaoTable, read_rao_csv
 from .records import read_record
@@ -254,11 +255,9 @@ def parse_spectral(text: str, preset: str) -> Irregular:
             values[name] = value
             continue
         try:
-            v = float(value)
-        except ValueError:
-            raise ParameterError(f"sea {text!r}: {name}={value!r} is not a number ({JONSWAP_KEYS[name]})") from None
-        if not math.isfinite(v):
-            raise ParameterError(f"sea {text!r}: {name} must be finite")
+            v = number(value, name)
+        except ParameterError as err:
+            raise ParameterError(f"sea {text!r}: {err} ({JONSWAP_KEYS[name]})") from None
         if JONSWAP_KEYS[name] == "integer" and (v != int(v) or v < 0):
             raise ParameterError(f"sea {text!r}: {name}={value} must be a non-negative integer")
         values[name] = v

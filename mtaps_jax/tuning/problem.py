@@ -199,7 +199,12 @@ class Problem:
         for name in ("phases", "draws", "verify_members"):
             if not (_integer(name, getattr(self, name)) and getattr(self, name) >= 1):
                 raise ParameterError(f"{name} = {getattr(self, name)!r} must be an integer >= 1")
-        _integer("seed", self.seed)
+        if not (_integer("seed", self.seed) and self.seed >= 0):
+            raise ParameterError(f"seed = {self.seed} must be an integer >= 0 (NumPy's seeds are)")
+        if self.check_duration < self.run_duration:
+            raise ParameterError(f"verify_duration = {self.check_duration:g} s is shorter than the tuning runs' "
+                                 f"duration = {self.run_duration:g} s: a verification judges the gains over at least "
+                                 "as long a run as the search saw (default: twice as long)")
         if self.search.engine not in ENGINES:
             raise ParameterError(f"search.engine = {self.search.engine!r}; choose from {', '.join(ENGINES)}")
         for name, s in self.spread:
@@ -226,6 +231,9 @@ class Problem:
             v = getattr(w, name)
             if not (_real(f"weights.{name}", v) and v >= 0):
                 raise ParameterError(f"weights.{name} = {v} must be finite and >= 0")
+        if w.sway + w.settle + w.area + w.effort <= 0:
+            raise ParameterError("weights: sway, settle, area and effort are all 0, so the objective is 0 for any "
+                                 "gains; give at least one a positive weight")
         if len(w.angles) != 4 or not all(_real("weights.angles", a) and a >= 0 for a in w.angles) or sum(w.angles) <= 0:
             raise ParameterError(f"weights.angles = {list(w.angles)} must be four finite weights >= 0, not all 0")
         lim = self.limits
