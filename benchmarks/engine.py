@@ -130,6 +130,19 @@ def _breakdown_child(args) -> dict:
             g = jax.jit(lambda b, f=f: batch_apply(f, b, engine="map"))
             t = median_time(lambda: g(batch), args.repeats, warmup=1)
             res[name] = {"s": t, "sim_s_per_s": args.eval_runs * DURATION / t}
+        # The solve's cost per vector-field evaluation, in core time: Tsit5 evaluates the
+        # field 6 times a step (first same as last), accepted or rejected.
+        steps = jax.jit(lambda b: batch_apply(lambda p: m.simulate(p, ends, solver=solver, throw=False).num_steps, b,
+                                              engine="map"))(batch)
+        evaluations = 6 * int(jnp.sum(steps)) + args.eval_runs
+        one = jax.tree_util.tree_map(lambda x: x[0], batch)
+        single = jax.jit(lambda p: m.simulate(p, ends, solver=solver, throw=False).q)
+        t_one = median_time(lambda: single(one), 5 * args.repeats, warmup=1)
+        res["rhs"] = {
+            "evaluations_per_run": evaluations / args.eval_runs,
+            "ns_batched": res["solve"]["s"] * out["devices"] / evaluations * 1e9,
+            "ns_single": t_one / (6 * int(jax.device_get(m.simulate(one, ends, solver=solver).num_steps)) + 1) * 1e9,
+        }
         out["results"][clamp] = res
     return out
 

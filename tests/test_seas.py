@@ -330,3 +330,56 @@ def test_batch_eval_ensemble_outputs(tmp_path, capsys):
     (e,) = [e for e in doc["ensembles"] if e["control"] == "mtaps"]
     assert e["rms_psi1_deg"] == pytest.approx(mean, rel=1e-12)
     assert ("known only to" in err) == (e["scatter_pct"] > _batch.ENSEMBLE_SCATTER_PCT), (e["scatter_pct"], err)
+
+
+# --- plausible seas (`sea.states.SEA_PLAUSIBLE`): each limit tested on both sides ---
+
+NEAR = 0.98
+"""Inside a limit by 2 % (clear of rounding), and outside by as much."""
+
+
+def _warned(spec, preset="full-scale", match=None):
+    from mtaps_jax.sea.states import parse_sea, sea_warnings
+
+    w = sea_warnings(parse_sea(spec, preset), preset)
+    return w if match is None else [x for x in w if match in x]
+
+
+def test_the_presets_seas_are_plausible():
+    from mtaps_jax.sea.states import IRREGULAR, SEAS
+
+    for preset in ("full-scale", "prototype"):
+        for name in [*SEAS, *IRREGULAR]:
+            assert _warned(name, preset) == [], (name, preset)
+
+
+@pytest.mark.parametrize("axis, limit", [("roll", 30.0), ("pitch", 15.0)])
+def test_angles_beyond_a_ship_in_operation_warn(axis, limit):
+    assert not _warned(f"sine:{axis}={NEAR * limit}@10", match=f"{axis} amplitude")
+    assert _warned(f"sine:{axis}={limit / NEAR}@10", match=f"{axis} amplitude")
+
+
+def test_a_heave_acceleration_beyond_1_g_warns():
+    period = 4.0
+    a_g = 9.81 * (period / (2 * math.pi)) ** 2  # m of heave amplitude at 1 g
+    assert not _warned(f"sine:heave={NEAR * a_g}@{period}", match="acceleration")
+    assert _warned(f"sine:heave={a_g / NEAR}@{period}", match="acceleration")
+
+
+@pytest.mark.parametrize("preset, lo, hi", [("full-scale", 2.0, 30.0), ("prototype", 1.0, 15.0)])
+def test_periods_outside_ocean_waves_warn_at_the_preset_s_scale(preset, lo, hi):
+    for T, warns in ((lo / NEAR, False), (lo * NEAR, True), (hi * NEAR, False), (hi / NEAR, True)):
+        assert bool(_warned(f"sine:roll=0.1@{T}", preset, match="period")) == warns, (preset, T)
+    assert _warned("jonswap:Hs=0.1;Tp=1e6;heading=90", preset, match="Tp period")
+
+
+@pytest.mark.parametrize("Tp, limit", [(6.0, 1 / 15), (20.0, 1 / 25), (11.5, (1 / 15 + 1 / 25) / 2)])
+def test_seas_steeper_than_breaking_warn(Tp, limit):
+    Hs = limit * 9.81 * Tp**2 / (2 * math.pi)  # m at the limit
+    assert not _warned(f"jonswap:Hs={NEAR * Hs};Tp={Tp};heading=180", match="steepness")
+    assert _warned(f"jonswap:Hs={Hs / NEAR};Tp={Tp};heading=180", match="steepness")
+
+
+def test_gamma_beyond_jonswap_s_range_warns():
+    assert not _warned("jonswap:Hs=1;Tp=10;heading=180;gamma=6.9", match="gamma")
+    assert _warned("jonswap:Hs=1;Tp=10;heading=180;gamma=7.1", match="gamma")

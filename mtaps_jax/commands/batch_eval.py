@@ -15,7 +15,7 @@ from ..analysis.engine import ENGINES, check_engine
 from ..analysis.files import atomic_write, provenance
 from ..model.params import PARAMETERS
 from ..model.presets import CONTROLS, initial_sway_deg
-from ..sea.states import ENSEMBLE_SEEDS, REALISATION_SCATTER, Irregular, ensemble
+from ..sea.states import ENSEMBLE_SEEDS, REALISATION_SCATTER, Irregular, ensemble, sea_warnings
 from ._common import (
     add_model_options,
     add_quiet,
@@ -79,6 +79,7 @@ def run(args) -> int:
                               duration=args.duration, **gains)
     swept = [(g, v) for g, values in gains.items() for v in values] + [("m2", m) for m in masses]
     early = plausibility(base, reference, swept) + bent_start_warning(initial, base.rigid_clamp)
+    early += [w for sea in seas for w in sea_warnings(sea, args.preset)]
     stop = early_warnings(args, early)
     if stop is not None:
         return stop

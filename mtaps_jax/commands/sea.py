@@ -8,9 +8,9 @@ from pathlib import Path
 from .._errors import ParameterError
 from ..analysis.files import atomic_write
 from ..model.presets import PRESETS
-from ..sea.states import IRREGULAR, SEAS, SPEC_HELP, describe
+from ..sea.states import IRREGULAR, SEAS, SPEC_HELP, describe, sea_warnings
 from ..viz.plots import sea_png
-from ._common import command_seas, dumps, real
+from ._common import add_strict, command_seas, dumps, early_warnings, real
 from ._outputs import Output, check_outputs
 
 
@@ -18,6 +18,9 @@ def run(args) -> int:
     if not (args.duration > 0 and args.duration < float("inf")):
         raise ParameterError(f"--duration must be a positive number of s, got {args.duration:g}")
     sea = command_seas(args)[0]
+    stop = early_warnings(args, sea_warnings(sea, args.preset))
+    if stop is not None:
+        return stop
     if args.plot:
         check_outputs([Output("--plot", Path(args.plot), image=True)], force=args.force)
     d = describe(sea, args.duration)
@@ -48,6 +51,7 @@ def add_parser(sub):
     sp.add_argument("--duration", type=real, default=600.0, help="length of the series, s (default 600; 1200 for an irregular sea)")
     sp.add_argument("--plot", help="write the spectrum, RAOs, series and their spectra, a .png image (default: none)")
     sp.add_argument("--json", action="store_true", help="print one JSON object (default: a text summary)")
+    add_strict(sp)
     sp.add_argument("--force", action="store_true", help="overwrite an existing plot (default: keep it)")
     sp.set_defaults(func=run)
     return sp

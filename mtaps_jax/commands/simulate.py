@@ -21,7 +21,7 @@ from ..analysis.metrics import run_metrics
 from ..model.params import PARAMETERS
 from ..model.presets import initial_sway_deg, with_control
 from ..model.simulate import SolverConfig, check_status, merge_times, save_times, simulate
-from ..sea.states import ENSEMBLE_SEEDS, REALISATION_SCATTER, Irregular
+from ..sea.states import ENSEMBLE_SEEDS, REALISATION_SCATTER, Irregular, sea_warnings
 from ..viz.plots import time_histories_png
 from ._common import (
     INITIAL_NAMES,
@@ -184,7 +184,7 @@ def run(args) -> int:
     outputs = [Output("--csv", Path(args.csv)), Output("--csv (sidecar)", sidecar(args.csv))] if args.csv else []
     outputs += [Output("--plot", Path(args.plot), image=True)] if args.plot else []
     check_outputs(outputs, force=args.force)
-    early = plausibility(params, reference) + bent_start_warning(initial, params.rigid_clamp)
+    early = plausibility(params, reference) + bent_start_warning(initial, params.rigid_clamp) + sea_warnings(sea, args.preset)
     stop = early_warnings(args, early)
     if stop is not None:
         return stop

@@ -18,7 +18,7 @@ from .._schema import Table, check_table, dataclass_table
 from ..analysis.engine import ENGINES
 from ..analysis.files import atomic_write, provenance
 from ..model.presets import preset
-from ..sea.states import parse_sea
+from ..sea.states import parse_sea, sea_warnings
 from ..tuning import files as gf
 from ..tuning import table as gt
 from ..tuning.problem import Limits, Problem, Search, Weights, fit_draws, nominal
@@ -28,6 +28,7 @@ from ._common import (
     add_quiet,
     add_strict,
     dumps,
+    early_warnings,
     enable_compilation_cache,
     parse_assignments,
     parse_list,
@@ -217,6 +218,9 @@ def run(args) -> int:
     doc = read_config(args.config) if args.config else {}
     problem, seas, controls, masses, targets = problem_from(doc, args)
     check_problem(problem, seas, controls, masses)
+    stop = early_warnings(args, [w for sea in seas for w in sea_warnings(parse_sea(sea, problem.preset), problem.preset)])
+    if stop is not None:
+        return stop
     if not args.out and not args.json:
         raise ParameterError("give --out PREFIX for the gain table's files, or --json to print it")
     prefix = out_prefix(args.out, "--out", OUT_SUFFIXES) if args.out else None

@@ -152,6 +152,82 @@ def evaluate(sea, t):
     return out[0], out[1], out[2]
 
 
+SEA_PLAUSIBLE = {
+    "roll_deg": 30.0, "pitch_deg": 15.0, "vertical_acc_g": 1.0,
+    "period_s": (2.0, 30.0), "steepness": (1.0 / 15.0, 1.0 / 25.0), "gamma": 7.0,
+}
+"""The seas a lift is planned in, at full scale (periods Froude-scaled for a preset,
+`FROUDE_SCALE`; angles, accelerations and steepness are scale-free), each derived from
+what the sea or the ship can do; outside, `sea_warnings` warns (docs/reliability.md,
+"Plausible seas"):
+
+- roll within 30 deg and pitch within 15 deg (a significant amplitude for an
+  irregular sea): the angle up to which IMO's intact-stability code asks a ship to
+  keep its righting lever growing; crane work stops at a few degrees;
+- the heave's acceleration within 1 g: beyond it the deck falls faster than the
+  slung load can, whose effective gravity reverses;
+- motion and wave periods from 2 to 30 s: ocean waves' energy lies there (shorter:
+  ripples that do not move a ship; longer: swell beyond any measured peak period);
+- a spectrum's steepness 2 pi Hs / (g Tp^2) at most 1/15 for Tp <= 8 s and 1/25 for
+  Tp >= 15 s, linear between (DNV-RP-C205, 3.5.5.4: steeper seas break);
+- JONSWAP's peak enhancement gamma at most 7 (DNV-RP-C205, 3.5.5.5: 1 to 7)."""
+
+
+def _amplitudes(sea) -> tuple[np.ndarray, np.ndarray, str]:
+    """Per axis (roll, pitch, heave), the motion's amplitude and its acceleration's, and
+    how they are read: the sum of the harmonics' amplitudes (the largest value a
+    regular sea reaches), twice the standard deviation for an irregular one (its
+    significant amplitude), the record's largest value."""
+    if isinstance(sea, Recorded):
+        t = np.asarray(sea.motion.times)
+        x, _, xdd = evaluate(sea, t)
+        return np.abs(x).max(1), np.abs(xdd).max(1), "largest"
+    omega, coef = sea.response()
+    a = np.abs(coef)
+    if isinstance(sea, Irregular):
+        return 2.0 * np.sqrt(0.5 * (a**2).sum(1)), 2.0 * np.sqrt(0.5 * ((a * omega**2) ** 2).sum(1)), "significant"
+    return a.sum(1), (a * omega**2).sum(1), "amplitude"
+
+
+def sea_warnings(sea, preset: str = "prototype", g: float = 9.81) -> list[str]:
+    """What is implausible about `sea` for a lift of `preset` (`SEA_PLAUSIBLE`): one
+    line each, naming the value and the limit; [] when nothing is."""
+    lim = SEA_PLAUSIBLE
+    root = math.sqrt(FROUDE_SCALE.get(preset, 1.0))  # periods scale with the root of the length scale
+    lo_t, hi_t = lim["period_s"][0] / root, lim["period_s"][1] / root
+    out = []
+    x, acc, reading = _amplitudes(sea)
+    for axis, k, limit in (("roll", 0, lim["roll_deg"]), ("pitch", 1, lim["pitch_deg"])):
+        if math.degrees(x[k]) > limit:
+            out.append(f"sea {sea.label!r}: {axis} {reading} {math.degrees(x[k]):.3g} deg is beyond the "
+                       f"{limit:g} deg a ship in operation meets")
+    if acc[2] > lim["vertical_acc_g"] * g:
+        out.append(f"sea {sea.label!r}: the heave's acceleration ({reading}) {acc[2] / g:.3g} g is beyond "
+                   f"{lim['vertical_acc_g']:g} g, where the deck falls faster than the load")
+    periods = []
+    if isinstance(sea, Regular):
+        periods = [(axis, c[1]) for axis in ("roll", "pitch", "heave") for c in getattr(sea, axis)]
+    elif isinstance(sea, Irregular):
+        periods = [("Tp", sea.spectrum.Tp)]
+    for name, T in periods:
+        if not lo_t <= T <= hi_t:
+            out.append(f"sea {sea.label!r}: {name} period {T:.3g} s lies outside the {lo_t:.3g} to {hi_t:.3g} s of "
+                       f"ocean waves at the {preset} preset's scale")
+    if isinstance(sea, Irregular):
+        Hs, Tp = sea.spectrum.Hs, sea.spectrum.Tp
+        steep = 2.0 * math.pi * Hs / (g * Tp**2)
+        tp_full = Tp * root
+        s_hi, s_lo = lim["steepness"]
+        limit = s_hi if tp_full <= 8.0 else s_lo if tp_full >= 15.0 else s_hi + (s_lo - s_hi) * (tp_full - 8.0) / 7.0
+        if steep > limit:
+            out.append(f"sea {sea.label!r}: steepness 2 pi Hs / (g Tp^2) = {steep:.3g} is beyond the {limit:.3g} at "
+                       f"which waves of this period break (DNV-RP-C205); Hs = {Hs:g} m at Tp = {Tp:g} s")
+        if sea.spectrum.gamma > lim["gamma"]:
+            out.append(f"sea {sea.label!r}: gamma = {sea.spectrum.gamma:g} is beyond the JONSWAP spectrum's 1 to "
+                       f"{lim['gamma']:g} (DNV-RP-C205)")
+    return out
+
+
 def knot_step(sea) -> float:
     """The knot spacing a sea needs, s (`KNOTS_PER_SHORTEST_PERIOD`, `MAX_KNOT_STEP_S`)."""
     if isinstance(sea, Recorded):
