@@ -282,30 +282,79 @@ def bench_batch_accurate(work_precision, n, repeats):
     return out
 
 
-def bench_batch_eval(sizes, repeats):
-    """`mtaps batch-eval`'s own path: `analysis.batch.evaluate_batch` on the metrics' grid (its
-    rate from the batch's fastest linear mode; chunked), beside the same batch saved
-    at 10 Hz through the same function, measured in one process."""
+BATCH_EVAL_LANES = 64
+"""Lanes of the 4,096-run batch (spread evenly) whose metrics are checked against a tight
+solve on the same grid."""
+BATCH_EVAL_TIGHT = m.SolverConfig(rtol=1e-10, atol=1e-12)
+"""The reference of batch-eval's metrics: the same grid and metrics, the solve far
+tighter than any setting measured."""
+
+
+def _metric_errors(fast: dict, ref: dict) -> dict:
+    """The worst differences of batch-eval's metrics from the reference's: angles in deg
+    (amplitudes, their largest |psi|), tensions and forces relative, shares of time in
+    percentage points."""
+    def worst(key, relative=False):
+        a, b = np.asarray(fast[key], float), np.asarray(ref[key], float)
+        d = np.abs(a - b) / (np.maximum(np.abs(b), 1.0) if relative else 1.0)
+        return float(np.nanmax(d))
+
+    return {"amplitude_deg": worst("amplitude_deg"), "max_abs_psi_deg": worst("max_abs_psi_deg"),
+            "peak_tension_rel": worst("peak_tension_N", True), "peak_operator_force_rel": worst("peak_operator_force_N", True),
+            "min_cable_tension_rel": worst("min_cable_tension_N", True),
+            "saturation_tension_pct": worst("saturation_tension_pct"),
+            "saturation_operator_pct": worst("saturation_operator_pct")}
+
+
+def _bench_batch_eval_here(sizes, repeats):
+    """`bench_batch_eval` in this process (its devices as they are)."""
     from mtaps_jax.analysis import metrics as _metrics
 
     y0 = jnp.zeros(8)
-    out = {}
-    for n in sizes:
-        b = varied_batch(n)
-        rate, _ = _metrics.metric_rate(b)
-        row = {"metric_rate_Hz": rate}
-        for label, ts in (("metric grid", _metrics.metric_times(DURATION, rate)), ("10 Hz", m.save_times(DURATION, RATE))):
-            t0 = time.perf_counter()
-            jax.block_until_ready(_batch.evaluate_batch(b, ts, y0))
-            first = time.perf_counter() - t0
-            reps = repeats if n <= 256 else 1
-            t = median_time(lambda: _batch.evaluate_batch(b, ts, y0), reps, warmup=0 if n > 256 else 1)
-            row[label] = {"s": t, "sim_s_per_s": n * DURATION / t, "first_call_s": first,
-                          "chunk": _batch.chunk_size(n, len(ts), 8, len(jax.devices()), check_engine(None)),
-                          "engine": check_engine(None)}
-        row["slowdown"] = row["metric grid"]["s"] / row["10 Hz"]["s"]
-        out[str(n)] = row
+    out = {"devices": len(jax.devices()), "engine": check_engine(None), "solver": {
+        "solver": _batch.BATCH_SOLVER.solver, "rtol": float(_batch.BATCH_SOLVER.rtol)}}
+    for clamp in ("joint", "rigid"):
+        for n in sizes:
+            b = varied_batch(n, rigid=clamp == "rigid")
+            rate, _ = _metrics.metric_rate(b)
+            row = {"metric_rate_Hz": rate}
+            grid = _metrics.metric_times(DURATION, rate)
+            for label, ts in (("metric grid", grid), ("10 Hz", m.save_times(DURATION, RATE))):
+                t0 = time.perf_counter()
+                first_out = _batch.evaluate_batch(b, ts, y0)
+                first = time.perf_counter() - t0
+                reps = repeats if n <= 256 else 1
+                t = median_time(lambda: _batch.evaluate_batch(b, ts, y0), reps, warmup=0 if n > 256 else 1)
+                row[label] = {"s": t, "sim_s_per_s": n * DURATION / t, "first_call_s": first,
+                              "chunk": _batch.chunk_size(n, len(ts), 8, len(jax.devices()), check_engine(None))}
+                if label == "metric grid" and n == max(sizes):
+                    lanes = np.unique(np.linspace(0, n - 1, BATCH_EVAL_LANES).round().astype(int))
+                    sub = jax.tree_util.tree_map(lambda x: x[lanes], b)
+                    ref = _batch.evaluate_batch(sub, grid, y0, solver=BATCH_EVAL_TIGHT)
+                    fast = {k: np.asarray(v)[lanes] for k, v in first_out.items()}
+                    row["metric_error"] = {"lanes": int(len(lanes)), **_metric_errors(fast, ref)}
+            row["slowdown"] = row["metric grid"]["s"] / row["10 Hz"]["s"]
+            out[str(n) if clamp == "joint" else f"{n} rigid"] = row
     return out
+
+
+def bench_batch_eval(sizes, repeats):
+    """`mtaps batch-eval`'s own path, as the command runs it: in a fresh process with one
+    XLA device per core (`_xla.apply_cpu_devices`), `analysis.batch.evaluate_batch` with
+    its defaults (the batch engine, `BATCH_SOLVER`) on the metrics' grid (its rate from
+    the batch's fastest linear mode; chunked), beside the same batch saved at 10 Hz
+    through the same function; the varied batch with the joint (`BENCH_JOINT`) and with
+    the rigid clamp; the largest batch's metrics on `BATCH_EVAL_LANES` lanes against
+    `BATCH_EVAL_TIGHT`."""
+    env = dict(os.environ)
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+    env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") + f" --xla_force_host_platform_device_count={cores}").strip()
+    cmd = [sys.executable, "-m", "benchmarks", "--batch-eval-child", ",".join(map(str, sizes)), "--repeats",
+           str(repeats)]
+    r = subprocess.run(cmd, cwd=HERE.parent, env=env, capture_output=True, text=True)
+    if r.returncode != 0:
+        raise SystemExit(f"batch-eval benchmark failed:\n{r.stderr[-3000:]}")
+    return json.loads(r.stdout.strip().splitlines()[-1])
 
 
 BATCH_EVAL_SETTINGS = (m.SolverConfig(), m.SolverConfig(rtol=3e-6, atol=3e-8), m.SolverConfig(rtol=1e-5, atol=1e-7),
@@ -603,9 +652,15 @@ def summarise_accurate(r):
 def summarise_batch_eval(be):
     """batch-eval's headline: its throughput on the metrics' grid, per batch size."""
     sizes = {n: v for n, v in be.items() if n.isdigit()}
+    rigid = {n.split()[0]: v for n, v in be.items() if n.endswith(" rigid")}
     out = {"batch_eval_sim_s_per_s": {n: v["metric grid"]["sim_s_per_s"] for n, v in sizes.items()},
-           "batch_eval_metric_rate_Hz": {n: v["metric_rate_Hz"] for n, v in sizes.items()}}
-    d = m.SolverConfig()
+           "batch_eval_sim_s_per_s_rigid": {n: v["metric grid"]["sim_s_per_s"] for n, v in rigid.items()},
+           "batch_eval_metric_rate_Hz": {n: v["metric_rate_Hz"] for n, v in sizes.items()},
+           "batch_eval_devices": be.get("devices", 1)}
+    errors = {label: v["metric_error"] for label, v in be.items() if isinstance(v, dict) and "metric_error" in v}
+    if errors:
+        out["batch_eval_metric_error"] = errors
+    d = _batch.BATCH_SOLVER
     default = [v for v in be.get("settings", ()) if (v["solver"], v["rtol"]) == (d.solver, float(d.rtol))]
     if default:  # batch-eval's default setting, over every batch checked
         out["batch_eval_default_error_deg"] = max(v["error_deg"] for v in default)
@@ -732,15 +787,26 @@ def markdown(r) -> str:
     if "batch_eval" in r:
         be = r["batch_eval"]
         lines += ["", "## `mtaps batch-eval`'s path: metrics on their own grid", "",
-                  f"Measured on {be['date']}. `analysis.batch.evaluate_batch` with the metrics' grid (20 samples a period of "
-                  "the batch's fastest linear mode, the save-rate-independent metrics of docs/model.md, section 8; "
-                  "run in chunks that bound memory), beside the same call on a 10 Hz grid, one process.", "",
+                  f"Measured on {be['date']}. `analysis.batch.evaluate_batch` with its defaults "
+                  f"({be.get('engine', 'vmap')} engine on {be.get('devices', 1)} device(s), as `mtaps batch-eval` runs; "
+                  f"{be.get('solver', {}).get('solver', 'tsit5')} at rtol {be.get('solver', {}).get('rtol', 1e-6):g}) "
+                  "with the metrics' grid (20 samples a period of the batch's fastest linear mode, the "
+                  "save-rate-independent metrics of docs/model.md, section 8), beside the same call on a 10 Hz grid, "
+                  "one process; the varied batch with the joint and with the rigid clamp.", "",
                   "| N | metric rate (Hz) | chunk | wall time (s) | simulated s per wall s | first call (s) | "
                   "at 10 Hz: wall time (s) | simulated s per wall s | slowdown |", "|---|---|---|---|---|---|---|---|---|"]
-        for n, v in ((n, v) for n, v in be.items() if n.isdigit()):
+        for n, v in ((n, v) for n, v in be.items() if n[:1].isdigit()):
             g, t = v["metric grid"], v["10 Hz"]
             lines.append(f"| {n} | {v['metric_rate_Hz']:.0f} | {g['chunk']} | {g['s']:.3f} | {g['sim_s_per_s']:.0f} | "
                          f"{g['first_call_s']:.1f} | {t['s']:.3f} | {t['sim_s_per_s']:.0f} | {v['slowdown']:.2f}x |")
+        for n, v in ((n, v) for n, v in be.items() if n[:1].isdigit() and "metric_error" in v):
+            e = v["metric_error"]
+            lines += ["", f"N = {n}: its metrics on {e['lanes']} lanes against the same grid solved at rtol "
+                      f"{float(BATCH_EVAL_TIGHT.rtol):g}: amplitudes within {e['amplitude_deg']:.1e} deg, largest "
+                      f"|psi| {e['max_abs_psi_deg']:.1e} deg, peak tensions {e['peak_tension_rel']:.1e} and operator "
+                      f"forces {e['peak_operator_force_rel']:.1e} relative, the cable's minimum "
+                      f"{e['min_cable_tension_rel']:.1e}, saturation {e['saturation_tension_pct']:.1e} and "
+                      f"{e['saturation_operator_pct']:.1e} percentage points."]
         if "settings" in be:
             lines += ["", "The default setting against the settings that are fastest on the prototype's batches "
                       "(work against precision), on the metrics' grid: the worst angle difference from the "
@@ -854,7 +920,13 @@ def main(argv=None):
     ap.add_argument("--out", default=str(HERE), help="folder for results.json and RESULTS.md")
     ap.add_argument("--only", choices=("identify", "batch-eval", "compile", "cores", "work-precision"),
                     help="run only this section and merge it into the folder's existing results.json")
+    ap.add_argument("--batch-eval-child", metavar="SIZES", help=argparse.SUPPRESS)
+    ap.add_argument("--repeats", type=int, default=3, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
+    if args.batch_eval_child:  # `bench_batch_eval`'s process, with one device per core
+        print(json.dumps(_bench_batch_eval_here(tuple(int(n) for n in args.batch_eval_child.split(",")),
+                                                args.repeats)))
+        return
     out = Path(args.out)
     if args.only:  # one section, merged into the folder's existing results
         path = out / "results.json"

@@ -63,9 +63,24 @@ def parse(argv) -> argparse.Namespace:
     return args
 
 
+def _version() -> str:
+    """The installed package's version, with JAX's and diffrax's."""
+    from importlib import metadata
+
+    def of(name):
+        try:
+            return metadata.version(name)
+        except metadata.PackageNotFoundError:
+            return "unknown"
+
+    return f"{of('mtaps-jax')} (jax {of('jax')}, diffrax {of('diffrax')})"
+
+
 def build_parser() -> argparse.ArgumentParser:
-    assert __doc__ is not None  # its first line describes the program
-    ap = _Parser(prog="mtaps", description=__doc__.splitlines()[0])
+    assert __doc__ is not None  # its first paragraph describes the program
+    ap = _Parser(prog="mtaps", description=" ".join(__doc__.split("\n\n")[0].split()))
+    ap.add_argument("--version", action="version", version=f"mtaps {_version()}",
+                    help="print the package's version and exit")
     sub = ap.add_subparsers(dest="command", required=True)
     for command in COMMANDS:
         command.add_parser(sub)

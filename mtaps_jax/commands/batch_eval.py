@@ -142,6 +142,7 @@ def run(args) -> int:
         atomic_write(outputs[1], dumps(doc) + "\n", force=args.force)
         if of:
             atomic_write(outputs[2], _records_csv(ens), force=args.force)
+        status(args, f"wrote {', '.join(outputs)}")
     if args.json:
         print(dumps(doc))
     elif not outputs:

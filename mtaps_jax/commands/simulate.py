@@ -242,6 +242,9 @@ def run(args) -> int:
         named = {args.control: traj} if none_traj is None else {"none": none_traj, args.control: traj}
         title = f"{args.preset}, sea {sea.label}"
         atomic_write(args.plot, time_histories_png(named, title), force=args.force)
+    written = ([args.csv, str(sidecar(args.csv))] if args.csv else []) + ([args.plot] if args.plot else [])
+    if written:
+        status(args, f"wrote {', '.join(written)}")
     if args.json:
         print(dumps(result))
     else:

@@ -398,8 +398,11 @@ def _tune_row(problem, key, done, checkpoint, report, t_start, targets, runs: Ru
     if kind == "hmclm-operators" and mt:
         record["operators_add_pct"] = {n: nom[f"reduction_{n}_pct"] - mt[f"reduction_{n}_pct"]
                                        for n in (*_metrics.ANGLES, "mean")}
-    report(f"done in {sum(stages.values()):.0f} s: reduction {_f(nom['reduction_mean_pct'])} % nominal, "
-           f"{_f(w['worst_reduction_mean_pct'])} % worst; settling {_f(w['worst_transient_settling_s'], 2)} s worst; "
+    # the nominal run (the preset's own values, one sea phase) is not one of the verification members, so
+    # the members' worst may lie above it
+    report(f"done in {sum(stages.values()):.0f} s: mean reduction {_f(nom['reduction_mean_pct'])} % on the nominal "
+           f"run, at least {_f(w['worst_reduction_mean_pct'])} % on every verification member; settling within "
+           f"{_f(w['worst_transient_settling_s'], 2)} s on every member; "
            f"{record['violated'] or 'every constraint met'}")
     return record
 
