@@ -151,6 +151,36 @@ def test_console_script_runs():
     assert r.returncode == 2 and "Traceback" not in r.stderr
 
 
+LAUNCHER = [sys.executable, "-c", "import _mtaps_jax_cli; _mtaps_jax_cli.main()"]
+"""The console script `mtaps` as installed (`_mtaps_jax_cli:main`)."""
+LONG_BATCH = ["batch-eval", "--sea", "ss3,ss4", "--control", "mtaps,hmclm", "--K", "1e3,2e3,3e3,4e3,5e3",
+              "--duration", "20000", "--quiet"]
+"""Minutes of solving: still running whenever a Ctrl-C comes in these tests."""
+
+
+def _interrupted(after_s: float, tmp_path) -> subprocess.CompletedProcess:
+    """The console script on `LONG_BATCH` with a Ctrl-C (SIGINT) `after_s` s in, its
+    SIGINT at the default as in a terminal (a background job of a script ignores it)."""
+    import signal
+    import time
+
+    out = tmp_path / "grid"
+    p = subprocess.Popen([*LAUNCHER, *LONG_BATCH, "--out", str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                         text=True, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    time.sleep(after_s)
+    p.send_signal(signal.SIGINT)
+    stdout, stderr = p.communicate(timeout=120)
+    assert not list(tmp_path.iterdir()), "an interrupted command left a file"
+    return subprocess.CompletedProcess(p.args, p.returncode, stdout, stderr)
+
+
+@pytest.mark.parametrize("after_s", [0.5, 8.0], ids=["while importing", "while solving"])
+def test_ctrl_c_is_one_line_and_exit_130_from_the_first_instant(after_s, tmp_path):
+    r = _interrupted(after_s, tmp_path)
+    assert r.returncode == 130, r.stderr
+    assert r.stderr == "mtaps: interrupted; no output file was written or left half-written\n", r.stderr
+
+
 def test_calm_sea_gives_null_reductions_in_strict_json(capsys):
     code, out, _ = run(capsys, "simulate", "--json", "--sea", "calm", *SHORT)
     assert code == 0

@@ -1,0 +1,78 @@
+"""The console scripts' launcher (`mtaps`, `tune`), outside the package so that it runs
+before the package (and JAX) is imported: Ctrl-C is handled from the first instant.
+
+While `mtaps_jax` imports (two to three seconds of JAX and XLA), a Ctrl-C is recorded
+rather than raised, since an import that catches every exception can swallow a
+`KeyboardInterrupt` (one pressed half a second in was lost so, and the command ran to
+its end) and one raised elsewhere in the imports printed a traceback; once they are
+done, a recorded Ctrl-C ends the command with its one line and exit status 130. While
+the command runs, Ctrl-C raises as usual and is recorded too: one raised inside a
+garbage-collection callback is only reported by Python, and the command would end as
+if none had come. After the command returns, a Ctrl-C has nothing left to stop: it is ignored, where it would
+interrupt JAX's clean-up at the interpreter's exit with a traceback. An interrupted
+command leaves at once (`os._exit`), without the interpreter's teardown, which would
+wait on (or crash in) XLA's threads still running a dispatched computation; its
+outputs are written atomically, so none is left half-written either way."""
+
+from __future__ import annotations
+
+import os
+import signal
+import sys
+
+EXIT_INTERRUPTED = 130
+INTERRUPTED = "mtaps: interrupted; no output file was written or left half-written"
+
+
+def _launch(entry: str) -> int:
+    pressed: list[bool] = []
+    guard = signal.getsignal(signal.SIGINT) is not signal.SIG_IGN  # a background job's ignored Ctrl-C stays so
+    if guard:
+        signal.signal(signal.SIGINT, lambda *_: pressed.append(True))
+    try:
+        from mtaps_jax import cli
+    finally:
+        if guard:
+            signal.signal(signal.SIGINT, signal.default_int_handler)
+    if pressed:
+        print(INTERRUPTED, file=sys.stderr)
+        return EXIT_INTERRUPTED
+    if guard:
+        signal.signal(signal.SIGINT, _interrupt(pressed))
+    code = getattr(cli, entry)()
+    if guard:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if pressed and code != EXIT_INTERRUPTED:  # raised where Python only reports it (a gc callback)
+        print("mtaps: interrupted, but the Ctrl-C was lost inside JAX and the command ran to its end: its "
+              "outputs are complete", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    return code
+
+
+def _interrupt(pressed: list):
+    """A Ctrl-C handler that raises `KeyboardInterrupt` as Python's does, and records that
+    it came: raised inside a garbage-collection callback (JAX has one), Python prints
+    it as "ignored" and goes on, and the command would end as if nothing happened."""
+    def handler(signum, frame):
+        pressed.append(True)
+        raise KeyboardInterrupt
+
+    return handler
+
+
+def _exit(code: int) -> None:
+    if code == EXIT_INTERRUPTED:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
+    sys.exit(code)
+
+
+def main() -> None:
+    """`mtaps`."""
+    _exit(_launch("main"))
+
+
+def tune() -> None:
+    """`tune`."""
+    _exit(_launch("tune"))
