@@ -334,8 +334,9 @@ def add_parser(sub):
     tp.add_argument("--starts", type=int, help="screened sets refined, at most (default 2)")
     tp.add_argument("--iterations", type=int, help="Adam iterations per start (default 30)")
     tp.add_argument("--engine", choices=ENGINES,
-                    help="the batch engine of the tune's solves: vmap, as the committed tables were made, or map, "
-                    "independent solves, faster on the CPU (docs/tuning.md; default vmap, or [search] engine)")
+                    help="the batch engine of the tune's solves: vmap, as the committed tables were made and the "
+                    "faster on a tune's batches, or map, independent solves (docs/tuning.md, \"The batch engine\"; "
+                    "default vmap, or [search] engine)")
     tp.add_argument("--out", metavar="PREFIX", help="write PREFIX.csv, .md, .json, -convergence.png and the "
                     "checkpoint folder PREFIX.checkpoint (default: none; then --json)")
     tp.add_argument("--resume", action="store_true", help="finish an interrupted tune from its checkpoint (default: start anew)")

@@ -75,7 +75,7 @@ class Search:
     patience: int = 6  # a start stops once its best feasible objective improved < 0.1 % in this many steps; 0: never
     backoff: int = 2  # re-refinements with the constraints tightened by what verification found over them
     engine: str = "vmap"  # the batch engine of the tune's solves (analysis.engine): vmap, as the committed tables
-    # were made, or map, independent solves (faster on the CPU: docs/tuning.md, "The batch engine")
+    # were made and the faster on a tune's batches, or map, independent solves (docs/tuning.md, "The batch engine")
 
 
 @dataclasses.dataclass(frozen=True)
