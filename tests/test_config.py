@@ -121,3 +121,15 @@ def test_a_number_is_python_s_or_refused_never_another(text):
 def test_odd_spellings_are_refused_with_the_fix(text, match):
     with pytest.raises(ParameterError, match=match):
         number(text, "Hs")
+
+
+def test_quick_replaces_the_sizes_and_the_command_line_still_wins():
+    from mtaps_jax.commands.tune import QUICK
+
+    problem = problem_from({"phases": 16, "search": {"screen": 256, "learning_rate": 0.5}},
+                           parse(["tune", "--quick", "--out", "g"]))[0]
+    assert (problem.phases, problem.draws, problem.verify_members) == (QUICK["phases"], QUICK["draws"],
+                                                                       QUICK["verify_members"])
+    assert problem.search.screen == QUICK["search"]["screen"] and problem.search.backoff == 0
+    assert problem.search.learning_rate == 0.5  # a setting --quick does not size stays the file's
+    assert problem_from({}, parse(["tune", "--quick", "--phases", "6", "--out", "g"]))[0].phases == 6

@@ -101,9 +101,21 @@ def check_targets(targets: dict, seas: list[str]) -> None:
         raise ParameterError(f"targets.settling_s = {settle:g} must be > 0 s")
 
 
+QUICK = {"phases": 4, "draws": 2, "verify_members": 32,
+         "search": {"screen": 32, "screen_members": 2, "starts": 1, "iterations": 8, "rounds": 2, "backoff": 0}}
+"""`tune --quick`: the robust batch, the verification, the screen and the refinement cut
+to a few minutes, to explore (docs/tuning.md, "A quick tune"); its table is no gain
+table to lift with (32 verification members, 8 robust ones)."""
+
+
 def problem_from(doc: dict, args):
     """The `Problem` (and the seas, controls, masses and targets) from a configuration
-    `doc` and the command line (which wins)."""
+    `doc` and the command line (which wins); `--quick` replaces the configuration's
+    sizes by `QUICK`'s."""
+    if getattr(args, "quick", False):
+        doc = {**doc, **{k: v for k, v in QUICK.items() if k != "search"},
+               "search": {**doc.get("search", {}), **QUICK["search"]}}
+
     def pick(key, option):
         v = getattr(args, option, None)
         return v if v is not None else doc.get(key)
@@ -260,6 +272,7 @@ def run(args) -> int:
         "risk": problem.risk,
         "seed": problem.seed,
         "from_fit": problem.fit.source if problem.fit else None,
+        "quick": bool(getattr(args, "quick", False)),
         "config": config,
         "wall_s": wall,
         "rerun": "mtaps simulate --preset P --sea S --control C --set K=.. --set B=.. [--set Ki=.. --set Ko=..] "
@@ -283,7 +296,9 @@ def run(args) -> int:
         status(args, f"wrote {', '.join(files)} in {wall:.0f} s")
     if args.json:
         print(dumps(table))
-    code = warn(args, warnings)
+    notes = [f"a quick tune (--quick): {problem.phases * problem.draws} robust and {problem.verify_members} "
+             "verification members, a short search; to explore, not a gain table to lift with"] if table["quick"] else []
+    code = warn(args, warnings, notes)
     if violated:
         print(f"mtaps: {len(violated)} row(s) violate a constraint on the verification batch; exit status "
               f"{EXIT_VIOLATED}", file=sys.stderr)
@@ -337,6 +352,10 @@ def add_parser(sub):
                     help="the batch engine of the tune's solves: vmap, as the committed tables were made and the "
                     "faster on a tune's batches, or map, independent solves (docs/tuning.md, \"The batch engine\"; "
                     "default vmap, or [search] engine)")
+    tp.add_argument("--quick", action="store_true",
+                    help="a short tune to explore (minutes): 8 robust members, 32 verification members, a screen of "
+                    "32 sets, 8 iterations of one start, no back-off; its table is not one to lift with "
+                    "(default: the full sizes)")
     tp.add_argument("--out", metavar="PREFIX", help="write PREFIX.csv, .md, .json, -convergence.png and the "
                     "checkpoint folder PREFIX.checkpoint (default: none; then --json)")
     tp.add_argument("--resume", action="store_true", help="finish an interrupted tune from its checkpoint (default: start anew)")
