@@ -78,11 +78,58 @@ def test_initial_state_from_the_first_samples():
     t = np.arange(20) / 100.0
     angle, rate = 0.14, 0.8  # rad, rad/s
     y = angle + rate * t - 0.5 * 3.0 * t**2 + rng.normal(0.0, 1e-4, t.size)
-    a, r, a_se, r_se = S.initial_state(t, y)
-    assert abs(a - angle) < 4 * a_se and abs(r - rate) < 4 * r_se and r_se < 0.01
+    est = S.initial_state(t, y)
+    assert abs(est.angle - angle) < 4 * est.angle_se and abs(est.rate - rate) < 4 * est.rate_se
+    assert est.rate_se < 0.05 and est.rate_kept
     # a release from rest: a rate within its noise is zero
     y0 = angle - 0.5 * 3.0 * t**2 + rng.normal(0.0, 1e-3, t.size)
-    assert S.initial_state(t, y0)[1] == 0.0
+    assert S.initial_state(t, y0).rate == 0.0
+
+
+FAST_HZ, SLOW_HZ = 3.96, 0.376
+"""The joint rig's relative mode and the cable's pendulum (data/make_synthetic.py)."""
+FAST_DAMPING = 0.01
+"""The joint mode's damping ratio, twice the joint rig's 0.46 %: its decay over the
+window is what the regression's t cos, t sin columns follow."""
+
+
+def _bent_release(rng, t, rate_slow=0.0, noise=0.05):
+    """deg: a release with the joint bent: the slow swing from 3 deg plus the joint's
+    mode of 2 deg, both from rest, unless the slow swing starts at `rate_slow` deg/s."""
+    ws, wf, zeta = 2 * math.pi * SLOW_HZ, 2 * math.pi * FAST_HZ, FAST_DAMPING
+    wd = wf * math.sqrt(1 - zeta**2)
+    joint = 2.0 * np.exp(-zeta * wf * t) * (np.cos(wd * t) + zeta * wf / wd * np.sin(wd * t))  # from rest
+    y = 3.0 * np.cos(ws * t) + rate_slow / ws * np.sin(ws * t) + joint
+    return y + rng.normal(0.0, noise, t.size)
+
+
+def test_initial_rate_of_a_bent_release_is_zero_and_a_swing_is_found():
+    """A release with the joint bent (the joint's 4 Hz mode at 2 deg) is at rest: the
+    regression over two of its periods keeps every rate zero in all of 200 seeded
+    records' 4 rates (the family-wise level is 1 %, so one false rate in 200 records
+    is possible but more than three is not: P < 2e-4); a quadratic over its first 7
+    samples does not. A swing started at 10 deg/s is found within 3 SE."""
+    t = np.arange(200) / 100.0
+    n = S.initial_samples(0.01, FAST_HZ)
+    assert n == 52  # two periods of the fast mode
+    false = 0
+    for seed in range(200):
+        rng = np.random.default_rng(100 + seed)
+        for _ in range(4):
+            est = S.initial_state(t[:n], np.radians(_bent_release(rng, t))[:n], modes_hz=[SLOW_HZ, FAST_HZ], tests=4)
+            false += est.rate_kept
+    assert false <= 3, false
+    # the old estimate: a quadratic over 7 samples, 3 SE per rate
+    rng = np.random.default_rng(7)
+    y = np.radians(_bent_release(rng, t))[:7]
+    X = np.stack([np.ones(7), t[:7], t[:7] ** 2], axis=1)
+    coef = np.linalg.lstsq(X, y, rcond=None)[0]
+    assert abs(math.degrees(coef[1])) > 1.0  # the joint's curvature read as a rate (deg/s)
+    rng = np.random.default_rng(8)
+    est = S.initial_state(t[:n], np.radians(_bent_release(rng, t, rate_slow=10.0))[:n],
+                          modes_hz=[SLOW_HZ, FAST_HZ], tests=4)
+    assert est.rate_kept and abs(math.degrees(est.rate) - 10.0) < 3 * math.degrees(est.rate_se)
+    assert est.modes_hz == (FAST_HZ,)  # the slow swing is the cubic's
 
 
 @pytest.fixture(scope="module")

@@ -105,6 +105,17 @@ def _print_starts(result):
               f"(Gauss-Newton {gn_text})")
 
 
+def _print_initial(result):
+    """Each record's initial state: value, standard error and how it was set, one line
+    per record."""
+    for name, rows in (result.get("initial_state") or {}).items():
+        parts = []
+        for key, row in rows.items():
+            se = "" if row["se"] is None else f" +- {row['se']:.2g}"
+            parts.append(f"{key} {row['value']:.4g}{se} {row['unit']} ({row['source']})")
+        print(f"initial state {name}: " + ", ".join(parts))
+
+
 def _check(args) -> None:
     """identify's options checked together, before any record is read or compiled:
     combinations that conflict or do nothing, and values out of range."""
@@ -127,6 +138,7 @@ def _check(args) -> None:
         for option, given in (("--validate", args.validate), ("--plot", args.plot), ("--channels", args.channels),
                               ("--duration", args.duration is not None), ("--starts", args.starts != DEFAULT_STARTS),
                               ("--seed", args.seed != SCATTER_SEED), ("--no-data-start", args.no_data_start),
+                              ("--fix-initial-rates", args.fix_initial_rates),
                               ("--fixed-windows", args.fixed_windows), ("--profile", args.profile)):
             if given:
                 raise ParameterError(f"--table2 fits no record: {option} does not apply; drop it"
@@ -162,6 +174,7 @@ def run(args) -> int:
             vexps = [experiment(r, channels=channels, duration=args.duration) for r in args.validate or ()]
             fit = identify(exps, free, start=start, max_steps=args.max_iterations, validate=vexps,
                            starts=args.starts, seed=args.seed, start_from_data=not args.no_data_start,
+                           fix_initial_rates=args.fix_initial_rates,
                            horizons=HORIZONS_S if args.fixed_windows else None, profile=tuple(args.profile or ()),
                            progress=progress.stream)
             result = fit.result
@@ -198,6 +211,7 @@ def run(args) -> int:
                 print("  95 % lower bound: " + (prof["bound_note"] if bound is None else f"{bound:g} N m/rad"))
         else:
             _print_starts(result)
+            _print_initial(result)
             for name, chans in result["fit"].items():
                 _print_channels("fit", name, chans, result["quality"]["channels"][name])
             for name, chans in result["validation"]["records"].items():
@@ -210,7 +224,8 @@ def run(args) -> int:
 def _add_record_options(ip):
     ip.add_argument("records", nargs="*", help="record CSV files, each with a FILE.json sidecar (docs/data.md)")
     ip.add_argument("--free", help="comma-separated free parameters: names of `mtaps params`, NAME@RECORD for "
-                    "one record, bias_<channel>, <angle>_0 for initial angles (default with --table2: its five)")
+                    "one record, bias_<channel>, <angle>_0 for initial angles (deg), <angle>_dot_0 for initial rates (deg/s) "
+                    "(default with --table2: its five)")
     ip.add_argument("--start", action="append", metavar="NAME=VALUE",
                     help="starting values, in the units of `mtaps params` (deg for angles); repeatable "
                     "(default: the record's values)")
@@ -239,6 +254,9 @@ def _add_optimiser_options(ip):
                     f"windows; the best {KEEP_STARTS} go on (default {DEFAULT_STARTS}; 1: the start alone)")
     ip.add_argument("--seed", type=int, default=SCATTER_SEED,
                     help=f"records only: seed of the multi-start's scatter (default {SCATTER_SEED})")
+    ip.add_argument("--fix-initial-rates", action="store_true",
+                    help="records only: hold the initial rates of records whose initial angles are free at the first window's "
+                    "estimate (default: free them with the angles, <angle>_dot_0@RECORD in deg/s)")
     ip.add_argument("--no-data-start", action="store_true",
                     help="records only: do not start the frequency-setting parameters from the records' spectra "
                     "(default: do; an explicit --start wins either way)")

@@ -60,8 +60,10 @@ class Experiment:
     omissions: dict = dataclasses.field(default_factory=dict)  # what the warnings come from
     peaks: tuple = ()  # `identification.starts.Peak`s of the swing channels, strongest first
     initial: dict = dataclasses.field(default_factory=dict)
-    """How y0 was set: `source` per angle (metadata, rate columns, first samples) and,
-    for the first samples, the estimate's standard errors (rad, rad/s)."""
+    """How y0 was set, per angle (`_initial_state`): `source` of the angle and
+    `rate_source` of its rate (metadata, a rate column, the first window, the cable's
+    under the rigid clamp) and, from the first window, the estimate's standard errors
+    and the rate's test (`identification.starts.InitialEstimate.to_json`, deg and deg/s)."""
 
     @property
     def units(self) -> tuple[str, ...]:
@@ -216,25 +218,8 @@ def experiment(
             sigma.append(estimate_noise(rec[c]))
             source.append("estimated")
     sigma = np.maximum(np.asarray(sigma), NOISE_FLOOR)
-    peaks, initial = _record_peaks(rec), {}
-    y0 = np.zeros(8)
-    init = meta.get("initial_state_deg")
-    fastest = max((p.frequency_hz for p in peaks), default=0.0)
-    n0 = initial_samples(float(np.median(np.diff(rec.time))), fastest)
-    for i, a in enumerate(SWING):
-        if isinstance(init, dict) and a in init:
-            y0[i] = math.radians(float(init[a]))
-            initial[a] = {"source": "metadata"}
-        elif a in rec.channels:
-            angle, rate, angle_se, rate_se = initial_state(rec.time[:n0], rec[a][:n0])
-            y0[i] = angle
-            initial[a] = {"source": f"first {n0} samples", "angle_se_deg": math.degrees(angle_se)}
-            if f"{a}_dot" not in rec.channels:
-                y0[4 + i] = rate
-                initial[a].update(rate_deg_s=math.degrees(rate), rate_se_deg_s=math.degrees(rate_se))
-        if f"{a}_dot" in rec.channels:
-            y0[4 + i] = rec[f"{a}_dot"][0]
-            initial.setdefault(a, {})["rate_source"] = f"column {a}_dot"
+    peaks = _record_peaks(rec)
+    y0, initial = _initial_state(rec, peaks, params.rigid_clamp)
     frames = tuple(_frame(meta, c) if c in SWING else "crane" for c in channels)
     data = np.stack([rec[c] for c in channels], axis=1)
     return Experiment(
@@ -252,6 +237,50 @@ def experiment(
         peaks=tuple(peaks),
         initial=initial,
     )
+
+
+def _initial_state(rec: Record, peaks, rigid: bool) -> tuple[np.ndarray, dict]:
+    """The record's initial state y0 (8,) (rad, rad/s) and how each entry was set: the
+    sidecar's `initial_state_deg` for an angle it names (its rate then 0: a rig started
+    at rest), a `<angle>_dot` column's first sample for a rate, else the first window's
+    regression (`identification.starts.initial_state`: two periods of the fastest peak,
+    the rate kept only where its Bonferroni-corrected test over the record's estimated
+    rates rejects zero). Under the rigid clamp the SBP's angles and rates are the
+    cable's."""
+    meta = rec.metadata
+    init = meta.get("initial_state_deg")
+    init = init if isinstance(init, dict) else {}
+    fastest = max((p.frequency_hz for p in peaks), default=0.0)
+    n0 = min(initial_samples(float(np.median(np.diff(rec.time))), fastest), rec.time.size)
+    own = [a for a in SWING if not (rigid and SWING.index(a) >= 2)]
+    tests = sum(1 for a in own if a not in init and a in rec.channels and f"{a}_dot" not in rec.channels)
+    modes = [p.frequency_hz for p in peaks]
+    y0, initial = np.zeros(8), {}
+    for i, a in enumerate(SWING):
+        if a not in own:
+            continue
+        entry: dict = {}
+        if a in init:
+            y0[i] = math.radians(float(init[a]))
+            entry.update(source="metadata", rate_source="metadata (at rest)")
+        elif a in rec.channels:
+            est = initial_state(rec.time[:n0], rec[a][:n0], modes_hz=modes, tests=max(tests, 1))
+            y0[i] = est.angle
+            entry.update(source=f"first {est.samples} samples", angle_se_deg=math.degrees(est.angle_se))
+            if f"{a}_dot" not in rec.channels:
+                y0[4 + i] = est.rate
+                entry.update(rate_source=f"first {est.samples} samples", **est.to_json())
+        else:
+            entry.update(source="no column (0)", rate_source="no column (0)")
+        if f"{a}_dot" in rec.channels:
+            y0[4 + i] = rec[f"{a}_dot"][0]
+            entry["rate_source"] = f"column {a}_dot"
+        initial[a] = entry
+    if rigid:  # the SBP follows the cable
+        y0[2:4], y0[6:8] = y0[0:2], y0[4:6]
+        for a, b in (("theta2", "theta1"), ("psi2", "psi1")):
+            initial[a] = {"source": f"{b} (rigid clamp)", "rate_source": f"{b}'s rate (rigid clamp)"}
+    return y0, initial
 
 
 def _record_peaks(rec: Record):

@@ -37,6 +37,7 @@ from .problem import (
     _build_residual,
     _parse_free,
     _residual_blocks,
+    with_initial_rates,
 )
 from .quality import assess
 from .starts import SENSITIVITY as _SENSITIVITY
@@ -338,6 +339,12 @@ class Fit:
     """The start the records' spectra gave (peaks, mapping, initial states), or None."""
     profile: dict | None
     """Profile-likelihood intervals by free name, or None."""
+    initial_state: dict
+    """Per fitted record and state entry (`theta1` ... `psi2`, `theta1_dot` ...): its
+    `value` (deg or deg/s), `se` (None where not estimated), how it was set
+    (`source`: fitted, the first window's estimate, the metadata, a rate column, the
+    cable's under the rigid clamp) and the first window's estimate where there was one
+    (`initial_state`)."""
     starts: dict
     """The multi-start's table (`_starts_summary`)."""
     solver: dict
@@ -381,6 +388,7 @@ class Fit:
             "validation": self.validation_fit,
             "start_from_data": self.start_from_data,
             "profile": self.profile,
+            "initial_state": self.initial_state,
             "starts": self.starts,
             "optimizer": self.convergence.to_json(),
             "solver": self.solver,
@@ -390,6 +398,43 @@ class Fit:
     def __getitem__(self, key):
         """The JSON report's entry `key` (`result[key]`)."""
         return self.result[key]
+
+
+def _initial_report(exps, fparams, targets, estimates) -> dict:
+    """`Fit.initial_state`: per record, every state entry's value (deg, deg/s), its
+    standard error and how it was set."""
+    from ..sea.records import SWING
+
+    out = {}
+    for e in exps:
+        fitted = {int(t.key): f.name for f, t in zip(fparams, targets) if t.kind == "initial" and t.record == e.name}
+        rigid = bool(e.params.rigid_clamp)
+        rows = {}
+        for i in range(8):
+            a = SWING[i % 4]
+            key = a if i < 4 else f"{a}_dot"
+            info = e.initial.get(a, {})
+            own = i if not (rigid and i % 4 >= 2) else i - 2  # the rigid SBP's entries are the cable's
+            row: dict = {"unit": "deg" if i < 4 else "deg/s"}
+            if own in fitted:
+                est = estimates[fitted[own]]
+                row.update(value=est["value"], se=est["se"], source="fitted" if own == i else
+                           f"fitted {fitted[own]} (rigid clamp)", free=fitted[own])
+            else:
+                row.update(value=math.degrees(float(e.y0[i])), free=None)
+                if i < 4:
+                    row.update(source=info.get("source", "zero"), se=info.get("angle_se_deg"))
+                else:
+                    row.update(source=info.get("rate_source", "zero"),
+                               se=info.get("rate_se_deg_s") if "rate_estimate_deg_s" in info else None)
+            if "rate_estimate_deg_s" in info and not (rigid and i % 4 >= 2):
+                row["first_window"] = ({k: info[k] for k in ("angle_deg", "angle_se_deg", "window_samples", "modes_hz")}
+                                       if i < 4 else
+                                       {k: info[k] for k in ("rate_estimate_deg_s", "rate_se_deg_s", "rate_t",
+                                                             "rate_threshold", "rate_deg_s", "rate_decision")})
+            rows[key] = row
+        out[e.name] = rows
+    return out
 
 
 def _nearer_bound(f: FreeParameter, u, lo: float, hi: float) -> float:
@@ -412,6 +457,7 @@ def identify(
     start_from_data: bool = True,
     seed: int = SCATTER_SEED,
     profile=(),
+    fix_initial_rates: bool = False,
     progress=sys.stderr,
 ) -> "Fit":
     """Fit the free parameters to one or more records.
@@ -421,7 +467,14 @@ def identify(
     - `free`: parameter names as in `mtaps params`, optionally `NAME@RECORD` for one
       record only; `bias_<channel>` for a constant sensor bias (deg or N, shared by
       the records unless `@RECORD`); `<angle>_0` (e.g. `theta1_0`) for an initial
-      angle, estimated per record.
+      angle (deg), `<angle>_dot_0` (e.g. `theta1_dot_0`) for an initial rate (deg/s),
+      each estimated per record (`@RECORD` for one); under the rigid clamp only the
+      cable's (theta1, psi1), which the SBP follows.
+    - `fix_initial_rates`: hold the initial rates at the first window's estimate
+      (`identification.starts.initial_state`). By default a record whose initial
+      angles are free and which has no rate column gets their rates freed with them
+      (`with_initial_rates`), started from that estimate (zero unless its test
+      rejects zero).
     - `start`: starting values by free name (edge units; default: the record's).
     - `channels`: the channels to fit in every record (default: all fittable ones).
     - `duration`: fit only each record's first `duration` seconds.
@@ -479,7 +532,8 @@ def identify(
     if not (isinstance(starts, int) and starts >= 1):
         raise ParameterError(f"starts must be a whole number of at least 1, got {starts!r}")
     explicit = dict(start or {})
-    fparams, targets = _parse_free(list(free), exps, start)
+    free = list(free) if fix_initial_rates else with_initial_rates(list(free), exps)
+    fparams, targets = _parse_free(free, exps, start)
     for name in profile or ():
         if name not in [f.name for f in fparams]:
             raise ParameterError(f"profile {name!r}: not a free parameter (free: {', '.join(f.name for f in fparams)})")
@@ -597,6 +651,7 @@ def identify(
         validation_fit={"records": vreport, "warnings": vwarnings},
         start_from_data=data_report or None,
         profile=profiles or None,
+        initial_state=_initial_report(exps, fparams, targets, report["estimates"]),
         starts=_starts_summary(table, fparams, report["cost"]),
         solver={"name": solver.solver, "rtol": float(solver.rtol), "atol": float(solver.atol)},
         elapsed_s=round(time.perf_counter() - t0, 2),

@@ -1,5 +1,5 @@
 """The fit's problem: the free parameters (`model_parameter`, one record's or shared,
-biases and initial angles; their bounds) and the model's prediction of each
+biases, initial angles and rates; their bounds) and the model's prediction of each
 record's channels (`predict`), stacked by record structure into one weighted
 residual (`_build_residual`) that the least squares (`estimate`) minimises."""
 
@@ -52,7 +52,7 @@ def model_parameter(name: str, start, params: Params, *, label: str | None = Non
     if name not in PARAMETERS:
         known = ", ".join(PARAMETERS)
         raise ParameterError(
-            f"unknown free parameter {name!r}; known: {known}, bias_<channel>, <angle>_0 (see `mtaps params`)"
+            f"unknown free parameter {name!r}; known: {known}, bias_<channel>, <angle>_0, <angle>_dot_0 (see `mtaps params`)"
         )
     spec = PARAMETERS[name]
     if spec.kind == "flag":
@@ -70,13 +70,69 @@ def model_parameter(name: str, start, params: Params, *, label: str | None = Non
     return FreeParameter(label, v0, spec.unit, "linear", scale=scale, to_si=to_si)
 
 
+INITIAL_RATES = tuple(f"{a}_dot" for a in SWING)
+"""The initial rates' names (`theta1_dot_0@RECORD` ... frees one, in deg/s)."""
+INITIAL_SCALES = {"deg": 1.0, "deg/s": 1.0}
+"""Internal scales of an initial angle (1 deg) and an initial rate (1 deg/s): a 1 deg/s
+rate moves a 0.4 Hz swing by 0.4 deg, the size of change an angle's 1 deg scale makes."""
+_RIGID_TEXT = ("with the rigid clamp the SBP follows the cable (theta2 = theta1, psi2 = psi1, equal rates): "
+               "free theta1's and psi1's initial values, not the SBP's")
+
+
+def initial_index(base: str) -> int | None:
+    """The state index (0-3 the angles, 4-7 their rates) of an initial value's name
+    without `@RECORD` (`theta1_0`, `theta1_dot_0` ...), or None if `base` names none."""
+    if not base.endswith("_0"):
+        return None
+    stem = base[:-2]
+    if stem in SWING:
+        return SWING.index(stem)
+    if stem in INITIAL_RATES:
+        return 4 + INITIAL_RATES.index(stem)
+    return None
+
+
+def initial_name(i: int) -> str:
+    """The free name (without `@RECORD`) of state index i's initial value."""
+    return f"{SWING[i]}_0" if i < 4 else f"{INITIAL_RATES[i - 4]}_0"
+
+
+def _follows_cable(e: Experiment, i: int) -> bool:
+    """Whether state index i of experiment e is the SBP's under the rigid clamp (set by
+    the cable's, not free)."""
+    return bool(e.params.rigid_clamp) and i % 4 >= 2
+
+
+def with_initial_rates(names, experiments) -> list[str]:
+    """`names` with each free initial angle's rate added (`<angle>_dot_0@RECORD`) where
+    its record has no rate column (`<angle>_dot`) and the rate is not already free: a
+    record's initial state is estimated, angles and rates together
+    (docs/identification.md, "Initial state"). The rates follow their angles' order,
+    after the names given."""
+    by_name = {e.name: e for e in experiments}
+    given = set(names)
+    added = []
+    for raw in names:
+        base, _, rec = raw.partition("@")
+        i = initial_index(base)
+        if i is None or i >= 4:
+            continue
+        for e in ([by_name[rec]] if rec in by_name else experiments if not rec else []):
+            if _follows_cable(e, i) or e.initial.get(SWING[i], {}).get("rate_source", "").startswith("column"):
+                continue
+            nm = f"{initial_name(4 + i)}@{e.name}"
+            if nm not in given and f"{initial_name(4 + i)}" not in given and nm not in added:
+                added.append(nm)
+    return list(names) + added
+
+
 @dataclasses.dataclass(frozen=True)
 class _Target:
     """What a free value sets: a model parameter, a channel's bias or an initial angle,
     in all experiments (record None) or one."""
 
     kind: str  # param | bias | initial
-    key: str  # parameter name, channel, or angle index
+    key: str  # parameter name, channel, or state index (0-3 angles, 4-7 rates)
     record: str | None
 
 
@@ -99,9 +155,12 @@ def _parse_free(names, experiments, start) -> tuple[list[FreeParameter], list[_T
             fp = FreeParameter(raw, float(start.pop(raw, 0.0)), unit, "linear",
                                scale=0.1 if unit == "deg" else 1.0, to_si=math.pi / 180 if unit == "deg" else 1.0)
             tgt = _Target("bias", ch, rec)
-        elif base.endswith("_0") and base[:-2] in SWING:
+        elif (i := initial_index(base)) is not None:
             if rec is None:
-                expanded = [f"{raw}@{e.name}" for e in experiments]
+                # one per record; the SBP's angles (and rates) of a rigid-clamp record follow the cable's
+                expanded = [f"{raw}@{e.name}" for e in experiments if not _follows_cable(e, i)]
+                if not expanded:
+                    raise ParameterError(f"free parameter {raw!r}: {_RIGID_TEXT}")
                 for nm in expanded:
                     if nm not in names:
                         f2, t2 = _parse_free([nm], experiments, {nm: start[raw]} if raw in start else {})
@@ -109,9 +168,12 @@ def _parse_free(names, experiments, start) -> tuple[list[FreeParameter], list[_T
                         targets += t2
                 start.pop(raw, None)
                 continue
-            i = SWING.index(base[:-2])
+            if _follows_cable(by_name[rec], i):
+                raise ParameterError(f"free parameter {raw!r}: record {rec} has the rigid clamp; {_RIGID_TEXT}")
             v0 = math.degrees(by_name[rec].y0[i])
-            fp = FreeParameter(raw, float(start.pop(raw, v0)), "deg", "linear", scale=1.0, to_si=math.pi / 180)
+            unit = "deg" if i < 4 else "deg/s"
+            fp = FreeParameter(raw, float(start.pop(raw, v0)), unit, "linear",
+                               scale=INITIAL_SCALES[unit], to_si=math.pi / 180)
             tgt = _Target("initial", str(i), rec)
         else:
             fp = model_parameter(base, start.pop(raw, None), scope[0].params, label=raw)
@@ -204,6 +266,7 @@ def _build_residual(experiments, free, targets):
         out = []
         for idx, a, (channels, frames) in zip(groups, args, statics):
             params, y0 = a["params"], a["y0"]
+            rigid = bool(experiments[idx[0]].params.rigid_clamp)  # static: one value per group
             bias = jnp.zeros(a["sigma"].shape, dtype=a["sigma"].dtype)
             for j, (f, tgt) in enumerate(zip(free, targets)):
                 mask = masks(idx, tgt)
@@ -218,8 +281,8 @@ def _build_residual(experiments, free, targets):
                         col = channels.index(tgt.key)
                         bias = bias.at[:, col].add(jnp.where(mask, v, 0.0))
                 else:
-                    i = int(tgt.key)
-                    y0 = y0.at[:, i].set(jnp.where(mask, v, y0[:, i]))
+                    for i in _state_indices(int(tgt.key), rigid):
+                        y0 = y0.at[:, i].set(jnp.where(mask, v, y0[:, i]))
             # Integrate only over the window: later save times collapse onto its end.
             ts = jnp.minimum(a["ts"], a["ts"][:, :1] + horizon)
             pred = jax.vmap(lambda p, t, y: predict(p, t, y, channels, frames, solver))(params, ts, y0)
@@ -276,8 +339,15 @@ def _fitted_run(e: Experiment, values, free, targets) -> tuple[Params, np.ndarra
         if tgt.kind == "param":
             params = set_param(params, tgt.key, v * f.to_si, edge_units=False)
         elif tgt.kind == "initial":
-            y0[int(tgt.key)] = v * f.to_si
+            for i in _state_indices(int(tgt.key), bool(e.params.rigid_clamp)):
+                y0[i] = v * f.to_si
     return params, y0
+
+
+def _state_indices(i: int, rigid: bool) -> tuple[int, ...]:
+    """The state entries an initial value sets: its own, and with the rigid clamp the
+    SBP's that follows a cable's angle or rate."""
+    return (i, i + 2) if rigid and i % 4 < 2 else (i,)
 
 # --- starts and windows ---
 

@@ -13,9 +13,11 @@ records themselves say much of what the start needs, and three estimates read it
   joint's stiffness for an uncontrolled rig, the tension law's K under the MTAPS) are
   searched on a log grid, then a finer one, for the model whose damped frequencies
   match the peaks best (a robust, capped distance in log frequency).
-- **Initial state** (`initial_state`): each angle and its rate from a quadratic
-  through the first samples; a rate within `RATE_SIGNIFICANCE` standard errors of
-  zero is taken as zero (a release from rest).
+- **Initial state** (`initial_state`): each angle and its rate from a linear
+  regression over the first window (two periods of the fastest peak): a cubic for
+  the slow motion and a sinusoid at each peak the window holds half a period of; a
+  rate whose test against zero (Bonferroni-corrected over the record's rates) does
+  not reject is taken as zero (a release from rest).
 
 `scatter` draws the multi-start's other points about a start, within each
 parameter's plausible range. Frequencies are in Hz, angles in rad.
@@ -28,6 +30,7 @@ import math
 
 import jax
 import numpy as np
+from scipy import stats
 
 from .._xla import jit
 from ..analysis.linear import _jacobian
@@ -59,6 +62,8 @@ LEAKAGE_MARGIN = 10.0
 bins of the record's resolution from it: the envelope of a sinusoid cut at the
 record's start (a release is cut there; the taper only softens the end)."""
 PEAKS_PER_CHANNEL = 3
+MIN_PEAK_SAMPLES = 28
+"""A channel shorter than this has no peaks worth reading."""
 EXCITATION_POWER = 1e-3
 """Platform peaks above this share of the platform's largest (and `SIGNIFICANCE` times
 its noise floor) are its excitation frequencies."""
@@ -87,11 +92,62 @@ REFINEMENTS = 3
 10, 4 and 2 per refinement for one, two and three parameters."""
 MAX_SPECTRAL = 3
 """At most this many parameters (the most sensitive) are set from the spectra."""
-RATE_SIGNIFICANCE = 3.0
-INITIAL_FRACTION = 0.125
-"""The initial state's quadratic spans an eighth of the fastest peak's period, and at
-least `INITIAL_SAMPLES` samples."""
-INITIAL_SAMPLES = 7
+INITIAL_PERIODS = 2.0
+"""The initial state's regression spans two periods of the fastest peak (the first
+window of the fit's continuation), at least `INITIAL_SAMPLES` samples: a window that
+holds a lightly damped joint mode whole, where a quadratic over a quarter of its
+period read a 7.6 deg/s rate into a release from rest."""
+INITIAL_SAMPLES = 20
+"""The shortest window (samples), and the window where no peak is seen: 0.2 s at
+100 Hz, 16 residual degrees of freedom for the cubic."""
+POLY_DEGREE = 3
+"""The slow motion in the window (modes with less than `MODE_CYCLES` periods in it) is
+a cubic in time: a mode of wT <= pi is followed to ~3 % of its amplitude by the best
+cubic (Chebyshev's bound), 0.03 deg for a 1 deg swing, under a 0.05 deg noise; the
+cable's 0.4 Hz swing over a 0.5 s window to 0.01 %."""
+MODE_CYCLES = 0.5
+"""A peak whose frequency times the window exceeds this (half a period or more in
+the window) gets a sinusoid (cos, sin, and both times t) of its own in the
+regression."""
+RATE_ALPHA = 0.01
+"""Family-wise level of the rate tests of one record: each of its m rates is tested
+at RATE_ALPHA / m (Bonferroni), two-sided, on Student's t, so that a release from rest
+keeps every rate zero but once in a hundred records."""
+
+
+@dataclasses.dataclass(frozen=True)
+class InitialEstimate:
+    """One angle's initial value and rate from the first window (`initial_state`).
+    Angles in rad, rates in rad/s."""
+
+    angle: float
+    rate: float
+    """The rate taken: the estimate where its test rejects zero, else 0."""
+    angle_se: float
+    rate_se: float
+    rate_estimate: float
+    """The regression's rate, kept or not."""
+    t_value: float
+    """rate_estimate / rate_se."""
+    threshold: float
+    """|t| above which the rate is kept (the Bonferroni-corrected quantile)."""
+    samples: int
+    modes_hz: tuple[float, ...]
+    """The peaks given a sinusoid in the regression."""
+
+    @property
+    def rate_kept(self) -> bool:
+        return self.rate != 0.0
+
+    def to_json(self) -> dict:
+        """The estimate in deg and deg/s, for a fit's report."""
+        return {"angle_deg": math.degrees(self.angle), "angle_se_deg": math.degrees(self.angle_se),
+                "rate_estimate_deg_s": math.degrees(self.rate_estimate), "rate_se_deg_s": math.degrees(self.rate_se),
+                "rate_t": self.t_value, "rate_threshold": self.threshold,
+                "rate_deg_s": math.degrees(self.rate),
+                "rate_decision": ("kept: the test rejects zero" if self.rate_kept
+                                  else "zero: the test does not reject a release from rest"),
+                "window_samples": self.samples, "modes_hz": list(self.modes_hz)}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -163,7 +219,7 @@ def spectral_peaks(t, y, *, excitation=(), channel="") -> list[Peak]:
     periodogram's window is a half-Hann taper, flat at the start: a free response is
     largest just after the release, which a symmetric window would weigh down."""
     t, y = np.asarray(t, dtype=float), np.asarray(y, dtype=float)
-    if y.size < 4 * INITIAL_SAMPLES:
+    if y.size < MIN_PEAK_SAMPLES:
         return []
     span = float(t[-1] - t[0])
     y = _forced_removed(t, y, excitation)
@@ -213,28 +269,61 @@ def merge_peaks(peaks) -> list[Peak]:
     return out
 
 
-def initial_state(t, y) -> tuple[float, float, float, float]:
-    """(angle, rate, angle_se, rate_se) at t[0] from a quadratic fitted to the first
-    samples (`INITIAL_FRACTION`, `INITIAL_SAMPLES`); the caller chooses the span by
-    passing the samples. The rate is returned as 0 when within `RATE_SIGNIFICANCE`
-    standard errors of it."""
+def initial_state(t, y, *, modes_hz=(), tests: int = 1) -> InitialEstimate:
+    """One angle's value and rate at t[0] from a linear regression over the samples
+    given (the caller chooses the window, `initial_samples`): a polynomial of degree
+    `POLY_DEGREE` in t - t[0] plus a cos and a sin at each frequency of `modes_hz`
+    (Hz, strongest first) of which the window holds `MODE_CYCLES` periods or more
+    and which lies 1 / window or more from a stronger one (resolved in the window),
+    each also times t - t[0] (the mode's decay and the peak's frequency error, to
+    first order). The angle is the
+    model at t[0], the rate its derivative there, with standard errors from the
+    residual variance. The rate is kept where |rate / se| exceeds Student's t at
+    `RATE_ALPHA` / (2 `tests`) (two-sided, Bonferroni over the `tests` rates of the
+    record), else set to 0 (a release from rest)."""
     t = np.asarray(t, dtype=float) - float(t[0])
     y = np.asarray(y, dtype=float)
-    X = np.stack([np.ones_like(t), t, t * t], axis=1)
-    coef, res, *_ = np.linalg.lstsq(X, y, rcond=None)
-    dof = max(t.size - 3, 1)
-    s2 = float(res[0]) / dof if res.size else float(np.sum((y - X @ coef) ** 2)) / dof
+    span = float(t[-1]) if t.size > 1 else 0.0
+    cols = [t**k for k in range(POLY_DEGREE + 1)]
+    value = [1.0] + [0.0] * POLY_DEGREE  # d/d coef of the model at t = 0
+    slope = [0.0, 1.0] + [0.0] * (POLY_DEGREE - 1)  # of its derivative at t = 0
+    used = []
+    for f in (float(f) for f in modes_hz):  # strongest first
+        if any(abs(f - g) < 1.0 / span for g in used):
+            continue  # not resolved from a stronger one in the window (a sideband)
+        if f * span >= MODE_CYCLES and len(cols) + 4 < t.size:
+            w = 2 * math.pi * f
+            c, sn = np.cos(w * t), np.sin(w * t)
+            # cos - 1: the constant keeps the value at t = 0; t cos, t sin: the mode's decay over
+            # the window and the peak's frequency error, to first order
+            cols += [c - 1.0, sn, t * c, t * sn]
+            value += [0.0, 0.0, 0.0, 0.0]
+            slope += [0.0, w, 1.0, 0.0]
+            used.append(round(f, 5))
+    X = np.stack(cols, axis=1)
+    if t.size <= X.shape[1]:
+        raise ValueError(f"initial_state: {t.size} samples cannot fit {X.shape[1]} coefficients")
+    coef, *_ = np.linalg.lstsq(X, y, rcond=None)
+    dof = t.size - X.shape[1]
+    s2 = float(np.sum((y - X @ coef) ** 2)) / dof
     cov = s2 * np.linalg.pinv(X.T @ X)
-    angle_se, rate_se = math.sqrt(max(cov[0, 0], 0.0)), math.sqrt(max(cov[1, 1], 0.0))
-    rate = float(coef[1]) if abs(coef[1]) > RATE_SIGNIFICANCE * rate_se else 0.0
-    return float(coef[0]), rate, angle_se, rate_se
+    gv, gs = np.asarray(value), np.asarray(slope)
+    angle, rate = float(gv @ coef), float(gs @ coef)
+    angle_se, rate_se = math.sqrt(max(gv @ cov @ gv, 0.0)), math.sqrt(max(gs @ cov @ gs, 0.0))
+    threshold = float(stats.t.isf(RATE_ALPHA / (2 * max(tests, 1)), dof))
+    t_value = rate / rate_se if rate_se > 0 else (math.inf if rate else 0.0)
+    kept = abs(t_value) > threshold
+    return InitialEstimate(angle=angle, rate=rate if kept else 0.0, angle_se=angle_se, rate_se=rate_se,
+                           rate_estimate=rate, t_value=float(t_value), threshold=threshold, samples=int(t.size),
+                           modes_hz=tuple(used))
 
 
 def initial_samples(dt: float, fastest_hz: float) -> int:
-    """How many first samples the initial state's quadratic spans."""
+    """How many first samples the initial state's regression spans: `INITIAL_PERIODS`
+    of the fastest peak, at least `INITIAL_SAMPLES`."""
     if not fastest_hz > 0:
         return INITIAL_SAMPLES
-    return max(INITIAL_SAMPLES, int(INITIAL_FRACTION / (fastest_hz * dt)))
+    return max(INITIAL_SAMPLES, int(round(INITIAL_PERIODS / (fastest_hz * dt))) + 1)
 
 
 # --- frequencies to parameters ---
