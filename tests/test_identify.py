@@ -29,6 +29,8 @@ RELATIVE = {"L1": 0.01, "K": 0.05, "B": 0.05, "cable_damping": 0.10, "joint_stif
 the closing note and docs/identification.md quote the achieved errors)."""
 MAX_SE = 3.0
 """Every estimate within three standard errors of the truth."""
+REFERENCE_PREFIX = "ref_"
+"""The records data/make_reference_records.py makes from the reference model."""
 
 
 def _check_recovery(fit, suffix=""):
@@ -313,7 +315,8 @@ def test_synthetic_records_regenerate_exactly(tmp_path):
     script = DATA.parent / "make_synthetic.py"
     r = subprocess.run([sys.executable, str(script), "--out", str(tmp_path)], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
-    committed = sorted(p.name for p in DATA.iterdir())
+    # the records of data/make_reference_records.py (the reference model's) are not this script's
+    committed = sorted(p.name for p in DATA.iterdir() if not p.name.startswith(REFERENCE_PREFIX))
     assert sorted(p.name for p in tmp_path.iterdir()) == committed and len(committed) == 20
     for name in committed:
         assert (tmp_path / name).read_bytes() == (DATA / name).read_bytes(), name
