@@ -352,8 +352,9 @@ def run_ours(duration: float | None, settings=SAME_CONTINUATION) -> tuple[list[f
     times, results = [], []
     for _ in range(2):
         t0 = time.perf_counter()
+        # the nine parameters of the SciPy side: the initial rates held at the data's (zero)
         fit = mj.identify([str(p) for p in RECORDS], list(FREE), start=start_values(), duration=duration,
-                          progress=None, **settings)
+                          progress=None, fix_initial_rates=True, **settings)
         times.append(time.perf_counter() - t0)
         results.append(fit.result)
     return times, results

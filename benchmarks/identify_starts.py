@@ -41,7 +41,10 @@ PHYSICAL = {"L1": 1.23, "cable_damping": 0.12, "joint_stiffness": 800.0, "joint_
 INITIAL_DEG = {"theta1": 8.0, "psi1": 4.0, "theta2": 8.0, "psi2": 4.0}
 """The swing record's release."""
 FREE = list(PHYSICAL) + [f"{a}_0@proto_joint_swing" for a in INITIAL_DEG]
-TRUTH = {**PHYSICAL, **{f"{a}_0@proto_joint_swing": v for a, v in INITIAL_DEG.items()}}
+TRUTH = {**PHYSICAL, **{f"{a}_0@proto_joint_swing": v for a, v in INITIAL_DEG.items()},
+         **{f"{a}_dot_0@proto_joint_swing": 0.0 for a in INITIAL_DEG}}
+"""The truth of every free parameter: the initial rates are freed with the angles
+(a calm release: all zero)."""
 FACTORS = (1.3, 2.0)
 """Each physical parameter's start is the truth times a factor drawn uniformly here."""
 SEED = 20261215

@@ -136,13 +136,14 @@ FREE = ["L1"] + FREE_HELD
 
 @pytest.fixture(scope="module")
 def good_fit(records):
-    return identify([records["good"]], FREE, duration=DURATION, progress=None,
+    # the checks of the fit's quality, on the initial angle alone (its rate held at the data's)
+    return identify([records["good"]], FREE, duration=DURATION, progress=None, fix_initial_rates=True,
                     validate=[records["same"], records["other"]], profile=("cable_damping",))
 
 
 @pytest.fixture(scope="module")
 def wrong_fit(records):
-    return identify([records["wrong"]], FREE_HELD, duration=DURATION, progress=None)
+    return identify([records["wrong"]], FREE_HELD, duration=DURATION, progress=None, fix_initial_rates=True)
 
 
 def test_residual_variance_is_the_reduced_chi_square(good_fit):

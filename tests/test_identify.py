@@ -366,11 +366,13 @@ def test_synthetic_records_notebook(tmp_path, monkeypatch):
     assert text.count("error within 2 SE") == 2  # the two estimate tables
     assert text.count("within 1 % of the truth") == 2
     assert nbrun.images(nb) >= 4  # fit and correlation figures, inline, for both fits
-    swing = [f"{a}_0@proto_swing" for a in ("theta1", "psi1", "theta2", "psi2")]
+    angles = ("theta1", "psi1", "theta2", "psi2")
+    swing = [f"{a}_0@proto_swing" for a in angles]
+    rates = [f"{a}_dot_0@proto_swing" for a in angles]  # freed with the angles
     physical = ["L1", "cable_damping", "joint_stiffness", "K", "B"]
-    biases = [f"bias_{a}" for a in ("theta1", "psi1", "theta2", "psi2")]
-    assert list(out["plain"]) == physical + swing
-    assert list(out["bias"]) == physical + [f"{s}_bias" for s in swing] + biases
+    biases = [f"bias_{a}" for a in angles]
+    assert list(out["plain"]) == physical + swing + rates
+    assert list(out["bias"]) == physical + [f"{s}_bias" for s in swing] + biases + [f"{s}_bias" for s in rates]
     assert out["converged"] == [True, True]
     for rows in (out["plain"], out["bias"]):
         for name, r in rows.items():
