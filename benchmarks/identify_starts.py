@@ -43,18 +43,22 @@ INITIAL_DEG = {"theta1": 8.0, "psi1": 4.0, "theta2": 8.0, "psi2": 4.0}
 FREE = list(PHYSICAL) + [f"{a}_0@proto_joint_swing" for a in INITIAL_DEG]
 TRUTH = {**PHYSICAL, **{f"{a}_0@proto_joint_swing": v for a, v in INITIAL_DEG.items()},
          **{f"{a}_dot_0@proto_joint_swing": 0.0 for a in INITIAL_DEG}}
-"""The truth of every free parameter: the initial rates are freed with the angles
-(a calm release: all zero)."""
+"""The truth of every parameter that may be free: the initial rates too (a calm release:
+all zero)."""
 FACTORS = (1.3, 2.0)
 """Each physical parameter's start is the truth times a factor drawn uniformly here."""
 SEED = 20261215
 Z_LIMIT = 3.0
 CHI2_LIMIT = 1.2
 MODES = {
-    "defaults": {},
-    "off": {"starts": 1, "start_from_data": False, "horizons": HORIZONS_S},
+    "defaults": {"fix_initial_rates": True},
+    "off": {"starts": 1, "start_from_data": False, "horizons": HORIZONS_S, "fix_initial_rates": True},
 }
-"""`off`: the data's start, the multi-start and the model's windows switched off."""
+"""`off`: the data's start, the multi-start and the model's windows switched off. Both
+hold the swing's initial rates at the first window's estimate (zero, the truth), as
+the study was made: it compares the starts, and freeing the rates changes the
+landscape too (with them free, the start alone recovered start 7 of the 30 s test in
+tests/test_starts.py, which it otherwise does not)."""
 
 
 def draw_starts(n, seed=SEED) -> list[dict]:
