@@ -29,6 +29,8 @@ RELATIVE = {"L1": 0.01, "K": 0.05, "B": 0.05, "cable_damping": 0.10, "joint_stif
 the closing note and docs/identification.md quote the achieved errors)."""
 MAX_SE = 3.0
 """Every estimate within three standard errors of the truth."""
+REFERENCE_PREFIX = "ref_"
+"""The records data/make_reference_records.py makes from the reference model."""
 
 
 def _check_recovery(fit, suffix=""):
@@ -313,7 +315,8 @@ def test_synthetic_records_regenerate_exactly(tmp_path):
     script = DATA.parent / "make_synthetic.py"
     r = subprocess.run([sys.executable, str(script), "--out", str(tmp_path)], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
-    committed = sorted(p.name for p in DATA.iterdir())
+    # the records of data/make_reference_records.py (the reference model's) are not this script's
+    committed = sorted(p.name for p in DATA.iterdir() if not p.name.startswith(REFERENCE_PREFIX))
     assert sorted(p.name for p in tmp_path.iterdir()) == committed and len(committed) == 20
     for name in committed:
         assert (tmp_path / name).read_bytes() == (DATA / name).read_bytes(), name
@@ -363,11 +366,13 @@ def test_synthetic_records_notebook(tmp_path, monkeypatch):
     assert text.count("error within 2 SE") == 2  # the two estimate tables
     assert text.count("within 1 % of the truth") == 2
     assert nbrun.images(nb) >= 4  # fit and correlation figures, inline, for both fits
-    swing = [f"{a}_0@proto_swing" for a in ("theta1", "psi1", "theta2", "psi2")]
+    angles = ("theta1", "psi1", "theta2", "psi2")
+    swing = [f"{a}_0@proto_swing" for a in angles]
+    rates = [f"{a}_dot_0@proto_swing" for a in angles]  # freed with the angles
     physical = ["L1", "cable_damping", "joint_stiffness", "K", "B"]
-    biases = [f"bias_{a}" for a in ("theta1", "psi1", "theta2", "psi2")]
-    assert list(out["plain"]) == physical + swing
-    assert list(out["bias"]) == physical + [f"{s}_bias" for s in swing] + biases
+    biases = [f"bias_{a}" for a in angles]
+    assert list(out["plain"]) == physical + swing + rates
+    assert list(out["bias"]) == physical + [f"{s}_bias" for s in swing] + biases + [f"{s}_bias" for s in rates]
     assert out["converged"] == [True, True]
     for rows in (out["plain"], out["bias"]):
         for name, r in rows.items():
