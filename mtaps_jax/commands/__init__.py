@@ -18,6 +18,7 @@ import argparse
 import contextlib
 import os
 import sys
+from importlib import metadata
 from typing import Any, cast
 
 import jax
@@ -65,8 +66,6 @@ def parse(argv) -> argparse.Namespace:
 
 def _version() -> str:
     """The installed package's version, with JAX's and diffrax's."""
-    from importlib import metadata
-
     def of(name):
         try:
             return metadata.version(name)

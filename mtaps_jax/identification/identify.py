@@ -26,6 +26,7 @@ import numpy as np
 
 from .._errors import FitError, ParameterError, require_x64
 from ..model.simulate import SolverConfig
+from ..sea.records import SWING
 from .assessment import _fit_quality, _fitted_validity, _validate, profile_likelihood
 from .estimate import FreeParameter, least_squares, uncertainty
 from .experiments import Experiment, experiment, omission_warnings
@@ -403,8 +404,6 @@ class Fit:
 def _initial_report(exps, fparams, targets, estimates) -> dict:
     """`Fit.initial_state`: per record, every state entry's value (deg, deg/s), its
     standard error and how it was set."""
-    from ..sea.records import SWING
-
     out = {}
     for e in exps:
         fitted = {int(t.key): f.name for f, t in zip(fparams, targets) if t.kind == "initial" and t.record == e.name}
