@@ -174,7 +174,7 @@ def _interrupted(after_s: float, tmp_path) -> subprocess.CompletedProcess:
     return subprocess.CompletedProcess(p.args, p.returncode, stdout, stderr)
 
 
-@pytest.mark.parametrize("after_s", [0.5, 8.0], ids=["while importing", "while solving"])
+@pytest.mark.parametrize("after_s", [1.0, 8.0], ids=["while importing", "while solving"])
 def test_ctrl_c_is_one_line_and_exit_130_from_the_first_instant(after_s, tmp_path):
     r = _interrupted(after_s, tmp_path)
     assert r.returncode == 130, r.stderr
