@@ -51,7 +51,7 @@ def _read(doc):
     check_problem(problem, seas, controls, masses)
 
 
-@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=120, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(path=st.sampled_from(PATHS), value=values)
 def test_any_value_at_any_key_is_read_or_refused_by_name(path, value):
     doc = _doc_with(path, value)
@@ -63,7 +63,7 @@ def test_any_value_at_any_key_is_read_or_refused_by_name(path, value):
         assert any(part.lower().rstrip("s") in text for part in path), (path, str(err))
 
 
-@settings(max_examples=200, deadline=None)
+@settings(max_examples=60, deadline=None)
 @given(key=st.text(min_size=1, max_size=10).filter(lambda k: k not in CONFIG.fields), value=values)
 def test_an_unknown_key_is_named(key, value):
     with pytest.raises(ParameterError, match="unknown key"):

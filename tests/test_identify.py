@@ -54,8 +54,11 @@ def _check_recovery(fit, suffix=""):
 def unbiased_fit():
     names = ["proto_none_table2", "proto_mtaps_table2", "proto_swing"]
     free = FREE + [s.format("") for s in INITIAL]
-    # one start: these check the estimator and its error bars; the multi-start has its own tests
-    return identify([DATA / f"{n}.csv" for n in names], free, start=START, starts=1, progress=None)
+    # one start: these check the estimator and its error bars; the multi-start has its own tests. The
+    # release's rates held (zero, as the window's estimate finds them): the freed rates have their own
+    # tests (tests/test_initial_state.py, the notebook's), and nine parameters fit in two thirds the time
+    return identify([DATA / f"{n}.csv" for n in names], free, start=START, starts=1, progress=None,
+                    fix_initial_rates=True)
 
 
 def test_recovers_the_truth_from_three_records(unbiased_fit):
@@ -84,7 +87,8 @@ def test_recovers_the_truth_and_biases_from_biased_records():
     names = ["proto_none_table2_bias", "proto_mtaps_table2_bias", "proto_swing_bias"]
     biases = [f"bias_{a}" for a in ("theta1", "psi1", "theta2", "psi2")]
     free = FREE + biases + [s.format("_bias") for s in INITIAL]
-    fit = identify([DATA / f"{n}.csv" for n in names], free, start=START, starts=1, progress=None)
+    fit = identify([DATA / f"{n}.csv" for n in names], free, start=START, starts=1, progress=None,
+                   fix_initial_rates=True)  # as `unbiased_fit`'s
     _check_recovery(fit)
     truth = json.loads((DATA / "proto_swing_bias.csv.json").read_text())["bias_deg"]
     for b in biases:
@@ -344,7 +348,8 @@ def test_a_second_fit_compiles_nothing_new(unbiased_fit, caplog):
     jax.config.update("jax_log_compiles", True)
     try:
         with caplog.at_level("WARNING"):
-            fit = identify([DATA / f"{n}.csv" for n in names], free, start=start, starts=1, progress=None)
+            fit = identify([DATA / f"{n}.csv" for n in names], free, start=start, starts=1, progress=None,
+                           fix_initial_rates=True)  # `unbiased_fit`'s problem
     finally:
         jax.config.update("jax_log_compiles", False)
     compiled = [r.getMessage().splitlines()[0] for r in caplog.records if "Compiling" in r.getMessage()]
