@@ -1,4 +1,4 @@
-"""Speed benchmarks: `python -m benchmarks [--quick] [--only identify|batch-eval|compile|cores]`.
+"""Speed benchmarks: `python -m benchmarks [--quick] [--only identify|batch-eval|compile|cores|work-precision|tune]`.
 
 Writes benchmarks/results.json and benchmarks/RESULTS.md. Every figure is a median
 over repeated runs after compilation (compile times aside), measured side by side in
@@ -11,7 +11,9 @@ clamp is rigid).
 The identification section (`identify.py`, one run) fits three synthetic records
 with `mtaps_jax.identify` and with SciPy's `least_squares` on the NumPy model;
 `--only identify` (or `--only batch-eval`, batch-eval's own path on the metrics' grid)
-runs just that section and merges it into an existing results.json.
+runs just that section and merges it into an existing results.json. The tune section
+(`tune.py`, `--only tune [--tune-engines map,vmap]`) runs the packaged full-scale
+configuration's whole tune in fresh processes with empty compilation caches.
 """
 
 from __future__ import annotations
@@ -45,6 +47,7 @@ from . import cores as bc
 from . import gradients as gr
 from . import identify as bi
 from . import numpy_model as nm
+from . import tune as bt
 from . import work_precision as wp
 from . import xla_flags as xf
 
@@ -607,7 +610,16 @@ def summarise(r):
         **(summarise_identify(r["identify"]) if "identify" in r else {}),
         **(summarise_batch_eval(r["batch_eval"]) if "batch_eval" in r else {}),
         **(summarise_accurate(r) if "work_precision" in r else {}),
+        **(summarise_tune(r["tune"]) if "tune" in r else {}),
     }
+
+
+def summarise_tune(t: dict) -> dict:
+    """`tune_s`: the whole tune's process wall time per engine (`benchmarks.tune`),
+    the backend's default engine as `full_scale`."""
+    by = {run["engine"]: run["wall_s"] for run in t["runs"]}
+    first = t["runs"][0]
+    return {"tune_s": {"full_scale": first["wall_s"], "engine": first["engine"], **{f"engine_{k}": v for k, v in by.items()}}}
 
 
 def summarise_accurate(r):
@@ -911,17 +923,28 @@ def markdown(r) -> str:
                   f"scipy_identify_s: {s['scipy_identify_s']:.1f}; identify_speedup_vs_scipy: "
                   f"{s['identify_speedup_vs_scipy']:.1f}x ({s['identify_speedup_vs_scipy_with_compile']:.1f}x with compile)"]
         lines += markdown_identify(r["identify"])
+    lines += bt.markdown(r.get("tune"))
     return "\n".join(lines + [""])
+
+
+def _bench_tune(args) -> dict:
+    engines = [None if e == "default" else e for e in args.tune_engines.split(",")]
+    committed = Path(m.__file__).parent / "resources" / "tuning" / f"gains-{bt.CONFIG}.json"
+    return bt.bench_tune(engines, committed=committed, keep=Path(args.tune_keep) if args.tune_keep else None)
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(prog="python -m benchmarks", description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="fewer repeats, batches up to N=256")
     ap.add_argument("--out", default=str(HERE), help="folder for results.json and RESULTS.md")
-    ap.add_argument("--only", choices=("identify", "batch-eval", "compile", "cores", "work-precision"),
+    ap.add_argument("--only", choices=("identify", "batch-eval", "compile", "cores", "work-precision", "tune"),
                     help="run only this section and merge it into the folder's existing results.json")
     ap.add_argument("--batch-eval-child", metavar="SIZES", help=argparse.SUPPRESS)
     ap.add_argument("--repeats", type=int, default=3, help=argparse.SUPPRESS)
+    ap.add_argument("--tune-engines", default="default",
+                    help="comma-separated batch engines of the whole tune (default, map, vmap), one fresh tune each, "
+                    "in this order (default: the backend's)")
+    ap.add_argument("--tune-keep", metavar="DIR", help="a folder for the whole tunes' tables (default: none kept)")
     args = ap.parse_args(argv)
     if args.batch_eval_child:  # `bench_batch_eval`'s process, with one device per core
         print(json.dumps(_bench_batch_eval_here(tuple(int(n) for n in args.batch_eval_child.split(",")),
@@ -946,6 +969,9 @@ def main(argv=None):
             r["work_precision_date"] = time.strftime("%Y-%m-%d")
             r["work_precision_machine"] = machine()
             r["summary"].update(summarise_accurate(r))
+        elif args.only == "tune":
+            r["tune"] = {**_bench_tune(args), "machine": machine()}
+            r["summary"].update(summarise_tune(r["tune"]))
         elif args.only == "compile":
             r["compile"] = {**bench_compile(), "machine": machine(), "date": time.strftime("%Y-%m-%d")}
             r["summary"].update(summarise_compile(r))
@@ -992,6 +1018,9 @@ def main(argv=None):
                        "machine": machine(), "date": r["date"], "settings": bench_batch_eval_settings(max(1, repeats // 5))}
     print("identify ...", flush=True)
     r["identify"] = {**bi.bench_identify(args.quick), "machine": machine()}
+    if not args.quick:  # a whole tune takes minutes
+        print("tune ...", flush=True)
+        r["tune"] = {**_bench_tune(args), "machine": machine()}
     r["summary"] = summarise(r)
     _write(out, r)
 

@@ -19,7 +19,8 @@ default `SolverConfig`):
     python -m benchmarks.engine --breakdown --devices 2 --eval-runs 128   # where evaluate_batch's time goes
 
 `--tuner`: the default tune's full-scale ss3 MTAPS row (128 runs of 60 s) on each
-engine: a refinement step, the robust values of 8 gain sets, a verification.
+engine: a refinement step, the robust values of 8 gain sets, the screen (257 sets on
+4 members) and a verification.
 
 Medians of `--repeats` calls after one warm-up call (compilation excluded); each
 device count runs in a fresh process (`--xla_force_host_platform_device_count`, set
@@ -154,8 +155,9 @@ TUNER_GAINS = {"K": 823851.0, "B": 1666608.0}
 def _tuner_child(args) -> dict:
     """The default tune's full-scale ss3 MTAPS row (64 members, both scenarios: 128
     runs of 60 s) on each engine: a refinement step (values and forward-mode Jacobian
-    in K and B), the exact robust values of 8 gain sets and a verification (256
-    members, 120 s); first calls (compilation included) and medians after."""
+    in K and B), the exact robust values of 8 gain sets, the screen (257 sets, 4
+    members each, both scenarios: 2,056 runs) and a verification (256 members, 120
+    s); first calls (compilation included) and medians after."""
     import dataclasses
     import statistics
     import time
@@ -187,6 +189,7 @@ def _tuner_child(args) -> dict:
         res = {}
         res["refinement step"], (v, _, jac) = timed(lambda: tuner.value_and_jacobian(x), args.repeats)
         res["robust values, 8 sets"], robust = timed(lambda: tuner.robust(xs), max(1, args.repeats - 1))
+        res["screen, 257 sets of 4 members"], _ = timed(lambda: tuner.screen(), 1)
         res["verification, 256 members"], _ = timed(
             lambda p=problem: T.verify(p, "ss3", "mtaps", TUNER_GAINS, ideal=False), 0)
         values[engine] = (np.asarray(v), np.asarray(jac), np.asarray(robust))

@@ -133,3 +133,14 @@ def test_quick_replaces_the_sizes_and_the_command_line_still_wins():
     assert problem.search.screen == QUICK["search"]["screen"] and problem.search.backoff == 0
     assert problem.search.learning_rate == 0.5  # a setting --quick does not size stays the file's
     assert problem_from({}, parse(["tune", "--quick", "--phases", "6", "--out", "g"]))[0].phases == 6
+
+
+def test_sea_narrows_a_packaged_configuration_whose_targets_name_its_other_seas():
+    from mtaps_jax.commands.tune import read_config
+
+    doc = read_config("full-scale")  # its targets name ss3 and ss4
+    _, seas, _, _, targets = problem_from(doc, parse(["tune", "--config", "full-scale", "--sea", "ss3", "--out", "g"]))
+    assert seas == ["ss3"] and set(targets["nominal_reduction_pct"]) == {"ss3", "ss4"}
+    with pytest.raises(ParameterError, match="'ss9' is not one of this tune's seas"):
+        problem_from({**doc, "targets": {"nominal_reduction_pct": {"ss9": 90.0}}},
+                     parse(["tune", "--sea", "ss3", "--out", "g"]))

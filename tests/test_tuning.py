@@ -789,10 +789,6 @@ def test_the_compiled_measures_see_only_the_fields_they_read():
     assert program(problem) != program(SMALL.traced)  # the risk and headroom do reach it
 
 
-SHARDED_RTOL = 1e-12
-"""Two CPU devices against one on the smooth law, relative to max(1, |value|): the same
-per-lane program, vectorised over half the lanes, and the means summed in another order
-(measured 7e-15 on the full-scale row's Jacobian)."""
 SHARDED_EXACT_RTOL = 1e-3
 """The same on the exact law (the verification's metrics): its clipped commands have
 kinks where two compilations may take different valid step sequences, so they agree
@@ -803,11 +799,9 @@ values)."""
 @pytest.mark.slow
 def test_a_tune_spread_over_two_cpu_devices_computes_what_one_device_does():
     """The tuner's members sharded over two forced CPU devices (in a subprocess: the
-    flag must precede JAX's start): the search's values and Jacobian as on one device,
-    and the verification's metrics, whose members stay on one device there, as in a
-    one-device process (the exact law's robust values, another compiled program of
-    the same measures, are left out for the compile time: they measured 4.8e-5
-    apart)."""
+    flag must precede JAX's start), on the backend's engine: the search's values and
+    Jacobian as on one device, and the exact law's robust values and the
+    verification's metrics to the solver's accuracy."""
     import os
     import subprocess
     import sys
@@ -846,20 +840,24 @@ def test_a_tune_spread_over_two_cpu_devices_computes_what_one_device_does():
         f = np.isfinite(b)
         gaps[k] = float(np.max(np.abs(a - b)[f] / np.maximum(1.0, np.abs(b[f])), initial=0.0))
     for k, gap in gaps.items():
-        assert gap <= (SHARDED_RTOL if k in ("values", "jacobian", "cost") else SHARDED_EXACT_RTOL), (k, gap)
+        # one device runs its members in a lax.map, two in a shard_map of one: the same solve compiled into two
+        # programs, whose steps may part at a rounding-level difference (the engines' tolerances)
+        tol = {"values": ENGINE_RTOL, "cost": ENGINE_RTOL, "jacobian": ENGINE_JACOBIAN_RTOL}.get(k, SHARDED_EXACT_RTOL)
+        assert gap <= tol, (k, gap)
 
 
-def _tuner_outputs(engine: str = "vmap"):
+def _tuner_outputs(engine: str | None = None):
     """What the search and the verification compute on SMALL at fixed gains, on the
-    batch `engine`."""
+    batch `engine` (None: the backend's)."""
     problem = dataclasses.replace(SMALL, search=dataclasses.replace(SMALL.search, engine=engine))
     tuner = TS.Tuner(problem, "ss3", "mtaps", {})
     x = tuner.x_of({"K": 256000.0, "B": 153600.0})
     values, parts, jac = tuner.value_and_jacobian(x)
+    robust = tuner.robust(np.stack([x, x + np.log([4.0, 0.25])]))  # the exact law at two sets, one batch
     real, _ = TM.verify(problem, "ss3", "mtaps", tuner.gains_of(x), ideal=False)
     keys = ("reduction_pct", "tension_margin_N", "min_cable_ratio")  # continuous in the run (a settling time or a
     # share of time moves by whole samples of the metrics' grid)
-    return {"values": values, "jacobian": jac, "cost": parts["cost"],
+    return {"values": values, "jacobian": jac, "cost": parts["cost"], "robust": robust,
             **{f"verify_{k}": real[k] for k in keys}}, tuner
 
 
@@ -867,12 +865,22 @@ ENGINE_RTOL = 1e-4
 """The tuner's values, Jacobian and verification on the two batch engines, relative to
 max(1, |value|): the same solves compiled apart, whose adaptive steps may part at a
 rounding-level difference (tests/test_batch.py's `ENGINE_RTOL`)."""
+ENGINE_JACOBIAN_RTOL = 0.1
+"""The same for the refinement's forward-mode Jacobian, which differentiates each
+solve's own discretisation: at the tuner's rtol 1e-6 the objective's gradient on
+SMALL at these gains lay 7 % (vmapped) and 12 % (independent solves) from its value
+at rtol 1e-10, where the two engines agree to 1e-9 (measured 2026-12-24: 7.30, 6.94
+and 7.852 in K); the constraints' rows agreed to 1e-9 at rtol 1e-6. The search's
+Adam steps take the gradient's direction, which these errors barely turn."""
 
 
 def test_the_tuner_s_engines_agree():
     """`search.engine = "map"` (independent solves) computes what the vmapped tuner
     does, to the solver's tolerance: the refinement's values and Jacobian, the
-    members' costs and the verification's metrics."""
+    members' costs, the exact law's values of two gain sets (on independent solves
+    one batch of both sets' runs) and the verification's metrics. The compiled
+    measures take the engine from `Problem.traced`, which must keep it."""
+    assert dataclasses.replace(SMALL, search=TP.Search(engine="map")).traced.search.engine == "map"
     by = {e: _tuner_outputs(e)[0] for e in ("map", "vmap")}
     assert set(by["map"]) == set(by["vmap"])
     for k, v in by["vmap"].items():
@@ -880,7 +888,8 @@ def test_the_tuner_s_engines_agree():
         assert a.shape == b.shape and np.array_equal(np.isfinite(a), np.isfinite(b)), k
         f = np.isfinite(b)
         gap = float(np.max(np.abs(a[f] - b[f]) / np.maximum(1.0, np.abs(b[f])), initial=0.0))
-        assert gap <= ENGINE_RTOL, (k, gap)
+        tol = {"jacobian": ENGINE_JACOBIAN_RTOL, "values": ENGINE_RTOL, "cost": ENGINE_RTOL}.get(k, SHARDED_EXACT_RTOL)
+        assert gap <= tol, (k, gap)  # the exact law's values and metrics: SHARDED_EXACT_RTOL's kinks
     with pytest.raises(TP.ParameterError, match=r"search.engine = .pmap.; choose from map, vmap"):
         TP.Problem(search=TP.Search(engine="pmap"))
 

@@ -24,7 +24,7 @@ from ..model.presets import CONTROLS, sea_state, with_control, with_payload_mass
 from ..model.simulate import SolverConfig, as_dtype, check_status, simulate
 from ..sea.states import motions, parse_sea
 from . import metrics as _metrics
-from .engine import batch_apply, batch_mesh, check_engine
+from .engine import batch_apply, batch_mesh, check_engine, samples_in_loop
 from .metrics import ANGLES
 
 GAINS = ("K", "B", "Ki", "Ko")
@@ -90,7 +90,7 @@ def run_metrics(params: Params, ts, y0, solver: SolverConfig, slack_fraction=_me
 def _batched(batch, ts, y0, solver, slack_fraction, engine, mesh):
     """`run_metrics` of every run on the batch engine, over `y0` too when it has one
     state per run."""
-    loop = engine == "map"  # independent solves evaluate their samples in a loop (`simulate`)
+    loop = samples_in_loop(engine)
     if y0.ndim == 2:
         return batch_apply(lambda a: run_metrics(a[0], ts, a[1], solver, slack_fraction, loop), (batch, y0),
                            engine=engine, mesh=mesh)

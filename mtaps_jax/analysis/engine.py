@@ -9,10 +9,9 @@ tight function (the console scripts' loop settings, `_xla.configure_cpu`),
 independent solves are faster where the lanes differ: 8.1x (rigid) and 5.0x (joint)
 on the benchmarks' varied prototype batch over two devices (docs/performance.md,
 "The batch engine"). On a GPU, lanes are what the hardware runs in parallel and
-`vmap` is the way to fill it. `evaluate_batch` (and batch-eval) and the paper's runs
-take the backend's default from here; the tuner takes its engine from
-`search.engine` (default `vmap`: its members take about as many steps each, and the
-two measured alike there, docs/tuning.md)."""
+`vmap` is the way to fill it. `evaluate_batch` (and batch-eval), the paper's runs
+and the tuner (`search.engine`, None) take the backend's default from here; each
+can be told otherwise."""
 
 from __future__ import annotations
 
@@ -44,6 +43,15 @@ def check_engine(engine: str | None) -> str:
         raise ParameterError(f"engine = {engine!r}; choose from {', '.join(ENGINES)} (or None: the backend's "
                              f"default, {default_engine()!r} here)")
     return engine
+
+
+def samples_in_loop(engine: str | None) -> bool:
+    """Whether a solve on `engine` (None: the backend's default) evaluates its saved
+    samples in a loop (`simulate(..., sample_loop=True)`): under independent solves,
+    where the loop compiles into one tight body; a vmapped batch keeps the vectorised
+    form, which an accelerator runs well (docs/performance.md, "The metrics at the
+    solve's speed")."""
+    return check_engine(engine) == "map"
 
 
 def batch_mesh(devices=None) -> Mesh:

@@ -15,7 +15,7 @@ from pathlib import Path
 from .._errors import ParameterError
 from .._resources import readable, tune_config, tune_configs
 from .._schema import Table, check_table, dataclass_table
-from ..analysis.engine import ENGINES
+from ..analysis.engine import ENGINES, check_engine
 from ..analysis.files import atomic_write, provenance
 from ..model.presets import preset
 from ..sea.states import parse_sea, sea_warnings
@@ -85,7 +85,8 @@ TARGET_RANGES = {"nominal_reduction_pct": (0.0, 100.0), "worst_reduction_pct": (
 
 def check_targets(targets: dict, seas: list[str]) -> None:
     """The [targets] a table is judged against: reductions in (0, 100] %, the settling
-    time > 0 s, and the per-sea ones naming seas this tune tunes."""
+    time > 0 s, and the per-sea ones naming one of `seas` (the configuration's and the
+    command line's)."""
     for key, (lo, hi) in TARGET_RANGES.items():
         value = targets.get(key)
         for sea, v in (value.items() if isinstance(value, dict) else [(None, value)]):
@@ -145,6 +146,8 @@ def problem_from(doc: dict, args):
     for key in ("screen", "screen_members", "starts", "iterations", "engine"):
         if getattr(args, key, None) is not None:
             search[key] = getattr(args, key)
+    if search.get("engine") in (None, *ENGINES):  # the table records the engine that ran
+        search["engine"] = check_engine(search.get("engine"))
     limits = dict(doc.get("limits", {}))
     if args.safe_force is not None:
         limits["safe_force"] = args.safe_force
@@ -184,7 +187,10 @@ def problem_from(doc: dict, args):
         if twice:
             raise ParameterError(f"{name}: {', '.join(map(str, twice))} given twice; give each once")
     targets = dict(doc.get("targets", {}))
-    check_targets(targets, list(seas))
+    # a per-sea target names a sea of the configuration or of the command line: --sea
+    # may narrow a packaged configuration's seas, whose other targets then go unused
+    known = list(dict.fromkeys([*doc.get("seas", ["ss3", "ss4"]), *seas]))
+    check_targets(targets, known)
     return problem, list(seas), list(controls), [float(m) for m in masses], targets
 
 
@@ -349,9 +355,9 @@ def add_parser(sub):
     tp.add_argument("--starts", type=int, help="screened sets refined, at most (default 2)")
     tp.add_argument("--iterations", type=int, help="Adam iterations per start (default 30)")
     tp.add_argument("--engine", choices=ENGINES,
-                    help="the batch engine of the tune's solves: vmap, as the committed tables were made and the "
-                    "faster on a tune's batches, or map, independent solves (docs/tuning.md, \"The batch engine\"; "
-                    "default vmap, or [search] engine)")
+                    help="the batch engine of the tune's solves: map, independent solves, or vmap, one vectorised "
+                    "solve (docs/tuning.md, \"The batch engine\"; default [search] engine, else the backend's: map "
+                    "on the CPU, vmap on an accelerator)")
     tp.add_argument("--quick", action="store_true",
                     help="a short tune to explore (minutes): 8 robust members, 32 verification members, a screen of "
                     "32 sets, 8 iterations of one start, no back-off; its table is not one to lift with "

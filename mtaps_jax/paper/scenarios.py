@@ -16,7 +16,7 @@ import numpy as np
 from .._xla import jit
 from ..analysis import metrics as _metrics
 from ..analysis.batch import spread
-from ..analysis.engine import batch_apply, default_engine
+from ..analysis.engine import batch_apply, samples_in_loop
 from ..model.params import Params, check_params, set_param
 from ..model.presets import initial_sway_deg, with_control
 from ..model.simulate import SolverConfig, check_status, simulate
@@ -135,7 +135,7 @@ def _program():
     """Every run of a batch, saved on the metrics' grid, with its metrics, on the
     batch engine (`analysis.engine`, the backend's default; independent solves
     evaluate their samples in a loop, `simulate`'s `sample_loop`)."""
-    loop = default_engine() == "map"
+    loop = samples_in_loop(None)
 
     def one(p, y0, ts, solver):
         traj = simulate(p, ts, y0, solver=solver, throw=False, sample_loop=loop)

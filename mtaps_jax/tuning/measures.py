@@ -21,7 +21,7 @@ import numpy as np
 from .._xla import jit
 from ..analysis import metrics as _metrics
 from ..analysis.batch import chunked_map
-from ..analysis.engine import batch_apply
+from ..analysis.engine import batch_apply, check_engine, samples_in_loop
 from ..model.grad import value_and_jacfwd
 from ..model.params import PARAMETERS, Params, set_param
 from ..model.presets import (
@@ -37,22 +37,23 @@ by at most this times log(samples), and by far less where few samples are near i
 conservative."""
 
 
-def _both(batch: Params, y0, ts, solver: SolverConfig, engine: str = "vmap"):
+def _both(batch: Params, y0, ts, solver: SolverConfig, engine: str | None = None):
     """Each member's two runs (`scenarios`) over 2n lanes on the batch `engine`, a
     member's two side by side (a nested vmap would make the scenarios' axis of 2 the
     arrays' minor one, which XLA's CPU code vectorises over): a `Trajectory` of
     (n, 2, ...)."""
     n = y0.shape[0]
     twice = jax.tree_util.tree_map(lambda x: jnp.repeat(x, 2, axis=0), batch)
-    loop = engine == "map"  # independent solves evaluate their samples in a loop (`simulate`)
+    loop = samples_in_loop(engine)
     traj = batch_apply(lambda a: simulate(a[0], ts, a[1], solver=solver, throw=False, sample_loop=loop),
                        (twice, y0.reshape(2 * n, -1)), engine=engine)
     return jax.tree_util.tree_map(lambda x: x.reshape((n, 2) + x.shape[1:]), traj)
 
 
-def _members_map(f, xs, engine: str) -> Any:
+def _members_map(f, xs, engine: str | None) -> Any:
     """`f` over the members of `xs` with one member's saved runs in memory at a time
     (`engine="map"`), or `CHUNK` vmapped members at a time (`chunked_map`)."""
+    engine = check_engine(engine)
     return chunked_map(f, xs, CHUNK) if engine == "vmap" else batch_apply(f, xs, engine=engine)
 
 
@@ -86,12 +87,12 @@ def _smax(x):
     return SMOOTH_MAX_WIDTH * jax.nn.logsumexp(jnp.ravel(x) / SMOOTH_MAX_WIDTH)
 
 
-def reference(batch: Params, ts, solver: SolverConfig, engine: str = "vmap") -> Reference:
+def reference(batch: Params, ts, solver: SolverConfig, engine: str | None = None) -> Reference:
     """The uncontrolled reference of every member (`Reference`), exact law, on the
     batch `engine`."""
     def one(p):
         tr = simulate(with_control(p, "none"), ts, jnp.zeros(8, ts.dtype), solver=solver, throw=False,
-                      sample_loop=engine == "map")
+                      sample_loop=samples_in_loop(engine))
         w = _metrics._window(ts.shape[0])
         return Reference((tr.q[w:] ** 2).mean(0), _metrics.amplitude_deg(tr.q, tr.qd, tr.t),
                          _ellipse(tr.tip[w:, :2]), tr.status)
@@ -178,10 +179,15 @@ def measures(batch: Params, y0, ts, solver: SolverConfig, ref: Reference, proble
     **Returns:** `(values, parts)`: values = [objective, band, operator, slack] (the
     constraints met at <= 0) and parts, the per-member terms and diagnostics.
     """
+    traj = _both(batch, y0, ts, solver, problem.search.engine)
+    return measures_of(traj, batch, ts, ref, problem, margin, terms)
+
+
+def measures_of(traj, batch: Params, ts, ref: Reference, problem: Problem, margin=None, terms=None):
+    """`measures` from the members' runs `traj` (`_both`'s (n, 2, ...) `Trajectory`)."""
     w = problem.weights
     lim = problem.limits
-    traj = _both(batch, y0, ts, solver, problem.search.engine)
-    n = y0.shape[0]
+    n = traj.q.shape[0]
     pos = jax.tree_util.tree_map(lambda x: x[:, 0], traj)
     tra = jax.tree_util.tree_map(lambda x: x[:, 1], traj)
     p = batch
@@ -248,7 +254,7 @@ def exact_metrics(batch: Params, y0, ts, solver: SolverConfig, ref: Reference, p
     cable's minimum over both scenarios against its static tension, and the shares
     of time the transient's commands spend outside the band or above the safe force."""
     lim = problem.limits
-    loop = problem.search.engine == "map"
+    loop = samples_in_loop(problem.search.engine)
 
     def one(p, y):
         yp, yt = y
@@ -322,15 +328,28 @@ def _value_and_jacobian(x, batch, y0, ts, solver, ref, margin, terms, names, pro
 
 @functools.partial(jit, static_argnames=("names", "problem"))
 def _exact_values(xs, batch, y0, ts, solver, ref, margin, terms, names, problem):
-    """The exact law's values (`measures`) at each row of xs (m, d)."""
-    f = lambda x: measures(with_gains(batch, names, x), y0, ts, solver, ref, problem, margin, terms)[0]  # noqa: E731
-    return jax.lax.map(f, xs, batch_size=SCREEN_CHUNK)
+    """The exact law's values (`measures`) at each row of xs (m, d). On independent
+    solves (`engine="map"`) the m gain sets' members run as one batch (m n members,
+    2 m n runs, each taking its own steps) and each set's measures are read from its
+    members' runs; vmapped, `SCREEN_CHUNK` sets at a time (docs/tuning.md, "The batch
+    engine")."""
+    if check_engine(problem.search.engine) == "vmap":
+        f = lambda x: measures(with_gains(batch, names, x), y0, ts, solver, ref, problem, margin, terms)[0]  # noqa: E731
+        return jax.lax.map(f, xs, batch_size=SCREEN_CHUNK)
+    m, n = xs.shape[0], y0.shape[0]
+    per_set = jax.vmap(lambda x: with_gains(batch, names, x))(xs)  # every leaf (m, n, ...)
+    flat = lambda tree: jax.tree_util.tree_map(lambda a: a.reshape((m * n,) + a.shape[2:]), tree)  # noqa: E731
+    y0s = jnp.broadcast_to(y0, (m,) + y0.shape)
+    traj = _both(flat(per_set), flat(y0s), ts, solver, problem.search.engine)
+    sets = jax.tree_util.tree_map(lambda a: a.reshape((m, n) + a.shape[1:]), traj)
+    f = lambda tr, b: measures_of(tr, b, ts, ref, problem, margin, terms)[0]  # noqa: E731
+    return jax.vmap(f)(sets, per_set)
 
 
 _reference_jit = jit(reference, static_argnames=("engine",))
 
 
-def _reference(batch: Params, ts, solver: SolverConfig, engine: str = "vmap") -> Reference:
+def _reference(batch: Params, ts, solver: SolverConfig, engine: str | None = None) -> Reference:
     """`reference`, compiled, with a failed uncontrolled run raised on the host
     (`check_status`): the tuner's measures are ratios to these runs."""
     ref = _reference_jit(batch, ts, solver, engine=engine)
@@ -349,12 +368,10 @@ def verify(problem: Problem, sea: str, control: str, gains: dict, m2: float | No
     winch (`ideal`), both against one uncontrolled reference (which has no winch to
     lag, nor gains: `verification_reference`).
 
-    The members stay on one device, unlike the search's (`Tuner`): a verification's
-    runs save 12,000 and more samples each, large enough for XLA to split its kernels
-    over the CPU's cores on one device, and sharded over one device per core it took
-    39 to 44 s against 22 to 28 s (fresh processes alternated three times, 2026-12-21,
-    the full-scale ss3 MTAPS row; docs/performance.md, "Batches across the CPU's
-    cores").
+    The members run on the tune's batch engine (`search.engine`): as independent
+    solves split over the devices (the CPU's default), or vmapped `CHUNK` at a time on
+    one device, whose kernels over 12,000 and more samples a run XLA splits over the
+    CPU's cores (docs/performance.md, "Batches across the CPU's cores").
 
     **Returns:** `(real, ideal)`, two dicts of host arrays (None where not asked)."""
     base = nominal(problem, sea, control, gains, m2)

@@ -74,8 +74,8 @@ class Search:
     penalty_growth: float = 4.0  # rho's growth at each round while a constraint is violated
     patience: int = 6  # a start stops once its best feasible objective improved < 0.1 % in this many steps; 0: never
     backoff: int = 2  # re-refinements with the constraints tightened by what verification found over them
-    engine: str = "vmap"  # the batch engine of the tune's solves (analysis.engine): vmap, as the committed tables
-    # were made and the faster on a tune's batches, or map, independent solves (docs/tuning.md, "The batch engine")
+    engine: str | None = None  # the batch engine of the tune's solves (analysis.engine): map (independent
+    # solves), vmap, or None for the backend's (map on the CPU, vmap on an accelerator; docs/tuning.md, "The batch engine")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -205,8 +205,9 @@ class Problem:
             raise ParameterError(f"verify_duration = {self.check_duration:g} s is shorter than the tuning runs' "
                                  f"duration = {self.run_duration:g} s: a verification judges the gains over at least "
                                  "as long a run as the search saw (default: twice as long)")
-        if self.search.engine not in ENGINES:
-            raise ParameterError(f"search.engine = {self.search.engine!r}; choose from {', '.join(ENGINES)}")
+        if self.search.engine is not None and self.search.engine not in ENGINES:
+            raise ParameterError(f"search.engine = {self.search.engine!r}; choose from {', '.join(ENGINES)}, or leave "
+                                 "it out for the backend's default")
         for name, s in self.spread:
             if name not in PARAMETERS:
                 raise ParameterError(f"spread: unknown parameter {name!r}; known: {', '.join(PARAMETERS)}")
@@ -266,14 +267,15 @@ class Problem:
     @property
     def traced(self) -> "Problem":
         """The fields that the compiled measures (`measures`, `exact_metrics`) read: the
-        preset (its time scale), the weights, the headroom and slack limits and the
-        risk, all else at its default (the safe force reaches them through the
-        parameters). The jitted search and verification take this as their static
-        argument, so that problems that differ only in their batch sizes, seeds,
-        durations (the arrays' shapes carry those), spread, overrides, safe force,
-        search or Pareto sweep share their compilations."""
+        preset (its time scale), the weights, the headroom and slack limits, the
+        risk and the batch engine, all else at its default (the safe force reaches
+        them through the parameters). The jitted search and verification take this
+        as their static argument, so that problems that differ only in their batch
+        sizes, seeds, durations (the arrays' shapes carry those), spread, overrides,
+        safe force, the rest of the search or Pareto sweep share their compilations."""
         return Problem(preset=self.preset, weights=self.weights, risk=self.risk,
-                       limits=dataclasses.replace(self.limits, safe_force=None))
+                       limits=dataclasses.replace(self.limits, safe_force=None),
+                       search=Search(engine=self.search.engine))
 
     # --- the preset's scale (Froude, docs/tuning.md, "Winch") ---
     @property
