@@ -157,12 +157,54 @@ RAO_HEADER = ("omega [rad/s],heading [deg],roll_amp [deg/m],roll_phase [deg],pit
     (RAO_HEADER + "0.5,0,nan,0,1,0,1,0\n0.6,0,1,0,1,0,1,0\n", "roll_amp: NaN"),
     (RAO_HEADER + "0.5,0,1,0,1,0,1,0\n0.6,0,x,0,1,0,1,0\n", "not a number"),
     (RAO_HEADER + "0.5,0,1,0,1,0,1,0\n0.6,0,1,0,1,0,1,0\n0.5,90,1,0,1,0,1,0\n", "other frequencies"),
+    (RAO_HEADER.replace("heave_phase [deg]", "heave_phase [deg],roll_amp [deg/m]") + "0.5,0,1,0,1,0,1,0,2\n"
+     "0.6,0,1,0,1,0,1,0,2\n", "roll_amp given twice"),
+    (RAO_HEADER + "0.5,0,1,0,-1,0,1,0\n0.6,0,1,0,1,0,1,0\n", "line 2, column pitch_amp: a negative amplitude"),
 ])
 def test_bad_rao_tables(tmp_path, text, match):
     path = tmp_path / "rao.csv"
     path.write_text(text)
     with pytest.raises(ParameterError, match=match):
         _rao.read_rao_csv(path)
+
+
+def test_a_binary_rao_table_is_refused_as_not_text(tmp_path):
+    path = tmp_path / "rao.csv"
+    path.write_bytes(bytes(range(256)) * 4)
+    with pytest.raises(ParameterError, match="not a text file"):
+        _rao.read_rao_csv(path)
+
+
+def test_an_rao_table_short_of_the_sea_s_band_is_named(tmp_path):
+    """A table's response is zero outside its frequencies: one that holds too little of
+    the sea's wave energy is warned about, with the band to extend it over."""
+    def table(lo, hi):
+        path = tmp_path / f"rao-{lo}-{hi}.csv"
+        _rao.write_rao_csv(path, _rao.CRANE_SHIP, np.linspace(lo, hi, 40), [0.0, 90.0])
+        return _seas.parse_sea(f"jonswap:Hs=1.9;Tp=8;heading=60;rao={path}", "full-scale")
+
+    wide, narrow = table(0.2, 5.0), table(0.2, 0.7)  # the band is 0.39 to 3.9 rad/s; the peak 0.79
+    assert _seas.rao_coverage(wide) == pytest.approx(1.0)
+    assert not [w for w in _seas.sea_warnings(wide, "full-scale") if "RAO" in w]
+    share = _seas.rao_coverage(narrow)
+    assert 0.0 < share < 0.5
+    (warning,) = [w for w in _seas.sea_warnings(narrow, "full-scale") if "RAO" in w]
+    assert f"{100 * share:.1f} % of the sea's wave energy" in warning and "0.393 to 3.93 rad/s" in warning
+
+
+@pytest.mark.parametrize("spec, duration, use, match", [
+    ("jonswap:Hs=1;Tp=8;heading=0;harmonics=1000000", None, "motion", r"harmonics=1000000 must lie in \[200, 65536\]"),
+    ("jonswap:Hs=1.9;Tp=0.01;heading=60", 1200.0, "motion", "needs .* samples"),  # a period of milliseconds
+    ("sine:roll=1@10", 1e9, "describe", "needs .* samples"),  # mtaps sea over decades
+    ("jonswap:Hs=1;Tp=8;heading=0;harmonics=65536", 1e5, "describe", "harmonics is more than"),
+])
+def test_seas_too_large_to_compute_are_refused_before_allocating(spec, duration, use, match):
+    """A sea whose series would not fit in memory, or take hours to sum, is refused by
+    name before anything is allocated (`MAX_SERIES_SAMPLES`, `MAX_SERIES_WORK`): the
+    simulator's tabulated sea (`motion`) and `mtaps sea`'s series (`describe`)."""
+    with pytest.raises(ParameterError, match=match):
+        sea = _seas.parse_sea(spec, "full-scale")
+        getattr(_seas, use)(sea, duration)
 
 
 def test_irregular_presets_froude_scaled():
@@ -225,7 +267,7 @@ def test_mixed_batch_compiles_once(tmp_path):
     ("jonswap:Hs=1;Tp=8;heading=0;colour=2", "unknown key 'colour'"),
     ("pm:Hs=1;Tp=8;heading=0;gamma=2", "unknown key 'gamma'"),
     ("jonswap:Hs=1;Tp=8;heading=0;seed=1.5", "seed=1.5 must be a non-negative integer"),
-    ("jonswap:Hs=1;Tp=8;heading=0;harmonics=50", "harmonics=50 must be at least 200"),
+    ("jonswap:Hs=1;Tp=8;heading=0;harmonics=50", r"harmonics=50 must lie in \[200, 65536\]"),
     ("swell", "unknown sea 'swell'"),
     ("ss3-irregular;seed=x", "must be a non-negative integer"),
     ("ss3-irregular;seed=-2", "must be a non-negative integer"),

@@ -155,7 +155,12 @@ def read_rao_csv(path) -> RaoTable:
     path = Path(path)
     if not path.is_file():
         raise ParameterError(f"{path}: no such RAO table")
-    lines = [ln for ln in path.read_text().splitlines() if ln.strip()]
+    try:
+        text = path.read_text(encoding="utf-8-sig")
+    except UnicodeDecodeError:
+        raise ParameterError(f"{path}: not a text file (UTF-8); an RAO table is a CSV of `name [unit]` columns "
+                             "(docs/seas.md)") from None
+    lines = [ln for ln in text.splitlines() if ln.strip()]
     if len(lines) < 2:
         raise ParameterError(f"{path}: an RAO table needs a header and at least one row")
     names, scale = [], {}
@@ -169,6 +174,9 @@ def read_rao_csv(path) -> RaoTable:
                 raise ParameterError(f"{path}: line 1: {name} must be in {' or '.join(RAO_COLUMNS[name])}, got {unit}")
             scale[name] = RAO_COLUMNS[name][unit]
         names.append(name)
+    twice = sorted({n for n in names if names.count(n) > 1})
+    if twice:
+        raise ParameterError(f"{path}: line 1: column(s) {', '.join(twice)} given twice; give each once")
     missing = [c for c in RAO_COLUMNS if c not in names]
     if missing:
         raise ParameterError(f"{path}: line 1: missing column(s) {', '.join(missing)} (docs/seas.md)")
@@ -187,6 +195,11 @@ def read_rao_csv(path) -> RaoTable:
         rows.append(values)
     data = np.array(rows)
     col = {n: data[:, names.index(n)] * scale[n] for n in RAO_COLUMNS}
+    for d in DOFS:
+        bad = np.flatnonzero(col[f"{d}_amp"] < 0)
+        if bad.size:
+            raise ParameterError(f"{path}: line {int(bad[0]) + 2}, column {d}_amp: a negative amplitude; an RAO's "
+                                 "amplitude is a modulus (>= 0), its sign belongs in the phase (+180 deg)")
     headings = np.unique(col["heading"])
     if headings[0] < -180 or headings[-1] > 180:
         raise ParameterError(f"{path}: heading: values must lie in [-180, 180] deg")

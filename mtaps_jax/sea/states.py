@@ -29,7 +29,7 @@ from .._schema import number
 from .motion import SampledMotion, ShipMotion, TabulatedMotion, sinusoids, tabulated
 from .rao import CRANE_SHIP, BoxHull, RaoTable, read_rao_csv
 from .records import read_record
-from .waves import HARMONICS, MIN_HARMONICS, Jonswap, realise
+from .waves import BAND, HARMONICS, MAX_HARMONICS, MIN_HARMONICS, Jonswap, realise
 
 SEA_TABLE_DURATION_S = 1200.0
 """Span of a tabulated sea when the run's is not given (`preset`, `sea_state`): the
@@ -37,6 +37,16 @@ irregular presets' run length, 20 min."""
 MAX_KNOT_STEP_S = 0.1
 """Knot spacing of a tabulated sea at most: the spacing of a record's smoothed
 excitation (`sea.records.EXCITATION_KNOT_SPACING_S`)."""
+MAX_SERIES_SAMPLES = 2**22
+"""Samples of a sea's series (a tabulated sea's knots, `describe`'s series) at most:
+4.2 million, 350 times the 12,000 knots of a 20 min irregular sea at the finest
+spacing a 2 s period needs, and 300 MB of values and derivatives. Beyond it a run is
+refused before anything is allocated: a period of milliseconds or a duration of
+years, not a sea a lift meets (`SEA_PLAUSIBLE`)."""
+MAX_SERIES_WORK = 2e9
+"""Samples times harmonics at most in one evaluation of a sea's series (`evaluate`):
+2e9 complex exponentials, about half a minute; a 20 min irregular sea at full scale
+takes 3e6 (12,000 knots times 256 harmonics)."""
 KNOTS_PER_SHORTEST_PERIOD = 16
 """Knots per period of the fastest harmonic at least: the quintic interpolant's error
 is then below (2 pi / 16)^6 / 46080 = 8e-8 of that harmonic's amplitude
@@ -143,6 +153,7 @@ def evaluate(sea, t):
     if isinstance(sea, Recorded):
         return tuple(np.asarray(v).T for v in jax.vmap(sea.motion.motion)(t))
     omega, coef = sea.response()
+    check_series(sea, t.size, omega.size)
     out = np.zeros((3, 3, t.size))
     factors = [np.ones_like(omega), 1j * omega, -(omega**2)]
     for start in range(0, t.size, 4096):  # (4096, m) complex at a time
@@ -225,7 +236,48 @@ def sea_warnings(sea, preset: str = "prototype", g: float = 9.81) -> list[str]:
         if sea.spectrum.gamma > lim["gamma"]:
             out.append(f"sea {sea.label!r}: gamma = {sea.spectrum.gamma:g} is beyond the JONSWAP spectrum's 1 to "
                        f"{lim['gamma']:g} (DNV-RP-C205)")
+        if isinstance(sea.rao, RaoTable):
+            share = rao_coverage(sea)
+            if share < RAO_COVERAGE:
+                lo, hi = (b * sea.spectrum.peak_frequency for b in BAND)
+                out.append(f"sea {sea.label!r}: the RAO table's frequencies ({sea.rao.omega[0]:.3g} to "
+                           f"{sea.rao.omega[-1]:.3g} rad/s) hold {100 * share:.1f} % of the sea's wave energy; the "
+                           f"ship's response outside them is taken as zero: extend the table over {lo:.3g} to "
+                           f"{hi:.3g} rad/s")
     return out
+
+
+RAO_COVERAGE = 0.99
+"""Share of an irregular sea's wave energy (its spectrum over `BAND`) that an RAO
+table's frequencies must hold; below it `sea_warnings` warns, since the table's
+response is zero outside its frequencies (`RaoTable`)."""
+
+
+def rao_coverage(sea) -> float:
+    """The share of `sea`'s wave spectrum over `BAND` lying within its RAO table's
+    frequencies (trapezoidal, 4,001 points)."""
+    lo, hi = (b * sea.spectrum.peak_frequency for b in BAND)
+    w = np.linspace(lo, hi, 4001)
+    s = sea.spectrum(w)
+    inside = (w >= sea.rao.omega[0]) & (w <= sea.rao.omega[-1])
+    total = float(np.trapezoid(s, w))
+    return float(np.trapezoid(np.where(inside, s, 0.0), w)) / total if total > 0 else 1.0
+
+
+def check_series(sea, samples: int, harmonics: int = 1, duration: float | None = None) -> None:
+    """Refuse a series of `sea` with more than `MAX_SERIES_SAMPLES` samples, or more
+    than `MAX_SERIES_WORK` samples times harmonics, naming what makes it so large."""
+    label = getattr(sea, "label", "sea")
+    span = f" over {duration:g} s" if duration is not None else ""
+    if samples > MAX_SERIES_SAMPLES:
+        raise ParameterError(
+            f"sea {label!r}: its series{span} needs {samples:.3g} samples (more than {MAX_SERIES_SAMPLES:.3g}); its "
+            "shortest period or the duration is far outside a lift's (shorten --duration, or give the sea's periods "
+            "in s: docs/seas.md)")
+    if samples * harmonics > MAX_SERIES_WORK:
+        raise ParameterError(
+            f"sea {label!r}: {samples:.3g} samples times {harmonics:.3g} harmonics is more than {MAX_SERIES_WORK:.3g} "
+            f"terms to sum; give fewer harmonics (the default {HARMONICS} resolves 20 min) or a shorter duration")
 
 
 def knot_step(sea) -> float:
@@ -248,6 +300,7 @@ def tabulate(sea, duration: float, step: float | None = None) -> TabulatedMotion
             raise ParameterError(f"{sea.label}: the record covers [{lo:g}, {hi:g}] s, not the run [0, {duration:g}] s; "
                                  "shorten the run (--duration) or give a longer record")
     n = max(3, math.ceil(duration / (step or knot_step(sea))))
+    check_series(sea, n + 1, duration=duration)
     t = np.linspace(0.0, duration, n + 1)
     return tabulated(t, *evaluate(sea, t))
 
@@ -348,8 +401,9 @@ def parse_spectral(text: str, preset: str) -> Irregular:
         raise ParameterError(f"sea {text!r}: {str(err).removeprefix('sea: ')}") from None
     rao = read_rao_csv(values["rao"]) if "rao" in values else hull(preset)
     n = int(values.get("harmonics", HARMONICS))
-    if n < MIN_HARMONICS:
-        raise ParameterError(f"sea {text!r}: harmonics={n} must be at least {MIN_HARMONICS}")
+    if not MIN_HARMONICS <= n <= MAX_HARMONICS:
+        raise ParameterError(f"sea {text!r}: harmonics={n} must lie in [{MIN_HARMONICS}, {MAX_HARMONICS}] (the default "
+                             f"{HARMONICS} resolves a 20 min run)")
     sea = Irregular(text, spectrum, values["heading"], int(values.get("seed", 0)), n, rao)
     if isinstance(rao, RaoTable):
         rao(np.array([1.0]), sea.heading)  # the heading's check, before anything runs
@@ -442,6 +496,7 @@ def describe(sea, duration: float, rate: float = 10.0) -> dict:
     axis the significant amplitude (2 x RMS; deg, deg, m) of its harmonics and of its
     series over [0, `duration`] s, and the curves: the wave spectrum and RAOs (for an
     irregular sea), the series sampled at `rate` Hz and their periodograms."""
+    check_series(sea, int(duration * rate) + 1, duration=duration)
     t = np.arange(0.0, duration + 0.5 / rate, 1.0 / rate)
     t = t[t <= duration]
     if isinstance(sea, Recorded):

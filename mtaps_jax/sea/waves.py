@@ -31,6 +31,10 @@ holds exp(-20) of its energy, above 5 w_p 0.2 % (the Pierson-Moskowitz tail)."""
 HARMONICS = 256
 """Harmonics of a realisation (at least 200): bins of 0.018 w_p."""
 MIN_HARMONICS = 200
+MAX_HARMONICS = 65_536
+"""Harmonics of a realisation at most: bins of 7e-5 w_p, whose realisation repeats
+after 2 pi / dw, some 14,000 peak periods; more resolves nothing a run can see and
+only costs (each harmonic is summed at every sample of the sea's series)."""
 
 
 def _shape(omega, wp, gamma):
@@ -99,8 +103,8 @@ class Harmonics:
 def realise(spectrum: Jonswap, seed: int, n: int = HARMONICS) -> Harmonics:
     """`n` harmonics of `spectrum` over `BAND`, frequencies jittered within their
     bins and phases drawn from `numpy.random.default_rng(seed)`."""
-    if n < MIN_HARMONICS:
-        raise ParameterError(f"sea: harmonics = {n} must be at least {MIN_HARMONICS}")
+    if not MIN_HARMONICS <= n <= MAX_HARMONICS:
+        raise ParameterError(f"sea: harmonics = {n} must lie in [{MIN_HARMONICS}, {MAX_HARMONICS}]")
     wp = spectrum.peak_frequency
     lo, hi = BAND[0] * wp, BAND[1] * wp
     dw = (hi - lo) / n
