@@ -11,6 +11,7 @@ import math
 
 import notebooks as nbrun
 import numpy as np
+import optax
 import pytest
 
 from mtaps_jax.tuning import files as gf
@@ -917,3 +918,43 @@ def test_tuning_notebook(tmp_path, monkeypatch):
     for heading in ("screened", "iterations in", "violations per constraint", "Pareto points", "mtaps (this run)"):
         assert heading in text, heading
     assert nbrun.images(nb) >= 4  # the screen, the convergence, the verification and the Pareto front
+
+
+_GOOD_SCREEN = {"x": [[0.0, 0.0]], "values": [[1.0, -1.0, -1.0, -1.0]], "score": [1.0], "order": [0]}
+
+
+@pytest.mark.parametrize("content, match", [
+    ("", "cannot be read"),
+    ("{not json", "cannot be read"),
+    ("[]", "the document must be a JSON object"),
+    ('{"digest": "digest", "rows": {}, "current": null}', "rows must be a list"),
+    ('{"digest": "digest", "rows": [{"m2": "x", "sea": "ss3", "kind": "mtaps"}], "current": null}',
+     r"rows\[0\] must be a finished row"),
+    ('{"digest": "digest", "rows": [], "current": {"key": [600.0, "ss3"]}}', r"current.key must be \[m2, sea, kind\]"),
+    ('{"digest": "digest", "rows": [], "current": {"key": [600.0, "ss3", "mtaps"], "screen": {"x": [[0, 0]], '
+     '"values": [], "score": [1.0], "order": [3]}}}', "current.screen must be lists of one length"),
+    ('{"digest": "digest", "rows": [], "current": {"key": [600.0, "ss3", "mtaps"], "screen": null, "starts": [5]}}',
+     "current.starts must be a list of saved refinements"),
+])
+def test_a_damaged_checkpoint_is_refused_by_name(tmp_path, content, match):
+    """`--resume` on a damaged `state.json` (empty, not JSON, another shape, a row or
+    the current row's screen malformed): one `ParameterError` naming the field and the
+    way out, never a traceback."""
+    (tmp_path / "state.json").write_text(content)
+    with pytest.raises(TP.ParameterError, match=match) as err:
+        gt.Checkpoint(tmp_path, "digest").load()
+    assert "rerun without --resume" in str(err.value)
+
+
+def test_a_checkpoint_that_is_a_folder_or_holds_a_malformed_refinement_is_refused(tmp_path):
+    (tmp_path / "state.json").mkdir()
+    with pytest.raises(TP.ParameterError, match="cannot be read"):
+        gt.Checkpoint(tmp_path, "digest").load()
+
+    class _Tuner:  # `Tuner.resume` without the robust batch
+        def resume(self, doc):
+            return TS.RefineState.from_json(doc, optax.adam(0.1))
+
+    ok = gt.Checkpoint(tmp_path / "b", "digest")
+    with pytest.raises(TP.ParameterError, match=r"a refinement saved in .* is malformed \(KeyError"):
+        ok.resume(_Tuner(), {"x": [0.0, 0.0]})

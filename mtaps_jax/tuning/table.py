@@ -76,7 +76,11 @@ class Checkpoint:
         path = self.folder / "state.json"
         if not path.exists():
             return False
-        doc = json.loads(path.read_text())
+        try:
+            doc = json.loads(path.read_text())
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+            raise ParameterError(f"--resume: {path} cannot be read ({err}); {DAMAGED}") from None
+        check_state(doc, path)
         if doc.get("digest") != self.digest:
             raise ParameterError(
                 f"--resume: the checkpoint in {self.folder} is for another configuration or version of the tuner "
@@ -84,11 +88,63 @@ class Checkpoint:
         self.state = doc
         return True
 
+    def resume(self, tuner: Tuner, saved: dict):
+        """`tuner.resume(saved)`: a refinement saved in this checkpoint, a damaged one
+        refused by name."""
+        try:
+            return tuner.resume(saved)
+        except (KeyError, TypeError, ValueError, AttributeError) as err:
+            where = self.folder / "state.json" if self.folder else "the checkpoint"
+            raise ParameterError(f"--resume: a refinement saved in {where} is malformed ({type(err).__name__}: "
+                                 f"{err}); {DAMAGED}") from None
+
     def save(self):
         if self.folder is None:
             return
         self.folder.mkdir(exist_ok=True)
         atomic_write(self.folder / "state.json", json.dumps(self.state) + "\n", force=True)
+
+
+DAMAGED = ("the checkpoint is damaged: rerun without --resume to start anew (the tune's outputs are written only "
+           "at its end, so nothing else is lost)")
+
+
+def check_state(doc, path) -> None:
+    """A checkpoint's `state.json` has the structure a resumed tune reads (the digest,
+    the finished rows, the current row's screen, starts and back-offs); else a
+    `ParameterError` naming the first field that does not."""
+    def need(ok: bool, field: str, what: str):
+        if not ok:
+            raise ParameterError(f"--resume: {path}: {field} must be {what}; {DAMAGED}")
+
+    need(isinstance(doc, dict), "the document", "a JSON object")
+    need(isinstance(doc.get("digest"), str), "digest", "a string")
+    rows = doc.get("rows")
+    need(isinstance(rows, list), "rows", "a list")
+    for i, r in enumerate(rows):
+        need(isinstance(r, dict) and isinstance(r.get("m2"), (int, float)) and isinstance(r.get("sea"), str)
+             and r.get("kind") in ROW_KINDS and isinstance(r.get("stages_s"), dict), f"rows[{i}]",
+             "a finished row (m2, sea, kind, stages_s, ...)")
+    cur = doc.get("current")
+    if cur is None:
+        return
+    need(isinstance(cur, dict), "current", "null or an object")
+    key = cur.get("key")
+    need(isinstance(key, list) and len(key) == 3 and isinstance(key[0], (int, float)) and isinstance(key[1], str)
+         and key[2] in ROW_KINDS, "current.key", "[m2, sea, kind]")
+    screen = cur.get("screen")
+    if screen is not None:
+        need(isinstance(screen, dict) and all(isinstance(screen.get(k), list) for k in ("x", "values", "score", "order")),
+             "current.screen", "null or an object of lists x, values, score and order")
+        n = len(screen["x"])
+        need(all(len(screen[k]) == n for k in ("values", "score", "order"))
+             and all(isinstance(i, int) and 0 <= i < n for i in screen["order"]), "current.screen",
+             "lists of one length, order indexing them")
+    for name in ("starts", "backoff"):
+        v = cur.get(name, [])
+        need(isinstance(v, list) and all(s is None or isinstance(s, dict) for s in v), f"current.{name}",
+             "a list of saved refinements")
+    need(isinstance(cur.get("stages", {}), dict), "current.stages", "an object")
 
 
 def _finite(x):
@@ -274,7 +330,7 @@ def _tune_row(problem, key, done, checkpoint, report, t_start, targets, runs: Ru
                    f"{k} start{'s' if k != 1 else ''} refined")
             break
         saved = cur["starts"][k] if k < len(cur["starts"]) else None
-        state = tuner.resume(saved) if saved else None
+        state = checkpoint.resume(tuner, saved) if saved else None
 
         def on_step(st, k=k):
             _save(st, cur["starts"], k, checkpoint)
@@ -327,7 +383,7 @@ def _tune_row(problem, key, done, checkpoint, report, t_start, targets, runs: Ru
                f"{', '.join(f'{c} {v:.3g}' for c, v in zip(CONSTRAINTS, margin))}")
         t1 = time.perf_counter()
         saved = backoff[attempt] if attempt < len(backoff) else None
-        state = tuner.resume(saved) if saved else None
+        state = checkpoint.resume(tuner, saved) if saved else None
 
         def on_backoff(st, attempt=attempt):
             _save(st, backoff, attempt, checkpoint)
@@ -548,7 +604,7 @@ def pareto_points(problem: Problem, tuner: Tuner, x, cur: dict, checkpoint: Chec
     out = []
     for j, weight in enumerate(problem.pareto):
         tuner.terms = np.where(np.arange(len(terms)) == TERMS.index(term), weight, terms)
-        state = tuner.resume(saved[j]) if j < len(saved) else None
+        state = checkpoint.resume(tuner, saved[j]) if j < len(saved) else None
 
         def on_step(st, j=j):
             _save(st, saved, j, checkpoint)
