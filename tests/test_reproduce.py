@@ -251,3 +251,23 @@ def test_the_committed_report_s_tables_are_well_formed():
             header, tables = cells, tables + 1
         assert cells == header, line[:80]
     assert tables >= 5  # calibration, numbers, Table 1, Table 2, sensitivity
+
+
+def test_an_interrupted_reproduce_leaves_no_empty_folder(tmp_path, monkeypatch, capsys):
+    """Ctrl-C (or a failure) before the report is written removes the folder the run
+    made, and only an empty one it made: a folder that was there stays."""
+    from mtaps_jax.cli import main
+    from mtaps_jax.paper import reproduce as _reproduce
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(_reproduce, "reproduce", interrupted)
+    new = tmp_path / "report"
+    assert main(["reproduce", "--quick", "--out", str(new), "--quiet"]) == 130
+    assert not new.exists()
+    kept = tmp_path / "kept"
+    kept.mkdir()
+    assert main(["reproduce", "--quick", "--out", str(kept), "--quiet"]) == 130
+    assert kept.is_dir()
+    assert "interrupted" in capsys.readouterr().err

@@ -49,16 +49,22 @@ def run(args) -> int:
     parent = out.resolve().parent
     if not parent.is_dir():
         raise ParameterError(f"--out {out}: folder {parent} does not exist; create it first")
+    made = not out.exists()
     out.mkdir(exist_ok=True)
-    check_outputs([Output("--out", out / name, image=name.endswith(".png")) for name in _report.OUTPUTS],
-                  force=args.force)
-    enable_compilation_cache()
-    t0 = time.perf_counter()
-    progress = None if args.quiet else sys.stderr
-    status(args, "reproducing the paper" + (" (--quick)" if args.quick else ""))
-    result, art = _reproduce.reproduce(settings, progress=progress)
-    result["command_line"] = "mtaps " + " ".join(args.argv)
-    files = _report.write(out, result, art, force=args.force, frames=args.frames, progress=progress, started=t0)
+    try:
+        check_outputs([Output("--out", out / name, image=name.endswith(".png")) for name in _report.OUTPUTS],
+                      force=args.force)
+        enable_compilation_cache()
+        t0 = time.perf_counter()
+        progress = None if args.quiet else sys.stderr
+        status(args, "reproducing the paper" + (" (--quick)" if args.quick else ""))
+        result, art = _reproduce.reproduce(settings, progress=progress)
+        result["command_line"] = "mtaps " + " ".join(args.argv)
+        files = _report.write(out, result, art, force=args.force, frames=args.frames, progress=progress, started=t0)
+    except BaseException:  # an error or Ctrl-C before any file: the folder this run made goes too
+        if made and out.is_dir() and not any(out.iterdir()):
+            out.rmdir()
+        raise
     wall = time.perf_counter() - t0
     print(f"mtaps: wrote {len(files)} files to {out}/ in {wall:.0f} s ({out / 'README.md'})")
     return warn(args, result["warnings"])
