@@ -285,6 +285,24 @@ def test_from_fit_draws_the_identifications_estimates_and_covariance(fit_file):
     assert np.all(np.abs(m2 - 1) <= 0.2) and np.ptp(m2) > 0.3
 
 
+@pytest.mark.parametrize("damage, match", [
+    (lambda d: d["covariance"].update(internal=[[1.0]]), r"covariance.internal must be a 2 x 2 list"),
+    (lambda d: d["covariance"].update(internal="none"), r"covariance.internal must be a 2 x 2 list"),
+    (lambda d: d["covariance"].update(edge=[[1.0, "x"], [0.0, 1.0]]), r"covariance.edge must be a 2 x 2 list"),
+    (lambda d: d["covariance"].update(names="L1"), "covariance.names must be a list"),
+    (lambda d: d.update(estimates=[1.0, 2.0]), "estimates must be an object"),
+    (lambda d: d.update(estimates={"L1": 1.5}), "estimates must be an object"),
+])
+def test_a_malformed_fit_is_refused_by_name(fit_file, damage, match):
+    """`--from-fit` with a covariance of the wrong shape or type, or estimates of
+    another structure: one `ParameterError` naming the field, never a traceback."""
+    doc = json.loads(fit_file.read_text())
+    assert len(doc["covariance"]["names"]) == 2
+    damage(doc)
+    with pytest.raises(TP.ParameterError, match=match):
+        TP.fit_draws(doc, "prototype", str(fit_file))
+
+
 def test_the_pareto_sweep_trades_sway_for_effort(rows):
     """From a row's gains, a large effort weight refines towards less line swing than
     no effort weight does (the first Adam steps follow the objective's gradient, the

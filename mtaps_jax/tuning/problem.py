@@ -129,12 +129,26 @@ def fit_draws(doc, preset_name: str, source: str) -> FitDraws:
     if named != preset_name:
         raise ParameterError(f"{where}: the fit is of the {named} preset, this tune's is {preset_name}; "
                              f"tune --preset {named}, or give a fit of {preset_name}'s records")
-    names = list(cov["names"])
+    names = cov["names"]
+    if not (isinstance(names, list) and all(isinstance(nm, str) for nm in names)):
+        raise ParameterError(f"{where}: covariance.names must be a list of parameter names")
+    n = len(names)
+    for key in ("internal", "edge"):
+        m = cov.get(key, cov["internal"])
+        if not (isinstance(m, list) and len(m) == n and all(isinstance(row, list) and len(row) == n for row in m)
+                and all(x is None or (isinstance(x, (int, float)) and not isinstance(x, bool)) for row in m
+                        for x in row)):
+            raise ParameterError(f"{where}: covariance.{key} must be a {n} x {n} list of numbers (or null), one row "
+                                 "and column per name; rerun mtaps identify to write a whole result")
+    est = doc.get("estimates", {})
+    if not (isinstance(est, dict) and all(isinstance(e, dict) for e in est.values())):
+        raise ParameterError(f"{where}: estimates must be an object of {{name: {{value, ...}}}}; rerun mtaps identify "
+                             "to write a whole result")
+    names = list(names)
     keep = [k for k, nm in enumerate(names) if nm in PARAMETERS and nm not in NOT_DRAWN]
     if not keep:
         raise ParameterError(f"{where}: the fit frees none of the model's parameters a tune draws (it frees "
                              f"{', '.join(names)}); draw with [spread] instead")
-    est = doc.get("estimates", {})
     internal = np.array([[np.nan if x is None else x for x in row] for row in cov["internal"]], float)
     edge = np.array([[np.nan if x is None else x for x in row] for row in cov.get("edge", cov["internal"])], float)
     c = internal[np.ix_(keep, keep)]
