@@ -61,6 +61,8 @@ def _rows(n=12, t=None):
         (GOOD_HEADER + _rows() + "1.5,0,0\n", "line 14: 3 values for 4 columns"),
         (GOOD_HEADER + _rows() + "1.5,0,abc,0\n", "line 14: 'abc' is not a number"),
         (GOOD_HEADER + "0,0,0,nan\n" + _rows(t=np.arange(1, 12) * 0.01), r"line 2, column theta1: NaN or infinite value"),
+        (GOOD_HEADER + _rows(t=np.r_[np.arange(6) * 0.01, 60.05 + np.arange(6) * 0.01]),
+         r"line 8: a gap of 60 s after t = 0.05 s, where the samples are 0.01 s apart"),
     ],
 )
 def test_bad_records_are_named(tmp_path, text, match):
@@ -68,6 +70,15 @@ def test_bad_records_are_named(tmp_path, text, match):
     with pytest.raises(m.ParameterError, match=match) as err:
         read_record(path)
     assert str(path) in str(err.value)
+
+
+def test_a_sidecar_whose_sampling_rate_contradicts_the_samples_is_named(tmp_path):
+    path = _write(tmp_path, GOOD_HEADER + _rows())  # 100 Hz samples
+    (tmp_path / "bad.csv.json").write_text(json.dumps({"preset": "prototype", "sampling_rate_Hz": 1000.0}))
+    with pytest.raises(m.ParameterError, match="sampling_rate_Hz: states 1000 Hz, but bad.csv's samples are 100 Hz"):
+        read_record(path)
+    (tmp_path / "bad.csv.json").write_text(json.dumps({"preset": "prototype", "sampling_rate_Hz": 100.0}))
+    assert read_record(path).metadata["sampling_rate_Hz"] == 100.0
 
 
 def test_missing_or_broken_sidecar(tmp_path):

@@ -28,6 +28,13 @@ REQUIRED = ("time", "roll", "pitch")
 """Columns every record needs; at least one swing angle is needed as well."""
 SWING = ("theta1", "psi1", "theta2", "psi2")
 MIN_SAMPLES = 10
+MAX_GAP_FACTOR = 5.0
+"""A record's largest time step may be at most this times its median one: a longer
+gap is a hole, which the record's spline would fill with invented motion (a 60 s hole
+in a 2 deg record once read as 14 deg of significant roll)."""
+RATE_RTOL = 0.01
+"""How far the sidecar's `sampling_rate_Hz` may lie from the samples' own (one over
+their median spacing), relative."""
 EXCITATION_KNOT_SPACING_S = 0.1
 """Knot spacing of the smoothed excitation (`Record.ship_motion`): resolves platform
 and ship motion up to ~5 Hz (their content lies below 1 Hz) and averages the samples
@@ -158,6 +165,16 @@ def read_record(path, *, motion_only: bool = False) -> Record:
     if np.any(dt <= 0):
         i = int(np.argmax(dt <= 0))
         _fail(path, f"line {i + 3}", f"time {t[i + 1]:g} s does not increase (previous {t[i]:g} s)")
+    h = float(np.median(dt))
+    if np.max(dt) > MAX_GAP_FACTOR * h:
+        i = int(np.argmax(dt))
+        _fail(path, f"line {i + 3}", f"a gap of {dt[i]:.3g} s after t = {t[i]:g} s, where the samples are {h:.3g} s "
+              "apart: the spline would invent the motion there; give the missing samples, or trim the record to "
+              "one side of the gap")
+    stated = metadata.get("sampling_rate_Hz")
+    if _number(stated) and stated > 0 and abs(1.0 / h - stated) > RATE_RTOL * stated:
+        _fail(meta_path, "sampling_rate_Hz", f"states {stated:g} Hz, but {path.name}'s samples are {1.0 / h:.4g} Hz "
+              "apart (their median spacing); correct the sidecar or the time column")
     unknown = sorted(set(metadata.get("noise") or {}) - set(names))
     if unknown:
         _fail(meta_path, "noise", f"no column {', '.join(unknown)} in {path.name}; give the noise of its columns "
