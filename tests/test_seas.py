@@ -425,3 +425,16 @@ def test_seas_steeper_than_breaking_warn(Tp, limit):
 def test_gamma_beyond_jonswap_s_range_warns():
     assert not _warned("jonswap:Hs=1;Tp=10;heading=180;gamma=6.9", match="gamma")
     assert _warned("jonswap:Hs=1;Tp=10;heading=180;gamma=7.1", match="gamma")
+
+
+SERIES_RTOL = 1e-3
+"""The series' significant amplitude against the harmonics': a whole number of periods
+sampled at 16 a period or more (0.05 s periods over 10 s) agree to rounding; an
+aliased series would read the sine as a slower, arbitrary one."""
+
+
+def test_mtaps_sea_samples_a_short_period_without_aliasing():
+    sea = _seas.parse_sea("sine:roll=4.6@0.05", "prototype")
+    s = _seas.describe(sea, 10.0)["summary"]
+    assert s["series_significant_amplitude"]["roll"] == pytest.approx(s["significant_amplitude"]["roll"],
+                                                                       rel=SERIES_RTOL)

@@ -17,6 +17,8 @@ from ._outputs import Output, check_outputs
 def run(args) -> int:
     if not (args.duration > 0 and args.duration < float("inf")):
         raise ParameterError(f"--duration must be a positive number of s, got {args.duration:g}")
+    if args.preset not in PRESETS:
+        raise ParameterError(f"--preset: unknown preset {args.preset!r}; choose from {', '.join(PRESETS)}")
     sea = command_seas(args)[0]
     stop = early_warnings(args, sea_warnings(sea, args.preset))
     if stop is not None:

@@ -495,7 +495,12 @@ def describe(sea, duration: float, rate: float = 10.0) -> dict:
     """A sea as data (what `mtaps sea` prints and plots): its kind and parameters, per
     axis the significant amplitude (2 x RMS; deg, deg, m) of its harmonics and of its
     series over [0, `duration`] s, and the curves: the wave spectrum and RAOs (for an
-    irregular sea), the series sampled at `rate` Hz and their periodograms."""
+    irregular sea), the series sampled at `rate` Hz and their periodograms, or faster
+    where the sea's shortest period needs it (`KNOTS_PER_SHORTEST_PERIOD` samples a
+    period: a period under two samples would alias into a slow, false motion)."""
+    if not isinstance(sea, Recorded):
+        omega, _ = sea.response()
+        rate = max(rate, KNOTS_PER_SHORTEST_PERIOD * float(np.max(omega)) / (2.0 * math.pi))
     check_series(sea, int(duration * rate) + 1, duration=duration)
     t = np.arange(0.0, duration + 0.5 / rate, 1.0 / rate)
     t = t[t <= duration]
