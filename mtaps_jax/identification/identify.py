@@ -524,6 +524,14 @@ def identify(
         raise ParameterError("no record to fit")
     vexps = [r if isinstance(r, Experiment) else experiment(r, channels=channels, duration=duration)
              for r in (validate or ())]
+    fitted_presets = {e.omissions.get("preset") for e in exps} - {None}
+    for e in vexps:
+        named = e.omissions.get("preset")
+        if named is not None and fitted_presets and named not in fitted_presets:
+            raise ParameterError(
+                f"validation record {e.name} is of the {named} preset, the fitted records of "
+                f"{', '.join(sorted(fitted_presets))}: a fit of one rig predicts none of another's runs; validate on "
+                "records of the fitted rig")
     names = [e.name for e in exps + vexps]
     if len(set(names)) != len(names):
         raise ParameterError("two records (fitted or validation) share a name; rename one "
