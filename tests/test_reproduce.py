@@ -184,6 +184,9 @@ def test_animate_writes_the_frames_asked(tmp_path):
     assert main(["animate", str(run), str(run), "--out", str(gif), "--frames", "5", "--until", "2", "--quiet"]) == 0
     assert gif_frames(gif.read_bytes()) == 5
     assert main(["animate", str(run), "--out", str(gif), "--frames", "5", "--quiet"]) == 2  # kept without --force
+    # beyond the 3 s run: refused, not clipped
+    assert main(["animate", str(run), "--out", str(tmp_path / "b.gif"), "--until", "10", "--quiet"]) == 2
+    assert not (tmp_path / "b.gif").exists()
 
 
 def test_each_run_is_paired_with_its_references(monkeypatch):

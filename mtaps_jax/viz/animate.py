@@ -125,11 +125,14 @@ def _frames(scenes, frames: int, until: float | None = None):
     """The common times of the panels: `frames` uniform samples over the shortest run
     (up to `until` s)."""
     end = min(float(s.t[-1]) for s in scenes)
+    start = max(float(s.t[0]) for s in scenes)
     if until is not None:
         if not (until > 0 and math.isfinite(until)):
             raise ParameterError(f"until must be a positive number of s, got {until!r}")
-        end = min(end, float(until))
-    start = max(float(s.t[0]) for s in scenes)
+        if not start < until <= end:
+            raise ParameterError(f"until = {until:g} s lies outside the runs' common span ({start:g} to {end:g} s); "
+                                 f"give a time within it, or leave it out to draw to {end:g} s")
+        end = float(until)
     return np.linspace(start, end, frames)
 
 
