@@ -197,6 +197,15 @@ def test_failed_solve_reports_one_line(capsys):
     assert "Likely cause:" in err and "--solver ros34pw2" in err and "--rtol" in err and "higher --max-steps" not in err
 
 
+def test_a_solve_failed_on_an_absurd_sea_names_the_sea(capsys):
+    """A run that fails because its sea is absurd says so first (no solver setting
+    fixes a roll of 1e6 deg), where it said no parameter was outside its range."""
+    code, _, err = run(capsys, "simulate", "--sea", "sine:roll=1e6@13", "--quiet", *SHORT)
+    assert code == 3
+    *_, error = err.strip().splitlines()
+    assert "Likely cause: the sea 'sine:roll=1e6@13' (roll amplitude 1e+06 deg is beyond the 30 deg" in error
+
+
 def test_output_names_and_modes(capsys, tmp_path):
     csv = tmp_path / "run.json"  # a CSV named .json keeps its sidecar apart
     assert run(capsys, "simulate", "--csv", str(csv), *SHORT)[0] == 0

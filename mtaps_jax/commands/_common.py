@@ -32,6 +32,7 @@ from ..sea.states import (
     Irregular,
     parse_sea,
     record_sea,
+    sea_warnings,
 )
 
 EXIT_BAD_INPUT = 2
@@ -301,7 +302,9 @@ def command_seas(args, many: bool = False) -> list:
     specs = (parse_list(args.sea, "--sea", str, "seas") if many else [args.sea]) if (typed or not record) else []
     seas = [parse_sea(s, args.preset) for s in specs]
     irregular_default_duration(args, seas)
-    return seas + ([record_sea(record)] if record else [])
+    seas += [record_sea(record)] if record else []
+    args.run_seas = seas  # for a failed solve's advice (`failure_advice`)
+    return seas
 
 
 def irregular_default_duration(args, seas) -> None:
@@ -449,6 +452,10 @@ def failure_advice(args) -> str:
             causes.append(f"joint_stiffness {ratio:.3g} times the preset's (a stiff problem)")
     except (AttributeError, TypeError, ValueError, ZeroDivisionError):
         pass
+    for sea in getattr(args, "run_seas", ()):  # an implausible sea comes first: no solver setting fixes it
+        preset_name = getattr(args, "preset", "prototype") or "prototype"
+        causes[:0] = [f"the sea {sea.label!r} ({w.removeprefix(f'sea {sea.label!r}: ')})"
+                      for w in sea_warnings(sea, preset_name)]
     given = {a.split("=")[0] for a in getattr(args, "argv", ())}
     remedies = []
     if "--solver" not in given:
@@ -457,7 +464,7 @@ def failure_advice(args) -> str:
         remedies.append("looser --rtol 1e-4 --atol 1e-6")
     if "--max-steps" not in given and hasattr(args, "max_steps"):
         remedies.append("a higher --max-steps")
-    text = " Likely cause: " + ("; ".join(causes) if causes else "no parameter is outside its plausible range")
+    text = " Likely cause: " + ("; ".join(causes) if causes else "no parameter or sea is outside its plausible range")
     if remedies:
         text += "; try " + ", or ".join(remedies)
     return text + "."
