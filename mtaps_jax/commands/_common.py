@@ -23,7 +23,7 @@ from ..analysis.metrics import MIN_METRIC_RATE_HZ, SAMPLES_PER_FASTEST_PERIOD, S
 from ..model.control import PAPER_SAFE_FORCE
 from ..model.params import PARAMETERS, check_params, plausibility_warnings, set_param
 from ..model.presets import CONTROLS, PRESETS, preset, with_payload_mass
-from ..model.simulate import _SOLVERS, SolverConfig
+from ..model.simulate import _SOLVERS, MAX_SAMPLES, SolverConfig
 from ..sea.states import (
     IRREGULAR,
     SEA_TABLE_DURATION_S,
@@ -362,6 +362,13 @@ def check_validity_options(args):
     check_slack_fraction(args.slack_fraction)
     if args.metric_rate is not None and not (math.isfinite(args.metric_rate) and args.metric_rate > 0):
         raise ParameterError(f"--metric-rate must be a finite number of Hz > 0, got {args.metric_rate:g}")
+    duration = getattr(args, "duration", None)
+    if args.metric_rate is not None and isinstance(duration, (int, float)) and math.isfinite(duration):
+        n = duration * args.metric_rate + 1
+        if n > MAX_SAMPLES:
+            raise ParameterError(f"--metric-rate {args.metric_rate:g} Hz over {duration:g} s gives {n:.3g} metric "
+                                 f"samples, more than {MAX_SAMPLES:,}; lower --metric-rate (default: 20 samples a "
+                                 "period of the model's fastest mode)")
 
 
 def check_slack_fraction(value):
