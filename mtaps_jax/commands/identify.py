@@ -14,6 +14,7 @@ from ..identification.identify import (
     DEFAULT_STARTS,
     HORIZONS_S,
     KEEP_STARTS,
+    MAX_STARTS,
     SCATTER_SEED,
     identify,
 )
@@ -126,8 +127,9 @@ def _check(args) -> None:
         raise ParameterError(f"--duration must be a finite number of s > 0, got {args.duration:g}")
     if not (math.isfinite(args.sigma_deg) and args.sigma_deg > 0):
         raise ParameterError(f"--sigma-deg must be a finite number of deg > 0, got {args.sigma_deg:g}")
-    if args.starts < 1:
-        raise ParameterError(f"--starts must be a whole number >= 1 (1: the start alone), got {args.starts}")
+    if not 1 <= args.starts <= MAX_STARTS:
+        raise ParameterError(f"--starts must be a whole number from 1 (the start alone) to {MAX_STARTS}, got "
+                             f"{args.starts} (the starts are solved together; default {DEFAULT_STARTS})")
     if args.seed < 0:
         raise ParameterError(f"--seed must be a whole number >= 0, got {args.seed}")
     if args.starts == 1 and args.seed != SCATTER_SEED:
@@ -252,7 +254,7 @@ def _add_optimiser_options(ip):
                     "(default 50; --max-steps is the former spelling)")
     ip.add_argument("--starts", type=int, default=DEFAULT_STARTS, metavar="N",
                     help=f"records only: starting points of the multi-start, run as one batch through the first "
-                    f"windows; the best {KEEP_STARTS} go on (default {DEFAULT_STARTS}; 1: the start alone)")
+                    f"windows; the best {KEEP_STARTS} go on, at most {MAX_STARTS} (default {DEFAULT_STARTS}; 1: the start alone)")
     ip.add_argument("--seed", type=int, default=SCATTER_SEED,
                     help=f"records only: seed of the multi-start's scatter (default {SCATTER_SEED})")
     ip.add_argument("--fix-initial-rates", action="store_true",

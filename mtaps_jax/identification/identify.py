@@ -75,6 +75,10 @@ DEFAULT_STARTS = 6
 """Starts of the multi-start (`starts`): the data's, the user's and a seeded scatter;
 six keep the README's example within 1.5 x the single start's time
 (docs/identification.md)."""
+MAX_STARTS = 64
+"""Starts at most: they are solved together, one batch over every record's first
+window, whose memory and time grow with their number; 64 is ten times the default
+and scatters a handful of parameters densely within their plausible ranges."""
 KEEP_STARTS = 2
 """Starts that go on from the shared windows to the full records."""
 SCATTER_LOG = math.log(1.5)
@@ -536,8 +540,9 @@ def identify(
     if len(set(names)) != len(names):
         raise ParameterError("two records (fitted or validation) share a name; rename one "
                              "(records are named by their file)")
-    if not (isinstance(starts, int) and starts >= 1):
-        raise ParameterError(f"starts must be a whole number of at least 1, got {starts!r}")
+    if not (isinstance(starts, int) and 1 <= starts <= MAX_STARTS):
+        raise ParameterError(f"starts must be a whole number from 1 to {MAX_STARTS}, got {starts!r} (they are solved "
+                             f"together; the default is {DEFAULT_STARTS})")
     explicit = dict(start or {})
     free = list(free) if fix_initial_rates else with_initial_rates(list(free), exps)
     fparams, targets = _parse_free(free, exps, start)
