@@ -86,7 +86,7 @@ def markdown(r: dict | None) -> list[str]:
              f"Measured {r['date']} (`python -m benchmarks --only tune`): a fresh process per engine, an empty "
              "compilation cache, alone on the machine. Stages are the tune's own clock, summed over its rows.", "",
              "| engine | process s | tune's clock s | screen s | refine s | verify s | nominal s | exit | "
-             f"largest gap to the committed table, points (within {r['row_points']:g}?) |",
+             f"largest gap to the table committed when it ran, points (within {r['row_points']:g}?) |",
              "|---|---|---|---|---|---|---|---|---|"]
     for run in r["runs"]:
         st = {k: sum(row["stages_s"].get(k, 0.0) for row in run["rows"])
