@@ -528,7 +528,7 @@ def identify(
         raise ParameterError("no record to fit")
     vexps = [r if isinstance(r, Experiment) else experiment(r, channels=channels, duration=duration)
              for r in (validate or ())]
-    fitted_presets = {e.omissions.get("preset") for e in exps} - {None}
+    fitted_presets = {p for e in exps if (p := e.omissions.get("preset")) is not None}
     for e in vexps:
         named = e.omissions.get("preset")
         if named is not None and fitted_presets and named not in fitted_presets:

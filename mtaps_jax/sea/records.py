@@ -172,7 +172,8 @@ def read_record(path, *, motion_only: bool = False) -> Record:
               "apart: the spline would invent the motion there; give the missing samples, or trim the record to "
               "one side of the gap")
     stated = metadata.get("sampling_rate_Hz")
-    if _number(stated) and stated > 0 and abs(1.0 / h - stated) > RATE_RTOL * stated:
+    if (isinstance(stated, (int, float)) and not isinstance(stated, bool) and math.isfinite(stated) and stated > 0
+            and abs(1.0 / h - stated) > RATE_RTOL * stated):
         _fail(meta_path, "sampling_rate_Hz", f"states {stated:g} Hz, but {path.name}'s samples are {1.0 / h:.4g} Hz "
               "apart (their median spacing); correct the sidecar or the time column")
     unknown = sorted(set(metadata.get("noise") or {}) - set(names))
