@@ -10,7 +10,8 @@ and `proto_joint_table2.csv`, the `stewart-table2` programme from rest; 60 s at 
 0.05 deg noise) come from a prototype with a lightly damped ASPD-SBP joint (its
 relative mode at 3.96 Hz, damping ratio 0.46 %; `JOINT_TRUTH` in
 data/make_synthetic.py). Free: the cable length, the cable's and the joint's damping,
-the joint's stiffness, and the swing record's four initial angles. A fit recovers
+the joint's stiffness, and the swing record's four initial angles, which free their
+four rates (12 parameters). A fit recovers
 the truth when every estimate is within `Z_LIMIT` standard errors of it and the
 reduced chi-square is below `CHI2_LIMIT`; a fit that does not is in a wrong minimum,
 and should say so (a fit-quality warning). Wall times are of one process on this
@@ -51,14 +52,12 @@ SEED = 20261215
 Z_LIMIT = 3.0
 CHI2_LIMIT = 1.2
 MODES = {
-    "defaults": {"fix_initial_rates": True},
-    "off": {"starts": 1, "start_from_data": False, "horizons": HORIZONS_S, "fix_initial_rates": True},
+    "defaults": {},
+    "off": {"starts": 1, "start_from_data": False, "horizons": HORIZONS_S},
 }
-"""`off`: the data's start, the multi-start and the model's windows switched off. Both
-hold the swing's initial rates at the first window's estimate (zero, the truth), as
-the study was made: it compares the starts, and freeing the rates changes the
-landscape too (with them free, the start alone recovered start 7 of the 30 s test in
-tests/test_starts.py, which it otherwise does not)."""
+"""`defaults`: `identify`'s own. `off`: the data's start, the multi-start and the
+model's windows switched off. Both free the swing's initial rates with its angles
+(the default; their truth is zero, a release from rest)."""
 
 
 def draw_starts(n, seed=SEED) -> list[dict]:
@@ -66,9 +65,11 @@ def draw_starts(n, seed=SEED) -> list[dict]:
     return [{k: float(v * rng.uniform(*FACTORS)) for k, v in PHYSICAL.items()} for _ in range(n)]
 
 
-def one_fit(start, mode, duration=None) -> dict:
+def one_fit(start, mode, duration=None, **options) -> dict:
+    """One fit from `start` in `mode` (`MODES`), `options` passed to `identify` over
+    the mode's."""
     t0 = time.perf_counter()
-    fit = identify(RECORDS, FREE, start=start, duration=duration, progress=None, **MODES[mode])
+    fit = identify(RECORDS, FREE, start=start, duration=duration, progress=None, **{**MODES[mode], **options})
     wall = time.perf_counter() - t0
     r = fit.result
     z = {}

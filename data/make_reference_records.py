@@ -11,9 +11,12 @@ with the package. Its accelerations are integrated by SciPy's DOP853 at rtol 1e-
 noise), sampled at 100 Hz, and 0.05 deg of white noise (seeded) is added to each
 swing angle. The rig is the 1:4 prototype, uncontrolled in a calm sea, with an
 elastic ASPD-SBP joint of 730 N m/rad and 0.3 N m s/rad (`TRUTH`: its relative mode
-near 3.8 Hz, damping ratio ~0.5 %). Each record starts from the state in `RECORDS`;
-the sidecar gives it under `truth_initial_state` (deg, deg/s), and no
-`initial_state_deg`: a fit has to estimate it.
+near 3.8 Hz, damping ratio ~0.5 %), or with the rigid clamp, where the reference's
+Lagrangian is written in the cable's two angles alone (the beam hangs along the
+cable; its two channels measure the cable's angles with their own noise). Each
+record starts from the state in `RECORDS`; the sidecar gives it under
+`truth_initial_state` (deg, deg/s), and no `initial_state_deg`: a fit has to
+estimate it.
 """
 
 from __future__ import annotations
@@ -61,30 +64,37 @@ TRUTH = {
     "joint_damping": 0.3,
 }
 """The rig's true values where they differ from the nominal ones."""
+JOINT_ONLY = ("joint_stiffness", "joint_damping")
+"""The true values a rigid-clamp record does not depend on (left out of its sidecar's
+`truth`)."""
 RECORDS = {
-    # name: (angles theta1, psi1, theta2, psi2 in deg, their rates in deg/s)
-    "ref_joint_bent": ((3.0, 0.0, 0.0, -2.0), (0.0, 0.0, 0.0, 0.0)),
-    "ref_joint_midswing": ((5.0, 2.0, 5.5, 1.5), (-6.0, 4.0, -5.0, 6.0)),
+    # name: (clamp, the free angles in deg, their rates in deg/s): theta1, psi1, theta2,
+    # psi2 with the joint; theta1, psi1 (the beam's follow) with the rigid clamp
+    "ref_joint_bent": ("joint", (3.0, 0.0, 0.0, -2.0), (0.0, 0.0, 0.0, 0.0)),
+    "ref_joint_midswing": ("joint", (5.0, 2.0, 5.5, 1.5), (-6.0, 4.0, -5.0, 6.0)),
+    "ref_rigid_midswing": ("rigid", (6.0, -3.0), (4.0, 5.0)),
 }
 """A release from rest with the joint bent (the joint's mode excited at ~2 to 3 deg),
-and a record that starts mid-swing (every rate non-zero)."""
+a record that starts mid-swing (every rate non-zero), and a rigid-clamp record that
+starts mid-swing."""
 
 
-def rig(values=None):
+def rig(values=None, clamp="joint"):
     """The reference rig's parameters: the prototype, uncontrolled, calm, the elastic
-    joint, `NOMINAL` then `values` (default `TRUTH`)."""
-    p = dataclasses.replace(mj.preset("prototype", "calm", "none"), smooth=True, rigid_clamp=False)
+    joint or the rigid clamp, `NOMINAL` then `values` (default `TRUTH`)."""
+    p = dataclasses.replace(mj.preset("prototype", "calm", "none"), smooth=True, rigid_clamp=clamp == "rigid")
     for k, v in {**NOMINAL, **(TRUTH if values is None else values)}.items():
         p = mj.set_param(p, k, v)
     return p
 
 
 def integrate(params, ts, y0):
-    """(n, 8) states of the reference model at `ts` (s) from `y0` (rad, rad/s), by
-    DOP853 at `RTOL`, `ATOL`."""
+    """(n, 2 q) states of the reference model at `ts` (s) from `y0` (rad, rad/s; q = 4
+    angles with the joint, 2 under the rigid clamp), by DOP853 at `RTOL`, `ATOL`."""
     from reference import accelerations
 
-    field = jax.jit(lambda t, y: jnp.concatenate([y[4:], accelerations(params, t, y)]))
+    n = len(y0) // 2
+    field = jax.jit(lambda t, y: jnp.concatenate([y[n:], accelerations(params, t, y)]))
     sol = solve_ivp(lambda t, y: np.asarray(field(t, y)), (float(ts[0]), float(ts[-1])), np.asarray(y0, float),
                     method="DOP853", t_eval=np.asarray(ts), rtol=RTOL, atol=ATOL)
     if not sol.success:
@@ -92,19 +102,22 @@ def integrate(params, ts, y0):
     return sol.y.T
 
 
-def make(name, angles, rates, duration, rng):
+def make(name, clamp, angles, rates, duration, rng):
     """One record: the CSV text and its sidecar."""
     ts = np.asarray(mj.save_times(duration, RATE_HZ))
     y0 = np.radians(np.array(list(angles) + list(rates), dtype=float))
-    y = integrate(rig(), ts, y0)
+    y = integrate(rig(clamp=clamp), ts, y0)
+    q = y[:, : len(angles)]
+    q = np.concatenate([q, q], axis=1) if clamp == "rigid" else q  # the beam on the cable
     cols = {"time [s]": ts, "roll [deg]": np.zeros_like(ts), "pitch [deg]": np.zeros_like(ts)}
     for i, a in enumerate(SWING):
-        cols[f"{a} [deg]"] = np.degrees(y[:, i]) + rng.normal(0.0, ANGLE_NOISE_DEG, ts.size)
+        cols[f"{a} [deg]"] = np.degrees(q[:, i]) + rng.normal(0.0, ANGLE_NOISE_DEG, ts.size)
     header = ",".join(cols)
     fmt = ["%.2f"] + ["%.5f"] * (len(cols) - 1)
     body = "\n".join(",".join(f % v for f, v in zip(fmt, row)) for row in np.column_stack(list(cols.values())))
-    nominal = rig(NOMINAL)
+    nominal = rig(NOMINAL, clamp)
     table = {k: {"value": v["value"], "unit": v["unit"]} for k, v in mj.param_table(nominal).items()}
+    truth = {k: v for k, v in TRUTH.items() if clamp == "joint" or k not in JOINT_ONLY}
     start = ", ".join(f"{a} {v:g} deg" for a, v in zip(SWING, angles))
     if any(rates):
         start += ", rates " + ", ".join(f"{v:g}" for v in rates) + " deg/s"
@@ -112,7 +125,8 @@ def make(name, angles, rates, duration, rng):
         "schema_version": 1,
         "kind": "mtaps-jax record",
         "synthetic": True,
-        "description": (f"1:4 prototype with the elastic joint, uncontrolled, calm, made by the reference model "
+        "description": (f"1:4 prototype with {'the elastic joint' if clamp == 'joint' else 'the rigid clamp'}, "
+                        f"uncontrolled, calm, made by the reference model "
                         f"(tests/reference.py, DOP853 rtol {RTOL:g}): released from {start}"),
         "generator": "data/make_reference_records.py",
         "model": "tests/reference.py (the Lagrangian in the earth frame, differentiated by JAX)",
@@ -121,9 +135,9 @@ def make(name, angles, rates, duration, rng):
         "preset": "prototype",
         "control": "none",
         "control_law": "smooth",
-        "clamp": "joint",
+        "clamp": clamp,
         "parameters": table,
-        "truth": {k: {"value": v, "unit": mj.PARAMETERS[k].unit} for k, v in TRUTH.items()},
+        "truth": {k: {"value": v, "unit": mj.PARAMETERS[k].unit} for k, v in truth.items()},
         "truth_initial_state": {**{f"{a}_0": {"value": v, "unit": "deg"} for a, v in zip(SWING, angles)},
                                 **{f"{a}_dot_0": {"value": v, "unit": "deg/s"} for a, v in zip(SWING, rates)}},
         "sampling_rate_Hz": RATE_HZ,
@@ -145,8 +159,8 @@ def main(argv=None):
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     rng = np.random.default_rng(SEED)
-    for name, (angles, rates) in RECORDS.items():
-        csv, meta = make(name, angles, rates, args.duration, rng)
+    for name, (clamp, angles, rates) in RECORDS.items():
+        csv, meta = make(name, clamp, angles, rates, args.duration, rng)
         path = out / f"{name}.csv"
         atomic_write(path, csv, force=args.force)
         atomic_write(path.with_name(path.name + ".json"), json.dumps(meta, indent=2) + "\n", force=args.force)

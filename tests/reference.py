@@ -4,6 +4,13 @@ earth frame (Eq. 11 positions, the rod as a distributed mass), differentiated by
 It shares with the package only the frame definitions (rotation matrices, outlets) and
 the external forces, and none of the hand-derived inertial terms (Coriolis,
 centripetal, Euler, base acceleration, mass matrix).
+
+Under `params.rigid_clamp` the generalised coordinates are the cable's two angles
+alone, q = (theta1, psi1): the beam hangs along the cable (theta2 = theta1,
+psi2 = psi1), so the positions, the Lagrangian and the forces are those of the four
+angles (q, q), and the Euler-Lagrange equations are taken in the two coordinates.
+That is the constrained system itself, not the package's projection of the
+four-angle equations onto them (T^T M T, docs/model.md "Rigid clamp").
 """
 
 import jax
@@ -38,8 +45,15 @@ _NODES, _WEIGHTS = (
 )
 
 
+def angles(params, q):
+    """The four angles (theta1, psi1, theta2, psi2) of the generalised coordinates:
+    under the rigid clamp the beam's are the cable's."""
+    return jnp.concatenate([q, q]) if params.rigid_clamp else q
+
+
 def lagrangian(params, t, q, qd):
     b = params.bodies
+    q, qd = angles(params, q), angles(params, qd)
     D = m.fixed(params).D
 
     def points(q, t):
@@ -59,27 +73,32 @@ def lagrangian(params, t, q, qd):
 
 
 def generalised_forces(params, t, q, qd):
-    """Non-conservative forces: taglines, operators, joint and cable damping."""
+    """Non-conservative forces on the generalised coordinates: taglines, operators,
+    joint and cable damping."""
     b = params.bodies
     fx = m.fixed(params)
-    p1_of = lambda q: fx.D + b.L1 * _e(q[0], q[1])  # noqa: E731
+    p1_of = lambda q: fx.D + b.L1 * _e(*angles(params, q)[:2])  # noqa: E731
     reach = b.L2 + 0.5 * b.sbp_length - params.operators.attach_from_tip
-    attach_of = lambda q: p1_of(q) + reach * _e(q[2], q[3])  # noqa: E731
-    tl = m.tagline_law(params.taglines, fx.outlets, p1_of(q), q, qd, params.smooth, params.sharpness)
-    op = m.operator_law(params.operators, fx.hands, attach_of(q), qd, b.m2, params.g, params.smooth, params.sharpness)
+    attach_of = lambda q: p1_of(q) + reach * _e(*angles(params, q)[2:])  # noqa: E731
+    q4, qd4 = angles(params, q), angles(params, qd)
+    tl = m.tagline_law(params.taglines, fx.outlets, p1_of(q), q4, qd4, params.smooth, params.sharpness)
+    op = m.operator_law(params.operators, fx.hands, attach_of(q), qd4, b.m2, params.g, params.smooth, params.sharpness)
     Q = jax.jacfwd(p1_of)(q).T @ tl.force + jax.jacfwd(attach_of)(q).T @ op.force
     # Rayleigh dissipation: joint on relative rates, cable on |d e1/dt|^2.
     def rayleigh(qd):
-        de1 = jax.jvp(lambda q: _e(q[0], q[1]), (q,), (qd,))[1]
-        rel = qd[2:] - qd[:2]
+        de1 = jax.jvp(lambda q: _e(*angles(params, q)[:2]), (q,), (qd,))[1]
+        rel = angles(params, qd)[2:] - angles(params, qd)[:2]
         return 0.5 * b.cable_damping * de1 @ de1 + 0.5 * b.joint_damping * rel @ rel
 
     return Q - jax.grad(rayleigh)(qd)
 
 
 def accelerations(params, t, y):
-    """q_ddot from the Euler-Lagrange equations, d/dt dL/dqd - dL/dq = Q."""
-    q, qd = y[:4], y[4:]
+    """q_ddot from the Euler-Lagrange equations, d/dt dL/dqd - dL/dq = Q, for the state
+    y = (q, qd): eight values with the elastic joint, four (theta1, psi1 and their
+    rates) under the rigid clamp."""
+    n = y.shape[0] // 2
+    q, qd = y[:n], y[n:]
     L = lambda q, qd, t: lagrangian(params, t, q, qd)  # noqa: E731
     dL_dqd = jax.grad(L, argnums=1)
     M = jax.jacfwd(dL_dqd, argnums=1)(q, qd, t)

@@ -50,6 +50,25 @@ def test_matches_autodiff_lagrangian(name, control):
         np.testing.assert_allclose(f_ours(t, y), f_ref(t, y), rtol=REFERENCE_RTOL, atol=1e-9)
 
 
+@pytest.mark.parametrize("name", ["prototype", "full-scale"])
+def test_rigid_clamp_matches_the_constrained_lagrangian(name):
+    """The rigid clamp's projection (T^T M T q_r'' = T^T Q) against the reference's
+    Lagrangian in the cable's two angles alone, under every frame term and both
+    laws on the lines."""
+    p = _moving(m.preset(name, "calm", "hmclm"))
+    assert p.rigid_clamp
+    fx = fixed(p)
+    rng = np.random.default_rng(1)
+    f_ours = jax.jit(lambda t, y: evaluate(t, jnp.concatenate([y[:2], y[:2], y[2:], y[2:]]), p, fx).qdd)
+    f_ref = jax.jit(lambda t, y: accelerations(p, t, y))
+    for _ in range(5):
+        y = jnp.asarray(np.concatenate([rng.uniform(-0.5, 0.5, 2), rng.uniform(-1, 1, 2)]))
+        t = jnp.asarray(rng.uniform(0, 20))
+        ours = f_ours(t, y)
+        np.testing.assert_array_equal(ours[2:], ours[:2])
+        np.testing.assert_allclose(ours[:2], f_ref(t, y), rtol=REFERENCE_RTOL, atol=1e-9)
+
+
 def test_mass_matrix_symmetric_positive_definite(prototype):
     q = jnp.array([0.3, -0.2, 0.5, 0.1])
     M = np.asarray(m.mass_matrix(q, prototype))

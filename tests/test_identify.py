@@ -254,7 +254,7 @@ def test_cli_round_trip_from_a_simulated_record(tmp_path, capsys):
             "--out", str(out), "--plot", str(plot), "--corr-plot", str(corr), "--quiet"]
     assert main(args) == 0
     result = json.loads(out.read_text())
-    assert result["schema_version"] == 3
+    assert result["schema_version"] == 4
     assert abs(result["estimates"]["L1"]["value"] - 1.3) < ROUND_TRIP_REL_TOL * 1.3
     assert result["fit"]["sim"]["theta1"]["sigma_source"] == "estimated"
     assert plot.read_bytes()[:4] == b"\x89PNG" and corr.read_bytes()[:4] == b"\x89PNG"
@@ -363,13 +363,14 @@ def test_synthetic_records_notebook(tmp_path, monkeypatch):
         "{'plain': rows, 'bias': rows_bias, 'duration': DURATION, 'k': fit_k.result['estimates']['K'],"
         " 'k_length': fit_k.result['estimates']['L1'], 'k_rank': fit_k.result['jacobian']['rank'],"
         " 'k_warnings': fit_k.result['warnings'],"
+        " 'ref': rows_ref, 'ref_initial': fit_ref.result['initial_state'][REF], 'study': study['summary'],"
         " 'converged': [f.result['optimizer']['converged'] for f in (fit, fit_bias)]}"
     )
     nb, out = nbrun.execute("01_synthetic_records.ipynb", tmp_path, monkeypatch, results)
     assert out["duration"] == float(nbrun.setting("01_synthetic_records.ipynb", "MTAPS_NB_DURATION"))
     text = nbrun.text(nb)
-    assert text.count("error within 2 SE") == 2  # the two estimate tables
-    assert text.count("within 1 % of the truth") == 2
+    assert text.count("error within 2 SE") == 3  # the three estimate tables
+    assert text.count("within 1 % of the truth") == 3
     assert nbrun.images(nb) >= 4  # fit and correlation figures, inline, for both fits
     angles = ("theta1", "psi1", "theta2", "psi2")
     swing = [f"{a}_0@proto_swing" for a in angles]
@@ -386,6 +387,16 @@ def test_synthetic_records_notebook(tmp_path, monkeypatch):
             # The SEs cover the errors (tests of identify check the 1 % accuracy of full fits).
             assert abs(r["err_se"]) < 4.0, (name, r)
         assert abs(rows["L1"]["err_pct"]) < 1.0
+    # the reference model's rigid record: the cable's initial angles free their rates
+    ref = "ref_rigid_midswing"
+    assert list(out["ref"]) == ["L1", "cable_damping"] + [f"{a}_0@{ref}" for a in angles[:2]] + [
+        f"{a}_dot_0@{ref}" for a in angles[:2]]
+    for name, r in out["ref"].items():
+        assert r["status"] == "identified" and abs(r["err_se"]) < 4.0, (name, r)
+    assert out["ref_initial"]["theta1_dot"]["source"] == "fitted"
+    assert out["ref_initial"]["psi2_dot"]["source"].endswith("(rigid clamp)")
+    assert set(out["study"]) == {"ref_joint_bent", "ref_joint_midswing", ref}
+    assert "fits passed; largest |error| / SE" in text
     k = out["k"]
     assert k["status"] == "unidentifiable" and k["se"] is None and k["ci95"] is None
     assert any("cannot identify K" in w for w in out["k_warnings"])

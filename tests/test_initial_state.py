@@ -167,3 +167,22 @@ def test_rigid_clamp_fit_frees_the_cable_s_initial_state(tmp_path):
     assert report["theta2_dot"]["source"] == "fitted theta1_dot_0@rigid (rigid clamp)"
     assert report["psi2"]["value"] == report["psi1"]["value"]
     assert fit.quality["chi2_consistent"], fit.reduced_chi2
+
+
+SINUSOID_RTOL = 1e-3
+"""An undamped sinusoid over 300 periods: the discrete sums match the integrals' 2x
+to O(1 / samples) and O(1 / periods)."""
+
+
+def test_the_sinusoid_bound_on_the_standard_errors_freed_phase():
+    """The Cramer-Rao ratio the initial-state study sets beside its fits
+    (benchmarks/initial_state.py): a frequency estimated with the phase and amplitude
+    free has information T^3/12 per unit against T^3/3 with them known, so twice the
+    standard error; damping over the record lowers it below 2."""
+    from benchmarks.initial_state import sinusoid_se_ratio
+
+    undamped = sinusoid_se_ratio(2 * math.pi, 0.0, 300.0, 100.0)
+    assert undamped["frequency"] == pytest.approx(2.0, rel=SINUSOID_RTOL)
+    assert undamped["decay"] == pytest.approx(2.0, rel=SINUSOID_RTOL)
+    damped = sinusoid_se_ratio(2 * math.pi, 0.05, 60.0, 100.0)  # 3 time constants in the record
+    assert 1.0 < damped["frequency"] < undamped["frequency"] and 1.0 < damped["decay"] < undamped["decay"]

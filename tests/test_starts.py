@@ -236,6 +236,10 @@ ROUGH_DURATION_S = 30.0
 ends in a wrong minimum that the fit-quality checks flag (measured 2026-12-22: z within
 1.1 against up to 42, reduced chi-square 0.99 and 1.02), in 86 and 102 s in two runs
 of the suite (.ci/run, 2 workers) against 134 s on the full records."""
+HOLD_RATES = {"fix_initial_rates": True}
+"""Both fits hold the swing's initial rates at the first window's estimate (zero, the
+truth), the nine-parameter problem this start was chosen on: with the rates free the
+start alone recovers it too (their freedom changes the landscape)."""
 
 
 @pytest.mark.slow
@@ -244,8 +248,8 @@ def test_a_rough_start_recovered_on_defaults_and_warned_without():
 
     start = bs.draw_starts(ROUGH_START + 1)[ROUGH_START]
     assert all(bs.FACTORS[0] <= start[k] / v <= bs.FACTORS[1] for k, v in bs.PHYSICAL.items())
-    defaults = bs.one_fit(start, "defaults", duration=ROUGH_DURATION_S)
+    defaults = bs.one_fit(start, "defaults", duration=ROUGH_DURATION_S, **HOLD_RATES)
     assert defaults["recovered"], (defaults["z"], defaults["reduced_chi2"])
     assert defaults["reduced_chi2"] < bs.CHI2_LIMIT and not defaults["warned"]
-    off = bs.one_fit(start, "off", duration=ROUGH_DURATION_S)  # the start alone, the fixed windows
+    off = bs.one_fit(start, "off", duration=ROUGH_DURATION_S, **HOLD_RATES)  # the start alone, fixed windows
     assert not off["recovered"] and off["warned"], (off["z"], off["reduced_chi2"])

@@ -53,11 +53,13 @@ JACOBIAN_RTOL, JACOBIAN_ATOL = 1e-4, 1e-6
 direction needs the Jacobian to ~1e-3, and these take a third of the steps of the
 fit's own tolerances. Costs, and the Jacobian at the optimum (the covariance), use
 `FIT_SOLVER`'s."""
-SCHEMA_VERSION = 3
+SCHEMA_VERSION = 4
 """2: `residual_variance` is the reduced chi-square cost / dof for every fit (in 1 it
 was fixed at 1 where sigma was stated); `quality`, `validity`, `validation`,
 `covariance` and `provenance` added. 3: `preset`, the preset the records name (null
-when they name different ones), which `tune --from-fit` checks."""
+when they name different ones), which `tune --from-fit` checks. 4:
+`initial_state`, how each record's initial angles and rates were set, with their
+standard errors; initial rates (`<angle>_dot_0@REC`) among the free parameters."""
 HORIZONS_S = (2.5, 5.0, 10.0, 20.0, 40.0)
 """Fixed windows of the growing-horizon continuation (s), as `horizons=HORIZONS_S`
 gives them; by default the windows come from the model (`model_horizons`)."""
