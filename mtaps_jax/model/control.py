@@ -54,6 +54,15 @@ def cap(x, upper, smooth: bool, sharpness):
     return jnp.minimum(x, upper)
 
 
+def into_band(x, lo, hi):
+    """x clipped into [lo, hi], with the derivative 1 where x sits on a bound: a line's
+    command rests on its band's lower bound (its minimum) whenever its ramp is off, and
+    `jnp.clip`'s derivative there is 1/2 (the mean of its one-sided ones), which would
+    halve the tension law's stiffness and damping in the model linearised at rest
+    (`analysis.linear`, `analysis.spectral`). The values are `jnp.clip`'s."""
+    return jnp.where(x < lo, lo, jnp.where(x > hi, hi, x))
+
+
 def _unit_towards(points, origin):
     out = []
     for p in points:
@@ -69,29 +78,50 @@ class TaglineForces(NamedTuple):
     force: jnp.ndarray  # (3,) N, net tagline force on P1, crane frame
 
 
-def tagline_targets(taglines, outlets, p1, q, qd, smooth: bool, sharpness):
-    """The tagline law on components: `outlets` a sequence of four 3-tuples, `p1` a
-    3-tuple, `q` and `qd` sequences of scalars. Returns (commanded, target,
-    directions): the law's tensions before and after the band's clip (the winches'
-    target), as lists of scalars, and the unit vectors from P1 to the outlets."""
+def _line_terms(taglines, outlets, p1, q, qd):
+    """The tagline law's linear part: the unit vectors from P1 to the outlets, and per
+    line (F, N, S, K) its pull's demand on its axis before the ramp, -side u_axis
+    (N; u = K angle + B rate + the feed-forward), its direction cosine c on that axis
+    and its gate (1 where c >= MIN_DIRECTION_COSINE, fading to 0 on the wrong side)."""
     dirs = _unit_towards(outlets, p1)
-    lo, hi = taglines.band
-    lo = [lo[i] for i in range(4)]
-    hi = [hi[i] for i in range(4)]
+    lo = [taglines.band[0][i] for i in range(4)]
     axis_cos = [(d[0], -d[1]) for d in dirs]  # on the theta (+x2) and psi (-y2) axes
     static = [sum(lo[i] * axis_cos[i][k] for i in range(4)) for k in (0, 1)]
     u = [
         taglines.K * q[k] + taglines.B * qd[k] + taglines.feedforward * static[k]
         for k in (0, 1)
     ]
-    on = taglines.enabled
-    commanded, target = [], []
+    terms = []
     for i in range(4):
         side, k = _LINE_SIDE[i], _LINE_AXIS[i]
         c = side * axis_cos[i][k]
-        gate = jnp.clip(c / MIN_DIRECTION_COSINE, 0.0, 1.0)  # 0 on the wrong side
-        cmd = lo[i] + gate * ramp(-side * u[k], smooth, sharpness) / jnp.maximum(c, MIN_DIRECTION_COSINE)
-        app = jnp.clip(cap(cmd, hi[i], smooth, sharpness), lo[i], hi[i])
+        terms.append((-side * u[k], c, jnp.clip(c / MIN_DIRECTION_COSINE, 0.0, 1.0)))
+    return dirs, terms
+
+
+def tagline_demands(taglines, outlets, p1, q, qd):
+    """Each line's raise above its minimum as the law demands it before the ramp
+    (N, a list of four scalars): gate x / max(c, MIN_DIRECTION_COSINE) for the demand
+    x on its axis (`_line_terms`). The exact law commands F_s - delta plus its positive
+    part, so a line's command exceeds a level above its minimum exactly when this
+    linear function of the state does (`analysis.spectral`'s exceedance statistics).
+    Zero for disabled lines."""
+    _, terms = _line_terms(taglines, outlets, p1, q, qd)
+    return [taglines.enabled * gate * x / jnp.maximum(c, MIN_DIRECTION_COSINE) for x, c, gate in terms]
+
+
+def tagline_targets(taglines, outlets, p1, q, qd, smooth: bool, sharpness):
+    """The tagline law on components: `outlets` a sequence of four 3-tuples, `p1` a
+    3-tuple, `q` and `qd` sequences of scalars. Returns (commanded, target,
+    directions): the law's tensions before and after the band's clip (the winches'
+    target), as lists of scalars, and the unit vectors from P1 to the outlets."""
+    dirs, terms = _line_terms(taglines, outlets, p1, q, qd)
+    lo, hi = taglines.band
+    on = taglines.enabled
+    commanded, target = [], []
+    for i, (x, c, gate) in enumerate(terms):
+        cmd = lo[i] + gate * ramp(x, smooth, sharpness) / jnp.maximum(c, MIN_DIRECTION_COSINE)
+        app = into_band(cap(cmd, hi[i], smooth, sharpness), lo[i], hi[i])
         commanded.append(on * cmd)
         target.append(on * app)
     return commanded, target, dirs
@@ -137,7 +167,7 @@ def winch(taglines, target, state, smooth: bool):
         else:
             capped = jnp.clip(r, -safe_rate, safe_rate)
         r = jnp.where(limited, capped, r)
-        held = taglines.enabled * jnp.clip(state[i], lo[i], hi[i])
+        held = taglines.enabled * into_band(state[i], lo[i], hi[i])
         applied.append(jnp.where(lag, held, target[i]))
         rates.append(jnp.where(lag, r, 0.0))
     return applied, rates
@@ -185,17 +215,29 @@ class OperatorForces(NamedTuple):
     force: jnp.ndarray  # (3,) N, net operator force on the tip, crane frame
 
 
+def _operator_pulls(operators, qd, m2, g):
+    """The operators' pulls above taut before the ramp (N; in-plane, out-of-plane):
+    -K_i m2 g theta2_dot and -K_o m2 g psi2_dot (Eq. 26)."""
+    return [-gain * m2 * g * qd[2 + j] for j, gain in enumerate((operators.Ki, operators.Ko))]
+
+
+def operator_demands(operators, qd, m2, g):
+    """The operators' pulls above taut as their law demands them before the ramp (N,
+    in-plane and out-of-plane; zero when detached): a command exceeds a level above
+    taut exactly when this linear function of the rates does."""
+    return [operators.enabled * d for d in _operator_pulls(operators, qd, m2, g)]
+
+
 def operator_components(operators, hands, tip, qd, m2, g, smooth: bool, sharpness):
     """The operators' law on components (see `operator_law`): `hands` two 3-tuples,
     `tip` a 3-tuple, `qd` a sequence of four rates (theta2_dot and psi2_dot used)."""
     dirs = _unit_towards(hands, tip)
-    gains = (operators.Ki, operators.Ko)
     taut = (operators.taut_in, operators.taut_out)
     safe = operators.safe_force
     on = operators.enabled
     commanded, applied = [], []
-    for j in range(2):
-        cmd = taut[j] + ramp(-gains[j] * m2 * g * qd[2 + j], smooth, sharpness)
+    for j, demand in enumerate(_operator_pulls(operators, qd, m2, g)):
+        cmd = taut[j] + ramp(demand, smooth, sharpness)
         app = jnp.clip(cap(cmd, safe, smooth, sharpness), 0.0, safe)
         commanded.append(on * cmd)
         applied.append(on * app)
