@@ -44,6 +44,7 @@ nav:
   - Seas: seas.md
   - Identification: identification.md
   - Tuning: tuning.md
+  - Operability statistics: operability.md
   - The paper reproduced: reproduction.md
   - Performance: performance.md
   - Reliability: reliability.md
