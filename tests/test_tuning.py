@@ -6,6 +6,7 @@ central differences; the verification members are new; an interrupted tune resum
 to the same rows."""
 
 import dataclasses
+import functools
 import json
 import math
 
@@ -850,7 +851,9 @@ def test_a_tune_spread_over_two_cpu_devices_computes_what_one_device_does():
                        env=env, timeout=900)
     assert r.returncode == 0, r.stderr[-2000:]
     two = json.loads(r.stdout.strip().splitlines()[-1])
-    one, _ = _tuner_outputs()
+    from mtaps_jax.analysis.engine import default_engine
+
+    one = _one_device_outputs(default_engine())  # the subprocess's engine: the backend's
     assert set(two) == set(one)
     gaps = {}
     for k, v in one.items():
@@ -880,6 +883,13 @@ def _tuner_outputs(engine: str | None = None):
             **{f"verify_{k}": real[k] for k in keys}}, tuner
 
 
+@functools.cache
+def _one_device_outputs(engine: str) -> dict:
+    """`_tuner_outputs(engine)` in this process, computed once for the tests that
+    compare it (a file's tests share one worker: --dist loadfile)."""
+    return _tuner_outputs(engine)[0]
+
+
 ENGINE_RTOL = 1e-4
 """The tuner's values, Jacobian and verification on the two batch engines, relative to
 max(1, |value|): the same solves compiled apart, whose adaptive steps may part at a
@@ -900,7 +910,7 @@ def test_the_tuner_s_engines_agree():
     one batch of both sets' runs) and the verification's metrics. The compiled
     measures take the engine from `Problem.traced`, which must keep it."""
     assert dataclasses.replace(SMALL, search=TP.Search(engine="map")).traced.search.engine == "map"
-    by = {e: _tuner_outputs(e)[0] for e in ("map", "vmap")}
+    by = {e: _one_device_outputs(e) for e in ("map", "vmap")}
     assert set(by["map"]) == set(by["vmap"])
     for k, v in by["vmap"].items():
         a, b = np.asarray(by["map"][k], float), np.asarray(v, float)
