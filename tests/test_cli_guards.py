@@ -27,12 +27,16 @@ from mtaps_jax.commands._outputs import Output, check_outputs, out_prefix, sidec
 from mtaps_jax.model.control import SAFETY_PLAUSIBLE, TABLE1, safety, safety_warnings
 from mtaps_jax.model.params import (
     PARAMETERS,
+    SATURATING_SWAY_DEG,
+    TIME_CONSTANT_PERIODS,
+    WEAKEST_SWAY_DEG,
     check_params,
+    pendulum_period,
     plausibility_warnings,
     plausible_range,
     set_param,
 )
-from mtaps_jax.model.presets import CONTROLS, PRESETS, preset
+from mtaps_jax.model.presets import CONTROLS, PRESETS, preset, with_payload_mass
 from mtaps_jax.sea.records import check_metadata, read_record
 
 EXAMPLES = int(os.environ.get("MTAPS_HYPOTHESIS_EXAMPLES", "30"))
@@ -123,6 +127,66 @@ def test_implausible_values_warn_naming_value_and_range():
         assert f"{name} = {value:g}" in w and "plausible range [" in w
     assert safety_warnings(mass=1e9) and safety_warnings(safety_factor=1e-9)
     assert safety_warnings() == [] and set(SAFETY_PLAUSIBLE) == set(TABLE1)
+
+
+def test_the_gains_plausible_ranges_follow_the_closed_loop():
+    """K against the band at 0.01 and 60 deg of sway; B likewise at the pendulum's
+    frequency and as B / K against its period; Ki, Ko up to a pull at the safe force:
+    just inside is silent, just outside warns, 0 (off) is silent."""
+
+    def warns(p, name, value):
+        return plausibility_warnings(set_param(p, name, value), p, names=[name])
+
+    for name in PRESETS:
+        p = preset(name, "ss3", "hmclm")
+        T, width = float(pendulum_period(p)), 2 * float(p.taglines.threshold[0])
+        w = 2 * math.pi / T
+        k_lo, k_hi = width / math.radians(WEAKEST_SWAY_DEG), width / math.radians(SATURATING_SWAY_DEG)
+        assert plausible_range("K", p) == pytest.approx((k_lo, k_hi))
+        cap = float(p.operators.safe_force - p.operators.taut_in)
+        ki_hi = cap / (float(p.bodies.m2) * float(p.g) * w * math.radians(SATURATING_SWAY_DEG))
+        assert plausible_range("Ki", p) == pytest.approx((0.0, ki_hi))
+        for gain, lo, hi in (("K", k_lo, k_hi), ("Ki", 0.0, ki_hi), ("Ko", 0.0, ki_hi)):
+            assert warns(p, gain, hi * 0.999) == [] and warns(p, gain, 0.0) == []
+            assert f"{gain} = {hi * 1.001:g}" in warns(p, gain, hi * 1.001)[0]
+            if lo:
+                assert warns(p, gain, lo * 1.001) == [] and warns(p, gain, lo * 0.999)
+        # B: at K's floor the band's floor binds, at K's ceiling the band's ceiling, and
+        # between them (at 40 times K's floor) the time constant on both sides
+        for k, b_lo, b_hi in ((k_lo, k_lo / w, None), (k_hi, None, k_hi / w),
+                              (40 * k_lo, *(f * T * 40 * k_lo for f in TIME_CONSTANT_PERIODS))):
+            at = set_param(p, "K", k)
+            assert warns(at, "B", 0.0) == []
+            if b_lo:
+                assert warns(at, "B", b_lo * 1.001) == [] and warns(at, "B", b_lo * 0.999)
+            if b_hi:
+                assert warns(at, "B", b_hi * 0.999) == [] and warns(at, "B", b_hi * 1.001)
+    # the full-scale numbers of docs/reliability.md
+    full = preset("full-scale", "ss3", "hmclm")
+    assert float(pendulum_period(full)) == pytest.approx(4.2555, abs=1e-3)
+    assert plausible_range("K", full) == pytest.approx((2248.3, 1.349e7), rel=1e-3)
+    assert plausible_range("B", full) == pytest.approx((2723.5, 2.7235e6), rel=1e-3)
+    assert plausible_range("Ko", full)[1] == pytest.approx(144.38, rel=1e-3)
+
+
+def test_every_committed_gain_table_row_is_plausible():
+    """The tuned tables' gains (every row of every committed table with its preset, its
+    payload mass and its control) lie inside the closed loop's ranges."""
+    import csv
+
+    from mtaps_jax._resources import resource
+
+    rows = 0
+    for entry in resource("tuning").iterdir():
+        if not entry.name.endswith(".csv") or entry.name.endswith("-pareto.csv"):
+            continue
+        for r in csv.DictReader(entry.read_text().splitlines()):
+            p = with_payload_mass(preset(r["preset"], "calm", r["control"]), float(r["m2"]))
+            for gain in ("K", "B", "Ki", "Ko"):
+                p = set_param(p, gain, float(r[gain])) if r[gain] else p
+            assert plausibility_warnings(p, p, names=["K", "B", "Ki", "Ko"]) == [], (entry.name, r["sea"], r["kind"])
+            rows += 1
+    assert rows >= 28  # 21 in the four gains-* tables, 7 in the Pareto and schedule tables
 
 
 def test_implausible_input_under_strict_exits_4_before_any_run(capsys):

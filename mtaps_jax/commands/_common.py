@@ -239,10 +239,11 @@ def check_initial(initial: dict, rigid: bool) -> None:
 def plausibility(params, reference, values=()) -> list[str]:
     """Warnings for the parameters outside their plausible range (`model.params.
     plausible_range` for the command's preset), and for `values`, (name, value) pairs in
-    edge units the run will set later (a batch's gains and masses)."""
+    edge units the run will set later (a batch's gains and masses), each set alone on
+    `params` (a gain's range follows the run's own band and other gains)."""
     out = plausibility_warnings(params, reference)
     for name, v in values:
-        out += [w for w in plausibility_warnings(set_param(reference, name, v), reference, names=[name])
+        out += [w for w in plausibility_warnings(set_param(params, name, v), reference, names=[name])
                 if w not in out]
     return out
 

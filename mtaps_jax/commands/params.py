@@ -20,7 +20,9 @@ def run(args) -> int:
     table = param_table(params)
     for name, row in table.items():
         row["range"] = hard_range_text(name)
-        row["plausible"] = list(plausible_range(name, reference))
+        # a gain's range is its closed loop's: this system's band, pendulum and K
+        law = PARAMETERS[name].plausible[0] == "law"
+        row["plausible"] = list(plausible_range(name, params if law else reference))
     if args.json:
         print(dumps({"schema_version": 1, "preset": args.preset, "parameters": table}))
     else:
@@ -30,7 +32,8 @@ def run(args) -> int:
             print(f"{name:16s} {row['value']:14.6g} {row['unit']:10s} {row['range']:8s} "
                   f"{f'[{lo:.4g}, {hi:.4g}]':>24s}  {row['doc']}")
         print("plausible: outside it a value draws a warning (an error under --strict); "
-              f"{len(PARAMETERS)} parameters, ranges for the {args.preset} preset (docs/reliability.md)")
+              f"{len(PARAMETERS)} parameters, ranges for the {args.preset} preset; the gains' (0, off, "
+              "besides) from this system's closed loop (docs/reliability.md)")
     return warn(args, plausibility(params, reference))
 
 

@@ -166,7 +166,8 @@ class ParamSpec:
     plausible: tuple[str, float, float] = ("times", 0.1, 10.0)
     """(rule, lo, hi): the plausible range beside the hard one (`kind`), see
     `plausible_range`. `times`: lo to hi times the preset's value; `abs`: lo to hi in
-    edge units; `crane`: lo to hi times the preset's boom length L_OD (positions)."""
+    edge units; `crane`: lo to hi times the preset's boom length L_OD (positions);
+    `law`: a control gain's range from the closed loop (`gain_range`), 0 (off) besides."""
 
     @property
     def is_angle(self) -> bool:
@@ -194,11 +195,12 @@ def _getpath(tree, path: str) -> Any:
 # warning naming it, and refused under --strict. Sizes span a factor of 5 either way
 # of the preset (a rig between the prototype and beyond the full-scale crane); the
 # joint's and cable's stiffness and damping, poorly known, two decades; gains from 0
-# (off) to 20 times the preset's; angles and g are absolute.
+# (off) or within the range the closed loop gives them (`gain_range`); angles and g are
+# absolute.
 _SIZE = ("times", 0.2, 5.0)
 _MASS = ("times", 0.1, 10.0)
 _LOOSE = ("times", 0.01, 100.0)
-_GAIN = ("times", 0.0, 20.0)
+_GAIN = ("law", 0.0, 0.0)
 _OFFSET = ("crane", -10.0, 10.0)
 _ARM_ANGLE = ("abs", 0.0, 60.0)
 
@@ -278,18 +280,86 @@ def hard_range_text(name: str) -> str:
     return _RANGES[_resolve(name).kind][0]
 
 
+SATURATING_SWAY_DEG = 0.01
+"""deg: a law that spends its whole band (or an operator's whole pull) on a sway of a
+hundredth of a degree is implausible, a gain too stiff by orders of magnitude (a unit
+slip: N/deg for N/rad, N for kN); the tuned tables' stiffest row needs 0.05 deg."""
+WEAKEST_SWAY_DEG = 60.0
+"""deg: a tension law that cannot span its band at the model's limit of validity
+(|psi| trusted to 60 deg, `analysis.metrics.MAX_PSI_DEG`) does nothing a lift would
+notice."""
+TIME_CONSTANT_PERIODS = (0.01, 10.0)
+"""B / K, the law's time constant, in periods of the pendulum: below a hundredth of a
+period its damping term is under 6 % of its stiffness term at the pendulum's frequency
+(the law is a spring that damps nothing); above 10 periods its stiffness is under 2 %
+of its damping (K does nothing; give K = 0 for a pure damper)."""
+
+
+def pendulum_period(params: Params) -> np.ndarray:
+    """s, the swing's period as a simple pendulum from the hoist outlet to the SBP's
+    centre of mass, 2 pi sqrt((L1 + L2) / g): 4.26 s at full scale, 2.71 s on the
+    prototype, within 3 % of the linearised model's uncontrolled mode (4.22 s, 2.63 s,
+    `analysis.linear.modes`); an array of the batch's shape."""
+    b = params.bodies
+    return 2 * np.pi * np.sqrt((np.asarray(b.L1) + np.asarray(b.L2)) / np.asarray(params.g))
+
+
+def gain_range(name: str, params: Params) -> tuple[np.ndarray, np.ndarray]:
+    """The plausible range of the gain `name` (K, B, Ki, Ko; SI) for the system
+    `params`, from the closed loop rather than from the preset's value (besides 0, off,
+    always plausible); arrays of the batch's shape.
+
+    With T the pendulum's period (`pendulum_period`), w = 2 pi / T, 2 delta a line's
+    band width (Eq. 25: the raised line spans F_s - delta to F_s + delta) and the sways
+    theta_lo = `SATURATING_SWAY_DEG`, theta_hi = `WEAKEST_SWAY_DEG` (rad):
+
+    - K (N/rad): from 2 delta / theta_hi (the band spanned only at the model's limit)
+      to 2 delta / theta_lo (the band spent on a hundredth of a degree); the narrowest
+      line's band for the lower bound, the widest's for the upper.
+    - B (N s/rad): the damping term B w theta against the same band at the same sways
+      (K's range times T / 2 pi), and, where K > 0, the time constant B / K within
+      `TIME_CONSTANT_PERIODS` of T: the narrower of the two.
+    - Ki, Ko (s/rad; Eq. 26's pull Ki m2 g |theta2_dot|): at most the gain whose pull
+      at the pendulum's frequency reaches the safe force above the taut tension at
+      theta_lo; no lower bound, since an operator who pulls little is a person's
+      choice, not a slip of units.
+    """
+    T = pendulum_period(params)
+    w = 2 * np.pi / T
+    lo_rad, hi_rad = math.radians(SATURATING_SWAY_DEG), math.radians(WEAKEST_SWAY_DEG)
+    width = 2 * np.asarray(params.taglines.threshold)
+    k_lo, k_hi = width.min(axis=-1) / hi_rad, width.max(axis=-1) / lo_rad
+    if name == "K":
+        return k_lo, k_hi
+    if name == "B":
+        K = np.asarray(params.taglines.K)
+        t_lo, t_hi = (f * T for f in TIME_CONSTANT_PERIODS)
+        lo = np.where(K > 0, np.maximum(k_lo / w, t_lo * K), k_lo / w)
+        hi = np.where(K > 0, np.minimum(k_hi / w, t_hi * K), k_hi / w)
+        return lo, np.maximum(lo, hi)
+    ops = params.operators
+    taut = ops.taut_in if name == "Ki" else ops.taut_out
+    margin = np.maximum(np.asarray(ops.safe_force) - np.asarray(taut), 0.0)
+    weight = np.asarray(params.bodies.m2) * np.asarray(params.g)
+    return np.zeros_like(T), margin / (weight * w * lo_rad)
+
+
 def plausible_range(name: str, reference: Params) -> tuple[float, float]:
     """The plausible range of parameter `name` (edge units, degrees for angles),
     `(lo, hi)`, for a system whose preset is `reference` (e.g. `preset("prototype")`):
     sizes, masses, stiffnesses, dampings and gains scale with the preset's value;
     positions with its boom length L_OD; angles, g and the operator's force cap are
-    absolute (`ParamSpec.plausible`). A value outside it is accepted within the hard
+    absolute; the control gains follow from the closed loop of `reference` (its band,
+    pendulum and safe force: `gain_range`), 0 (off) besides (`ParamSpec.plausible`). A value outside it is accepted within the hard
     range (`check_params`) but draws a warning (`plausibility_warnings`); a search
     (multi-start, tuning) may draw within it."""
     spec = _resolve(name)
     rule, lo, hi = spec.plausible
     if rule == "abs":
         return float(lo), float(hi)
+    if rule == "law":
+        glo, ghi = gain_range(name, reference)
+        return float(np.min(glo)), float(np.max(ghi))
     if rule == "crane":
         size = float(np.max(np.asarray(reference.crane.L_OD)))
         return lo * size, hi * size
@@ -301,6 +371,14 @@ def _describe_plausible(spec: ParamSpec, reference: Params) -> str:
     rule, lo, hi = spec.plausible
     if rule == "abs":
         return "absolute"
+    if rule == "law":
+        return {"K": f"0 (off), or the tension band 2 delta spanned between {SATURATING_SWAY_DEG:g} and "
+                     f"{WEAKEST_SWAY_DEG:g} deg of sway",
+                "B": f"0 (off), or B w against the band between {SATURATING_SWAY_DEG:g} and {WEAKEST_SWAY_DEG:g} "
+                     f"deg of sway at the pendulum's period T, and B / K within {TIME_CONSTANT_PERIODS[0]:g} T to "
+                     f"{TIME_CONSTANT_PERIODS[1]:g} T"}.get(
+            spec.name, f"0 to the gain whose pull reaches the safe force at {SATURATING_SWAY_DEG:g} deg of sway "
+                       "at the pendulum's period")
     if rule == "crane":
         return f"{lo:g} to {hi:g} times the preset's L_OD {float(reference.crane.L_OD):g} m"
     ref = spec.to_edge(float(np.max(np.abs(np.asarray(_values(spec, reference))))))
@@ -314,16 +392,20 @@ def plausibility_warnings(params: Params, reference: Params, names=None) -> list
     out = []
     for name in names or PARAMETERS:
         spec = _resolve(name)
-        lo, hi = plausible_range(name, reference)
         v = np.vectorize(spec.to_edge, otypes=[float])(np.asarray(_values(spec, params)))
+        if spec.plausible[0] == "law":  # the run's own closed loop, lane by lane; 0 is off
+            lo, hi = np.broadcast_arrays(*gain_range(name, params), v)[:2]
+        else:
+            lo, hi = (np.full(v.shape, b) for b in plausible_range(name, reference))
         # a relative margin, so that a preset's own value on a bound stays inside
-        tol = PLAUSIBLE_RTOL * max(abs(lo), abs(hi), 1e-300)
-        bad = (v < lo - tol) | (v > hi + tol)
+        tol = PLAUSIBLE_RTOL * np.maximum(np.maximum(abs(lo), abs(hi)), 1e-300)
+        bad = ((v < lo - tol) | (v > hi + tol)) & ~((spec.plausible[0] == "law") & (v == 0))
         if np.any(bad):
-            first = float(np.ravel(v)[np.argmax(np.ravel(bad))])
+            i = int(np.argmax(np.ravel(bad)))
+            first, lo1, hi1 = (float(np.ravel(a)[i]) for a in (v, lo, hi))
             many = f" ({int(np.count_nonzero(bad))} of {bad.size} runs)" if bad.size > 1 else ""
             out.append(
-                f"parameter {name} = {first:g} {spec.unit} is outside its plausible range [{lo:g}, {hi:g}] "
+                f"parameter {name} = {first:g} {spec.unit} is outside its plausible range [{lo1:g}, {hi1:g}] "
                 f"{spec.unit} ({_describe_plausible(spec, reference)}){many}; check the value and its unit "
                 f"({spec.doc})"
             )
