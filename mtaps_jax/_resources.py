@@ -1,7 +1,8 @@
 """The files the package's commands read at run time, installed with it: the paper's
 numbers and tables (`paper/`), the committed Table 2 fit (`identified/`), the
 committed reproduction, whose calibration `mtaps reproduce --quick` reads (`report/`),
-and the tune configurations with the committed gain tables (`tuning/`).
+the tune configurations with the committed gain tables (`tuning/`) and a ship-motion
+record for `--sea-record` (`ships/`).
 
 They live in `mtaps_jax/resources/` and are read through `importlib.resources`, so an
 installed wheel finds them as a checkout does; the wheel carries the text files
@@ -24,6 +25,8 @@ checkout and in an installed wheel (`label`)."""
 TUNE_CONFIGS = "tuning"
 """The folder of the packaged tune configurations (`tune --config NAME`)."""
 DEFAULT_TUNE = "full-scale"
+SHIP_RECORDS = "ships"
+"""The folder of the packaged ship-motion records (`--sea-record NAME`)."""
 
 
 def resource(*parts: str) -> Traversable:
@@ -51,9 +54,30 @@ def label(path: str | Path | Traversable) -> str:
 
 def tune_configs() -> dict[str, Traversable]:
     """The packaged tune configurations by name (`full-scale` for `tuning/full-scale.toml`)."""
-    folder = ROOT.joinpath(TUNE_CONFIGS)
-    return {f.name.removesuffix(".toml"): f for f in sorted(folder.iterdir(), key=lambda f: f.name)
-            if f.name.endswith(".toml")}
+    return _packaged(TUNE_CONFIGS, ".toml")
+
+
+def _packaged(folder: str, suffix: str) -> dict[str, Traversable]:
+    root = ROOT.joinpath(folder)
+    return {f.name.removesuffix(suffix): f for f in sorted(root.iterdir(), key=lambda f: f.name)
+            if f.name.endswith(suffix)}
+
+
+def ship_record(name: str) -> Traversable:
+    """The ship-motion record `--sea-record name` names: an existing file, else the
+    packaged record of that name (`ship-ss3-irregular` for `ships/ship-ss3-irregular.csv`,
+    written by `data/make_ship_record.py`), so that the documented example runs from any
+    folder; a missing path is left to the record reader, which names it, and a bare
+    name that is neither is an error listing the packaged names."""
+    if Path(name).is_file():
+        return Path(name)
+    packaged = _packaged(SHIP_RECORDS, ".csv")
+    if name in packaged:
+        return packaged[name]
+    if name.endswith(".csv") or "/" in name or "\\" in name:
+        return Path(name)  # the record reader names the missing file
+    raise ParameterError(f"--sea-record {name}: neither a file nor a packaged ship-motion record; the packaged "
+                         f"records are {', '.join(packaged)}, or give a record CSV's path (docs/data.md)")
 
 
 def tune_config(name: str) -> Traversable:

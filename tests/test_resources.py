@@ -23,6 +23,8 @@ READ_AT_RUN_TIME = {
     "the committed reproduction": inputs.COMMITTED_REPORT,
     **{f"the {k} gain table": v for k, v in inputs.TUNED_TABLES.items()},
     **{f"the {k} tune configuration": v for k, v in _resources.tune_configs().items()},
+    "the ship-motion record": _resources.ship_record("ship-ss3-irregular"),
+    "the ship-motion record's sidecar": _resources.resource("ships", "ship-ss3-irregular.csv.json"),
 }
 REPOSITORY_FOLDERS = ("data", "tuning", "identification", "docs", "benchmarks", "tests")
 """Where the files lived before they moved into the package, and the other folders a
@@ -101,3 +103,32 @@ def test_the_readers_take_a_packaged_file_and_a_path_alike(tmp_path):
     assert inputs.read_table2_fit(fit) == inputs.read_table2_fit()
     assert inputs.tuned_rows(str(inputs.TUNED_TABLES["full-scale"]))["source"] == \
         "mtaps_jax/resources/tuning/gains-full-scale.json"
+
+
+def test_a_ship_record_is_named_or_a_file(tmp_path, monkeypatch):
+    """`--sea-record ship-ss3-irregular` works from any folder; a file of that name wins;
+    a bare unknown name lists the packaged ones; a missing path is the reader's to name.
+    The packaged record is small, covers the documented 300 s run, and its sidecar's
+    significant amplitudes are its own series' (2 x RMS)."""
+    import json
+
+    import numpy as np
+
+    from mtaps_jax.sea.records import read_record
+
+    packaged = _resources.ship_record("ship-ss3-irregular")
+    assert Path(str(packaged)) == RESOURCES / "ships" / "ship-ss3-irregular.csv"
+    assert Path(str(packaged)).stat().st_size < 300_000
+    rec = read_record(packaged, motion_only=True)
+    meta = json.loads((RESOURCES / "ships" / "ship-ss3-irregular.csv.json").read_text())
+    assert rec.time[0] == 0 and rec.time[-1] >= 300 and meta["sea"] == "ss3-irregular;seed=1"
+    got = {"roll_deg": 2 * np.degrees(np.std(rec["roll"])), "pitch_deg": 2 * np.degrees(np.std(rec["pitch"])),
+           "heave_m": 2 * np.std(rec["heave"])}
+    assert got == pytest.approx(meta["significant_amplitude"], rel=1e-3)
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "ship-ss3-irregular").write_text("time [s],roll [deg],pitch [deg]\n")
+    assert _resources.ship_record("ship-ss3-irregular") == Path("ship-ss3-irregular")
+    with pytest.raises(ParameterError, match="--sea-record nosuch: neither a file nor a packaged ship-motion record; "
+                                             "the packaged records are ship-ss3-irregular"):
+        _resources.ship_record("nosuch")
+    assert _resources.ship_record("gone.csv") == Path("gone.csv")

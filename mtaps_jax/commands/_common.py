@@ -16,6 +16,7 @@ from typing import Any, overload
 import jax
 
 from .._errors import ParameterError
+from .._resources import ship_record
 from .._schema import number
 from ..analysis import metrics as _metrics
 from ..analysis.linear import fastest_mode_hz
@@ -303,7 +304,7 @@ def command_seas(args, many: bool = False) -> list:
     specs = (parse_list(args.sea, "--sea", str, "seas") if many else [args.sea]) if (typed or not record) else []
     seas = [parse_sea(s, args.preset) for s in specs]
     irregular_default_duration(args, seas)
-    seas += [record_sea(record)] if record else []
+    seas += [record_sea(ship_record(record))] if record else []
     args.run_seas = seas  # for a failed solve's advice (`failure_advice`)
     return seas
 
@@ -327,8 +328,8 @@ def add_model_options(sp, *, control: bool, many_seas: bool = False, sea: bool =
                         "scale, docs/seas.md (default stewart-table2)")
         sp.add_argument("--sea-record", metavar="FILE.csv",
                         help="the ship's measured roll, pitch (and heave) as a record CSV (docs/data.md; no swing "
-                        "angle needed)" + (", run beside the --sea list when --sea is given" if many_seas else "")
-                        + " (default: none)")
+                        "angle needed), or a packaged record's name (ship-ss3-irregular)"
+                        + (", run beside the --sea list when --sea is given" if many_seas else "") + " (default: none)")
     if control:
         sp.add_argument("--control", default="mtaps", help=f"one of {', '.join(CONTROLS)} (default mtaps)")
     sp.add_argument(

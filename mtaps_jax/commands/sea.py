@@ -48,8 +48,8 @@ def add_parser(sub):
     sp.add_argument("--preset", default="prototype", help=f"the scale: one of {', '.join(PRESETS)} (default prototype)")
     sp.add_argument("--sea", default="stewart-table2",
                     help=f"one of {', '.join([*SEAS, *IRREGULAR])}, or {SPEC_HELP} (default stewart-table2)")
-    sp.add_argument("--sea-record", metavar="FILE.csv", help="a record of the ship's motion (docs/data.md) "
-                    "(default: none)")
+    sp.add_argument("--sea-record", metavar="FILE.csv", help="a record of the ship's motion (docs/data.md), or a "
+                    "packaged record's name (ship-ss3-irregular) (default: none)")
     sp.add_argument("--duration", type=real, default=600.0, help="length of the series, s (default 600; 1200 for an irregular sea)")
     sp.add_argument("--plot", help="write the spectrum, RAOs, series and their spectra, a .png image (default: none)")
     sp.add_argument("--json", action="store_true", help="print one JSON object (default: a text summary)")

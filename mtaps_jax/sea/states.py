@@ -25,6 +25,7 @@ import jax
 import numpy as np
 
 from .._errors import ParameterError
+from .._resources import label
 from .._schema import number
 from .motion import SampledMotion, ShipMotion, TabulatedMotion, sinusoids, tabulated
 from .rao import CRANE_SHIP, BoxHull, RaoTable, read_rao_csv
@@ -488,7 +489,7 @@ def ensemble(sea, n: int) -> list:
 def record_sea(path) -> Recorded:
     """A `Recorded` sea from a record CSV (docs/data.md); a motion-only record (time,
     roll, pitch and optionally heave, no swing angle) is valid here."""
-    return Recorded(str(path), read_record(path, motion_only=True).ship_motion())
+    return Recorded(label(path), read_record(path, motion_only=True).ship_motion())
 
 
 def describe(sea, duration: float, rate: float = 10.0) -> dict:
