@@ -5,6 +5,7 @@ import os
 import re
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -12,6 +13,7 @@ import pytest
 from mtaps_jax.cli import main
 
 SHORT = ["--duration", "6", "--save-rate", "10"]
+ROOT = Path(__file__).resolve().parent.parent
 
 
 def run(capsys, *argv):
@@ -229,3 +231,42 @@ def test_batch_eval_failed_solve_reports_one_line(capsys):
 def test_explicit_L2_wins_over_the_uniform_beam_rule(capsys):
     _, out, _ = run(capsys, "params", "--json", "--set", "L2=0.625", "--set", "sbp_length=2")
     assert json.loads(out)["parameters"]["L2"]["value"] == pytest.approx(0.625)
+
+
+def _summary_of(irregular: bool) -> dict:
+    """A result as `simulate --json` gives it, with round numbers (the text summary's input)."""
+    angles = lambda v: {"theta1": v, "psi1": 2 * v, "theta2": v, "psi2": 2 * v}  # noqa: E731
+    reduction = dict.fromkeys(("theta1", "psi1", "theta2", "psi2", "mean"), 90.0)
+    r = {"preset": "prototype", "sea": "jonswap:Hs=0.5;Tp=5;heading=60", "control": "mtaps", "duration_s": 60.0,
+         "initial_state_deg": dict.fromkeys(("theta1", "psi1", "theta2", "psi2"), 0.0),
+         "amplitude_definition": "half of max - min over the last third of the run", "amplitude_deg": angles(0.05),
+         "reduction_pct": reduction, "settling_time_s": None, "settling_status": "n/a: the run starts at rest",
+         "transient_settling_s": None, "transient_status": "n/a: the run starts at rest", "transient_band_deg": 0.5,
+         "projected_area_m2": {"aspd": 1e-5, "sbp": 4e-5}, "peak_tension_N": [7.5, 18.9, 19.0, 7.8],
+         "tension_band_N": [[4.905, 44.145]] * 4, "saturation_pct": {"tension": 0.0, "operator": 0.0},
+         "validity": {"valid": True, "warnings": [], "min_cable_tension_N": 118.4, "min_cable_tension_ratio": 0.88,
+                      "static_cable_tension_N": 134.2, "slack_fraction": 0.1, "slack_time_pct": 0.0}}
+    if irregular:
+        r.update(rms_deg=angles(0.025), significant_amplitude_deg=angles(0.05), most_probable_max_deg=angles(0.1),
+                 exposure_s=10800.0, reduction_significant_pct=reduction)
+    return r
+
+
+def test_the_text_summary_explains_its_terms_and_an_irregular_sea_s_significant_amplitude(capsys):
+    """The summary names the angles and lines, notes the rigid clamp's identical rows
+    (not the joint's), gives an irregular sea's significant amplitudes in deg (a regular
+    sea's none), and its last line points to the table of terms in docs/cli.md."""
+    from mtaps_jax.commands.simulate import SUMMARY_TERMS, _print_summary
+
+    _print_summary(_summary_of(irregular=True), rigid=True)
+    out = capsys.readouterr().out
+    lines = out.splitlines()
+    assert "theta2, psi2 the SBP's" in lines[1] and "theta2 = theta1 and psi2 = psi1" in lines[2]
+    assert "  significant psi1       0.100 deg (RMS 0.050 deg)  reduction   90.0 %  most probable max 0.200 deg" in lines
+    assert "  mean significant reduction 90.0 %" in lines and "largest |angle| in 3 h" in out
+    assert "F (front arm), N, S (side arms), K (boom)" in out and "band 4.9 to 44.1 N" in out
+    assert lines[-1] == f"  terms: {SUMMARY_TERMS}; every value: --json"
+    assert "### The text summary" in (ROOT / "docs" / "cli.md").read_text()
+    _print_summary(_summary_of(irregular=False), rigid=False)
+    out = capsys.readouterr().out
+    assert "rigid clamp" not in out and "significant" not in out

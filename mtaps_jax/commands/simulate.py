@@ -248,7 +248,7 @@ def run(args) -> int:
     if args.json:
         print(dumps(result))
     else:
-        _print_summary(result)
+        _print_summary(result, rigid=bool(params.rigid_clamp))
     return warn(args, warnings, notes, shown=early)
 
 
@@ -300,12 +300,26 @@ def expand_from(argv, args, parse):
     return args
 
 
-def _print_summary(r):
+SUMMARY_TERMS = "docs/cli.md, \"The text summary\""
+"""Where the text summary's terms are explained, named on its last line."""
+
+
+def _print_summary(r, rigid: bool):
+    """The text summary of a result (`--json` prints it whole): each term named with
+    its unit, the angles and lines said once, the rigid clamp's identical rows noted,
+    an irregular sea's significant amplitudes beside the amplitudes; the terms are
+    tabulated in `SUMMARY_TERMS`."""
     init = r["initial_state_deg"]
     start = "from rest" if not any(init.values()) else "from " + ", ".join(f"{k} {v:g}" for k, v in init.items()) + " deg"
     print(f"{r['preset']} under {r['sea']}, control {r['control']}: {r['duration_s']:g} s {start}")
+    print("  angles (crane frame): theta1, psi1 the hoist cable's (the ASPD's) swing in the boom's vertical plane "
+          "(+ toward the boom's tip) and across it (+ toward -y2); theta2, psi2 the SBP's")
+    if rigid:
+        print("  rigid clamp (the presets' default): the SBP moves with the ASPD, so theta2 = theta1 and psi2 = psi1, "
+              "and their rows agree (--clamp joint for the elastic joint)")
     t0 = 2.0 * r["duration_s"] / 3.0
-    print(f"  amplitude: {r['amplitude_definition']} ({t0:.4g} to {r['duration_s']:g} s)")
+    print(f"  amplitude: {r['amplitude_definition']} ({t0:.4g} to {r['duration_s']:g} s); reduction: "
+          "100 (1 - amplitude / the same run's without control)")
     amp = r["amplitude_deg"]
     red = r.get("reduction_pct")
     for k, v in amp.items():
@@ -313,15 +327,33 @@ def _print_summary(r):
         print(f"  amplitude {k:7s} {v:8.3f} deg{extra}")
     if red and red["mean"] is not None:
         print(f"  mean reduction {red['mean']:.1f} %")
+    if "significant_amplitude_deg" in r:  # an irregular sea
+        sig, rms, peak = r["significant_amplitude_deg"], r["rms_deg"], r["most_probable_max_deg"]
+        red_sig = r.get("reduction_significant_pct")
+        hours = r["exposure_s"] / 3600.0
+        print(f"  irregular sea: significant amplitude 2 x RMS about the mean over the last third; most probable "
+              f"max: the most probable largest |angle| in {hours:g} h")
+        for k, v in sig.items():
+            extra = f"  reduction {red_sig[k]:6.1f} %" if red_sig and red_sig[k] is not None else ""
+            print(f"  significant {k:7s} {v:8.3f} deg (RMS {rms[k]:.3f} deg){extra}  most probable max "
+                  f"{peak[k]:.3f} deg")
+        if red_sig and red_sig["mean"] is not None:
+            print(f"  mean significant reduction {red_sig['mean']:.1f} %")
     st = r["settling_time_s"]
     status = r["settling_status"]
     print(f"  settling: {f'{st:.2f} s' if st is not None else status}")
     tt = r["transient_settling_s"]
     print(f"  transient settling (within {r['transient_band_deg']:g} deg of the run from rest): "
           f"{f'{tt:.2f} s' if tt is not None else r['transient_status']}")
-    print(f"  projected area ASPD {r['projected_area_m2']['aspd']:.3e} m^2, SBP {r['projected_area_m2']['sbp']:.3e} m^2")
-    print("  peak tension (F, N, S, K) " + ", ".join(f"{v:.1f}" for v in r["peak_tension_N"]) + " N")
-    print(f"  saturation: tension {r['saturation_pct']['tension']:.1f} %, operator {r['saturation_pct']['operator']:.1f} %")
+    print(f"  projected area (the horizontal path's convex hull over the last third): ASPD "
+          f"{r['projected_area_m2']['aspd']:.3e} m^2, SBP's lower tip {r['projected_area_m2']['sbp']:.3e} m^2")
+    lo, hi = r["tension_band_N"][0]
+    band = (f"band {lo:.1f} to {hi:.1f} N" if all(b == [lo, hi] for b in r["tension_band_N"])
+            else "bands " + ", ".join(f"{a:.1f} to {b:.1f}" for a, b in r["tension_band_N"]) + " N")
+    print("  peak tension of the taglines F (front arm), N, S (side arms), K (boom): "
+          + ", ".join(f"{v:.1f}" for v in r["peak_tension_N"]) + f" N; {band}")
+    print(f"  saturation (share of the time a command left its band or the safe force): tension "
+          f"{r['saturation_pct']['tension']:.1f} %, operator {r['saturation_pct']['operator']:.1f} %")
     v = r["validity"]
     print(
         f"  hoist cable: min {v['min_cable_tension_N']:.1f} N, {100 * v['min_cable_tension_ratio']:.0f} % of the static "
@@ -329,5 +361,4 @@ def _print_summary(r):
     )
     n = len(v["warnings"])
     print(f"  validity: {'ok' if v['valid'] and not n else f'{n} warning(s), on stderr'}")
-
-
+    print(f"  terms: {SUMMARY_TERMS}; every value: --json")
