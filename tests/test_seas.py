@@ -314,6 +314,26 @@ def test_sea_command_and_irregular_default_duration(capsys):
         assert abs(out["series_significant_amplitude"][a] - v) <= SIGNIFICANT_RTOL * v, a
 
 
+def test_sea_prints_a_table_with_units(capsys):
+    """`mtaps sea`'s text: every parameter with its unit, the hull by name, no Python
+    dict or list; `--json` stays one JSON object."""
+    import json
+
+    from mtaps_jax.cli import main
+
+    assert main(["sea", "--preset", "full-scale", "--sea", "ss4-irregular", "--duration", "30"]) == 0
+    out = capsys.readouterr().out
+    assert not any(c in out for c in "{}[]"), out
+    for text in ("significant wave height Hs         2.5 m", "peak period Tp                     12.5 s",
+                 "wave heading                       120 deg (", "rad/s", "beam 14 m", "roll period 13 s",
+                 "significant amplitude (2 x RMS)          series    harmonics"):
+        assert text in out, text
+    assert main(["sea", "--sea", "stewart-table2", "--duration", "30"]) == 0
+    assert "  roll component                     6 deg, period 10 s, phase 0 deg" in capsys.readouterr().out
+    assert main(["sea", "--sea", "stewart-table2", "--duration", "30", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["components"]["roll"][0]["period_s"] == 10
+
+
 @pytest.mark.parametrize("spec", ["ss3-irregular", "jonswap:seed=2;Hs=0.3;Tp=4;heading=60", "pm:Hs=0.3;Tp=4;heading=60"])
 def test_seeded_labels_name_their_realisation(spec):
     """An ensemble's members are seeds seed..seed + n - 1, and each member's label

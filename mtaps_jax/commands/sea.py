@@ -33,14 +33,49 @@ def run(args) -> int:
         print(dumps(s))
         return 0
     print(f"sea {s['sea']} ({s['kind']}) at the {args.preset} preset's scale, {args.duration:g} s")
-    for key in ("Hs_m", "Tp_s", "gamma", "heading_deg", "seed", "harmonics", "band_rad_s", "rao"):
-        if key in s:
-            print(f"  {key}: {s[key]}")
+    for label, value in _parameter_rows(s):
+        print(f"  {label:34s} {value}")
+    print(f"  {'significant amplitude (2 x RMS)':34s} {'series':>12s} {'harmonics':>12s}")
     for a, unit in s["units"].items():
         spectral = s.get("significant_amplitude", {}).get(a)
-        text = f"  {a:6s} significant amplitude (2 x RMS): series {s['series_significant_amplitude'][a]:.4g} {unit}"
-        print(text + (f", harmonics {spectral:.4g} {unit}" if spectral is not None else ""))
+        print((f"  {a:34s} {s['series_significant_amplitude'][a]:8.4g} {unit:3s} "
+               + (f"{spectral:8.4g} {unit:3s}" if spectral is not None else f"{'n/a':>12s}")).rstrip())
     return 0
+
+
+HULL_UNITS = {"length": ("length", "m"), "beam": ("beam", "m"), "draught": ("draught", "m"),
+              "block": ("block coefficient", ""), "roll_period": ("roll period", "s"),
+              "roll_damping": ("roll damping", "of critical")}
+"""The box hull's fields (`sea.rao.BoxHull`) as printed: name and unit."""
+
+
+def _parameter_rows(s: dict) -> list[tuple[str, str]]:
+    """A sea's parameters (`sea.states.describe`'s summary) as (label, value with its
+    unit) rows, for the text output; `--json` keeps the keys and numbers."""
+    rows = []
+    for key, label, unit in (("Hs_m", "significant wave height Hs", "m"), ("Tp_s", "peak period Tp", "s"),
+                             ("gamma", "peak enhancement gamma", ""), ("heading_deg", "wave heading", "deg"),
+                             ("seed", "seed", ""), ("harmonics", "harmonics", "")):
+        if key in s:
+            rows.append((label, f"{s[key]:g} {unit}".rstrip()))
+            if key == "heading_deg":  # sea.rao's convention
+                rows[-1] = (label, rows[-1][1] + " (the waves' direction from the bow: 0 following seas, 90 from "
+                            "starboard, 180 head seas)")
+    if "band_rad_s" in s:
+        lo, hi = s["band_rad_s"]
+        rows.append(("harmonics' frequencies", f"{lo:.4g} to {hi:.4g} rad/s"))
+    rao = s.get("rao")
+    if isinstance(rao, dict):
+        rows.append(("ship's RAOs: closed-form box hull", ", ".join(
+            f"{HULL_UNITS[k][0]} {v:g} {HULL_UNITS[k][1]}".rstrip() for k, v in rao.items() if k in HULL_UNITS)))
+    elif rao is not None:
+        rows.append(("ship's RAOs: table", str(rao)))
+    for axis, parts in s.get("components", {}).items():
+        unit = "m" if axis == "heave" else "deg"
+        for c in parts:
+            rows.append((f"{axis} component", f"{c['amplitude']:g} {unit}, period {c['period_s']:g} s, "
+                                              f"phase {c['phase_deg']:g} deg"))
+    return rows
 
 
 def add_parser(sub):
