@@ -44,7 +44,9 @@ def test_batch_eval_command(capsys, tmp_path):
     out = tmp_path / "grid"
     code = main(["batch-eval", "--sea", "ss3,stewart-table2", "--control", "mtaps,hmclm", "--K", "1500,2500",
                  "--duration", "6", "--out", str(out)])
-    assert code == 0, capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert code == 0, err
+    assert f"mtaps: wrote {out}.csv, {out}.json\n" in err  # what it wrote
     doc = json.loads((tmp_path / "grid.json").read_text())
     runs = doc["runs"]
     assert len(runs) == 2 * (1 + 2 * 2)
@@ -136,3 +138,31 @@ def test_float32_batch_agrees_with_float64(prototype):
     assert b["amplitude_deg"].dtype == np.float32
     np.testing.assert_allclose(b["amplitude_deg"], a["amplitude_deg"], atol=FLOAT32_AMPLITUDE_TOL_DEG)
     np.testing.assert_allclose(b["peak_tension_N"], a["peak_tension_N"], atol=FLOAT32_TENSION_TOL_N)
+
+
+def test_a_reduction_is_not_applicable_where_the_uncontrolled_run_does_not_sway():
+    """Waves from the beam drive no theta: its reduction is not applicable (None: an
+    empty cell in the CSV), the mean is over the angles that sway, and nothing divides
+    by zero (no RuntimeWarning), per run and over a seed ensemble."""
+    import warnings
+
+    red, mean = _metrics.reduction_pct(np.array([0.1, 0.2, 0.1, 0.2]), np.array([0.0, 1.0, 0.0, 1.0]))
+    assert np.isnan(red[0]) and float(red[1]) == pytest.approx(80.0) and float(mean) == pytest.approx(80.0)
+    assert np.isnan(_metrics.reduction_pct(np.ones(4), np.zeros(4))[1])  # a calm sea: no mean either
+    n = 4  # two seeds, none and mtaps
+    rows = [{"sea": f"pm:seed={k}", "m2": 10.0, "control": c} for k in (0, 1) for c in ("none", "mtaps")]
+    sway = np.array([[0.0, 2.0, 0.0, 2.0], [0.0, 0.1, 0.0, 0.1], [0.0, 2.4, 0.0, 2.4], [0.0, 0.12, 0.0, 0.12]])
+    metrics = {"amplitude_deg": sway, "rms_deg": sway / 2, "most_probable_max_deg": sway * 2,
+               "peak_tension_N": np.zeros((n, 4)), "peak_operator_force_N": np.zeros((n, 2)),
+               **{k: np.zeros(n) for k in ("saturation_tension_pct", "saturation_operator_pct", "settling_time_s",
+                                          "num_steps", "static_cable_tension_N", "min_cable_tension_N",
+                                          "min_cable_tension_ratio", "slack", "slack_pct", "max_abs_psi_deg")},
+               "min_line_cosine": np.ones((n, 4)), "valid": np.ones(n, dtype=bool)}
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        records = _batch.table(rows, metrics)
+        (ens,) = [e for e in _batch.ensembles(records, {r["sea"]: "pm" for r in rows}) if e["control"] == "mtaps"]
+    run = records[1]
+    assert run["reduction_theta1_pct"] is None and run["reduction_psi1_pct"] == pytest.approx(95.0)
+    assert run["reduction_mean_pct"] == pytest.approx(95.0) and run["reduction_significant_mean_pct"] == pytest.approx(95.0)
+    assert ens["reduction_theta1_pct"] is None and ens["reduction_mean_pct"] == pytest.approx(95.0)

@@ -75,6 +75,7 @@ def test_csv_plot_and_sidecar(capsys, tmp_path):
             "--initial-deg", "theta1=10,theta2=10", *SHORT]
     code, _, err = run(capsys, *args)
     assert code == 0, err
+    assert f"mtaps: wrote {csv}, {csv}.json, {png}\n" in err  # what it wrote, on stderr as every command
     header = csv.read_text().splitlines()[0].split(",")
     assert header[0] == "time [s]" and "theta2 [deg]" in header and "tension_cmd_F [N]" in header
     assert "cable_tension [N]" in header
@@ -90,7 +91,8 @@ def test_csv_plot_and_sidecar(capsys, tmp_path):
     before = csv.read_text()
     code, _, err = run(capsys, *args)
     assert code == 2 and "--force" in err and csv.read_text() == before
-    assert run(capsys, *args, "--force")[0] == 0
+    code, out, err = run(capsys, *args, "--force", "--quiet")
+    assert code == 0 and "wrote" not in err + out  # --quiet says nothing
     assert not list(tmp_path.glob(".*.tmp"))
 
 

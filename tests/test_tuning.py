@@ -117,11 +117,14 @@ class _Stop(Exception):
     pass
 
 
-def _interrupted_and_resumed(problem, folder, marker: str):
+def _interrupted_and_resumed(problem, folder, marker: str, seen: list | None = None):
     """A one-row tune stopped at the first progress line holding `marker`, then
-    resumed from its checkpoint: (the checkpoint's state when stopped, the rows)."""
+    resumed from its checkpoint: (the checkpoint's state when stopped, the rows); the
+    progress lines up to the stop go to `seen`."""
 
     def report(text):
+        if seen is not None:
+            seen.append(text)
         if marker in text:
             raise _Stop
 
@@ -134,8 +137,13 @@ def _interrupted_and_resumed(problem, folder, marker: str):
 
 
 def test_an_interrupted_tune_resumes_to_the_same_rows(rows, tmp_path):
-    state, again = _interrupted_and_resumed(SMALL, tmp_path, "iteration 2/")
+    seen = []
+    state, again = _interrupted_and_resumed(SMALL, tmp_path, "iteration 2/", seen)
     assert state["current"]["starts"]
+    # a line per stage, a terminal or not: the plan, the reference, the screen begun and done, each iteration
+    assert seen[0].startswith("1 row(s) to tune of 1; each: the uncontrolled runs of its")
+    assert [line.split(": ", 1)[1].split(" ")[0] for line in seen[1:]] == [
+        "solving", "screening", "screened", "refine", "refine"], seen
     for key in ("K", "B", "reduction_mean_pct", "worst_reduction_mean_pct", "worst_headroom_N", "history"):
         assert again[0][key] == rows[0][key], key
     with pytest.raises(TP.ParameterError, match="another configuration"):
@@ -976,3 +984,14 @@ def test_a_checkpoint_that_is_a_folder_or_holds_a_malformed_refinement_is_refuse
     ok = gt.Checkpoint(tmp_path / "b", "digest")
     with pytest.raises(TP.ParameterError, match=r"a refinement saved in .* is malformed \(KeyError"):
         ok.resume(_Tuner(), {"x": [0.0, 0.0]})
+
+
+def test_a_row_s_last_line_says_what_its_percentages_are():
+    from mtaps_jax.tuning.table import done_line
+
+    line = done_line(49.0, {"reduction_mean_pct": 95.64}, {"worst_reduction_mean_pct": 95.81,
+                                                             "worst_transient_settling_s": 3.456}, 256, "")
+    assert line == ("done in 49 s: sway amplitude reduced against the same run without control (the mean over "
+                    "theta1, psi1, theta2, psi2) by 95.6 % on the nominal run (the preset's values, one sea phase), "
+                    "by at least 95.8 % on each of the 256 verification members; settling within 3.46 s on every "
+                    "member; every constraint met")

@@ -287,11 +287,10 @@ def table(rows, metrics) -> list[dict]:
             rec[f"amplitude_{a}_deg"] = float(amp[k])
         base = ref.get((row["sea"], row["m2"]))
         if row["control"] != "none" and base is not None:
-            red = 100.0 * (1.0 - amp / base)
-            red = np.where(base > _metrics.MIN_REFERENCE_AMPLITUDE_DEG, red, np.nan)
+            red, mean = _metrics.reduction_pct(amp, base)
             for k, a in enumerate(ANGLES):
                 rec[f"reduction_{a}_pct"] = _metrics._none_if_nan(red[k])
-            rec["reduction_mean_pct"] = _metrics._none_if_nan(red.mean())
+            rec["reduction_mean_pct"] = _metrics._none_if_nan(mean)
         rms = metrics["rms_deg"][i]
         for k, a in enumerate(ANGLES):
             rec[f"rms_{a}_deg"] = float(rms[k])

@@ -185,11 +185,16 @@ MIN_REFERENCE_AMPLITUDE_DEG = 1e-6
 
 
 def reduction_pct(amp_controlled, amp_none):
-    """100 (1 - A_controlled / A_none) per angle, and their mean; NaN where the
-    uncontrolled run does not sway (A_none below `MIN_REFERENCE_AMPLITUDE_DEG`)."""
+    """100 (1 - A_controlled / A_none) per angle, and their mean over the angles that
+    have one; NaN (not applicable, and no division by zero) where the uncontrolled run
+    does not sway (A_none below `MIN_REFERENCE_AMPLITUDE_DEG`: a calm sea, or an angle
+    the sea does not drive, such as theta under waves from the beam), a NaN mean where
+    no angle sways."""
     ok = amp_none > MIN_REFERENCE_AMPLITUDE_DEG
     r = jnp.where(ok, 100.0 * (1.0 - amp_controlled / jnp.where(ok, amp_none, 1.0)), jnp.nan)
-    return r, r.mean()
+    n = ok.sum(-1)
+    mean = jnp.where(n > 0, jnp.where(ok, r, 0.0).sum(-1) / jnp.maximum(n, 1), jnp.nan)
+    return r, mean
 
 
 def time_share(t, excess):

@@ -30,6 +30,7 @@ from ._common import (
     parse_list,
     progress_bar,
     real,
+    status,
     warn,
 )
 from ._outputs import STDOUT, Output, check_outputs
@@ -192,6 +193,9 @@ def run(args) -> int:
         atomic_write(args.plot, fit_png(fit), force=args.force)
     if args.corr_plot:
         atomic_write(args.corr_plot, correlation_png(result), force=args.force)
+    written = ([args.out] if args.out and args.out != STDOUT else []) + [f for f in (args.plot, args.corr_plot) if f]
+    if written:
+        status(args, f"wrote {', '.join(written)}")
     quality = _quality_warnings(result)
     if args.json and args.out != STDOUT:
         print(dumps(result))

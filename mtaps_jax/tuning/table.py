@@ -273,6 +273,11 @@ def tune_rows(problem: Problem, seas, controls, masses=(), *, checkpoint: Checkp
     plan = row_plan(seas, controls, [float(m) for m in masses] or [m2_default])
     done = {(r["m2"], r["sea"], r["kind"]): r for r in checkpoint.state["rows"]}
     t_start = time.perf_counter()
+    todo = [k for k in plan if k not in done]
+    report(f"{len(todo)} row(s) to tune of {len(plan)}; each: the uncontrolled runs of its "
+           f"{problem.phases * problem.draws} robust members, a screen of {problem.search.screen} gain sets, "
+           f"{problem.search.starts} refinement(s) of up to {problem.search.iterations} iterations, a verification "
+           f"on {problem.verify_members} new members (the first of each compiles its program)")
     for index, (m2, sea, kind) in enumerate(plan):
         key = (m2, sea, kind)
         if key in done:
@@ -298,6 +303,7 @@ def _tune_row(problem, key, done, checkpoint, report, t_start, targets, runs: Ru
     fixed = {"K": mt["K"], "B": mt["B"]} if kind == "hmclm-operators" else {}
     stages = {}
     t0 = time.perf_counter()
+    report(f"solving the {problem.phases * problem.draws} robust members without control (the reductions' reference)")
     tuner = Tuner(problem, sea, kind, fixed, m2)
     cur = checkpoint.state.get("current")
     if not (cur and cur["key"] == [m2, sea, kind]):
@@ -309,12 +315,15 @@ def _tune_row(problem, key, done, checkpoint, report, t_start, targets, runs: Ru
         extra = [tuner.x_of({"K": mt["K"], "B": mt["B"], "Ki": tuned["Ki"], "Ko": tuned["Ko"]})]
     if cur["screen"] is None:
         report(f"screening {problem.search.screen} gain sets on {problem.search.screen_members} members")
+        t_screen = time.perf_counter()
         xs, values, sc = tuner.screen(extra)
         order = [int(i) for i in np.argsort(sc, kind="stable")]
         cur["screen"] = {"x": xs.tolist(), "values": values.tolist(), "score": [_finite(v) for v in sc],
                          "order": order}
         cur["stages"]["screen_s"] = time.perf_counter() - t0
         checkpoint.save()
+        report(f"screened in {time.perf_counter() - t_screen:.0f} s; refining {problem.search.starts} start(s) from "
+               "the best-ranked sets")
     screen = cur["screen"]
     stages["screen_s"] = cur["stages"].get("screen_s", 0.0)
     xs = np.asarray(screen["x"])
@@ -456,11 +465,19 @@ def _tune_row(problem, key, done, checkpoint, report, t_start, targets, runs: Ru
                                        for n in (*_metrics.ANGLES, "mean")}
     # the nominal run (the preset's own values, one sea phase) is not one of the verification members, so
     # the members' worst may lie above it
-    report(f"done in {sum(stages.values()):.0f} s: mean reduction {_f(nom['reduction_mean_pct'])} % on the nominal "
-           f"run, at least {_f(w['worst_reduction_mean_pct'])} % on every verification member; settling within "
-           f"{_f(w['worst_transient_settling_s'], 2)} s on every member; "
-           f"{record['violated'] or 'every constraint met'}")
+    report(done_line(sum(stages.values()), nom, w, problem.verify_members, record["violated"]))
     return record
+
+
+def done_line(seconds: float, nom: dict, worst: dict, verify_members: int, violated: str) -> str:
+    """The line a row ends with: what its reductions are (the mean over the four angles
+    of the sway amplitude's reduction against the same run without control) on the
+    nominal run, which is no verification member, and at worst over those members."""
+    return (f"done in {seconds:.0f} s: sway amplitude reduced against the same run without control (the mean "
+            f"over theta1, psi1, theta2, psi2) by {_f(nom['reduction_mean_pct'])} % on the nominal run (the "
+            f"preset's values, one sea phase), by at least {_f(worst['worst_reduction_mean_pct'])} % on each of "
+            f"the {verify_members} verification members; settling within "
+            f"{_f(worst['worst_transient_settling_s'], 2)} s on every member; {violated or 'every constraint met'}")
 
 
 def operators_off(problem: Problem, tuner: Tuner, sea: str, mt: dict, m2: float, report, trail: list,
