@@ -51,7 +51,10 @@ CAL_FTOL = 1e-4
 """The calibration stops when a step lowers the cost by less than 0.01 %."""
 CAL_MAX_STEPS = 15
 KI_BOUNDS = (0.01, 10.0)
-"""s/rad, K_i = K_o's search range: the parameter's plausible range (`mtaps params`)."""
+"""s/rad, K_i = K_o's search range: 20 times the full-scale preset's 0.5 s/rad, the
+gains' plausible range when the committed report was calibrated; the closed loop's
+range now reaches 144 s/rad (`model.params.gain_range`), and the bound is kept so that
+the calibration stays the committed one."""
 PAPER_SAFE_FORCE_N = 280.0
 
 
