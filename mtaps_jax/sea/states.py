@@ -27,6 +27,7 @@ import numpy as np
 from .._errors import ParameterError
 from .._resources import label
 from .._schema import number
+from .._xla import jit
 from .motion import SampledMotion, ShipMotion, TabulatedMotion, sinusoids, tabulated
 from .rao import CRANE_SHIP, BoxHull, RaoTable, read_rao_csv
 from .records import read_record
@@ -147,12 +148,20 @@ class Recorded:
 
 
 
+@jit
+def _sampled(motion, t):
+    """A motion's (`sea.motion`) angles, rates and accelerations at the times `t`: one
+    compiled program, where an eager `vmap` dispatched hundreds of operations, a second
+    for a 300 s record at each of the three places a run reads it."""
+    return jax.vmap(motion.motion)(t)
+
+
 def evaluate(sea, t):
     """Roll, pitch (rad), heave (m) and their first and second derivatives at times
     `t` (n,) s: three (3, n) arrays, from the sea's harmonics (or its record's spline)."""
     t = np.asarray(t, dtype=float)
     if isinstance(sea, Recorded):
-        return tuple(np.asarray(v).T for v in jax.vmap(sea.motion.motion)(t))
+        return tuple(np.asarray(v).T for v in _sampled(sea.motion, t))
     omega, coef = sea.response()
     check_series(sea, t.size, omega.size)
     out = np.zeros((3, 3, t.size))
@@ -507,7 +516,7 @@ def describe(sea, duration: float, rate: float = 10.0) -> dict:
     t = t[t <= duration]
     if isinstance(sea, Recorded):
         tab = tabulate(sea, duration)
-        x = np.asarray(__import__("jax").vmap(tab.motion)(t)[0]).T
+        x = np.asarray(_sampled(tab, t)[0]).T
     else:
         x = evaluate(sea, t)[0]
     to_edge = np.array([180.0 / math.pi, 180.0 / math.pi, 1.0])
