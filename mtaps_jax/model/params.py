@@ -374,9 +374,10 @@ def _describe_plausible(spec: ParamSpec, reference: Params) -> str:
     if rule == "law":
         return {"K": f"0 (off), or the tension band 2 delta spanned between {SATURATING_SWAY_DEG:g} and "
                      f"{WEAKEST_SWAY_DEG:g} deg of sway",
-                "B": f"0 (off), or B w against the band between {SATURATING_SWAY_DEG:g} and {WEAKEST_SWAY_DEG:g} "
-                     f"deg of sway at the pendulum's period T, and B / K within {TIME_CONSTANT_PERIODS[0]:g} T to "
-                     f"{TIME_CONSTANT_PERIODS[1]:g} T"}.get(
+                "B": f"0 (off), or B times the pendulum's angular frequency against the band between "
+                     f"{SATURATING_SWAY_DEG:g} and {WEAKEST_SWAY_DEG:g} deg of sway, and B / K within "
+                     f"{TIME_CONSTANT_PERIODS[0]:g} T to {TIME_CONSTANT_PERIODS[1]:g} T, T = "
+                     f"{float(np.max(pendulum_period(reference))):.3g} s the pendulum's period"}.get(
             spec.name, f"0 to the gain whose pull reaches the safe force at {SATURATING_SWAY_DEG:g} deg of sway "
                        "at the pendulum's period")
     if rule == "crane":
@@ -387,27 +388,29 @@ def _describe_plausible(spec: ParamSpec, reference: Params) -> str:
 
 def plausibility_warnings(params: Params, reference: Params, names=None) -> list[str]:
     """One warning per parameter of `params` (a single one or a stacked batch) outside
-    its plausible range (`plausible_range` for the preset `reference`), naming the
-    value, the range and the rule; `names` restricts the check (default: all)."""
+    its plausible range (`plausible_range` for the preset `reference`; a gain's for
+    `params`' own closed loop, `gain_range`, where 0 is off), naming the value, the
+    range and the rule; `names` restricts the check (default: all)."""
     out = []
     for name in names or PARAMETERS:
         spec = _resolve(name)
         v = np.vectorize(spec.to_edge, otypes=[float])(np.asarray(_values(spec, params)))
-        if spec.plausible[0] == "law":  # the run's own closed loop, lane by lane; 0 is off
+        law = spec.plausible[0] == "law"
+        if law:  # the run's own closed loop, lane by lane; 0 is off
             lo, hi = np.broadcast_arrays(*gain_range(name, params), v)[:2]
         else:
             lo, hi = (np.full(v.shape, b) for b in plausible_range(name, reference))
         # a relative margin, so that a preset's own value on a bound stays inside
         tol = PLAUSIBLE_RTOL * np.maximum(np.maximum(abs(lo), abs(hi)), 1e-300)
-        bad = ((v < lo - tol) | (v > hi + tol)) & ~((spec.plausible[0] == "law") & (v == 0))
+        bad = ((v < lo - tol) | (v > hi + tol)) & ~(law & (v == 0))
         if np.any(bad):
             i = int(np.argmax(np.ravel(bad)))
             first, lo1, hi1 = (float(np.ravel(a)[i]) for a in (v, lo, hi))
             many = f" ({int(np.count_nonzero(bad))} of {bad.size} runs)" if bad.size > 1 else ""
             out.append(
                 f"parameter {name} = {first:g} {spec.unit} is outside its plausible range [{lo1:g}, {hi1:g}] "
-                f"{spec.unit} ({_describe_plausible(spec, reference)}){many}; check the value and its unit "
-                f"({spec.doc})"
+                f"{spec.unit} ({_describe_plausible(spec, params if law else reference)}){many}; check the value "
+                f"and its unit ({spec.doc})"
             )
     return out
 
