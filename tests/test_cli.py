@@ -1,6 +1,7 @@
 """The `mtaps` command, called in-process (its logic), plus one real subprocess."""
 
 import json
+import math
 import os
 import re
 import subprocess
@@ -100,8 +101,9 @@ def test_params_and_safety(capsys):
     code, out, _ = run(capsys, "params", "--preset", "full-scale", "--json", "--set", "K=123")
     p = json.loads(out)["parameters"]
     assert code == 0
+    # K's plausible range: the full-scale band 2 delta = 2,354.4 N spanned at 60 deg to 0.01 deg of sway
     assert p["K"] == {"value": 123.0, "unit": "N/rad", "doc": p["K"]["doc"], "range": ">= 0",
-                      "plausible": [0.0, 20 * 64000.0]}
+                      "plausible": pytest.approx([2354.4 / math.radians(60), 2354.4 / math.radians(0.01)])}
     assert p["beta2"]["unit"] == "deg" and p["beta2"]["value"] == pytest.approx(20.0)
     for key in ("m1", "m2", "L1", "L2", "L_OD", "L_EF", "beta1", "B", "Ki", "Ko", "sbp_length",
                 "joint_stiffness", "joint_damping", "cable_damping"):
