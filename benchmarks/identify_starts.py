@@ -142,16 +142,23 @@ def markdown(result) -> str:
     return "\n".join(lines) + "\n"
 
 
+def study_writer(out, markdown):
+    """`write(result)`: a study's result as `out` (JSON) and its table beside it (.md),
+    each written atomically (a long study writes what it has after every fit)."""
+    def write(result):
+        atomic_write(out, json.dumps(result, indent=1) + "\n", force=True)
+        atomic_write(Path(out).with_suffix(".md"), markdown(result), force=True)
+
+    return write
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(prog="python -m benchmarks.identify_starts", description=__doc__.splitlines()[0])
     ap.add_argument("--starts", type=int, default=10, help="seeded starts per mode (default 10)")
     ap.add_argument("--duration", type=float, default=None, help="fit the records' first DURATION s (default all)")
     ap.add_argument("--out", default=str(Path(__file__).resolve().parent / "identify_starts.json"))
     args = ap.parse_args(argv)
-    def write(result):
-        atomic_write(args.out, json.dumps(result, indent=1) + "\n", force=True)
-        atomic_write(Path(args.out).with_suffix(".md"), markdown(result), force=True)
-
+    write = study_writer(args.out, markdown)
     result = table(args.starts, args.duration, partial=write)
     write(result)
     print(markdown(result))

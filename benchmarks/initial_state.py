@@ -40,10 +40,11 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from mtaps_jax.analysis.files import atomic_write  # noqa: E402
 from mtaps_jax.identification.experiments import experiment  # noqa: E402
 from mtaps_jax.identification.identify import identify  # noqa: E402
 from mtaps_jax.sea.records import SWING  # noqa: E402
+
+from .identify_starts import study_writer  # noqa: E402
 
 DATA = ROOT / "data" / "synthetic"
 RECORDS = ("ref_joint_bent", "ref_joint_midswing", "ref_rigid_midswing")
@@ -232,11 +233,7 @@ def main(argv=None) -> int:
     ap.add_argument("--duration", type=float, default=None, help="fit the records' first DURATION s (default all)")
     ap.add_argument("--out", default=str(Path(__file__).resolve().parent / "initial_state.json"))
     args = ap.parse_args(argv)
-
-    def write(result):
-        atomic_write(args.out, json.dumps(result, indent=1) + "\n", force=True)
-        atomic_write(Path(args.out).with_suffix(".md"), markdown(result), force=True)
-
+    write = study_writer(args.out, markdown)
     result = run(tuple(args.record or RECORDS), args.fits, args.duration, partial=write)
     write(result)
     print(markdown(result))
