@@ -12,7 +12,16 @@ if none had come. After the command returns, a Ctrl-C has nothing left to stop: 
 interrupt JAX's clean-up at the interpreter's exit with a traceback. An interrupted
 command leaves at once (`os._exit`), without the interpreter's teardown, which would
 wait on (or crash in) XLA's threads still running a dispatched computation; its
-outputs are written atomically, so none is left half-written either way."""
+outputs are written atomically, so none is left half-written either way.
+
+Python runs a signal's handler only between the main thread's bytecodes: compiled
+code that checks no signal holds a Ctrl-C back until it returns (LAPACK; `tune` once
+acted on a Ctrl-C during its first compilation 47 s later, where XLA's compiler now
+returns at once). A watchdog thread wakes on the signal itself
+(`signal.set_wakeup_fd`; such code releases the GIL): where the main thread's handler
+has not run within `GRACE_S`, it ends the command with the same line and status. The command's own clean-up (a folder
+`reproduce` made) is then skipped; its outputs, written atomically, are not
+touched."""
 
 from __future__ import annotations
 
@@ -22,6 +31,9 @@ import sys
 
 EXIT_INTERRUPTED = 130
 INTERRUPTED = "mtaps: interrupted; no output file was written or left half-written"
+GRACE_S = 1.0
+"""s a Ctrl-C is left to the main thread's handler before the watchdog ends the
+command (the module's text)."""
 
 
 def _launch(entry: str) -> int:
@@ -39,6 +51,7 @@ def _launch(entry: str) -> int:
         return EXIT_INTERRUPTED
     if guard:
         signal.signal(signal.SIGINT, _interrupt(pressed))
+        _watchdog(pressed)
     code = getattr(cli, entry)()
     if guard:
         signal.signal(signal.SIGINT, signal.SIG_IGN)
@@ -58,6 +71,31 @@ def _interrupt(pressed: list):
         raise KeyboardInterrupt
 
     return handler
+
+
+def _watchdog(pressed: list) -> None:
+    """A daemon thread that ends the command where a Ctrl-C's handler has not run
+    within `GRACE_S` of the signal (the main thread held in XLA's C++)."""
+    import threading
+    import time
+
+    r, w = os.pipe()
+    os.set_blocking(w, False)
+    signal.set_wakeup_fd(w, warn_on_full_buffer=False)
+
+    def watch():
+        while True:
+            got = os.read(r, 64)
+            if signal.SIGINT not in got:
+                continue
+            seen = len(pressed)
+            time.sleep(GRACE_S)
+            if len(pressed) == seen:  # the handler has not run: the main thread is held in C++
+                sys.stdout.flush()
+                print(INTERRUPTED, file=sys.stderr, flush=True)
+                os._exit(EXIT_INTERRUPTED)
+
+    threading.Thread(target=watch, name="mtaps-interrupt", daemon=True).start()
 
 
 def _exit(code: int) -> None:

@@ -187,6 +187,55 @@ def test_ctrl_c_is_one_line_and_exit_130_from_the_first_instant(after_s, tmp_pat
     assert r.stderr == "mtaps: interrupted; no output file was written or left half-written\n", r.stderr
 
 
+HELD_IN_C = """
+import sys
+import numpy as np
+import _mtaps_jax_cli as launcher
+from mtaps_jax import cli
+
+def held(argv=None):  # as cli.main: a Ctrl-C is one line and exit 130
+    a = np.random.default_rng(0).standard_normal((2000, 2000))
+    try:
+        print("computing", file=sys.stderr, flush=True)
+        np.linalg.eigvals(a)  # 10 s or more in LAPACK, which checks no signal
+        return 0
+    except KeyboardInterrupt:
+        print(launcher.INTERRUPTED, file=sys.stderr, flush=True)
+        return launcher.EXIT_INTERRUPTED
+
+cli.main = held
+launcher.main()
+"""
+"""The console script's launcher around a command whose main thread is held in
+compiled code that runs no Python signal handler until it returns (XLA's compiler was
+seen to hold a Ctrl-C back 47 s)."""
+HELD_GRACE_S = 4.0
+"""The launcher ends such a command `GRACE_S` (1 s) after the Ctrl-C: 4 s leaves room
+for a loaded machine, against the 10 s or more the held call takes."""
+
+
+def test_ctrl_c_while_held_in_compiled_code_is_acted_on_at_once(tmp_path):
+    """A Ctrl-C while the main thread is held in compiled code ends the command within
+    the launcher's grace, with the one line and exit 130, not when the call returns."""
+    import signal
+    import time
+
+    script = tmp_path / "held.py"
+    script.write_text(HELD_IN_C)
+    p = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    assert p.stderr is not None
+    assert p.stderr.readline() == "computing\n"
+    time.sleep(0.3)
+    sent = time.perf_counter()
+    p.send_signal(signal.SIGINT)
+    _, rest = p.communicate(timeout=120)
+    waited = time.perf_counter() - sent
+    assert p.returncode == 130, rest
+    assert rest == "mtaps: interrupted; no output file was written or left half-written\n", rest
+    assert waited < HELD_GRACE_S, waited
+
+
 def test_calm_sea_gives_null_reductions_in_strict_json(capsys):
     code, out, _ = run(capsys, "simulate", "--json", "--sea", "calm", *SHORT)
     assert code == 0

@@ -2,6 +2,7 @@
 
 import json
 import math
+from pathlib import Path
 
 import jax.numpy as jnp
 import numpy as np
@@ -88,3 +89,27 @@ def test_missing_or_broken_sidecar(tmp_path):
     (tmp_path / "bad.csv.json").write_text("{not json")
     with pytest.raises(m.ParameterError, match="not valid JSON"):
         read_record(path)
+
+
+def test_a_free_swing_s_sidecar_must_describe_its_rig(tmp_path):
+    """A free swing's strongest peak is one of the described rig's modes: the prototype's
+    swing described as the full-scale rig (0.376 Hz against 0.237 Hz), or as
+    controlled by MTAPS (its pendulum at 1.2 Hz), is warned about, naming the preset
+    that fits; the record as it is, and a forced one, are not."""
+    import shutil
+
+    from mtaps_jax.identification.experiments import RIG_MODE_FACTOR, experiment
+
+    data = Path(__file__).resolve().parent.parent / "data" / "synthetic"
+    peak = "its strongest swing peak"
+    assert not [w for w in experiment(data / "proto_swing.csv").warnings if peak in w]
+    assert not [w for w in experiment(data / "proto_mtaps_table2.csv").warnings if peak in w]  # forced
+    doc = json.loads((data / "proto_swing.csv.json").read_text())
+    for patch, match in (({"preset": "full-scale", "parameters": {}}, "the prototype preset's 0.38 Hz mode fits it"),
+                         ({"control": "mtaps"}, "control mtaps")):
+        shutil.copy(data / "proto_swing.csv", tmp_path / "swing.csv")
+        (tmp_path / "swing.csv.json").write_text(json.dumps({**doc, **patch}))
+        warned = [w for w in experiment(tmp_path / "swing.csv").warnings if peak in w]
+        assert len(warned) == 1 and match in warned[0], warned
+        ratio = float(warned[0].split(" is ")[1].split(" times")[0])
+        assert ratio > RIG_MODE_FACTOR

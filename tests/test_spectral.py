@@ -138,10 +138,10 @@ def test_the_linear_response_matches_the_model_in_a_small_harmonic_sea(mtaps_pro
     period = 2 * math.pi / omega
     inputs = ((math.radians(0.3), 0.0), (math.radians(0.2), 1.0), (0.01, 2.0))  # amplitude, phase
     sea = m.sinusoids(*[[(a, period, phi)] for a, phi in inputs])  # a sin(omega t + phi)
-    ts = jnp.linspace(0.0, 60 * period, 60 * 64 + 1)
+    ts = jnp.linspace(0.0, 40 * period, 40 * 64 + 1)
     traj = m.simulate(m.with_sea(p, sea), ts, solver=m.SolverConfig(rtol=1e-9, atol=1e-11))
     t = np.asarray(traj.t)
-    tail = t > 52 * period  # the transient gone (the controlled pendulum decays in ~10 periods)
+    tail = t > 32 * period  # the transient gone: the loop's slowest decay, 2.3 /s, ends it within a period
     basis = np.stack([np.sin(omega * t[tail]), np.cos(omega * t[tail]), np.ones(tail.sum())], axis=1)
     X = np.array([a * np.exp(1j * phi) for a, phi in inputs])  # a sin(w t + phi) = Im(a e^{i phi} e^{i w t})
     H = S.linearise(p).response(np.array([omega]))[:, :, 0] @ X

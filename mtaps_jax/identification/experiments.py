@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from .._errors import ParameterError
+from ..analysis.linear import modes
 from ..model.params import LINE_NAMES, PARAMETERS, WINCH_NAMES, Params, check_params, set_param
 from ..model.presets import PRESETS, preset, with_control, with_sea
 from ..sea.records import SWING, UNITS, Record, read_record
@@ -232,7 +233,7 @@ def experiment(
         sigma=sigma,
         sigma_source=tuple(source),
         frames=frames,
-        warnings=tuple(omission_warnings(omissions)),
+        warnings=tuple(omission_warnings(omissions) + rig_warnings(rec, params, peaks)),
         omissions=omissions,
         peaks=tuple(peaks),
         initial=initial,
@@ -281,6 +282,56 @@ def _initial_state(rec: Record, peaks, rigid: bool) -> tuple[np.ndarray, dict]:
         for a, b in (("theta2", "theta1"), ("psi2", "psi1")):
             initial[a] = {"source": f"{b} (rigid clamp)", "rate_source": f"{b}'s rate (rigid clamp)"}
     return y0, initial
+
+
+RIG_MODE_FACTOR = 1.4
+"""A record's strongest swing peak further than this (a frequency ratio) from every
+oscillating mode of the rig its sidecar describes is not that rig's response: the
+prototype's and the full-scale's uncontrolled pendulums lie 1.6x apart (0.38 and
+0.24 Hz), an L1 30 % off moves its pendulum by 1.14x, and the data's start
+(`identification.starts`) reads the pendulum from the record itself."""
+
+
+def _nearest_mode_ratio(params: Params, frequency_hz: float) -> tuple[float, float]:
+    """(ratio, Hz): the oscillating linear mode of `params` nearest `frequency_hz`, and
+    max(f / f_mode, f_mode / f)."""
+    md = modes(params)
+    assert not isinstance(md, list)  # one parameter set
+    osc = md.frequency_hz[np.abs(np.imag(md.eigenvalues)) > 0]
+    if osc.size == 0:
+        return math.inf, math.nan
+    ratio = np.maximum(frequency_hz / osc, osc / frequency_hz)
+    i = int(np.argmin(ratio))
+    return float(ratio[i]), float(osc[i])
+
+
+def rig_warnings(rec: Record, params: Params, peaks) -> list[str]:
+    """A warning where a free swing's strongest peak (the platform still) is none of the
+    modes of the rig its sidecar describes (`RIG_MODE_FACTOR`): a sidecar naming the
+    wrong preset or control, or a rig's parameters far from its own. Names the other
+    preset whose modes fit the peak, where one does."""
+    swing = [p for p in peaks if p.channel in SWING]
+    moving = [c for c in ("roll", "pitch", "heave") if c in rec.channels and np.ptp(rec[c]) > 0]
+    if not swing or moving:  # a forced response's peaks are the platform's as much as the rig's
+        return []
+    f = swing[0].frequency_hz
+    ratio, near = _nearest_mode_ratio(params, f)
+    if ratio <= RIG_MODE_FACTOR:
+        return []
+    meta = rec.metadata
+    name, control = meta.get("preset"), meta.get("control") or "none"
+    others = []
+    for other in PRESETS:
+        if other != name:
+            q = dataclasses.replace(preset(other, "calm", control), rigid_clamp=params.rigid_clamp)
+            r, fo = _nearest_mode_ratio(q, f)
+            if r <= RIG_MODE_FACTOR:
+                others.append(f"the {other} preset's {fo:.3g} Hz mode fits it")
+    hint = "; " + ", ".join(others) if others else ""
+    return [f"{rec.path.name}: its strongest swing peak, {f:.3g} Hz ({swing[0].channel}), is {ratio:.2g} times from "
+            f"the nearest mode of the rig its sidecar describes ({near:.3g} Hz: the {name} preset, control "
+            f"{control}, with the sidecar's parameters){hint}; check the sidecar's preset, control and parameters "
+            f"(docs/data.md)"]
 
 
 def _record_peaks(rec: Record):
