@@ -28,7 +28,7 @@ FILE_SECONDS = {
     "test_tuning.py": 778, "test_identify.py": 608, "test_presets.py": 176, "test_validity.py": 166,
     "test_simulate.py": 144, "test_fit_quality.py": 123, "test_starts.py": 108, "test_dynamics.py": 87,
     "test_cli.py": 83, "test_batch.py": 79, "test_rosenbrock.py": 164, "test_readme.py": 75,
-    "test_initial_state.py": 63,  # measured alone, one worker, 2026-12-24
+    "test_initial_state.py": 35,  # measured alone, one worker, 2026-12-24
     "test_spectral.py": 45,  # likewise
 }
 """Each long test file's test time, s (measured with an empty compilation cache, 2

@@ -364,6 +364,7 @@ def test_synthetic_records_notebook(tmp_path, monkeypatch):
         " 'k_length': fit_k.result['estimates']['L1'], 'k_rank': fit_k.result['jacobian']['rank'],"
         " 'k_warnings': fit_k.result['warnings'],"
         " 'ref': rows_ref, 'ref_initial': fit_ref.result['initial_state'][REF], 'study': study['summary'],"
+        " 'ref_chi2': fit_ref.result['quality']['chi2_consistent'],"
         " 'converged': [f.result['optimizer']['converged'] for f in (fit, fit_bias)]}"
     )
     nb, out = nbrun.execute("01_synthetic_records.ipynb", tmp_path, monkeypatch, results)
@@ -394,7 +395,10 @@ def test_synthetic_records_notebook(tmp_path, monkeypatch):
     for name, r in out["ref"].items():
         assert r["status"] == "identified" and abs(r["err_se"]) < 4.0, (name, r)
     assert out["ref_initial"]["theta1_dot"]["source"] == "fitted"
-    assert out["ref_initial"]["psi2_dot"]["source"].endswith("(rigid clamp)")
+    # the SBP follows the cable: its initial values are the cable's, in the fit and the report
+    assert out["ref_initial"]["psi2_dot"]["source"] == f"fitted psi1_dot_0@{ref} (rigid clamp)"
+    assert out["ref_initial"]["psi2"]["value"] == out["ref_initial"]["psi1"]["value"]
+    assert out["ref_chi2"]
     assert set(out["study"]) == {"ref_joint_bent", "ref_joint_midswing", ref}
     assert "fits passed; largest |error| / SE" in text
     k = out["k"]

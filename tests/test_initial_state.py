@@ -133,42 +133,6 @@ def test_fit_of_a_reference_record_from_30_percent_off(tmp_path, capsys):
     assert math.isfinite(result["optimizer"]["history"][-1]["cost"])
 
 
-RIGID_RATES_DEG_S = (3.0, -2.0)
-"""The rigid-clamp record's initial rates of theta1 and psi1 (the SBP's follow)."""
-
-
-def test_rigid_clamp_fit_frees_the_cable_s_initial_state(tmp_path):
-    """A rigid-clamp record starting mid-swing (the package's model, 8 s, 0.05 deg
-    noise): freeing theta1_0 and psi1_0 frees their rates, the SBP's follow them in
-    the fit and in the report, and every estimate is within 3 SE of the truth."""
-    import jax.numpy as jnp
-    import numpy as np
-
-    import mtaps_jax as m
-    from mtaps_jax.identification.identify import identify
-
-    csv = _rigid_copy(tmp_path)
-    base = experiment(csv).params  # the 60 s record's still platform
-    truth = {"L1": 1.23, "theta1_0@rigid": 4.0, "psi1_0@rigid": 2.0,
-             "theta1_dot_0@rigid": RIGID_RATES_DEG_S[0], "psi1_dot_0@rigid": RIGID_RATES_DEG_S[1]}
-    ts = np.arange(801) / 100.0
-    y0 = np.radians([4.0, 2.0, 4.0, 2.0, *RIGID_RATES_DEG_S, *RIGID_RATES_DEG_S])
-    traj = m.simulate(m.set_param(base, "L1", truth["L1"]), jnp.asarray(ts), jnp.asarray(y0),
-                      solver=m.SolverConfig(rtol=1e-10, atol=1e-12))
-    q = np.degrees(np.asarray(traj.q)) + np.random.default_rng(5).normal(0.0, 0.05, (ts.size, 4))
-    rows = [",".join(["time [s]", "roll [deg]", "pitch [deg]"] + [f"{a} [deg]" for a in SWING])]
-    rows += [f"{t:.2f},0,0," + ",".join(f"{v:.5f}" for v in row) for t, row in zip(ts, q)]
-    csv.write_text("\n".join(rows) + "\n")
-    fit = identify([csv], ["L1", "theta1_0", "psi1_0"], start={"L1": 1.3}, starts=1, progress=None)
-    assert fit.free == ["L1", "theta1_0@rigid", "psi1_0@rigid", "theta1_dot_0@rigid", "psi1_dot_0@rigid"]
-    for name, e in fit.estimates.items():
-        assert e.se is not None and abs(e.value - truth[name]) <= MAX_SE * e.se, (name, e, truth[name])
-    report = fit.initial_state["rigid"]
-    assert report["theta2_dot"]["source"] == "fitted theta1_dot_0@rigid (rigid clamp)"
-    assert report["psi2"]["value"] == report["psi1"]["value"]
-    assert fit.quality["chi2_consistent"], fit.reduced_chi2
-
-
 SINUSOID_RTOL = 1e-3
 """An undamped sinusoid over 300 periods: the discrete sums match the integrals' 2x
 to O(1 / samples) and O(1 / periods)."""
