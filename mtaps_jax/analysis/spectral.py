@@ -49,7 +49,7 @@ from .._xla import jit
 from ..model.control import operator_demands, tagline_demands
 from ..model.dynamics import evaluate, fixed, vector_field
 from ..model.params import Params, set_param
-from ..model.simulate import _rigid_field
+from ..model.simulate import _rigid_field, rigid_full_state
 from ..sea.waves import BAND
 
 OUTPUTS = ("line_F", "line_N", "line_S", "line_K", "operator_in", "operator_out", "cable_tension",
@@ -77,10 +77,8 @@ class _Held(eqx.Module):
 
 
 def _full_state(params: Params, z):
-    """The eight-entry state of the rigid clamp's four (the SBP on the cable's angles)."""
-    if params.rigid_clamp:
-        return jnp.stack([z[0], z[1], z[0], z[1], z[2], z[3], z[2], z[3]])
-    return z
+    """The model's state of a linearisation's (the rigid clamp's own four expanded)."""
+    return rigid_full_state(z) if params.rigid_clamp else z
 
 
 def _functions(params: Params):
@@ -120,7 +118,7 @@ def _tension_functions(params: Params):
     fx = fixed(p)
 
     def state(z, T):
-        return jnp.concatenate([_full_state(params, z[: 4 if params.rigid_clamp else 8]), T])
+        return jnp.concatenate([_full_state(params, z), T])
 
     def field(z, T):
         dy = vector_field(0.0, state(z, T), (p, fx))

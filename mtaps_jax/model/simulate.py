@@ -212,11 +212,16 @@ def _check_times(params, ts):
             )
 
 
+def rigid_full_state(z):
+    """The model's state of the rigid clamp's own (theta, psi, their rates, and the
+    winches' tensions when it carries them): the SBP's angles and rates the cable's."""
+    return jnp.concatenate([jnp.stack([z[0], z[1], z[0], z[1], z[2], z[3], z[2], z[3]]), z[4:]])
+
+
 def _rigid_field(t, z, args):
     """The rigid clamp's vector field on its own state (theta, psi, their rates, and
     the winches' tensions when it carries them)."""
-    y = jnp.concatenate([jnp.stack([z[0], z[1], z[0], z[1], z[2], z[3], z[2], z[3]]), z[4:]])
-    dy = vector_field(t, y, args)
+    dy = vector_field(t, rigid_full_state(z), args)
     return jnp.concatenate([jnp.stack([dy[0], dy[1], dy[4], dy[5]]), dy[8:]])
 
 
