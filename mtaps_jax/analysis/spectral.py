@@ -205,10 +205,32 @@ class Moments:
     m0: np.ndarray
     m2: np.ndarray
     m4: np.ndarray
+    skewness: np.ndarray | None = None
+    """(11,) or None (Gaussian): the outputs' skewness, for the four-moment (Hermite)
+    model of their crossings (`hermite_level`); a linear loop's outputs have none."""
+    excess_kurtosis: np.ndarray | None = None
+    """(11,) or None (Gaussian): the outputs' kurtosis less 3."""
 
     @property
     def std(self) -> np.ndarray:
         return np.sqrt(self.m0)
+
+    @property
+    def gaussian(self) -> bool:
+        return self.skewness is None and self.excess_kurtosis is None
+
+    def standard_level(self, level, *, down: bool = False) -> np.ndarray:
+        """The Gaussian level u that `level` (per output, SI) maps to: (a - mean) / std
+        for a Gaussian output (below the mean for `down`, as a positive u above it),
+        through the Hermite model's inverse otherwise (`hermite_level`)."""
+        a = np.asarray(level, dtype=float)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            z = np.where(self.m0 > 0, ((self.mean - a) if down else (a - self.mean)) / np.sqrt(self.m0), np.inf)
+        if self.gaussian:
+            return z
+        skew = np.zeros_like(self.m0) if self.skewness is None else np.asarray(self.skewness, dtype=float)
+        kurt = np.zeros_like(self.m0) if self.excess_kurtosis is None else np.asarray(self.excess_kurtosis, dtype=float)
+        return hermite_level(z, -skew if down else skew, kurt)
 
     @property
     def zero_upcrossing_rate(self) -> np.ndarray:
@@ -271,15 +293,78 @@ def moments(loop: LinearLoop, sea, points: int = GRID_POINTS) -> Moments:
     return Moments(mean, *m)
 
 
+HERMITE_MAX_EXCESS_KURTOSIS = 12.0
+"""The Hermite model's range of excess kurtosis (Winterstein 1988 fits it to about
+12); beyond it the kurtosis is clipped there and the estimate is an extrapolation."""
+
+
+def hermite_coefficients(skewness, excess_kurtosis):
+    """(h3, h4, kappa) of Winterstein's (1988) Hermite model of a non-Gaussian process
+    X = mean + std kappa [U + h3 (U^2 - 1) + h4 (U^3 - 3 U)] of a standard Gaussian U:
+    h4 = (sqrt(1 + 1.5 a4) - 1) / 18, h3 = a3 / (6 (1 + 6 h4)), kappa = (1 + 2 h3^2
+    + 6 h4^2)^-1/2, for skewness a3 and excess kurtosis a4 (clipped to
+    [0, `HERMITE_MAX_EXCESS_KURTOSIS`]). A process lighter-tailed than a Gaussian
+    (a4 < 0) is taken with h4 = 0: its tails cross less than a Gaussian's, and the
+    skewness alone is kept."""
+    a3 = np.asarray(skewness, dtype=float)
+    a4 = np.clip(np.asarray(excess_kurtosis, dtype=float), 0.0, HERMITE_MAX_EXCESS_KURTOSIS)
+    h4 = (np.sqrt(1.0 + 1.5 * a4) - 1.0) / 18.0
+    h3 = a3 / (6.0 * (1.0 + 6.0 * h4))
+    return h3, h4, 1.0 / np.sqrt(1.0 + 2.0 * h3**2 + 6.0 * h4**2)
+
+
+HERMITE_BRACKET = 12.0
+"""The Gaussian levels the Hermite inverse searches, [-12, 12]: a probability of 1e-32,
+beyond any exposure's."""
+
+
+def hermite_level(z, skewness, excess_kurtosis) -> np.ndarray:
+    """The standard Gaussian level u that the standardised level z = (a - mean) / std
+    of the Hermite model (`hermite_coefficients`) maps to, by bisection on the model's
+    branch that holds the upper tail (60 halvings within `HERMITE_BRACKET`): its
+    upcrossing rate is nu0 exp(-u^2 / 2), Rice's formula on u (Winterstein 1988). A
+    level above what that branch reaches (a negative skewness without kurtosis bounds
+    the process) gives u = inf, never crossed; one below its start, the start's u.
+    Zero skewness and kurtosis give u = z."""
+    z = np.asarray(z, dtype=float)
+    h3, h4, kappa = (np.broadcast_to(c, z.shape) for c in hermite_coefficients(skewness, excess_kurtosis))
+    if not (np.any(h3) or np.any(h4)):
+        return z
+
+    def g(u):
+        return kappa * (u + h3 * (u**2 - 1.0) + h4 * (u**3 - 3.0 * u))
+
+    # The branch that holds the upper tail: above the upper root of g'(u) =
+    # 3 h4 u^2 + 2 h3 u + 1 - 3 h4 where it has roots; for h4 = 0, above -1 / (2 h3)
+    # (h3 > 0) or below it (h3 < 0).
+    with np.errstate(divide="ignore", invalid="ignore"):
+        disc = 4.0 * h3**2 - 12.0 * h4 * (1.0 - 3.0 * h4)
+        upper = (-2.0 * h3 + np.sqrt(np.maximum(disc, 0.0))) / (6.0 * np.where(h4 > 0, h4, 1.0))
+        vertex = -1.0 / (2.0 * np.where(h3 != 0, h3, 1.0))
+    lo = np.where((h4 > 0) & (disc > 0), upper, np.where((h4 == 0) & (h3 > 0), vertex, -HERMITE_BRACKET))
+    hi = np.where((h4 == 0) & (h3 < 0), vertex, HERMITE_BRACKET)
+    lo, hi = np.clip(lo, -HERMITE_BRACKET, HERMITE_BRACKET), np.clip(hi, -HERMITE_BRACKET, HERMITE_BRACKET)
+    finite = np.isfinite(z)
+    target = np.where(finite, z, 0.0)
+    beyond = g(hi) < target  # a level the model's branch never reaches: never crossed
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        above = g(mid) > target
+        hi, lo = np.where(above, mid, hi), np.where(above, lo, mid)
+    u = np.where(finite, np.where(beyond, np.inf, 0.5 * (lo + hi)), z)
+    return np.where((h3 == 0) & (h4 == 0), z, u)
+
+
 def upcrossing_rate(moments: Moments, level, *, down: bool = False) -> np.ndarray:
     """1/s, Rice's rate of the outputs' upcrossings of `level` (per output, SI units),
     or of their downcrossings with `down`: nu(a) = nu0 exp(-(a - mean)^2 / (2 m0)) for
-    a stationary Gaussian process (nu0 `Moments.zero_upcrossing_rate`). An output
-    without variance crosses nothing."""
-    a = np.asarray(level, dtype=float)
-    d = (moments.mean - a) if down else (a - moments.mean)
-    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        rate = moments.zero_upcrossing_rate * np.exp(-0.5 * d**2 / moments.m0)
+    a stationary Gaussian process (nu0 `Moments.zero_upcrossing_rate`), and
+    nu0 exp(-u(a)^2 / 2) through the Hermite model where the moments carry a skewness
+    or kurtosis (`Moments.standard_level`). An output without variance crosses
+    nothing."""
+    u = moments.standard_level(level, down=down)
+    with np.errstate(over="ignore", invalid="ignore"):
+        rate = moments.zero_upcrossing_rate * np.exp(-0.5 * u**2)
     return np.where(moments.m0 > 0, rate, 0.0)
 
 

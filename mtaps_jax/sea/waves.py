@@ -112,3 +112,21 @@ def realise(spectrum: Jonswap, seed: int, n: int = HARMONICS) -> Harmonics:
     omega = lo + dw * (np.arange(n) + rng.uniform(0.0, 1.0, n))
     phase = rng.uniform(0.0, 2.0 * math.pi, n)
     return Harmonics(omega, np.sqrt(2.0 * spectrum(omega) * dw), phase)
+
+
+STEEPNESS = ((8.0, 1.0 / 15.0), (15.0, 1.0 / 25.0))
+"""DNV-RP-C205 (3.5.5.4): the average steepness S_p = 2 pi Hs / (g Tp^2) of a sea state
+is at most 1/15 for Tp <= 8 s and 1/25 for Tp >= 15 s, linearly between (periods at
+full scale): steeper seas break."""
+
+
+def steepness_limit(tp, scale: float = 1.0, g: float = G) -> np.ndarray:
+    """m, the largest Hs of a sea state of peak period `tp` (s) within the steepness
+    envelope (`STEEPNESS`), at a model scale 1:`scale` (Froude: periods sqrt(scale)
+    shorter, heights `scale` times smaller; steepness is kept)."""
+    tp = np.asarray(tp, dtype=float)
+    if np.any(~np.isfinite(tp)) or np.any(tp <= 0):
+        raise ParameterError(f"a peak period must be a positive number of seconds, got {tp}")
+    (t0, s0), (t1, s1) = STEEPNESS
+    steepness = np.interp(tp * math.sqrt(scale), [t0, t1], [s0, s1])
+    return steepness * g * tp**2 / (2.0 * math.pi)

@@ -262,3 +262,54 @@ def amplitudes_png(paper: dict, simulated: dict, title: str = "") -> bytes:
         fig.suptitle(title)
     fig.tight_layout()
     return _png(fig)
+
+
+CRITERION_MARKERS = {"lines": "s", "operators": "^", "cable_slack": "v", "sway": "o", "steepness": "*", "solve": "x"}
+"""The marker of each limiting criterion on an operability chart."""
+
+
+def operability_png(rows, title: str = "") -> bytes:
+    """PNG bytes of an operability chart (`mtaps operability`'s rows): the limiting Hs
+    (m) against the peak period (s), one panel per control and one curve per heading,
+    each limit with its 95 % interval and a marker for its limiting criterion
+    (`CRITERION_MARKERS`), and the steepness envelope dashed."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.lines import Line2D
+
+    controls = list(dict.fromkeys(r["control"] for r in rows))
+    headings = sorted({r["heading_deg"] for r in rows})
+    fig, axes = plt.subplots(1, len(controls), figsize=(4.2 * len(controls) + 0.8, 4.4), sharey=True, squeeze=False)
+    top = max(r["steepness_limit_m"] for r in rows)
+    for ax, control in zip(axes[0], controls):
+        mine = [r for r in rows if r["control"] == control]
+        env = sorted({(r["tp_s"], r["steepness_limit_m"]) for r in mine})
+        ax.plot([e[0] for e in env], [e[1] for e in env], "k--", lw=0.8, label="steepness (DNV-RP-C205)")
+        for k, h in enumerate(headings):
+            pts = sorted((r for r in mine if r["heading_deg"] == h), key=lambda r: r["tp_s"])
+            if not pts:
+                continue
+            x = np.array([r["tp_s"] for r in pts])
+            y = np.array([r["hs_limit_m"] for r in pts])
+            lo = np.array([r["hs_limit_lo_m"] if r["hs_limit_lo_m"] is not None else r["hs_limit_m"] for r in pts])
+            hi = np.array([r["hs_limit_hi_m"] if r["hs_limit_hi_m"] is not None else r["hs_limit_m"] for r in pts])
+            color = f"C{k}"
+            ax.errorbar(x, y, yerr=[y - lo, hi - y], color=color, lw=1.2, capsize=3, label=f"heading {h:g} deg")
+            for r in pts:
+                ax.plot(r["tp_s"], r["hs_limit_m"], CRITERION_MARKERS.get(r["limiting_criterion"], "o"), color=color,
+                        mfc="white" if r["monotone"] else color, ms=6)
+        ax.set_title(control)
+        ax.set_xlabel("peak period Tp (s)")
+        ax.grid(alpha=0.3)
+        ax.set_ylim(0, 1.05 * top)
+    axes[0, 0].set_ylabel("limiting Hs (m)")
+    handles, labels = axes[0, 0].get_legend_handles_labels()
+    used = sorted({r["limiting_criterion"] for r in rows})
+    handles += [Line2D([], [], ls="", marker=CRITERION_MARKERS.get(c, "o"), color="grey", mfc="white") for c in used]
+    labels += [f"limited by {c}" for c in used]
+    axes[0, -1].legend(handles, labels, fontsize=7, loc="upper left")
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    return _png(fig)
