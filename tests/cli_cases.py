@@ -6,8 +6,9 @@ records, substituted), its expected outcome `expect` (`error`: exit 2 with one l
 `--strict`; `ok`: exit 0 without a warning) and `match`, text the message must hold.
 Optional: `files` ({name: text} written into `{tmp}` first), `record_meta` (a sidecar,
 JSON text, for `{tmp}/rec.csv`, a copy of a committed record), `record_meta_patch`
-(fields merged into that record's own sidecar) and `run = true` for the few cases
-that simulate. Other cases stop where the command would start its solve or fit
+(fields merged into that record's own sidecar), `available_memory` (bytes: the memory
+the machine is taken to have available, `mtaps_jax._memory.available_bytes`) and
+`run = true` for the few cases that simulate. Other cases stop where the command would start its solve or fit
 (`WouldRun`): what got that far was accepted.
 """
 
@@ -94,6 +95,8 @@ def run_case(case: dict, tmp: Path) -> Outcome:
         mock.patch("mtaps_jax.paper.reproduce.reproduce", _stop),
         mock.patch("mtaps_jax.viz.animate.gif", _stop),
     ]
+    if "available_memory" in case:
+        patches.append(mock.patch("mtaps_jax._memory.available_bytes", lambda: case["available_memory"]))
     would_run = False
     with contextlib.ExitStack() as stack:
         for p in patches:

@@ -261,6 +261,63 @@ def test_ctrl_c_exits_130_in_one_line(capsys, monkeypatch):
     assert err.count("\n") == 1 and "interrupted" in err
 
 
+# --- memory ---
+
+
+def test_available_memory_is_meminfos_else_the_physical_memory(tmp_path, monkeypatch):
+    from mtaps_jax import _memory
+
+    meminfo = tmp_path / "meminfo"
+    meminfo.write_text("MemTotal:       24683712 kB\nMemFree:         1000 kB\nMemAvailable:   2048 kB\n")
+    monkeypatch.setattr(_memory, "MEMINFO", str(meminfo))
+    assert _memory.available_bytes() == 2048 * 1024
+    monkeypatch.setattr(_memory, "MEMINFO", str(tmp_path / "missing"))
+    fallback = _memory.available_bytes()  # os.sysconf's physical memory, or None where it is unknown
+    assert fallback is None or fallback > 0
+    monkeypatch.setattr(_memory, "available_bytes", lambda: None)
+    _memory.check_memory(1e30, "a job", "give less")  # unknown: no check
+
+
+class _WouldSolve(Exception):
+    pass
+
+
+def _stop(*args, **kwargs):
+    raise _WouldSolve
+
+
+def test_a_job_beyond_the_machines_memory_is_refused_before_any_compile(capsys, monkeypatch):
+    """Each command estimates its peak from the sizes it is about to make and refuses
+    it, naming the estimate, the memory available and the options that shrink it; a
+    small job on the same machine goes on to its solve."""
+    from mtaps_jax import _memory
+    from mtaps_jax.analysis import batch
+    from mtaps_jax.commands import simulate
+
+    monkeypatch.setattr(_memory, "available_bytes", lambda: 10**9)  # a machine with 1 GB free
+    monkeypatch.setattr(simulate, "_batch_simulate", _stop)
+    monkeypatch.setattr(batch, "evaluate_batch", _stop)
+    with pytest.raises(_WouldSolve):
+        main(["simulate", "--duration", "20", "--sea", "calm"])
+    with pytest.raises(_WouldSolve):
+        main(["batch-eval", "--duration", "20", "--K", "1e3,2e3"])
+    capsys.readouterr()
+    assert main(["simulate", "--duration", "100000", "--save-rate", "20", "--sea", "calm"]) == 2
+    err = capsys.readouterr().err
+    assert "simulate's 2 run(s) of 100000 s (4,000,001 samples each" in err and "GB of memory at its peak" in err, err
+    assert "more than the 1 GB this machine has available" in err and "a lower --save-rate" in err, err
+    assert "compiling" not in err  # refused before the solve is announced
+    monkeypatch.setattr(_memory, "available_bytes", lambda: 10**8)  # 100 MB
+    assert main(["batch-eval", "--sea", "ss3-irregular", "--K", "1e3,2e3,4e3"]) == 2
+    err = capsys.readouterr().err
+    assert "batch-eval's 64 runs of 1200 s (their sea tables) needs about 332 MB" in err and "fewer runs (--seeds" in err, err
+    assert main(["sea", "--duration", "1e5"]) == 2
+    err = capsys.readouterr().err
+    assert "the series of sea 'stewart-table2' over 100000 s (1,000,001 samples at 10 Hz) needs about 192 MB" in err, err
+    assert "give a shorter --duration" in err
+    assert main(["sea", "--duration", "600", "--json"]) == 0
+
+
 def test_identify_names_optimiser_iterations(capsys):
     assert main(["identify", "--table2", "--max-steps", "0"]) == 2
     assert "--max-iterations (optimiser steps) must be >= 1" in capsys.readouterr().err

@@ -198,6 +198,26 @@ def chunk_size(n: int, n_times: int, itemsize: int, devices: int, engine: str = 
     return int(-(-even // devices) * devices)
 
 
+TABLE_COPIES = 3
+"""Copies of a batch's sea tables `evaluate_batch` may hold at once: the stacked
+batch, its padded and cast copy, and the chunk placed on the devices."""
+
+
+def batch_bytes(n: int, n_times: int, itemsize: int, devices: int, engine: str = "vmap", table: int = 0) -> int:
+    """An estimate of `evaluate_batch`'s peak memory for `n` runs saved at `n_times`
+    samples, bytes, from the sizes alone: the saved trajectories of the runs solved at
+    once (a chunk's, `chunk_size`, when vmapped; one run a device as independent
+    solves), `TRAJECTORY_FLOATS` of `itemsize` bytes a sample, and the runs' sea
+    tables, `table` bytes each (`sea.states.table_bytes`), `TABLE_COPIES` times. What
+    `mtaps batch-eval` checks against the machine's memory (`_memory.check_memory`)."""
+    if n_times <= 0:
+        return TABLE_COPIES * n * table
+    chunk = chunk_size(n, n_times, itemsize, devices, engine)
+    at_once = devices if engine == "map" else chunk
+    padded = -(-n // chunk) * chunk
+    return at_once * n_times * TRAJECTORY_FLOATS * itemsize + TABLE_COPIES * padded * table
+
+
 def evaluate_batch(
     batch: Params, ts, y0=None, *, solver: SolverConfig | None = None, mesh: Mesh | None = None,
     dtype=jnp.float64, slack_fraction=_metrics.SLACK_FRACTION, chunk: int | None = None, progress=None,

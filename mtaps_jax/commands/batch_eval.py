@@ -4,18 +4,22 @@ as a CSV table and a JSON document."""
 from __future__ import annotations
 
 import csv
+import functools
 import io
+import math
 from pathlib import Path
 
+import jax
 import jax.numpy as jnp
 
 from .._errors import ParameterError
+from .._memory import check_memory
 from ..analysis import batch as _batch
 from ..analysis.engine import ENGINES, check_engine
 from ..analysis.files import atomic_write, provenance
 from ..model.params import PARAMETERS
 from ..model.presets import CONTROLS, initial_sway_deg
-from ..sea.states import ENSEMBLE_SEEDS, REALISATION_SCATTER, Irregular, ensemble, sea_warnings
+from ..sea.states import ENSEMBLE_SEEDS, REALISATION_SCATTER, Irregular, ensemble, sea_warnings, table_bytes
 from ._common import (
     add_model_options,
     add_quiet,
@@ -75,6 +79,11 @@ def run(args) -> int:
     outputs = [f"{prefix}.csv", f"{prefix}.json"] + ([f"{prefix}-ensemble.csv"] if of else []) if prefix else []
     check_outputs([Output("--out", Path(o)) for o in outputs], force=args.force)
     solver = solver_config(args, _batch.FLOAT32_SOLVER if args.float32 else _batch.BATCH_SOLVER)
+    engine = check_engine(args.engine)
+    n_runs = len(runs) * max(1, len(masses)) * (1 + sum(c != "none" for c in controls)
+                                                 * math.prod(len(v) for v in gains.values()))
+    memory = functools.partial(_check_memory, args, n_runs, table_bytes(runs, args.duration), engine)
+    memory(0)  # the runs' sea tables, before the grid stacks them
     batch, rows = _batch.grid(base, seas=runs, controls=controls, masses=masses, preset=args.preset,
                               duration=args.duration, **gains)
     swept = [(g, v) for g, values in gains.items() for v in values] + [("m2", m) for m in masses]
@@ -87,7 +96,7 @@ def run(args) -> int:
     enable_compilation_cache()
     dtype = jnp.float32 if args.float32 else jnp.float64
     rate, ts, fastest, notes = metric_grid(args, batch)
-    engine = check_engine(args.engine)
+    memory(ts.shape[0])  # and the trajectories, before anything compiles
     status(args, f"compiling and solving {len(rows)} runs of {args.duration:g} s")
     bar = progress_bar(args, len(rows), "batch")
     try:
@@ -125,7 +134,7 @@ def run(args) -> int:
         "metric_rate_Hz": rate,
         "fastest_mode_Hz": fastest,
         "slack_fraction": args.slack_fraction,
-        "devices": len(__import__("jax").devices()),
+        "devices": len(jax.devices()),
         "dtype": "float32" if args.float32 else "float64",
         "engine": engine,
         "rtol": float(solver.rtol),
@@ -148,6 +157,21 @@ def run(args) -> int:
     elif not outputs:
         print(_records_csv(records), end="")
     return warn(args, warnings, notes, shown=early)
+
+
+def _check_memory(args, n: int, table: int, engine: str, n_times: int) -> None:
+    """Refuse a grid whose estimated peak (`analysis.batch.batch_bytes`: `n` runs, their
+    sea tables of `table` bytes each, trajectories of `n_times` samples) exceeds the
+    machine's available memory, naming the options that shrink it."""
+    itemsize = 4 if args.float32 else 8
+    need = _batch.batch_bytes(n, n_times, itemsize, len(jax.devices()), engine, table)
+    fixes = ["fewer runs (--seeds, seas, --m2 masses, gains, controls)", "a shorter --duration"]
+    fixes += ["a lower --metric-rate"] if n_times else []
+    fixes += ["--float32 (half the trajectories' memory)"] if n_times and not args.float32 else []
+    fixes += ["--engine map (one run a device at a time)"] if n_times and engine == "vmap" else []
+    check_memory(need, f"batch-eval's {n} runs of {args.duration:g} s"
+                 + (f" at {n_times:,} metric samples each" if n_times else " (their sea tables)"),
+                 "give " + ", ".join(fixes[:-1]) + " or " + fixes[-1])
 
 
 MAX_SEEDS = 1000

@@ -8,6 +8,8 @@ import sys
 from pathlib import Path
 
 from .._errors import ParameterError
+from .._memory import check_memory
+from ..analysis.batch import TRAJECTORY_FLOATS
 from ..analysis.files import atomic_write, provenance
 from ..identification.experiments import experiment
 from ..identification.identify import (
@@ -176,6 +178,12 @@ def run(args) -> int:
         else:
             exps = [experiment(r, channels=channels, duration=args.duration) for r in args.records]
             vexps = [experiment(r, channels=channels, duration=args.duration) for r in args.validate or ()]
+            samples = sum(int(e.ts.size) for e in exps)
+            check_memory(args.starts * samples * (1 + len(free or ())) * TRAJECTORY_FLOATS * 8,
+                         f"identify's {args.starts} start(s) over {len(exps)} record(s) of {samples:,} samples in "
+                         f"all, with {len(free or ())} free parameters",
+                         "give fewer --starts, a shorter --duration (each record's first part) or fewer --free "
+                         "parameters")
             fit = identify(exps, free, start=start, max_steps=args.max_iterations, validate=vexps,
                            starts=args.starts, seed=args.seed, start_from_data=not args.no_data_start,
                            fix_initial_rates=args.fix_initial_rates,

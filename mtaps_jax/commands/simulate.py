@@ -13,15 +13,17 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._errors import ParameterError
+from .._memory import check_memory
 from .._xla import jit
 from ..analysis import metrics as _metrics
+from ..analysis.batch import TRAJECTORY_FLOATS
 from ..analysis.files import atomic_write, provenance, trajectory_metadata, write_trajectory
 from ..analysis.files import software as running
 from ..analysis.metrics import run_metrics
 from ..model.params import PARAMETERS
 from ..model.presets import initial_sway_deg, with_control
 from ..model.simulate import SolverConfig, check_status, merge_times, save_times, simulate
-from ..sea.states import ENSEMBLE_SEEDS, REALISATION_SCATTER, Irregular, sea_warnings
+from ..sea.states import ENSEMBLE_SEEDS, REALISATION_SCATTER, Irregular, sea_warnings, table_bytes
 from ..viz.plots import time_histories_png
 from ._common import (
     INITIAL_NAMES,
@@ -196,9 +198,6 @@ def run(args) -> int:
     swaying = bool(np.any(np.asarray(y0)))  # an initial sway: the same run from rest too, for its settling
     if swaying:
         runs, y0s = runs + [params], y0s + [jnp.zeros_like(y0)]
-    status(args, f"compiling and solving {len(runs)} run(s) of {args.duration:g} s ({args.control}"
-           + (", its uncontrolled reference" if has_none else "")
-           + (", the same from rest" if swaying else "") + ")")
     batch = jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *runs)
     rate, metric_ts, fastest, notes = metric_grid(args, batch)
     if isinstance(sea, Irregular):
@@ -206,6 +205,14 @@ def run(args) -> int:
                  f"amplitudes scatter by {REALISATION_SCATTER} between seeds; `mtaps batch-eval` averages "
                  f"{ENSEMBLE_SEEDS} seeds with 95 % intervals (docs/seas.md)"]
     merged, (save_idx, metric_idx) = merge_times(ts, metric_ts)
+    n_saved = int(merged.shape[0] + ts.shape[0] + metric_ts.shape[0])  # the merged solve, then its two picks
+    check_memory(len(runs) * n_saved * TRAJECTORY_FLOATS * 8 + (2 + len(runs)) * table_bytes([sea], args.duration),
+                 f"simulate's {len(runs)} run(s) of {args.duration:g} s ({int(merged.shape[0]):,} samples each: "
+                 f"the saves at {args.save_rate:g} Hz and the metrics' at {rate:.3g} Hz)",
+                 "give a shorter --duration, a lower --save-rate or a lower --metric-rate")
+    status(args, f"compiling and solving {len(runs)} run(s) of {args.duration:g} s ({args.control}"
+           + (", its uncontrolled reference" if has_none else "")
+           + (", the same from rest" if swaying else "") + ")")
     saved, fine, metrics = jax.block_until_ready(
         _batch_simulate()(batch, merged, save_idx, metric_idx, jnp.stack(y0s), solver, jnp.asarray(args.slack_fraction))
     )

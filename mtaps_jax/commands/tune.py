@@ -13,18 +13,22 @@ import tomllib
 from pathlib import Path
 
 from .._errors import ParameterError
+from .._memory import check_memory
 from .._resources import readable, tune_config, tune_configs
 from .._schema import Table, check_table, dataclass_table
+from ..analysis.batch import TRAJECTORY_FLOATS
 from ..analysis.engine import ENGINES, check_engine
 from ..analysis.files import atomic_write, provenance
 from ..model.presets import preset
-from ..sea.states import parse_sea, sea_warnings
+from ..sea.states import parse_sea, sea_warnings, table_bytes
 from ..tuning import files as gf
 from ..tuning import table as gt
+from ..tuning.measures import CHUNK, SCREEN_CHUNK
 from ..tuning.problem import Limits, Problem, Search, Weights, fit_draws, nominal
 from ..tuning.table import row_plan
 from ._common import (
     EXIT_VIOLATED,
+    GAIN_CONTROLS,
     add_quiet,
     add_strict,
     dumps,
@@ -232,10 +236,37 @@ def check_problem(problem, seas, controls, masses):
                 "not follow any command; raise winch_rate")
 
 
+SCENARIOS = 2
+"""Runs a tune's member makes: positioning from rest and the transient from a sway."""
+
+
+def check_tune_memory(problem, seas, controls) -> None:
+    """Refuse a tune whose estimated peak exceeds the machine's available memory
+    (`_memory.check_memory`): the runs solved at once (the robust batch's `CHUNK`
+    members, with a forward tangent a gain; a verification's `CHUNK`; the screen's
+    `SCREEN_CHUNK` sets), both scenarios, `TRAJECTORY_FLOATS` a sample, and one row's
+    members' sea tables (`sea.states.table_bytes`), from the sizes alone."""
+    n_run = int(problem.run_duration * problem.measure_rate) + 1
+    n_check = int(problem.check_duration * problem.measure_rate) + 1
+    gains = max(sum(c in users for users in GAIN_CONTROLS.values()) for c in controls)
+    robust = problem.phases * problem.draws
+    at_once = max(min(robust, CHUNK) * n_run * (1 + gains), min(problem.verify_members, CHUNK) * n_check,
+                  SCREEN_CHUNK * problem.search.screen_members * n_run)
+    parsed = [parse_sea(s, problem.preset) for s in seas]
+    tables = max(robust * table_bytes([s], problem.run_duration) + problem.verify_members
+                 * table_bytes([s], problem.check_duration) for s in parsed)
+    check_memory(SCENARIOS * at_once * TRAJECTORY_FLOATS * 8 + tables,
+                 f"the tune's runs of {problem.run_duration:g} s (verified over {problem.check_duration:g} s) at "
+                 f"{problem.measure_rate:g} Hz, {robust} robust and {problem.verify_members} verification members",
+                 "give a shorter duration or verify_duration, a lower rate, or fewer phases, draws or verify_members "
+                 "(--duration, --verify-duration, --phases, --draws, --verify-members, or the configuration's keys)")
+
+
 def run(args) -> int:
     doc = read_config(args.config) if args.config else {}
     problem, seas, controls, masses, targets = problem_from(doc, args)
     check_problem(problem, seas, controls, masses)
+    check_tune_memory(problem, seas, controls)
     stop = early_warnings(args, [w for sea in seas for w in sea_warnings(parse_sea(sea, problem.preset), problem.preset)])
     if stop is not None:
         return stop

@@ -25,6 +25,7 @@ import jax
 import numpy as np
 
 from .._errors import ParameterError
+from .._memory import check_memory
 from .._resources import label
 from .._schema import number
 from .._xla import jit
@@ -315,6 +316,24 @@ def tabulate(sea, duration: float, step: float | None = None) -> TabulatedMotion
     return tabulated(t, *evaluate(sea, t))
 
 
+KNOT_BYTES = 9 * 8
+"""Bytes of one knot of a tabulated sea: roll, pitch and heave, their rates and
+accelerations, in float64 (`sea.motion.TabulatedMotion`)."""
+
+
+def table_bytes(seas, duration: float | None = None) -> int:
+    """Bytes of one sea's table as `motions(seas, duration)` makes them (one a sea, all
+    on one grid; 0 where the seas run as sinusoids), from the sizes alone: what the
+    commands add to their estimate of a batch's memory (`_memory.check_memory`)."""
+    seas = list(seas)
+    if not seas or (all(isinstance(s, Regular) for s in seas)
+                    and len({max(1, *map(len, (s.roll, s.pitch, s.heave))) for s in seas}) == 1):
+        return 0
+    duration = SEA_TABLE_DURATION_S if duration is None else duration
+    step = min(knot_step(s) for s in seas)
+    return (max(3, math.ceil(duration / step)) + 1) * KNOT_BYTES
+
+
 def motions(seas, duration: float | None = None) -> list:
     """The ship motions of `seas` with one pytree layout, for a batch: each regular sea's
     `ShipMotion` when every sea is regular with as many components; otherwise every
@@ -501,6 +520,13 @@ def record_sea(path) -> Recorded:
     return Recorded(label(path), read_record(path, motion_only=True).ship_motion())
 
 
+DESCRIBE_FLOATS = 24
+"""Floats `describe` holds per sample of its series at once (the times, the values and
+two derivatives of three axes, the series in edge units, their spectra and
+periodograms): its estimate of its peak, with a record's table, which it checks
+against the machine's memory (`_memory.check_memory`) before it makes any."""
+
+
 def describe(sea, duration: float, rate: float = 10.0) -> dict:
     """A sea as data (what `mtaps sea` prints and plots): its kind and parameters, per
     axis the significant amplitude (2 x RMS; deg, deg, m) of its harmonics and of its
@@ -508,10 +534,14 @@ def describe(sea, duration: float, rate: float = 10.0) -> dict:
     irregular sea), the series sampled at `rate` Hz and their periodograms, or faster
     where the sea's shortest period needs it (`KNOTS_PER_SHORTEST_PERIOD` samples a
     period: a period under two samples would alias into a slow, false motion)."""
-    if not isinstance(sea, Recorded):
-        omega, _ = sea.response()
-        rate = max(rate, KNOTS_PER_SHORTEST_PERIOD * float(np.max(omega)) / (2.0 * math.pi))
-    check_series(sea, int(duration * rate) + 1, duration=duration)
+    response = None if isinstance(sea, Recorded) else sea.response()
+    if response is not None:
+        rate = max(rate, KNOTS_PER_SHORTEST_PERIOD * float(np.max(response[0])) / (2.0 * math.pi))
+    samples = int(duration * rate) + 1
+    check_series(sea, samples, duration=duration)
+    check_memory(samples * DESCRIBE_FLOATS * 8 + (table_bytes([sea], duration) if isinstance(sea, Recorded) else 0),
+                 f"the series of sea {sea.label!r} over {duration:g} s ({samples:,} samples at {rate:.3g} Hz)",
+                 "give a shorter --duration")
     t = np.arange(0.0, duration + 0.5 / rate, 1.0 / rate)
     t = t[t <= duration]
     if isinstance(sea, Recorded):
@@ -529,8 +559,8 @@ def describe(sea, duration: float, rate: float = 10.0) -> dict:
     spectra = np.abs(np.fft.rfft(series - series.mean(axis=1, keepdims=True), axis=1)) ** 2
     curves["periodogram_omega"] = freq
     curves["periodogram"] = spectra * 2.0 / (t.size * rate * 2.0 * math.pi) * 2.0 * math.pi  # one-sided, per rad/s
-    if not isinstance(sea, Recorded):
-        omega, coef = sea.response()
+    if response is not None:
+        omega, coef = response
         out["harmonics"] = int(omega.size)
         out["significant_amplitude"] = dict(zip(AXIS_UNITS, map(float, 2.0 * np.sqrt(np.sum(np.abs(coef) ** 2, axis=1) / 2.0) * to_edge)))
     if isinstance(sea, Irregular):
