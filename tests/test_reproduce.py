@@ -173,7 +173,7 @@ def test_quick_report_has_a_row_per_number_with_the_data_value(quick):
         assert f"]({name})" in text
 
 
-def test_animate_writes_the_frames_asked(tmp_path):
+def test_animate_writes_the_frames_asked(tmp_path, capsys):
     from mtaps_jax.cli import main
     from mtaps_jax.viz.animate import gif_frames
 
@@ -181,8 +181,11 @@ def test_animate_writes_the_frames_asked(tmp_path):
     assert main(["simulate", "--preset", "prototype", "--control", "hmclm", "--duration", "3", "--save-rate", "20",
                  "--csv", str(run), "--quiet"]) == 0
     gif = tmp_path / "lift.gif"
-    assert main(["animate", str(run), str(run), "--out", str(gif), "--frames", "5", "--until", "2", "--quiet"]) == 0
+    capsys.readouterr()
+    assert main(["animate", str(run), str(run), "--out", str(gif), "--frames", "5", "--until", "2"]) == 0
     assert gif_frames(gif.read_bytes()) == 5
+    said = capsys.readouterr()
+    assert f"mtaps: wrote {gif} (5 frames" in said.err and said.out == ""  # on stderr, as every command
     assert main(["animate", str(run), "--out", str(gif), "--frames", "5", "--quiet"]) == 2  # kept without --force
     # beyond the 3 s run: refused, not clipped
     assert main(["animate", str(run), "--out", str(tmp_path / "b.gif"), "--until", "10", "--quiet"]) == 2

@@ -29,7 +29,7 @@ def run(args) -> int:
     status(args, f"drawing {args.frames} frames of {len(scenes)} run(s)")
     data = _animate.gif(scenes, frames=args.frames, fps=args.fps, until=args.until)
     atomic_write(args.out, data, force=args.force)
-    print(f"mtaps: wrote {args.out} ({_animate.gif_frames(data)} frames, {len(data) / 2**20:.2f} MB)")
+    status(args, f"wrote {args.out} ({_animate.gif_frames(data)} frames, {len(data) / 2**20:.2f} MB)")
     return 0
 
 

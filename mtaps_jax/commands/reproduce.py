@@ -66,7 +66,7 @@ def run(args) -> int:
             out.rmdir()
         raise
     wall = time.perf_counter() - t0
-    print(f"mtaps: wrote {len(files)} files to {out}/ in {wall:.0f} s ({out / 'README.md'})")
+    status(args, f"wrote {len(files)} files to {out}/ in {wall:.0f} s ({out / 'README.md'})")
     return warn(args, result["warnings"])
 
 
