@@ -332,6 +332,13 @@ def test_sea_prints_a_table_with_units(capsys):
     assert "  roll component                     6 deg, period 10 s, phase 0 deg" in capsys.readouterr().out
     assert main(["sea", "--sea", "stewart-table2", "--duration", "30", "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["components"]["roll"][0]["period_s"] == 10
+    assert main(["sea", "--preset", "full-scale", "--duration", "30"]) == 0
+    assert "(regular) at the full-scale preset's scale, 30 s" in capsys.readouterr().out
+    # a measured record is taken as given: no preset scales it
+    assert main(["sea", "--preset", "full-scale", "--sea-record", "ship-ss3-irregular", "--duration", "30"]) == 0
+    out = capsys.readouterr().out
+    assert "(recorded) as measured (a record is taken as given, not scaled to a preset), 30 s" in out, out
+    assert "preset's scale" not in out
 
 
 @pytest.mark.parametrize("spec", ["ss3-irregular", "jonswap:seed=2;Hs=0.3;Tp=4;heading=60", "pm:Hs=0.3;Tp=4;heading=60"])

@@ -32,7 +32,9 @@ def run(args) -> int:
     if args.json:
         print(dumps(s))
         return 0
-    print(f"sea {s['sea']} ({s['kind']}) at the {args.preset} preset's scale, {args.duration:g} s")
+    scale = ("as measured (a record is taken as given, not scaled to a preset)" if s["kind"] == "recorded"
+             else f"at the {args.preset} preset's scale")
+    print(f"sea {s['sea']} ({s['kind']}) {scale}, {args.duration:g} s")
     for label, value in _parameter_rows(s):
         print(f"  {label:34s} {value}")
     print(f"  {'significant amplitude (2 x RMS)':34s} {'series':>12s} {'harmonics':>12s}")
