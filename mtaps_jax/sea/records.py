@@ -13,7 +13,7 @@ import json
 import math
 import re
 from pathlib import Path
-from typing import NoReturn
+from typing import NoReturn, TypeGuard
 
 import numpy as np
 from scipy.interpolate import make_lsq_spline
@@ -197,7 +197,9 @@ METADATA_FIELDS = {
 """The sidecar fields the package reads, each with its JSON type (docs/data.md)."""
 
 
-def _number(v) -> bool:
+def _number(v) -> TypeGuard[int | float]:
+    """A JSON value that is a finite number (not a boolean): a sidecar's field read as
+    it is, where `_schema.number` reads a number typed as text."""
     return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
 
 

@@ -32,7 +32,7 @@ from .._xla import jit
 from .motion import SampledMotion, ShipMotion, TabulatedMotion, sinusoids, tabulated
 from .rao import CRANE_SHIP, BoxHull, RaoTable, read_rao_csv
 from .records import read_record
-from .waves import BAND, HARMONICS, MAX_HARMONICS, MIN_HARMONICS, Jonswap, realise
+from .waves import BAND, HARMONICS, Jonswap, check_harmonics, realise
 
 SEA_TABLE_DURATION_S = 1200.0
 """Span of a tabulated sea when the run's is not given (`preset`, `sea_state`): the
@@ -430,9 +430,7 @@ def parse_spectral(text: str, preset: str) -> Irregular:
         raise ParameterError(f"sea {text!r}: {str(err).removeprefix('sea: ')}") from None
     rao = read_rao_csv(values["rao"]) if "rao" in values else hull(preset)
     n = int(values.get("harmonics", HARMONICS))
-    if not MIN_HARMONICS <= n <= MAX_HARMONICS:
-        raise ParameterError(f"sea {text!r}: harmonics={n} must lie in [{MIN_HARMONICS}, {MAX_HARMONICS}] (the default "
-                             f"{HARMONICS} resolves a 20 min run)")
+    check_harmonics(n, f"sea {text!r}")
     sea = Irregular(text, spectrum, values["heading"], int(values.get("seed", 0)), n, rao)
     if isinstance(rao, RaoTable):
         rao(np.array([1.0]), sea.heading)  # the heading's check, before anything runs

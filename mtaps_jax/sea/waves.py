@@ -100,11 +100,18 @@ class Harmonics:
         return float(np.sum(self.amplitude**2) / 2.0)
 
 
+def check_harmonics(n: int, where: str = "sea") -> None:
+    """Refuse a number of harmonics outside [`MIN_HARMONICS`, `MAX_HARMONICS`], the
+    error led by `where` (a spec: `sea 'jonswap:...'`)."""
+    if not MIN_HARMONICS <= n <= MAX_HARMONICS:
+        raise ParameterError(f"{where}: harmonics={n} must lie in [{MIN_HARMONICS}, {MAX_HARMONICS}] (the default "
+                             f"{HARMONICS} resolves a 20 min run)")
+
+
 def realise(spectrum: Jonswap, seed: int, n: int = HARMONICS) -> Harmonics:
     """`n` harmonics of `spectrum` over `BAND`, frequencies jittered within their
     bins and phases drawn from `numpy.random.default_rng(seed)`."""
-    if not MIN_HARMONICS <= n <= MAX_HARMONICS:
-        raise ParameterError(f"sea: harmonics = {n} must lie in [{MIN_HARMONICS}, {MAX_HARMONICS}]")
+    check_harmonics(n)
     wp = spectrum.peak_frequency
     lo, hi = BAND[0] * wp, BAND[1] * wp
     dw = (hi - lo) / n
