@@ -44,7 +44,7 @@ nav:
   - Seas: seas.md
   - Identification: identification.md
   - Tuning: tuning.md
-  - Operability statistics: operability.md
+  - Operability: operability.md
   - The paper reproduced: reproduction.md
   - Performance: performance.md
   - Reliability: reliability.md

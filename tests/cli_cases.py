@@ -94,6 +94,7 @@ def run_case(case: dict, tmp: Path) -> Outcome:
         mock.patch("mtaps_jax.commands.rao.box_rao", _stop),
         mock.patch("mtaps_jax.paper.reproduce.reproduce", _stop),
         mock.patch("mtaps_jax.viz.animate.gif", _stop),
+        mock.patch("mtaps_jax.analysis.operability.chart", _stop),
     ]
     if "available_memory" in case:
         patches.append(mock.patch("mtaps_jax._memory.available_bytes", lambda: case["available_memory"]))

@@ -14,7 +14,7 @@ import pytest
 
 PACKAGE = Path(__file__).resolve().parent.parent / "mtaps_jax"
 LAYERS = (
-    ("_errors", "_xla", "_resources", "_schema"),
+    ("_errors", "_xla", "_resources", "_schema", "_memory"),
     ("sea",),
     ("model",),
     ("analysis",),

@@ -71,7 +71,8 @@ def test_the_hermite_rate_against_counted_crossings(h3, h4):
     """A process built as the Hermite model of a Gaussian one, 60 realisations of
     600 s: its sampled moments' crossing rate (`pooled`, `upcrossing_rate`) against
     its counted upcrossings at every level with 50 or more (above them by at most
-    HERMITE_OVER where the tail is heavy); for the heavy-tailed one, the Gaussian rate (its own mean and variance) misses by more than GAUSSIAN_MISS."""
+    HERMITE_OVER where the tail is heavy); for the heavy-tailed one, the Gaussian
+    rate (its own mean and variance) misses by more than GAUSSIAN_MISS."""
     ts = np.arange(0.0, 600.0, 0.1)
     u = _gaussian_series(range(60), ts, Jonswap(1.0, 8.0))
     x = u + h3 * (u**2 - 1) + h4 * (u**3 - 3 * u)
@@ -139,8 +140,11 @@ def _synthetic(c_sway, c_line, shape=lambda hs: hs):
 LEVELS = O.Levels(lines=np.full(4, 100.0), operators=np.full(2, 50.0), slack=-1.0)
 
 
-def _resolution(envelope, grid=O.HS_GRID, steps=O.BISECTIONS):
-    return envelope / grid / 2**steps
+def _resolution(envelope, limit, steps=O.BISECTIONS):
+    """The bisection's resolution at `limit`: its scan bracket's width over 2^steps."""
+    h = np.concatenate([[0.0], O.scan_heights(envelope)])
+    k = int(np.searchsorted(h, limit, side="right"))
+    return (h[min(k, len(h) - 1)] - h[k - 1]) / 2**steps
 
 
 def test_bisection_finds_a_known_sway_limit_and_its_interval():
@@ -153,12 +157,12 @@ def test_bisection_finds_a_known_sway_limit_and_its_interval():
     per_seed = math.radians(1.2) / (c * k)
     assert res.criterion == "sway" and res.monotone
     assert np.all(per_seed - np.array(res.per_seed) >= 0)
-    assert np.all(per_seed - np.array(res.per_seed) <= _resolution(8.0) * (1 + 1e-9))
+    assert all(e - r <= _resolution(8.0, e) * (1 + 1e-9) for e, r in zip(per_seed, res.per_seed))
     assert min(res.per_seed) <= res.hs_limit <= max(res.per_seed)
     assert res.ci[0] < res.hs_limit < res.ci[1]
     assert res.at_limit["values"]["sway"] <= 1.2
     same = O.cell_limit(_synthetic(np.full(2, c[1]), np.zeros(2)), 2, 8.0, LEVELS, crit)
-    assert 0 <= per_seed[1] - same.hs_limit <= _resolution(8.0) * (1 + 1e-9)
+    assert 0 <= per_seed[1] - same.hs_limit <= _resolution(8.0, per_seed[1]) * (1 + 1e-9)
 
 
 def test_bisection_finds_a_known_line_limit():
@@ -167,7 +171,7 @@ def test_bisection_finds_a_known_line_limit():
     res = O.cell_limit(_synthetic(np.zeros(3), d), 3, 8.0, LEVELS, crit)
     exact = 100.0 / (20.0 * math.sqrt(2 * math.log(NU0 * T / -math.log1p(-0.01))))
     assert res.criterion == "lines"
-    assert 0 <= exact - res.hs_limit <= _resolution(8.0) * (1 + 1e-9)
+    assert 0 <= exact - res.hs_limit <= _resolution(8.0, exact) * (1 + 1e-9)
     assert res.at_limit["values"]["lines"] <= 0.01
 
 
@@ -207,7 +211,7 @@ def test_the_runs_moments_predict_counted_crossings_on_unseen_realisations():
     stats, status = O._batch_moments(batch, jnp.full(10, 0.25), ts, BATCH_SOLVER, start, "map", None)
     assert np.all(np.asarray(status) == 0)
     mo = O.pooled(np.asarray(stats)[:4])
-    demands = jax.jit(lambda p: O._outputs(p, m.simulate(p, ts, solver=BATCH_SOLVER, throw=False))[0][:, :4])
+    demands = jax.jit(lambda p: O.outputs(p, m.simulate(p, ts, solver=BATCH_SOLVER, throw=False))[0][:, :4])
     series = [np.asarray(demands(O._scaled(jax.tree_util.tree_map(lambda x: x[k], batch), 0.25)))[start:].T
               for k in range(4, 10)]
     x = np.concatenate(series, axis=1)
@@ -225,6 +229,20 @@ def test_the_runs_moments_predict_counted_crossings_on_unseen_realisations():
     assert checked >= 12
 
 
+def test_the_linear_loop_s_moments_scale_with_the_wave_height():
+    """`spectral.scaled` of a sea's moments is the moments of the sea at that height."""
+    from mtaps_jax.sea import states
+
+    params = m.preset("prototype", sea="calm", control="mtaps")
+    loop = S.linearise(params)
+    sea = states.parse_sea("jonswap:Hs=0.1;Tp=4;heading=60", "prototype")
+    unit = S.moments(loop, sea)
+    big = S.moments(loop, states.parse_sea("jonswap:Hs=0.35;Tp=4;heading=60", "prototype"))
+    got = S.scaled(loop, unit, 3.5)
+    for a, b in ((got.m0, big.m0), (got.m2, big.m2), (got.mean, big.mean)):
+        np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-12)
+
+
 @pytest.mark.slow
 def test_a_ci_sized_chart_through_the_command_line(tmp_path):
     """`mtaps operability` on the prototype, one cell per control, 2 seeds of 2 min:
@@ -239,7 +257,28 @@ def test_a_ci_sized_chart_through_the_command_line(tmp_path):
     assert doc["exposure_s"] == 120.0 and doc["exceedance_probability"] == 0.01 and doc["sway_limit_deg"] == 1.2
     rows = {r["control"]: r for r in doc["cells"]}
     assert rows["mtaps"]["hs_limit_m"] > 2 * rows["none"]["hs_limit_m"] > 0
+    assert all(r["linear_agrees"] is True and r["hs_limit_linear_m"] > 0 for r in rows.values())
     header = (tmp_path / "op.csv").read_text().splitlines()[0].split(",")
     assert header[:8] == ["control", "tp_s", "heading_deg", "hs_limit_m", "hs_limit_ci_m", "hs_limit_lo_m",
                           "hs_limit_hi_m", "limiting_criterion"]
     assert (tmp_path / "op.png").read_bytes()[:4] == b"\x89PNG"
+
+
+# ---- the levels the tuner's statistical constraints take -----------------------------------
+
+@pytest.mark.parametrize("skew, kurt", [(0.0, 0.0), (0.4, 1.2), (-0.3, 0.6)])
+def test_the_level_for_a_rate_inverts_the_crossing_rate(skew, kurt):
+    """`hermite_level_for_rate` gives the level whose Hermite crossing rate
+    (`upcrossing_rate`) is the rate asked, up and down, in NumPy and traced in JAX
+    alike; and its derivatives are finite where an output has no variance."""
+    mean, m0, m2 = np.array([0.3]), np.array([0.04]), np.array([0.04 * 1.1**2])
+    mo = S.Moments(mean, m0, m2, np.full(1, np.nan), np.full(1, skew), np.full(1, kurt))
+    for rate in (1e-3, 1e-5, 1e-7):
+        for down in (False, True):
+            a = S.hermite_level_for_rate(mean, m0, m2, np.full(1, skew), np.full(1, kurt), rate, down=down)
+            np.testing.assert_allclose(S.upcrossing_rate(mo, a, down=down), rate, rtol=1e-8)
+            b = jax.jit(lambda x: S.hermite_level_for_rate(x[0], x[1], x[2], x[3], x[4], rate, down=down))(
+                jnp.array([0.3, 0.04, 0.04 * 1.1**2, skew, kurt]))
+            np.testing.assert_allclose(b, a[0], rtol=1e-12)
+    g = jax.grad(lambda x: S.hermite_level_for_rate(x[0], x[1], x[2], x[3], x[4], 1e-5))(jnp.zeros(5))
+    assert np.all(np.isfinite(np.asarray(g)))

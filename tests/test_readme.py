@@ -2,7 +2,7 @@
 process (float64 off until its own line), each command line through the real
 `mtaps`/`tune` entry point from a folder holding the repository's `data/` and
 `tuning/`. The quick commands run to the end and write what they name; the long
-jobs (a fit of three records, a tune, the reproduction) run every check of their
+jobs (a fit of three records, a tune, the reproduction, an operability chart) run every check of their
 input up to their solve, which is stopped there (their full runs are the committed
 results the README links to)."""
 
@@ -26,6 +26,7 @@ LONG_JOBS = {
     "identify": "mtaps_jax.identification.identify.least_squares",
     "tune": "mtaps_jax.tuning.table.tune_rows",
     "reproduce": "mtaps_jax.paper.reproduce.reproduce",
+    "operability": "mtaps_jax.analysis.operability.chart",
 }
 """The jobs stopped at their solve, by the function each calls for it. `identify
 --table2` runs to the end."""

@@ -18,8 +18,9 @@ through Rice's formula with Winterstein's Hermite correction for a non-Gaussian
 output (`analysis.spectral.upcrossing_rate`, `assess`): the exposure's rare events
 extrapolated from the run's own statistics, where a finite batch would count none.
 
-**How the limit is found** (`cell_limit`). The criteria are evaluated on a grid of
-heights up to the steepness envelope (`sea.waves.steepness_limit`), all seeds at once;
+**How the limit is found** (`cell_limit`). The criteria are evaluated at heights
+doubling up to the steepness envelope (`sea.waves.steepness_limit`, `scan_heights`),
+all seeds at once;
 the first failing height brackets the limit, which bisection refines, for the pooled
 seeds and, to give its confidence interval, for each seed alone. A cell that passes
 again above a failing height is reported as not monotone (its first limit is kept).
@@ -30,6 +31,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
+from typing import cast
 
 import equinox as eqx
 import jax
@@ -45,6 +47,7 @@ from ..model.dynamics import fixed
 from ..model.params import Params
 from ..model.simulate import OK, SolverConfig, simulate
 from ..sea import states as _states
+from ..sea.motion import TabulatedMotion
 from ..sea.waves import BAND, HARMONICS, Jonswap, steepness_limit
 from . import spectral
 from .engine import batch_apply, samples_in_loop
@@ -73,10 +76,12 @@ SEEDS = 6
 """Realisations per cell by default: one 30 min realisation's standard deviation
 scatters by 10 to 15 % between seeds, so the pooled limit's by about 5 %."""
 HS_GRID = 6
-"""Heights of the first scan, evenly up to the steepness envelope."""
+"""Heights of the first scan, each twice the one below, up to the steepness envelope
+(`scan_heights`): a limit anywhere from 1/32 of the envelope up is bracketed within
+a factor of 2."""
 BISECTIONS = 6
-"""Halvings of the bracket after the scan: the limit within 1/(6 x 64) of the
-envelope's height, 2.4 cm at Tp 10 s full scale."""
+"""Halvings of the bracket after the scan: the limit within 1/64 of its bracket's
+lower end (1.6 %), or of the lowest height where even that fails."""
 SAMPLES_PER_PERIOD = 16
 """Samples per period of the sea's fastest harmonic (`sea.waves.BAND`'s top) and of the
 closed loop's fastest mode, at least, for the runs' statistics: moments need the
@@ -84,6 +89,11 @@ periods resolved, not the law's switches (which the metrics' grid is set for); 1
 at full scale for Tp 8 s."""
 CRITERIA = ("lines", "operators", "cable_slack", "sway")
 """The criteria, in the order a tie names them."""
+LINEAR_AGREEMENT = 0.1
+"""The linear loop's limit agrees with the runs' within this share (or within the
+runs' 95 % interval): the loop leaves out the angles' curvature, the lines'
+saturation and the rectified halves' fluctuation, and a limit's runs scatter by a few
+per cent; the full-scale chart's cells agree within 7 % (docs/operability.md)."""
 STEEPNESS = "steepness"
 """The limiting criterion of a cell that is operable up to the steepness envelope."""
 SOLVE = "solve"
@@ -154,7 +164,7 @@ MOMENTS = ("mean", "c2", "c3", "c4", "rate_var")
 central moments and the variance of its rate, SI units."""
 
 
-def _outputs(params: Params, traj):
+def outputs(params: Params, traj):
     """(n, 11) outputs (`analysis.spectral.OUTPUTS`) of a trajectory and (n, 4) the
     angles' rates."""
     fx = fixed(params)
@@ -177,21 +187,18 @@ def run_moments(params: Params, ts, solver: SolverConfig, start: int, sample_loo
     error (w h)^2 / 6 is 3e-3 of the rate for a 3 s period at 40 Hz); the angles'
     are the solver's."""
     traj = simulate(params, ts, solver=solver, throw=False, sample_loop=sample_loop)
-    w, qd = _outputs(params, traj)
+    w, qd = outputs(params, traj)
     w = w[start:]
     h = ts[1] - ts[0]
-    rate = jnp.gradient(w, h, axis=0).at[:, 7:].set(qd[start:])
-    mean = w.mean(0)
-    d = w - mean
-    r = rate - rate.mean(0)
-    out = jnp.stack([mean, (d**2).mean(0), (d**3).mean(0), (d**4).mean(0), (r**2).mean(0)], axis=1)
-    return out, traj.status
+    rate = jnp.asarray(jnp.gradient(w, h, axis=0)).at[:, 7:].set(qd[start:])
+    return series_moments(w, rate), traj.status
 
 
 def _scaled(params: Params, scale):
     """`params` with its tabulated sea scaled by `scale` (a height ratio: the motion is
     linear in Hs)."""
-    return eqx.tree_at(lambda p: p.sea.table, params, params.sea.table * scale)
+    sea = cast(TabulatedMotion, params.sea)
+    return eqx.tree_at(lambda p: p.sea.table, params, sea.table * scale)
 
 
 @functools.partial(jit, static_argnames=("start", "engine", "mesh"))
@@ -203,31 +210,51 @@ def _batch_moments(batch: Params, scale, ts, solver: SolverConfig, start: int, e
 
 # ---- pooled statistics and the criteria -------------------------------------------------
 
+def pooled_moments(stats):
+    """(mean, c2, rate_var, skewness, excess_kurtosis), each (..., outputs), of runs
+    pooled as one record: `stats` (..., runs, outputs, 5), `MOMENTS`, runs of equal
+    length; each run's central moments moved to the pooled mean and averaged. NumPy or
+    JAX (the tuner's constraints pool a batch's members in its trace)."""
+    xp = spectral.array_namespace(stats)
+    s = xp.asarray(stats, dtype=float)
+    mu, c2r, c3r, c4r = s[..., 0], s[..., 1], s[..., 2], s[..., 3]
+    m = mu.mean(-2)
+    d = mu - m[..., None, :]
+    c2 = (c2r + d**2).mean(-2)
+    c3 = (c3r + 3 * d * c2r + d**3).mean(-2)
+    c4 = (c4r + 4 * d * c3r + 6 * d**2 * c2r + d**4).mean(-2)
+    rate = s[..., 4].mean(-2)
+    safe = xp.where(c2 > 0, c2, 1.0)
+    skew = xp.where(c2 > 0, c3 / safe**1.5, 0.0)
+    kurt = xp.where(c2 > 0, c4 / safe**2 - 3.0, 0.0)
+    return m, c2, rate, skew, kurt
+
+
 def pooled(stats) -> spectral.Moments:
-    """The moments of runs pooled as one record (`stats` (runs, 11, 5), `MOMENTS`, runs
-    of equal length): each run's central moments moved to the pooled mean and
-    averaged, with the skewness and excess kurtosis for the Hermite model."""
-    s = np.asarray(stats, dtype=float)
-    mu = s[:, :, 0]
-    m = mu.mean(0)
-    d = mu - m
-    c2 = (s[:, :, 1] + d**2).mean(0)
-    c3 = (s[:, :, 2] + 3 * d * s[:, :, 1] + d**3).mean(0)
-    c4 = (s[:, :, 3] + 4 * d * s[:, :, 2] + 6 * d**2 * s[:, :, 1] + d**4).mean(0)
-    rate = s[:, :, 4].mean(0)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        skew = np.where(c2 > 0, c3 / c2**1.5, 0.0)
-        kurt = np.where(c2 > 0, c4 / c2**2 - 3.0, 0.0)
+    """The moments of runs pooled as one record (`pooled_moments`; `stats` (runs, 11, 5),
+    `MOMENTS`), with the skewness and excess kurtosis for the Hermite model (`m4` is
+    not estimated: NaN)."""
+    m, c2, rate, skew, kurt = (np.asarray(x) for x in pooled_moments(np.asarray(stats, dtype=float)))
     return spectral.Moments(m, c2, rate, np.full_like(m, np.nan), skew, kurt)
+
+
+def series_moments(w, rate):
+    """`MOMENTS` (outputs, 5) of sampled series `w` (n, outputs) with their rates `rate`
+    (n, outputs): mean, second to fourth central moments, the rate's variance."""
+    mean = w.mean(0)
+    d = w - mean
+    r = rate - rate.mean(0)
+    return jnp.stack([mean, (d**2).mean(0), (d**3).mean(0), (d**4).mean(0), (r**2).mean(0)], axis=1)
 
 
 def _level_for_rate(moments: spectral.Moments, index, target_rate: float) -> np.ndarray:
     """Per output of `index`, the level a > 0 whose two-sided crossing rate, of a and
     of -a, is `target_rate`: the most probable largest |output| over 1 / target_rate
     when the target is one crossing. Bisection on [0, |mean| + 13 std]."""
-    mo = spectral.Moments(*(None if f is None else np.asarray(f)[index] for f in
-                            (moments.mean, moments.m0, moments.m2, moments.m4, moments.skewness,
-                             moments.excess_kurtosis)))
+    pick = lambda f: None if f is None else np.asarray(f)[index]  # noqa: E731
+    mo = spectral.Moments(np.asarray(moments.mean)[index], np.asarray(moments.m0)[index],
+                          np.asarray(moments.m2)[index], np.asarray(moments.m4)[index], pick(moments.skewness),
+                          pick(moments.excess_kurtosis))
     lo = np.zeros_like(mo.mean)
     hi = np.abs(mo.mean) + 13.0 * np.sqrt(mo.m0) + 1e-30
     for _ in range(60):
@@ -319,6 +346,12 @@ def _verdicts(stats, status, lv, criteria, groups):
     return out
 
 
+def scan_heights(envelope: float, grid: int = HS_GRID) -> np.ndarray:
+    """m, the scan's heights: the envelope's height halved `grid` - 1 times, then
+    doubling up to it (`HS_GRID`)."""
+    return envelope * 2.0 ** np.arange(1 - grid, 1, dtype=float)
+
+
 def cell_limit(evaluate, seeds: int, envelope: float, lv: Levels, criteria: Criteria, *,
                grid: int = HS_GRID, steps: int = BISECTIONS, confidence: float = 0.95) -> CellLimit:
     """The limiting Hs of one cell (module docstring). `evaluate(seed_index, hs)`, two
@@ -326,7 +359,7 @@ def cell_limit(evaluate, seeds: int, envelope: float, lv: Levels, criteria: Crit
     arrays; it is called once for the scan (`grid` heights x `seeds`) and once per
     halving (2 `seeds` runs: the pooled track's height for every seed, and each seed's
     own)."""
-    heights = envelope * np.arange(1, grid + 1) / grid
+    heights = scan_heights(envelope, grid)
     idx = np.repeat(np.arange(seeds), grid)
     hs = np.tile(heights, seeds)
     stats, status = evaluate(idx, hs)
@@ -360,7 +393,7 @@ def cell_limit(evaluate, seeds: int, envelope: float, lv: Levels, criteria: Crit
     if np.any(open_) and steps:
         lo, hi = bisect_limits(holds, lo, hi, steps)
     limit = float(lo[0])
-    criterion = STEEPNESS if not open_[0] else failing(seen[float(hi[0])])
+    criterion = STEEPNESS if not open_[0] else (failing(seen[float(hi[0])]) or SOLVE)  # hi fails: never None
     at_limit = seen.get(limit)
     per_seed = tuple(float(v) for v in lo[1:])
     if seeds > 1:
@@ -383,6 +416,20 @@ class Cell:
     tp: float
     heading: float
     limit: CellLimit
+    linear: tuple[float, str] | None = None
+    """The linear loop's limit and criterion (`linear_limit`), where the loop holds
+    (an ideal winch), else None."""
+
+    @property
+    def linear_agrees(self) -> bool | None:
+        """Whether the linear loop's limit lies within `LINEAR_AGREEMENT` of the runs'
+        (or within their interval), None without one."""
+        if self.linear is None:
+            return None
+        lim = self.limit
+        gap = abs(self.linear[0] - lim.hs_limit)
+        half = 0.0 if math.isnan(lim.ci_half_width) else lim.ci_half_width
+        return gap <= max(LINEAR_AGREEMENT * lim.hs_limit, half)
 
 
 def unit_seas(tp: float, heading: float, seeds: int, duration: float, *, preset: str, gamma: float = 3.3,
@@ -410,14 +457,15 @@ def sampling_rate(controls: dict, tps) -> float:
 
 def chart(controls: dict, tps, headings, criteria: Criteria = Criteria(), *, preset: str, seeds: int = SEEDS,
           gamma: float = 3.3, rao=None, rate: float | None = None, solver: SolverConfig, engine: str, mesh: Mesh | None = None,
-          grid: int = HS_GRID, steps: int = BISECTIONS, progress=None) -> list[Cell]:
+          grid: int = HS_GRID, steps: int = BISECTIONS, linear: bool = True, progress=None) -> list[Cell]:
     """The limiting Hs of every cell of controls x `tps` x `headings` (`cell_limit`).
 
     `controls` maps a name to its concrete `Params` (the gains, winch and every other
     parameter as the chart is to judge them; their sea is replaced); `rate` (Hz) is
     the runs' sampling rate (default `sampling_rate`), `solver`
-    and `engine` as `analysis.batch.evaluate_batch`'s. `progress(cell)` is called
-    after each cell."""
+    and `engine` as `analysis.batch.evaluate_batch`'s. With `linear`, each cell of a
+    control with an ideal winch also gets the linear loop's limit (`linear_limit`,
+    `Cell.linear_agrees`), a check. `progress(cell)` is called after each cell."""
     scale = _states.FROUDE_SCALE.get(preset, 1.0)
     duration = criteria.transient_s + criteria.exposure_s
     rate = sampling_rate(controls, tps) if rate is None else rate
@@ -426,6 +474,7 @@ def chart(controls: dict, tps, headings, criteria: Criteria = Criteria(), *, pre
     start = int(round(criteria.transient_s * rate))
     # One knot spacing for every cell, the shortest period's: one compiled shape.
     step = _states.knot_step(_states.Irregular("", Jonswap(1.0, float(min(tps))), 0.0))
+    loops = {name: spectral.linearise(p) for name, p in controls.items() if linear and not p.winch_lag}
     cells = []
     for tp in tps:
         envelope = float(steepness_limit(tp, scale))
@@ -442,7 +491,36 @@ def chart(controls: dict, tps, headings, criteria: Criteria = Criteria(), *, pre
                     return np.asarray(st), np.asarray(ss)
 
                 limit = cell_limit(evaluate, seeds, envelope, lv, criteria, grid=grid, steps=steps)
-                cells.append(Cell(name, float(tp), float(heading), limit))
+                loop = loops.get(name)
+                check = None if loop is None else linear_limit(loop, float(tp), float(heading), lv, criteria,
+                                                               envelope, preset=preset, gamma=gamma, rao=rao)
+                cells.append(Cell(name, float(tp), float(heading), limit, check))
                 if progress is not None:
                     progress(cells[-1])
     return cells
+
+
+# ---- the linear loop's limit, a check -------------------------------------------------------
+
+def linear_limit(loop: spectral.LinearLoop, tp: float, heading: float, lv: Levels, criteria: Criteria,
+                 envelope: float, *, preset: str, gamma: float = 3.3, rao=None,
+                 steps: int = 2 * BISECTIONS) -> tuple[float, str]:
+    """The limiting Hs (m) and its criterion from the linearised loop's spectral
+    moments (`analysis.spectral.moments`, Gaussian) instead of the runs': the same
+    criteria (`assess`), scan and bisection. An independent check of a cell where the
+    loop holds (the ideal winch; the HMCLM's one-sided pulls are its describing
+    function there, docs/operability.md)."""
+    rao = rao if rao is not None else _states.hull(preset)
+    unit = spectral.moments(loop, _states.Irregular("", Jonswap(1.0, tp, gamma), float(heading), 0, HARMONICS, rao))
+
+    def result(hs):
+        return assess(spectral.scaled(loop, unit, float(hs)), lv, criteria)
+
+    heights = scan_heights(envelope)
+    fails = [failing(result(h)) for h in heights]
+    k = next((j for j, f in enumerate(fails) if f is not None), None)
+    if k is None:
+        return float(envelope), STEEPNESS
+    lo, hi = bisect_limits(lambda x: np.array([failing(result(x[0])) is None]),
+                           [heights[k - 1] if k else 0.0], [heights[k]], steps)
+    return float(lo[0]), str(failing(result(hi[0])))

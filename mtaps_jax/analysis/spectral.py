@@ -282,15 +282,29 @@ def moments(loop: LinearLoop, sea, points: int = GRID_POINTS) -> Moments:
     H = np.einsum("kam,am->km", loop.response(omega), rao)  # (11, m)
     S = np.abs(H) ** 2 * sea.spectrum(omega)[None, :]
     m = [np.trapezoid(omega**n * S, omega, axis=1) for n in (0, 2, 4)]
-    std = np.sqrt(m[0][LINES])
+    return Moments(_mean_in_sea(loop, np.sqrt(m[0][LINES])), *m)
+
+
+def _mean_in_sea(loop: LinearLoop, std_lines) -> np.ndarray:
+    """The outputs' means in a sea whose line demands have standard deviations
+    `std_lines` (4,): the equilibrium's shifted by the rectified halves, a fixed point
+    in the demands' means (`moments`)."""
     mean = loop.mean
     for _ in range(RECTIFIED_ITERATIONS):
-        new = loop.mean + loop.rectified @ (0.5 * mean_absolute(mean[LINES], std))
+        new = loop.mean + loop.rectified @ (0.5 * mean_absolute(mean[LINES], std_lines))
         done = np.max(np.abs(new - mean)) <= RECTIFIED_TOL * max(1.0, float(np.max(np.abs(new))))
         mean = new
         if done:
             break
-    return Moments(mean, *m)
+    return mean
+
+
+def scaled(loop: LinearLoop, moments: Moments, factor: float) -> Moments:
+    """The moments of the same sea with its wave heights times `factor` (Hs, and every
+    harmonic, scale together): the linear loop's variances times factor^2, the means
+    recomputed (`moments`). One response serves every height of a sea."""
+    m = [factor**2 * np.asarray(x) for x in (moments.m0, moments.m2, moments.m4)]
+    return Moments(_mean_in_sea(loop, np.sqrt(m[0][LINES])), *m)
 
 
 HERMITE_MAX_EXCESS_KURTOSIS = 12.0
@@ -306,11 +320,37 @@ def hermite_coefficients(skewness, excess_kurtosis):
     [0, `HERMITE_MAX_EXCESS_KURTOSIS`]). A process lighter-tailed than a Gaussian
     (a4 < 0) is taken with h4 = 0: its tails cross less than a Gaussian's, and the
     skewness alone is kept."""
-    a3 = np.asarray(skewness, dtype=float)
-    a4 = np.clip(np.asarray(excess_kurtosis, dtype=float), 0.0, HERMITE_MAX_EXCESS_KURTOSIS)
-    h4 = (np.sqrt(1.0 + 1.5 * a4) - 1.0) / 18.0
+    xp = array_namespace(skewness, excess_kurtosis)
+    a3 = xp.asarray(skewness, dtype=float)
+    a4 = xp.clip(xp.asarray(excess_kurtosis, dtype=float), 0.0, HERMITE_MAX_EXCESS_KURTOSIS)
+    h4 = (xp.sqrt(1.0 + 1.5 * a4) - 1.0) / 18.0
     h3 = a3 / (6.0 * (1.0 + 6.0 * h4))
-    return h3, h4, 1.0 / np.sqrt(1.0 + 2.0 * h3**2 + 6.0 * h4**2)
+    return h3, h4, 1.0 / xp.sqrt(1.0 + 2.0 * h3**2 + 6.0 * h4**2)
+
+
+def array_namespace(*xs):
+    """jax.numpy where any of `xs` is a JAX array (traced or not), else NumPy: the
+    crossing levels serve the host's statistics and the tuner's traced constraints."""
+    return jnp if any(isinstance(x, jax.Array) for x in xs) else np
+
+
+def hermite_level_for_rate(mean, m0, m2, skewness, excess_kurtosis, rate, *, down: bool = False):
+    """The level an output crosses at `rate` (1/s; upward, or downward with `down`):
+    Rice's formula inverted on the Gaussian level, u = sqrt(2 ln(nu0 / rate)), mapped
+    through the Hermite model (`hermite_coefficients`; zero skewness and kurtosis:
+    mean +- std u). Where nu0 <= rate, the mean. NumPy or JAX arrays (differentiable:
+    the tuner's statistical constraints, `tuning.measures`)."""
+    xp = array_namespace(mean, m0, m2, skewness, excess_kurtosis)
+
+    def sqrt(x):  # with a finite derivative at 0 (an output without variance)
+        return xp.where(x > 0, xp.sqrt(xp.where(x > 0, x, 1.0)), 0.0)
+
+    nu0 = sqrt(m2 / xp.where(m0 > 0, m0, 1.0)) / (2.0 * math.pi)
+    u = sqrt(2.0 * xp.log(xp.maximum(nu0 / rate, 1.0)))
+    h3, h4, kappa = hermite_coefficients(-skewness if down else skewness, excess_kurtosis)
+    g = xp.where(u > 0, kappa * (u + h3 * (u**2 - 1.0) + h4 * (u**3 - 3.0 * u)), 0.0)
+    std = sqrt(m0)
+    return mean - std * g if down else mean + std * g
 
 
 HERMITE_BRACKET = 12.0
@@ -378,13 +418,17 @@ def exceedance_probability(rate, exposure_s: float) -> np.ndarray:
 
 def level_for_probability(moments: Moments, probability: float, exposure_s: float, *, down: bool = False):
     """The level (per output) crossed with `probability` during `exposure_s`: Rice's
-    formula inverted, a = mean +- sqrt(2 m0 ln(nu0 T / -ln(1 - p))). Where nu0 T is
-    below that, the mean itself (the output need never cross beyond it)."""
+    formula inverted, a = mean +- sqrt(2 m0 ln(nu0 T / -ln(1 - p))) for a Gaussian
+    output, through the Hermite model where the moments carry a skewness or kurtosis
+    (`hermite_level_for_rate`). Where nu0 T is below that, the mean itself (the output
+    need never cross beyond it)."""
     target = -math.log1p(-probability) / exposure_s  # the rate that gives `probability`
-    nu0 = moments.zero_upcrossing_rate
+    zero = np.zeros_like(np.asarray(moments.m0, dtype=float))
+    skew = zero if moments.skewness is None else np.asarray(moments.skewness, dtype=float)
+    kurt = zero if moments.excess_kurtosis is None else np.asarray(moments.excess_kurtosis, dtype=float)
     with np.errstate(divide="ignore", invalid="ignore"):
-        k = np.sqrt(2.0 * moments.m0 * np.log(np.maximum(nu0 / target, 1.0)))
-    return moments.mean - k if down else moments.mean + k
+        return hermite_level_for_rate(np.asarray(moments.mean, dtype=float), np.asarray(moments.m0, dtype=float),
+                                      np.asarray(moments.m2, dtype=float), skew, kurt, target, down=down)
 
 
 def counted_upcrossings(series, level, *, down: bool = False) -> np.ndarray:

@@ -52,24 +52,20 @@ CI_WARN_SHARE = 0.1
 about: give more seeds."""
 CSV_COLUMNS = ("control", "tp_s", "heading_deg", "hs_limit_m", "hs_limit_ci_m", "hs_limit_lo_m", "hs_limit_hi_m",
                "limiting_criterion", "monotone", "steepness_limit_m", "p_lines", "p_operators", "p_cable_slack",
-               "sway_mpm_deg", "op_wf_m")
+               "sway_mpm_deg", "hs_limit_linear_m", "linear_agrees", "op_wf_m")
 
 
 def _gains_table(text: str) -> dict:
     """A gain table's JSON (`tune`'s `--out PREFIX.json`), by path or packaged name
     (`gains-full-scale`, mtaps_jax/resources/tuning/)."""
     path = Path(text)
-    if not path.exists() and "/" not in text:
-        name = text if text.endswith(".json") else text + ".json"
-        try:
-            path = Path(str(resource(f"tuning/{name}")))
-        except Exception:  # noqa: BLE001 (a name that is no resource: the error below names both)
-            path = Path(text)
-    if not path.is_file():
+    source = path if path.exists() or "/" in text else resource(
+        "tuning", text if text.endswith(".json") else text + ".json")
+    if not source.is_file():
         raise ParameterError(f"--gains {text}: no such file, nor a packaged table (mtaps_jax/resources/tuning/, e.g. "
                              "gains-full-scale); give a tune's PREFIX.json")
     try:
-        doc = json.loads(path.read_text(encoding="utf-8"))
+        doc = json.loads(source.read_text(encoding="utf-8"))
     except (UnicodeDecodeError, json.JSONDecodeError) as err:
         raise ParameterError(f"--gains {text}: not a gain table's JSON ({err})") from None
     if not (isinstance(doc, dict) and isinstance(doc.get("rows"), list)):
@@ -142,6 +138,9 @@ def _row(cell: _op.Cell, alpha: float | None) -> dict:
         "limiting_criterion": L.criterion, "monotone": L.monotone, "steepness_limit_m": round(L.envelope, 4),
         "p_lines": values.get("lines"), "p_operators": values.get("operators"),
         "p_cable_slack": values.get("cable_slack"), "sway_mpm_deg": values.get("sway"),
+        "hs_limit_linear_m": None if cell.linear is None else round(cell.linear[0], 4),
+        "linear_criterion": None if cell.linear is None else cell.linear[1],
+        "linear_agrees": cell.linear_agrees,
         "op_wf_m": None if alpha is None else round(alpha * L.hs_limit, 4),
         "per_seed_hs_limit_m": [round(x, 4) for x in L.per_seed],
         "scan": [{"hs_m": round(h, 4), "fails": f} for h, f in L.scan],
@@ -153,8 +152,6 @@ def run(args) -> int:
     for c in controls:
         if c not in CONTROLS:
             raise ParameterError(f"--control: unknown control {c!r}; choose from {sorted(CONTROLS)}")
-    if len(set(controls)) < len(controls):
-        raise ParameterError(f"--control {args.control}: a control is named twice")
     check_conflicts(args, controls)
     scale = FROUDE_SCALE.get(args.preset, 1.0)
     tps = parse_list(args.tp, "--tp") if args.tp else [t / math.sqrt(scale) for t in TP_FULL_SCALE]
@@ -220,6 +217,11 @@ def run(args) -> int:
         if half is not None and r["hs_limit_m"] > 0 and half > CI_WARN_SHARE * r["hs_limit_m"]:
             warnings.append(f"{where}: Hs limit {r['hs_limit_m']:.2f} m known only to +-{half:.2f} m (95 %, "
                             f"{args.seeds} seeds); give more --seeds")
+        if r["linear_agrees"] is False:
+            warnings.append(f"{where}: the linear loop's limit {r['hs_limit_linear_m']:.2f} m differs from the runs' "
+                            f"{r['hs_limit_m']:.2f} m by more than {100 * _op.LINEAR_AGREEMENT:g} % and beyond their "
+                            "interval: the lift departs from the linear loop there (saturating lines, large angles, "
+                            "the winch, or the seeds' scatter; more --seeds tells which); the runs' limit is the model's")
         if r["limiting_criterion"] == _op.SOLVE:
             warnings.append(f"{where}: the runs fail to solve at {r['hs_limit_m']:.2f} m and above before any "
                             "criterion is met: beyond the model")

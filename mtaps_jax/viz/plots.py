@@ -272,7 +272,8 @@ def operability_png(rows, title: str = "") -> bytes:
     """PNG bytes of an operability chart (`mtaps operability`'s rows): the limiting Hs
     (m) against the peak period (s), one panel per control and one curve per heading,
     each limit with its 95 % interval and a marker for its limiting criterion
-    (`CRITERION_MARKERS`), and the steepness envelope dashed."""
+    (`CRITERION_MARKERS`; hollow where the cell is not monotone in Hs), and the
+    steepness envelope dashed (cut at 1.25 times the largest limit's interval)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -282,7 +283,7 @@ def operability_png(rows, title: str = "") -> bytes:
     controls = list(dict.fromkeys(r["control"] for r in rows))
     headings = sorted({r["heading_deg"] for r in rows})
     fig, axes = plt.subplots(1, len(controls), figsize=(4.2 * len(controls) + 0.8, 4.4), sharey=True, squeeze=False)
-    top = max(r["steepness_limit_m"] for r in rows)
+    top = 1.25 * max(r["hs_limit_hi_m"] if r["hs_limit_hi_m"] is not None else r["hs_limit_m"] for r in rows)
     for ax, control in zip(axes[0], controls):
         mine = [r for r in rows if r["control"] == control]
         env = sorted({(r["tp_s"], r["steepness_limit_m"]) for r in mine})
@@ -299,16 +300,19 @@ def operability_png(rows, title: str = "") -> bytes:
             ax.errorbar(x, y, yerr=[y - lo, hi - y], color=color, lw=1.2, capsize=3, label=f"heading {h:g} deg")
             for r in pts:
                 ax.plot(r["tp_s"], r["hs_limit_m"], CRITERION_MARKERS.get(r["limiting_criterion"], "o"), color=color,
-                        mfc="white" if r["monotone"] else color, ms=6)
+                        mfc=color if r["monotone"] else "white", ms=6)
         ax.set_title(control)
         ax.set_xlabel("peak period Tp (s)")
         ax.grid(alpha=0.3)
-        ax.set_ylim(0, 1.05 * top)
+        ax.set_ylim(0, top)  # the envelope runs off the top where the limits lie far below it
     axes[0, 0].set_ylabel("limiting Hs (m)")
     handles, labels = axes[0, 0].get_legend_handles_labels()
     used = sorted({r["limiting_criterion"] for r in rows})
-    handles += [Line2D([], [], ls="", marker=CRITERION_MARKERS.get(c, "o"), color="grey", mfc="white") for c in used]
+    handles += [Line2D([], [], ls="", marker=CRITERION_MARKERS.get(c, "o"), color="grey") for c in used]
     labels += [f"limited by {c}" for c in used]
+    if not all(r["monotone"] for r in rows):
+        handles.append(Line2D([], [], ls="", marker="o", color="grey", mfc="white"))
+        labels.append("not monotone in Hs")
     axes[0, -1].legend(handles, labels, fontsize=7, loc="upper left")
     fig.suptitle(title, fontsize=10)
     fig.tight_layout()
