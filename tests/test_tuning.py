@@ -10,6 +10,8 @@ import functools
 import json
 import math
 
+import jax
+import jax.numpy as jnp
 import notebooks as nbrun
 import numpy as np
 import optax
@@ -843,7 +845,7 @@ def test_a_tune_spread_over_two_cpu_devices_computes_what_one_device_does():
         import jax
         jax.config.update("jax_enable_x64", True)
         sys.path.insert(0, sys.argv[1])
-        from test_tuning import SMALL, _tuner_outputs
+        from test_tuning import _tuner_outputs
         assert jax.device_count() == 2, jax.devices()
         out, tuner = _tuner_outputs()
         assert tuner.batch.bodies.m1.sharding.spec == jax.sharding.PartitionSpec("batch")
@@ -876,19 +878,25 @@ def test_a_tune_spread_over_two_cpu_devices_computes_what_one_device_does():
         assert gap <= tol, (k, gap)
 
 
+STATISTICAL = dataclasses.replace(SMALL, limits=dataclasses.replace(SMALL.limits, exceedance_probability=0.01))
+"""SMALL with the statistical constraints, which its irregular rows take."""
+
+
 def _tuner_outputs(engine: str | None = None):
-    """What the search and the verification compute on SMALL at fixed gains, on the
-    batch `engine` (None: the backend's)."""
-    problem = dataclasses.replace(SMALL, search=dataclasses.replace(SMALL.search, engine=engine))
-    tuner = TS.Tuner(problem, "ss3", "mtaps", {})
+    """What the search and the verification compute on SMALL's statistical variant in
+    an irregular sea at fixed gains, on the batch `engine` (None: the backend's): the
+    statistical constraints' values, Jacobian and verdict with everything else."""
+    problem = dataclasses.replace(STATISTICAL, search=dataclasses.replace(SMALL.search, engine=engine))
+    tuner = TS.Tuner(problem, "ss3-irregular", "mtaps", {})
     x = tuner.x_of({"K": 256000.0, "B": 153600.0})
     values, parts, jac = tuner.value_and_jacobian(x)
     robust = tuner.robust(np.stack([x, x + np.log([4.0, 0.25])]))  # the exact law at two sets, one batch
-    real, _ = TM.verify(problem, "ss3", "mtaps", tuner.gains_of(x), ideal=False)
+    real, _ = TM.verify(problem, "ss3-irregular", "mtaps", tuner.gains_of(x), ideal=False)
     keys = ("reduction_pct", "tension_margin_N", "min_cable_ratio")  # continuous in the run (a settling time or a
     # share of time moves by whole samples of the metrics' grid)
+    excess = [real["statistics"]["excess"][c] for c in TM.CONSTRAINTS]
     return {"values": values, "jacobian": jac, "cost": parts["cost"], "robust": robust,
-            **{f"verify_{k}": real[k] for k in keys}}, tuner
+            "verify_excess": np.asarray(excess), **{f"verify_{k}": real[k] for k in keys}}, tuner
 
 
 @functools.cache
@@ -909,6 +917,34 @@ SMALL at these gains lay 7 % (vmapped) and 12 % (independent solves) from its va
 at rtol 1e-10, where the two engines agree to 1e-9 (measured 2026-12-24: 7.30, 6.94
 and 7.852 in K); the constraints' rows agreed to 1e-9 at rtol 1e-6. The search's
 Adam steps take the gradient's direction, which these errors barely turn."""
+
+
+def test_statistical_constraints_are_the_hosts_and_bound_the_probability():
+    """The traced statistical constraints (`statistical_excess` on JAX arrays, a smooth
+    maximum over the lines) are the host's (NumPy, an exact maximum) within the smooth
+    maximum's width; a constraint met (excess <= 0) has its probability over the
+    exposure within the target, and one over exceeds it; regular rows keep the
+    deterministic constraints."""
+    rng = np.random.default_rng(5)
+    lim = STATISTICAL.limits
+    for scale in (0.05, 0.2, 0.5):
+        stats = np.zeros((12, TM.STAT_CHANNELS, 5))
+        stats[:, :, 0] = rng.normal(0.0, 0.01, (12, TM.STAT_CHANNELS)) + np.r_[np.zeros(4), 0.1, 0.1, 1.0]
+        sd = scale * rng.uniform(0.5, 1.5, (12, TM.STAT_CHANNELS)) * np.r_[np.ones(6), 0.3]
+        stats[:, :, 1], stats[:, :, 3], stats[:, :, 4] = sd**2, 3 * sd**4, (0.8 * sd) ** 2
+        host = TM.statistical_excess(stats, lim, True)
+        traced = np.asarray(jax.jit(lambda s: TM.statistical_excess(s, lim, jnp.asarray(True)))(jnp.asarray(stats)))
+        assert np.all(traced >= host - 1e-12) and np.all(traced - host <= TM.SMOOTH_MAX_WIDTH * np.log(4) + 1e-12)
+        p = TM._probabilities(stats, lim, 1.0 - lim.headroom)
+        for k in (0, 2):  # lines (a union bound) and the cable
+            if host[k] < -1e-6:
+                assert p[k] <= lim.exceedance_probability
+            elif host[k] > 1e-6 and k == 2:
+                assert p[k] > lim.exceedance_probability
+    assert STATISTICAL.statistical("ss3-irregular") and not STATISTICAL.statistical("ss3")
+    assert STATISTICAL.traced_for("ss3").limits.exceedance_probability is None
+    with pytest.raises(TP.ParameterError, match="limits.exceedance_probability"):
+        TP.Problem(limits=TP.Limits(exceedance_probability=2.0))
 
 
 def test_the_tuner_s_engines_agree():

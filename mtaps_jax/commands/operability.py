@@ -276,7 +276,8 @@ def add_parser(sub):
     op.add_argument("--gains", metavar="TABLE.json",
                     help="a gain table (tune's PREFIX.json, or a packaged one's name, e.g. gains-full-scale): each "
                     "control's row, with its winch (default: the preset's gains)")
-    op.add_argument("--gains-sea", metavar="SEA", help="the --gains row's sea, when the table has several")
+    op.add_argument("--gains-sea", metavar="SEA",
+                    help="the --gains row's sea, when the table has several (default: its only one)")
     op.add_argument("--tp", help="comma-separated peak periods, s, at the preset's scale (default 8,10,12 at full "
                                  "scale, Froude-scaled for a model)")
     op.add_argument("--heading", help="comma-separated wave headings, deg (default 90,120,150)")
@@ -292,13 +293,13 @@ def add_parser(sub):
     op.add_argument("--seeds", type=int, default=_op.SEEDS,
                     help=f"realisations per cell, common across Hs (default {_op.SEEDS})")
     op.add_argument("--alpha", type=real,
-                    help="DNV-ST-N001's alpha factor for the operation's reference period (no default: it "
-                    "depends on the forecast); adds op_wf_m = alpha x hs_limit_m")
+                    help="DNV-ST-N001's alpha factor for the operation's reference period; adds op_wf_m = alpha "
+                    "x hs_limit_m (default: none, it depends on the forecast)")
     op.add_argument("--engine", choices=ENGINES, help="the batch engine (default: the backend's)")
     add_solver_options(op, rtol=BATCH_SOLVER.rtol, atol=BATCH_SOLVER.atol, max_steps=False)
     op.add_argument("--out", metavar="PREFIX", help="write PREFIX.csv, PREFIX.json and the chart PREFIX.png "
                                                    "(default: the CSV on standard output)")
-    op.add_argument("--json", action="store_true", help="print the JSON document")
+    op.add_argument("--json", action="store_true", help="print the JSON document (default: the CSV table, without --out)")
     op.add_argument("--force", action="store_true", help="overwrite existing output files (default: keep them)")
     add_quiet(op)
     add_strict(op)

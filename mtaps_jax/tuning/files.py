@@ -51,7 +51,10 @@ TABLE_COLUMNS = (
     "worst_min_cable_ratio", "worst_transient_band_pct", "worst_transient_operator_pct",
     "ideal_reduction_mean_pct", "ideal_transient_settling_s", "ideal_worst_reduction_mean_pct",
     "ideal_worst_transient_settling_s", "violated", "targets_missed",
+    "p_band", "p_band_hi", "p_operator", "p_operator_hi", "p_slack", "p_slack_hi", "crossing_check",
 )
+"""The table's columns; the `p_*` and `crossing_check` ones are a statistical row's
+(`tuning.table.exceedance_columns`), empty in a deterministic one."""
 
 
 def table_csv(records) -> str:
@@ -100,6 +103,20 @@ def table_markdown(records, doc: dict) -> str:
             f"{_f(r['worst_headroom_N'], 0)} | {_f(r['worst_operator_margin_N'], 0)} | "
             f"{_f(r['ideal_reduction_mean_pct'])}, {_f(r['ideal_worst_reduction_mean_pct'])} | {status} |"
         )
+    stat = [r for r in records if r.get("exceedance")]
+    if stat:
+        e = stat[0]["exceedance"]
+        lines += ["", f"Statistical constraints (irregular seas): each constraint's probability of at least one "
+                  f"exceedance in {e['exposure_s']:g} s at most {e['exceedance_probability']:g}, estimated from the "
+                  "verification members' moments (Rice with the Hermite correction; 95 % interval over the members), "
+                  "and the crossing check (counted against estimated crossings at the highest level with 50 or more):",
+                  "", "| sea | row | p band [95 %] | p operator [95 %] | p slack [95 %] | crossing check |",
+                  "|---|---|---|---|---|---|"]
+        for r in stat:
+            ex = r["exceedance"]
+            cells = " | ".join(f"{ex['probability'][c]:.2g} [{ex['probability_ci'][c][0]:.2g}, "
+                               f"{ex['probability_ci'][c][1]:.2g}]" for c in ("band", "operator", "slack"))
+            lines.append(f"| {r['sea']} | {r['kind']} | {cells} | {r['crossing_check']} |")
     lines += ["", "Each row's wall time (s): screen, refine, verify, nominal figures:", ""]
     for r in records:
         st = r["stages_s"]

@@ -20,8 +20,11 @@ import numpy as np
 
 from .._xla import jit
 from ..analysis import metrics as _metrics
+from ..analysis import spectral as _spectral
 from ..analysis.batch import chunked_map
 from ..analysis.engine import batch_apply, check_engine, samples_in_loop
+from ..analysis.operability import outputs as _outputs
+from ..analysis.operability import pooled_moments, series_moments
 from ..model.grad import value_and_jacfwd
 from ..model.params import PARAMETERS, Params, set_param
 from ..model.presets import (
@@ -216,13 +219,17 @@ def measures_of(traj, batch: Params, ts, ref: Reference, problem: Problem, margi
         k = max(1, int(math.ceil((1 - alpha) * n)))
         objective = jax.lax.top_k(cost, k)[0].mean()
     steady = slice(steady_start(ts.shape[0]), None)
-    cmd = pos.tension_cmd[:, steady]
-    band = jnp.where(on > 0, (cmd - (hi - lim.headroom * width)[:, None]) / width[:, None], -1.0)
-    operator = jnp.where(ops_on > 0, (pos.operator_cmd[:, steady] - safe) / safe, -1.0)
-    static = jax.vmap(_metrics.static_cable_tension)(batch)[:, None, None]
-    slack = (lim.slack_fraction * static - traj.cable_tension) / static
     clean = lambda e: jnp.where(jnp.isfinite(e), e, DIVERGED_EXCESS)  # noqa: E731
-    values = jnp.stack([objective, _smax(clean(band)), _smax(clean(operator)), _smax(clean(slack))])
+    if lim.exceedance_probability is not None:
+        excess = statistical_excess(statistical_moments(pos, batch, ts), lim, jnp.any(ops_on > 0))
+        values = jnp.concatenate([objective[None], clean(excess)])
+    else:
+        cmd = pos.tension_cmd[:, steady]
+        band = jnp.where(on > 0, (cmd - (hi - lim.headroom * width)[:, None]) / width[:, None], -1.0)
+        operator = jnp.where(ops_on > 0, (pos.operator_cmd[:, steady] - safe) / safe, -1.0)
+        static = jax.vmap(_metrics.static_cable_tension)(batch)[:, None, None]
+        slack = (lim.slack_fraction * static - traj.cable_tension) / static
+        values = jnp.stack([objective, _smax(clean(band)), _smax(clean(operator)), _smax(clean(slack))])
     if margin is not None:
         values = values.at[1:].add(margin)
     parts = {"cost": cost, "sway": sway, "settle": settle, "settle_s": settle_s, "area": area, "effort": effort,
@@ -231,6 +238,147 @@ def measures_of(traj, batch: Params, ts, ref: Reference, problem: Problem, margi
 
 
 CONSTRAINTS = ("band", "operator", "slack")
+
+
+# --- the statistical constraints (irregular seas, `Limits.exceedance_probability`) ---
+
+STAT_CHANNELS = 7
+"""The statistical constraints' outputs, each normalised as its deterministic
+constraint is: the four lines' demands over the band's width, the two operators' pulls
+(taut plus demand) over the safe force, the cable's tension over its static tension."""
+CHECK_LEVELS = 10
+"""Levels per output at which a verification counts crossings (`statistical_verdict`):
+the constraint's raise over the calm value halved 0 to 9 times (`check_levels`), so
+that some level lies within a few standard deviations of a response 500 times
+smaller than its constraint allows."""
+CHECK_MIN_COUNT = 50
+"""Counted crossings a check level needs: the highest level with at least this many
+is checked (its count's 95 % interval then within -26 % / +32 %)."""
+CHECK_SLACK = 1.15
+"""How far outside the count's own 95 % interval (Garwood) the estimate may lie, as a
+factor: the pooled moments' own sampling error over the verification's members."""
+BOOTSTRAP = 200
+"""Resamples of the verification's members for a probability's 95 % interval."""
+
+
+def statistical_series(traj, batch: Params):
+    """(n, m, `STAT_CHANNELS`) normalised outputs of each member's run (traced)."""
+    def one(p, tr):
+        w, _ = _outputs(p, tr)
+        lo, hi = p.taglines.band
+        taut = jnp.stack([p.operators.taut_in, p.operators.taut_out])
+        return jnp.concatenate([w[:, 0:4] / (hi - lo), (taut + w[:, 4:6]) / p.operators.safe_force,
+                                w[:, 6:7] / _metrics.static_cable_tension(p)], axis=1)
+
+    return jax.vmap(one)(batch, traj)
+
+
+def statistical_moments(traj, batch: Params, ts):
+    """(n, `STAT_CHANNELS`, 5) moments (`analysis.operability.MOMENTS`) of each member's
+    normalised outputs (`statistical_series`) over its steady part (`steady_start`)."""
+    x = statistical_series(traj, batch)[:, steady_start(ts.shape[0]):]
+    rate = jnp.gradient(x, ts[1] - ts[0], axis=1)
+    return jax.vmap(series_moments)(x, rate)
+
+
+def _rates(lim) -> tuple[float, float, float]:
+    """The crossing rate (1/s) each line, operator and the cable may have: the
+    exposure's target rate -ln(1 - p) / T shared by the four lines and by the two
+    operators (a union bound: any of them), the cable's whole."""
+    target = -math.log1p(-lim.exceedance_probability) / lim.exposure_s
+    return target / 4.0, target / 2.0, target
+
+
+def statistical_excess(stats, lim, operators_on):
+    """The statistical constraints' excesses (3,) in the deterministic ones' units, from
+    members' moments `stats` (..., n, 7, 5) pooled over the members (the probability
+    over the batch's phases and parameter draws): each line's level crossed at its
+    share of the target rate (`_rates`) above its band less the headroom (a share of
+    the width), each operator's above the safe force (its share), the cable's level
+    crossed downward at the target rate below its slack fraction; met at <= 0. Rice's
+    formula with the Hermite correction (`analysis.spectral.hermite_level_for_rate`).
+    NumPy or JAX (traced: smooth in the gains)."""
+    xp = _spectral.array_namespace(stats)
+    mean, c2, rate, skew, kurt = pooled_moments(stats)
+    r_line, r_op, r_cable = _rates(lim)
+    level = lambda i, r, down=False: _spectral.hermite_level_for_rate(  # noqa: E731
+        mean[..., i], c2[..., i], rate[..., i], skew[..., i], kurt[..., i], r, down=down)
+    top = (lambda x: _smax(x)) if xp is jnp else (lambda x: np.max(x, axis=-1))
+    band = top(level(slice(0, 4), r_line) - (1.0 - lim.headroom))
+    operator = xp.where(operators_on, top(level(slice(4, 6), r_op) - 1.0), -1.0)
+    slack = lim.slack_fraction - level(6, r_cable, down=True)
+    return xp.stack([band, operator, slack], axis=-1)
+
+
+def _stat_moments(stats) -> _spectral.Moments:
+    mean, c2, rate, skew, kurt = (np.asarray(v) for v in pooled_moments(stats))
+    return _spectral.Moments(mean, c2, rate, np.full_like(mean, np.nan), skew, kurt)
+
+
+def _probabilities(stats, lim, headroom_level) -> np.ndarray:
+    """(..., 3) probabilities of at least one exceedance of each constraint during the
+    exposure from members' moments (..., n, 7, 5) (Poisson crossings; the lines' and
+    the operators' rates summed)."""
+    mo = _stat_moments(stats)
+    levels = np.concatenate([np.full(4, headroom_level), np.ones(2), [lim.slack_fraction]])
+    up = _spectral.upcrossing_rate(mo, levels)
+    down = _spectral.upcrossing_rate(mo, levels, down=True)
+    rates = np.stack([up[..., 0:4].sum(-1), up[..., 4:6].sum(-1), down[..., 6]], axis=-1)
+    return _spectral.exceedance_probability(rates, lim.exposure_s)
+
+
+def check_levels(lim) -> np.ndarray:
+    """(7, `CHECK_LEVELS`) normalised levels of the crossing check, increasing
+    towards each constraint's level: the lines' and operators' raises above their
+    minimum (taut) and the cable's drop below its static tension, each the
+    constraint's halved 9 to 0 times."""
+    k = 2.0 ** -np.arange(CHECK_LEVELS)[::-1]
+    return np.concatenate([np.tile(k * (1.0 - lim.headroom), (4, 1)), np.tile(k, (2, 1)),
+                           (1.0 - k * (1.0 - lim.slack_fraction))[None]])
+
+
+def statistical_verdict(stats, counts, lim, duration_s: float, seed: int = 0) -> dict:
+    """A verification's statistical judgement from its members' moments `stats` (n, 7,
+    5) and crossings `counts` (n, 7, `CHECK_LEVELS`) at `check_levels` over their
+    steady `duration_s` each: each constraint's probability over the exposure with its
+    95 % interval (`BOOTSTRAP` resamples of the members), its excess (`statistical_excess`),
+    and the crossing check: at each output's highest level with `CHECK_MIN_COUNT`
+    crossings or more, the counted crossings against the pooled estimate (within the
+    count's Garwood interval widened by `CHECK_SLACK`); `checks_ok` None where no
+    output crossed any level that often (nothing to check)."""
+    stats, counts = np.asarray(stats, float), np.asarray(counts)
+    n = stats.shape[0]
+    rng = np.random.default_rng([seed, 7])
+    p = _probabilities(stats, lim, 1.0 - lim.headroom)
+    boot = _probabilities(stats[rng.integers(0, n, (BOOTSTRAP, n))], lim, 1.0 - lim.headroom)
+    lo, hi = np.percentile(boot, [2.5, 97.5], axis=0)
+    mo = _stat_moments(stats)
+    levels = check_levels(lim)
+    checks = []
+    for i in range(STAT_CHANNELS):
+        total = counts[:, i].sum(0)
+        ok = np.flatnonzero(total >= CHECK_MIN_COUNT)
+        if not ok.size or not mo.m0[i] > 0:
+            continue
+        k = int(ok[-1])
+        lv = np.full(STAT_CHANNELS, levels[i, k])
+        rate = _spectral.upcrossing_rate(mo, lv, down=(i == 6))[i]
+        estimate = float(rate) * n * duration_s
+        a, b = _spectral.crossing_interval(int(total[k]), 1.0)
+        checks.append({"output": STAT_NAMES[i], "level": float(levels[i, k]), "counted": int(total[k]),
+                       "estimated": estimate, "ok": bool(a / CHECK_SLACK <= estimate <= b * CHECK_SLACK)})
+    return {
+        "probability": dict(zip(CONSTRAINTS, map(float, p))),
+        "probability_ci": {c: [float(x), float(y)] for c, x, y in zip(CONSTRAINTS, lo, hi)},
+        "excess": dict(zip(CONSTRAINTS, map(float, statistical_excess(stats, lim, bool(mo.m0[4:6].max() > 0))))),
+        "exceedance_probability": lim.exceedance_probability,
+        "exposure_s": lim.exposure_s,
+        "checks": checks,
+        "checks_ok": all(c["ok"] for c in checks) if checks else None,
+    }
+
+
+STAT_NAMES = ("line_F", "line_N", "line_S", "line_K", "operator_in", "operator_out", "cable")
 STOP_DEG = _metrics.MAX_PSI_DEG
 """deg: a tuning or verification run whose angle leaves +-this has diverged (beyond the
 model's validity); it stops there (`SolverConfig.stop_deg`), so that it costs no more
@@ -289,7 +437,19 @@ def exact_metrics(batch: Params, y0, ts, solver: SolverConfig, ref: Reference, p
             "transient_operator_pct": sat_o,
             "saturation_tension_pct": _metrics.saturation_pct(pos, p)[0],
             "diverged": ~(jnp.all(jnp.isfinite(pos.q)) & jnp.all(jnp.isfinite(tra.q))),
+            **(statistical(p, pos) if lim.exceedance_probability is not None else {}),
         }
+
+    def statistical(p, pos):
+        one_member = lambda tree: jax.tree_util.tree_map(lambda x: x[None], tree)  # noqa: E731
+        x = statistical_series(one_member(pos), one_member(p))[0, steady_start(ts.shape[0]):]
+        rate = jnp.gradient(x, ts[1] - ts[0], axis=0)
+        levels = jnp.asarray(check_levels(lim))  # (7, k)
+        sign = jnp.ones(STAT_CHANNELS).at[6].set(-1.0)[:, None, None]  # the cable crosses downward
+        a, b = (sign * x[:-1].T[:, None, :], sign * x[1:].T[:, None, :])
+        lv = sign * levels[:, :, None]
+        counts = jnp.sum((a <= lv) & (b > lv), axis=-1)
+        return {"stat_moments": series_moments(x, rate), "stat_counts": counts}
 
     out = _members_map(lambda a: one(*a), (batch, y0), problem.search.engine)
     out["reduction_pct"] = 100.0 * (1.0 - out["amplitude_deg"] / ref.amplitude_deg)
@@ -301,8 +461,14 @@ def exact_metrics(batch: Params, y0, ts, solver: SolverConfig, ref: Reference, p
 
 def judge(m: dict) -> dict:
     """Which constraints the exact metrics `m` (host arrays, per member) violate, and
-    in how many members: {constraint: count}."""
+    in how many members: {constraint: count}; under the statistical constraints
+    (`m["statistics"]`, `statistical_verdict`), a constraint whose probability over
+    the exposure exceeds the target counts 1."""
     ok = ~m["diverged"]
+    if "statistics" in m:
+        st = m["statistics"]
+        over = {c: int(st["probability"][c] > st["exceedance_probability"]) for c in CONSTRAINTS}
+        return {"diverged": int(np.count_nonzero(m["diverged"])), **over}
     return {
         "diverged": int(np.count_nonzero(m["diverged"])),
         "band": int(np.count_nonzero(ok & (np.min(m["tension_margin_N"], axis=-1) < 0))),
@@ -386,7 +552,14 @@ def verify(problem: Problem, sea: str, control: str, gains: dict, m2: float | No
             continue
         batch = members(p, problem, problem.verify_members, 1, sea, problem.check_duration)
         y0 = scenarios(batch, problem)
-        out.append(jax.tree_util.tree_map(np.asarray, _exact_metrics(batch, y0, ts, solver, ref, problem=problem.traced)))
+        traced = problem.traced_for(sea)
+        m = jax.tree_util.tree_map(np.asarray, _exact_metrics(batch, y0, ts, solver, ref, problem=traced))
+        if traced.limits.exceedance_probability is not None:
+            ok = ~m["diverged"]
+            steady = (ts.shape[0] - steady_start(ts.shape[0]) - 1) * float(ts[1] - ts[0])
+            m["statistics"] = statistical_verdict(m.pop("stat_moments")[ok], m.pop("stat_counts")[ok], traced.limits,
+                                                  steady, problem.seed)
+        out.append(m)
     return tuple(out)
 
 

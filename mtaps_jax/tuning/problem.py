@@ -59,6 +59,9 @@ class Limits:
     headroom: float = 0.05  # share of a line's band width kept free below its upper bound
     safe_force: float | None = None  # N; None: the preset's (Table 1, 239 N)
     slack_fraction: float = _metrics.SLACK_FRACTION
+    exceedance_probability: float | None = None  # irregular seas: each constraint's largest probability of at
+    # least one exceedance during `exposure_s` (docs/tuning.md, "Statistical constraints"); None: no member over
+    exposure_s: float = 1800.0  # s, the lift's exposure the probability is taken over (30 min)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -258,6 +261,12 @@ class Problem:
             raise ParameterError(f"limits.safe_force = {lim.safe_force} N must be finite and > 0")
         if not (_real("limits.slack_fraction", lim.slack_fraction) and 0 < lim.slack_fraction < 1):
             raise ParameterError(f"limits.slack_fraction = {lim.slack_fraction} must lie in (0, 1)")
+        p = lim.exceedance_probability
+        if p is not None and not (_real("limits.exceedance_probability", p) and 1e-9 <= p <= 0.5):
+            raise ParameterError(f"limits.exceedance_probability = {p} must lie in [1e-9, 0.5] (0.01: 1 % over the "
+                                 "exposure), or be left out for the deterministic constraint")
+        if not (_real("limits.exposure_s", lim.exposure_s) and 1.0 <= lim.exposure_s <= 86400.0):
+            raise ParameterError(f"limits.exposure_s = {lim.exposure_s} s must lie in [1, 86400] (a lift's exposure)")
         s = self.search
         lo, hi = s.span
         if not (_real("search.span", lo) and _real("search.span", hi) and 0 < lo < hi):
@@ -290,6 +299,20 @@ class Problem:
         return Problem(preset=self.preset, weights=self.weights, risk=self.risk,
                        limits=dataclasses.replace(self.limits, safe_force=None),
                        search=Search(engine=self.search.engine))
+
+    def statistical(self, sea) -> bool:
+        """Whether a row in `sea` takes the statistical constraints: an irregular sea
+        under a configuration that gives `limits.exceedance_probability`. Regular
+        seas keep the deterministic ones (no member over)."""
+        return self.limits.exceedance_probability is not None and isinstance(parse_sea(sea, self.preset), Irregular)
+
+    def traced_for(self, sea) -> "Problem":
+        """`traced` for a row in `sea`: its statistical limits dropped where the row
+        keeps the deterministic constraints (`statistical`)."""
+        t = self.traced
+        if self.statistical(sea):
+            return t
+        return dataclasses.replace(t, limits=dataclasses.replace(t.limits, exceedance_probability=None))
 
     # --- the preset's scale (Froude, docs/tuning.md, "Winch") ---
     @property

@@ -50,6 +50,9 @@ class Tuner:
             raise ParameterError(f"unknown row kind {kind!r}; choose from {sorted(ROW_KINDS)}")
         self.problem, self.sea, self.kind, self.m2 = problem, sea, kind, m2
         self.control, self.names = ROW_KINDS[kind]
+        self.traced = problem.traced_for(sea)
+        """The compiled measures' static problem: the row's constraints, statistical in
+        an irregular sea where the configuration asks (`Problem.statistical`)."""
         self.fixed = dict(fixed)
         self.base = nominal(problem, sea, self.control, self.fixed, m2)
         self.preset_gains = {g: float(PARAMETERS[g].get(preset(problem.preset))) for g in GAIN_NAMES}
@@ -86,7 +89,7 @@ class Tuner:
         xs = np.concatenate([np.zeros((1, len(self.names))), *[np.asarray(e)[None] for e in extra_starts], xs])
         values = np.asarray(_exact_values(jnp.asarray(xs), self.screen_batch, self.screen_y0, self.ts, self.solver,
                                           self.screen_ref, jnp.asarray(_margin(margin)), jnp.asarray(self.terms),
-                                          self.names, p.traced))
+                                          self.names, self.traced))
         return xs, values, score(values)
 
     def robust(self, xs, margin=None):
@@ -100,7 +103,7 @@ class Tuner:
         padded = np.concatenate([xs, np.repeat(xs[-1:], -m % SCREEN_CHUNK, axis=0)])
         return np.asarray(_exact_values(jnp.asarray(padded), self.batch, self.y0, self.ts, self.solver, self.ref,
                                         jnp.asarray(_margin(margin)), jnp.asarray(self.terms), self.names,
-                                        self.problem.traced))[:m]
+                                        self.traced))[:m]
 
     def value_and_jacobian(self, x, margin=None):
         """The smooth measures on the robust batch at x (d,), the constraints with
@@ -109,7 +112,7 @@ class Tuner:
         host arrays, the arguments of `Refinement.step`. The refinement's solve."""
         (values, parts), jac = _value_and_jacobian(jnp.asarray(x), self.batch, self.y0, self.ts, self.fwd, self.ref,
                                                    jnp.asarray(_margin(margin)), jnp.asarray(self.terms), self.names,
-                                                   self.problem.traced)
+                                                   self.traced)
         return np.asarray(values), jax.tree_util.tree_map(np.asarray, parts), np.asarray(jac)
 
     def optimizer(self, iterations: int):
@@ -150,6 +153,8 @@ class Tuner:
             -np.min(m["operator_margin_N"][ok], initial=np.inf) / safe,
             -np.min(m["slack_margin"][ok], initial=np.inf),
         ])
+        if "statistics" in m:  # the statistical constraints' own excess, in the same units
+            excess = np.array([m["statistics"]["excess"][c] for c in CONSTRAINTS])
         over = np.isfinite(excess) & (excess > 0)
         tightened = margin + 1.5 * excess + SMOOTH_MAX_WIDTH
         if values is not None:

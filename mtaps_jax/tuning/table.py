@@ -447,7 +447,8 @@ def _tune_row(problem, key, done, checkpoint, report, t_start, targets, runs: Ru
         "violations": violations,
         "fallback": fallback,
         "tuned_gains": tuned,
-        "violated": ",".join(f"{c} in {n} of {problem.verify_members}" for c, n in violations.items() if n),
+        "violated": violated_text(violations, m, problem.verify_members),
+        **exceedance_columns(m),
         "targets_missed": missed_targets(sea, nom, w, targets),
         "robust_objective": float(values[pick, 0]),
         "backoff_margins": dict(zip(CONSTRAINTS, map(float, margin))),
@@ -467,6 +468,36 @@ def _tune_row(problem, key, done, checkpoint, report, t_start, targets, runs: Ru
     # the members' worst may lie above it
     report(done_line(sum(stages.values()), nom, w, problem.verify_members, record["violated"]))
     return record
+
+
+def violated_text(violations: dict, m: dict, members: int) -> str:
+    """What a row violates, for its table: the members over each deterministic
+    constraint, or each statistical constraint's probability over its target."""
+    st = m.get("statistics")
+    if st is None:
+        return ",".join(f"{c} in {n} of {members}" for c, n in violations.items() if n)
+    over = [f"{c} p {st['probability'][c]:.3g} > {st['exceedance_probability']:g}"
+            for c in CONSTRAINTS if violations.get(c)]
+    if violations.get("diverged"):
+        over.append(f"diverged in {violations['diverged']} of {members}")
+    return ",".join(over)
+
+
+def exceedance_columns(m: dict) -> dict:
+    """A statistical row's columns (`measures.statistical_verdict`): each constraint's
+    probability over the exposure and its 95 % interval's top, the crossing check's
+    verdict, and the whole verdict as `exceedance`; nothing for a deterministic row."""
+    st = m.get("statistics")
+    if st is None:
+        return {}
+    bad = [f"{c['output']} {c['counted']} counted, {c['estimated']:.0f} estimated" for c in st["checks"] if not c["ok"]]
+    return {
+        **{f"p_{c}": st["probability"][c] for c in CONSTRAINTS},
+        **{f"p_{c}_hi": st["probability_ci"][c][1] for c in CONSTRAINTS},
+        "crossing_check": {True: "ok", None: "not checked (no level crossed 50 times)"}.get(
+            st["checks_ok"], "FAILED: " + "; ".join(bad)),
+        "exceedance": st,
+    }
 
 
 def done_line(seconds: float, nom: dict, worst: dict, verify_members: int, violated: str) -> str:
