@@ -44,10 +44,16 @@ def load_cases(path=CASES_FILE) -> list[dict]:
 
 @dataclasses.dataclass(frozen=True)
 class Outcome:
-    kind: str  # error | warning | ok | traceback
+    kind: str  # error | warning | ok | traceback | exit N | unclear; hang | crash (a subprocess)
     code: int | None
     stderr: str
     would_run: bool
+    timed_out: bool = False
+    """A subprocess still running at its timeout, which ended cleanly on a Ctrl-C: its
+    kind is what its stderr said until then (an accepted long job)."""
+    signal: str | None = None
+    """The signal a crashed subprocess died of."""
+    wall_s: float | None = None
 
 
 SHORT_RECORD_LINES = 201
@@ -65,9 +71,10 @@ def _stop(*args, **kwargs):
     raise WouldRun
 
 
-def run_case(case: dict, tmp: Path) -> Outcome:
-    from mtaps_jax.cli import main
-
+def prepare_case(case: dict, tmp: Path) -> list[str]:
+    """Writes the case's files into `tmp` (made if missing) and returns its argv with
+    `{tmp}`, `{data}` and `{short}` substituted: the set-up an in-process run
+    (`run_case`) and a run of the console script (tests/cli_census_subprocess.py) share."""
     tmp.mkdir(parents=True, exist_ok=True)
     for name, text in case.get("files", {}).items():
         (tmp / name).write_text(text)
@@ -82,8 +89,32 @@ def run_case(case: dict, tmp: Path) -> Outcome:
         (tmp / "rec.csv").write_text("".join(lines))
     if any("{short}" in a for a in case["argv"]):
         _short_record(tmp / "short.csv")
-    argv = [a.replace("{tmp}", str(tmp)).replace("{data}", str(DATA)).replace("{short}", str(tmp / "short.csv"))
+    return [a.replace("{tmp}", str(tmp)).replace("{data}", str(DATA)).replace("{short}", str(tmp / "short.csv"))
             for a in case["argv"]]
+
+
+def classify(code: int | None, text: str) -> str:
+    """The outcome's kind from a command's exit status and stderr: `error` (exit 2 and
+    one line, `mtaps: error: ...`, beside notes, warnings and status lines), `warning`
+    (a `mtaps: warning:` line, exit 0 or 4), `ok` (exit 0), `exit N` (another status) or
+    `unclear`."""
+    errors = [line for line in text.splitlines() if not line.startswith(("mtaps: note:", "mtaps: warning:"))
+              and not (line.startswith("mtaps: ") and not line.startswith("mtaps: error:"))]
+    if code == 2 and len(errors) == 1 and errors[0].startswith("mtaps: error:"):
+        return "error"
+    if code not in (0, 4, 2):
+        return f"exit {code}"
+    if "mtaps: warning:" in text and code in (0, 4):
+        return "warning"
+    if code == 0:
+        return "ok"
+    return "unclear"
+
+
+def run_case(case: dict, tmp: Path) -> Outcome:
+    from mtaps_jax.cli import main
+
+    argv = prepare_case(case, tmp)
     out, err = io.StringIO(), io.StringIO()
     patches = [] if case.get("run") else [
         mock.patch("mtaps_jax.commands.simulate._batch_simulate", _stop),
@@ -108,30 +139,19 @@ def run_case(case: dict, tmp: Path) -> Outcome:
         except WouldRun:
             code, would_run = 0, True
         except SystemExit as exc:  # --help
-            code = exc.code
+            code = exc.code if exc.code is None or isinstance(exc.code, int) else 1  # a message: status 1
         except BaseException:  # noqa: BLE001 (a traceback is the outcome to count)
             return Outcome("traceback", None, err.getvalue() + traceback.format_exc(), False)
     text = err.getvalue()
-    errors = [line for line in text.splitlines() if not line.startswith(("mtaps: note:", "mtaps: warning:"))
-              and not (line.startswith("mtaps: ") and not line.startswith("mtaps: error:"))]
-    if code == 2 and len(errors) == 1 and errors[0].startswith("mtaps: error:"):
-        kind = "error"
-    elif code not in (0, 4, 2):
-        kind = f"exit {code}"
-    elif "mtaps: warning:" in text and code in (0, 4):
-        kind = "warning"
-    elif code == 0:
-        kind = "ok"
-    else:
-        kind = "unclear"
-    return Outcome(kind, code, text, would_run)
+    return Outcome(classify(code, text), code, text, would_run)
 
 
 def verdict(case: dict, outcome: Outcome) -> str:
-    """`pass`, or what went wrong: `traceback`, `silent` (an error or warning was
-    expected and the input was accepted without one), or `mismatch`."""
-    if outcome.kind == "traceback":
-        return "traceback"
+    """`pass`, or what went wrong: `traceback`, `hang` or `crash` (a run of the console
+    script that did not end on a Ctrl-C, or died of a signal), `silent` (an error or
+    warning was expected and the input was accepted without one), or `mismatch`."""
+    if outcome.kind in ("traceback", "hang", "crash"):
+        return outcome.kind
     if outcome.kind == case["expect"] and case.get("match", "") in outcome.stderr:
         return "pass"
     if case["expect"] in ("error", "warning") and outcome.kind == "ok":
