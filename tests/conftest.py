@@ -30,6 +30,7 @@ FILE_SECONDS = {
     "test_cli.py": 83, "test_batch.py": 79, "test_rosenbrock.py": 164, "test_readme.py": 75,
     "test_initial_state.py": 35,  # measured alone, one worker, 2026-12-24
     "test_spectral.py": 45,  # likewise
+    "test_operability.py": 92, "test_cli_census_subprocess.py": 21,  # measured beside other work, 2026-12-25
 }
 """Each long test file's test time, s (measured with an empty compilation cache, 2
 workers, 2026-12-21): the files run longest first, so that the workers of `-n auto
