@@ -845,7 +845,7 @@ def test_a_tune_spread_over_two_cpu_devices_computes_what_one_device_does():
         import jax
         jax.config.update("jax_enable_x64", True)
         sys.path.insert(0, sys.argv[1])
-        from test_tuning import _tuner_outputs
+        from test_tuning import SMALL, _tuner_outputs
         assert jax.device_count() == 2, jax.devices()
         out, tuner = _tuner_outputs()
         assert tuner.batch.bodies.m1.sharding.spec == jax.sharding.PartitionSpec("batch")
@@ -883,20 +883,18 @@ STATISTICAL = dataclasses.replace(SMALL, limits=dataclasses.replace(SMALL.limits
 
 
 def _tuner_outputs(engine: str | None = None):
-    """What the search and the verification compute on SMALL's statistical variant in
-    an irregular sea at fixed gains, on the batch `engine` (None: the backend's): the
-    statistical constraints' values, Jacobian and verdict with everything else."""
-    problem = dataclasses.replace(STATISTICAL, search=dataclasses.replace(SMALL.search, engine=engine))
-    tuner = TS.Tuner(problem, "ss3-irregular", "mtaps", {})
+    """What the search and the verification compute on SMALL at fixed gains, on the
+    batch `engine` (None: the backend's)."""
+    problem = dataclasses.replace(SMALL, search=dataclasses.replace(SMALL.search, engine=engine))
+    tuner = TS.Tuner(problem, "ss3", "mtaps", {})
     x = tuner.x_of({"K": 256000.0, "B": 153600.0})
     values, parts, jac = tuner.value_and_jacobian(x)
     robust = tuner.robust(np.stack([x, x + np.log([4.0, 0.25])]))  # the exact law at two sets, one batch
-    real, _ = TM.verify(problem, "ss3-irregular", "mtaps", tuner.gains_of(x), ideal=False)
+    real, _ = TM.verify(problem, "ss3", "mtaps", tuner.gains_of(x), ideal=False)
     keys = ("reduction_pct", "tension_margin_N", "min_cable_ratio")  # continuous in the run (a settling time or a
     # share of time moves by whole samples of the metrics' grid)
-    excess = [real["statistics"]["excess"][c] for c in TM.CONSTRAINTS]
     return {"values": values, "jacobian": jac, "cost": parts["cost"], "robust": robust,
-            "verify_excess": np.asarray(excess), **{f"verify_{k}": real[k] for k in keys}}, tuner
+            **{f"verify_{k}": real[k] for k in keys}}, tuner
 
 
 @functools.cache

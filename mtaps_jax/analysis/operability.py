@@ -51,6 +51,7 @@ from ..sea.motion import TabulatedMotion
 from ..sea.waves import BAND, HARMONICS, Jonswap, steepness_limit
 from . import spectral
 from .engine import batch_apply, samples_in_loop
+from .linear import fastest_mode_hz
 from .metrics import SLACK_FRACTION, static_cable_tension
 
 EXPOSURE_S = 1800.0
@@ -449,8 +450,6 @@ def unit_seas(tp: float, heading: float, seeds: int, duration: float, *, preset:
 
 def sampling_rate(controls: dict, tps) -> float:
     """Hz, the runs' sampling rate for a chart (`SAMPLES_PER_PERIOD`), whole."""
-    from .linear import fastest_mode_hz
-
     fastest = max([BAND[1] / float(min(tps))] + [fastest_mode_hz(p) for p in controls.values()])
     return float(math.ceil(SAMPLES_PER_PERIOD * fastest))
 

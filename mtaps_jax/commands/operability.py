@@ -20,6 +20,7 @@ from ..analysis.files import atomic_write, provenance
 from ..model.params import PARAMETERS, set_param
 from ..model.presets import CONTROLS, with_control
 from ..sea.states import FROUDE_SCALE
+from ..viz.plots import operability_png
 from ._common import (
     add_model_options,
     add_quiet,
@@ -249,8 +250,6 @@ def run(args) -> int:
         "cells": rows,
     }
     if outputs:
-        from ..viz.plots import operability_png
-
         png = operability_png(rows, title=f"{args.preset}: limiting Hs, {criteria.exposure_s / 60:g} min exposure, "
                                           f"p {criteria.exceedance_probability:g}, sway {criteria.sway_limit_deg:g} deg")
         atomic_write(outputs[0], _csv(rows), force=args.force)
