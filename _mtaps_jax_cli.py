@@ -1,11 +1,12 @@
 """The console scripts' launcher (`mtaps`, `tune`), outside the package so that it runs
 before the package (and JAX) is imported: Ctrl-C is handled from the first instant.
 
-While `mtaps_jax` imports (two to three seconds of JAX and XLA), a Ctrl-C is recorded
-rather than raised, since an import that catches every exception can swallow a
-`KeyboardInterrupt` (one pressed half a second in was lost so, and the command ran to
-its end) and one raised elsewhere in the imports printed a traceback; once they are
-done, a recorded Ctrl-C ends the command with its one line and exit status 130. While
+While `mtaps_jax` imports (two to three seconds of JAX and XLA), a Ctrl-C ends the
+command at once with its one line and exit status 130 (`os._exit`: nothing has been
+written yet), rather than raising, since an import that catches every exception can
+swallow a `KeyboardInterrupt` (one pressed half a second in was lost so, and the
+command ran to its end) and one raised elsewhere in the imports printed a traceback;
+the watchdog below covers the imports' compiled parts. While
 the command runs, Ctrl-C raises as usual and is recorded too: one raised inside a
 garbage-collection callback is only reported by Python, and the command would end as
 if none had come. After the command returns, a Ctrl-C has nothing left to stop: it is ignored, where it would
@@ -40,18 +41,11 @@ def _launch(entry: str) -> int:
     pressed: list[bool] = []
     guard = signal.getsignal(signal.SIGINT) is not signal.SIG_IGN  # a background job's ignored Ctrl-C stays so
     if guard:
-        signal.signal(signal.SIGINT, lambda *_: pressed.append(True))
-    try:
-        from mtaps_jax import cli
-    finally:
-        if guard:
-            signal.signal(signal.SIGINT, signal.default_int_handler)
-    if pressed:
-        print(INTERRUPTED, file=sys.stderr)
-        return EXIT_INTERRUPTED
+        signal.signal(signal.SIGINT, _leave)
+        _watchdog(pressed)
+    from mtaps_jax import cli
     if guard:
         signal.signal(signal.SIGINT, _interrupt(pressed))
-        _watchdog(pressed)
     code = getattr(cli, entry)()
     if guard:
         signal.signal(signal.SIGINT, signal.SIG_IGN)
@@ -60,6 +54,13 @@ def _launch(entry: str) -> int:
               "outputs are complete", file=sys.stderr)
         return EXIT_INTERRUPTED
     return code
+
+
+def _leave(signum, frame) -> None:
+    """The start-up's Ctrl-C handler: nothing is written yet, so the command ends at once."""
+    sys.stdout.flush()
+    print(INTERRUPTED, file=sys.stderr, flush=True)
+    os._exit(EXIT_INTERRUPTED)
 
 
 def _interrupt(pressed: list):

@@ -9,7 +9,10 @@ JSON text, for `{tmp}/rec.csv`, a copy of a committed record), `record_meta_patc
 (fields merged into that record's own sidecar), `available_memory` (bytes: the memory
 the machine is taken to have available, `mtaps_jax._memory.available_bytes`) and
 `run = true` for the few cases that simulate. Other cases stop where the command would start its solve or fit
-(`WouldRun`): what got that far was accepted.
+(`WouldRun`): what got that far was accepted. `solved_expect` and `solved_match`, where
+given, are the outcome of the case run to its end (tests/cli_census_subprocess.py):
+a fit or batch whose result is rightly warned on (a 2 s record's residuals, a few
+seeds' scatter) where this tier, stopping before it, sees no warning.
 """
 
 from __future__ import annotations

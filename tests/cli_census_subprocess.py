@@ -222,6 +222,15 @@ def _write(path: Path, doc: dict) -> None:
     tmp.replace(path)
 
 
+def solved(case: dict) -> dict:
+    """The case as this tier judges it: run to its end, a case's `solved_expect` and
+    `solved_match` (a fit or batch whose result is rightly warned on) stand for its
+    `expect` and `match` (tests/cli_cases.py)."""
+    if "solved_expect" not in case:
+        return case
+    return {**case, "expect": case["solved_expect"], "match": case.get("solved_match", "")}
+
+
 def main(argv: list[str]) -> int:
     ap = argparse.ArgumentParser(description="the census of tests/cli_cases.toml through the console script")
     ap.add_argument("--limit", type=int, help="run only the first N cases")
@@ -270,9 +279,9 @@ def main(argv: list[str]) -> int:
                     counts["skipped"] += 1
                     continue
                 outcome = run_case_subprocess(case, Path(tmp) / f"case{i}", env, args.timeout)
-                v = verdict(case, outcome)
+                v = verdict(solved(case), outcome)
                 counts[census_key(outcome, v)] += 1
-                entry = {"id": case["id"], "argv": case["argv"], "expect": case["expect"],
+                entry = {"id": case["id"], "argv": case["argv"], "expect": solved(case)["expect"],
                          "match": case.get("match", ""), "got": outcome.kind, "exit": outcome.code,
                          "signal": outcome.signal, "timed_out": outcome.timed_out, "wall_s": round(outcome.wall_s or 0, 1),
                          "messages": [line[:STDERR_HEAD] for line in outcome.stderr.splitlines()

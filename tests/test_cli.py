@@ -174,17 +174,24 @@ def _interrupted(after_s: float, tmp_path) -> subprocess.CompletedProcess:
     p = subprocess.Popen([*LAUNCHER, *LONG_BATCH, "--out", str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                          text=True, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     time.sleep(after_s)
+    sent = time.perf_counter()
     p.send_signal(signal.SIGINT)
     stdout, stderr = p.communicate(timeout=120)
+    r = subprocess.CompletedProcess(p.args, p.returncode, stdout, stderr)
+    r.waited = time.perf_counter() - sent  # type: ignore[attr-defined]
     assert not list(tmp_path.iterdir()), "an interrupted command left a file"
-    return subprocess.CompletedProcess(p.args, p.returncode, stdout, stderr)
+    return r
 
 
-@pytest.mark.parametrize("after_s", [1.0, 8.0], ids=["while importing", "while solving"])
+@pytest.mark.parametrize("after_s", [0.3, 1.0, 8.0], ids=["at start-up", "while importing", "while solving"])
 def test_ctrl_c_is_one_line_and_exit_130_from_the_first_instant(after_s, tmp_path):
+    """A Ctrl-C ends the command with one line and status 130 whenever it comes, within
+    `HELD_GRACE_S` (the launcher's watchdog bound; at start-up it ends at once, measured
+    0.01 to 0.03 s beside a tune)."""
     r = _interrupted(after_s, tmp_path)
     assert r.returncode == 130, r.stderr
     assert r.stderr == "mtaps: interrupted; no output file was written or left half-written\n", r.stderr
+    assert r.waited < HELD_GRACE_S, r.waited  # type: ignore[attr-defined]
 
 
 HELD_IN_C = """

@@ -3,7 +3,7 @@ clear error and a valid run through the console script, a Ctrl-C at start-up, an
 long job that reaches its timeout and is interrupted cleanly (not a hang)."""
 
 from cli_cases import verdict
-from cli_census_subprocess import LONG_JOB, environment, interrupt_at, run_case_subprocess
+from cli_census_subprocess import LONG_JOB, environment, interrupt_at, run_case_subprocess, solved
 
 
 def test_an_error_and_a_valid_run_are_classified_as_in_process(tmp_path):
@@ -17,8 +17,7 @@ def test_an_error_and_a_valid_run_are_classified_as_in_process(tmp_path):
 
 
 def test_a_long_job_at_its_timeout_is_interrupted_cleanly_not_a_hang(tmp_path):
-    """Past its imports (a Ctrl-C during them is acted on once they are done, seconds
-    later), the job ends at once on its Ctrl-C: an accepted long job, not a hang."""
+    """The job ends at once on its Ctrl-C at the timeout: an accepted long job, not a hang."""
     case = {"argv": LONG_JOB, "expect": "ok"}
     outcome = run_case_subprocess(case, tmp_path / "long", environment(tmp_path / "cache"), timeout=6.0)
     assert outcome.timed_out and outcome.code == 130, outcome.stderr
@@ -30,3 +29,11 @@ def test_a_ctrl_c_at_start_up_is_exit_130_and_leaves_nothing(tmp_path):
     folder.mkdir()
     row = interrupt_at([*LONG_JOB, "--out", "grid"], "start-up", folder, environment(tmp_path / "cache"))
     assert row["exit"] == 130 and not row["traceback"] and not row["left"], row
+
+
+def test_a_case_run_to_its_end_is_judged_by_its_solved_expectation():
+    """A case whose real run rightly warns on its result carries `solved_expect`, which
+    this tier judges it by (the in-process tier, stopping before the fit, by `expect`)."""
+    case = {"argv": ["identify"], "expect": "ok", "solved_expect": "warning", "solved_match": "residual"}
+    assert solved(case)["expect"] == "warning" and solved(case)["match"] == "residual"
+    assert solved({"argv": ["params"], "expect": "ok"})["expect"] == "ok"

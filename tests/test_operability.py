@@ -18,7 +18,9 @@ import mtaps_jax as m
 from mtaps_jax.analysis import operability as O
 from mtaps_jax.analysis import spectral as S
 from mtaps_jax.analysis.batch import BATCH_SOLVER
+from mtaps_jax.model.params import PARAMETERS
 from mtaps_jax.sea.waves import G, Jonswap, realise, steepness_limit
+from mtaps_jax.tuning import schedule as SCH
 
 RATE_RTOL = 0.15
 """Counted against estimated crossing rates at levels with at least 50 counts: the
@@ -179,6 +181,12 @@ def test_a_cell_operable_to_the_envelope_and_one_not_monotone():
     crit = O.Criteria(exposure_s=T)
     calm = O.cell_limit(_synthetic(np.full(2, 1e-6), np.zeros(2)), 2, 5.0, LEVELS, crit)
     assert calm.hs_limit == 5.0 and calm.criterion == O.STEEPNESS
+    capped = O.cell_limit(_synthetic(np.full(2, 1e-6), np.zeros(2)), 2, 3.0, LEVELS, crit,
+                          envelope_criterion=O.SCHEDULE)  # a gain schedule's top below the steepness's
+    assert capped.hs_limit == 3.0 and capped.criterion == O.SCHEDULE
+    none = O.cell_limit(lambda i, h: pytest.fail("no run below an empty envelope"), 2, 0.0, LEVELS, crit,
+                        envelope_criterion=O.SCHEDULE)
+    assert none.hs_limit == 0.0 and none.criterion == O.SCHEDULE
     # the sway grows to a peak at 2 m and falls away: fails at the scan's middle heights only
     bump = O.cell_limit(_synthetic(np.full(2, math.radians(0.5)), np.zeros(2),
                                    shape=lambda h: 2.0 * math.exp(-((h - 2.0) ** 2))), 2, 6.0, LEVELS, crit)
@@ -243,6 +251,12 @@ def test_the_linear_loop_s_moments_scale_with_the_wave_height():
         np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-12)
 
 
+SAME_GAINS_RTOL = 2.0**-O.BISECTIONS
+"""A chart whose gains a schedule sets run by run, to the values the control holds, gives
+its limit within one halving of the bracket: the gains' round trip through edge units
+may move a run by a rounding, which can flip one halving's verdict at the most."""
+
+
 @pytest.mark.slow
 def test_a_ci_sized_chart_through_the_command_line(tmp_path):
     """`mtaps operability` on the prototype, one cell per control, 2 seeds of 2 min:
@@ -262,6 +276,28 @@ def test_a_ci_sized_chart_through_the_command_line(tmp_path):
     assert header[:8] == ["control", "tp_s", "heading_deg", "hs_limit_m", "hs_limit_ci_m", "hs_limit_lo_m",
                           "hs_limit_hi_m", "limiting_criterion"]
     assert (tmp_path / "op.png").read_bytes()[:4] == b"\x89PNG"
+    # `--gains` with a sea-state schedule (`tuning.schedule`) giving the preset's own gains in every cell: the
+    # same runs, so the same limit, where its top lies above the limit; capped at its top where it lies below
+    limit = rows["mtaps"]["hs_limit_m"]
+    p = m.preset("prototype", sea="calm", control="mtaps")
+    gains = {g: float(PARAMETERS[g].to_edge(float(PARAMETERS[g].get(p)))) for g in ("K", "B", "Ki", "Ko")}
+    for top, expect in ((2 * limit, None), (0.5 * limit, "schedule")):
+        grid = SCH.SeaGrid((0.25 * limit, top), (5.0,), (120.0,))
+        sched = {"preset": "prototype", "schedule": grid.to_json(), "rows": [
+            {"kind": kind, "control": kind, "sea": grid.spec(*node), "m2": float(p.bodies.m2), **gains,
+             "winch_tau_s": float(p.taglines.winch_tau), "winch_rate_N_per_s": float(p.taglines.winch_rate),
+             "violated": "", "violations": {}} for node in grid.nodes() for kind in SCH.KINDS]}
+        (tmp_path / "schedule.json").write_text(json.dumps(sched))
+        assert main(["operability", "--control", "mtaps", "--tp", "5", "--heading", "120", "--seeds", "2",
+                     "--exposure", "120", "--quiet", "--gains", str(tmp_path / "schedule.json"), "--out",
+                     str(tmp_path / "scheduled"), "--force"]) == 0
+        (cell,) = json.loads((tmp_path / "scheduled.json").read_text())["cells"]
+        if expect is None:
+            assert cell["hs_limit_m"] == pytest.approx(limit, rel=SAME_GAINS_RTOL)
+            assert cell["limiting_criterion"] == rows["mtaps"]["limiting_criterion"]
+        else:
+            assert cell["hs_limit_m"] == round(top, 4) and cell["limiting_criterion"] == expect
+        assert cell["gains_at_limit"] == pytest.approx({g: gains[g] for g in ("K", "B")}, rel=1e-12)
 
 
 # ---- the levels the tuner's statistical constraints take -----------------------------------

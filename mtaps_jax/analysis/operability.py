@@ -44,7 +44,7 @@ from .._errors import ParameterError
 from .._xla import jit
 from ..model.control import operator_demands, tagline_demands
 from ..model.dynamics import fixed
-from ..model.params import Params
+from ..model.params import Params, set_param
 from ..model.simulate import OK, SolverConfig, simulate
 from ..sea import states as _states
 from ..sea.motion import TabulatedMotion
@@ -100,6 +100,9 @@ STEEPNESS = "steepness"
 SOLVE = "solve"
 """The limiting criterion of a cell whose runs fail to solve below any criterion's
 limit: beyond the model."""
+SCHEDULE = "schedule"
+"""The limiting criterion of a cell operable up to the top of its control's gain
+schedule (`chart`'s `schedules`), above which the schedule gives no gains."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -232,9 +235,9 @@ def pooled_moments(stats):
 
 
 def pooled(stats) -> spectral.Moments:
-    """The moments of runs pooled as one record (`pooled_moments`; `stats` (runs, 11, 5),
-    `MOMENTS`), with the skewness and excess kurtosis for the Hermite model (`m4` is
-    not estimated: NaN)."""
+    """The moments of runs pooled as one record (`pooled_moments`; `stats` (..., runs,
+    outputs, 5), `MOMENTS`), with the skewness and excess kurtosis for the Hermite
+    model (`m4` is not estimated: NaN), host arrays."""
     m, c2, rate, skew, kurt = (np.asarray(x) for x in pooled_moments(np.asarray(stats, dtype=float)))
     return spectral.Moments(m, c2, rate, np.full_like(m, np.nan), skew, kurt)
 
@@ -354,12 +357,15 @@ def scan_heights(envelope: float, grid: int = HS_GRID) -> np.ndarray:
 
 
 def cell_limit(evaluate, seeds: int, envelope: float, lv: Levels, criteria: Criteria, *,
-               grid: int = HS_GRID, steps: int = BISECTIONS, confidence: float = 0.95) -> CellLimit:
+               grid: int = HS_GRID, steps: int = BISECTIONS, confidence: float = 0.95,
+               envelope_criterion: str = STEEPNESS) -> CellLimit:
     """The limiting Hs of one cell (module docstring). `evaluate(seed_index, hs)`, two
     (k,) arrays, returns the runs' `MOMENTS` (k, 11, 5) and status (k,) as NumPy
     arrays; it is called once for the scan (`grid` heights x `seeds`) and once per
     halving (2 `seeds` runs: the pooled track's height for every seed, and each seed's
-    own)."""
+    own). A cell operable up to `envelope` is limited by `envelope_criterion`."""
+    if envelope <= 0.0:
+        return CellLimit(0.0, (0.0, 0.0), (0.0,) * seeds, envelope_criterion, {}, True, 0.0, ())
     heights = scan_heights(envelope, grid)
     idx = np.repeat(np.arange(seeds), grid)
     hs = np.tile(heights, seeds)
@@ -394,7 +400,7 @@ def cell_limit(evaluate, seeds: int, envelope: float, lv: Levels, criteria: Crit
     if np.any(open_) and steps:
         lo, hi = bisect_limits(holds, lo, hi, steps)
     limit = float(lo[0])
-    criterion = STEEPNESS if not open_[0] else (failing(seen[float(hi[0])]) or SOLVE)  # hi fails: never None
+    criterion = envelope_criterion if not open_[0] else (failing(seen[float(hi[0])]) or SOLVE)  # hi fails: never None
     at_limit = seen.get(limit)
     per_seed = tuple(float(v) for v in lo[1:])
     if seeds > 1:
@@ -456,7 +462,8 @@ def sampling_rate(controls: dict, tps) -> float:
 
 def chart(controls: dict, tps, headings, criteria: Criteria = Criteria(), *, preset: str, seeds: int = SEEDS,
           gamma: float = 3.3, rao=None, rate: float | None = None, solver: SolverConfig, engine: str, mesh: Mesh | None = None,
-          grid: int = HS_GRID, steps: int = BISECTIONS, linear: bool = True, progress=None) -> list[Cell]:
+          grid: int = HS_GRID, steps: int = BISECTIONS, linear: bool = True, progress=None,
+          schedules: dict | None = None) -> list[Cell]:
     """The limiting Hs of every cell of controls x `tps` x `headings` (`cell_limit`).
 
     `controls` maps a name to its concrete `Params` (the gains, winch and every other
@@ -464,7 +471,14 @@ def chart(controls: dict, tps, headings, criteria: Criteria = Criteria(), *, pre
     the runs' sampling rate (default `sampling_rate`), `solver`
     and `engine` as `analysis.batch.evaluate_batch`'s. With `linear`, each cell of a
     control with an ideal winch also gets the linear loop's limit (`linear_limit`,
-    `Cell.linear_agrees`), a check. `progress(cell)` is called after each cell."""
+    `Cell.linear_agrees`), a check. `progress(cell)` is called after each cell.
+
+    `schedules` maps a control's name to its gain schedule (`tuning.schedule.ControlSchedule`):
+    an object with `envelope(tp, heading)`, the highest Hs (m) it gives gains for, and
+    `gains(hs, tp, heading)`, {gain name: (k,) values, edge units} for heights `hs`
+    (k,). Each of that control's runs then takes the gains for its own height, and the
+    cell's envelope is the lower of the steepness's and the schedule's (`SCHEDULE`)."""
+    schedules = schedules or {}
     scale = _states.FROUDE_SCALE.get(preset, 1.0)
     duration = criteria.transient_s + criteria.exposure_s
     rate = sampling_rate(controls, tps) if rate is None else rate
@@ -473,7 +487,8 @@ def chart(controls: dict, tps, headings, criteria: Criteria = Criteria(), *, pre
     start = int(round(criteria.transient_s * rate))
     # One knot spacing for every cell, the shortest period's: one compiled shape.
     step = _states.knot_step(_states.Irregular("", Jonswap(1.0, float(min(tps))), 0.0))
-    loops = {name: spectral.linearise(p) for name, p in controls.items() if linear and not p.winch_lag}
+    loops = {name: spectral.linearise(p) for name, p in controls.items()
+             if linear and not p.winch_lag and name not in schedules}
     cells = []
     for tp in tps:
         envelope = float(steepness_limit(tp, scale))
@@ -484,12 +499,20 @@ def chart(controls: dict, tps, headings, criteria: Criteria = Criteria(), *, pre
                 per_seed = jax.tree_util.tree_map(
                     lambda *xs: jnp.stack(xs), *[eqx.tree_at(lambda p: p.sea, params, m) for m in motions])
 
-                def evaluate(seed_index, hs, per_seed=per_seed):
+                sched = schedules.get(name)
+                top, cap = envelope, STEEPNESS
+                if sched is not None and float(sched.envelope(float(tp), float(heading))) < envelope:
+                    top, cap = float(sched.envelope(float(tp), float(heading))), SCHEDULE
+
+                def evaluate(seed_index, hs, per_seed=per_seed, sched=sched, tp=tp, heading=heading):
                     batch = jax.tree_util.tree_map(lambda x: x[np.asarray(seed_index)], per_seed)
+                    if sched is not None:  # each run the schedule's gains for its height
+                        for g, v in sched.gains(np.asarray(hs, dtype=float), float(tp), float(heading)).items():
+                            batch = set_param(batch, g, jnp.asarray(v, dtype=float))
                     st, ss = _batch_moments(batch, jnp.asarray(hs, dtype=float), ts, solver, start, engine, mesh)
                     return np.asarray(st), np.asarray(ss)
 
-                limit = cell_limit(evaluate, seeds, envelope, lv, criteria, grid=grid, steps=steps)
+                limit = cell_limit(evaluate, seeds, top, lv, criteria, grid=grid, steps=steps, envelope_criterion=cap)
                 loop = loops.get(name)
                 check = None if loop is None else linear_limit(loop, float(tp), float(heading), lv, criteria,
                                                                envelope, preset=preset, gamma=gamma, rao=rao)

@@ -1,4 +1,4 @@
-"""The `mtaps` command line: simulate, batch-eval, identify, tune, operability, params,
+"""The `mtaps` command line: simulate, batch-eval, identify, tune, operability, gains, params,
 safety, sea, rao, reproduce, animate.
 
 One module per command behind one entry point (`main`), sharing `_common`.
@@ -25,7 +25,7 @@ import jax
 
 from .._errors import ParameterError, SolveError
 from .._xla import configure_cpu
-from . import animate, batch_eval, identify, operability, params, rao, reproduce, safety, sea, simulate, tune
+from . import animate, batch_eval, gains, identify, operability, params, rao, reproduce, safety, sea, simulate, tune
 from ._common import (  # noqa: F401 (re-exported)
     EXIT_BAD_INPUT,
     EXIT_SOLVE_FAILED,
@@ -34,7 +34,7 @@ from ._common import (  # noqa: F401 (re-exported)
     failure_advice,
 )
 
-COMMANDS = (simulate, batch_eval, params, identify, tune, operability, safety, sea, rao, reproduce, animate)
+COMMANDS = (simulate, batch_eval, params, identify, tune, operability, gains, safety, sea, rao, reproduce, animate)
 """Each command's module: `add_parser(subparsers)` declares its options, `run(args)`
 returns its exit status."""
 

@@ -16,7 +16,7 @@ from typing import Any, overload
 import jax
 
 from .._errors import ParameterError
-from .._resources import ship_record
+from .._resources import resource, ship_record
 from .._schema import number
 from ..analysis import metrics as _metrics
 from ..analysis.linear import fastest_mode_hz
@@ -124,6 +124,25 @@ def real(text: str) -> float:
         return number(text, finite=False)
     except ParameterError as err:
         raise argparse.ArgumentTypeError(str(err)) from None
+
+
+def read_table(text: str, option: str, example: str) -> dict:
+    """A tune's table JSON (`tune --out PREFIX.json`: a gain table or a sea-state
+    schedule) by path or by a packaged one's name (mtaps_jax/resources/tuning/, e.g.
+    `example`); a missing file or one that is no table is an error naming `option`."""
+    path = Path(text)
+    source = path if path.exists() or "/" in text else resource(
+        "tuning", text if text.endswith(".json") else text + ".json")
+    if not source.is_file():
+        raise ParameterError(f"{option} {text}: no such file, nor a packaged table (mtaps_jax/resources/tuning/, e.g. "
+                             f"{example}); give a tune's PREFIX.json")
+    try:
+        doc = json.loads(source.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise ParameterError(f"{option} {text}: not a tune's table JSON ({err})") from None
+    if not (isinstance(doc, dict) and isinstance(doc.get("rows"), list)):
+        raise ParameterError(f"{option} {text}: not a tune's table JSON (no 'rows' list); give a tune's PREFIX.json")
+    return doc
 
 
 def parse_assignments(text_items, what: str) -> list[tuple[str, float]]:

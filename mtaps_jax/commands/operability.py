@@ -6,13 +6,11 @@ from __future__ import annotations
 
 import csv
 import io
-import json
 import math
 import time
 from pathlib import Path
 
 from .._errors import ParameterError
-from .._resources import resource
 from ..analysis import operability as _op
 from ..analysis.batch import BATCH_SOLVER
 from ..analysis.engine import ENGINES, check_engine
@@ -20,6 +18,7 @@ from ..analysis.files import atomic_write, provenance
 from ..model.params import PARAMETERS, set_param
 from ..model.presets import CONTROLS, with_control
 from ..sea.states import FROUDE_SCALE
+from ..tuning.schedule import ControlSchedule
 from ..viz.plots import operability_png
 from ._common import (
     add_model_options,
@@ -33,6 +32,7 @@ from ._common import (
     enable_compilation_cache,
     parse_list,
     plausibility,
+    read_table,
     real,
     reference_params,
     solver_config,
@@ -40,6 +40,8 @@ from ._common import (
     warn,
 )
 from ._outputs import Output, check_outputs, out_prefix
+from .gains import check_mass
+from .gains import load as load_schedule
 
 TP_FULL_SCALE = (8.0, 10.0, 12.0)
 """s, the default peak periods at full scale; a model preset takes them Froude-scaled."""
@@ -59,19 +61,7 @@ CSV_COLUMNS = ("control", "tp_s", "heading_deg", "hs_limit_m", "hs_limit_ci_m", 
 def _gains_table(text: str) -> dict:
     """A gain table's JSON (`tune`'s `--out PREFIX.json`), by path or packaged name
     (`gains-full-scale`, mtaps_jax/resources/tuning/)."""
-    path = Path(text)
-    source = path if path.exists() or "/" in text else resource(
-        "tuning", text if text.endswith(".json") else text + ".json")
-    if not source.is_file():
-        raise ParameterError(f"--gains {text}: no such file, nor a packaged table (mtaps_jax/resources/tuning/, e.g. "
-                             "gains-full-scale); give a tune's PREFIX.json")
-    try:
-        doc = json.loads(source.read_text(encoding="utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError) as err:
-        raise ParameterError(f"--gains {text}: not a gain table's JSON ({err})") from None
-    if not (isinstance(doc, dict) and isinstance(doc.get("rows"), list)):
-        raise ParameterError(f"--gains {text}: not a gain table's JSON (no 'rows' list); give a tune's PREFIX.json")
-    return doc
+    return read_table(text, "--gains", "gains-full-scale")
 
 
 def _table_row(doc: dict, text: str, control: str, sea: str | None, preset: str) -> dict:
@@ -89,6 +79,35 @@ def _table_row(doc: dict, text: str, control: str, sea: str | None, preset: str)
     if not pick:
         raise ParameterError(f"--gains-sea {sea}: the table's {control} rows are for {', '.join(seas)}")
     return pick[0]
+
+
+SCHEDULE = "schedule"
+"""`--gains schedule`: the preset's packaged sea-state schedule (`mtaps gains`)."""
+
+
+def _schedule(args, tps, headings):
+    """The sea-state schedule `--gains` names (`schedule`, the preset's packaged one, or
+    a schedule's JSON), or None for a gain table or no --gains; a schedule that does
+    not span the chart's periods and headings, or beside --gains-sea or --K/--B/--Ki/--Ko,
+    is an error."""
+    if not args.gains:
+        return None
+    if args.gains != SCHEDULE:
+        doc = _gains_table(args.gains)
+        if "schedule" not in doc:
+            return None
+    schedule = load_schedule(None if args.gains == SCHEDULE else args.gains, args.preset, "--gains")
+    given = [f"--{g}" for g in ("K", "B", "Ki", "Ko") if getattr(args, g) is not None]
+    if given or args.gains_sea is not None:
+        raise ParameterError(f"--gains {args.gains}: the schedule gives each run's gains for its sea; drop "
+                             f"{', '.join(given or ['--gains-sea'])}")
+    g = schedule.grid
+    for option, values, axis in (("--tp", tps, g.tp), ("--heading", headings, g.heading)):
+        out = [v for v in values if not axis[0] - 1e-9 <= v <= axis[-1] + 1e-9]
+        if out:
+            raise ParameterError(f"{option} {', '.join(f'{v:g}' for v in out)}: outside the schedule's "
+                                 f"{axis[0]:g} to {axis[-1]:g} ({schedule.source}); give {option} within it")
+    return schedule
 
 
 def _control_params(args, base, control, table, text):
@@ -179,11 +198,21 @@ def run(args) -> int:
     prefix = out_prefix(args.out, "--out", (".csv", ".json", ".png")) if args.out else None
     outputs = [f"{prefix}.csv", f"{prefix}.json", f"{prefix}.png"] if prefix else []
     check_outputs([Output("--out", Path(o), image=o.endswith(".png")) for o in outputs], force=args.force)
-    table = _gains_table(args.gains) if args.gains else None
+    schedule = _schedule(args, tps, headings)
+    table = _gains_table(args.gains) if args.gains and schedule is None else None
     base = build_params(args, sea="calm", control="mtaps")
     reference = reference_params(args, sea="calm", control="mtaps")
-    chosen, gains_used = {}, {}
+    if schedule is not None:
+        check_mass(schedule, float(base.bodies.m2))
+    chosen, gains_used, schedules = {}, {}, {}
     for c in controls:
+        if schedule is not None and c != "none":
+            p = with_control(base, c)
+            for name, v in zip(("winch_tau", "winch_rate"), schedule.winch):
+                p = set_param(p, name, v)
+            chosen[c], schedules[c] = p, ControlSchedule(schedule, c)
+            gains_used[c] = {"schedule": schedule.source, "winch_tau_s": schedule.winch[0]}
+            continue
         chosen[c], gains_used[c] = _control_params(args, base, c, table, args.gains)
     early = []
     for c, p in chosen.items():
@@ -205,9 +234,13 @@ def run(args) -> int:
                      f"(95 % {L.ci[0]:.2f} to {L.ci[1]:.2f}), {L.criterion} [{time.perf_counter() - t0:.0f} s]")
 
     result = _op.chart(chosen, tps, headings, criteria, preset=args.preset, seeds=args.seeds, rate=rate,
-                       solver=solver, engine=engine, progress=progress)
+                       solver=solver, engine=engine, progress=progress, schedules=schedules)
     wall = time.perf_counter() - t0
     rows = [_row(c, args.alpha) for c in result]
+    for r, cell in zip(rows, result):  # the gains a scheduled control ran at its limit
+        if cell.control in schedules and cell.limit.hs_limit > 0:
+            r["gains_at_limit"] = {g: float(v[0]) for g, v in schedules[cell.control].gains(
+                [cell.limit.hs_limit], cell.tp, cell.heading).items()}
     warnings = []
     for r in rows:
         where = f"{r['control']} Tp {r['tp_s']:g} s heading {r['heading_deg']:g} deg"
@@ -272,9 +305,11 @@ def add_parser(sub):
     for g in ("K", "B", "Ki", "Ko"):
         op.add_argument(f"--{g}", type=real, help=f"{g}, {PARAMETERS[g].unit}, for every control that has it "
                                                   "(default: the preset's, or --gains')")
-    op.add_argument("--gains", metavar="TABLE.json",
+    op.add_argument("--gains", metavar="TABLE.json|schedule",
                     help="a gain table (tune's PREFIX.json, or a packaged one's name, e.g. gains-full-scale): each "
-                    "control's row, with its winch (default: the preset's gains)")
+                    "control's row, with its winch; or schedule, the preset's sea-state schedule (or a schedule's "
+                    "JSON), each run with the gains for its sea, the limit capped at the schedule's top (mtaps "
+                    "gains; default: the preset's gains)")
     op.add_argument("--gains-sea", metavar="SEA",
                     help="the --gains row's sea, when the table has several (default: its only one)")
     op.add_argument("--tp", help="comma-separated peak periods, s, at the preset's scale (default 8,10,12 at full "

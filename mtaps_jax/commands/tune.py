@@ -25,6 +25,7 @@ from ..tuning import files as gf
 from ..tuning import table as gt
 from ..tuning.measures import CHUNK, SCREEN_CHUNK
 from ..tuning.problem import Limits, Problem, Search, Weights, fit_draws, nominal
+from ..tuning.schedule import SeaGrid, warm_starts
 from ..tuning.table import row_plan
 from ._common import (
     EXIT_VIOLATED,
@@ -51,6 +52,8 @@ CONFIG = Table({
     "search": dataclass_table(Search),
     "targets": Table({"nominal_reduction_pct": dict[str, float], "worst_reduction_pct": float, "settling_s": float}),
     "set": dict[str, float],
+    "schedule": Table({"hs": list[float], "tp": list[float], "heading": list[float], "gamma": float},
+                      required=("hs", "tp", "heading")),
 })
 """A tune configuration's schema (docs/tuning.md, "Configuration"): every key, its
 type and shape; the tables [weights], [limits] and [search] take their fields' types
@@ -198,6 +201,26 @@ def problem_from(doc: dict, args):
     return problem, list(seas), list(controls), [float(m) for m in masses], targets
 
 
+def schedule_grid(doc: dict, args, problem) -> SeaGrid | None:
+    """The configuration's [schedule] grid (docs/tuning.md, "A sea-state gain
+    schedule"), checked, or None: a schedule's seas are its cells, so it takes no
+    `seas` nor `--sea`, and one payload mass at most."""
+    table = doc.get("schedule")
+    if table is None:
+        return None
+    if args.sea or "seas" in doc:
+        raise ParameterError("[schedule] gives the tune's seas (its grid's cells); drop seas and --sea")
+    masses = parse_list(args.m2, "--m2") if args.m2 else doc.get("masses", [])
+    if len(masses) > 1:
+        raise ParameterError(f"[schedule] is for one payload mass, masses gives {len(masses)}; tune one schedule "
+                             "per mass")
+    if problem.limits.exceedance_probability is None:
+        raise ParameterError("[schedule]: its cells are irregular seas, judged by the statistical constraints; give "
+                             "limits.exceedance_probability (e.g. 0.01) and limits.exposure_s")
+    return SeaGrid(tuple(table["hs"]), tuple(table["tp"]), tuple(table["heading"]),
+                   table.get("gamma", 3.3)).check(problem.preset)
+
+
 def read_fit(source, preset_name: str):
     """`--from-fit FILE`: an `mtaps identify` result's draws for `preset_name`."""
 
@@ -265,6 +288,9 @@ def check_tune_memory(problem, seas, controls) -> None:
 def run(args) -> int:
     doc = read_config(args.config) if args.config else {}
     problem, seas, controls, masses, targets = problem_from(doc, args)
+    grid = schedule_grid(doc, args, problem)
+    if grid is not None:
+        seas = [grid.spec(*node) for node in grid.nodes()]
     check_problem(problem, seas, controls, masses)
     check_tune_memory(problem, seas, controls)
     stop = early_warnings(args, [w for sea in seas for w in sea_warnings(parse_sea(sea, problem.preset), problem.preset)])
@@ -293,7 +319,9 @@ def run(args) -> int:
     enable_compilation_cache()
     t0 = time.perf_counter()
     records = gt.tune_rows(problem, seas, controls, masses, checkpoint=checkpoint,
-                           report=lambda text: status(args, text), targets=targets)
+                           report=lambda text: status(args, text), targets=targets,
+                           warm=(lambda key, done: warm_starts(grid, key, done)) if grid else None,
+                           operators_row=grid is None)
     wall = time.perf_counter() - t0
     base = gt.nominal(problem, seas[0], controls[0], None, masses[0] if masses else None)
     table = {
@@ -315,6 +343,7 @@ def run(args) -> int:
         "rerun": "mtaps simulate --preset P --sea S --control C --set K=.. --set B=.. [--set Ki=.. --set Ko=..] "
                  "--set winch_tau=.. --set winch_rate=.. --duration VERIFY_DURATION [--initial-deg theta1=A,theta2=A]",
         "provenance": provenance(args.argv),
+        **({"schedule": grid.to_json()} if grid else {}),
         "rows": records,
     }
     violated = [r for r in records if r["violated"]]

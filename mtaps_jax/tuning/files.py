@@ -21,8 +21,8 @@ def missed_targets(sea: str, nom: dict, w: dict, targets: dict) -> str:
     settling_s) a row misses, in words ('' when none)."""
     out = []
     want = targets.get("nominal_reduction_pct", {}).get(sea)
-    if want is not None and nom["reduction_mean_pct"] < want:
-        out.append(f"nominal reduction {nom['reduction_mean_pct']:.1f} < {want:g} %")
+    if want is not None and (nom["reduction_mean_pct"] is None or nom["reduction_mean_pct"] < want):
+        out.append(f"nominal reduction {_f(nom['reduction_mean_pct'])} < {want:g} %")
     want = targets.get("worst_reduction_pct")
     if want is not None and (w["worst_reduction_mean_pct"] is None or w["worst_reduction_mean_pct"] < want):
         out.append(f"worst reduction {_f(w['worst_reduction_mean_pct'])} < {want:g} %")

@@ -24,7 +24,7 @@ from ..analysis import spectral as _spectral
 from ..analysis.batch import chunked_map
 from ..analysis.engine import batch_apply, check_engine, samples_in_loop
 from ..analysis.operability import outputs as _outputs
-from ..analysis.operability import pooled_moments, series_moments
+from ..analysis.operability import pooled, pooled_moments, series_moments
 from ..model.grad import value_and_jacfwd
 from ..model.params import PARAMETERS, Params, set_param
 from ..model.presets import (
@@ -70,6 +70,26 @@ class Reference(eqx.Module):
     amplitude_deg: jax.Array  # (n, 4)
     ellipse: jax.Array  # (n,) m^2, sqrt det of the tip's horizontal path covariance
     status: jax.Array  # (n,) int, each run's `Trajectory.status` (`_reference` raises unless OK)
+    spread: jax.Array  # (n,) m^2, half the trace of the tip's horizontal path covariance
+
+    def floored(self) -> tuple[jax.Array, jax.Array]:
+        """The mean squares (n, 4) and ellipses (n,) the sway and area terms divide by:
+        each at least `UNDRIVEN_SHARE` of the largest angle's (squared) and of the
+        path's spread (`UNDRIVEN_SHARE`)."""
+        ms = jnp.maximum(self.mean_square, UNDRIVEN_SHARE**2 * self.mean_square.max(-1, keepdims=True))
+        return ms, jnp.maximum(self.ellipse, UNDRIVEN_SHARE * self.spread)
+
+
+UNDRIVEN_SHARE = 0.1
+"""The sway and area terms' references are floored at this share of the largest
+angle's uncontrolled amplitude and of the tip path's spread: waves from the beam (90
+deg) drive no in-plane sway (theta's uncontrolled amplitude is exactly 0) and leave the
+tip's uncontrolled path a line (a zero ellipse), so that a ratio to them is undefined;
+the sway the control itself puts into such an angle is measured against a tenth of the
+driven angles', a flat path's ellipse against a tenth of its spread. The committed
+tables' seas lie far above both floors (their smallest uncontrolled mean square is 7.6
+% of the largest, against 1 %; their smallest ellipse 0.43 of the spread, against
+0.1), which therefore leave their values unchanged."""
 
 
 def steady_start(n: int) -> int:
@@ -81,9 +101,14 @@ def steady_start(n: int) -> int:
 
 def _ellipse(xy):
     """sqrt det of the covariance of a (m, 2) path: the path ellipse's area over pi."""
+    return _path(xy)[0]
+
+
+def _path(xy):
+    """(sqrt det, half the trace) of the covariance of a (m, 2) path, m^2."""
     c = xy - xy.mean(0)
     sxx, syy, sxy = (c[:, 0] ** 2).mean(), (c[:, 1] ** 2).mean(), (c[:, 0] * c[:, 1]).mean()
-    return jnp.sqrt(jnp.maximum(sxx * syy - sxy * sxy, 0.0) + 1e-30)
+    return jnp.sqrt(jnp.maximum(sxx * syy - sxy * sxy, 0.0) + 1e-30), 0.5 * (sxx + syy)
 
 
 def _smax(x):
@@ -97,8 +122,9 @@ def reference(batch: Params, ts, solver: SolverConfig, engine: str | None = None
         tr = simulate(with_control(p, "none"), ts, jnp.zeros(8, ts.dtype), solver=solver, throw=False,
                       sample_loop=samples_in_loop(engine))
         w = _metrics._window(ts.shape[0])
-        return Reference((tr.q[w:] ** 2).mean(0), _metrics.amplitude_deg(tr.q, tr.qd, tr.t),
-                         _ellipse(tr.tip[w:, :2]), tr.status)
+        ellipse, spread = _path(tr.tip[w:, :2])
+        return Reference((tr.q[w:] ** 2).mean(0), _metrics.amplitude_deg(tr.q, tr.qd, tr.t), ellipse, tr.status,
+                         spread)
 
     return _members_map(one, batch, engine)
 
@@ -196,10 +222,11 @@ def measures_of(traj, batch: Params, ts, ref: Reference, problem: Problem, margi
     p = batch
     start = _metrics._window(ts.shape[0])
     angles = jnp.asarray(w.angles) / sum(w.angles)
-    sway = ((pos.q[:, start:] ** 2).mean(1) / ref.mean_square) @ angles / SWAY_NORM
+    ref_ms, ref_ellipse = ref.floored()
+    sway = ((pos.q[:, start:] ** 2).mean(1) / ref_ms) @ angles / SWAY_NORM
     settle_s = jax.vmap(lambda a, b: smooth_settling_time(ts, a, b))(tra.q, pos.q)
     settle = settle_s / (SETTLE_NORM_S * problem.time_scale)
-    area = jax.vmap(lambda xy: _ellipse(xy))(pos.tip[:, start:, :2]) / ref.ellipse / SWAY_NORM
+    area = jax.vmap(lambda xy: _ellipse(xy))(pos.tip[:, start:, :2]) / ref_ellipse / SWAY_NORM
     lo, hi = p.taglines.band
     width = hi - lo
     on = p.taglines.enabled[:, None, None]
@@ -310,16 +337,11 @@ def statistical_excess(stats, lim, operators_on):
     return xp.stack([band, operator, slack], axis=-1)
 
 
-def _stat_moments(stats) -> _spectral.Moments:
-    mean, c2, rate, skew, kurt = (np.asarray(v) for v in pooled_moments(stats))
-    return _spectral.Moments(mean, c2, rate, np.full_like(mean, np.nan), skew, kurt)
-
-
 def _probabilities(stats, lim, headroom_level) -> np.ndarray:
     """(..., 3) probabilities of at least one exceedance of each constraint during the
     exposure from members' moments (..., n, 7, 5) (Poisson crossings; the lines' and
     the operators' rates summed)."""
-    mo = _stat_moments(stats)
+    mo = pooled(stats)
     levels = np.concatenate([np.full(4, headroom_level), np.ones(2), [lim.slack_fraction]])
     up = _spectral.upcrossing_rate(mo, levels)
     down = _spectral.upcrossing_rate(mo, levels, down=True)
@@ -352,7 +374,7 @@ def statistical_verdict(stats, counts, lim, duration_s: float, seed: int = 0) ->
     p = _probabilities(stats, lim, 1.0 - lim.headroom)
     boot = _probabilities(stats[rng.integers(0, n, (BOOTSTRAP, n))], lim, 1.0 - lim.headroom)
     lo, hi = np.percentile(boot, [2.5, 97.5], axis=0)
-    mo = _stat_moments(stats)
+    mo = pooled(stats)
     levels = check_levels(lim)
     checks = []
     for i in range(STAT_CHANNELS):
@@ -452,9 +474,9 @@ def exact_metrics(batch: Params, y0, ts, solver: SolverConfig, ref: Reference, p
         return {"stat_moments": series_moments(x, rate), "stat_counts": counts}
 
     out = _members_map(lambda a: one(*a), (batch, y0), problem.search.engine)
-    out["reduction_pct"] = 100.0 * (1.0 - out["amplitude_deg"] / ref.amplitude_deg)
-    out["reduction_mean_pct"] = out["reduction_pct"].mean(-1)
-    out["area_ratio"] = out["ellipse"] / ref.ellipse
+    # an angle the sea does not drive has no reduction (NaN), the mean is over those it drives
+    out["reduction_pct"], out["reduction_mean_pct"] = _metrics.reduction_pct(out["amplitude_deg"], ref.amplitude_deg)
+    out["area_ratio"] = out["ellipse"] / ref.floored()[1]
     out["slack_margin"] = out["min_cable_ratio"] - lim.slack_fraction
     return out
 

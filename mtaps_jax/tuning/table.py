@@ -37,16 +37,17 @@ WINCH_SWEEP_S = (0.0, 0.1, 0.2, 0.3, 0.4, 0.5)
 nominal figures are recomputed with the row's gains: the reduction's sensitivity."""
 
 
-def row_plan(seas, controls, masses):
+def row_plan(seas, controls, masses, *, operators_row: bool = True):
     """The rows, in the order they run: (m2, sea, kind) for each mass, sea and the
     controls' row kinds (mtaps: one row; hmclm: the operators on the MTAPS row, whose
-    row then runs as well, and all four gains together)."""
+    row then runs as well, and all four gains together; without `operators_row`,
+    only the latter, as a sea-state schedule's cells, `tuning.schedule`)."""
     for c in controls:
         if c not in ("mtaps", "hmclm"):
             raise ParameterError(f"control {c!r}: a tune tunes mtaps or hmclm (none has no gains)")
     kinds = ["mtaps"] if "mtaps" in controls or "hmclm" in controls else []
     if "hmclm" in controls:
-        kinds += ["hmclm-operators", "hmclm"]
+        kinds += ["hmclm-operators", "hmclm"] if operators_row else ["hmclm"]
     return [(m2, sea, kind) for m2 in masses for sea in seas for kind in kinds]
 
 
@@ -181,13 +182,13 @@ def nominal_figures(problem: Problem, sea: str, control: str, gains: dict, m2, t
         pos = simulate(p, ts)
         tra = simulate(p, ts, sway)
         amp = np.asarray(_metrics.amplitude_deg(pos.q, pos.qd, pos.t))
-        red = 100.0 * (1.0 - amp / amp_none)
+        red, red_mean = (np.asarray(v) for v in _metrics.reduction_pct(amp, amp_none))  # NaN: an undriven angle
         cmd = np.asarray(pos.tension_cmd)[steady:].max(0)
         sat_band, sat_ops = (float(v) for v in _metrics.saturation_pct(tra, p))
         out.append({
             **{f"amplitude_{n}_deg": float(v) for n, v in zip(_metrics.ANGLES, amp)},
-            **{f"reduction_{n}_pct": float(v) for n, v in zip(_metrics.ANGLES, red)},
-            "reduction_mean_pct": float(red.mean()),
+            **{f"reduction_{n}_pct": _finite(v) for n, v in zip(_metrics.ANGLES, red)},
+            "reduction_mean_pct": _finite(red_mean),
             "reduction_significant_mean_pct": float(_metrics.reduction_pct(_metrics.rms_deg(pos.q), rms_none)[1]),
             "transient_settling_s": _finite(_metrics.transient_settling_time(ts, tra.q, pos.q)),
             "sbp_area_m2": _metrics.projected_area(pos)["sbp"],
@@ -263,14 +264,18 @@ class Runs:
 
 
 def tune_rows(problem: Problem, seas, controls, masses=(), *, checkpoint: Checkpoint | None = None,
-              report=None, targets: dict | None = None):
+              report=None, targets: dict | None = None, warm=None, operators_row: bool = True):
     """Tune every row (`row_plan`) and return their records, resuming from
-    `checkpoint`'s state when it holds one. `report(text)` gets progress lines."""
+    `checkpoint`'s state when it holds one. `report(text)` gets progress lines.
+    `warm(key, done)`, if given, returns gains (dicts) a row `key` = (m2, sea, kind)
+    also starts from, given the rows `done` before it (a sea-state schedule's
+    neighbouring cells, `tuning.schedule.warm_starts`): screened beside the Latin
+    hypercube's sets, the best of them is the row's first start."""
     report = report or (lambda text: None)
     checkpoint = checkpoint or Checkpoint(None, "")
     runs = Runs()
     m2_default = float(make_preset(problem.preset).bodies.m2)
-    plan = row_plan(seas, controls, [float(m) for m in masses] or [m2_default])
+    plan = row_plan(seas, controls, [float(m) for m in masses] or [m2_default], operators_row=operators_row)
     done = {(r["m2"], r["sea"], r["kind"]): r for r in checkpoint.state["rows"]}
     t_start = time.perf_counter()
     todo = [k for k in plan if k not in done]
@@ -284,7 +289,7 @@ def tune_rows(problem: Problem, seas, controls, masses=(), *, checkpoint: Checkp
             continue
         label = f"row {index + 1}/{len(plan)} ({sea}, {kind}, m2 {m2:g} kg)"
         record = _tune_row(problem, key, done, checkpoint, lambda text, label=label: report(f"{label}: {text}"),
-                           t_start, targets or {}, runs)
+                           t_start, targets or {}, runs, warm(key, done) if warm else ())
         done[key] = record
         checkpoint.state["rows"].append(record)
         checkpoint.state["current"] = None
@@ -292,9 +297,10 @@ def tune_rows(problem: Problem, seas, controls, masses=(), *, checkpoint: Checkp
     return [done[k] for k in plan]
 
 
-def _tune_row(problem, key, done, checkpoint, report, t_start, targets, runs: Runs | None = None):
+def _tune_row(problem, key, done, checkpoint, report, t_start, targets, runs: Runs | None = None, warm=()):
     """One row, `key` = (m2, sea, kind), on top of the rows `done` before it; `runs`
-    the tune's verifications and figures so far (a new `Runs` if None)."""
+    the tune's verifications and figures so far (a new `Runs` if None); `warm`, gains
+    it also starts from (`tune_rows`)."""
     runs = runs or Runs()
     m2, sea, kind = key
     control = ROW_KINDS[kind][0]
@@ -313,6 +319,8 @@ def _tune_row(problem, key, done, checkpoint, report, t_start, targets, runs: Ru
     if kind == "hmclm" and mt and op:  # the operators' tuned gains, also where that row fell back (`operators_off`)
         tuned = op.get("tuned_gains") or op
         extra = [tuner.x_of({"K": mt["K"], "B": mt["B"], "Ki": tuned["Ki"], "Ko": tuned["Ko"]})]
+    forced_extra = len(extra)  # the joint row's start from its MTAPS and operators rows
+    extra += [tuner.x_of({**tuner.preset_gains, **g}) for g in warm]
     if cur["screen"] is None:
         report(f"screening {problem.search.screen} gain sets on {problem.search.screen_members} members")
         t_screen = time.perf_counter()
@@ -327,7 +335,12 @@ def _tune_row(problem, key, done, checkpoint, report, t_start, targets, runs: Ru
     screen = cur["screen"]
     stages["screen_s"] = cur["stages"].get("screen_s", 0.0)
     xs = np.asarray(screen["x"])
-    forced = [1] if extra else []  # the MTAPS row with its operators is always a start of the joint row
+    forced = [1] if forced_extra else []  # the MTAPS row with its operators is always a start of the joint row
+    if len(extra) > forced_extra:  # else the best-screened warm start
+        scores = [screen["score"][i] for i in range(1 + forced_extra, 1 + len(extra))]
+        finite = [k for k, v in enumerate(scores) if v is not None]
+        if finite:
+            forced.append(1 + forced_extra + min(finite, key=lambda k: scores[k]))
     ranked = [i for i in screen["order"] if screen["score"][i] is not None]  # a set whose solve failed never starts
     t1 = time.perf_counter()
     states, starts = [], []
@@ -462,8 +475,9 @@ def _tune_row(problem, key, done, checkpoint, report, t_start, targets, runs: Ru
         "stages_s": stages,
     }
     if kind == "hmclm-operators" and mt:
-        record["operators_add_pct"] = {n: nom[f"reduction_{n}_pct"] - mt[f"reduction_{n}_pct"]
-                                       for n in (*_metrics.ANGLES, "mean")}
+        record["operators_add_pct"] = {  # None for an angle the sea does not drive
+            n: None if nom[f"reduction_{n}_pct"] is None or mt[f"reduction_{n}_pct"] is None
+            else nom[f"reduction_{n}_pct"] - mt[f"reduction_{n}_pct"] for n in (*_metrics.ANGLES, "mean")}
     # the nominal run (the preset's own values, one sea phase) is not one of the verification members, so
     # the members' worst may lie above it
     report(done_line(sum(stages.values()), nom, w, problem.verify_members, record["violated"]))
@@ -501,12 +515,12 @@ def exceedance_columns(m: dict) -> dict:
 
 
 def done_line(seconds: float, nom: dict, worst: dict, verify_members: int, violated: str) -> str:
-    """The line a row ends with: what its reductions are (the mean over the four angles
-    of the sway amplitude's reduction against the same run without control) on the
-    nominal run, which is no verification member, and at worst over those members."""
+    """The line a row ends with: what its reductions are (the mean over the angles the
+    sea drives of the sway amplitude's reduction against the same run without control)
+    on the nominal run, which is no verification member, and at worst over those members."""
     return (f"done in {seconds:.0f} s: sway amplitude reduced against the same run without control (the mean "
-            f"over theta1, psi1, theta2, psi2) by {_f(nom['reduction_mean_pct'])} % on the nominal run (the "
-            f"preset's values, one sea phase), by at least {_f(worst['worst_reduction_mean_pct'])} % on each of "
+            f"over those of theta1, psi1, theta2, psi2 the sea drives) by {_f(nom['reduction_mean_pct'])} % on the "
+            f"nominal run (the preset's values, one sea phase), by at least {_f(worst['worst_reduction_mean_pct'])} % on each of "
             f"the {verify_members} verification members; settling within "
             f"{_f(worst['worst_transient_settling_s'], 2)} s on every member; {violated or 'every constraint met'}")
 
