@@ -11,7 +11,7 @@ A second part, the SIGINT phase study, sends a Ctrl-C to a few representative co
 at start-up, during compilation and during the solve, and records the exit status, the
 time from the signal to the exit, any traceback and any output left behind.
 
-    python tests/cli_census_subprocess.py [--limit N] [--no-cases] [--no-sigint] [--out FILE.json]
+    python tests/cli_census_subprocess.py [--limit N] [--jobs N] [--no-cases] [--no-sigint] [--out FILE.json]
 
 Writes tests/cli_census_subprocess.json as it goes (a partial census says so), with the
 compilation cache (`MTAPS_JAX_CACHE`) in one temporary folder shared by every run and
@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import collections
+import concurrent.futures
 import datetime
 import json
 import os
@@ -240,6 +241,7 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--timeout", type=float, default=TIMEOUT_S)
     ap.add_argument("--shuffle", type=int, metavar="SEED",
                     help="run the cases in an order shuffled with SEED (a partial census then samples them all)")
+    ap.add_argument("--jobs", type=int, default=1, help="cases run at once, each its own process (default 1)")
     ap.add_argument("--stop-after", type=float, metavar="S",
                     help="start no case after S s of the census: the results say how many ran")
     args = ap.parse_args(argv)
@@ -272,35 +274,46 @@ def main(argv: list[str]) -> int:
             failures, long_jobs, start = [], [], time.perf_counter()
             census = doc["census"] = {"complete": False, "cases_total": len(cases), "cases_run": 0,
                                       "order": "file" if args.shuffle is None else f"shuffled, seed {args.shuffle}"}
-            for i, case in enumerate(cases):
+            def run(item):
+                i, case = item
                 if args.stop_after is not None and time.perf_counter() - start > args.stop_after:
-                    break
+                    return None
                 if "available_memory" in case:
-                    counts["skipped"] += 1
-                    continue
-                outcome = run_case_subprocess(case, Path(tmp) / f"case{i}", env, args.timeout)
-                v = verdict(solved(case), outcome)
-                counts[census_key(outcome, v)] += 1
-                entry = {"id": case["id"], "argv": case["argv"], "expect": solved(case)["expect"],
-                         "match": case.get("match", ""), "got": outcome.kind, "exit": outcome.code,
-                         "signal": outcome.signal, "timed_out": outcome.timed_out, "wall_s": round(outcome.wall_s or 0, 1),
-                         "messages": [line[:STDERR_HEAD] for line in outcome.stderr.splitlines()
-                                      if line.startswith("mtaps:")][:6],
-                         "stderr_head": outcome.stderr.strip()[:STDERR_HEAD]}
-                if outcome.timed_out:
-                    counts["timed out"] += 1
-                    long_jobs.append({k: entry[k] for k in ("id", "argv", "got", "exit", "wall_s")})
-                if v != "pass":
-                    failures.append({"verdict": v, **entry})
-                print(f"{i + 1}/{len(cases)} {v} {outcome.kind} exit {outcome.code} {outcome.wall_s:.1f} s"
-                      f"{' (timed out)' if outcome.timed_out else ''}: {' '.join(case['argv'])[:100]}", flush=True)
-                census.update(cases_run=i + 1, wall_s=round(time.perf_counter() - start, 1),
-                              counts={k: counts.get(k, 0) for k in (*KEYS, "hang", "crash", "skipped", "timed out")},
-                              other={k: n for k, n in counts.items()
-                                     if k not in (*KEYS, "hang", "crash", "skipped", "timed out")},
-                              failures=failures, timed_out=long_jobs)
-                _write(args.out, doc)
-            else:
+                    return "skipped"
+                return run_case_subprocess(case, Path(tmp) / f"case{i}", env, args.timeout)
+
+            stopped = False
+            with concurrent.futures.ThreadPoolExecutor(args.jobs) as pool:  # results taken in the cases' order
+                for i, (case, outcome) in enumerate(zip(cases, pool.map(run, enumerate(cases)))):
+                    if outcome is None:
+                        stopped = True
+                        continue
+                    if outcome == "skipped":
+                        counts["skipped"] += 1
+                        continue
+                    v = verdict(solved(case), outcome)
+                    counts[census_key(outcome, v)] += 1
+                    entry = {"id": case["id"], "argv": case["argv"], "expect": solved(case)["expect"],
+                             "match": case.get("match", ""), "got": outcome.kind, "exit": outcome.code,
+                             "signal": outcome.signal, "timed_out": outcome.timed_out,
+                             "wall_s": round(outcome.wall_s or 0, 1),
+                             "messages": [line[:STDERR_HEAD] for line in outcome.stderr.splitlines()
+                                          if line.startswith("mtaps:")][:6],
+                             "stderr_head": outcome.stderr.strip()[:STDERR_HEAD]}
+                    if outcome.timed_out:
+                        counts["timed out"] += 1
+                        long_jobs.append({k: entry[k] for k in ("id", "argv", "got", "exit", "wall_s")})
+                    if v != "pass":
+                        failures.append({"verdict": v, **entry})
+                    print(f"{i + 1}/{len(cases)} {v} {outcome.kind} exit {outcome.code} {outcome.wall_s:.1f} s"
+                          f"{' (timed out)' if outcome.timed_out else ''}: {' '.join(case['argv'])[:100]}", flush=True)
+                    census.update(cases_run=i + 1, wall_s=round(time.perf_counter() - start, 1), jobs=args.jobs,
+                                  counts={k: counts.get(k, 0) for k in (*KEYS, "hang", "crash", "skipped", "timed out")},
+                                  other={k: n for k, n in counts.items()
+                                         if k not in (*KEYS, "hang", "crash", "skipped", "timed out")},
+                                  failures=failures, timed_out=long_jobs)
+                    _write(args.out, doc)
+            if not stopped:
                 census["complete"] = True
                 census["cases_run"] = len(cases)
             _write(args.out, doc)
