@@ -6,11 +6,12 @@ command at once with its one line and exit status 130 (`os._exit`: nothing has b
 written yet), rather than raising, since an import that catches every exception can
 swallow a `KeyboardInterrupt` (one pressed half a second in was lost so, and the
 command ran to its end) and one raised elsewhere in the imports printed a traceback;
-the watchdog below covers the imports' compiled parts. While
-the command runs, Ctrl-C raises as usual and is recorded too: one raised inside a
-garbage-collection callback is only reported by Python, and the command would end as
-if none had come. After the command returns, a Ctrl-C has nothing left to stop: it is ignored, where it would
-interrupt JAX's clean-up at the interpreter's exit with a traceback. An interrupted
+the watchdog below covers the imports' compiled parts. While the command runs, Ctrl-C
+raises as usual and is recorded too: one raised where Python can only report it (a
+garbage-collection callback, an object's finaliser: `sys.unraisablehook`) would print a
+traceback and let the command run on, so the launcher's hook ends the command there
+instead, with the one line and status 130. After the command returns, a Ctrl-C has
+nothing left to stop: it is ignored, where it would interrupt JAX's clean-up at the interpreter's exit with a traceback. An interrupted
 command leaves at once (`os._exit`), without the interpreter's teardown, which would
 wait on (or crash in) XLA's threads still running a dispatched computation; its
 outputs are written atomically, so none is left half-written either way.
@@ -46,6 +47,7 @@ def _launch(entry: str) -> int:
     from mtaps_jax import cli
     if guard:
         signal.signal(signal.SIGINT, _interrupt(pressed))
+        sys.unraisablehook = _unraisable(sys.unraisablehook)
     code = getattr(cli, entry)()
     if guard:
         signal.signal(signal.SIGINT, signal.SIG_IGN)
@@ -61,6 +63,18 @@ def _leave(signum, frame) -> None:
     sys.stdout.flush()
     print(INTERRUPTED, file=sys.stderr, flush=True)
     os._exit(EXIT_INTERRUPTED)
+
+
+def _unraisable(default):
+    """A `sys.unraisablehook` that ends the command on a `KeyboardInterrupt` Python can
+    only report (raised in a finaliser or a garbage-collection callback, JAX has one),
+    as the Ctrl-C handler would have; other reports go to `default`."""
+    def hook(unraisable):
+        if unraisable.exc_type is not None and issubclass(unraisable.exc_type, KeyboardInterrupt):
+            _leave(signal.SIGINT, None)
+        default(unraisable)
+
+    return hook
 
 
 def _interrupt(pressed: list):

@@ -216,6 +216,37 @@ launcher.main()
 """The console script's launcher around a command whose main thread is held in
 compiled code that runs no Python signal handler until it returns (XLA's compiler was
 seen to hold a Ctrl-C back 47 s)."""
+SWALLOWED = """
+import sys
+import _mtaps_jax_cli as launcher
+from mtaps_jax import cli
+
+class Finalised:
+    def __del__(self):  # as a Ctrl-C arriving in a gc callback: Python can only report it
+        raise KeyboardInterrupt
+
+def swallowed(argv=None):
+    Finalised()
+    print("ran on", file=sys.stderr, flush=True)
+    return 0
+
+cli.main = swallowed
+launcher.main()
+"""
+"""A command in which a `KeyboardInterrupt` is raised where Python only reports it."""
+
+
+def test_a_ctrl_c_python_can_only_report_ends_the_command(tmp_path):
+    """Raised in a finaliser (or JAX's gc callback), the Ctrl-C ends the command there with
+    the one line and status 130: no "Exception ignored" traceback, and the command does
+    not run on."""
+    script = tmp_path / "swallowed.py"
+    script.write_text(SWALLOWED)
+    r = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 130, r.stderr
+    assert r.stderr == "mtaps: interrupted; no output file was written or left half-written\n", r.stderr
+
+
 HELD_GRACE_S = 4.0
 """The launcher ends such a command `GRACE_S` (1 s) after the Ctrl-C: 4 s leaves room
 for a loaded machine, against the 10 s or more the held call takes."""
