@@ -43,8 +43,11 @@ sys.path[:0] = [str(ROOT), str(HERE)]
 from cli_cases import DATA, Outcome, classify, load_cases, prepare_case, verdict  # noqa: E402
 from cli_census import KEYS, census_key  # noqa: E402
 
-LAUNCHER = [sys.executable, "-c", "import _mtaps_jax_cli; _mtaps_jax_cli.main()"]
-"""The console script `mtaps` as installed (`_mtaps_jax_cli:main`)."""
+LAUNCHER = [sys.executable, "-c", "import signal; signal.signal(signal.SIGINT, signal.SIG_DFL); "
+            "import _mtaps_jax_cli; _mtaps_jax_cli.main()"]
+"""The console script `mtaps` as installed (`_mtaps_jax_cli:main`), its SIGINT at the
+default as in a terminal (a background job of a script ignores it); set in the child
+itself, not by `Popen(preexec_fn=...)`, which may deadlock beside the census's threads."""
 EXIT_INTERRUPTED = 130
 INTERRUPTED = "mtaps: interrupted"
 TRACEBACK = "Traceback (most recent call last)"
@@ -79,8 +82,7 @@ class Run:
         self.start = time.perf_counter()
         self.proc = subprocess.Popen(
             [*LAUNCHER, *argv], cwd=cwd, env=env, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
-            stderr=subprocess.PIPE, text=True, errors="replace",
-            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+            stderr=subprocess.PIPE, text=True, errors="replace")
         self.reader = threading.Thread(target=self._read, daemon=True)
         self.reader.start()
 
@@ -245,6 +247,8 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--stop-after", type=float, metavar="S",
                     help="start no case after S s of the census: the results say how many ran")
     args = ap.parse_args(argv)
+    if args.jobs < 1:
+        ap.error(f"--jobs {args.jobs}: give 1 or more")
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))  # ends the run in progress too (Run.close)
     cases = load_cases()
     if args.shuffle is not None:
@@ -274,13 +278,22 @@ def main(argv: list[str]) -> int:
             failures, long_jobs, start = [], [], time.perf_counter()
             census = doc["census"] = {"complete": False, "cases_total": len(cases), "cases_run": 0,
                                       "order": "file" if args.shuffle is None else f"shuffled, seed {args.shuffle}"}
+            lock = threading.Lock()
+            envs: dict = {}  # a compilation cache per job: JAX's cache entries are not written atomically, and a
+            # process reading one that another is writing warns ("incomplete or truncated stream")
+
             def run(item):
                 i, case = item
                 if args.stop_after is not None and time.perf_counter() - start > args.stop_after:
                     return None
                 if "available_memory" in case:
                     return "skipped"
-                return run_case_subprocess(case, Path(tmp) / f"case{i}", env, args.timeout)
+                with lock:
+                    job = threading.current_thread().name
+                    if job not in envs:
+                        envs[job] = env if not envs else environment(Path(tmp) / f"jax-cache-{len(envs)}")
+                    own = envs[job]
+                return run_case_subprocess(case, Path(tmp) / f"case{i}", own, args.timeout)
 
             stopped = False
             with concurrent.futures.ThreadPoolExecutor(args.jobs) as pool:  # results taken in the cases' order

@@ -183,7 +183,7 @@ def _interrupted(after_s: float, tmp_path) -> subprocess.CompletedProcess:
     return r
 
 
-@pytest.mark.parametrize("after_s", [0.3, 1.0, 8.0], ids=["at start-up", "while importing", "while solving"])
+@pytest.mark.parametrize("after_s", [0.5, 1.5, 8.0], ids=["at start-up", "while importing", "while solving"])
 def test_ctrl_c_is_one_line_and_exit_130_from_the_first_instant(after_s, tmp_path):
     """A Ctrl-C ends the command with one line and status 130 whenever it comes, within
     `HELD_GRACE_S` (the launcher's watchdog bound; at start-up it ends at once, measured

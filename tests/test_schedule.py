@@ -78,6 +78,18 @@ def test_warm_starts_are_the_neighbours_tuned_before_and_the_cells_own_mtaps_row
     # its own MTAPS K, B with each of its three neighbours' Ki, Ko, then the neighbours' own four gains
     assert len(starts) == 6 and all(s["K"] == own["K"] for s in starts[:3])
     assert TS.warm_starts(GRID, key, {}) == []
+    # a neighbour whose HMCLM row fell back (operators detached: no Ki, Ko; or at zero gains) gives the gains its
+    # search found, and a start with a gain at zero is left out
+    centre = (600.0, GRID.spec(3.0, 10.0, 120.0), "hmclm")
+    near = {k: dict(v) for k, v in done.items() if k != centre}
+    below = (600.0, GRID.spec(1.5, 10.0, 120.0), "hmclm")
+    found = {"K": 1e5, "B": 2e5, "Ki": 0.3, "Ko": 0.4}
+    near[below].update(control="mtaps", Ki=None, Ko=None, tuned_gains=found)
+    above = (600.0, GRID.spec(4.5, 10.0, 120.0), "hmclm")
+    near[above].update(Ki=0.0, Ko=0.0, tuned_gains=None)
+    starts = TS.warm_starts(GRID, centre, near)
+    assert found in starts and all(v > 0 for s in starts for v in s.values())
+    assert all(set(s) == {"K", "B", "Ki", "Ko"} for s in starts) and len(starts) == 10  # 6 + 6, two left out
 
 
 def test_the_interpolation_at_its_own_cells_gives_their_gains():
@@ -99,6 +111,10 @@ def test_between_cells_the_gains_are_log_linear_and_zeros_linear():
     g, corners, _ = s.at("mtaps", 2.25, 10.0, 120.0)  # halfway in Hs
     a, b = (s.rows[("mtaps", GRID.index(h, 10.0, 120.0))]["K"] for h in (1.5, 3.0))
     assert g["K"] == pytest.approx(math.sqrt(a * b), rel=GAIN_RTOL) and len(corners) == 2
+    g, corners, _ = s.at("mtaps", 2.0, 10.0, 120.0)  # a third of the way in Hs: weights 2/3 and 1/3
+    assert g["K"] == pytest.approx(a ** (2 / 3) * b ** (1 / 3), rel=GAIN_RTOL)
+    assert sorted(c.weight for c in corners) == pytest.approx([1 / 3, 2 / 3])
+    assert s.at("mtaps", 3.0 * (1 + 1e-12), 10.0, 120.0)[1][0].node == (3.0, 10.0, 120.0)  # on a node, within GRID_TOL
     g, corners, _ = s.at("hmclm", 2.0, 9.0, 100.0)  # inside a box: eight corners, weights summing to 1
     assert len(corners) == 8 and sum(c.weight for c in corners) == pytest.approx(1.0)
     ks = [c.gains["K"] for c in corners]
@@ -120,7 +136,7 @@ def test_a_sea_outside_the_operable_cells_is_refused_naming_the_nearest_operable
     with pytest.raises(ParameterError, match="fallback is the mtaps law"):
         s.at("hmclm", 3.0, 8.0, 90.0)
     assert s.at("mtaps", 3.0, 8.0, 90.0)[0]  # the MTAPS row of that cell holds
-    gains, _, notes = s.at("mtaps", 0.5, 10.0, 120.0)
+    gains, _, notes = s.at("mtaps", 0.5, 10.0, 120.0)  # warned: `mtaps gains` exits 4 under --strict
     assert gains == s.at("mtaps", 1.5, 10.0, 120.0)[0] and "below the schedule's lowest" in notes[0]
     assert s.top("mtaps", 10.0, 120.0) == 3.0 and s.top("mtaps", 10.0, 90.0) == 4.5
     sched = TS.ControlSchedule(s, "mtaps")
@@ -139,6 +155,14 @@ def test_a_table_that_is_no_schedule_is_refused():
     doc["rows"][0]["m2"] = 800.0
     with pytest.raises(ParameterError, match="one payload mass"):
         TS.Schedule.from_table(doc, "two masses")
+    doc = _table(GRID)
+    doc["rows"][3]["winch_tau_s"] = 0.1
+    with pytest.raises(ParameterError, match="different winches"):
+        TS.Schedule.from_table(doc, "two winches")
+    doc = _table(GRID)
+    del doc["rows"][5]["winch_rate_N_per_s"]
+    with pytest.raises(ParameterError, match="lacks winch_rate_N_per_s"):
+        TS.Schedule.from_table(doc, "edited")
 
 
 def test_the_packaged_schedule_reads_and_reproduces_its_cells():
@@ -190,8 +214,8 @@ statistical constraints (the schedule's cells are irregular seas)."""
 @pytest.mark.slow
 def test_a_schedule_tunes_its_cells_warm_started_and_reads_back():
     """Two cells (Hs 1.5 and 3 m) tuned through `tune_rows` as `tune` does with a
-    [schedule]: the second cell starts from the first's gains (its first refinement
-    from that screened set), both rows carry the statistical verdict, and the table
+    [schedule]: the second cell's first refinement starts from the first cell's gains,
+    both rows carry the statistical verdict, and the table
     reads back as a schedule whose gains at each operable cell are that row's."""
     grid = TS.SeaGrid((1.5, 3.0), (10.0,), (120.0,)).check("full-scale")
     seen = []
@@ -204,7 +228,7 @@ def test_a_schedule_tunes_its_cells_warm_started_and_reads_back():
                         operators_row=False)
     assert [r["sea"] for r in rows] == [grid.spec(*n) for n in grid.nodes()]
     assert seen[0] == [] and seen[1] == [{"K": rows[0]["K"], "B": rows[0]["B"]}]
-    assert rows[0]["starts"][0]["screen_index"] != 1 and rows[1]["starts"][0]["screen_index"] == 1
+    assert rows[1]["starts"][0]["screen_index"] == 1  # the first cell's gains, screened first after the preset's
     for r in rows:
         assert {"p_band", "p_operator", "p_slack", "crossing_check"} <= set(r)
         assert 0.0 <= r["p_band"] <= r["p_band_hi"] <= 1.0

@@ -33,12 +33,14 @@ def load(text: str | None, preset_name: str, option: str = "--schedule") -> Sche
     return schedule
 
 
-def check_mass(schedule: Schedule, m2: float | None) -> None:
+def check_mass(schedule: Schedule, m2: float | None, given: str = "--m2 {m2:g}", option: str = "--schedule") -> None:
+    """A payload mass other than the schedule's is an error naming how it was `given` and
+    the `option` that takes another schedule."""
     if m2 is not None and abs(m2 - schedule.m2) > MASS_RTOL * schedule.m2:
-        raise ParameterError(f"--m2 {m2:g}: the schedule {schedule.source} is tuned for m2 {schedule.m2:g} kg; "
-                             "the band and the gains scale with the payload, so tune a schedule for that mass "
-                             f"(tune --config {SCHEDULES['full-scale']} --m2 {m2:g} --out PREFIX) and give it "
-                             "with --schedule PREFIX.json")
+        raise ParameterError(f"{given.format(m2=m2)}: the schedule {schedule.source} is tuned for m2 "
+                             f"{schedule.m2:g} kg; the band and the gains scale with the payload, so tune a schedule "
+                             f"for that mass (tune --config {SCHEDULES['full-scale']} --m2 {m2:g} --out PREFIX) and "
+                             f"give it with {option} PREFIX.json")
 
 
 def run(args) -> int:
@@ -53,17 +55,20 @@ def run(args) -> int:
     hs, tp, heading, gamma = sea_of(args.sea, name)
     schedule = load(args.schedule, name)
     check_mass(schedule, args.m2)
-    gains, corners, notes = schedule.at(control, hs, tp, heading)
+    gains, corners, warnings = schedule.at(control, hs, tp, heading)
     if abs(gamma - schedule.grid.gamma) > 1e-9:
-        notes.append(f"the sea's gamma {gamma:g} is not the schedule's {schedule.grid.gamma:g}: its gains are "
-                     "interpolated by Hs, Tp and heading alone")
+        warnings.append(f"the sea's gamma {gamma:g} is not the schedule's {schedule.grid.gamma:g}: its gains are "
+                        "interpolated by Hs, Tp and heading alone")
+    if "rao=" in args.sea.replace(" ", ""):
+        warnings.append("the sea names its own RAO table (rao=): the schedule was tuned through the preset's hull, "
+                        "and its gains take no account of another")
     doc = {
         "preset": name, "sea": args.sea, "hs_m": hs, "tp_s": tp, "heading_deg": heading, "control": control,
         "m2": schedule.m2, "schedule": schedule.source, "gains": gains,
         "winch_tau_s": schedule.winch[0], "winch_rate_N_per_s": schedule.winch[1],
         "cells": [{"sea": schedule.grid.spec(*c.node), "weight": c.weight, "gains": c.gains, **c.figures}
                   for c in corners],
-        "notes": notes,
+        "warnings": warnings,
     }
     if args.json:
         print(dumps(doc))
@@ -82,7 +87,7 @@ def run(args) -> int:
         print(f"  give them to a run: mtaps simulate --preset {name} --sea '{args.sea}' --control {control} "
               + " ".join(f"--{g} {v:.6g}" for g, v in gains.items())
               + f" --set winch_tau={schedule.winch[0]:g} --set winch_rate={schedule.winch[1]:g}")
-    return warn(args, [], notes)
+    return warn(args, warnings)
 
 
 def _fmt(v) -> str:
@@ -92,8 +97,8 @@ def _fmt(v) -> str:
 def add_parser(sub):
     gp = sub.add_parser("gains", help="the gains a sea-state schedule gives for a sea, and the verified cells around it")
     gp.add_argument("--preset", help="full-scale or prototype (default full-scale)")
-    gp.add_argument("--sea", required=True, help="an irregular sea: jonswap:Hs=M;Tp=S;heading=DEG or an irregular "
-                    "preset (ss3-irregular, ss4-irregular), at the preset's scale")
+    gp.add_argument("--sea", required=True, help="an irregular sea, jonswap:Hs=M;Tp=S;heading=DEG (or an irregular "
+                    "preset whose Hs, Tp and heading lie in the schedule's grid), at the preset's scale")
     gp.add_argument("--control", help="mtaps (K, B) or hmclm (K, B, Ki, Ko) (default hmclm)")
     gp.add_argument("--m2", type=real, help="the payload mass, kg: the schedule's, or refused (default: the "
                     "schedule's)")

@@ -18,6 +18,7 @@ from ..analysis.files import atomic_write, provenance
 from ..model.params import PARAMETERS, set_param
 from ..model.presets import CONTROLS, with_control
 from ..sea.states import FROUDE_SCALE
+from ..sea.waves import steepness_limit
 from ..tuning.schedule import ControlSchedule
 from ..viz.plots import operability_png
 from ._common import (
@@ -110,6 +111,13 @@ def _schedule(args, tps, headings):
     return schedule
 
 
+def set_gains(p, gains: dict):
+    """`p` with `gains` (edge units) set."""
+    for g, v in gains.items():
+        p = set_param(p, g, v)
+    return p
+
+
 def _control_params(args, base, control, table, text):
     """The control's parameters: the preset with --set, the table's row (its gains and
     winch) or --K/--B/--Ki/--Ko; and the gains used, for the JSON."""
@@ -146,8 +154,11 @@ def _csv(rows) -> str:
     return buf.getvalue()
 
 
-def _row(cell: _op.Cell, alpha: float | None) -> dict:
+def _row(cell: _op.Cell, alpha: float | None, scale: float) -> dict:
+    """A cell's row: `steepness_limit_m` the wave-steepness envelope, `envelope_m` the
+    height the scan went up to (below it where a gain schedule's top is lower)."""
     L = cell.limit
+    steepness = float(steepness_limit(cell.tp, scale))
     values = (L.at_limit or {}).get("values", {})
     return {
         "control": cell.control, "tp_s": cell.tp, "heading_deg": cell.heading,
@@ -155,7 +166,8 @@ def _row(cell: _op.Cell, alpha: float | None) -> dict:
             L.ci_half_width, 4),
         "hs_limit_lo_m": round(L.ci[0], 4) if not math.isnan(L.ci[0]) else None,
         "hs_limit_hi_m": round(L.ci[1], 4) if not math.isnan(L.ci[1]) else None,
-        "limiting_criterion": L.criterion, "monotone": L.monotone, "steepness_limit_m": round(L.envelope, 4),
+        "limiting_criterion": L.criterion, "monotone": L.monotone, "steepness_limit_m": round(steepness, 4),
+        "envelope_m": round(L.envelope, 4),
         "p_lines": values.get("lines"), "p_operators": values.get("operators"),
         "p_cable_slack": values.get("cable_slack"), "sway_mpm_deg": values.get("sway"),
         "hs_limit_linear_m": None if cell.linear is None else round(cell.linear[0], 4),
@@ -203,7 +215,7 @@ def run(args) -> int:
     base = build_params(args, sea="calm", control="mtaps")
     reference = reference_params(args, sea="calm", control="mtaps")
     if schedule is not None:
-        check_mass(schedule, float(base.bodies.m2))
+        check_mass(schedule, float(base.bodies.m2), "--set m2={m2:g}", "--gains")
     chosen, gains_used, schedules = {}, {}, {}
     for c in controls:
         if schedule is not None and c != "none":
@@ -211,7 +223,8 @@ def run(args) -> int:
             for name, v in zip(("winch_tau", "winch_rate"), schedule.winch):
                 p = set_param(p, name, v)
             chosen[c], schedules[c] = p, ControlSchedule(schedule, c)
-            gains_used[c] = {"schedule": schedule.source, "winch_tau_s": schedule.winch[0]}
+            gains_used[c] = {"schedule": schedule.source, "winch_tau_s": schedule.winch[0],
+                             "winch_rate_N_per_s": schedule.winch[1]}
             continue
         chosen[c], gains_used[c] = _control_params(args, base, c, table, args.gains)
     early = []
@@ -223,7 +236,9 @@ def run(args) -> int:
     solver = solver_config(args, BATCH_SOLVER)
     engine = check_engine(args.engine)
     enable_compilation_cache()
-    rate = _op.sampling_rate(chosen, tps)
+    # the runs' rate resolves the fastest closed loop any run takes: a scheduled control's at each cell's gains
+    rate = _op.sampling_rate({**chosen, **{f"{c} at {n}": set_gains(chosen[c], g) for c, sched in schedules.items()
+                                           for n, g in sched.cell_gains().items()}}, tps)
     status(args, f"{cells} cells ({', '.join(controls)} x {len(tps)} periods x {len(headings)} headings), "
                  f"{args.seeds} seeds of {criteria.transient_s + criteria.exposure_s:g} s each, sampled at {rate:g} Hz")
     t0 = time.perf_counter()
@@ -236,7 +251,7 @@ def run(args) -> int:
     result = _op.chart(chosen, tps, headings, criteria, preset=args.preset, seeds=args.seeds, rate=rate,
                        solver=solver, engine=engine, progress=progress, schedules=schedules)
     wall = time.perf_counter() - t0
-    rows = [_row(c, args.alpha) for c in result]
+    rows = [_row(c, args.alpha, scale) for c in result]
     for r, cell in zip(rows, result):  # the gains a scheduled control ran at its limit
         if cell.control in schedules and cell.limit.hs_limit > 0:
             r["gains_at_limit"] = {g: float(v[0]) for g, v in schedules[cell.control].gains(

@@ -29,6 +29,8 @@ CONTROL_GAINS = {kind: ROW_KINDS[kind][1] for kind in KINDS}
 """The gains each control's schedule gives: K, B for the MTAPS; K, B, Ki, Ko for the HMCLM."""
 AXES = ("hs", "tp", "heading")
 UNITS = {"hs": "m", "tp": "s", "heading": "deg"}
+ROW_KEYS = ("sea", "m2", "winch_tau_s", "winch_rate_N_per_s")
+"""What a schedule's row must hold besides its gains (`Schedule.from_table`)."""
 GRID_TOL = 1e-9
 """Relative tolerance within which a sea's Hs, Tp or heading is a grid node (the specs'
 %g round trip is exact to far better)."""
@@ -60,8 +62,8 @@ class SeaGrid:
         if self.hs[0] <= 0 or self.tp[0] <= 0:
             raise ParameterError(f"schedule: Hs and Tp must be > 0 (got hs {list(self.hs)} m, tp {list(self.tp)} s)")
         if self.heading[0] < 0 or self.heading[-1] > 180:
-            raise ParameterError(f"schedule.heading = {list(self.heading)} must lie in [0, 180] deg (the hull is "
-                                 "symmetric: 180 - heading is the other side's)")
+            raise ParameterError(f"schedule.heading = {list(self.heading)} must lie in [0, 180] deg (0 following "
+                                 "seas, 90 beam, 180 head seas; docs/seas.md)")
         if not (isinstance(self.gamma, (int, float)) and 1.0 <= self.gamma <= 7.0):
             raise ParameterError(f"schedule.gamma = {self.gamma} must lie in [1, 7] (JONSWAP's peak enhancement)")
         for tp in self.tp:
@@ -104,6 +106,11 @@ class SeaGrid:
         return cls(tuple(doc["hs_m"]), tuple(doc["tp_s"]), tuple(doc["heading_deg"]), doc.get("gamma", 3.3))
 
 
+def _snap(values, v: float) -> float:
+    """`v`, or the node of `values` it lies within `GRID_TOL` of."""
+    return next((x for x in values if abs(x - v) <= GRID_TOL * max(abs(x), 1.0)), v)
+
+
 def _node(values, v: float, axis: str) -> int:
     for k, x in enumerate(values):
         if abs(x - v) <= GRID_TOL * max(abs(x), 1.0):
@@ -122,10 +129,12 @@ def sea_of(spec, preset: str = "full-scale") -> tuple[float, float, float, float
 
 
 def warm_starts(grid: SeaGrid, key, done: dict) -> list[dict]:
-    """The gains a cell's row starts from (`tune_rows`' `warm`): each neighbouring cell's
-    row of the same kind tuned before it (one grid step along one axis), nearest
-    first, and for an HMCLM row its own cell's MTAPS K and B with each neighbour's
-    (else the preset's) Ki and Ko."""
+    """The gains a cell's row starts from (`tune_rows`' `warm`): for an HMCLM row its own
+    cell's MTAPS K and B with each neighbour's (else the preset's) Ki and Ko, then each
+    neighbouring cell's row of the same kind tuned before it (one grid step along one
+    axis), in the order they were tuned; a neighbour that fell back gives the gains its
+    search found (`tuned_gains`), and a start with a gain that is not positive (an
+    operators' fallback at zero gains) is left out."""
     m2, sea, kind = key
     at = grid.index(*sea_of(sea)[:3])
     near = []
@@ -135,12 +144,13 @@ def warm_starts(grid: SeaGrid, key, done: dict) -> list[dict]:
         step = sum(abs(a - b) for a, b in zip(grid.index(*sea_of(s)[:3]), at))
         if step == 1:
             near.append(row)
-    starts = [{g: row[g] for g in ROW_KINDS[kind][1]} for row in near]
+    searched = [row.get("tuned_gains") or row for row in near]  # a fallback's row keeps the search's own gains
+    starts = [{g: row.get(g) for g in ROW_KINDS[kind][1]} for row in searched]
     mt = done.get((m2, sea, "mtaps"))
     if kind == "hmclm" and mt is not None:
-        ops = [{"Ki": r["Ki"], "Ko": r["Ko"]} for r in near] or [{}]
+        ops = [{"Ki": r.get("Ki"), "Ko": r.get("Ko")} for r in searched] or [{}]
         starts = [{"K": mt["K"], "B": mt["B"], **o} for o in ops] + starts
-    return starts
+    return [g for g in starts if all(isinstance(v, (int, float)) and math.isfinite(v) and v > 0 for v in g.values())]
 
 
 def operable(row: dict) -> bool:
@@ -191,10 +201,15 @@ class Schedule:
             raise ParameterError(f"{where}: not a sea-state schedule (a tune's table JSON with a schedule entry, "
                                  "tune --config sea-schedule-full-scale --out PREFIX)")
         grid = SeaGrid.from_json(doc["schedule"], where).check(str(doc.get("preset")))
-        rows, masses = {}, set()
+        rows, masses, winches = {}, set(), set()
         for r in doc["rows"]:
             if not isinstance(r, dict) or r.get("kind") not in KINDS:
                 continue
+            missing = [k for k in ROW_KEYS if not isinstance(r.get(k), (str,) if k == "sea" else (int, float))]
+            if missing:
+                raise ParameterError(f"{where}: a {r['kind']} row lacks {', '.join(missing)}; give a tune's table JSON "
+                                     "as written")
+            winches.add((float(r["winch_tau_s"]), float(r["winch_rate_N_per_s"])))
             node = grid.index(*sea_of(r["sea"], str(doc.get("preset")))[:3])
             if not all(isinstance(r.get(g), (int, float)) and r[g] > 0 for g in ("K", "B")):
                 raise ParameterError(f"{where}: the {r['kind']} row of {r['sea']} lacks positive gains K, B")
@@ -204,6 +219,9 @@ class Schedule:
                                      f"{', '.join(CONTROL_GAINS[r['kind']])} >= 0")
             rows[(r["kind"], node)] = r
             masses.add(float(r["m2"]))
+        if len(winches) > 1:
+            raise ParameterError(f"{where}: its rows were tuned with different winches ({sorted(winches)}); a "
+                                 "schedule is tuned with one")
         if len(masses) != 1:
             raise ParameterError(f"{where}: a schedule is for one payload mass, its rows give "
                                  f"{sorted(masses) or 'none'} kg")
@@ -221,7 +239,7 @@ class Schedule:
     def nearest_operable(self, control: str, hs: float, tp: float, heading: float) -> tuple[float, float, float] | None:
         """The operable cell nearest a sea, in each axis's steps (Hs, Tp, heading scaled
         by their grid's span), or None if no cell holds."""
-        spans = [max(v[-1] - v[0], 1e-12) for v in (self.grid.hs, self.grid.tp, self.grid.heading)]
+        spans = [(v[-1] - v[0]) or 1.0 for v in (self.grid.hs, self.grid.tp, self.grid.heading)]
         best = None
         for node in self.grid.nodes():
             if not operable(self._row(control, node)):
@@ -238,10 +256,10 @@ class Schedule:
         raise ParameterError(f"Hs {sea[0]:g} m, Tp {sea[1]:g} s, heading {sea[2]:g} deg: {why}; {where}")
 
     def at(self, control: str, hs: float, tp: float, heading: float) -> tuple[dict, list[Corner], list[str]]:
-        """The gains for a sea (edge units), the cells around it and notes: multilinear
+        """The gains for a sea (edge units), the cells around it and warnings: multilinear
         interpolation of the log-gains over the grid's box that holds the sea, every
         corner of which must hold (`operable`). A sea below the lowest Hs takes the
-        lowest cells' gains (a milder sea than they were verified in, noted); a sea
+        lowest cells' gains (a milder sea than they were verified in, warned); a sea
         outside the grid's Tp or heading, above its highest Hs, or with a corner that
         does not hold is refused, naming the nearest operable cell."""
         if control not in CONTROL_GAINS:
@@ -249,8 +267,9 @@ class Schedule:
         if control not in self.controls:
             raise ParameterError(f"--control {control}: the schedule {self.source} has rows for "
                                  f"{', '.join(self.controls)} only")
-        sea, notes = (hs, tp, heading), []
         g = self.grid
+        hs, tp, heading = (_snap(getattr(g, a), v) for a, v in zip(AXES, (hs, tp, heading)))
+        sea, notes = (hs, tp, heading), []
         if hs > g.hs[-1] * (1 + GRID_TOL):
             self._refuse(control, sea, f"Hs {hs:g} m is above the schedule's highest, {g.hs[-1]:g} m")
         if hs < g.hs[0]:
@@ -304,6 +323,12 @@ class ControlSchedule:
     def envelope(self, tp: float, heading: float) -> float:
         """m, the highest Hs the schedule gives gains for at (tp, heading) (`Schedule.top`)."""
         return self.schedule.top(self.control, tp, heading)
+
+    def cell_gains(self) -> dict:
+        """{cell spec: gains} of every cell that holds for the control (`operable`)."""
+        g = self.schedule.grid
+        rows = {g.spec(*n): self.schedule.rows[(self.control, g.index(*n))] for n in g.nodes()}
+        return {spec: {n: float(r[n]) for n in CONTROL_GAINS[self.control]} for spec, r in rows.items() if operable(r)}
 
     def gains(self, hs, tp: float, heading: float) -> dict:
         """{gain: (k,) values, edge units} for the heights `hs` (k,) m (`Schedule.at`)."""

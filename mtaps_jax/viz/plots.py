@@ -264,7 +264,8 @@ def amplitudes_png(paper: dict, simulated: dict, title: str = "") -> bytes:
     return _png(fig)
 
 
-CRITERION_MARKERS = {"lines": "s", "operators": "^", "cable_slack": "v", "sway": "o", "steepness": "*", "solve": "x"}
+CRITERION_MARKERS = {"lines": "s", "operators": "^", "cable_slack": "v", "sway": "o", "steepness": "*", "solve": "x",
+                     "schedule": "D"}
 """The marker of each limiting criterion on an operability chart."""
 
 
