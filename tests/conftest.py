@@ -30,7 +30,8 @@ FILE_SECONDS = {
     "test_cli.py": 83, "test_batch.py": 79, "test_rosenbrock.py": 164, "test_readme.py": 75,
     "test_initial_state.py": 35,  # measured alone, one worker, 2026-12-24
     "test_spectral.py": 45,  # likewise
-    "test_operability.py": 92, "test_cli_census_subprocess.py": 21,  # measured beside other work, 2026-12-25
+    "test_operability.py": 100, "test_cli_census_subprocess.py": 21,  # measured beside other work, 2026-12-25
+    "test_schedule.py": 120,  # likewise: the CI-sized schedule tune, about 110 s beside a tune
 }
 """Each long test file's test time, s (measured with an empty compilation cache, 2
 workers, 2026-12-21): the files run longest first, so that the workers of `-n auto
