@@ -1036,6 +1036,6 @@ def test_a_row_s_last_line_says_what_its_percentages_are():
     line = done_line(49.0, {"reduction_mean_pct": 95.64}, {"worst_reduction_mean_pct": 95.81,
                                                              "worst_transient_settling_s": 3.456}, 256, "")
     assert line == ("done in 49 s: sway amplitude reduced against the same run without control (the mean over "
-                    "those of theta1, psi1, theta2, psi2 the sea drives) by 95.6 % on the nominal run (the preset's values, one sea phase), "
-                    "by at least 95.8 % on each of the 256 verification members; settling within 3.46 s on every "
+                    "those of theta1, psi1, theta2, psi2 the sea drives) by 95.6 % on the nominal run (the preset's "
+                    "values, one sea phase), by at least 95.8 % on each of the 256 verification members; settling within 3.46 s on every "
                     "member; every constraint met")
