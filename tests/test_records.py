@@ -113,3 +113,27 @@ def test_a_free_swing_s_sidecar_must_describe_its_rig(tmp_path):
         assert len(warned) == 1 and match in warned[0], warned
         ratio = float(warned[0].split(" is ")[1].split(" times")[0])
         assert ratio > RIG_MODE_FACTOR
+
+
+def test_a_controlled_record_s_tensions_must_lie_in_its_rig_s_band(tmp_path):
+    """A controlled record's line tensions lie in the band of the rig its sidecar
+    describes (the law commands within it): the prototype's forced MTAPS record (median
+    5.7 N) described as the full-scale rig (band 294 to 2,649 N) is warned about,
+    naming the prototype's band, where the free-swing check cannot see it; the record as
+    it is, and one whose sidecar names the full-scale preset but gives the prototype's
+    own parameters (its band with them), are not."""
+    import shutil
+
+    from mtaps_jax.identification.experiments import experiment
+
+    data = Path(__file__).resolve().parent.parent / "data" / "synthetic"
+    band = "lies outside the band"
+    assert not [w for w in experiment(data / "proto_mtaps_table2.csv").warnings if band in w]
+    doc = json.loads((data / "proto_mtaps_table2.csv.json").read_text())
+    for patch, warns in (({"preset": "full-scale", "parameters": {}}, True), ({"preset": "full-scale"}, False)):
+        shutil.copy(data / "proto_mtaps_table2.csv", tmp_path / "rec.csv")
+        (tmp_path / "rec.csv.json").write_text(json.dumps({**doc, **patch}))
+        warned = [w for w in experiment(tmp_path / "rec.csv").warnings if band in w]
+        assert bool(warned) == warns, warned
+        if warns:
+            assert "the prototype preset's band holds them" in warned[0] and "full-scale preset" in warned[0]

@@ -233,7 +233,8 @@ def experiment(
         sigma=sigma,
         sigma_source=tuple(source),
         frames=frames,
-        warnings=tuple(omission_warnings(omissions) + rig_warnings(rec, params, peaks)),
+        warnings=tuple(omission_warnings(omissions) + rig_warnings(rec, params, peaks)
+                       + tension_warnings(rec, params)),
         omissions=omissions,
         peaks=tuple(peaks),
         initial=initial,
@@ -332,6 +333,43 @@ def rig_warnings(rec: Record, params: Params, peaks) -> list[str]:
             f"the nearest mode of the rig its sidecar describes ({near:.3g} Hz: the {name} preset, control "
             f"{control}, with the sidecar's parameters){hint}; check the sidecar's preset, control and parameters "
             f"(docs/data.md)"]
+
+
+TENSION_BAND_FACTOR = 2.0
+"""A controlled record's line whose median tension lies further than this factor below
+its rig's band's lower end or above its upper end is not that rig's: the tension law
+commands within the band and the winch follows it (the prototype's band, 1.5 to 52 N,
+and the full-scale's lie 64 times apart, the payloads' weights' Froude ratio)."""
+
+
+def tension_warnings(rec: Record, params: Params) -> list[str]:
+    """A warning where a controlled record's tagline tensions lie outside the band of
+    the rig its sidecar describes by more than `TENSION_BAND_FACTOR` (a sidecar naming
+    the wrong preset, or tensions in another unit), naming the preset whose band holds
+    them, where one does. Forced or free, a controlled rig's tensions stay in its band,
+    so the check holds where the modes' (`rig_warnings`) cannot."""
+    lines = [(k, c) for k, c in enumerate(TENSIONS) if c in rec.channels]
+    if not lines or not float(params.taglines.enabled) > 0:
+        return []
+    med = {c: float(np.median(rec[c])) for _, c in lines}
+
+    def outside(p: Params) -> list[str]:
+        lo, hi = (np.asarray(b, dtype=float) for b in p.taglines.band)
+        return [c for k, c in lines if not lo[k] / TENSION_BAND_FACTOR <= med[c] <= hi[k] * TENSION_BAND_FACTOR]
+
+    bad = outside(params)
+    if not bad:
+        return []
+    meta = rec.metadata
+    name, control = meta.get("preset"), meta.get("control") or "mtaps"
+    others = [o for o in PRESETS if o != name and not outside(preset(o, "calm", control))]
+    lo, hi = (np.asarray(b, dtype=float) for b in params.taglines.band)
+    k = TENSIONS.index(bad[0])
+    hint = f"; the {', '.join(others)} preset's band holds them" if others else ""
+    return [f"{rec.path.name}: its {', '.join(bad)} median {med[bad[0]]:.4g} N lies outside the band "
+            f"{lo[k]:.4g} to {hi[k]:.4g} N of the rig its sidecar describes (the {name} preset, with the sidecar's "
+            f"parameters) by more than {TENSION_BAND_FACTOR:g} times{hint}; check the sidecar's preset and the "
+            "tensions' unit (docs/data.md)"]
 
 
 def _record_peaks(rec: Record):
