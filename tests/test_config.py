@@ -13,7 +13,7 @@ from hypothesis import strategies as st
 from mtaps_jax._errors import ParameterError
 from mtaps_jax._schema import Table, check, number
 from mtaps_jax.commands import parse
-from mtaps_jax.commands.tune import CONFIG, check_problem, problem_from
+from mtaps_jax.commands.tune import CONFIG, check_problem, problem_from, schedule_grid
 
 ARGS = parse(["tune", "--out", "g"])
 
@@ -48,6 +48,9 @@ def _read(doc):
 
     check_table(doc, CONFIG, "--config c.toml:")
     problem, seas, controls, masses, _ = problem_from(doc, ARGS)
+    grid = schedule_grid(doc, ARGS, problem)
+    if grid is not None:  # a [schedule]'s cells are the tune's seas
+        seas = [grid.spec(*node) for node in grid.nodes()]
     check_problem(problem, seas, controls, masses)
 
 
@@ -61,6 +64,25 @@ def test_any_value_at_any_key_is_read_or_refused_by_name(path, value):
         text = str(err).replace("-", "_").lower()
         # named by its key, or by what it holds (a sea, a control, a parameter's name)
         assert any(part.lower().rstrip("s") in text for part in path), (path, str(err))
+
+
+SCHEDULE = {"limits": {"exceedance_probability": 0.01},
+            "schedule": {"hs": [1.5, 3.0], "tp": [8.0, 10.0], "heading": [90.0, 120.0]}}
+"""A valid [schedule] configuration (`tuning.schedule.SeaGrid`)."""
+
+
+@settings(max_examples=120, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(field=st.sampled_from(["hs", "tp", "heading", "gamma"]),
+       value=st.one_of(values, st.lists(st.floats(-1e3, 1e3), max_size=4)))
+def test_any_schedule_value_is_read_or_refused_by_name(field, value):
+    """A [schedule] field of any value or list of numbers: a grid, or an error naming
+    the schedule (or the sea a cell would be)."""
+    doc = {**SCHEDULE, "schedule": {**SCHEDULE["schedule"], field: value}}
+    try:
+        _read(doc)
+    except ParameterError as err:
+        text = str(err).lower()
+        assert "schedule" in text or field in text, str(err)
 
 
 @settings(max_examples=60, deadline=None)
