@@ -19,6 +19,7 @@ from mtaps_jax.analysis import operability as O
 from mtaps_jax.analysis import spectral as S
 from mtaps_jax.analysis.batch import BATCH_SOLVER
 from mtaps_jax.model.params import PARAMETERS
+from mtaps_jax.sea import scatter as SC
 from mtaps_jax.sea.waves import G, Jonswap, realise, steepness_limit
 from mtaps_jax.tuning import schedule as SCH
 
@@ -264,10 +265,17 @@ def test_a_ci_sized_chart_through_the_command_line(tmp_path):
     out = tmp_path / "op"
     from mtaps_jax.cli import main
 
+    scatter = tmp_path / "site.csv"  # full scale: Tp 10 s is the chart's 5 s at 1:4, Tp 12 s lies outside it
+    scatter.write_text("hs_m,tp=10,tp=12\n1,30,10\n2,30,10\n3,10,10\n")
     code = main(["operability", "--control", "none,mtaps", "--tp", "5", "--heading", "120", "--seeds", "2",
-                       "--exposure", "120", "--quiet", "--out", str(out)])
+                 "--exposure", "120", "--quiet", "--out", str(out), "--scatter", str(scatter)])
     assert code == 0
     doc = json.loads((tmp_path / "op.json").read_text())
+    site = SC.froude(SC.read_scatter(scatter), 4.0)
+    for w in doc["workability"]["cells"]:  # the chart's own limit on the site's sea states, Froude-scaled
+        (cell,) = [c for c in doc["cells"] if c["control"] == w["control"]]
+        assert (w["workability"], w["uncovered"]) == pytest.approx(SC.workability(site, [5.0], [cell["hs_limit_m"]]))
+        assert w["uncovered"] == pytest.approx(0.3)
     assert doc["exposure_s"] == 120.0 and doc["exceedance_probability"] == 0.01 and doc["sway_limit_deg"] == 1.2
     rows = {r["control"]: r for r in doc["cells"]}
     assert rows["mtaps"]["hs_limit_m"] > 2 * rows["none"]["hs_limit_m"] > 0

@@ -73,6 +73,9 @@ in a sea already running. The controlled loop settles in seconds; the uncontroll
 pendulum's response to the sea's onset, measured on `full-scale` at Tp 10 s, heading
 120 deg, scatters its quarter-hour standard deviations by no more than the
 realisations do."""
+GAMMA = 3.3
+"""The chart's JONSWAP peak enhancement: the mean of the JONSWAP experiment's spectra (Hasselmann et al.
+1973), the usual default."""
 SEEDS = 6
 """Realisations per cell by default: one 30 min realisation's standard deviation
 scatters by 10 to 15 % between seeds, so the pooled limit's by about 5 %."""
@@ -439,7 +442,7 @@ class Cell:
         return gap <= max(LINEAR_AGREEMENT * lim.hs_limit, half)
 
 
-def unit_seas(tp: float, heading: float, seeds: int, duration: float, *, preset: str, gamma: float = 3.3,
+def unit_seas(tp: float, heading: float, seeds: int, duration: float, *, preset: str, gamma: float = GAMMA,
               rao=None, step: float | None = None) -> list:
     """The `seeds` realisations (seeds 0 to seeds - 1) of a JONSWAP sea of Hs 1 m, peak
     period `tp` and `heading` at the preset's scale, through `rao` (default the
@@ -461,7 +464,7 @@ def sampling_rate(controls: dict, tps) -> float:
 
 
 def chart(controls: dict, tps, headings, criteria: Criteria = Criteria(), *, preset: str, seeds: int = SEEDS,
-          gamma: float = 3.3, rao=None, rate: float | None = None, solver: SolverConfig, engine: str, mesh: Mesh | None = None,
+          gamma: float = GAMMA, rao=None, rate: float | None = None, solver: SolverConfig, engine: str, mesh: Mesh | None = None,
           grid: int = HS_GRID, steps: int = BISECTIONS, linear: bool = True, progress=None,
           schedules: dict | None = None) -> list[Cell]:
     """The limiting Hs of every cell of controls x `tps` x `headings` (`cell_limit`).
@@ -525,7 +528,7 @@ def chart(controls: dict, tps, headings, criteria: Criteria = Criteria(), *, pre
 # ---- the linear loop's limit, a check -------------------------------------------------------
 
 def linear_limit(loop: spectral.LinearLoop, tp: float, heading: float, lv: Levels, criteria: Criteria,
-                 envelope: float, *, preset: str, gamma: float = 3.3, rao=None,
+                 envelope: float, *, preset: str, gamma: float = GAMMA, rao=None,
                  steps: int = 2 * BISECTIONS) -> tuple[float, str]:
     """The limiting Hs (m) and its criterion from the linearised loop's spectral
     moments (`analysis.spectral.moments`, Gaussian) instead of the runs': the same

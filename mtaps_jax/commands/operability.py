@@ -17,6 +17,7 @@ from ..analysis.engine import ENGINES, check_engine
 from ..analysis.files import atomic_write, provenance
 from ..model.params import PARAMETERS, set_param
 from ..model.presets import CONTROLS, with_control
+from ..sea.scatter import froude, read_scatter, tz_over_tp, workability
 from ..sea.states import FROUDE_SCALE
 from ..sea.waves import steepness_limit
 from ..tuning.schedule import ControlSchedule
@@ -109,6 +110,23 @@ def _schedule(args, tps, headings):
             raise ParameterError(f"{option} {', '.join(f'{v:g}' for v in out)}: outside the schedule's "
                                  f"{axis[0]:g} to {axis[-1]:g} ({schedule.source}); give {option} within it")
     return schedule
+
+
+def _workability(rows, scatter, alpha: float | None) -> dict:
+    """The share of `scatter`'s sea states (at the chart's scale) in which the lift can
+    be made, per control and heading: within OP_WF = alpha x OP_LIM with `alpha`, else
+    OP_LIM (`sea.scatter.workability`)."""
+    out = []
+    for control in dict.fromkeys(r["control"] for r in rows):
+        for heading in dict.fromkeys(r["heading_deg"] for r in rows):
+            mine = sorted((r for r in rows if r["control"] == control and r["heading_deg"] == heading),
+                          key=lambda r: r["tp_s"])
+            limits = [r["op_wf_m"] if alpha is not None else r["hs_limit_m"] for r in mine]
+            share, uncovered = workability(scatter, [r["tp_s"] for r in mine], limits)
+            out.append({"control": control, "heading_deg": heading, "workability": share, "uncovered": uncovered})
+    return {"scatter": scatter.source, "period": scatter.period, "gamma": scatter.gamma,
+            "tz_over_tp": tz_over_tp(scatter.gamma) if scatter.period == "tz" else None,
+            "limit": "op_wf_m" if alpha is not None else "hs_limit_m", "cells": out}
 
 
 def set_gains(p, gains: dict):
@@ -205,6 +223,7 @@ def run(args) -> int:
         raise ParameterError(f"--alpha {args.alpha:g}: DNV-ST-N001's alpha factor lies in (0, 1]")
     if args.gains_sea is not None and args.gains is None:
         raise ParameterError("--gains-sea chooses a --gains table's row; give --gains TABLE.json too")
+    scatter = read_scatter(args.scatter, _op.GAMMA) if args.scatter else None
     criteria = _op.Criteria(exposure_s=args.exposure, exceedance_probability=args.probability,
                             sway_limit_deg=args.sway_limit_deg, headroom=args.headroom)
     prefix = out_prefix(args.out, "--out", (".csv", ".json", ".png")) if args.out else None
@@ -274,6 +293,12 @@ def run(args) -> int:
         if r["limiting_criterion"] == _op.SOLVE:
             warnings.append(f"{where}: the runs fail to solve at {r['hs_limit_m']:.2f} m and above before any "
                             "criterion is met: beyond the model")
+    work = None if scatter is None else _workability(rows, froude(scatter, scale), args.alpha)
+    if work is not None:
+        for w in work["cells"]:
+            status(args, f"{w['control']} heading {w['heading_deg']:g} deg: workable in {100 * w['workability']:.1f} % "
+                         f"of {work['scatter']}'s sea states ({100 * w['uncovered']:.1f} % outside the chart's periods, "
+                         "counted as not workable)")
     doc = {
         "schema_version": 1,
         "preset": args.preset,
@@ -296,6 +321,7 @@ def run(args) -> int:
         "warnings": early + warnings,
         "provenance": provenance(args.argv, params=base, reference=reference),
         "cells": rows,
+        **({"workability": work} if work is not None else {}),
     }
     if outputs:
         png = operability_png(rows, title=f"{args.preset}: limiting Hs, {criteria.exposure_s / 60:g} min exposure, "
@@ -344,6 +370,10 @@ def add_parser(sub):
     op.add_argument("--alpha", type=real,
                     help="DNV-ST-N001's alpha factor for the operation's reference period; adds op_wf_m = alpha "
                     "x hs_limit_m (default: none, it depends on the forecast)")
+    op.add_argument("--scatter", metavar="FILE.csv",
+                    help="a wave scatter diagram of the site or route, at full scale (hs_m,tp=S,... or tz=S,...: "
+                    "docs/operability.md, \"Workability\"): adds each control's and heading's workability, the "
+                    "share of its sea states within the limit (OP_WF with --alpha) (default: none; none ships)")
     op.add_argument("--engine", choices=ENGINES, help="the batch engine (default: the backend's)")
     add_solver_options(op, rtol=BATCH_SOLVER.rtol, atol=BATCH_SOLVER.atol, max_steps=False)
     op.add_argument("--out", metavar="PREFIX", help="write PREFIX.csv, PREFIX.json and the chart PREFIX.png "
