@@ -31,7 +31,7 @@ FILE_SECONDS = {
     "test_initial_state.py": 35,  # measured alone, one worker, 2026-12-24
     "test_spectral.py": 45,  # likewise
     "test_operability.py": 100, "test_cli_census_subprocess.py": 21,  # measured beside other work, 2026-12-25
-    "test_schedule.py": 120,  # likewise: the CI-sized schedule tune, about 110 s beside a tune
+    "test_schedule.py": 15,  # likewise
 }
 """Each long test file's test time, s (measured with an empty compilation cache, 2
 workers, 2026-12-21): the files run longest first, so that the workers of `-n auto

@@ -175,18 +175,28 @@ def test_every_committed_gain_table_row_is_plausible():
     import csv
 
     from mtaps_jax._resources import resource
+    from mtaps_jax.tuning.schedule import Schedule, sea_of
 
-    rows = 0
+    rows, refused = 0, 0
     for entry in resource("tuning").iterdir():
         if not entry.name.endswith(".csv") or entry.name.endswith("-pareto.csv"):
             continue
+        schedule = (Schedule.from_table(json.loads(resource("tuning", entry.name[:-4] + ".json").read_text()), "s")
+                    if entry.name.startswith("sea-schedule") else None)
         for r in csv.DictReader(entry.read_text().splitlines()):
             p = with_payload_mass(preset(r["preset"], "calm", r["control"]), float(r["m2"]))
             for gain in ("K", "B", "Ki", "Ko"):
                 p = set_param(p, gain, float(r[gain])) if r[gain] else p
-            assert plausibility_warnings(p, p, names=["K", "B", "Ki", "Ko"]) == [], (entry.name, r["sea"], r["kind"])
+            warned = plausibility_warnings(p, p, names=["K", "B", "Ki", "Ko"])
+            if schedule is not None and warned:  # a sea-state schedule gives no such gains: that cell does not hold
+                with pytest.raises(ParameterError, match="outside the closed loop's plausible range"):
+                    schedule.at(r["kind"], *sea_of(r["sea"])[:3])
+                refused += 1
+                continue
+            assert warned == [], (entry.name, r["sea"], r["kind"])
             rows += 1
     assert rows >= 28  # 21 in the four gains-* tables, 7 in the Pareto and schedule tables
+    assert refused <= 2  # the sea-state schedule's two softest cells (Hs 4.5 m, Tp 8 s, 150 deg: K 1.9e3, 1.7e3)
 
 
 def test_implausible_input_under_strict_exits_4_before_any_run(capsys):

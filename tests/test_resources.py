@@ -80,7 +80,8 @@ def test_a_label_names_a_packaged_file_by_its_place_and_any_other_by_its_path(tm
 
 def test_a_tune_configuration_is_named_or_a_file(tmp_path, monkeypatch):
     names = _resources.tune_configs()
-    assert set(names) == {"full-scale", "full-scale-irregular", "prototype", "prototype-irregular"}
+    assert set(names) == {"full-scale", "full-scale-irregular", "prototype", "prototype-irregular",
+                          "sea-schedule-full-scale"}
     assert _resources.tune_config("full-scale").read_text() == (RESOURCES / "tuning" / "full-scale.toml").read_text()
     mine = tmp_path / "full-scale"  # a file of the same name in the working folder wins
     mine.write_text("preset = 'prototype'\n")

@@ -13,9 +13,7 @@ import pytest
 from mtaps_jax._errors import ParameterError
 from mtaps_jax.cli import main
 from mtaps_jax.commands._common import read_table
-from mtaps_jax.tuning import problem as TP
 from mtaps_jax.tuning import schedule as TS
-from mtaps_jax.tuning import table as gt
 
 GRID = TS.SeaGrid((1.5, 3.0, 4.5), (8.0, 10.0, 12.0), (90.0, 120.0, 150.0))
 GAIN_RTOL = 1e-12
@@ -200,43 +198,3 @@ def test_mtaps_gains_prints_the_gains_and_refuses_what_it_cannot_give(capsys):
     ]:
         assert main(argv) == 2, argv
         assert match in capsys.readouterr().err, argv
-
-
-SMALL_STATISTICAL = TP.Problem(
-    preset="full-scale", duration=10.0, verify_duration=10.0, phases=2, draws=2, verify_members=4,
-    limits=TP.Limits(exceedance_probability=0.01),
-    search=TP.Search(screen=4, screen_members=2, starts=1, iterations=3, rounds=1, backoff=0),
-)
-"""A schedule tune of CI size: 4 robust and 4 verification members of 10 s, the
-statistical constraints (the schedule's cells are irregular seas)."""
-
-
-@pytest.mark.slow
-def test_a_schedule_tunes_its_cells_warm_started_and_reads_back():
-    """Two cells (Hs 1.5 and 3 m) tuned through `tune_rows` as `tune` does with a
-    [schedule]: the second cell's first refinement starts from the first cell's gains,
-    both rows carry the statistical verdict, and the table
-    reads back as a schedule whose gains at each operable cell are that row's."""
-    grid = TS.SeaGrid((1.5, 3.0), (10.0,), (120.0,)).check("full-scale")
-    seen = []
-
-    def warm(key, done):
-        seen.append(TS.warm_starts(grid, key, done))
-        return seen[-1]
-
-    rows = gt.tune_rows(SMALL_STATISTICAL, [grid.spec(*n) for n in grid.nodes()], ["mtaps"], warm=warm,
-                        operators_row=False)
-    assert [r["sea"] for r in rows] == [grid.spec(*n) for n in grid.nodes()]
-    assert seen[0] == [] and seen[1] == [{"K": rows[0]["K"], "B": rows[0]["B"]}]
-    assert rows[1]["starts"][0]["screen_index"] == 1  # the first cell's gains, screened first after the preset's
-    for r in rows:
-        assert {"p_band", "p_operator", "p_slack", "crossing_check"} <= set(r)
-        assert 0.0 <= r["p_band"] <= r["p_band_hi"] <= 1.0
-    doc = json.loads(json.dumps({"preset": "full-scale", "schedule": grid.to_json(), "rows": rows}, allow_nan=False))
-    s = TS.Schedule.from_table(doc, "tuned")
-    for node, r in zip(grid.nodes(), rows):
-        if TS.operable(r):
-            assert s.at("mtaps", *node)[0] == pytest.approx({"K": r["K"], "B": r["B"]}, rel=GAIN_RTOL)
-        else:
-            with pytest.raises(ParameterError, match="does not hold"):
-                s.at("mtaps", *node)

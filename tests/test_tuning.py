@@ -1039,3 +1039,22 @@ def test_a_row_s_last_line_says_what_its_percentages_are():
                     "those of theta1, psi1, theta2, psi2 the sea drives) by 95.6 % on the nominal run (the preset's "
                     "values, one sea phase), by at least 95.8 % on each of the 256 verification members; settling within 3.46 s on every "
                     "member; every constraint met")
+
+
+def test_a_row_starts_from_the_warm_starts_it_is_given(rows):
+    """`tune_rows(warm=...)`, as a sea-state schedule's cells use it
+    (`tuning.schedule.warm_starts`, its own tests in tests/test_schedule.py): the second
+    row (a 10 % heavier payload) starts its first refinement from the first row's gains,
+    screened beside the Latin hypercube, and the first row, given none, from its screen.
+    On SMALL's compiled programs (the `rows` fixture's: the mass is no shape)."""
+    seen = []
+
+    def warm(key, done):
+        seen.append([{"K": r["K"], "B": r["B"]} for r in done.values()])
+        return seen[-1]
+
+    m2 = float(TP.preset("full-scale").bodies.m2)
+    two = gt.tune_rows(SMALL, ["ss3"], ["mtaps"], [m2, 1.1 * m2], warm=warm, operators_row=False)
+    assert seen == [[], [{"K": two[0]["K"], "B": two[0]["B"]}]]
+    assert two[1]["starts"][0]["screen_index"] == 1  # the warm start: screened first after the preset's gains
+    assert two[0]["K"] == rows[0]["K"] and two[0]["B"] == rows[0]["B"]  # no warm start: the row as tune makes it

@@ -98,7 +98,8 @@ def add_parser(sub):
     gp = sub.add_parser("gains", help="the gains a sea-state schedule gives for a sea, and the verified cells around it")
     gp.add_argument("--preset", help="full-scale or prototype (default full-scale)")
     gp.add_argument("--sea", required=True, help="an irregular sea, jonswap:Hs=M;Tp=S;heading=DEG (or an irregular "
-                    "preset whose Hs, Tp and heading lie in the schedule's grid), at the preset's scale")
+                    "preset whose Hs, Tp and heading lie in the schedule's grid), at the preset's scale (required: "
+                    "no default)")
     gp.add_argument("--control", help="mtaps (K, B) or hmclm (K, B, Ki, Ko) (default hmclm)")
     gp.add_argument("--m2", type=real, help="the payload mass, kg: the schedule's, or refused (default: the "
                     "schedule's)")

@@ -18,6 +18,8 @@ import math
 import numpy as np
 
 from .._errors import ParameterError
+from ..model.params import plausibility_warnings, set_param
+from ..model.presets import preset, with_payload_mass
 from ..sea.states import FROUDE_SCALE, Irregular, parse_sea
 from ..sea.waves import steepness_limit
 from .problem import ROW_KINDS
@@ -157,16 +159,33 @@ def operable(row: dict) -> bool:
     """Whether a schedule's row holds: its verification met every constraint (no member
     diverged; each probability, or each member, within its limit) with its own
     control (an HMCLM row that fell back to the operators detached, the MTAPS law,
-    does not hold for the HMCLM; `tuning.table.operators_off`)."""
+    does not hold for the HMCLM; `tuning.table.operators_off`), at gains within the
+    closed loop's plausible ranges (`implausible`, which `Schedule.from_table` sets)."""
     return (not row.get("violated") and not any((row.get("violations") or {}).values())
-            and row.get("control", ROW_KINDS[row["kind"]][0]) == ROW_KINDS[row["kind"]][0])
+            and row.get("control", ROW_KINDS[row["kind"]][0]) == ROW_KINDS[row["kind"]][0]
+            and not row.get("implausible"))
 
 
 def why_not(row: dict) -> str:
     """What a row that does not hold (`operable`) failed."""
     if row.get("control", ROW_KINDS[row["kind"]][0]) != ROW_KINDS[row["kind"]][0]:
         return f"its verified fallback is the {row['control']} law: {row.get('fallback') or 'operators detached'}"
+    if row.get("implausible"):
+        return f"its gains lie outside the closed loop's plausible range: {row['implausible']}"
     return row.get("violated") or "its verification failed"
+
+
+def implausible(row: dict, preset_name: str) -> str:
+    """'' where a row's gains lie within the closed loop's plausible ranges for its
+    preset, payload mass and control (`model.params.gain_range`), else the first range
+    they leave: a law so weak that the band spans only beyond 60 deg of sway is as good
+    as off, and a schedule gives no such gains."""
+    p = with_payload_mass(preset(preset_name, "calm", row.get("control", ROW_KINDS[row["kind"]][0])), float(row["m2"]))
+    names = [g for g in CONTROL_GAINS[row["kind"]] if isinstance(row.get(g), (int, float)) and row[g] > 0]
+    for g in names:
+        p = set_param(p, g, float(row[g]))
+    warnings = plausibility_warnings(p, p, names=names)
+    return warnings[0] if warnings else ""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -217,6 +236,7 @@ class Schedule:
                                        for g in CONTROL_GAINS[r["kind"]]):
                 raise ParameterError(f"{where}: the {r['kind']} row of {r['sea']} lacks gains "
                                      f"{', '.join(CONTROL_GAINS[r['kind']])} >= 0")
+            r = {**r, "implausible": implausible(r, str(doc.get("preset")))}
             rows[(r["kind"], node)] = r
             masses.add(float(r["m2"]))
         if len(winches) > 1:
