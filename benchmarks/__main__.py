@@ -44,6 +44,7 @@ from mtaps_jax.analysis import files as _io
 from mtaps_jax.analysis.engine import batch_apply, check_engine
 
 from . import cores as bc
+from . import engine as beng
 from . import gradients as gr
 from . import identify as bi
 from . import numpy_model as nm
@@ -611,7 +612,23 @@ def summarise(r):
         **(summarise_batch_eval(r["batch_eval"]) if "batch_eval" in r else {}),
         **(summarise_accurate(r) if "work_precision" in r else {}),
         **(summarise_tune(r["tune"]) if "tune" in r else {}),
+        **(summarise_engine(r["batch_engine"]) if "batch_engine" in r else {}),
     }
+
+
+def summarise_engine(e: dict) -> dict:
+    """The batch engine's targets (`benchmarks.engine.bench_accurate_batch`): the accurate
+    batch's throughput with its metrics per clamp on the backend's engine over every
+    device, the setting and its lanes' error, the cost per vector-field evaluation and
+    the compiled program's peak memory per N on either engine."""
+    res = e["results"]
+    return {"batch_sim_s_per_s": {**{c: v["sim_s_per_s"] for c, v in res.items()}, "devices": e["devices"],
+                                  "engine": e["engine"], "n": e["n"], "lanes": e["lanes"],
+                                  "setting": {c: f"{v['solver']} rtol {v['rtol']:g}" for c, v in res.items()},
+                                  "accuracy_deg": {c: v["accuracy_deg"] for c, v in res.items()}},
+            "ns_per_rhs": {c: {"single": v["ns_per_rhs"]["ns_single"], "batched": v["ns_per_rhs"]["ns_batched"]}
+                           for c, v in res.items()},
+            "peak_mib_per_n": {c: v["peak_mib"] for c, v in res.items()}}
 
 
 def summarise_tune(t: dict) -> dict:
@@ -648,6 +665,11 @@ def summarise_accurate(r):
         out["batch_grad_to_forward_ratio"] = best["ratio_to_forward"]
         out["batch_grad_peak_mib"] = best["peak_mib"]
         out["batch_grad_method"] = tg["fastest"]
+        if "map_engine" in tg:
+            e = tg["map_engine"]
+            out["batch_grad_map_engine"] = {"forward_ms": e["forward_ms"], "forward_mode_ms": e["forward_mode_ms"],
+                                            "reverse_ms": e["reverse_ms"], "devices": e["devices"],
+                                            "ratio_to_forward": min(e["ratio_to_forward"], e["reverse_ratio_to_forward"])}
         out["accuracy_rel"] = {"batch_grad": best["error_rel"]}
     ga = r.get("gradient_accurate")
     if ga and ga["adjoints"]:
@@ -796,6 +818,7 @@ def markdown(r) -> str:
     fe = r["float32_error"]
     lines += ["", f"float32 against float64 over the N = 256 batch: amplitudes within {fe['amplitude_deg']:.1e} deg, "
               f"peak tensions within {fe['peak_tension_N']:.1e} N (worst case)."]
+    lines += beng.markdown_accurate(r.get("batch_engine"))
     if "batch_eval" in r:
         be = r["batch_eval"]
         lines += ["", "## `mtaps batch-eval`'s path: metrics on their own grid", "",
@@ -914,6 +937,20 @@ def markdown(r) -> str:
     if "batch_grad_to_forward_ratio" in s:
         lines += [f"- batch_grad_to_forward_ratio: {s['batch_grad_to_forward_ratio']:.2f} ({s['batch_grad_method']}), "
                   f"batch_grad_peak_mib: {s['batch_grad_peak_mib']:.1f}"]
+    if "batch_grad_map_engine" in s:
+        e = s["batch_grad_map_engine"]
+        lines += [f"- batch_grad_map_engine: forward {e['forward_ms']:.0f} ms, forward mode {e['forward_mode_ms']:.0f} ms, "
+                  f"reverse {e['reverse_ms']:.0f} ms ({e['devices']} device); the faster's ratio to its own forward "
+                  f"{e['ratio_to_forward']:.2f}"]
+    if "batch_sim_s_per_s" in s:
+        b = s["batch_sim_s_per_s"]
+        lines += [f"- batch_sim_s_per_s (N = {b['n']}, metrics included, {b['engine']} engine on {b['devices']} "
+                  f"devices, within 1e-3 deg on {b['lanes']} lanes): rigid {b['rigid']:,.0f} ({b['setting']['rigid']}), "
+                  f"joint {b['joint']:,.0f} ({b['setting']['joint']})",
+                  "- ns_per_rhs (Tsit5, rtol 1e-6): " + ", ".join(f"{c} {v['single']:.0f} single, {v['batched']:.0f} batched"
+                                                                 for c, v in s["ns_per_rhs"].items()),
+                  "- peak_mib_per_n: " + "; ".join(f"{c} {e}: " + ", ".join(f"N={n} {v:.1f}" for n, v in per.items())
+                                                  for c, d in s["peak_mib_per_n"].items() for e, per in d.items())]
     if "jacobian_to_forward_ratio" in s:
         lines += [f"- jacobian_to_forward_ratio: {s['jacobian_to_forward_ratio']:.2f}"]
     if "accuracy_rel" in s:
@@ -937,7 +974,8 @@ def main(argv=None):
     ap = argparse.ArgumentParser(prog="python -m benchmarks", description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="fewer repeats, batches up to N=256")
     ap.add_argument("--out", default=str(HERE), help="folder for results.json and RESULTS.md")
-    ap.add_argument("--only", choices=("identify", "batch-eval", "compile", "cores", "work-precision", "tune"),
+    ap.add_argument("--only", choices=("identify", "batch-eval", "compile", "cores", "work-precision", "tune",
+                                       "engine"),
                     help="run only this section and merge it into the folder's existing results.json")
     ap.add_argument("--batch-eval-child", metavar="SIZES", help=argparse.SUPPRESS)
     ap.add_argument("--repeats", type=int, default=3, help=argparse.SUPPRESS)
@@ -969,6 +1007,10 @@ def main(argv=None):
             r["work_precision_date"] = time.strftime("%Y-%m-%d")
             r["work_precision_machine"] = machine()
             r["summary"].update(summarise_accurate(r))
+        elif args.only == "engine":
+            r["batch_engine"] = {**beng.bench_accurate_batch(256 if args.quick else 4096, 1 if args.quick else 3),
+                                 "machine": machine()}
+            r["summary"].update(summarise_engine(r["batch_engine"]))
         elif args.only == "tune":
             r["tune"] = {**_bench_tune(args), "machine": machine()}
             r["summary"].update(summarise_tune(r["tune"]))
@@ -1002,6 +1044,8 @@ def main(argv=None):
                                      scipy_repeats=1 if args.quick else 3)
     r["batch_accurate"] = bench_batch_accurate(r["work_precision"], max(sizes), max(3, repeats // 3))
     r["gradient_accurate"] = bench_gradient_accurate(r["work_precision"], repeats)
+    print("batch engine ...", flush=True)
+    r["batch_engine"] = {**beng.bench_accurate_batch(max(sizes), max(3, repeats // 5)), "machine": machine()}
     print("gradient ...", flush=True)
     r["gradient"] = bench_gradient(repeats, steps=2 * r["rollout"]["default joint"]["steps"])
     print("tuner gradient ...", flush=True)

@@ -200,12 +200,149 @@ def _tuner_child(args) -> dict:
     return out
 
 
+ACCURATE_SIZES = (16, 256, 4096)
+"""Batch sizes of the accurate batch's peak-memory figures, per engine."""
+
+
+def _accurate_child(args) -> dict:
+    """The issue's batch targets on the devices of this process: `varied_batch(n,
+    seed=0)` prototype runs of 60 s with their metrics (`run_metrics` at 10 Hz, reduced
+    in the compiled call) on the backend's engine, at the fastest setting whose angles
+    stay within `wp.ACCURACY_DEG` of `wp.REFERENCE` on `LANES` lanes spread evenly
+    across the batch, each lane solved as the batch solves it. Per solver, its loosest
+    rtol of `wp.RTOLS` accurate on those lanes; each solver's pick timed on the whole
+    batch, the fastest kept. Beside it: the cost per vector-field evaluation (Tsit5 at
+    the default rtol, single run and batched, core time) and the peak memory of the
+    batch's compiled program per N on either engine (XLA's buffer assignment)."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    import mtaps_jax as m
+    from mtaps_jax.analysis import batch as _batch
+    from mtaps_jax.analysis.engine import batch_apply, check_engine, samples_in_loop
+
+    from . import gradients as gr
+    from . import work_precision as wp
+    from .__main__ import compile_time, lane_angles, median_time, varied_batch
+
+    engine = check_engine(None)
+    devices = len(jax.devices())
+    ts = m.save_times(DURATION, SAVE_HZ)
+    y0 = jnp.zeros(8)
+
+    def program(e):
+        loop = samples_in_loop(e)
+        return jax.jit(lambda b, s: batch_apply(lambda p: _batch.run_metrics(p, ts, y0, s, sample_loop=loop), b,
+                                                engine=e))
+
+    run = program(engine)
+    n = args.solve_runs
+    out = {"devices": devices, "engine": engine, "n": n, "lanes": LANES, "results": {}}
+    for clamp in CLAMPS:
+        rigid = clamp == "rigid"
+        b = varied_batch(n, seed=0, rigid=rigid)
+        lanes = np.unique(np.linspace(0, n - 1, LANES).round().astype(int))
+        sub = jax.tree_util.tree_map(lambda x: x[lanes], b)
+        ref = lane_angles(sub, ts, wp.REFERENCE, engine)
+        tried, picks = [], []
+        for solver in wp.SOLVERS:  # each solver's loosest rtol accurate on every lane
+            for rtol in wp.RTOLS:
+                s = m.SolverConfig(solver, rtol=rtol, atol=rtol * wp.ATOL_RATIO)
+                err = wp.error_deg(lane_angles(sub, ts, s, engine), ref)
+                tried.append({"solver": solver, "rtol": rtol, "lanes_error_deg": err})
+                if err <= wp.ACCURACY_DEG:
+                    picks.append((s, err))
+                    break
+        timed = []
+        for s, err in picks:
+            c = compile_time(run, b, s)
+            m.check_status(run(b, s)["status"])  # throw=False inside: a failed run must not be timed
+            t = median_time(lambda s=s: run(b, s), args.repeats, warmup=0)
+            timed.append({"solver": s.solver, "rtol": float(s.rtol), "s": t, "sim_s_per_s": n * DURATION / t,
+                          "compile_s": c, "accuracy_deg": err})
+        best = min(timed, key=lambda v: v["s"])
+        # The cost per evaluation of the vector field, core time: Tsit5 evaluates it 6
+        # times a step (first same as last), accepted or rejected, and once to start.
+        default = m.SolverConfig()
+        ends = ts[jnp.array([0, -1])]
+        solve = jax.jit(lambda b: batch_apply(lambda p: m.simulate(p, ends, solver=default, throw=False).num_steps, b,
+                                              engine=engine))
+        steps = int(jnp.sum(solve(b)))
+        t_batch = median_time(lambda: solve(b), args.repeats, warmup=1)
+        one = jax.tree_util.tree_map(lambda x: x[0], b)
+        single = jax.jit(lambda p: m.simulate(p, ends, solver=default).num_steps)
+        t_one = median_time(lambda: single(one), 5 * args.repeats, warmup=1)
+        rhs = {"solver": f"{default.solver} rtol {float(default.rtol):g}",
+               "evaluations_per_run": (6 * steps + n) / n,
+               "ns_single": t_one / (6 * int(single(one)) + 1) * 1e9,
+               "ns_batched": t_batch * devices / (6 * steps + n) * 1e9}
+        memory = {}
+        for e in ("map", "vmap"):  # compiled only: XLA's buffer assignment
+            f = program(e)
+            memory[e] = {str(k): gr.peak_mib(f.lower(varied_batch(k, seed=0, rigid=rigid), best_solver(best)).compile())
+                         for k in ACCURATE_SIZES}
+        out["results"][clamp] = {**best, "tried": tried, "timed": timed, "ns_per_rhs": rhs, "peak_mib": memory}
+    return out
+
+
+def best_solver(row: dict):
+    """The `SolverConfig` of a timed row."""
+    import mtaps_jax as m
+
+    from . import work_precision as wp
+
+    return m.SolverConfig(row["solver"], rtol=row["rtol"], atol=row["rtol"] * wp.ATOL_RATIO)
+
+
+def bench_accurate_batch(n: int = 4096, repeats: int = 3) -> dict:
+    """`_accurate_child` in a fresh process with one XLA device per core (as the
+    commands run), for `python -m benchmarks`."""
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+    args = argparse.Namespace(solve_runs=n, eval_runs=0, repeats=repeats, tuner=False, breakdown=False,
+                              accurate=True)
+    return {**_run(cores, args), "date": datetime.date.today().isoformat()}
+
+
+def markdown_accurate(e: dict | None) -> list[str]:
+    """The accurate batch on the batch engine, for RESULTS.md."""
+    if not e:
+        return []
+    lines = ["", f"## The accurate batch on the batch engine ({e['engine']}, {e['devices']} devices)", "",
+             f"Measured {e['date']} (`python -m benchmarks.engine`'s `bench_accurate_batch`, in a process with one "
+             f"XLA device per core, as the commands run). `varied_batch({e['n']}, seed=0)`: 60 s prototype runs with "
+             "their metrics reduced in the compiled call (10 Hz), each solver at its loosest rtol whose angles stay "
+             f"within 1e-3 deg of the reference on {e['lanes']} lanes spread evenly across the batch (every lane "
+             "solved as the batch solves it), timed on the whole batch; the fastest is the headline.", "",
+             "| clamp | solver | rtol | lanes' worst error (deg) | wall time (s) | simulated s per wall s | "
+             "trace + compile (s) |", "|---|---|---|---|---|---|---|"]
+    for clamp, v in e["results"].items():
+        for t in v["timed"]:
+            best = " (the fastest)" if t["solver"] == v["solver"] else ""
+            lines.append(f"| {clamp} | {t['solver']}{best} | {t['rtol']:g} | {t['accuracy_deg']:.1e} | {t['s']:.2f} | "
+                         f"{t['sim_s_per_s']:,.0f} | {t['compile_s']:.1f} |")
+    lines += ["", "Per evaluation of the vector field (Tsit5 at rtol 1e-6, 6 evaluations a step, accepted or "
+              "rejected; batched: the batch's solve time x devices / its evaluations, core time):", "",
+              "| clamp | evaluations a run | single run (ns) | batched (ns) |", "|---|---|---|---|"]
+    for clamp, v in e["results"].items():
+        r = v["ns_per_rhs"]
+        lines.append(f"| {clamp} | {r['evaluations_per_run']:,.0f} | {r['ns_single']:.0f} | {r['ns_batched']:.0f} |")
+    sizes = list(next(iter(e["results"].values()))["peak_mib"]["map"])
+    lines += ["", "Peak memory of the batch's compiled program (XLA's buffer assignment: temporaries, arguments, "
+              "outputs; MiB, per device) at the headline's setting:", "",
+              "| clamp | engine | " + " | ".join(f"N = {n}" for n in sizes) + " |", "|---|---|" + "---|" * len(sizes)]
+    for clamp, v in e["results"].items():
+        for engine, per in v["peak_mib"].items():
+            lines.append(f"| {clamp} | {engine} | " + " | ".join(f"{per[n]:.1f}" for n in sizes) + " |")
+    return lines
+
+
 def _run(devices: int, args) -> dict:
     env = dict(os.environ)
     env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") + f" --xla_force_host_platform_device_count={devices}").strip()
     cmd = [sys.executable, "-m", "benchmarks.engine", "--child", "--solve-runs", str(args.solve_runs),
            "--eval-runs", str(args.eval_runs), "--repeats", str(args.repeats)] + (["--tuner"] if args.tuner else []) \
-        + (["--breakdown"] if args.breakdown else [])
+        + (["--breakdown"] if args.breakdown else []) + (["--accurate"] if getattr(args, "accurate", False) else [])
     r = subprocess.run(cmd, cwd=HERE.parent, env=env, capture_output=True, text=True)
     if r.returncode != 0:
         raise SystemExit(f"engine benchmark ({devices} devices) failed:\n{r.stderr[-3000:]}")
@@ -237,10 +374,12 @@ def main(argv=None):
                     help="the tuner's calls on each engine instead (merged into --out's `tuner`)")
     ap.add_argument("--breakdown", action="store_true",
                     help="where evaluate_batch's time goes instead (merged into --out's `breakdown`)")
+    ap.add_argument("--accurate", action="store_true", help=argparse.SUPPRESS)  # `bench_accurate_batch`'s child
     ap.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.child:
-        child = _tuner_child if args.tuner else _breakdown_child if args.breakdown else _child
+        child = (_tuner_child if args.tuner else _breakdown_child if args.breakdown
+                 else _accurate_child if args.accurate else _child)
         print(json.dumps(child(args)))
         return
     out = Path(args.out)

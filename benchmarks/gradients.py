@@ -28,6 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import mtaps_jax as m
+from mtaps_jax.analysis.engine import batch_apply
 from mtaps_jax.model.grad import value_and_jacfwd
 
 from .work_precision import REFERENCE
@@ -71,7 +72,7 @@ def _with_gains(p, x):
     return p
 
 
-def tuner_loss(batch, solver):
+def tuner_loss(batch, solver, engine="vmap"):
     ts = m.save_times(TUNER_DURATION, TUNER_RATE)
     window = ts >= ts[-1] * 2.0 / 3.0
 
@@ -80,7 +81,7 @@ def tuner_loss(batch, solver):
             q = m.simulate(_with_gains(p, x), ts, solver=solver).q
             return jnp.sum(jnp.where(window[:, None], q * q, 0.0)) / (4 * jnp.sum(window))
 
-        return jnp.mean(jax.vmap(one)(batch))
+        return jnp.mean(batch_apply(one, batch, engine=engine))
 
     return loss
 
@@ -137,6 +138,20 @@ def bench_tuner(median_time, quick: bool) -> dict:
                                 "peak_mib": peak_mib(g), "error_rel": _rel(g(x0), g_ref)}
     best = min(out["methods"], key=lambda k: out["methods"][k]["ms"])
     out["fastest"] = best
+    # The same forward solve and forward-mode gradient as independent solves (the batch
+    # engine's "map", as the tuner runs on the CPU), side by side in this process.
+    fwd, c = _compiled(tuner_loss(batch, m.SolverConfig(), engine="map"), x0)
+    t_f = median_time(lambda: fwd(x0), reps, warmup=1)
+    g, c_g = _compiled(lambda x: value_and_jacfwd(tuner_loss(batch, m.SolverConfig(adjoint="forward"), engine="map"),
+                                                  x)[1], x0)
+    t_g = median_time(lambda: g(x0), reps, warmup=1)
+    r, c_r = _compiled(jax.grad(tuner_loss(batch, m.SolverConfig(), engine="map")), x0)
+    t_r = median_time(lambda: r(x0), reps, warmup=1)
+    out["map_engine"] = {"devices": len(jax.devices()), "forward_ms": 1e3 * t_f, "forward_compile_s": c,
+                         "forward_mode_ms": 1e3 * t_g, "forward_mode_compile_s": c_g, "ratio_to_forward": t_g / t_f,
+                         "peak_mib": peak_mib(g), "error_rel": _rel(g(x0), g_ref),
+                         "reverse_ms": 1e3 * t_r, "reverse_compile_s": c_r, "reverse_ratio_to_forward": t_r / t_f,
+                         "reverse_peak_mib": peak_mib(r), "reverse_error_rel": _rel(r(x0), g_ref)}
     return out
 
 
@@ -188,6 +203,16 @@ def markdown(tuner: dict | None, ident: dict | None) -> list[str]:
         for name, v in tuner["methods"].items():
             lines.append(f"| {name} | {v['ms']:.0f} | {v['ratio_to_forward']:.2f} | {v['peak_mib']:.1f} | "
                          f"{v['error_rel']:.1e} | {v['compile_s']:.1f} |")
+        e = tuner.get("map_engine")
+        if e:
+            lines += [f"| forward solve, independent solves (engine map, {e['devices']} device) | {e['forward_ms']:.0f} "
+                      f"| 1 | | | {e['forward_compile_s']:.1f} |",
+                      f"| forward mode, independent solves | {e['forward_mode_ms']:.0f} | {e['ratio_to_forward']:.2f} "
+                      f"(to its own forward) | {e['peak_mib']:.1f} | {e['error_rel']:.1e} | "
+                      f"{e['forward_mode_compile_s']:.1f} |",
+                      f"| reverse, independent solves | {e['reverse_ms']:.0f} | {e['reverse_ratio_to_forward']:.2f} "
+                      f"(to its own forward) | {e['reverse_peak_mib']:.1f} | {e['reverse_error_rel']:.1e} | "
+                      f"{e['reverse_compile_s']:.1f} |"]
     if ident:
         lines += ["", "## The identification Jacobian", "",
                   f"Records {', '.join(ident['records'])}; free: {', '.join(ident['free'])}; the full records "
