@@ -1,4 +1,4 @@
-"""Speed benchmarks: `python -m benchmarks [--quick] [--only identify|batch-eval|compile|cores|work-precision|tune]`.
+"""Speed benchmarks: `python -m benchmarks [--quick] [--only identify|batch-eval|compile|cores|work-precision|tune|engine|gradients]`.
 
 Writes benchmarks/results.json and benchmarks/RESULTS.md. Every figure is a median
 over repeated runs after compilation (compile times aside), measured side by side in
@@ -975,7 +975,7 @@ def main(argv=None):
     ap.add_argument("--quick", action="store_true", help="fewer repeats, batches up to N=256")
     ap.add_argument("--out", default=str(HERE), help="folder for results.json and RESULTS.md")
     ap.add_argument("--only", choices=("identify", "batch-eval", "compile", "cores", "work-precision", "tune",
-                                       "engine"),
+                                       "engine", "gradients"),
                     help="run only this section and merge it into the folder's existing results.json")
     ap.add_argument("--batch-eval-child", metavar="SIZES", help=argparse.SUPPRESS)
     ap.add_argument("--repeats", type=int, default=3, help=argparse.SUPPRESS)
@@ -1006,6 +1006,11 @@ def main(argv=None):
             r["gradient_accurate"] = bench_gradient_accurate(r["work_precision"], repeats)
             r["work_precision_date"] = time.strftime("%Y-%m-%d")
             r["work_precision_machine"] = machine()
+            r["summary"].update(summarise_accurate(r))
+        elif args.only == "gradients":  # the tuner's gradient and the identification Jacobian
+            r["tuner_gradient"] = gr.bench_tuner(median_time, args.quick)
+            r["identify_jacobian"] = gr.bench_identify_jacobian(median_time, args.quick)
+            r["gradients_date"] = time.strftime("%Y-%m-%d")
             r["summary"].update(summarise_accurate(r))
         elif args.only == "engine":
             r["batch_engine"] = {**beng.bench_accurate_batch(256 if args.quick else 4096, 1 if args.quick else 3),

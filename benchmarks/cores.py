@@ -38,6 +38,7 @@ _SCRIPT = r"""
 import json, os, statistics, sys, time
 import numpy as np
 import jax
+import benchmarks  # float64 and the commands' CPU settings, as every benchmark runs
 from mtaps_jax import tuning as T
 
 def timed(fn, repeats):
