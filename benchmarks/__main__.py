@@ -878,7 +878,12 @@ def markdown(r) -> str:
                   "| method | wall time (ms) | ratio to forward | error (relative) | trace + compile (s) |", "|---|---|---|---|---|"]
         for name, v in ga["adjoints"].items():
             lines.append(f"| {name} | {v['ms']:.1f} | {v['ratio_to_forward']:.2f} | {v['error_rel']:.1e} | {v['compile_s']:.1f} |")
-    lines += gr.markdown(r.get("tuner_gradient"), r.get("identify_jacobian"))
+    grads = gr.markdown(r.get("tuner_gradient"), r.get("identify_jacobian"))
+    if grads and "gradients_date" in r:  # measured apart from the rest (`--only gradients`)
+        grads[2:2] = ["", f"The tuner's gradient and the identification Jacobian were measured {r['gradients_date']} "
+                      "(`python -m benchmarks --only gradients`), side by side with each other but not with the other "
+                      "sections."]
+    lines += grads
     lines += ["", "## Compile time in a fresh process (tracing plus XLA compilation, no run; s)", "",
               *([f"Measured {r['compile']['date']} (`python -m benchmarks --only compile`), not side by side "
                  "with the other sections.", ""] if "date" in r["compile"] else []),
@@ -964,6 +969,11 @@ def markdown(r) -> str:
     return "\n".join(lines + [""])
 
 
+PARTIAL = "results.partial.json"
+"""A full run's results so far, written after each section (`--resume` continues from
+it) and removed once results.json is written."""
+
+
 def _bench_tune(args) -> dict:
     engines = [None if e == "default" else e for e in args.tune_engines.split(",")]
     committed = Path(m.__file__).parent / "resources" / "tuning" / f"gains-{bt.CONFIG}.json"
@@ -983,6 +993,8 @@ def main(argv=None):
                     help="comma-separated batch engines of the whole tune (default, map, vmap), one fresh tune each, "
                     "in this order (default: the backend's)")
     ap.add_argument("--tune-keep", metavar="DIR", help="a folder for the whole tunes' tables (default: none kept)")
+    ap.add_argument("--resume", action="store_true",
+                    help=f"continue a full run that stopped: keep the sections in --out's {PARTIAL}, run the rest")
     args = ap.parse_args(argv)
     if args.batch_eval_child:  # `bench_batch_eval`'s process, with one device per core
         print(json.dumps(_bench_batch_eval_here(tuple(int(n) for n in args.batch_eval_child.split(",")),
@@ -1033,45 +1045,74 @@ def main(argv=None):
         return
     repeats = 5 if args.quick else 15
     sizes = (1, 16, 256) if args.quick else (1, 16, 256, 4096)
+    partial = out / PARTIAL
+    out.mkdir(parents=True, exist_ok=True)
     r = {"quick": args.quick, "date": time.strftime("%Y-%m-%d"), "machine": machine()}
-    print("rollout ...", flush=True)
-    r["rollout"], states = bench_rollout(repeats)
-    print("scipy ...", flush=True)
-    r["scipy"] = bench_scipy(max(3, repeats // 3), states)
-    r["scipy_gradient"] = bench_scipy_gradient()
-    r["scipy_batch"] = bench_scipy_batch()
-    print("batch ...", flush=True)
-    r["batch"] = bench_batch(sizes, max(3, repeats // 3))
-    r["batch_float32"] = bench_batch(sizes, max(3, repeats // 3), jnp.float32)
-    r["float32_error"] = _float32_error(r["batch"], r["batch_float32"])
-    print("work against precision ...", flush=True)
-    r["work_precision"] = wp.measure(base_params(), m.save_times(DURATION, RATE), repeats, median_time,
-                                     scipy_repeats=1 if args.quick else 3)
-    r["batch_accurate"] = bench_batch_accurate(r["work_precision"], max(sizes), max(3, repeats // 3))
-    r["gradient_accurate"] = bench_gradient_accurate(r["work_precision"], repeats)
-    print("batch engine ...", flush=True)
-    r["batch_engine"] = {**beng.bench_accurate_batch(max(sizes), max(3, repeats // 5)), "machine": machine()}
-    print("gradient ...", flush=True)
-    r["gradient"] = bench_gradient(repeats, steps=2 * r["rollout"]["default joint"]["steps"])
-    print("tuner gradient ...", flush=True)
-    r["tuner_gradient"] = gr.bench_tuner(median_time, args.quick)
-    r["identify_jacobian"] = gr.bench_identify_jacobian(median_time, args.quick)
-    print("compile ...", flush=True)
-    r["compile"] = bench_compile()
-    print("XLA flags ...", flush=True)
-    r["xla_flags"] = xf.bench_xla_flags(1 if args.quick else 2)
-    print("cores ...", flush=True)
-    r["cores"] = {**bc.bench_cores(1 if args.quick else 2), "machine": machine(), "date": r["date"]}
-    print("batch-eval ...", flush=True)
-    r["batch_eval"] = {**bench_batch_eval((256,) if args.quick else (256, 4096), max(3, repeats // 3)),
-                       "machine": machine(), "date": r["date"], "settings": bench_batch_eval_settings(max(1, repeats // 5))}
-    print("identify ...", flush=True)
-    r["identify"] = {**bi.bench_identify(args.quick), "machine": machine()}
+    if args.resume:
+        if not partial.is_file():
+            ap.error(f"--resume continues from {partial}, which a full run writes after each section; there is none")
+        r = json.loads(partial.read_text())
+        if r.get("quick") != args.quick:
+            ap.error(f"{partial} is from a {'quick' if r.get('quick') else 'full'} run; resume it the same way")
+    states = []
+
+    def rollout():
+        roll, y = bench_rollout(repeats)
+        states.append(y)
+        return {"rollout": roll}
+
+    def scipy():
+        if not states:  # resumed after the rollout: its reference states again
+            states.append(bench_rollout(1)[1])
+        return {"scipy": bench_scipy(max(3, repeats // 3), states[0]), "scipy_gradient": bench_scipy_gradient(),
+                "scipy_batch": bench_scipy_batch()}
+
+    def batch():
+        b64 = bench_batch(sizes, max(3, repeats // 3))
+        b32 = bench_batch(sizes, max(3, repeats // 3), jnp.float32)
+        return {"batch": b64, "batch_float32": b32, "float32_error": _float32_error(b64, b32)}
+
+    def work_precision():
+        w = wp.measure(base_params(), m.save_times(DURATION, RATE), repeats, median_time,
+                       scipy_repeats=1 if args.quick else 3)
+        return {"work_precision": w, "batch_accurate": bench_batch_accurate(w, max(sizes), max(3, repeats // 3)),
+                "gradient_accurate": bench_gradient_accurate(w, repeats)}
+
+    sections = [
+        ("rollout", rollout),
+        ("scipy", scipy),
+        ("batch", batch),
+        ("work against precision", work_precision),
+        ("batch engine", lambda: {"batch_engine": {**beng.bench_accurate_batch(max(sizes), max(3, repeats // 5)),
+                                                   "machine": machine()}}),
+        ("gradient", lambda: {"gradient": bench_gradient(repeats, steps=2 * r["rollout"]["default joint"]["steps"])}),
+        ("tuner gradient", lambda: {"tuner_gradient": gr.bench_tuner(median_time, args.quick),
+                                    "identify_jacobian": gr.bench_identify_jacobian(median_time, args.quick)}),
+        ("compile", lambda: {"compile": bench_compile()}),
+        ("XLA flags", lambda: {"xla_flags": xf.bench_xla_flags(1 if args.quick else 2)}),
+        ("cores", lambda: {"cores": {**bc.bench_cores(1 if args.quick else 2), "machine": machine(), "date": r["date"]}}),
+        ("batch-eval", lambda: {"batch_eval": {
+            **bench_batch_eval((256,) if args.quick else (256, 4096), max(3, repeats // 3)), "machine": machine(),
+            "date": r["date"], "settings": bench_batch_eval_settings(max(1, repeats // 5))}}),
+        ("identify", lambda: {"identify": {**bi.bench_identify(args.quick), "machine": machine()}}),
+    ]
     if not args.quick:  # a whole tune takes minutes
-        print("tune ...", flush=True)
-        r["tune"] = {**_bench_tune(args), "machine": machine()}
+        sections.append(("tune", lambda: {"tune": {**_bench_tune(args), "machine": machine()}}))
+    for label, fn in sections:
+        done = r.setdefault("_sections", [])
+        if label in done:
+            print(f"{label}: measured before, kept ({partial})", flush=True)
+            continue
+        t0 = time.perf_counter()
+        print(f"{label} ...", flush=True)
+        r.update(fn())
+        done.append(label)
+        print(f"{label}: {time.perf_counter() - t0:.0f} s", flush=True)
+        _io.atomic_write(partial, json.dumps(r, indent=1) + "\n", force=True)  # a later failure loses nothing before
+    del r["_sections"]
     r["summary"] = summarise(r)
     _write(out, r)
+    partial.unlink()
 
 
 def _on(m: dict | None) -> str:
