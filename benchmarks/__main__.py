@@ -14,6 +14,11 @@ with `mtaps_jax.identify` and with SciPy's `least_squares` on the NumPy model;
 runs just that section and merges it into an existing results.json. The tune section
 (`tune.py`, `--only tune [--tune-engines map,vmap]`) runs the packaged full-scale
 configuration's whole tune in fresh processes with empty compilation caches.
+The batch engine's section (`engine.py`'s `bench_accurate_batch`, `--only engine`)
+times the accurate batch on one XLA device per core. A full run (about an hour and a
+half, two hours with `--tune-engines default,vmap`) writes its results so far to
+`results.partial.json` after each section; `--resume` continues a run that stopped
+from there.
 """
 
 from __future__ import annotations
