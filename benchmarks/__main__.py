@@ -44,6 +44,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import mtaps_jax as m
+from mtaps_jax._xla import cpu_cores
 from mtaps_jax.analysis import batch as _batch
 from mtaps_jax.analysis import files as _io
 from mtaps_jax.analysis.engine import batch_apply, check_engine
@@ -356,7 +357,7 @@ def bench_batch_eval(sizes, repeats):
     the rigid clamp; the largest batch's metrics on `BATCH_EVAL_LANES` lanes against
     `BATCH_EVAL_TIGHT`."""
     env = dict(os.environ)
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+    cores = cpu_cores()
     env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") + f" --xla_force_host_platform_device_count={cores}").strip()
     cmd = [sys.executable, "-m", "benchmarks", "--batch-eval-child", ",".join(map(str, sizes)), "--repeats",
            str(repeats)]

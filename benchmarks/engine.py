@@ -38,6 +38,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+from mtaps_jax._xla import cpu_cores
 from mtaps_jax.analysis.files import atomic_write
 
 HERE = Path(__file__).resolve().parent
@@ -298,7 +299,7 @@ def best_solver(row: dict):
 def bench_accurate_batch(n: int = 4096, repeats: int = 3) -> dict:
     """`_accurate_child` in a fresh process with one XLA device per core (as the
     commands run), for `python -m benchmarks`."""
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+    cores = cpu_cores()
     args = argparse.Namespace(solve_runs=n, eval_runs=0, repeats=repeats, tuner=False, breakdown=False,
                               accurate=True)
     return {**_run(cores, args), "date": datetime.date.today().isoformat()}
