@@ -66,6 +66,7 @@ from .model.simulate import initial_state as initial_state
 from .model.simulate import merge_times as merge_times
 from .model.simulate import save_times as save_times
 from .model.simulate import simulate as simulate
+from .model.simulate import simulate_jacfwd as simulate_jacfwd
 from .paper.table2 import fit_table2 as fit_table2
 from .paper.table2 import paper_table2 as paper_table2
 from .sea.motion import SampledMotion as SampledMotion

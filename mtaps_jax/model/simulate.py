@@ -266,7 +266,99 @@ def simulate(params, ts, y0=None, *, solver: SolverConfig = SolverConfig(), thro
       (docs/performance.md, "The metrics at the solve's speed"). Vectorised suits
       vmapped batches and GPUs.
     """
-    require_x64("simulate")
+    ts, y0 = _checked(params, ts, y0, "simulate")
+    fx = fixed(params)
+    bad = jnp.asarray(False)
+    if not _is_concrete(params):  # concrete parameters were checked by check_params
+        bad = range_violation(params)
+        y0 = eqx.error_if(y0, bad, _OUT_OF_RANGE, on_error="raise") if throw else jnp.where(bad, jnp.nan, y0)
+    field = _rigid_field if params.rigid_clamp else vector_field
+    ys, status, num_steps = _solve(params, ts, diffrax.ODETerm(field), _initial(params, fx, ts, y0), (params, fx),
+                                   solver, bad, lambda z: z)
+    ys = _raise_on_failure(ys, status, throw)
+    return _trajectory(params, fx, ts, ys, num_steps, status, sample_loop)
+
+
+def simulate_jacfwd(params_of, x, ts, y0=None, *, solver: SolverConfig = SolverConfig(), sample_loop: bool = False,
+                    tangent_rtol=None):
+    """The run at `params_of(x)` and its derivatives with respect to `x`, from the
+    forward sensitivity equations solved beside the state under one error control.
+
+    `jax.jvp` of `simulate` (diffrax's `ForwardMode`) differentiates the solver's
+    steps, which the step-size controller chose for the state alone: the tangents'
+    own error is never controlled. Where a mode acts on the tangents far more than
+    on the state, that error is large. The full-scale tuning runs show it: with the
+    0.2 s winches rate-limited (their smooth law's tanh), the angles' tangent in K
+    over the first 12 s of the recovery from a 10 deg sway is 11 % off at rtol 1e-6
+    (2.3e-2 at 1e-7, 2.2e-3 at 3e-8; 1e-4 with the ideal winch), and the tuner's
+    settling term, whose derivative comes from that phase, has the wrong sign in K
+    (docs/performance.md, "Derivatives with their error controlled"). Here the
+    tangents S_k = dz/dx_k are part of the state, dS_k/dt = df/dz S_k + df/dx_k,
+    and the step-size controller holds them to `tangent_rtol` (the state to the
+    solver's rtol): the forward sensitivity equations with their own error control,
+    as CVODES's forward mode solves them. The vector field's derivatives are one
+    `jax.jvp` per direction, vmapped over the directions, its value evaluated once.
+    Measured on that run (rtol 1e-6): plain forward mode 1,678 steps, 11 % off;
+    here 1,871 steps and 1.9e-2 with `tangent_rtol` 1e-3, 2,375 and 4.1e-3 with
+    1e-4, 4,867 and 6.5e-6 with the state's 1e-6; each step about twice a plain
+    forward-mode step's time.
+
+    **Arguments:**
+    - `params_of`: x -> `Params` (traceable), e.g. gains set from their logarithms.
+    - `x`: (d,) the parameters the derivatives are taken in.
+    - `ts`, `y0`, `sample_loop`: as `simulate`'s (`y0` does not depend on x).
+    - `solver`: `SolverConfig`; its `adjoint` is not used (nothing is differentiated
+      through the solve).
+    - `tangent_rtol`: the tangents' relative tolerance (their absolute one scaled
+      as the state's, `solver.atol` times tangent_rtol / rtol); None: the state's.
+
+    **Returns:** `(trajectory, tangents)`: the `Trajectory` at `params_of(x)` (its
+    status reports a failed solve, whose samples are NaN, as `simulate`'s with
+    `throw=False`), and a `Trajectory` of its float fields' derivatives, each with a
+    leading axis of d (`num_steps` and `status` are the run's).
+    """
+    x = jnp.asarray(x)
+    if x.ndim != 1:
+        raise ParameterError(f"simulate_jacfwd: x must be a 1-D array of parameters, got shape {x.shape}")
+    params = params_of(x)
+    ts, y0 = _checked(params, ts, y0, "simulate_jacfwd")
+    basis = jnp.eye(x.size, dtype=x.dtype)
+    both = lambda x: (params_of(x), fixed(params_of(x)))  # noqa: E731
+    bad = jnp.asarray(False) if _is_concrete(params) else range_violation(params)
+    y0 = jnp.where(bad, jnp.nan, y0)
+    field = _rigid_field if params.rigid_clamp else vector_field
+    (params, fx), (dparams, dfx) = _jvps(both, (x,), (basis,))  # the model's constants and their derivatives
+    z0, s0 = _jvps(lambda p, f: _initial(p, f, ts, y0), (params, fx), (dparams, dfx))
+
+    def sensitivities(t, state, args):
+        (z, s), (p, f, dp, df) = state, args
+        return _jvps(lambda z, p, f: field(t, z, (p, f)), (z, p, f), (s, dp, df))
+
+    norm = None
+    if tangent_rtol is not None:
+        weight = solver.rtol / tangent_rtol
+        rms = lambda e: jnp.sqrt(jnp.mean(jnp.square(e)))  # noqa: E731
+        norm = lambda e: jnp.maximum(rms(e[0]), weight * rms(e[1]))  # noqa: E731
+    (zs, ss), status, num_steps = _solve(params, ts, diffrax.ODETerm(sensitivities), (z0, s0),
+                                         (params, fx, dparams, dfx), solver, bad,
+                                         lambda state: state[0], norm)
+    traj, tangents = _jvps(lambda p, f, z: _trajectory(p, f, ts, z, num_steps, status, sample_loop),
+                           (params, fx, zs), (dparams, dfx, jnp.moveaxis(ss, 1, 0)))
+    return traj, eqx.tree_at(lambda tr: (tr.num_steps, tr.status), tangents, (num_steps, status))
+
+
+def _jvps(f, primals, tangents):
+    """`f(*primals)` once and its derivative along each of a batch of tangents (each
+    of `tangents` with a leading axis, one row per direction): (value, derivatives
+    stacked on that axis)."""
+    return jax.vmap(lambda *t: jax.jvp(f, primals, t), out_axes=(None, 0))(*tangents)
+
+
+def _checked(params, ts, y0, what: str):
+    """`simulate`'s checks of its inputs, before any compile: float64, `params`
+    (`check_params`), the times (`_check_times`) and `y0` (shape, finite, the rigid
+    clamp's). Returns (ts, y0) as arrays of the state's dtype."""
+    require_x64(what)
     check_params(params)
     ts = _as_times(ts)
     if params.bodies.m1.dtype != ts.dtype:
@@ -290,22 +382,29 @@ def simulate(params, ts, y0=None, *, solver: SolverConfig = SolverConfig(), thro
                 "with rigid_clamp the SBP follows the cable: y0 needs theta2 = theta1, psi2 = psi1 "
                 f"and equal rates, got {a.tolist()}"
             )
-    fx = fixed(params)
-    bad = jnp.asarray(False)
-    if not _is_concrete(params):  # concrete parameters were checked by check_params
-        bad = range_violation(params)
-        y0 = eqx.error_if(y0, bad, _OUT_OF_RANGE, on_error="raise") if throw else jnp.where(bad, jnp.nan, y0)
-    if params.rigid_clamp:  # two coordinates: the SBP on the cable's angles
-        term, z0 = diffrax.ODETerm(_rigid_field), jnp.stack([y0[0], y0[1], y0[4], y0[5]])
-    else:
-        term, z0 = diffrax.ODETerm(vector_field), y0
-    if params.winch_lag:  # the winches start at the law's target: in equilibrium
+    return ts, y0
+
+
+def _initial(params, fx, ts, y0):
+    """The solver's initial state from the model's `y0`: the rigid clamp's four
+    coordinates or all eight, and the winches' tensions when they lag (starting at
+    the law's target: in equilibrium)."""
+    z0 = jnp.stack([y0[0], y0[1], y0[4], y0[5]]) if params.rigid_clamp else y0
+    if params.winch_lag:
         z0 = jnp.concatenate([z0, evaluate(ts[0], y0, params, fx).tension])
+    return z0
+
+
+def _solve(params, ts, term, z0, args, solver: SolverConfig, bad, primal, norm=None):
+    """`term` from `z0` over `ts` under `solver`, with its stop event on the angles of
+    the state `primal(z)` (the solver's state, or the model's part of an augmented
+    one). Returns (the saved states, NaN where the solve failed; the status, as
+    `Trajectory.status`; the number of steps)."""
     event = None
     if solver.stop_deg is not None:
         n_angles = 2 if params.rigid_clamp else 4
         limit = math.radians(solver.stop_deg)
-        event = diffrax.Event(lambda t, z, args, **kw: jnp.max(jnp.abs(z[:n_angles])) > limit)
+        event = diffrax.Event(lambda t, z, args, **kw: jnp.max(jnp.abs(primal(z)[:n_angles])) > limit)
     grid = ts
     if isinstance(ts, jax.core.Tracer):  # concrete times were checked on the host
         bad_times = jnp.any(ts[1:] <= ts[:-1])
@@ -319,9 +418,10 @@ def simulate(params, ts, y0=None, *, solver: SolverConfig = SolverConfig(), thro
         grid[-1],
         None,
         z0,
-        args=(params, fx),
+        args=args,
         saveat=diffrax.SaveAt(ts=grid),
-        stepsize_controller=diffrax.PIDController(rtol=solver.rtol, atol=solver.atol),
+        stepsize_controller=diffrax.PIDController(rtol=solver.rtol, atol=solver.atol,
+                                                  **({} if norm is None else {"norm": norm})),
         max_steps=solver.max_steps,
         adjoint=_ADJOINTS[solver.adjoint](solver.checkpoints),
         event=event,
@@ -331,16 +431,23 @@ def simulate(params, ts, y0=None, *, solver: SolverConfig = SolverConfig(), thro
     ok = sol.result == diffrax.RESULTS.successful
     if event is not None:  # stopped: the samples after the stop are inf (diffrax's fill)
         ok = ok | (sol.result == diffrax.RESULTS.event_occurred)
-    status = jnp.where(bad, OUT_OF_RANGE, jnp.where(~ok, FAILED, jnp.where(jnp.all(jnp.isfinite(sol.ys)), OK, NONFINITE)))
+    finite = jnp.all(jnp.asarray([jnp.all(jnp.isfinite(y)) for y in jax.tree_util.tree_leaves(sol.ys)]))
+    status = jnp.where(bad, OUT_OF_RANGE, jnp.where(~ok, FAILED, jnp.where(finite, OK, NONFINITE)))
     if isinstance(ts, jax.core.Tracer):
         status = jnp.where(bad_times, BAD_TIMES, status)
-    ys = jnp.where(ok, sol.ys, jnp.nan)
+    ys = jax.tree_util.tree_map(lambda y: jnp.where(ok, y, jnp.nan), sol.ys)
+    return ys, status, sol.stats["num_steps"]
+
+
+def _raise_on_failure(ys, status, throw: bool):
+    """`ys`, with a failed run raised where `throw`: at run time through an equinox
+    error check under a transformation, else on the host (`check_status`)."""
     if throw and isinstance(status, jax.core.Tracer):  # under a transformation: raise at run time
         messages = [STATUS_MESSAGES.get(code, "") for code in range(max(STATUS_MESSAGES) + 1)]  # indexed by code
         ys = eqx.branched_error_if(ys, status != OK, status, messages, on_error="raise")
     elif throw:
         check_status(status)
-    return _trajectory(params, fx, ts, ys, sol.stats["num_steps"], status, sample_loop)
+    return ys
 
 
 def merge_times(*grids):
