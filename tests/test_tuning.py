@@ -32,10 +32,12 @@ about rtol |f| / (FD_STEP |f'|), the tangent (of the discrete solve) does not. A
 tuning's rtol 1e-6 that noise is near 0.1 for an objective of 13 and the measured gap
 0.04; at 1e-10 it is 1e-5, near the 6e-5 measured."""
 JACOBIAN_SOLVE_RTOL = 1e-10
-TANGENT_RTOL = 1e-2
-"""The tuner's own tangent (at `TUNE_RTOL`) against the tangent at
-`JACOBIAN_SOLVE_RTOL` (relative 2-norm per output, floored at 1e-3): measured 3.4e-3,
-the accuracy of the gradient Adam follows."""
+TANGENT_GAP = 5e-3
+"""The tuner's own Jacobian (at `TUNE_RTOL`, the tangents held to
+`measures.TANGENT_RTOL`) against the one at `JACOBIAN_SOLVE_RTOL` (relative 2-norm per
+output, floored at 1e-3): measured 6.3e-4 (3.4e-3 by plain forward mode through the
+solver, whose tangents' error no controller held), the accuracy of the gradient Adam
+follows."""
 FD_STEP = 1e-4
 
 SMALL = TP.Problem(
@@ -86,14 +88,15 @@ def test_an_infeasible_start_is_driven_to_feasibility():
     assert np.all(exact[1:] <= 0)
 
 
-def test_the_forward_mode_jacobian_matches_central_differences():
+def test_the_refinement_s_jacobian_matches_central_differences():
     tuner = TS.Tuner(SMALL, "ss3", "mtaps", {})
     x = tuner.x_of({"K": 1.2e5, "B": 6e4})
     coarse = tuner.value_and_jacobian(x)[2]
     tuner.fwd = dataclasses.replace(tuner.fwd, rtol=JACOBIAN_SOLVE_RTOL, atol=1e-2 * JACOBIAN_SOLVE_RTOL)
+    tuner.tangent_rtol = JACOBIAN_SOLVE_RTOL
     values, _, jac = tuner.value_and_jacobian(x)
     gap = np.linalg.norm(coarse - jac, axis=1) / np.maximum(np.linalg.norm(jac, axis=1), 1e-3)
-    np.testing.assert_array_less(gap, TANGENT_RTOL)
+    np.testing.assert_array_less(gap, TANGENT_GAP)
     for k in range(2):
         e = np.zeros(2)
         e[k] = FD_STEP
@@ -908,13 +911,13 @@ ENGINE_RTOL = 1e-4
 """The tuner's values, Jacobian and verification on the two batch engines, relative to
 max(1, |value|): the same solves compiled apart, whose adaptive steps may part at a
 rounding-level difference (tests/test_batch.py's `ENGINE_RTOL`)."""
-ENGINE_JACOBIAN_RTOL = 0.1
-"""The same for the refinement's forward-mode Jacobian, which differentiates each
-solve's own discretisation: at the tuner's rtol 1e-6 the objective's gradient on
-SMALL at these gains lay 7 % (vmapped) and 12 % (independent solves) from its value
-at rtol 1e-10, where the two engines agree to 1e-9 (measured 2026-12-24: 7.30, 6.94
-and 7.852 in K); the constraints' rows agreed to 1e-9 at rtol 1e-6. The search's
-Adam steps take the gradient's direction, which these errors barely turn."""
+ENGINE_JACOBIAN_RTOL = 0.03
+"""The same for the refinement's Jacobian, whose tangents are held to
+`measures.TANGENT_RTOL` (1e-4) rather than the state's rtol: on SMALL at these
+gains the objective's derivative in K is 7.884 on independent solves and 7.937
+vmapped against 7.852 at rtol 1e-10 (measured 2026-12-25, 0.7 % apart). Plain
+forward mode through the solver, which left the tangents' error uncontrolled, was
+7.30 and 6.94 (2026-12-24), 7 % and 12 % off."""
 
 
 def test_statistical_constraints_are_the_hosts_and_bound_the_probability():

@@ -11,6 +11,11 @@ docs/performance.md, "Derivatives"), it cost 4.21x the batch's forward solve aga
 Reverse mode
 (`SolverConfig(adjoint="recursive")`, the default, with `jax.grad`) is the choice for
 many parameters.
+
+Both differentiate the solver's steps, which the controller chose for the state: the
+tangents' error is not controlled. Where that matters (the tuner's full-scale runs
+with rate-limited winches), `model.simulate.simulate_jacfwd` solves the sensitivity
+equations with their own tolerance.
 """
 
 from __future__ import annotations

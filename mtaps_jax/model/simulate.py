@@ -330,17 +330,16 @@ def simulate_jacfwd(params_of, x, ts, y0=None, *, solver: SolverConfig = SolverC
     (params, fx), (dparams, dfx) = _jvps(both, (x,), (basis,))  # the model's constants and their derivatives
     z0, s0 = _jvps(lambda p, f: _initial(p, f, ts, y0), (params, fx), (dparams, dfx))
 
-    def sensitivities(t, state, args):
-        (z, s), (p, f, dp, df) = state, args
-        return _jvps(lambda z, p, f: field(t, z, (p, f)), (z, p, f), (s, dp, df))
+    def sensitivities(t, state, x):
+        z, s = state
+        return _jvps(lambda z, x: field(t, z, both(x)), (z, x), (s, basis))
 
     norm = None
     if tangent_rtol is not None:
         weight = solver.rtol / tangent_rtol
         rms = lambda e: jnp.sqrt(jnp.mean(jnp.square(e)))  # noqa: E731
         norm = lambda e: jnp.maximum(rms(e[0]), weight * rms(e[1]))  # noqa: E731
-    (zs, ss), status, num_steps = _solve(params, ts, diffrax.ODETerm(sensitivities), (z0, s0),
-                                         (params, fx, dparams, dfx), solver, bad,
+    (zs, ss), status, num_steps = _solve(params, ts, diffrax.ODETerm(sensitivities), (z0, s0), x, solver, bad,
                                          lambda state: state[0], norm)
     traj, tangents = _jvps(lambda p, f, z: _trajectory(p, f, ts, z, num_steps, status, sample_loop),
                            (params, fx, zs), (dparams, dfx, jnp.moveaxis(ss, 1, 0)))

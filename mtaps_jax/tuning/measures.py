@@ -25,12 +25,11 @@ from ..analysis.batch import chunked_map
 from ..analysis.engine import batch_apply, check_engine, samples_in_loop
 from ..analysis.operability import outputs as _outputs
 from ..analysis.operability import pooled, pooled_moments, series_moments
-from ..model.grad import value_and_jacfwd
 from ..model.params import PARAMETERS, Params, set_param
 from ..model.presets import (
     with_control,
 )
-from ..model.simulate import SolverConfig, check_status, simulate
+from ..model.simulate import SolverConfig, check_status, simulate, simulate_jacfwd
 from .problem import TERMS, Problem, Weights, members, nominal, risk_alpha, scenarios
 
 SMOOTH_MAX_WIDTH = 2e-3
@@ -45,12 +44,33 @@ def _both(batch: Params, y0, ts, solver: SolverConfig, engine: str | None = None
     member's two side by side (a nested vmap would make the scenarios' axis of 2 the
     arrays' minor one, which XLA's CPU code vectorises over): a `Trajectory` of
     (n, 2, ...)."""
+    loop = samples_in_loop(engine)
+    return _lanes(lambda p, y: simulate(p, ts, y, solver=solver, throw=False, sample_loop=loop), batch, y0, engine)
+
+
+def _both_jacfwd(batch: Params, names, x, y0, ts, solver: SolverConfig, tangent_rtol, engine: str | None = None):
+    """`_both` at the gains `names` times exp(x) (`with_gains`), with the runs'
+    derivatives in x from the forward sensitivity equations, their error held to
+    `tangent_rtol` (`simulate_jacfwd`): (the `Trajectory` of (n, 2, ...), its
+    derivatives of (d, n, 2, ...), `num_steps` and `status` as float0 zeros, the
+    tangents of integers that `jax.jvp` takes)."""
+    loop = samples_in_loop(engine)
+    traj, tangents = _lanes(lambda p, y: simulate_jacfwd(lambda x: with_gains(p, names, x), x, ts, y, solver=solver,
+                                                         sample_loop=loop, tangent_rtol=tangent_rtol),
+                            batch, y0, engine)
+    tangents = jax.tree_util.tree_map(lambda a: jnp.moveaxis(a, 2, 0),
+                                      dataclasses.replace(tangents, num_steps=None, status=None))
+    zero = np.zeros((x.shape[0],) + traj.status.shape, jax.dtypes.float0)
+    return traj, dataclasses.replace(tangents, num_steps=zero, status=zero)
+
+
+def _lanes(run, batch: Params, y0, engine: str | None):
+    """`run(params, y0)` on each member's two scenarios, 2n lanes on the batch
+    `engine`, the results reshaped to (n, 2, ...)."""
     n = y0.shape[0]
     twice = jax.tree_util.tree_map(lambda x: jnp.repeat(x, 2, axis=0), batch)
-    loop = samples_in_loop(engine)
-    traj = batch_apply(lambda a: simulate(a[0], ts, a[1], solver=solver, throw=False, sample_loop=loop),
-                       (twice, y0.reshape(2 * n, -1)), engine=engine)
-    return jax.tree_util.tree_map(lambda x: x.reshape((n, 2) + x.shape[1:]), traj)
+    out = batch_apply(lambda a: run(a[0], a[1]), (twice, y0.reshape(2 * n, -1)), engine=engine)
+    return jax.tree_util.tree_map(lambda x: x.reshape((n, 2) + x.shape[1:]), out)
 
 
 def _members_map(f, xs, engine: str | None) -> Any:
@@ -506,12 +526,30 @@ SCREEN_CHUNK = 8
 """Gain sets of the screen vmapped at once (times the screen's runs each)."""
 
 
+TANGENT_RTOL = 1e-4
+"""The refinement's tangents' relative tolerance (`simulate_jacfwd`; the state keeps
+the tuning rtol). Forward mode through the solver leaves the tangents' error
+uncontrolled, and on the full-scale robust batch its gradient of the objective
+was [-0.021, -0.067] in (log K, log B) against central differences' [0.080,
+-0.169]: the settling term's derivative, off in the recovery's first seconds
+where the rate-limited winches act. Under this tolerance it is [0.081, -0.168], at
+1.1 to 1.4 times the plain forward mode's time (2.9 against 2.1 to 2.7 s); 1e-3
+gave [0.096, -0.183] (docs/performance.md, "Derivatives with their error
+controlled")."""
+
+
 @functools.partial(jit, static_argnames=("names", "problem"))
-def _value_and_jacobian(x, batch, y0, ts, solver, ref, margin, terms, names, problem):
-    """The smooth law's values (`measures`) and their Jacobian in x, forward mode."""
+def _value_and_jacobian(x, batch, y0, ts, solver, tangent_rtol, ref, margin, terms, names, problem):
+    """The smooth law's values (`measures`) and their Jacobian in x: the runs'
+    derivatives from the sensitivity equations (`_both_jacfwd`), carried through
+    the measures by forward mode."""
     smooth = dataclasses.replace(batch, smooth=True)
-    loss = lambda x: measures(with_gains(smooth, names, x), y0, ts, solver, ref, problem, margin, terms)  # noqa: E731
-    return value_and_jacfwd(loss, x, has_aux=True)
+    traj, tangents = _both_jacfwd(smooth, names, x, y0, ts, solver, tangent_rtol, problem.search.engine)
+    f = lambda tr, x: measures_of(tr, with_gains(smooth, names, x), ts, ref, problem, margin, terms)  # noqa: E731
+    basis = jnp.eye(x.shape[0], dtype=x.dtype)
+    values, dv, parts = jax.vmap(lambda t, v: jax.jvp(f, (traj, x), (t, v), has_aux=True),
+                                 out_axes=(None, 0, None))(tangents, basis)
+    return (values, parts), dv.T
 
 
 @functools.partial(jit, static_argnames=("names", "problem"))

@@ -1,6 +1,6 @@
 """Gain tuning's search: a Latin-hypercube screen of gain sets on the exact law, the
-best few refined by Adam (optax) on the augmented Lagrangian through forward-mode
-derivatives, the best feasible kept, and the back-off after a verification over a
+best few refined by Adam (optax) on the augmented Lagrangian through derivatives from
+the forward sensitivity equations under their own error control, the best feasible kept, and the back-off after a verification over a
 constraint (`Tuner`); the refinement in optax's form (`Refinement`: `init` and `step`,
 pure, on an immutable `RefineState`, which is also its checkpoint) and its stopping
 and merging rules. docs/tuning.md, "Search"."""
@@ -28,6 +28,7 @@ from .measures import (
     SCREEN_CHUNK,
     SMOOTH_MAX_WIDTH,
     STOP_DEG,
+    TANGENT_RTOL,
     _exact_values,
     _reference,
     _value_and_jacobian,
@@ -59,7 +60,10 @@ class Tuner:
         d = problem.run_duration
         self.ts = jnp.linspace(0.0, d, int(round(d * problem.measure_rate)) + 1)
         self.solver = SolverConfig(rtol=TUNE_RTOL, atol=TUNE_ATOL, stop_deg=STOP_DEG)
-        self.fwd = SolverConfig(rtol=TUNE_RTOL, atol=TUNE_ATOL, adjoint="forward", stop_deg=STOP_DEG)
+        self.fwd = self.solver
+        """The refinement's solves (`value_and_jacobian`), their derivatives' error held to
+        `tangent_rtol` beside them."""
+        self.tangent_rtol = TANGENT_RTOL
         n = problem.phases * problem.draws
         self.batch = spread(members(self.base, problem, n, 0, sea, problem.run_duration))
         self.ref = _reference(self.batch, self.ts, SolverConfig(rtol=TUNE_RTOL, atol=TUNE_ATOL), problem.search.engine)
@@ -107,10 +111,12 @@ class Tuner:
 
     def value_and_jacobian(self, x, margin=None):
         """The smooth measures on the robust batch at x (d,), the constraints with
-        `margin` (3,) added (`no_margin` if None), and their forward-mode Jacobian:
+        `margin` (3,) added (`no_margin` if None), and their Jacobian (the runs'
+        derivatives from the sensitivity equations, held to `tangent_rtol`):
         (values (4,), parts (the members' `cost` and `diverged`), jacobian (4, d)),
         host arrays, the arguments of `Refinement.step`. The refinement's solve."""
-        (values, parts), jac = _value_and_jacobian(jnp.asarray(x), self.batch, self.y0, self.ts, self.fwd, self.ref,
+        (values, parts), jac = _value_and_jacobian(jnp.asarray(x), self.batch, self.y0, self.ts, self.fwd,
+                                                   jnp.asarray(self.tangent_rtol), self.ref,
                                                    jnp.asarray(_margin(margin)), jnp.asarray(self.terms), self.names,
                                                    self.traced)
         return np.asarray(values), jax.tree_util.tree_map(np.asarray, parts), np.asarray(jac)
