@@ -300,8 +300,9 @@ def simulate_jacfwd(params_of, x, ts, y0=None, *, solver: SolverConfig = SolverC
     `jax.jvp` per direction, vmapped over the directions, its value evaluated once.
     Measured on that run (rtol 1e-6): plain forward mode 1,678 steps, 11 % off;
     here 1,871 steps and 1.9e-2 with `tangent_rtol` 1e-3, 2,375 and 4.1e-3 with
-    1e-4, 4,867 and 6.5e-6 with the state's 1e-6; each step about twice a plain
-    forward-mode step's time.
+    1e-4, 4,867 and 6.5e-6 with the state's 1e-6. A step costs no more than a plain
+    forward-mode step (60 s of that case at 20 Hz: 154 to 164 us a step against
+    195 us; the whole solve 351 ms at `tangent_rtol` 1e-4 against 309 ms).
 
     **Arguments:**
     - `params_of`: x -> `Params` (traceable), e.g. gains set from their logarithms.
