@@ -79,20 +79,30 @@ def bench_tune(engines=(None,), config: str = CONFIG, committed: Path | None = N
 
 
 def markdown(r: dict | None) -> list[str]:
-    """RESULTS.md's section on a whole tune."""
+    """RESULTS.md's section on a whole tune, and the `earlier` runs kept beside it
+    (each a note, its date and its runs: the same tune by an earlier version of the
+    code)."""
     if not r:
         return []
     lines = ["", f"## A whole tune: `tune --config {r['config']}`", "",
              f"Measured {r['date']} (`python -m benchmarks --only tune`): a fresh process per engine, an empty "
              "compilation cache, alone on the machine. Stages are the tune's own clock, summed over its rows.", "",
-             "| engine | process s | tune's clock s | screen s | refine s | verify s | nominal s | exit | "
-             f"largest gap to the table committed when it ran, points (within {r['row_points']:g}?) |",
+             *_runs_table(r["runs"], r["row_points"])]
+    for earlier in r.get("earlier", ()):
+        lines += ["", f"{earlier['note']} (measured {earlier['date']}):", "",
+                  *_runs_table(earlier["runs"], r["row_points"])]
+    return lines
+
+
+def _runs_table(runs, row_points: float) -> list[str]:
+    lines = ["| engine | process s | tune's clock s | screen s | refine s | verify s | nominal s | exit | "
+             f"largest gap to the table committed when it ran, points (within {row_points:g}?) |",
              "|---|---|---|---|---|---|---|---|---|"]
-    for run in r["runs"]:
+    for run in runs:
         st = {k: sum(row["stages_s"].get(k, 0.0) for row in run["rows"])
               for k in ("screen_s", "refine_s", "verify_s", "nominal_s")}
         gap = run.get("gap_to_committed_points")
-        gap_text = "-" if gap is None else f"{gap:.2f} ({'yes' if gap <= r['row_points'] else 'no'})"
+        gap_text = "-" if gap is None else f"{gap:.2f} ({'yes' if gap <= row_points else 'no'})"
         lines.append(f"| {run['engine']} | {run['wall_s']:.0f} | {run['tune_clock_s']:.0f} | {st['screen_s']:.0f} | "
                      f"{st['refine_s']:.0f} | {st['verify_s']:.0f} | {st['nominal_s']:.0f} | {run['exit_status']} | "
                      f"{gap_text} |")
