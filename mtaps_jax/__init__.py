@@ -50,6 +50,7 @@ from .model.params import Taglines as Taglines
 from .model.params import check_params as check_params
 from .model.params import param_table as param_table
 from .model.params import set_param as set_param
+from .model.params import set_params as set_params
 from .model.presets import CONTROLS as CONTROLS
 from .model.presets import PRESETS as PRESETS
 from .model.presets import initial_sway_deg as initial_sway_deg

@@ -110,3 +110,18 @@ def test_set_param_keeps_a_batch(prototype):
     batch = jax.tree_util.tree_map(lambda *x: jnp.stack(x), prototype, prototype)
     assert m.set_param(batch, "K", 5.0).taglines.K.shape == (2,)
     assert m.set_param(batch, "Lz", 1.0).crane.base_offset.shape == (2, 3)
+
+
+def test_set_params_sets_each_in_its_order(prototype):
+    """`set_params` is `set_param` over its items in their order: a mapping and pairs
+    give the same parameters, and where two items touch one leaf the later wins."""
+    import jax
+
+    q = m.set_params(prototype, {"K": 5.0, "beta1": 12.0, "winch_tau": 0.1})
+    r = m.set_param(m.set_param(m.set_param(prototype, "K", 5.0), "beta1", 12.0), "winch_tau", 0.1)
+    assert jax.tree_util.tree_all(jax.tree_util.tree_map(lambda a, b: bool(jnp.array_equal(a, b)), q, r))
+    assert q.winch_lag and float(m.PARAMETERS["beta1"].to_edge(float(m.PARAMETERS["beta1"].get(q)))) == pytest.approx(12.0)
+    assert float(m.set_params(prototype, [("K", 5.0), ("K", 7.0)]).taglines.K) == 7.0
+    uniform = m.set_params(prototype, [("sbp_length", 2.0), ("B", 3.0)])  # L2 follows the uniform beam's length
+    assert float(uniform.bodies.L2) == pytest.approx(1.0)
+    assert m.set_params(prototype, {}) is prototype

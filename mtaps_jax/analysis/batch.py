@@ -19,7 +19,7 @@ from scipy import stats
 
 from .._errors import ParameterError
 from .._xla import jit
-from ..model.params import Params, check_params, set_param
+from ..model.params import Params, check_params, set_params
 from ..model.presets import CONTROLS, sea_state, with_control, with_payload_mass  # noqa: F401 (re-exported)
 from ..model.simulate import SolverConfig, as_dtype, check_status, simulate
 from ..sea.states import motions, parse_sea
@@ -65,9 +65,7 @@ def grid(base: Params, *, seas=("stewart-table2",), controls=("mtaps",), masses=
             rows.append({**label, "control": "none", **{g: None for g in gain_names}})
             for control in (c for c in controls if c != "none"):
                 for values in combos:
-                    p = with_control(p_m, control)
-                    for g, v in zip(gain_names, values):
-                        p = set_param(p, g, v)
+                    p = set_params(with_control(p_m, control), zip(gain_names, values))
                     runs.append(check_params(p))
                     rows.append({**label, "control": control, **dict(zip(gain_names, values))})
     batch = jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *runs)

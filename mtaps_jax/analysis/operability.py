@@ -44,7 +44,7 @@ from .._errors import ParameterError
 from .._xla import jit
 from ..model.control import operator_demands, tagline_demands
 from ..model.dynamics import fixed
-from ..model.params import Params, set_param
+from ..model.params import Params, set_params
 from ..model.simulate import OK, SolverConfig, simulate
 from ..sea import states as _states
 from ..sea.motion import TabulatedMotion
@@ -510,8 +510,8 @@ def chart(controls: dict, tps, headings, criteria: Criteria = Criteria(), *, pre
                 def evaluate(seed_index, hs, per_seed=per_seed, sched=sched, tp=tp, heading=heading):
                     batch = jax.tree_util.tree_map(lambda x: x[np.asarray(seed_index)], per_seed)
                     if sched is not None:  # each run the schedule's gains for its height
-                        for g, v in sched.gains(np.asarray(hs, dtype=float), float(tp), float(heading)).items():
-                            batch = set_param(batch, g, jnp.asarray(v, dtype=float))
+                        batch = set_params(batch, {g: jnp.asarray(v, dtype=float) for g, v in sched.gains(
+                            np.asarray(hs, dtype=float), float(tp), float(heading)).items()})
                     st, ss = _batch_moments(batch, jnp.asarray(hs, dtype=float), ts, solver, start, engine, mesh)
                     return np.asarray(st), np.asarray(ss)
 

@@ -17,16 +17,17 @@ MASS_RTOL = 1e-6
 """A payload mass within this share of the schedule's is the schedule's."""
 
 
-def load(text: str | None, preset_name: str, option: str = "--schedule") -> Schedule:
+def load(text: str | None, preset_name: str, option: str = "--schedule", doc: dict | None = None) -> Schedule:
     """The schedule `text` names (a tune's PREFIX.json or a packaged name), by default
-    the preset's packaged one; one of another preset is an error."""
+    the preset's packaged one, read from `doc` where the caller has read it already;
+    one of another preset is an error."""
     if text is None:
         if preset_name not in SCHEDULES:
             raise ParameterError(f"--preset {preset_name}: no packaged sea-state schedule (there is one for "
                                  f"{', '.join(SCHEDULES)}); tune one with tune --config FILE.toml holding a "
                                  f"[schedule] grid (docs/tuning.md) and give it with {option} PREFIX.json")
         text = SCHEDULES[preset_name]
-    schedule = Schedule.from_table(read_table(text, option, SCHEDULES["full-scale"]), text)
+    schedule = Schedule.from_table(read_table(text, option, SCHEDULES["full-scale"]) if doc is None else doc, text)
     if schedule.preset != preset_name:
         raise ParameterError(f"{option} {text}: the schedule is of the {schedule.preset} preset, not {preset_name}; "
                              f"give --preset {schedule.preset} or a schedule of {preset_name}")

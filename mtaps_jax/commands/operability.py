@@ -15,7 +15,7 @@ from ..analysis import operability as _op
 from ..analysis.batch import BATCH_SOLVER
 from ..analysis.engine import ENGINES, check_engine
 from ..analysis.files import atomic_write, provenance
-from ..model.params import PARAMETERS, set_param
+from ..model.params import PARAMETERS, set_params
 from ..model.presets import CONTROLS, with_control
 from ..sea.scatter import froude, read_scatter, tz_over_tp, workability
 from ..sea.states import FROUDE_SCALE
@@ -87,18 +87,17 @@ SCHEDULE = "schedule"
 """`--gains schedule`: the preset's packaged sea-state schedule (`mtaps gains`)."""
 
 
-def _schedule(args, tps, headings):
-    """The sea-state schedule `--gains` names (`schedule`, the preset's packaged one, or
-    a schedule's JSON), or None for a gain table or no --gains; a schedule that does
-    not span the chart's periods and headings, or beside --gains-sea or --K/--B/--Ki/--Ko,
-    is an error."""
+def _gains_given(args, tps, headings):
+    """What `--gains` names, read once: (the sea-state schedule, None) for `schedule`
+    (the preset's packaged one) or a schedule's JSON, (None, the table) for a gain
+    table, (None, None) without --gains; a schedule that does not span the chart's
+    periods and headings, or beside --gains-sea or --K/--B/--Ki/--Ko, is an error."""
     if not args.gains:
-        return None
-    if args.gains != SCHEDULE:
-        doc = _gains_table(args.gains)
-        if "schedule" not in doc:
-            return None
-    schedule = load_schedule(None if args.gains == SCHEDULE else args.gains, args.preset, "--gains")
+        return None, None
+    doc = None if args.gains == SCHEDULE else _gains_table(args.gains)
+    if doc is not None and "schedule" not in doc:
+        return None, doc
+    schedule = load_schedule(None if args.gains == SCHEDULE else args.gains, args.preset, "--gains", doc=doc)
     given = [f"--{g}" for g in ("K", "B", "Ki", "Ko") if getattr(args, g) is not None]
     if given or args.gains_sea is not None:
         raise ParameterError(f"--gains {args.gains}: the schedule gives each run's gains for its sea; drop "
@@ -109,7 +108,7 @@ def _schedule(args, tps, headings):
         if out:
             raise ParameterError(f"{option} {', '.join(f'{v:g}' for v in out)}: outside the schedule's "
                                  f"{axis[0]:g} to {axis[-1]:g} ({schedule.source}); give {option} within it")
-    return schedule
+    return schedule, None
 
 
 def _workability(rows, scatter, alpha: float | None) -> dict:
@@ -129,13 +128,6 @@ def _workability(rows, scatter, alpha: float | None) -> dict:
             "limit": "op_wf_m" if alpha is not None else "hs_limit_m", "cells": out}
 
 
-def set_gains(p, gains: dict):
-    """`p` with `gains` (edge units) set."""
-    for g, v in gains.items():
-        p = set_param(p, g, v)
-    return p
-
-
 def _control_params(args, base, control, table, text):
     """The control's parameters: the preset with --set, the table's row (its gains and
     winch) or --K/--B/--Ki/--Ko; and the gains used, for the JSON."""
@@ -145,18 +137,13 @@ def _control_params(args, base, control, table, text):
         return p, used
     if table is not None:
         row = _table_row(table, text, control, args.gains_sea, args.preset)
-        for g in ("K", "B", "Ki", "Ko"):
-            v = row.get(g)
-            if isinstance(v, (int, float)) and math.isfinite(v) and not (control == "mtaps" and g in ("Ki", "Ko")):
-                p = set_param(p, g, float(v))
-        for key, name in (("winch_tau_s", "winch_tau"), ("winch_rate_N_per_s", "winch_rate")):
-            if isinstance(row.get(key), (int, float)):
-                p = set_param(p, name, float(row[key]))
+        p = set_params(p, {g: float(v) for g in ("K", "B", "Ki", "Ko") if isinstance(v := row.get(g), (int, float))
+                           and math.isfinite(v) and not (control == "mtaps" and g in ("Ki", "Ko"))})
+        p = set_params(p, {name: float(row[key]) for key, name in (("winch_tau_s", "winch_tau"),
+                           ("winch_rate_N_per_s", "winch_rate")) if isinstance(row.get(key), (int, float))})
         used["table_row"] = {"sea": row.get("sea"), "m2": row.get("m2")}
-    for g in ("K", "B", "Ki", "Ko"):
-        v = getattr(args, g)
-        if v is not None and not (control == "mtaps" and g in ("Ki", "Ko")):
-            p = set_param(p, g, v)
+    p = set_params(p, {g: v for g in ("K", "B", "Ki", "Ko") if (v := getattr(args, g)) is not None
+                       and not (control == "mtaps" and g in ("Ki", "Ko"))})
     keep = ("K", "B") if control == "mtaps" else ("K", "B", "Ki", "Ko")
     used.update({g: float(PARAMETERS[g].to_edge(float(PARAMETERS[g].get(p)))) for g in keep})
     used["winch_tau_s"] = float(p.taglines.winch_tau)
@@ -229,8 +216,7 @@ def run(args) -> int:
     prefix = out_prefix(args.out, "--out", (".csv", ".json", ".png")) if args.out else None
     outputs = [f"{prefix}.csv", f"{prefix}.json", f"{prefix}.png"] if prefix else []
     check_outputs([Output("--out", Path(o), image=o.endswith(".png")) for o in outputs], force=args.force)
-    schedule = _schedule(args, tps, headings)
-    table = _gains_table(args.gains) if args.gains and schedule is None else None
+    schedule, table = _gains_given(args, tps, headings)
     base = build_params(args, sea="calm", control="mtaps")
     reference = reference_params(args, sea="calm", control="mtaps")
     if schedule is not None:
@@ -239,8 +225,7 @@ def run(args) -> int:
     for c in controls:
         if schedule is not None and c != "none":
             p = with_control(base, c)
-            for name, v in zip(("winch_tau", "winch_rate"), schedule.winch):
-                p = set_param(p, name, v)
+            p = set_params(p, zip(("winch_tau", "winch_rate"), schedule.winch))
             chosen[c], schedules[c] = p, ControlSchedule(schedule, c)
             gains_used[c] = {"schedule": schedule.source, "winch_tau_s": schedule.winch[0],
                              "winch_rate_N_per_s": schedule.winch[1]}
@@ -256,7 +241,7 @@ def run(args) -> int:
     engine = check_engine(args.engine)
     enable_compilation_cache()
     # the runs' rate resolves the fastest closed loop any run takes: a scheduled control's at each cell's gains
-    rate = _op.sampling_rate({**chosen, **{f"{c} at {n}": set_gains(chosen[c], g) for c, sched in schedules.items()
+    rate = _op.sampling_rate({**chosen, **{f"{c} at {n}": set_params(chosen[c], g) for c, sched in schedules.items()
                                            for n, g in sched.cell_gains().items()}}, tps)
     status(args, f"{cells} cells ({', '.join(controls)} x {len(tps)} periods x {len(headings)} headings), "
                  f"{args.seeds} seeds of {criteria.transient_s + criteria.exposure_s:g} s each, sampled at {rate:g} Hz")

@@ -484,6 +484,15 @@ def set_param(params: Params, name: str, value: ArrayLike, *, edge_units: bool =
     return params
 
 
+def set_params(params: Params, values, *, edge_units: bool = True) -> Params:
+    """`params` with each of `values` (a mapping or (name, value) pairs, set in their
+    order: a later one wins where two touch one leaf, as `sbp_length` and `L2` do)
+    set by `set_param`."""
+    for name, v in (values.items() if hasattr(values, "items") else values):
+        params = set_param(params, name, v, edge_units=edge_units)
+    return params
+
+
 WINCH_NAMES = ("winch_tau", "winch_rate")
 """The winch's parameters: setting either (concretely) with `set_param` switches the
 static `Params.winch_lag` on when any is non-zero and off when both are 0."""

@@ -18,7 +18,7 @@ import numpy as np
 from .._errors import ParameterError
 from ..analysis import metrics as _metrics
 from ..analysis.engine import ENGINES
-from ..model.params import CLAMP_FLAG, PARAMETERS, Params, check_params, set_param
+from ..model.params import CLAMP_FLAG, PARAMETERS, Params, check_params, set_param, set_params
 from ..model.presets import (
     PAPER_INITIAL_SWAY,
     PRESETS,
@@ -386,18 +386,14 @@ def nominal(problem: Problem, sea: str, control: str, gains: dict | None = None,
     p = preset(problem.preset, sea, control)
     if m2 is not None:
         p = with_payload_mass(p, m2)
-    for name, v in problem.overrides:
-        p = set_param(p, name, v)
+    p = set_params(p, problem.overrides)
     if problem.limits.safe_force is not None:
         p = set_param(p, "safe_force", problem.limits.safe_force)
     if problem.fit is not None:
-        for name, v in zip(problem.fit.names, problem.fit.values):
-            p = set_param(p, name, v)
+        p = set_params(p, zip(problem.fit.names, problem.fit.values))
     p = set_param(p, "winch_tau", problem.tau)
     p = set_param(p, "winch_rate", problem.rate_limit(p))
-    for g, v in (gains or {}).items():
-        p = set_param(p, g, v)
-    return check_params(p)
+    return check_params(set_params(p, gains or {}))
 
 
 REGULAR_SEA = ("the robust batch offsets a regular sea's phases or draws an irregular sea's seeds, and a recorded "

@@ -18,7 +18,7 @@ import math
 import numpy as np
 
 from .._errors import ParameterError
-from ..model.params import plausibility_warnings, set_param
+from ..model.params import plausibility_warnings, set_params
 from ..model.presets import preset, with_payload_mass
 from ..sea.states import FROUDE_SCALE, Irregular, parse_sea
 from ..sea.waves import steepness_limit
@@ -182,8 +182,7 @@ def implausible(row: dict, preset_name: str) -> str:
     as off, and a schedule gives no such gains."""
     p = with_payload_mass(preset(preset_name, "calm", row.get("control", ROW_KINDS[row["kind"]][0])), float(row["m2"]))
     names = [g for g in CONTROL_GAINS[row["kind"]] if isinstance(row.get(g), (int, float)) and row[g] > 0]
-    for g in names:
-        p = set_param(p, g, float(row[g]))
+    p = set_params(p, {g: float(row[g]) for g in names})
     warnings = plausibility_warnings(p, p, names=names)
     return warnings[0] if warnings else ""
 
