@@ -597,11 +597,15 @@ period of ss3-irregular's 12.8 s peak), so only a gross error (a wrong scale, a 
 table) falls outside half of it."""
 
 
-def test_an_irregular_sea_s_members_draw_new_seeds():
+def test_an_irregular_sea_s_members_draw_new_seeds_and_its_row_is_judged_by_probabilities():
     """For an irregular sea the members are new realisations (seeds) of its spectrum,
     each tabulated over the runs; the phases x draws grid shares a realisation across
-    a phase's draws, the verification draws others, and the tuner's robust values and
-    the verification on them are finite."""
+    a phase's draws, the verification draws others. A CI-sized tune of the row under
+    the statistical constraints (`limits.exceedance_probability`): the refinement
+    steps on the statistical excesses, the verification judges each constraint by
+    its probability over the exposure (violated exactly when the probability exceeds
+    the target), and the row carries each probability under its 95 % interval's top,
+    the crossing check's verdict and the exposure it was judged over."""
     from mtaps_jax.sea import states as _seas
 
     sea = "ss3-irregular"
@@ -622,11 +626,22 @@ def test_an_irregular_sea_s_members_draw_new_seeds():
         assert abs(rms(x) / rms(roll) - 1) < IRREGULAR_RMS_RTOL
     m2 = np.asarray(a.bodies.m2) / float(base.bodies.m2)
     assert np.all(np.abs(m2 - 1) <= 0.2) and np.ptp(m2) > 0.05
-    tuner = TS.Tuner(SMALL, sea, "mtaps", {})
-    values = tuner.robust(np.stack([tuner.x_of({"K": 1.2e5, "B": 1.2e5}), tuner.x_of({"K": 2.4e5, "B": 2.4e5})]))
-    assert np.all(np.isfinite(values))
-    real, _ = TM.verify(SMALL, sea, "mtaps", {"K": 1.2e5, "B": 1.2e5}, ideal=False)
-    assert np.all(np.isfinite(real["reduction_mean_pct"])) and real["reduction_mean_pct"].shape == (4,)
+    problem = dataclasses.replace(STATISTICAL, search=dataclasses.replace(STATISTICAL.search, screen=4, iterations=2,
+                                                                          backoff=0))
+    (r,) = gt.tune_rows(problem, [sea], ["mtaps"])
+    target = problem.limits.exceedance_probability
+    for c in TM.CONSTRAINTS:
+        p, hi = r[f"p_{c}"], r[f"p_{c}_hi"]
+        assert 0.0 <= p <= hi <= 1.0, (c, p, hi)
+        assert r["violations"][c] == int(p > target), (c, p, r["violations"])
+    assert r["exceedance"]["exposure_s"] == problem.limits.exposure_s
+    assert r["exceedance"]["exceedance_probability"] == target
+    assert r["crossing_check"] == "ok" or r["crossing_check"].startswith(("not checked", "FAILED"))
+    (hist,) = r["history"]
+    assert all(np.isfinite(h["objective"]) and len(h["constraints"]) == 3 for h in hist)
+    assert r["violated"] == "" or "p " in r["violated"]  # a statistical row names its probabilities
+    for key in ("reduction_mean_pct", "worst_reduction_mean_pct"):
+        assert r[key] is not None and np.isfinite(r[key]), key
 
 
 def test_the_pareto_sweep_sets_the_named_term_s_weight():
