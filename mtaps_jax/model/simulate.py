@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import diffrax
@@ -300,16 +301,19 @@ def simulate_jacfwd(params_of, x, ts, y0=None, *, solver: SolverConfig = SolverC
     `jax.jvp` per direction, vmapped over the directions, its value evaluated once.
     Measured on that run (rtol 1e-6): plain forward mode 1,678 steps, 11 % off;
     here 1,871 steps and 1.9e-2 with `tangent_rtol` 1e-3, 2,375 and 4.1e-3 with
-    1e-4, 4,867 and 6.5e-6 with the state's 1e-6. A step costs no more than a plain
-    forward-mode step (60 s of that case at 20 Hz: 154 to 164 us a step against
-    195 us; the whole solve 351 ms at `tangent_rtol` 1e-4 against 309 ms).
+    1e-4, 4,867 and 6.5e-6 with the state's 1e-6. A step costs what a plain
+    forward-mode step does (16 to 17 against 17 us on 60 s of that case under
+    `configure_cpu`); the solve runs in diffrax's plain `lax` loops (`ForwardMode`'s:
+    nothing is differentiated through it), 5 to 13 % faster than the checkpointed
+    loops of `RecursiveCheckpointAdjoint`, with the same values
+    (docs/performance.md, "Derivatives with their error controlled").
 
     **Arguments:**
     - `params_of`: x -> `Params` (traceable), e.g. gains set from their logarithms.
     - `x`: (d,) the parameters the derivatives are taken in.
     - `ts`, `y0`, `sample_loop`: as `simulate`'s (`y0` does not depend on x).
     - `solver`: `SolverConfig`; its `adjoint` is not used (nothing is differentiated
-      through the solve).
+      through the solve, which takes `ForwardMode`'s loops whatever it names).
     - `tangent_rtol`: the tangents' relative tolerance (their absolute one scaled
       as the state's, `solver.atol` times tangent_rtol / rtol); None: the state's.
 
@@ -340,7 +344,8 @@ def simulate_jacfwd(params_of, x, ts, y0=None, *, solver: SolverConfig = SolverC
         weight = solver.rtol / tangent_rtol
         rms = lambda e: jnp.sqrt(jnp.mean(jnp.square(e)))  # noqa: E731
         norm = lambda e: jnp.maximum(rms(e[0]), weight * rms(e[1]))  # noqa: E731
-    (zs, ss), status, num_steps = _solve(params, ts, diffrax.ODETerm(sensitivities), (z0, s0), x, solver, bad,
+    plain = dataclasses.replace(solver, adjoint="forward")  # lax loops, not checkpointed ones: 1.46x faster
+    (zs, ss), status, num_steps = _solve(params, ts, diffrax.ODETerm(sensitivities), (z0, s0), x, plain, bad,
                                          lambda state: state[0], norm)
     traj, tangents = _jvps(lambda p, f, z: _trajectory(p, f, ts, z, num_steps, status, sample_loop),
                            (params, fx, zs), (dparams, dfx, jnp.moveaxis(ss, 1, 0)))
