@@ -344,7 +344,7 @@ def simulate_jacfwd(params_of, x, ts, y0=None, *, solver: SolverConfig = SolverC
         weight = solver.rtol / tangent_rtol
         rms = lambda e: jnp.sqrt(jnp.mean(jnp.square(e)))  # noqa: E731
         norm = lambda e: jnp.maximum(rms(e[0]), weight * rms(e[1]))  # noqa: E731
-    plain = dataclasses.replace(solver, adjoint="forward")  # lax loops, not checkpointed ones: 1.46x faster
+    plain = dataclasses.replace(solver, adjoint="forward")  # lax loops, not checkpointed ones: 5 to 13 % faster
     (zs, ss), status, num_steps = _solve(params, ts, diffrax.ODETerm(sensitivities), (z0, s0), x, plain, bad,
                                          lambda state: state[0], norm)
     traj, tangents = _jvps(lambda p, f, z: _trajectory(p, f, ts, z, num_steps, status, sample_loop),
