@@ -496,6 +496,25 @@ def test_a_start_stops_where_it_joins_an_earlier_path():
     assert alone.it == 3 and not TS.joins(alone.x, [x0[None]], 1e-9)
 
 
+def test_the_trust_region_rule_refines_the_robust_batch_and_resumes_from_its_checkpoint():
+    """`search.step_rule = "trust-region"` on SMALL's robust batch: the tuner builds
+    the rule (its first radius Adam's first step, 0.25 sqrt(2)), its first step
+    lies on that radius, and a refinement saved after one step and read back by
+    `Tuner.resume` takes the steps the uninterrupted one takes."""
+    from mtaps_jax.tuning import trust as TR
+
+    problem = dataclasses.replace(SMALL, search=dataclasses.replace(SMALL.search, step_rule="trust-region"))
+    tuner = TS.Tuner(problem, "ss3", "mtaps", {})
+    rule = tuner.refinement(4).optimizer
+    assert isinstance(rule, TR.TrustRegion) and rule.radius == pytest.approx(0.25 * math.sqrt(2))
+    x0 = tuner.x_of({"K": 1.2e5, "B": 1.2e5})
+    first = tuner.refine(x0, iterations=1)
+    assert np.linalg.norm(first.x - x0) == pytest.approx(rule.radius, rel=1e-9)  # the gradient step to the edge
+    saved = tuner.resume(json.loads(json.dumps(first.to_json())))
+    whole, resumed = tuner.refine(x0, iterations=3), tuner.refine(None, saved, iterations=3)
+    assert resumed.to_json() == whole.to_json()
+    assert int(whole.opt.accepted) >= 1 and np.all(np.isfinite(whole.opt.hessian))
+
 QUADRATIC_TARGET = np.array([1.0, 2.0])
 """The unconstrained minimum of `_quadratic`'s objective."""
 QUADRATIC_ATOL = 1e-3

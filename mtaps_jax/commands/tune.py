@@ -24,7 +24,7 @@ from ..sea.states import parse_sea, sea_warnings, table_bytes
 from ..tuning import files as gf
 from ..tuning import table as gt
 from ..tuning.measures import CHUNK, SCREEN_CHUNK
-from ..tuning.problem import Limits, Problem, Search, Weights, fit_draws, nominal
+from ..tuning.problem import STEP_RULES, Limits, Problem, Search, Weights, fit_draws, nominal
 from ..tuning.schedule import SeaGrid, warm_starts
 from ..tuning.table import row_plan
 from ._common import (
@@ -150,7 +150,7 @@ def problem_from(doc: dict, args):
         if len(search["span"]) != 2:
             raise ParameterError(f"search.span = {search['span']} must be two factors [lo, hi]")
         search["span"] = tuple(search["span"])
-    for key in ("screen", "screen_members", "starts", "iterations", "engine"):
+    for key in ("screen", "screen_members", "starts", "iterations", "step_rule", "engine"):
         if getattr(args, key, None) is not None:
             search[key] = getattr(args, key)
     if search.get("engine") in (None, *ENGINES):  # the table records the engine that ran
@@ -413,7 +413,10 @@ def add_parser(sub):
     tp.add_argument("--screen-members", dest="screen_members", type=int,
                     help="robust members each screened set runs (default 4)")
     tp.add_argument("--starts", type=int, help="screened sets refined, at most (default 2)")
-    tp.add_argument("--iterations", type=int, help="Adam iterations per start (default 30)")
+    tp.add_argument("--iterations", type=int, help="refinement steps per start (default 30)")
+    tp.add_argument("--step-rule", dest="step_rule", choices=STEP_RULES,
+                    help="the refinement's steps: adam, or trust-region, quasi-Newton on the augmented Lagrangian "
+                    "(docs/tuning.md, \"Search\"; default [search] step_rule, else adam)")
     tp.add_argument("--engine", choices=ENGINES,
                     help="the batch engine of the tune's solves: map, independent solves, or vmap, one vectorised "
                     "solve (docs/tuning.md, \"The batch engine\"; default [search] engine, else the backend's: map "

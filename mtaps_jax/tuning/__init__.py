@@ -7,7 +7,8 @@
 `Tuner` exposes the search's steps one by one (screen, refine, robust values), as the
 notebook `tuning/01_tune_full_scale.ipynb` uses them; its refinement is a `Refinement`
 (optax's form: `init` and `step` on an immutable `RefineState`, the solve between
-them); `tune_rows` runs them for every row as the `tune` command does.
+them), its steps Adam's or a quasi-Newton `TrustRegion`'s (`Search.step_rule`);
+`tune_rows` runs them for every row as the `tune` command does.
 """
 
 from .files import table_markdown as table_markdown
@@ -28,3 +29,4 @@ from .table import nominal_figures as nominal_figures
 from .table import pareto_points as pareto_points
 from .table import tune_rows as tune_rows
 from .table import worst as worst
+from .trust import TrustRegion as TrustRegion

@@ -64,19 +64,26 @@ class Limits:
     exposure_s: float = 1800.0  # s, the lift's exposure the probability is taken over (30 min)
 
 
+STEP_RULES = ("adam", "trust-region")
+"""The refinement's step rules (`Search.step_rule`; `search.Tuner.optimizer`)."""
+
+
 @dataclasses.dataclass(frozen=True)
 class Search:
     screen: int = 256  # gain sets of the Latin-hypercube screen
     screen_members: int = 4  # robust members each screened set runs (both scenarios)
     span: tuple[float, float] = (0.1, 30.0)  # the screen spans these times the preset's gains
     starts: int = 2  # screened sets refined, at most (kept apart: `next_start`)
-    iterations: int = 30  # Adam steps per start
+    iterations: int = 30  # steps per start (each a solve of the robust batch with its derivatives)
     rounds: int = 3  # augmented-Lagrangian multiplier updates, evenly spread over the iterations
-    learning_rate: float = 0.25  # Adam's first step, in log-gain space, decaying to a tenth (cosine)
+    learning_rate: float = 0.25  # Adam's first step, in log-gain space, decaying to a tenth (cosine); the
+    # trust region's first radius is this times sqrt(gains)
     penalty: float = 100.0  # the augmented Lagrangian's initial rho (on the objective over its start's value)
     penalty_growth: float = 4.0  # rho's growth at each round while a constraint is violated
     patience: int = 6  # a start stops once its best feasible objective improved < 0.1 % in this many steps; 0: never
     backoff: int = 2  # re-refinements with the constraints tightened by what verification found over them
+    step_rule: str = "adam"  # the refinement's steps: "adam" (optax), or "trust-region" (quasi-Newton on the
+    # augmented Lagrangian, tuning.trust; docs/tuning.md, "Search")
     engine: str | None = None  # the batch engine of the tune's solves (analysis.engine): map (independent
     # solves), vmap, or None for the backend's (map on the CPU, vmap on an accelerator; docs/tuning.md, "The batch engine")
 
@@ -222,6 +229,8 @@ class Problem:
             raise ParameterError(f"verify_duration = {self.check_duration:g} s is shorter than the tuning runs' "
                                  f"duration = {self.run_duration:g} s: a verification judges the gains over at least "
                                  "as long a run as the search saw (default: twice as long)")
+        if self.search.step_rule not in STEP_RULES:
+            raise ParameterError(f"search.step_rule = {self.search.step_rule!r}; choose from {', '.join(STEP_RULES)}")
         if self.search.engine is not None and self.search.engine not in ENGINES:
             raise ParameterError(f"search.engine = {self.search.engine!r}; choose from {', '.join(ENGINES)}, or leave "
                                  "it out for the backend's default")

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import typing
 
 import equinox as eqx
 import jax
@@ -35,6 +36,7 @@ from .measures import (
     term_weights,
 )
 from .problem import GAIN_NAMES, ROW_KINDS, Problem, latin_hypercube, members, nominal, scenarios
+from .trust import TrustRegion, TrustState
 
 FEASIBLE_TOL = 0.0
 """A constraint's smooth measure at or below this is met (no slack is granted)."""
@@ -122,10 +124,14 @@ class Tuner:
         return np.asarray(values), jax.tree_util.tree_map(np.asarray, parts), np.asarray(jac)
 
     def optimizer(self, iterations: int):
-        """Adam (optax), in log-gain space, its step decaying from the search's learning
-        rate to `LR_FLOOR` of it over `iterations` (cosine): large steps cross the
-        log-gain span, small ones settle on an active constraint."""
+        """The refinement's step rule (`search.step_rule`): Adam (optax), in log-gain
+        space, its step decaying from the search's learning rate to `LR_FLOOR` of it
+        over `iterations` (cosine: large steps cross the log-gain span, small ones
+        settle on an active constraint); or the quasi-Newton `TrustRegion`, its first
+        radius the length of Adam's first step."""
         lr = self.problem.search.learning_rate
+        if self.problem.search.step_rule == "trust-region":
+            return TrustRegion(radius=lr * math.sqrt(len(self.names)))
         return optax.adam(optax.cosine_decay_schedule(lr, max(1, iterations), alpha=LR_FLOOR))
 
     def refinement(self, iterations: int | None = None, explored=()) -> "Refinement":
@@ -188,6 +194,14 @@ class Tuner:
             if on_step is not None:
                 on_step(state)
         return state
+
+
+def _init(optimizer, x0, constraints: int):
+    """A step rule's state at x0 (d,) for `constraints` constraints: optax's
+    `init`, or the `TrustRegion`'s."""
+    if isinstance(optimizer, TrustRegion):
+        return optimizer.init(x0, constraints)
+    return optimizer.init(jnp.asarray(x0))
 
 
 def no_margin() -> np.ndarray:
@@ -306,8 +320,8 @@ class RefineState(eqx.Module):
 
     x: np.ndarray
     """The iterate, log-gain (d,): the point the next step evaluates."""
-    opt: optax.OptState
-    """Adam's state (optax)."""
+    opt: optax.OptState | TrustState
+    """The step rule's state: Adam's (optax), or the `TrustRegion`'s."""
     lam: np.ndarray
     """The augmented Lagrangian's multipliers, one per constraint."""
     rho: float
@@ -340,14 +354,15 @@ class RefineState(eqx.Module):
                 "scale": self.scale, "margin": np.asarray(self.margin).tolist()}
 
     @classmethod
-    def from_json(cls, doc: dict, optimizer: optax.GradientTransformation) -> "RefineState":
-        """The state `to_json` wrote, the optimiser's state rebuilt on the structure
+    def from_json(cls, doc: dict, optimizer: optax.GradientTransformation | TrustRegion) -> "RefineState":
+        """The state `to_json` wrote, the step rule's state rebuilt on the structure
         and dtypes of `optimizer`'s (any number of iterations: the schedule's length
         is not in its state)."""
-        template = optimizer.init(jnp.zeros(len(doc["x"])))
+        template = _init(optimizer, np.zeros(len(doc["x"])), len(doc["margin"]))
         treedef = jax.tree_util.tree_structure(template)
         like = jax.tree_util.tree_leaves(template)
-        leaves = [jnp.asarray(v, dtype=jnp.asarray(t).dtype) for v, t in zip(doc["opt"], like)]
+        leaves = [(np.asarray if isinstance(t, np.ndarray) else jnp.asarray)(v, dtype=np.asarray(t).dtype)
+                  for v, t in zip(doc["opt"], like)]
         return cls(x=np.asarray(doc["x"], float), opt=jax.tree_util.tree_unflatten(treedef, leaves),
                    lam=np.asarray(doc["lam"], float), rho=float(doc["rho"]), margin=np.asarray(doc["margin"], float),
                    it=int(doc["it"]), history=tuple(doc["history"]), best=doc["best"], scale=doc["scale"])
@@ -371,8 +386,11 @@ class Refinement:
     max(0, lam + rho g)) and rho multiplied by `growth` while a constraint is over.
     `Tuner.refinement` builds the search's."""
 
-    optimizer: optax.GradientTransformation
-    """Adam with its step's schedule (`Tuner.optimizer`)."""
+    optimizer: optax.GradientTransformation | TrustRegion
+    """The step rule (`Tuner.optimizer`): Adam with its step's schedule, or the
+    quasi-Newton `TrustRegion`, which updates the multipliers itself (after every
+    `every` steps, and at once after a short accepted step) and stops on its own
+    convergence too."""
     iterations: int
     """Steps at most."""
     every: int
@@ -392,7 +410,7 @@ class Refinement:
         (`no_margin` if None; one multiplier per margin)."""
         x0 = np.asarray(x0, float)
         margin = _margin(margin)
-        return RefineState(x=x0, opt=self.optimizer.init(jnp.asarray(x0)), lam=np.zeros(len(margin)),
+        return RefineState(x=x0, opt=_init(self.optimizer, x0, len(margin)), lam=np.zeros(len(margin)),
                            rho=self.penalty, margin=margin)
 
     def step(self, state: RefineState, values, parts, jacobian) -> RefineState:
@@ -415,18 +433,25 @@ class Refinement:
         best = state.best
         if feasible and (best is None or values[0] < best["objective"]):
             best = {"x": state.x.tolist(), "objective": float(values[0]), "iteration": state.it}
-        updates, opt = self.optimizer.update(jnp.asarray(grad), state.opt, jnp.asarray(state.x))
-        x = np.asarray(optax.apply_updates(jnp.asarray(state.x), updates))
         it = state.it + 1
-        if it % self.every == 0:
-            lam = mult
-            if np.any(values[1:] > FEASIBLE_TOL):
-                rho = rho * self.growth
+        if isinstance(self.optimizer, TrustRegion):
+            x, opt, lam, rho = self.optimizer.update(typing.cast(TrustState, state.opt), state.x, values, jac, lam, rho, scale, state.it,
+                                                     self.every, self.growth)
+        else:
+            updates, opt = self.optimizer.update(jnp.asarray(grad), state.opt, jnp.asarray(state.x))
+            x = np.asarray(optax.apply_updates(jnp.asarray(state.x), updates))
+            if it % self.every == 0:
+                lam = mult
+                if np.any(values[1:] > FEASIBLE_TOL):
+                    rho = rho * self.growth
         return dataclasses.replace(state, x=x, opt=opt, lam=lam, rho=rho, it=it, history=(*state.history, record),
                                    best=best, scale=scale)
 
     def done(self, state: RefineState) -> bool:
         """Whether the refinement stops at `state`: `iterations` steps taken, stalled
-        for `patience` steps (`stalled`), or joined an `explored` path (`joined`)."""
+        for `patience` steps (`stalled`), joined an `explored` path (`joined`), or,
+        for the `TrustRegion`, converged by its own rule (`TrustRegion.converged`)."""
         return (state.it >= self.iterations or stalled(state.history, self.patience)
-                or joined(state, self.explored))
+                or joined(state, self.explored)
+                or (isinstance(self.optimizer, TrustRegion)
+                    and self.optimizer.converged(typing.cast(TrustState, state.opt))))
