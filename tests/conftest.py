@@ -25,21 +25,20 @@ m.configure_cpu(devices=False)  # XLA settings before any computation; one devic
 jax.devices()
 
 FILE_SECONDS = {
-    "test_tuning.py": 778, "test_identify.py": 608, "test_presets.py": 176, "test_validity.py": 166,
-    "test_simulate.py": 144, "test_fit_quality.py": 123, "test_starts.py": 108, "test_dynamics.py": 87,
-    "test_cli.py": 83, "test_batch.py": 79, "test_rosenbrock.py": 164, "test_readme.py": 75,
-    "test_initial_state.py": 35,  # measured alone, one worker, 2026-12-24
-    "test_spectral.py": 45,  # likewise
-    "test_operability.py": 100, "test_cli_census_subprocess.py": 21,  # measured beside other work, 2026-12-25
-    "test_schedule.py": 15,  # likewise
+    "test_tuning.py": 624, "test_identify.py": 318, "test_rosenbrock.py": 201, "test_validity.py": 129,
+    "test_simulate.py": 128, "test_readme.py": 81, "test_cli.py": 80, "test_fit_quality.py": 72,
+    "test_dynamics.py": 69, "test_batch.py": 68, "test_operability.py": 52, "test_xla.py": 51,
+    "test_presets.py": 46, "test_spectral.py": 36, "test_starts.py": 34, "test_reproduce.py": 31,
+    "test_cli_cases.py": 27, "test_grad.py": 26, "test_initial_state.py": 24, "test_multihost.py": 23,
 }
-"""Each long test file's test time, s (measured with an empty compilation cache, 2
-workers, 2026-12-21): the files run longest first, so that the workers of `-n auto
---dist loadfile --no-loadscope-reorder` (pyproject.toml), which take the files in
-collection order, finish together. xdist's own order, by the number of tests in a
-file, started long files last: 1,387 s of tests on one worker against 1,230 on the
-other, and the run took 1,407 s; in this order 1,299 against 1,290, and 1,323 s. Other
-files follow in their own order."""
+"""Each long test file's test time, s (the sum of its tests' times in a run of the
+whole suite with an empty compilation cache, 2 workers, 2026-12-25): the files run
+longest first, so that the workers of `-n auto --dist loadfile
+--no-loadscope-reorder` (pyproject.toml), which take the files in collection order,
+finish together (that run: 2,298 s of tests in 1,193 s). xdist's own order, by the
+number of tests in a file, started long files last: 1,387 s of tests on one worker
+against 1,230 on the other, and the run took 1,407 s (2026-12-21). Other files follow
+in their own order."""
 
 
 def pytest_collection_modifyitems(items):

@@ -17,6 +17,7 @@ import numpy as np
 import optax
 import pytest
 
+from mtaps_jax.analysis.engine import default_engine
 from mtaps_jax.tuning import files as gf
 from mtaps_jax.tuning import measures as TM
 from mtaps_jax.tuning import problem as TP
@@ -68,23 +69,29 @@ def test_the_returned_gains_meet_every_constraint_and_improve_on_the_start(rows)
     assert r["transient_settling_s"] is None or 0 <= r["transient_settling_s"] <= SMALL.duration
 
 
+HEADROOM_MARGIN = np.array([0.35, 0.0, 0.0])
+"""A band margin of 35 % of its width: the band's measure is (command - (top -
+headroom x width)) / width, so that this margin on SMALL's 5 % headroom is a
+headroom of 40 %, without a new compiled problem (the headroom is part of
+`Problem.traced`; the margin is an argument)."""
+
+
 def test_an_infeasible_start_is_driven_to_feasibility():
-    """With 40 % of each band kept free, K = B = 120,000 (stable with the winch)
-    asks the lines for more than the band allows in positioning (the constraint's
-    measure is positive on the exact law); the refinement ends feasible on the
-    smooth measures and on the exact law."""
-    problem = dataclasses.replace(
-        SMALL, limits=dataclasses.replace(SMALL.limits, headroom=0.4),
-        search=dataclasses.replace(SMALL.search, iterations=24, rounds=4, learning_rate=0.3))
+    """With 40 % of each band kept free (`HEADROOM_MARGIN`), K = B = 120,000 (stable
+    with the winch) asks the lines for more than the band allows in positioning (the
+    constraint's measure is positive on the exact law); the refinement ends feasible
+    on the smooth measures and on the exact law."""
+    problem = dataclasses.replace(SMALL, search=dataclasses.replace(SMALL.search, iterations=24, rounds=4,
+                                                                    learning_rate=0.3))
     # the default rho (100, on the objective over its start's value): feasible from iteration 17 of 24
     tuner = TS.Tuner(problem, "ss3", "mtaps", {})
     x0 = tuner.x_of({"K": 1.2e5, "B": 1.2e5})
-    v0 = tuner.robust(x0)[0]
+    v0 = tuner.robust(x0, HEADROOM_MARGIN)[0]
     assert v0[1] > 0, "the start must be infeasible for this test to mean anything"
-    state = tuner.refine(x0)
+    state = tuner.refine(x0, margin=HEADROOM_MARGIN)
     assert state.history[0]["constraints"][0] > 0
     assert state.best is not None, [h["constraints"] for h in state.history]
-    exact = tuner.robust(np.asarray(state.best["x"]))[0]
+    exact = tuner.robust(np.asarray(state.best["x"]), HEADROOM_MARGIN)[0]
     assert np.all(exact[1:] <= 0)
 
 
@@ -898,9 +905,7 @@ def test_a_tune_spread_over_two_cpu_devices_computes_what_one_device_does():
                        env=env, timeout=900)
     assert r.returncode == 0, r.stderr[-2000:]
     two = json.loads(r.stdout.strip().splitlines()[-1])
-    from mtaps_jax.analysis.engine import default_engine
-
-    one = _one_device_outputs(default_engine())  # the subprocess's engine: the backend's
+    one = _one_device_outputs(None)  # the subprocess's engine: the backend's
     assert set(two) == set(one)
     gaps = {}
     for k, v in one.items():
@@ -934,10 +939,18 @@ def _tuner_outputs(engine: str | None = None):
             **{f"verify_{k}": real[k] for k in keys}}, tuner
 
 
-@functools.cache
-def _one_device_outputs(engine: str) -> dict:
+def _one_device_outputs(engine: str | None) -> dict:
     """`_tuner_outputs(engine)` in this process, computed once for the tests that
-    compare it (a file's tests share one worker: --dist loadfile)."""
+    compare it (a file's tests share one worker: --dist loadfile). The backend's
+    engine is asked for as None, SMALL's own setting: the engine is part of the
+    compiled measures' static problem (`Problem.traced`), so that the programs are
+    those the `rows` fixture compiled, where "map" named would compile them again
+    (31 s of the two tests' 103 s alone, measured 2026-12-25)."""
+    return _outputs_on(None if engine in (None, default_engine()) else engine)
+
+
+@functools.cache
+def _outputs_on(engine: str | None) -> dict:
     return _tuner_outputs(engine)[0]
 
 
