@@ -132,19 +132,7 @@ def _breakdown_child(args) -> dict:
             g = jax.jit(lambda b, f=f: batch_apply(f, b, engine="map"))
             t = median_time(lambda: g(batch), args.repeats, warmup=1)
             res[name] = {"s": t, "sim_s_per_s": args.eval_runs * DURATION / t}
-        # The solve's cost per vector-field evaluation, in core time: Tsit5 evaluates the
-        # field 6 times a step (first same as last), accepted or rejected.
-        steps = jax.jit(lambda b: batch_apply(lambda p: m.simulate(p, ends, solver=solver, throw=False).num_steps, b,
-                                              engine="map"))(batch)
-        evaluations = 6 * int(jnp.sum(steps)) + args.eval_runs
-        one = jax.tree_util.tree_map(lambda x: x[0], batch)
-        single = jax.jit(lambda p: m.simulate(p, ends, solver=solver, throw=False).q)
-        t_one = median_time(lambda: single(one), 5 * args.repeats, warmup=1)
-        res["rhs"] = {
-            "evaluations_per_run": evaluations / args.eval_runs,
-            "ns_batched": res["solve"]["s"] * out["devices"] / evaluations * 1e9,
-            "ns_single": t_one / (6 * int(jax.device_get(m.simulate(one, ends, solver=solver).num_steps)) + 1) * 1e9,
-        }
+        res["rhs"] = ns_per_rhs(batch, ends, solver, "map", args.repeats, batch_s=res["solve"]["s"])
         out["results"][clamp] = res
     return out
 
@@ -263,21 +251,7 @@ def _accurate_child(args) -> dict:
             timed.append({"solver": s.solver, "rtol": float(s.rtol), "s": t, "sim_s_per_s": n * DURATION / t,
                           "compile_s": c, "accuracy_deg": err})
         best = min(timed, key=lambda v: v["s"])
-        # The cost per evaluation of the vector field, core time: Tsit5 evaluates it 6
-        # times a step (first same as last), accepted or rejected, and once to start.
-        default = m.SolverConfig()
-        ends = ts[jnp.array([0, -1])]
-        solve = jax.jit(lambda b: batch_apply(lambda p: m.simulate(p, ends, solver=default, throw=False).num_steps, b,
-                                              engine=engine))
-        steps = int(jnp.sum(solve(b)))
-        t_batch = median_time(lambda: solve(b), args.repeats, warmup=1)
-        one = jax.tree_util.tree_map(lambda x: x[0], b)
-        single = jax.jit(lambda p: m.simulate(p, ends, solver=default).num_steps)
-        t_one = median_time(lambda: single(one), 5 * args.repeats, warmup=1)
-        rhs = {"solver": f"{default.solver} rtol {float(default.rtol):g}",
-               "evaluations_per_run": (6 * steps + n) / n,
-               "ns_single": t_one / (6 * int(single(one)) + 1) * 1e9,
-               "ns_batched": t_batch * devices / (6 * steps + n) * 1e9}
+        rhs = ns_per_rhs(b, ts[jnp.array([0, -1])], m.SolverConfig(), engine, args.repeats)
         memory = {}
         for e in ("map", "vmap"):  # compiled only: XLA's buffer assignment
             f = program(e)
@@ -285,6 +259,34 @@ def _accurate_child(args) -> dict:
                          for k in ACCURATE_SIZES}
         out["results"][clamp] = {**best, "tried": tried, "timed": timed, "ns_per_rhs": rhs, "peak_mib": memory}
     return out
+
+
+def ns_per_rhs(batch, ends, solver, engine: str, repeats: int, batch_s: float | None = None) -> dict:
+    """A solve's cost per evaluation of the vector field, core time, saved at its two
+    `ends` only: Tsit5 evaluates the field 6 times a step (first same as last),
+    accepted or rejected, and once to start. Batched: the whole `batch` on `engine`
+    (timed here, or `batch_s` where the caller timed the same solve) times the
+    devices over its evaluations; single: its first member alone, jitted."""
+    import jax
+    import jax.numpy as jnp
+
+    import mtaps_jax as m
+    from mtaps_jax.analysis.engine import batch_apply
+
+    from .__main__ import median_time
+
+    steps_of = jax.jit(lambda b: batch_apply(lambda p: m.simulate(p, ends, solver=solver, throw=False).num_steps, b,
+                                             engine=engine))
+    n = int(jax.tree_util.tree_leaves(batch)[0].shape[0])
+    evaluations = 6 * int(jnp.sum(steps_of(batch))) + n
+    if batch_s is None:
+        batch_s = median_time(lambda: steps_of(batch), repeats, warmup=1)
+    one = jax.tree_util.tree_map(lambda x: x[0], batch)
+    single = jax.jit(lambda p: m.simulate(p, ends, solver=solver).num_steps)
+    t_one = median_time(lambda: single(one), 5 * repeats, warmup=1)
+    return {"solver": f"{solver.solver} rtol {float(solver.rtol):g}", "evaluations_per_run": evaluations / n,
+            "ns_single": t_one / (6 * int(single(one)) + 1) * 1e9,
+            "ns_batched": batch_s * len(jax.devices()) / evaluations * 1e9}
 
 
 def best_solver(row: dict):
