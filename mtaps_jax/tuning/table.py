@@ -281,7 +281,8 @@ def tune_rows(problem: Problem, seas, controls, masses=(), *, checkpoint: Checkp
     todo = [k for k in plan if k not in done]
     report(f"{len(todo)} row(s) to tune of {len(plan)}; each: the uncontrolled runs of its "
            f"{problem.phases * problem.draws} robust members, a screen of {problem.search.screen} gain sets, "
-           f"{problem.search.starts} refinement(s) of up to {problem.search.iterations} iterations, a verification "
+           f"{problem.search.starts} refinement(s) of up to {problem.search.iterations} iterations "
+           f"({'Adam' if problem.search.step_rule == 'adam' else 'quasi-Newton trust region'}), a verification "
            f"on {problem.verify_members} new members (the first of each compiles its program)")
     for index, (m2, sea, kind) in enumerate(plan):
         key = (m2, sea, kind)
