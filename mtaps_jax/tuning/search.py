@@ -36,7 +36,7 @@ from .measures import (
     term_weights,
 )
 from .problem import GAIN_NAMES, ROW_KINDS, Problem, latin_hypercube, members, nominal, scenarios
-from .trust import TrustRegion, TrustState
+from .trust import TrustRegion, TrustState, lagrangian
 
 FEASIBLE_TOL = 0.0
 """A constraint's smooth measure at or below this is met (no slack is granted)."""
@@ -389,8 +389,8 @@ class Refinement:
     optimizer: optax.GradientTransformation | TrustRegion
     """The step rule (`Tuner.optimizer`): Adam with its step's schedule, or the
     quasi-Newton `TrustRegion`, which updates the multipliers itself (after every
-    `every` steps, and at once after a short accepted step) and stops on its own
-    convergence too."""
+    `every` steps, and at once where its proposed step is short) and stops on its
+    own convergence too."""
     iterations: int
     """Steps at most."""
     every: int
@@ -421,13 +421,12 @@ class Refinement:
         values, jac = np.asarray(values), np.asarray(jacobian)
         scale = objective_scale(values[0], parts) if state.scale is None else state.scale
         lam, rho = state.lam, state.rho
-        mult = np.maximum(0.0, lam + rho * values[1:])
-        grad = jac[0] / scale + mult @ jac[1:]
+        value, grad, mult, _ = lagrangian(values, jac, lam, rho, scale)
         feasible = bool(np.all(values[1:] <= FEASIBLE_TOL))
         record = {
             "iteration": state.it, "x": state.x.tolist(), "objective": float(values[0]),
             "violation": float(np.maximum(values[1:], 0).max()),
-            "lagrangian": float(values[0] / scale + ((mult**2 - lam**2) / (2 * rho)).sum()),
+            "lagrangian": float(value),
             "constraints": values[1:].tolist(), "feasible": feasible,
         }
         best = state.best
@@ -435,8 +434,8 @@ class Refinement:
             best = {"x": state.x.tolist(), "objective": float(values[0]), "iteration": state.it}
         it = state.it + 1
         if isinstance(self.optimizer, TrustRegion):
-            x, opt, lam, rho = self.optimizer.update(typing.cast(TrustState, state.opt), state.x, values, jac, lam, rho, scale, state.it,
-                                                     self.every, self.growth)
+            x, opt, lam, rho = self.optimizer.update(typing.cast(TrustState, state.opt), state.x, values, jac, lam,
+                                                     rho, scale, state.it, self.every, self.growth)
         else:
             updates, opt = self.optimizer.update(jnp.asarray(grad), state.opt, jnp.asarray(state.x))
             x = np.asarray(optax.apply_updates(jnp.asarray(state.x), updates))
